@@ -1,0 +1,50 @@
+//! Command-line interface: raw arguments (clap) → a subcommand of the library.
+//!
+//! Each subcommand lives in its own file and returns `Result<(), CliError>`;
+//! `main` prints the error once and exits with its code (DESIGN.md §2:
+//! 0 ok, 1 runtime failure, 64 usage or config error, 65 bad input data).
+
+use clap::{Parser, Subcommand};
+use cyclomon::error::{CliError, ExitCode};
+
+mod orders;
+
+/// Condition monitoring for cycloidal gear drives.
+#[derive(Debug, Parser)]
+#[command(name = "cyclomon", version = cyclomon::VERSION, about, long_about = None, propagate_version = true)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Print the drive's characteristic orders (and their frequencies at a speed).
+    Orders(orders::Args),
+}
+
+/// Parses the arguments, runs the subcommand and turns its result into an exit code.
+pub fn main() -> std::process::ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            let code = if e.use_stderr() {
+                ExitCode::Usage
+            } else {
+                ExitCode::Ok
+            };
+            let _ = e.print();
+            return std::process::ExitCode::from(code as u8);
+        }
+    };
+    let result: Result<(), CliError> = match cli.command {
+        Command::Orders(args) => orders::run(args),
+    };
+    match result {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("cyclomon: {}", e.message);
+            std::process::ExitCode::from(e.code as u8)
+        }
+    }
+}

@@ -1,0 +1,31 @@
+//! # cyclomon
+//!
+//! Condition monitoring for cycloidal gear drives. An accelerometer on the case and
+//! an encoder (or tacho) on the input shaft go in; order spectra, condition
+//! indicators and alarms come out.
+//!
+//! The library is laid out as the data flows. Everything except `service` is plain,
+//! synchronous Rust without I/O or async, so it can be unit-tested against
+//! analytic results and benchmarked on its own:
+//!
+//! | module    | what it holds                                                             | paper |
+//! |-----------|---------------------------------------------------------------------------|-------|
+//! | [`drive`] | geometry, reduction ratio, characteristic orders, internal loads, efficiency | §1–3 |
+//! | [`io`]    | CSV / WAV recordings, PNG plots                                             |       |
+//!
+//! ## Conventions
+//!
+//! * **Order** = events (or cycles) per revolution of the *input* shaft.
+//! * Angles are radians unless a name ends in `_deg`; speeds in Hz (rev/s) unless a
+//!   name says otherwise; forces in N; torques in N·m.
+//! * Amplitudes of the signal model are in *model units* (paper Eq. 14 has no Δt
+//!   factor, and k only scales), see [`model`].
+//! * The paper has errors; the corrected model is the default everywhere and the
+//!   printed form is an option. `docs/paper-corrections.md` lists where and why.
+
+pub mod drive;
+pub mod error;
+pub mod io;
+
+/// Version string reported by `--version`, logs and `cyclomon_build_info`.
+pub const VERSION: &str = env!("CARGO_PKG_VERSION");

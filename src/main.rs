@@ -1,0 +1,7 @@
+//! The `cyclomon` binary: a thin command line over the library.
+
+mod cli;
+
+fn main() -> std::process::ExitCode {
+    cli::main()
+}
