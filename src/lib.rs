@@ -11,6 +11,7 @@
 //! | module    | what it holds                                                             | paper |
 //! |-----------|---------------------------------------------------------------------------|-------|
 //! | [`drive`] | geometry, reduction ratio, characteristic orders, internal loads, efficiency | §1–3 |
+//! | [`dsp`]   | order tracking: angle, angular resampling, order spectra and maps, indicators | §4.2 |
 //! | [`io`]    | CSV / WAV recordings, PNG plots                                             |       |
 //!
 //! ## Conventions
@@ -24,6 +25,7 @@
 //!   printed form is an option. `docs/paper-corrections.md` lists where and why.
 
 pub mod drive;
+pub mod dsp;
 pub mod error;
 pub mod io;
 

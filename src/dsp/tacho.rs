@@ -1,0 +1,229 @@
+//! Tacho: an analog pulse channel → pulse times → a smooth shaft angle.
+//!
+//! * **Pulse detection** ([`PulseDetector`], streaming): a rising edge is counted
+//!   when the signal, having been below `level − hysteresis/2`, reaches
+//!   `level + hysteresis/2`; its time is where the signal crosses `level`, linear
+//!   between the two samples that straddle it (sub-sample resolution).
+//! * **Angle** ([`angle_from_pulses`]): pulse k is at angle 2π·k/N (N pulses per
+//!   revolution, equally spaced); between pulses the angle is a monotone cubic
+//!   (Fritsch–Carlson / Fritsch–Butland PCHIP), so it is smooth, never runs
+//!   backwards and needs no speed model. A tacho cannot tell the direction:
+//!   the angle always increases.
+
+use std::f64::consts::TAU;
+
+use super::DspError;
+
+/// Streaming rising-edge detector with hysteresis and sub-sample timing.
+#[derive(Debug, Clone)]
+pub struct PulseDetector {
+    level: f64,
+    low: f64,
+    high: f64,
+    armed: bool,
+    prev: f64,
+    /// Crossing of `level` seen since arming (sample index + fraction).
+    crossing: Option<f64>,
+    n: u64,
+}
+
+impl PulseDetector {
+    /// `level` [V] and a hysteresis band [V] (≥ 0) around it.
+    pub fn new(level: f64, hysteresis: f64) -> Self {
+        let h = 0.5 * hysteresis.abs();
+        Self {
+            level,
+            low: level - h,
+            high: level + h,
+            armed: false,
+            prev: f64::NAN,
+            crossing: None,
+            n: 0,
+        }
+    }
+
+    /// Pushes samples; appends the time of each pulse (in samples since the first
+    /// pushed sample, fractional) to `out`.
+    pub fn push(&mut self, v: &[f64], out: &mut Vec<f64>) {
+        for &x in v {
+            let n = self.n as f64;
+            self.n += 1;
+            if !x.is_finite() {
+                self.armed = false;
+                self.prev = f64::NAN;
+                continue;
+            }
+            if x < self.low {
+                self.armed = true;
+                self.crossing = None;
+            } else if self.armed {
+                if self.prev < self.level && x >= self.level {
+                    let f = (self.level - self.prev) / (x - self.prev);
+                    self.crossing = Some(n - 1.0 + f);
+                }
+                if x >= self.high {
+                    if let Some(c) = self.crossing {
+                        out.push(c);
+                    }
+                    self.armed = false;
+                    self.crossing = None;
+                }
+            }
+            self.prev = x;
+        }
+    }
+}
+
+/// Pulse times [s] of a whole tacho record sampled at `fs` from `t0`; the level
+/// and hysteresis default to the middle and 20 % of the signal's range.
+pub fn pulse_times(
+    v: &[f64],
+    fs: f64,
+    t0: f64,
+    level: Option<f64>,
+    hysteresis: Option<f64>,
+) -> Vec<f64> {
+    let (lo, hi) = v
+        .iter()
+        .filter(|x| x.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| {
+            (a.min(x), b.max(x))
+        });
+    if hi.partial_cmp(&lo) != Some(std::cmp::Ordering::Greater) {
+        return Vec::new();
+    }
+    let level = level.unwrap_or(0.5 * (lo + hi));
+    let h = hysteresis.unwrap_or(0.2 * (hi - lo));
+    let mut d = PulseDetector::new(level, h);
+    let mut out = Vec::new();
+    d.push(v, &mut out);
+    for t in &mut out {
+        *t = t0 + *t / fs;
+    }
+    out
+}
+
+/// PCHIP slopes at the knots (Fritsch–Butland weighted harmonic mean inside,
+/// shape-preserving three-point formula at the ends).
+fn pchip_slopes(t: &[f64], y: &[f64]) -> Vec<f64> {
+    let n = t.len();
+    let h: Vec<f64> = t.windows(2).map(|w| w[1] - w[0]).collect();
+    let d: Vec<f64> = (0..n - 1).map(|k| (y[k + 1] - y[k]) / h[k]).collect();
+    let mut m = vec![0.0; n];
+    if n == 2 {
+        m[0] = d[0];
+        m[1] = d[0];
+        return m;
+    }
+    for k in 1..n - 1 {
+        if d[k - 1] * d[k] <= 0.0 {
+            m[k] = 0.0;
+        } else {
+            let w1 = 2.0 * h[k] + h[k - 1];
+            let w2 = h[k] + 2.0 * h[k - 1];
+            m[k] = (w1 + w2) / (w1 / d[k - 1] + w2 / d[k]);
+        }
+    }
+    let end = |h0: f64, h1: f64, d0: f64, d1: f64| {
+        let s = ((2.0 * h0 + h1) * d0 - h0 * d1) / (h0 + h1);
+        if s * d0 <= 0.0 {
+            0.0
+        } else if d0 * d1 <= 0.0 && s.abs() > 3.0 * d0.abs() {
+            3.0 * d0
+        } else {
+            s
+        }
+    };
+    m[0] = end(h[0], h[1], d[0], d[1]);
+    m[n - 1] = end(h[n - 2], h[n - 3], d[n - 2], d[n - 3]);
+    m
+}
+
+/// The shaft angle at samples `t0 + i/fs`, i in 0..n, from pulse times (N = `ppr`
+/// pulses per revolution). Returns the index of the first sample at or after the
+/// first pulse and the angles from there up to the last pulse.
+pub fn angle_from_pulses(
+    pulses: &[f64],
+    ppr: u32,
+    fs: f64,
+    t0: f64,
+    n: usize,
+) -> Result<(usize, Vec<f64>), DspError> {
+    if ppr == 0 {
+        return Err(DspError::Data(
+            "tacho pulses per revolution must be ≥ 1".into(),
+        ));
+    }
+    if pulses.len() < 3 {
+        return Err(DspError::Data(format!(
+            "the tacho has {} pulses; at least 3 are needed (check the channel, --tacho-ppr and the signal level)",
+            pulses.len()
+        )));
+    }
+    if pulses
+        .windows(2)
+        .any(|w| w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater))
+    {
+        return Err(DspError::Data("tacho pulse times do not increase".into()));
+    }
+    let step = TAU / f64::from(ppr);
+    let y: Vec<f64> = (0..pulses.len()).map(|k| k as f64 * step).collect();
+    let m = pchip_slopes(pulses, &y);
+    let first = ((pulses[0] - t0) * fs).ceil().max(0.0) as usize;
+    let last_t = pulses[pulses.len() - 1];
+    let mut out = Vec::new();
+    let mut seg = 0usize;
+    for i in first..n {
+        let t = t0 + i as f64 / fs;
+        if t > last_t {
+            break;
+        }
+        while seg + 2 < pulses.len() && t > pulses[seg + 1] {
+            seg += 1;
+        }
+        let h = pulses[seg + 1] - pulses[seg];
+        let s = ((t - pulses[seg]) / h).clamp(0.0, 1.0);
+        let s2 = s * s;
+        let s3 = s2 * s;
+        let h00 = 2.0 * s3 - 3.0 * s2 + 1.0;
+        let h10 = s3 - 2.0 * s2 + s;
+        let h01 = -2.0 * s3 + 3.0 * s2;
+        let h11 = s3 - s2;
+        out.push(h00 * y[seg] + h10 * h * m[seg] + h01 * y[seg + 1] + h11 * h * m[seg + 1]);
+    }
+    Ok((first, out))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sub_sample_crossings() {
+        // A 10 Hz square-ish wave with slow edges: sin, crossing 0 at k/10 s.
+        let fs = 1000.0;
+        let v: Vec<f64> = (0..1000)
+            .map(|i| (TAU * 10.0 * (i as f64 / fs - 0.00037)).sin())
+            .collect();
+        let p = pulse_times(&v, fs, 0.0, Some(0.0), Some(0.2));
+        assert_eq!(p.len(), 9, "{p:?}");
+        for (k, t) in p.iter().enumerate() {
+            let truth = (k + 1) as f64 / 10.0 + 0.00037;
+            assert!((t - truth).abs() < 2e-6, "{t} vs {truth}");
+        }
+    }
+
+    #[test]
+    fn angle_between_pulses_is_monotone_and_exact_at_constant_speed() {
+        let pulses: Vec<f64> = (0..20).map(|k| 0.01 + k as f64 * 0.05).collect();
+        let (first, a) = angle_from_pulses(&pulses, 4, 1000.0, 0.0, 2000).unwrap();
+        assert_eq!(first, 10);
+        for (i, w) in a.windows(2).enumerate() {
+            assert!(w[1] >= w[0], "at {i}");
+        }
+        // 4 pulses per rev every 50 ms: 5 rev/s.
+        let t = (first + 123) as f64 / 1000.0;
+        assert!((a[123] - TAU * 5.0 * (t - 0.01)).abs() < 1e-9);
+        assert!(angle_from_pulses(&pulses[..2], 4, 1000.0, 0.0, 100).is_err());
+    }
+}

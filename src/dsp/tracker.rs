@@ -1,0 +1,368 @@
+//! The streaming front end: accelerometer + encoder batches of any size → blocks
+//! of R whole revolutions sampled at K points per revolution ([`RevBlock`]).
+//!
+//! This is what the daemon runs per machine on a worker thread and what
+//! `cyclomon analyze` runs over a file. [`OrderTracker::new`] validates and
+//! allocates; [`OrderTracker::push`] never fails and, once the block pool is warm
+//! (hand emitted blocks back with [`OrderTracker::recycle`]), never allocates.
+//!
+//! * **Angle**: raw encoder values are unwrapped ([`AngleUnwrapper`]).
+//! * **Direction**: the tracker follows the shaft's direction with a hysteresis of
+//!   two output samples of angle. A reversal ends the current block (a block never
+//!   straddles a reversal: the phase of every order would jump there); a block
+//!   turning backwards is analysed in the backward angle, so orders stay positive.
+//! * **Blocks** start at whole revolutions of the shaft angle (angle index a
+//!   multiple of K) and follow each other every `hop_revs` revolutions (overlap).
+//! * **Gaps**: a NaN or infinite value in either stream, or [`OrderTracker::reset`],
+//!   drops the partial block and starts afresh.
+//! * **Streaming equals batch**: the state is carried sample by sample, so any split
+//!   of the input gives bit-identical blocks.
+
+use super::angle::{AngleUnit, AngleUnwrapper};
+use super::resample::{AngularResampler, dense_factor};
+use super::{DspError, out_of_range};
+
+/// Validated settings of an [`OrderTracker`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TrackerSettings {
+    /// Sample rate of both streams [Hz].
+    pub sample_rate_hz: f64,
+    /// K: samples per revolution of the resampled signal (even, 8 to 65 536).
+    pub samples_per_rev: usize,
+    /// R: revolutions per block (1 to 100 000); order resolution 1/R.
+    pub revs_per_block: usize,
+    /// Revolutions between block starts (1 to R; R − hop is the overlap).
+    pub hop_revs: usize,
+    /// Lowest speed [Hz] at which anti-aliasing is guaranteed; sets the dense grid.
+    pub min_speed_hz: f64,
+    /// Encoding of the angle stream.
+    pub angle_unit: AngleUnit,
+    /// Time of the first sample [s].
+    pub start_time_s: f64,
+}
+
+impl TrackerSettings {
+    /// Settings without overlap, angles in radians, starting at t = 0.
+    pub fn new(sample_rate_hz: f64, samples_per_rev: usize, revs_per_block: usize) -> Self {
+        Self {
+            sample_rate_hz,
+            samples_per_rev,
+            revs_per_block,
+            hop_revs: revs_per_block,
+            min_speed_hz: 0.5,
+            angle_unit: AngleUnit::Radians,
+            start_time_s: 0.0,
+        }
+    }
+
+    /// Hop from an overlap fraction in [0, 0.95].
+    pub fn with_overlap(mut self, overlap: f64) -> Self {
+        let o = if overlap.is_finite() {
+            overlap.clamp(0.0, 0.95)
+        } else {
+            0.0
+        };
+        self.hop_revs = ((self.revs_per_block as f64 * (1.0 - o)).round() as usize).max(1);
+        self
+    }
+
+    pub fn validate(&self) -> Result<(), DspError> {
+        if !(self.sample_rate_hz.is_finite() && self.sample_rate_hz > 0.0) {
+            return Err(out_of_range(
+                "sample rate [Hz]",
+                self.sample_rate_hz,
+                "must be finite and > 0",
+            ));
+        }
+        let k = self.samples_per_rev;
+        if !(8..=65_536).contains(&k) || k % 2 != 0 {
+            return Err(out_of_range(
+                "samples per revolution K",
+                k,
+                "allowed: an even number from 8 to 65536",
+            ));
+        }
+        if !(1..=100_000).contains(&self.revs_per_block) {
+            return Err(out_of_range(
+                "revolutions per block R",
+                self.revs_per_block,
+                "allowed: 1 to 100000",
+            ));
+        }
+        if k * self.revs_per_block > 1 << 26 {
+            return Err(out_of_range(
+                "block length K·R",
+                k * self.revs_per_block,
+                "allowed: at most 67108864 samples; lower K or R",
+            ));
+        }
+        if !(1..=self.revs_per_block).contains(&self.hop_revs) {
+            return Err(out_of_range(
+                "hop [revolutions]",
+                self.hop_revs,
+                format!("allowed: 1 to R = {}", self.revs_per_block),
+            ));
+        }
+        if !(self.min_speed_hz.is_finite() && self.min_speed_hz > 0.0) {
+            return Err(out_of_range(
+                "minimum speed [Hz]",
+                self.min_speed_hz,
+                "must be finite and > 0",
+            ));
+        }
+        if dense_factor(self.sample_rate_hz, k, self.min_speed_hz) > 4096 {
+            return Err(out_of_range(
+                "minimum speed [Hz]",
+                self.min_speed_hz,
+                format!(
+                    "too low for fs = {} Hz and K = {k}: the dense grid would need more than \
+                     4096·K points per revolution; raise the minimum speed or K",
+                    self.sample_rate_hz
+                ),
+            ));
+        }
+        self.angle_unit.validate()?;
+        Ok(())
+    }
+}
+
+/// Speed statistics of a block [Hz, rev/s, always ≥ 0].
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct SpeedStats {
+    pub mean_hz: f64,
+    pub min_hz: f64,
+    pub max_hz: f64,
+}
+
+/// R whole revolutions of acceleration sampled at K points per revolution.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RevBlock {
+    /// Blocks emitted since the tracker was made (counts across resets).
+    pub index: u64,
+    /// K·R samples, sample q at angle (first_rev + q/K) revolutions.
+    pub samples: Vec<f64>,
+    /// Revolution index (of the direction-corrected angle) of the first sample.
+    pub first_rev: i64,
+    /// +1 forward, −1 backward.
+    pub direction: i8,
+    /// Time at which the shaft passed the block's first and end angle [s].
+    pub start_time_s: f64,
+    pub end_time_s: f64,
+    /// Speed from the durations of the block's revolutions.
+    pub speed: SpeedStats,
+}
+
+#[derive(Debug, Clone)]
+struct BlockAssembler {
+    k: usize,
+    r: usize,
+    hop: usize,
+    ring: Vec<f64>,
+    rev_times: Vec<f64>,
+    run: Option<(i64, i64)>, // (first rev of the run, next expected angle index)
+    pool: Vec<Vec<f64>>,
+    emitted: u64,
+}
+
+impl BlockAssembler {
+    fn reset(&mut self) {
+        self.run = None;
+    }
+
+    #[inline]
+    fn accept(&mut self, v: f64, m: i64, t: f64, direction: i8, out: &mut Vec<RevBlock>) {
+        let k = self.k as i64;
+        let (r0, expected) = match self.run {
+            Some((r0, e)) if e == m => (r0, e),
+            _ => {
+                // Start (or restart) a run at a whole revolution.
+                if m.rem_euclid(k) != 0 {
+                    self.run = None;
+                    return;
+                }
+                (m / k, m)
+            }
+        };
+        if m.rem_euclid(k) == 0 {
+            let rev = m.div_euclid(k);
+            self.rev_times[rev.rem_euclid(self.r as i64 + 1) as usize] = t;
+            let done = rev - r0;
+            if done >= self.r as i64 && (done - self.r as i64) % self.hop as i64 == 0 {
+                self.emit(rev, r0, direction, out);
+            }
+        }
+        let pos = (m - r0 * k).rem_euclid((self.k * self.r) as i64) as usize;
+        self.ring[pos] = v;
+        self.run = Some((r0, expected + 1));
+    }
+
+    fn emit(&mut self, end_rev: i64, r0: i64, direction: i8, out: &mut Vec<RevBlock>) {
+        let n = self.k * self.r;
+        let first = end_rev - self.r as i64;
+        let start = ((first - r0) * self.k as i64).rem_euclid(n as i64) as usize;
+        let mut samples = self.pool.pop().unwrap_or_else(|| Vec::with_capacity(n));
+        samples.clear();
+        samples.extend_from_slice(&self.ring[start..]);
+        samples.extend_from_slice(&self.ring[..start]);
+        let rt = |rev: i64| self.rev_times[rev.rem_euclid(self.r as i64 + 1) as usize];
+        let (t_start, t_end) = (rt(first), rt(end_rev));
+        let mut min_dt = f64::INFINITY;
+        let mut max_dt = 0.0f64;
+        for q in first..end_rev {
+            let dt = rt(q + 1) - rt(q);
+            min_dt = min_dt.min(dt);
+            max_dt = max_dt.max(dt);
+        }
+        out.push(RevBlock {
+            index: self.emitted,
+            samples,
+            first_rev: first,
+            direction,
+            start_time_s: t_start,
+            end_time_s: t_end,
+            speed: SpeedStats {
+                mean_hz: self.r as f64 / (t_end - t_start),
+                min_hz: 1.0 / max_dt,
+                max_hz: 1.0 / min_dt,
+            },
+        });
+        self.emitted += 1;
+    }
+}
+
+/// Streaming computed order tracking (see the module docs).
+#[derive(Debug, Clone)]
+pub struct OrderTracker {
+    settings: TrackerSettings,
+    unwrap: AngleUnwrapper,
+    resampler: AngularResampler,
+    blocks: BlockAssembler,
+    dt: f64,
+    t0: f64,
+    n: i64,
+    direction: i8,
+    anchor: f64,
+    hysteresis: f64,
+}
+
+impl OrderTracker {
+    pub fn new(settings: TrackerSettings) -> Result<Self, DspError> {
+        settings.validate()?;
+        let k = settings.samples_per_rev;
+        let r = settings.revs_per_block;
+        let factor = dense_factor(settings.sample_rate_hz, k, settings.min_speed_hz);
+        Ok(Self {
+            settings,
+            unwrap: AngleUnwrapper::new(settings.angle_unit)?,
+            resampler: AngularResampler::new(k, factor),
+            blocks: BlockAssembler {
+                k,
+                r,
+                hop: settings.hop_revs,
+                ring: vec![0.0; k * r],
+                rev_times: vec![f64::NAN; r + 1],
+                run: None,
+                pool: Vec::new(),
+                emitted: 0,
+            },
+            dt: 1.0 / settings.sample_rate_hz,
+            t0: settings.start_time_s,
+            n: 0,
+            direction: 0,
+            anchor: f64::NAN,
+            hysteresis: 2.0 * std::f64::consts::TAU / k as f64,
+        })
+    }
+
+    pub fn settings(&self) -> &TrackerSettings {
+        &self.settings
+    }
+
+    /// The dense-grid factor U in use.
+    pub fn dense_factor(&self) -> usize {
+        self.resampler.factor()
+    }
+
+    /// Hands emitted blocks back so that their buffers are reused.
+    pub fn recycle(&mut self, blocks: impl IntoIterator<Item = RevBlock>) {
+        for b in blocks {
+            if b.samples.capacity() >= self.blocks.k * self.blocks.r && self.blocks.pool.len() < 8 {
+                self.blocks.pool.push(b.samples);
+            }
+        }
+    }
+
+    /// Starts afresh after a gap; the next pushed sample is at `next_time_s`.
+    pub fn reset(&mut self, next_time_s: f64) {
+        self.restart();
+        self.unwrap.reset();
+        self.t0 = next_time_s;
+        self.n = 0;
+    }
+
+    fn restart(&mut self) {
+        self.resampler.reset();
+        self.blocks.reset();
+        self.direction = 0;
+        self.anchor = f64::NAN;
+    }
+
+    /// Consumes one batch: `accel[i]` and `angle[i]` are sampled at the same time
+    /// (the shorter slice sets the batch length). Completed blocks are appended to `out`.
+    pub fn push(&mut self, accel: &[f64], angle: &[f64], out: &mut Vec<RevBlock>) {
+        for (&x, &raw) in accel.iter().zip(angle) {
+            let n = self.n;
+            self.n += 1;
+            if !(x.is_finite() && raw.is_finite()) {
+                self.restart();
+                self.unwrap.reset();
+                continue;
+            }
+            let theta = self.unwrap.next(raw);
+            if self.direction == 0 {
+                if self.anchor.is_nan() {
+                    self.anchor = theta;
+                    continue;
+                }
+                let d = theta - self.anchor;
+                if d.abs() <= self.hysteresis {
+                    continue;
+                }
+                self.direction = if d > 0.0 { 1 } else { -1 };
+                self.anchor = theta;
+            } else {
+                let ahead = f64::from(self.direction) * (theta - self.anchor);
+                if ahead > 0.0 {
+                    self.anchor = theta;
+                } else if -ahead > self.hysteresis {
+                    // Reversal: end the block, follow the new direction.
+                    self.resampler.reset();
+                    self.blocks.reset();
+                    self.direction = -self.direction;
+                    self.anchor = theta;
+                }
+            }
+            let psi = f64::from(self.direction) * theta;
+            let dir = self.direction;
+            let blocks = &mut self.blocks;
+            self.resampler
+                .push(x, psi, n, self.t0, self.dt, &mut |v, m, t| {
+                    blocks.accept(v, m, t, dir, out)
+                });
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rejects_bad_settings() {
+        assert!(OrderTracker::new(TrackerSettings::new(1000.0, 7, 4)).is_err());
+        assert!(OrderTracker::new(TrackerSettings::new(1000.0, 64, 0)).is_err());
+        assert!(OrderTracker::new(TrackerSettings::new(f64::NAN, 64, 4)).is_err());
+        let e = OrderTracker::new(TrackerSettings::new(1000.0, 64, 4)).unwrap();
+        assert_eq!(e.settings().hop_revs, 4);
+    }
+}
