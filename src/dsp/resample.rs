@@ -12,12 +12,12 @@
 //!    which keeps anything the time signal can hold from folding into orders below
 //!    0.4·K.
 //! 2. **Angle-domain low-pass and decimation.** A cascade of log2(U) half-band FIR
-//!    filters (Kaiser-windowed sinc, 90 dB, linear phase), each halving the rate.
+//!    filters (Kaiser-windowed sinc designed for 100 dB, ≥ 85 dB checked, linear phase), each halving the rate.
 //!    Every stage passes 0.4·K flat (ripple < 0.001 dB) and its stop band starts
 //!    where a fold would land below 0.4·K; the last stage (2K → K) has its stop band
 //!    from 0.6·K. So after decimation, orders in [0, 0.4·K] are clean: any order
 //!    above the angular Nyquist K/2 (or in 0.4K..0.6K) that could fold below 0.4·K is
-//!    attenuated by ≥ 90 dB by design, whatever the speed in the block.
+//!    attenuated by ≥ 85 dB (checked by a test), whatever the speed in the block.
 //! 3. The output samples are labelled by their absolute angle index m (angle
 //!    m·2π/K of the unwrapped, direction-corrected shaft angle) and the time at
 //!    which the shaft passed that angle.
@@ -165,7 +165,7 @@ impl DecimatorCascade {
         for s in 0..nstages {
             // Input rate of stage s in units of K: factor / 2^s.
             let rate = (factor >> s) as f64;
-            let hb = HalfBand::design(0.4 / rate, 90.0);
+            let hb = HalfBand::design(0.4 / rate, 100.0);
             max_delay += (hb.delay() + 2) << s;
             stages.push(hb);
         }
