@@ -7,6 +7,7 @@
 use clap::{Parser, Subcommand};
 use cyclomon::error::{CliError, ExitCode};
 
+mod analyze;
 mod orders;
 
 /// Condition monitoring for cycloidal gear drives.
@@ -21,6 +22,8 @@ struct Cli {
 enum Command {
     /// Print the drive's characteristic orders (and their frequencies at a speed).
     Orders(orders::Args),
+    /// Order analysis of a recording: order spectrum, peaks, indicators, plots.
+    Analyze(Box<analyze::Args>),
 }
 
 /// Parses the arguments, runs the subcommand and turns its result into an exit code.
@@ -39,6 +42,7 @@ pub fn main() -> std::process::ExitCode {
     };
     let result: Result<(), CliError> = match cli.command {
         Command::Orders(args) => orders::run(args),
+        Command::Analyze(args) => analyze::run(*args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -5,5 +5,7 @@
 //! * [`plot`]: line, stem and point charts with labelled axes, written as PNG with
 //!   an embedded font (no system fonts needed).
 
+pub mod heatmap;
 pub mod plot;
+pub mod read;
 pub mod recording;
