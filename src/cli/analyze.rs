@@ -86,6 +86,26 @@ pub struct Args {
     frequency: Option<PathBuf>,
 }
 
+/// Reduces a spectrum to at most `max_points` (keeping the largest value of each
+/// group so that no line is lost) and floors it at `floor_rel` × its maximum so that
+/// a log axis shows the lines rather than the numerical noise.
+fn for_plot(amp: &[f64], resolution: f64, max_points: usize, floor_rel: f64) -> (Vec<f64>, Vec<f64>) {
+    let per = amp.len().div_ceil(max_points.max(1)).max(1);
+    let top = amp.iter().copied().filter(|a| a.is_finite()).fold(0.0f64, f64::max);
+    let floor = top * floor_rel;
+    let mut xs = Vec::new();
+    let mut ys = Vec::new();
+    for (g, chunk) in amp.chunks(per).enumerate() {
+        let (i, a) = chunk
+            .iter()
+            .enumerate()
+            .fold((0, f64::NEG_INFINITY), |best, (i, &a)| if a > best.1 { (i, a) } else { best });
+        xs.push((g * per + i) as f64 * resolution);
+        ys.push(a.max(floor));
+    }
+    (xs, ys)
+}
+
 /// The speed of the record from its angle, in chunks of 0.1 s: (mean |speed|, min, max) [Hz].
 fn speed_profile(angle: &[f64], fs: f64) -> (f64, f64, f64) {
     let chunk = ((fs * 0.1) as usize).max(2);
@@ -334,6 +354,17 @@ pub fn run(args: Args) -> Result<(), CliError> {
                 }),
             }
         }
+        // Keep labels apart: a marker within 2 % of the range of a labelled one
+        // keeps its line but loses its label.
+        m.sort_by(|a, b| a.x.total_cmp(&b.x));
+        let mut last = f64::NEG_INFINITY;
+        for x in &mut m {
+            if x.x - last < 0.02 * max_order {
+                x.label.clear();
+            } else {
+                last = x.x;
+            }
+        }
         m
     };
     if let Some(path) = &args.plot {
@@ -348,9 +379,9 @@ pub fn run(args: Args) -> Result<(), CliError> {
         )
         .series(
             "",
-            (0..amp.len()).map(|b| b as f64 * resolution).collect(),
-            amp.clone(),
-            SeriesStyle::Line,
+            for_plot(&amp, resolution, 2400, 1e-6).0,
+            for_plot(&amp, resolution, 2400, 1e-6).1,
+            SeriesStyle::Stems,
         );
         chart.y_log = true;
         chart.markers = markers.clone();
@@ -383,11 +414,9 @@ pub fn run(args: Args) -> Result<(), CliError> {
         )
         .series(
             "",
-            (0..f.amplitude_rms.len())
-                .map(|b| b as f64 * f.resolution_hz)
-                .collect(),
-            f.amplitude_rms.clone(),
-            SeriesStyle::Line,
+            for_plot(&f.amplitude_rms, f.resolution_hz, 2400, 1e-6).0,
+            for_plot(&f.amplitude_rms, f.resolution_hz, 2400, 1e-6).1,
+            SeriesStyle::Stems,
         );
         chart.y_log = true;
         chart.markers = markers

@@ -150,11 +150,12 @@ pub fn write_order_map(
         .build_cartesian_2d(0.0..smax, t0..t1)
         .map_err(|e| err(e.to_string()))?;
     sp.configure_mesh()
-        .x_desc("speed [Hz]")
+        .x_desc("speed [Hz] (line: mean, bar: min–max)")
         .y_labels(0)
+        .x_labels(5)
         .label_style(("sans-serif", 14))
-        .axis_desc_style(("sans-serif", 18))
-        .light_line_style(RGBColor(235, 235, 235))
+        .axis_desc_style(("sans-serif", 14))
+        .light_line_style(WHITE)
         .draw()
         .map_err(|e| err(e.to_string()))?;
     for r in &map.rows {
@@ -175,15 +176,15 @@ pub fn write_order_map(
 
     let mut bar = ChartBuilder::on(&bar_area)
         .margin(12)
-        .margin_left(30)
+        .margin_left(10)
         .x_label_area_size(50)
-        .y_label_area_size(60)
+        .y_label_area_size(75)
         .build_cartesian_2d(0.0..1.0, -range_db..0.0)
         .map_err(|e| err(e.to_string()))?;
     bar.configure_mesh()
         .disable_mesh()
         .x_labels(0)
-        .x_desc("dB re max")
+        .y_desc("dB re maximum")
         .label_style(("sans-serif", 14))
         .axis_desc_style(("sans-serif", 16))
         .draw()
