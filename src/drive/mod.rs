@@ -8,8 +8,11 @@
 //! * [`orders`]: the event families (rotation, mesh, housing-pin, disc-lobe and
 //!   output-roller faults), their angular spacing per disc and their orders, in the
 //!   corrected kinematics (default) or the paper's printed form.
+//! * [`loads`]: pin, roller and crank forces on every disc at a crank angle (Eq. 20–32),
+//!   corrected (default) or as printed.
 
 pub mod geometry;
+pub mod loads;
 pub mod orders;
 
 pub use geometry::{DriveError, DriveGeometry};
