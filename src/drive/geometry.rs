@@ -15,6 +15,7 @@ use serde::Deserialize;
 use std::f64::consts::PI;
 use std::path::{Path, PathBuf};
 
+use super::efficiency::{EfficiencyParams, RawEfficiency};
 use crate::error::{Classify, ExitCode};
 
 /// The drive file shipped with cyclomon (Table 1 of the paper plus our assumptions).
@@ -62,6 +63,8 @@ struct RawDrive {
     roller_circle_radius_m: f64,
     pin_radius_m: f64,
     roller_radius_m: f64,
+    /// Optional friction coefficients (see `drive::efficiency`).
+    efficiency: Option<RawEfficiency>,
 }
 
 /// Geometry of a cycloidal drive. Lengths in metres.
@@ -87,6 +90,9 @@ pub struct DriveGeometry {
     pub pin_radius_m: f64,
     /// Output-roller (sleeve) radius r_r (assumption).
     pub roller_radius_m: f64,
+    /// Friction coefficients for the efficiency (the file's optional `[efficiency]`
+    /// table; defaults in `drive::efficiency`).
+    pub efficiency: EfficiencyParams,
 }
 
 impl DriveGeometry {
@@ -122,6 +128,10 @@ impl DriveGeometry {
             roller_circle_radius_m: raw.roller_circle_radius_m,
             pin_radius_m: raw.pin_radius_m,
             roller_radius_m: raw.roller_radius_m,
+            efficiency: raw
+                .efficiency
+                .unwrap_or_default()
+                .resolve(raw.roller_radius_m, raw.pin_radius_m),
         };
         g.validate(path)?;
         Ok(g)
@@ -191,6 +201,9 @@ impl DriveGeometry {
                 "rollers must fit inside the pin circle (r_OR + r_r < h)".into(),
             ));
         }
+        self.efficiency
+            .validate()
+            .map_err(|c| bad(c.key, c.value.to_string(), c.allowed.into()))?;
         Ok(())
     }
 
@@ -283,5 +296,55 @@ mod tests {
             msg.contains("eccentricity_m") && msg.contains("> 0"),
             "{msg}"
         );
+    }
+
+    /// The shipped file with its `[efficiency]` table uncommented.
+    fn with_efficiency_table(extra: &str) -> String {
+        let (head, tail) = FCA25G29_TOML.split_once("# [efficiency]").unwrap();
+        let table: String = tail
+            .lines()
+            .filter(|l| !l.starts_with("# #"))
+            .map(|l| format!("{}\n", l.trim_start_matches("# ")))
+            .collect();
+        format!("{head}[efficiency]{table}{extra}")
+    }
+
+    #[test]
+    fn efficiency_table_documented_defaults_match_the_code() {
+        let text = with_efficiency_table("");
+        let g = DriveGeometry::from_toml_str(&text, Path::new("e.toml")).unwrap();
+        assert_eq!(g, DriveGeometry::fca25g29());
+        assert_eq!(g.efficiency, EfficiencyParams::default());
+        let text = with_efficiency_table("").replace("psi = \"paper\"", "psi = \"kinematic\"");
+        let g = DriveGeometry::from_toml_str(&text, Path::new("e.toml")).unwrap();
+        assert_eq!(
+            g.efficiency.psi,
+            super::super::efficiency::PsiChoice::Kinematic
+        );
+    }
+
+    #[test]
+    fn efficiency_defaults_follow_the_radii() {
+        let text = FCA25G29_TOML.replace("pin_radius_m = 2.5e-3", "pin_radius_m = 3.0e-3");
+        let g = DriveGeometry::from_toml_str(&text, Path::new("e.toml")).unwrap();
+        assert_eq!(g.efficiency.gamma5_m, 3.0e-3);
+        assert_eq!(g.efficiency.gamma4_m, 5.0e-3);
+    }
+
+    #[test]
+    fn efficiency_table_rejects_unknown_and_out_of_range_keys() {
+        let text = with_efficiency_table("f_s3 = 0.1\n");
+        let msg = DriveGeometry::from_toml_str(&text, Path::new("u.toml"))
+            .unwrap_err()
+            .to_string();
+        assert!(msg.contains("u.toml") && msg.contains("f_s3"), "{msg}");
+        let text = with_efficiency_table("").replace("f_s1 = 0.01", "f_s1 = 1.5");
+        let err = DriveGeometry::from_toml_str(&text, Path::new("r.toml")).unwrap_err();
+        let msg = err.to_string();
+        assert!(
+            msg.contains("r.toml") && msg.contains("efficiency.f_s1") && msg.contains("0 to 1"),
+            "{msg}"
+        );
+        assert_eq!(err.exit_code(), ExitCode::Usage);
     }
 }

@@ -10,7 +10,10 @@
 //!   corrected kinematics (default) or the paper's printed form.
 //! * [`loads`]: pin, roller and crank forces on every disc at a crank angle (Eq. 20–32),
 //!   corrected (default) or as printed.
+//! * [`efficiency`]: the five friction losses of Eq. 33 and the instantaneous and
+//!   overall efficiency (Eq. 34–35).
 
+pub mod efficiency;
 pub mod geometry;
 pub mod loads;
 pub mod orders;
