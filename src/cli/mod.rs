@@ -7,6 +7,7 @@
 use clap::{Parser, Subcommand};
 use cyclomon::error::{CliError, ExitCode};
 
+mod loads;
 mod orders;
 
 /// Condition monitoring for cycloidal gear drives.
@@ -21,6 +22,8 @@ struct Cli {
 enum Command {
     /// Print the drive's characteristic orders (and their frequencies at a speed).
     Orders(orders::Args),
+    /// Internal loads of every disc at a crank angle (§3.2) and the efficiency (§3.3).
+    Loads(loads::Args),
 }
 
 /// Parses the arguments, runs the subcommand and turns its result into an exit code.
@@ -39,6 +42,7 @@ pub fn main() -> std::process::ExitCode {
     };
     let result: Result<(), CliError> = match cli.command {
         Command::Orders(args) => orders::run(args),
+        Command::Loads(args) => loads::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -324,3 +324,114 @@ mod tests {
         assert!(e.to_string().contains("no finite data"));
     }
 }
+
+/// Draws several charts stacked vertically in one PNG at `path`, under one `title`
+/// (each chart keeps its own title, axis labels and legend). `size` is the whole
+/// image in pixels. Each panel is drawn as by [`write_chart`].
+pub fn write_panels(
+    path: &Path,
+    title: &str,
+    panels: &[Chart],
+    size: (u32, u32),
+) -> Result<(), PlotError> {
+    ensure_font();
+    let err = |m: String| PlotError {
+        path: path.to_owned(),
+        message: m,
+    };
+    if panels.is_empty() {
+        return Err(err("no panels to plot".into()));
+    }
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let body = root
+        .titled(title, ("sans-serif", 28))
+        .map_err(|e| err(e.to_string()))?;
+    let areas = body.split_evenly((panels.len(), 1));
+    for (area, chart) in areas.iter().zip(panels) {
+        draw_panel(area, chart).map_err(err)?;
+    }
+    root.present().map_err(|e| err(e.to_string()))?;
+    Ok(())
+}
+
+/// One panel of [`write_panels`]: the ranges and axes of [`write_chart`].
+fn draw_panel(
+    area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
+    chart: &Chart,
+) -> Result<(), String> {
+    let x_range = chart
+        .x_range
+        .or_else(|| finite_range(chart.series.iter().flat_map(|s| s.x.iter().copied())))
+        .map(widen)
+        .ok_or_else(|| format!("panel `{}`: no finite data to plot", chart.title))?;
+    let in_x = |x: f64| x >= x_range.0 && x <= x_range.1;
+    let ys = chart.series.iter().flat_map(|s| {
+        s.x.iter()
+            .zip(&s.y)
+            .filter(|(x, _)| in_x(**x))
+            .map(|(_, y)| *y)
+    });
+    if chart.y_log {
+        let (lo, hi) = finite_range(ys.filter(|y| *y > 0.0))
+            .ok_or_else(|| format!("panel `{}`: no positive data for a log axis", chart.title))?;
+        let (lo, hi) = (lo * 0.5, hi * 2.0);
+        let mut ctx = ChartBuilder::on(area)
+            .caption(&chart.title, ("sans-serif", 22))
+            .margin(14)
+            .x_label_area_size(50)
+            .y_label_area_size(90)
+            .build_cartesian_2d(x_range.0..x_range.1, (lo..hi).log_scale())
+            .map_err(|e| e.to_string())?;
+        draw_body(&mut ctx, chart, lo, hi, lo).map_err(|e| e.to_string())?;
+    } else {
+        let (lo, hi) = widen(
+            finite_range(ys)
+                .ok_or_else(|| format!("panel `{}`: no finite data to plot", chart.title))?,
+        );
+        let pad = 0.06 * (hi - lo);
+        let lo = if lo >= 0.0 { 0.0 } else { lo - pad };
+        let hi = hi + pad;
+        let mut ctx = ChartBuilder::on(area)
+            .caption(&chart.title, ("sans-serif", 22))
+            .margin(14)
+            .x_label_area_size(50)
+            .y_label_area_size(90)
+            .build_cartesian_2d(x_range.0..x_range.1, lo..hi)
+            .map_err(|e| e.to_string())?;
+        draw_body(&mut ctx, chart, lo, hi, 0.0f64.clamp(lo, hi)).map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod panel_tests {
+    use super::*;
+
+    #[test]
+    fn writes_a_two_panel_png() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("p.png");
+        let x: Vec<f64> = (0..12).map(f64::from).collect();
+        let top = Chart::new("top", "x [deg]", "F [N]").series(
+            "a",
+            x.clone(),
+            x.iter().map(|v| v * v).collect(),
+            SeriesStyle::LinePoints,
+        );
+        let bottom = Chart::new("bottom", "index", "F [N]").series(
+            "b",
+            x.clone(),
+            x.iter().map(|v| -v).collect(),
+            SeriesStyle::Stems,
+        );
+        write_panels(&path, "Two panels", &[top.clone(), bottom], (800, 900)).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG");
+        let e = write_panels(&path, "none", &[], (800, 900)).unwrap_err();
+        assert!(e.to_string().contains("no panels"));
+        let empty = Chart::new("empty", "x", "y");
+        let e = write_panels(&path, "t", &[top, empty], (800, 900)).unwrap_err();
+        assert!(e.to_string().contains("panel `empty`"), "{e}");
+    }
+}
