@@ -275,41 +275,45 @@ pub fn disc_loads(
     let pin_shift = disc_phase_pitches(g, disc, g.pins) + crank_rad * z_hp / TAU;
     let h = g.pin_circle_radius_m;
     let pole = form.pole_distance_m(g);
-    // (u in pitches, sin α) per pin.
+    // Per pin: position in pitches on the loaded side (mirrored for negative torque),
+    // sin α and cos α of the line C1 → pin.
     let mut pins = Vec::with_capacity(g.pins as usize);
-    let mut zone = Vec::with_capacity(g.pins as usize);
+    let mut lines: Vec<(f64, f64, f64)> = Vec::with_capacity(g.pins as usize);
     for k in 0..g.pins {
         let u = wrap_half(f64::from(k) - pin_shift, z_hp);
-        let theta = u * TAU / z_hp;
-        let (s, c) = theta.sin_cos();
-        let alpha = (h * s).atan2(h * c - pole);
+        let (s, c) = (u * TAU / z_hp).sin_cos();
+        // The pole lies inside the pin circle (validated), so the line has a length.
+        let (x, y) = (h * c - pole, h * s);
+        let len = x.hypot(y);
         pins.push(PinForce {
             index: k,
             angle_rad: f64::from(k) * TAU / z_hp,
-            alpha_rad: alpha,
+            alpha_rad: y.atan2(x),
             force_n: 0.0,
         });
-        // Mirror the zone for negative torque: work with |u| on the loaded side.
-        zone.push(if positive { u } else { -u });
+        lines.push((if positive { u } else { -u }, y / len, x / len));
     }
     let in_open = |u: f64| u > ZONE_TOL_PITCH && u < quarter - ZONE_TOL_PITCH;
     let in_closed = |u: f64| u > ZONE_TOL_PITCH && u <= quarter + ZONE_TOL_PITCH;
     // A degenerate drive (4 pins) can have no pin strictly inside the zone: then the
     // pin on the far boundary carries the load.
-    let open_zone = zone.iter().any(|&u| in_open(u));
+    let open_zone = lines.iter().any(|l| in_open(l.0));
     let is_loaded = |u: f64| if open_zone { in_open(u) } else { in_closed(u) };
-    let sum_sin2: f64 = pins
+    let sum_sin2: f64 = lines
         .iter()
-        .zip(&zone)
-        .filter(|(_, u)| is_loaded(**u))
-        .map(|(p, _)| p.alpha_rad.sin().powi(2))
+        .filter(|l| is_loaded(l.0))
+        .map(|l| l.1 * l.1)
         .sum();
+    // Force balance of the disc, pin part: R_P = Σ P·(cos α, sin α).
+    let (mut x, mut y) = (0.0, 0.0);
     if sum_sin2 > 0.0 {
         let scale = share / (g.eccentricity_m * sum_sin2);
-        for (p, &u) in pins.iter_mut().zip(&zone) {
+        for (p, &(u, sin_a, cos_a)) in pins.iter_mut().zip(&lines) {
             if is_loaded(u) {
                 // sin α has the sign of θ, hence of the torque: P ≥ 0.
-                p.force_n = scale * p.alpha_rad.sin();
+                p.force_n = scale * sin_a;
+                x += p.force_n * cos_a;
+                y += p.force_n * sin_a;
             }
         }
     }
@@ -352,12 +356,6 @@ pub fn disc_loads(
         .collect();
 
     // --- crank reaction (force balance of the disc) ---
-    let (mut x, mut y) = (0.0, 0.0);
-    for p in &pins {
-        let (s, c) = p.alpha_rad.sin_cos();
-        x += p.force_n * c;
-        y += p.force_n * s;
-    }
     x += rollers.iter().map(|r| r.force_n).sum::<f64>();
     let crank = CrankReaction {
         x_n: x,
