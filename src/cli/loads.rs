@@ -75,11 +75,38 @@ pub fn run(args: Args) -> Result<(), CliError> {
         plot(path, &drive, &args, &loads)?;
     }
     if args.json {
-        println!("{:#}", to_json(&drive, &args, crank_rad, &loads, &eff));
+        emit(&format!(
+            "{:#}\n",
+            to_json(&drive, &args, crank_rad, &loads, &eff)
+        ))
     } else {
-        print_tables(&drive, &args, crank_rad, &loads, &eff);
+        emit(&render_tables(&drive, &args, crank_rad, &loads, &eff))
     }
-    Ok(())
+}
+
+/// Writes to stdout; a closed pipe (`| head`) is not an error.
+fn emit(text: &str) -> Result<(), CliError> {
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    match stdout
+        .write_all(text.as_bytes())
+        .and_then(|()| stdout.flush())
+    {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        Err(e) => Err(CliError::runtime(format!("cannot write to stdout: {e}"))),
+    }
+}
+
+/// `println!` into a `String`.
+macro_rules! outln {
+    ($out:expr) => {
+        $out.push('\n')
+    };
+    ($out:expr, $($arg:tt)*) => {{
+        $out.push_str(&format!($($arg)*));
+        $out.push('\n');
+    }};
 }
 
 /// θ of a pin relative to the disc's eccentricity, in (−180°, 180°].
@@ -165,25 +192,31 @@ fn to_json(
     })
 }
 
-fn print_tables(
+fn render_tables(
     g: &DriveGeometry,
     args: &Args,
     crank_rad: f64,
     loads: &[DiscLoads],
     eff: &Efficiency,
-) {
+) -> String {
+    let mut out = String::new();
     let form = match args.form {
         LoadForm::Corrected => "corrected Eq. 29-32",
         LoadForm::Paper => "Eq. 29-32 as printed",
     };
-    println!(
+    outln!(
+        out,
         "{}: M_in = {} N·m, crank angle φ = {}°, {} discs, loads from {form}",
-        g.name, args.torque, args.crank_deg, g.discs
+        g.name,
+        args.torque,
+        args.crank_deg,
+        g.discs
     );
     for d in loads {
         let ecc = eccentricity_angle_rad(g, crank_rad, d.disc);
-        println!();
-        println!(
+        outln!(out);
+        outln!(
+            out,
             "Disc {} (eccentricity at {:.2}°): {} pins loaded, ΣP = {:.1} N, max P = {:.2} N; \
              crank reaction R = {:.1} N at β = {:.2}°",
             d.disc + 1,
@@ -194,12 +227,18 @@ fn print_tables(
             d.crank.force_n,
             d.crank.angle_rad.to_degrees()
         );
-        println!(
+        outln!(
+            out,
             "  {:>5} {:>10} {:>10} {:>10} {:>10}",
-            "pin", "angle [°]", "θ [°]", "α [°]", "P [N]"
+            "pin",
+            "angle [°]",
+            "θ [°]",
+            "α [°]",
+            "P [N]"
         );
         for p in d.pins.iter().filter(|p| p.force_n > 0.0) {
-            println!(
+            outln!(
+                out,
                 "  {:>5} {:>10.2} {:>10.2} {:>10.2} {:>10.2}",
                 p.index,
                 p.angle_rad.to_degrees(),
@@ -208,7 +247,8 @@ fn print_tables(
                 p.force_n
             );
         }
-        println!(
+        outln!(
+            out,
             "  {:>5} {:>10} {:>10}   ({} loaded, ΣQ·b = {:.3} N·m)",
             "roller",
             "arm [mm]",
@@ -217,7 +257,8 @@ fn print_tables(
             d.roller_output_torque_nm()
         );
         for r in &d.rollers {
-            println!(
+            outln!(
+                out,
                 "  {:>5} {:>10.3} {:>10.2}",
                 r.index,
                 // No "-0.000" for an arm of −1e-18 m.
@@ -231,8 +272,9 @@ fn print_tables(
         }
     }
     let pins = pin_totals_n(loads);
-    println!();
-    println!(
+    outln!(out);
+    outln!(
+        out,
         "All discs: {} of {} pins loaded, ΣP = {:.1} N; per-roller totals [N]:",
         pins.iter().filter(|&&p| p > 0.0).count(),
         pins.len(),
@@ -242,15 +284,21 @@ fn print_tables(
         .iter()
         .map(|q| format!("{q:.1}"))
         .collect();
-    println!("  {}", rollers.join(" "));
+    outln!(out, "  {}", rollers.join(" "));
     let l = &eff.losses;
-    println!();
-    println!(
+    outln!(out);
+    outln!(
+        out,
         "Efficiency (ψ {}, {} crank angles; independent of torque and speed): \
          η_o = {:.4}, η_i from {:.4} to {:.4}",
-        g.efficiency.psi, DEFAULT_STEPS, eff.overall, eff.instantaneous_min, eff.instantaneous_max
+        g.efficiency.psi,
+        DEFAULT_STEPS,
+        eff.overall,
+        eff.instantaneous_min,
+        eff.instantaneous_max
     );
-    println!(
+    outln!(
+        out,
         "  losses [% of input]: W1 bearings {:.2}, W2 roller rolling {:.2}, W3 pin rolling {:.2}, \
          W4 roller sliding {:.2}, W5 pin sliding {:.2}",
         l.w1 * 100.0,
@@ -259,6 +307,7 @@ fn print_tables(
         l.w4 * 100.0,
         l.w5 * 100.0
     );
+    out
 }
 
 fn plot(
