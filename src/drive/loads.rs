@@ -731,4 +731,48 @@ mod tests {
             1e-15,
         );
     }
+
+    /// Seeded random drives: the torque balances hold for any geometry, crank angle
+    /// and torque sign, and no force is negative or NaN.
+    #[test]
+    fn balances_hold_on_random_drives() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(20);
+        for _ in 0..300 {
+            let lobes = rng.random_range(5..80u32);
+            let pins = lobes + rng.random_range(1..=3u32);
+            let e = rng.random_range(0.5e-3..2e-3);
+            let r_c = e * f64::from(pins) / f64::from(pins - lobes);
+            let h = r_c * rng.random_range(1.1..3.0);
+            let g = DriveGeometry {
+                discs: rng.random_range(1..=5),
+                lobes,
+                pins,
+                rollers: rng.random_range(3..=16),
+                eccentricity_m: e,
+                pin_circle_radius_m: h,
+                roller_circle_radius_m: h * rng.random_range(0.2..0.7),
+                roller_radius_m: h * 0.05,
+                pin_radius_m: h * 0.03,
+                ..g()
+            };
+            let torque = rng.random_range(-50.0..50.0);
+            let phi = rng.random_range(-10.0..10.0);
+            for form in [LoadForm::Corrected, LoadForm::Paper] {
+                for d in drive_loads(&g, torque, phi, form) {
+                    let share = torque / f64::from(g.discs);
+                    close(d.pin_input_torque_nm(&g), share, 1e-9);
+                    close(
+                        d.roller_output_torque_nm(),
+                        form.output_torque_factor(&g) * share,
+                        1e-9,
+                    );
+                    assert!(d.loaded_pins() >= 1 && d.loaded_rollers() >= 1, "{g:?}");
+                    assert!(d.pins.iter().all(|p| p.force_n >= 0.0));
+                    assert!(d.rollers.iter().all(|r| r.force_n >= 0.0));
+                    assert!(d.crank.force_n.is_finite());
+                }
+            }
+        }
+    }
 }
