@@ -60,7 +60,9 @@
 //!
 //! The integral over φ uses the midpoint rule on `steps` crank angles. The integrand
 //! jumps where pins enter or leave the loaded zone, so the error falls as 1/steps;
-//! [`DEFAULT_STEPS`] (0.1°) is well below 1e-5 in η.
+//! with [`DEFAULT_STEPS`] (0.1°) η_o is converged to 1e-7. The instantaneous extremes
+//! sit at those jumps, so they are the extremes *on the grid*: 4× more steps move
+//! them by about 2e-5.
 
 use serde::{Deserialize, Serialize};
 use std::f64::consts::TAU;

@@ -51,8 +51,9 @@
 //!   stay compressive and the torque balances keep their signs. Zero torque gives zero
 //!   forces.
 //! * [`LoadForm::Paper`] keeps the printed pole distance `e·Z_L/2` and the factor
-//!   `Z_L/2 − 1`, and only fixes the obvious cos→sin typo of Eq. 29 (the literal
-//!   cos/cos form is no angle at all for θ near 90°). This is the "paper" column of
+//!   `Z_L/2 − 1`, and only fixes the obvious cos→sin typo of Eq. 29: taken literally,
+//!   Eq. 29 gives α ≈ 63° for the pin next to the eccentricity ray and α = 180° at
+//!   θ = 90°, the reverse of the paper's own Figure 6. This is the "paper" column of
 //!   model-spec §4.
 //!
 //! Pins or rollers exactly on a zone boundary are decided in *pitch units* with a
