@@ -321,7 +321,8 @@ fn plot(
         "pin position in the housing [deg]",
         "pin force P [N]",
     );
-    pins.x_range = Some((0.0, 360.0));
+    // One turn of pins, and room on the right for the legend.
+    pins.x_range = Some((0.0, 420.0));
     let mut rollers = Chart::new(
         "Output-roller forces Q (roller-eyelet contacts)",
         "output roller index",
