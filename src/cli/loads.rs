@@ -75,26 +75,12 @@ pub fn run(args: Args) -> Result<(), CliError> {
         plot(path, &drive, &args, &loads)?;
     }
     if args.json {
-        emit(&format!(
+        super::emit(&format!(
             "{:#}\n",
             to_json(&drive, &args, crank_rad, &loads, &eff)
         ))
     } else {
-        emit(&render_tables(&drive, &args, crank_rad, &loads, &eff))
-    }
-}
-
-/// Writes to stdout; a closed pipe (`| head`) is not an error.
-fn emit(text: &str) -> Result<(), CliError> {
-    use std::io::Write;
-    let mut stdout = std::io::stdout().lock();
-    match stdout
-        .write_all(text.as_bytes())
-        .and_then(|()| stdout.flush())
-    {
-        Ok(()) => Ok(()),
-        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
-        Err(e) => Err(CliError::runtime(format!("cannot write to stdout: {e}"))),
+        super::emit(&render_tables(&drive, &args, crank_rad, &loads, &eff))
     }
 }
 

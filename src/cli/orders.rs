@@ -79,7 +79,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
             "speed_hz": args.speed,
             "orders": rows,
         });
-        println!("{out:#}");
+        super::emit(&format!("{out:#}\n"))?;
     } else {
         println!(
             "{}: reduction ratio i = {} (output/input = {:.6}), at {} Hz input",
