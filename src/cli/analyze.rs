@@ -8,6 +8,7 @@
 //! the monitor).
 
 use std::f64::consts::TAU;
+use std::fmt::Write as _;
 use std::path::PathBuf;
 
 use cyclomon::drive::DriveGeometry;
@@ -89,9 +90,18 @@ pub struct Args {
 /// Reduces a spectrum to at most `max_points` (keeping the largest value of each
 /// group so that no line is lost) and floors it at `floor_rel` × its maximum so that
 /// a log axis shows the lines rather than the numerical noise.
-fn for_plot(amp: &[f64], resolution: f64, max_points: usize, floor_rel: f64) -> (Vec<f64>, Vec<f64>) {
+fn for_plot(
+    amp: &[f64],
+    resolution: f64,
+    max_points: usize,
+    floor_rel: f64,
+) -> (Vec<f64>, Vec<f64>) {
     let per = amp.len().div_ceil(max_points.max(1)).max(1);
-    let top = amp.iter().copied().filter(|a| a.is_finite()).fold(0.0f64, f64::max);
+    let top = amp
+        .iter()
+        .copied()
+        .filter(|a| a.is_finite())
+        .fold(0.0f64, f64::max);
     let floor = top * floor_rel;
     let mut xs = Vec::new();
     let mut ys = Vec::new();
@@ -99,7 +109,9 @@ fn for_plot(amp: &[f64], resolution: f64, max_points: usize, floor_rel: f64) -> 
         let (i, a) = chunk
             .iter()
             .enumerate()
-            .fold((0, f64::NEG_INFINITY), |best, (i, &a)| if a > best.1 { (i, a) } else { best });
+            .fold((0, f64::NEG_INFINITY), |best, (i, &a)| {
+                if a > best.1 { (i, a) } else { best }
+            });
         xs.push((g * per + i) as f64 * resolution);
         ys.push(a.max(floor));
     }
@@ -277,6 +289,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
     });
     let max_order = (amp.len() - 1) as f64 * resolution;
 
+    let mut text = String::new();
     if args.json {
         let out = json!({
             "input": {
@@ -305,43 +318,54 @@ pub fn run(args: Args) -> Result<(), CliError> {
             "peaks": peaks.iter().map(|p| json!({"order": p.position, "amplitude_rms": p.amplitude_rms})).collect::<Vec<_>>(),
             "indicators": indicators,
         });
-        println!("{out}");
+        text.push_str(&format!("{out}\n"));
     } else {
-        println!(
+        let _ = writeln!(
+            text,
             "{input}: {} samples at {fs} Hz ({:.3} s), angle from the {source}",
             rec.len(),
             rec.duration_s()
         );
-        println!(
+        let _ = writeln!(
+            text,
             "speed: mean {mean_hz:.4} Hz, blocks from {smin:.4} to {smax:.4} Hz; \
              {} blocks of {r} revolutions at {k} samples/rev (resolution {resolution:.5} orders, up to order {max_order:.1}), {} window",
             averager.count(),
             args.window
         );
-        println!("largest order peaks:");
+        let _ = writeln!(text, "largest order peaks:");
         for p in &peaks {
-            println!(
+            let _ = writeln!(
+                text,
                 "  order {:>10.4}  {:>12.5e} RMS",
                 p.position, p.amplitude_rms
             );
         }
-        println!("indicators (band RMS, ±{} bins):", args.band_bins);
+        let _ = writeln!(text, "indicators (band RMS, ±{} bins):", args.band_bins);
         for i in &indicators {
-            println!(
+            let _ = writeln!(
+                text,
                 "  {:<14} {:<14} order {:>9.4}  {:>12.5e} RMS",
                 i.name, i.family, i.order, i.amplitude_rms
             );
         }
         if let Some(f) = &fspec {
-            println!(
+            let _ = writeln!(
+                text,
                 "largest frequency peaks ({:.4} Hz resolution):",
                 f.resolution_hz
             );
             for p in fpeaks.iter().take(5) {
-                println!("  {:>10.3} Hz  {:>12.5e} RMS", p.position, p.amplitude_rms);
+                let _ = writeln!(
+                    text,
+                    "  {:>10.3} Hz  {:>12.5e} RMS",
+                    p.position, p.amplitude_rms
+                );
             }
         }
     }
+
+    super::emit(&text)?;
 
     let markers: Vec<Marker> = {
         let mut m: Vec<Marker> = Vec::new();

@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 use cyclomon::error::{CliError, ExitCode};
 
 mod analyze;
+mod loads;
 mod orders;
 
 /// Condition monitoring for cycloidal gear drives.
@@ -24,6 +25,8 @@ enum Command {
     Orders(orders::Args),
     /// Order analysis of a recording: order spectrum, peaks, indicators, plots.
     Analyze(Box<analyze::Args>),
+    /// Internal loads of every disc at a crank angle (§3.2) and the efficiency (§3.3).
+    Loads(loads::Args),
 }
 
 /// Parses the arguments, runs the subcommand and turns its result into an exit code.
@@ -43,6 +46,7 @@ pub fn main() -> std::process::ExitCode {
     let result: Result<(), CliError> = match cli.command {
         Command::Orders(args) => orders::run(args),
         Command::Analyze(args) => analyze::run(*args),
+        Command::Loads(args) => loads::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
@@ -50,5 +54,19 @@ pub fn main() -> std::process::ExitCode {
             eprintln!("cyclomon: {}", e.message);
             std::process::ExitCode::from(e.code as u8)
         }
+    }
+}
+
+/// Writes to stdout; a closed pipe (`| head`) is not an error.
+pub(crate) fn emit(text: &str) -> Result<(), CliError> {
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    match stdout
+        .write_all(text.as_bytes())
+        .and_then(|()| stdout.flush())
+    {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        Err(e) => Err(CliError::runtime(format!("cannot write to stdout: {e}"))),
     }
 }
