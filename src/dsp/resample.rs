@@ -214,7 +214,6 @@ pub struct AngularResampler {
     dense_step: f64,
     x: [f64; 4],
     psi: [f64; 3],
-    idx: [i64; 3],
     count: usize,
     next_j: i64,
     cascade: DecimatorCascade,
@@ -232,7 +231,6 @@ impl AngularResampler {
             dense_step: TAU / (k * factor) as f64,
             x: [0.0; 4],
             psi: [0.0; 3],
-            idx: [0; 3],
             count: 0,
             next_j: 0,
             cascade,
@@ -255,59 +253,71 @@ impl AngularResampler {
         self.cascade.reset();
     }
 
-    /// Pushes one sample: value `x`, angle `psi` [rad] (non-decreasing apart from
-    /// jitter), sample index `n` (time = `t0 + n·dt`). Calls `sink(value, m, time)`
-    /// for every output sample at angle m·2π/K.
+    /// Pushes consecutive samples: values `xs`, angles `psis` [rad] (non-decreasing
+    /// apart from jitter), the first at sample index `n0` (time = `t0 + n·dt`).
+    /// Calls `sink(value, m, time)` for every output sample at angle m·2π/K.
+    /// The state lives in registers inside the loop; streaming equals batch because
+    /// every sample goes through the same operations whatever the split.
     #[inline]
-    pub fn push<F: FnMut(f64, i64, f64)>(
+    pub fn push_slice<F: FnMut(f64, i64, f64)>(
         &mut self,
-        x: f64,
-        psi: f64,
-        n: i64,
+        xs: &[f64],
+        psis: &[f64],
+        n0: i64,
         t0: f64,
         dt: f64,
         sink: &mut F,
     ) {
-        self.x = [self.x[1], self.x[2], self.x[3], x];
-        self.psi = [self.psi[1], self.psi[2], psi];
-        self.idx = [self.idx[1], self.idx[2], n];
-        if self.count < 4 {
-            self.count += 1;
+        let [mut x0, mut x1, mut x2, mut x3] = self.x;
+        let [mut p0, mut p1, mut p2] = self.psi;
+        let step = self.dense_step;
+        let mut phi = self.next_j as f64 * step;
+        for (i, (&x, &psi)) in xs.iter().zip(psis).enumerate() {
+            x0 = x1;
+            x1 = x2;
+            x2 = x3;
+            x3 = x;
+            p0 = p1;
+            p1 = p2;
+            p2 = psi;
             if self.count < 4 {
-                return;
+                self.count += 1;
+                if self.count < 4 {
+                    continue;
+                }
+                self.next_j = (p0 / step).ceil() as i64;
+                phi = self.next_j as f64 * step;
             }
-            self.next_j = (self.psi[0] / self.dense_step).ceil() as i64;
-        }
-        // Interval between samples idx[0] (psi[0], x[1]) and idx[1] (psi[1], x[2]).
-        let (p0, p1) = (self.psi[0], self.psi[1]);
-        let mut phi = self.next_j as f64 * self.dense_step;
-        if phi > p1 {
-            return;
-        }
-        let span = p1 - p0;
-        let inv = if span > 0.0 { 1.0 / span } else { 0.0 };
-        let [x0, x1, x2, x3] = self.x;
-        let base = self.idx[0] as f64;
-        while phi <= p1 {
-            let u = ((phi - p0) * inv).clamp(0.0, 1.0);
-            // 4-point Lagrange on nodes −1, 0, 1, 2.
-            let um1 = u - 1.0;
-            let um2 = u - 2.0;
-            let up1 = u + 1.0;
-            let y = -u * um1 * um2 * (1.0 / 6.0) * x0 + up1 * um1 * um2 * 0.5 * x1
-                - up1 * u * um2 * 0.5 * x2
-                + up1 * u * um1 * (1.0 / 6.0) * x3;
-            let t = t0 + (base + u) * dt;
-            let j = self.next_j;
-            self.times[j as usize & self.mask] = (j, t);
-            if let Some((v, m)) = self.cascade.push(y, j) {
-                let dj = m * self.factor as i64;
-                let (tj, tt) = self.times[dj as usize & self.mask];
-                sink(v, m, if tj == dj { tt } else { f64::NAN });
+            // Interval between samples n−2 (p0, x1) and n−1 (p1, x2).
+            if phi > p1 {
+                continue;
             }
-            self.next_j += 1;
-            phi = self.next_j as f64 * self.dense_step;
+            let span = p1 - p0;
+            let inv = if span > 0.0 { 1.0 / span } else { 0.0 };
+            let base = (n0 + i as i64 - 2) as f64;
+            while phi <= p1 {
+                let u = ((phi - p0) * inv).clamp(0.0, 1.0);
+                // 4-point Lagrange on nodes −1, 0, 1, 2.
+                let um1 = u - 1.0;
+                let um2 = u - 2.0;
+                let up1 = u + 1.0;
+                let y = -u * um1 * um2 * (1.0 / 6.0) * x0 + up1 * um1 * um2 * 0.5 * x1
+                    - up1 * u * um2 * 0.5 * x2
+                    + up1 * u * um1 * (1.0 / 6.0) * x3;
+                let t = t0 + (base + u) * dt;
+                let j = self.next_j;
+                self.times[j as usize & self.mask] = (j, t);
+                if let Some((v, m)) = self.cascade.push(y, j) {
+                    let dj = m * self.factor as i64;
+                    let (tj, tt) = self.times[dj as usize & self.mask];
+                    sink(v, m, if tj == dj { tt } else { f64::NAN });
+                }
+                self.next_j += 1;
+                phi = self.next_j as f64 * step;
+            }
         }
+        self.x = [x0, x1, x2, x3];
+        self.psi = [p0, p1, p2];
     }
 }
 

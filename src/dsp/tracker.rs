@@ -309,11 +309,38 @@ impl OrderTracker {
 
     /// Consumes one batch: `accel[i]` and `angle[i]` are sampled at the same time
     /// (the shorter slice sets the batch length). Completed blocks are appended to `out`.
+    #[allow(unused_assignments)] // the last flush! resets a counter no one reads
     pub fn push(&mut self, accel: &[f64], angle: &[f64], out: &mut Vec<RevBlock>) {
-        for (&x, &raw) in accel.iter().zip(angle) {
+        const CHUNK: usize = 256;
+        let mut psi = [0.0f64; CHUNK];
+        let len = accel.len().min(angle.len());
+        // Pending run of samples for the resampler: accel[start..start + m] from sample n_start.
+        let mut start = 0usize;
+        let mut m = 0usize;
+        let mut n_start = self.n;
+        macro_rules! flush {
+            () => {
+                if m > 0 {
+                    let dir = self.direction;
+                    let blocks = &mut self.blocks;
+                    self.resampler.push_slice(
+                        &accel[start..start + m],
+                        &psi[..m],
+                        n_start,
+                        self.t0,
+                        self.dt,
+                        &mut |v, idx, t| blocks.accept(v, idx, t, dir, out),
+                    );
+                    m = 0;
+                }
+            };
+        }
+        for i in 0..len {
+            let (x, raw) = (accel[i], angle[i]);
             let n = self.n;
             self.n += 1;
             if !(x.is_finite() && raw.is_finite()) {
+                flush!();
                 self.restart();
                 self.unwrap.reset();
                 continue;
@@ -336,20 +363,24 @@ impl OrderTracker {
                     self.anchor = theta;
                 } else if -ahead > self.hysteresis {
                     // Reversal: end the block, follow the new direction.
+                    flush!();
                     self.resampler.reset();
                     self.blocks.reset();
                     self.direction = -self.direction;
                     self.anchor = theta;
                 }
             }
-            let psi = f64::from(self.direction) * theta;
-            let dir = self.direction;
-            let blocks = &mut self.blocks;
-            self.resampler
-                .push(x, psi, n, self.t0, self.dt, &mut |v, m, t| {
-                    blocks.accept(v, m, t, dir, out)
-                });
+            if m == 0 {
+                start = i;
+                n_start = n;
+            }
+            psi[m] = f64::from(self.direction) * theta;
+            m += 1;
+            if m == CHUNK {
+                flush!();
+            }
         }
+        flush!();
     }
 }
 

@@ -1,0 +1,72 @@
+//! Throughput of the order-tracking core: one accelerometer channel with a wrapped
+//! encoder angle through unwrap → angular resampling (dense grid + half-band
+//! cascade) → blocks → order spectrum → indicators. Elements = input samples.
+//!
+//! `cargo bench --bench dsp -- --warm-up-time 1 --measurement-time 3`
+
+use std::f64::consts::TAU;
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use cyclomon::drive::DriveGeometry;
+use cyclomon::drive::orders::OrderOptions;
+use cyclomon::dsp::indicators::IndicatorBank;
+use cyclomon::dsp::plan::{default_revs_per_block, default_samples_per_rev};
+use cyclomon::dsp::spectrum::OrderSpectrumAnalyzer;
+use cyclomon::dsp::tracker::{OrderTracker, TrackerSettings};
+use cyclomon::dsp::window::WindowKind;
+
+fn bench(c: &mut Criterion) {
+    let fs = 25_600.0;
+    let speed = 4.0;
+    let n = 1 << 21; // 82 s: 327 revolutions, 3 blocks of 87
+    let angle: Vec<f64> = (0..n)
+        .map(|i| (TAU * speed * i as f64 / fs).rem_euclid(TAU))
+        .collect();
+    let accel: Vec<f64> = (0..n)
+        .map(|i| {
+            let th = TAU * speed * i as f64 / fs;
+            (60.0 * th).sin() + 0.1 * (th * 30.0 / 29.0).sin() + 0.01 * (1234.5 * i as f64).sin()
+        })
+        .collect();
+    let orders = DriveGeometry::fca25g29().characteristic_orders(&OrderOptions::default());
+    let k = default_samples_per_rev(&orders);
+    let r = default_revs_per_block(&orders, 2.0, 1);
+    let settings = TrackerSettings {
+        min_speed_hz: speed,
+        ..TrackerSettings::new(fs, k, r)
+    };
+    let mut g = c.benchmark_group("order_tracking");
+    g.throughput(Throughput::Elements(n as u64));
+    g.sample_size(10);
+    let mut tracker = OrderTracker::new(settings).unwrap();
+    let mut analyzer = OrderSpectrumAnalyzer::new(k, r, WindowKind::Hann).unwrap();
+    let bank = IndicatorBank::new(
+        orders.clone(),
+        1,
+        analyzer.resolution(),
+        analyzer.window().enbw_bins(),
+    );
+    let mut blocks = Vec::new();
+    let mut spectrum = Vec::new();
+    let mut values = Vec::new();
+    g.bench_function("encoder_to_indicators_25k6_4hz_k512_r87", |b| {
+        b.iter(|| {
+            tracker.reset(0.0);
+            let mut total = 0.0;
+            for (x, a) in accel.chunks(4096).zip(angle.chunks(4096)) {
+                tracker.push(x, a, &mut blocks);
+                for blk in &blocks {
+                    analyzer.process(&blk.samples, &mut spectrum);
+                    bank.compute(&spectrum, &mut values);
+                    total += values[3].amplitude_rms;
+                }
+                tracker.recycle(blocks.drain(..));
+            }
+            total
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
