@@ -118,7 +118,8 @@ fn for_plot(
     (xs, ys)
 }
 
-/// The speed of the record from its angle, in chunks of 0.1 s: (mean |speed|, min, max) [Hz].
+/// The speed of the record from its angle: mean |speed| over the record, and the
+/// min and max of the mean speeds of 0.1 s windows [Hz].
 fn speed_profile(angle: &[f64], fs: f64) -> (f64, f64, f64) {
     let chunk = ((fs * 0.1) as usize).max(2);
     let mut min = f64::INFINITY;
@@ -300,7 +301,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
                 "angle_source": source,
                 "channel": accel.column_name(),
             },
-            "speed": {"mean_hz": mean_hz, "min_hz": smin.min(chunk_min.max(0.0)).min(smin), "max_hz": smax.max(chunk_max)},
+            "speed": {"mean_hz": mean_hz, "min_hz": chunk_min, "max_hz": chunk_max},
             "order_spectrum": {
                 "resolution": resolution,
                 "samples_per_rev": k,
