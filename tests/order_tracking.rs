@@ -5,8 +5,9 @@
 
 use std::f64::consts::{PI, TAU};
 
+use cyclomon::dsp::angle::{AngleUnit, unwrap_all};
 use cyclomon::dsp::spectrum::{Averaging, OrderSpectrumAnalyzer, SpectrumAverager};
-use cyclomon::dsp::tacho::{angle_from_pulses, pulse_times};
+use cyclomon::dsp::tacho::{angle_from_pulses, pulse_times, smooth_count_angle};
 use cyclomon::dsp::tracker::{OrderTracker, RevBlock, TrackerSettings};
 use cyclomon::dsp::window::WindowKind;
 
@@ -445,5 +446,69 @@ fn rms_amplitude_is_analytic_for_every_window() {
         let mut s = Vec::new();
         a.process(&bl[0].samples, &mut s);
         assert!(db(s[170], 2.5 / 2f64.sqrt()).abs() < 0.005, "{w}");
+    }
+}
+
+#[test]
+fn coarse_encoder_counts_are_smoothed_to_within_0_1_db() {
+    let (k, r) = (256, 8);
+    let tones = [
+        Tone {
+            order: 5.0,
+            peak: 1.0,
+            phase: 0.0,
+        },
+        Tone {
+            order: 60.0,
+            peak: 0.5,
+            phase: 0.7,
+        },
+        Tone {
+            order: 100.0,
+            peak: 0.2,
+            phase: 1.1,
+        },
+    ];
+    let p = Profile::Ramp {
+        f0: 3.0,
+        f1: 6.0,
+        dur: 16.0,
+    };
+    let (x, th) = record(p, 16.0, &tones);
+    // A 256-count encoder in a 16-bit register.
+    let counts: Vec<f64> = th
+        .iter()
+        .map(|a| ((a / TAU * 256.0).floor() as i64).rem_euclid(65536) as f64)
+        .collect();
+    let unit = AngleUnit::Counts {
+        per_rev: 256.0,
+        modulus: 65536.0,
+    };
+    let stairs = unwrap_all(&counts, unit).unwrap();
+    let (first, smooth) = smooth_count_angle(&stairs, FS, 0.0).unwrap();
+    let enc = spectra(k, r, &blocks(settings(k, r, 2.5), &x, &th, 5000));
+    let cnt = spectra(
+        k,
+        r,
+        &blocks(
+            settings(k, r, 2.5),
+            &x[first..first + smooth.len()],
+            &smooth,
+            5000,
+        ),
+    );
+    let mut avg_e = SpectrumAverager::new(Averaging::Linear).unwrap();
+    let mut avg_c = SpectrumAverager::new(Averaging::Linear).unwrap();
+    enc.iter().for_each(|s| avg_e.add(s));
+    cnt.iter().for_each(|s| avg_c.add(s));
+    let (e, c) = (avg_e.amplitude_rms(), avg_c.amplitude_rms());
+    for tone in &tones {
+        let b = (tone.order * r as f64) as usize;
+        let d = db(c[b], e[b]);
+        assert!(
+            d.abs() < 0.1,
+            "order {}: counts vs exact {d} dB",
+            tone.order
+        );
     }
 }

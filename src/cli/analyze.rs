@@ -20,7 +20,7 @@ use cyclomon::dsp::ordermap::OrderMap;
 use cyclomon::dsp::peaks::largest_peaks;
 use cyclomon::dsp::plan::{default_revs_per_block, default_samples_per_rev};
 use cyclomon::dsp::spectrum::{Averaging, OrderSpectrumAnalyzer, SpectrumAverager};
-use cyclomon::dsp::tacho::{angle_from_pulses, pulse_times};
+use cyclomon::dsp::tacho::{angle_from_pulses, pulse_times, smooth_count_angle};
 use cyclomon::dsp::tracker::{OrderTracker, TrackerSettings};
 use cyclomon::dsp::window::WindowKind;
 use cyclomon::error::CliError;
@@ -221,7 +221,15 @@ pub fn run(args: Args) -> Result<(), CliError> {
             None => AngleUnit::Radians,
         };
         let angle = unwrap_all(raw, unit).map_err(|e| CliError::usage(e.to_string()))?;
-        (0, angle, "encoder")
+        if args.counts_per_rev.is_some() {
+            // Counts are a staircase: interpolate through the instants they change.
+            let (first, smooth) = smooth_count_angle(&angle, fs, 0.0).map_err(|e| {
+                CliError::data(format!("{input}: column `angle_rad` (counts): {e}"))
+            })?;
+            (first, smooth, "encoder")
+        } else {
+            (0, angle, "encoder")
+        }
     };
     let x = &accel.values[first..first + angle.len()];
     let (mean_hz, chunk_min, chunk_max) = speed_profile(&angle, fs);

@@ -9,6 +9,9 @@
 //!   (Fritsch–Carlson / Fritsch–Butland PCHIP), so it is smooth, never runs
 //!   backwards and needs no speed model. A tacho cannot tell the direction:
 //!   the angle always increases.
+//! * **Coarse encoders** ([`smooth_count_angle`]): the same monotone cubic through
+//!   the instants at which the count changes, instead of the count's staircase
+//!   (which would put up to one count of phase jitter on every order).
 
 use std::f64::consts::TAU;
 
@@ -160,17 +163,36 @@ pub fn angle_from_pulses(
             pulses.len()
         )));
     }
-    if pulses
+    let step = TAU / f64::from(ppr);
+    let y: Vec<f64> = (0..pulses.len()).map(|k| k as f64 * step).collect();
+    angle_from_knots(pulses, &y, fs, t0, n)
+}
+
+/// The angle at samples `t0 + i/fs` by PCHIP through knots `(times[k], angles[k])`
+/// (times strictly increasing, at least 3). Returns the first sample index at or
+/// after the first knot and the angles up to the last knot.
+pub fn angle_from_knots(
+    times: &[f64],
+    angles: &[f64],
+    fs: f64,
+    t0: f64,
+    n: usize,
+) -> Result<(usize, Vec<f64>), DspError> {
+    if times.len() < 3 || times.len() != angles.len() {
+        return Err(DspError::Data(format!(
+            "{} angle knots; at least 3 are needed",
+            times.len()
+        )));
+    }
+    if times
         .windows(2)
         .any(|w| w[1].partial_cmp(&w[0]) != Some(std::cmp::Ordering::Greater))
     {
         return Err(DspError::Data("tacho pulse times do not increase".into()));
     }
-    let step = TAU / f64::from(ppr);
-    let y: Vec<f64> = (0..pulses.len()).map(|k| k as f64 * step).collect();
-    let m = pchip_slopes(pulses, &y);
-    let first = ((pulses[0] - t0) * fs).ceil().max(0.0) as usize;
-    let last_t = pulses[pulses.len() - 1];
+    let m = pchip_slopes(times, angles);
+    let first = ((times[0] - t0) * fs).ceil().max(0.0) as usize;
+    let last_t = times[times.len() - 1];
     let mut out = Vec::new();
     let mut seg = 0usize;
     for i in first..n {
@@ -178,20 +200,48 @@ pub fn angle_from_pulses(
         if t > last_t {
             break;
         }
-        while seg + 2 < pulses.len() && t > pulses[seg + 1] {
+        while seg + 2 < times.len() && t > times[seg + 1] {
             seg += 1;
         }
-        let h = pulses[seg + 1] - pulses[seg];
-        let s = ((t - pulses[seg]) / h).clamp(0.0, 1.0);
+        let h = times[seg + 1] - times[seg];
+        let s = ((t - times[seg]) / h).clamp(0.0, 1.0);
         let s2 = s * s;
         let s3 = s2 * s;
         let h00 = 2.0 * s3 - 3.0 * s2 + 1.0;
         let h10 = s3 - 2.0 * s2 + s;
         let h01 = -2.0 * s3 + 3.0 * s2;
         let h11 = s3 - s2;
-        out.push(h00 * y[seg] + h10 * h * m[seg] + h01 * y[seg + 1] + h11 * h * m[seg + 1]);
+        out.push(
+            h00 * angles[seg] + h10 * h * m[seg] + h01 * angles[seg + 1] + h11 * h * m[seg + 1],
+        );
     }
     Ok((first, out))
+}
+
+/// A coarse encoder: the unwrapped angle (a staircase of counts, radians) →
+/// a smooth angle. Each change of the count is a knot: the shaft crossed the new
+/// count's angle between the two samples, taken at their midpoint (±½ sample).
+/// Returns the first sample index and the angles, as [`angle_from_knots`].
+pub fn smooth_count_angle(
+    staircase: &[f64],
+    fs: f64,
+    t0: f64,
+) -> Result<(usize, Vec<f64>), DspError> {
+    let mut times = Vec::new();
+    let mut values = Vec::new();
+    for (i, w) in staircase.windows(2).enumerate() {
+        if w[1] != w[0] {
+            times.push(t0 + (i as f64 + 0.5) / fs);
+            values.push(w[1]);
+        }
+    }
+    if times.len() < 3 {
+        return Err(DspError::Data(format!(
+            "the encoder count changes {} times; at least 3 are needed",
+            times.len()
+        )));
+    }
+    angle_from_knots(&times, &values, fs, t0, staircase.len())
 }
 
 #[cfg(test)]
