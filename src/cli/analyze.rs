@@ -231,8 +231,11 @@ pub fn run(args: Args) -> Result<(), CliError> {
             (0, angle, "encoder")
         }
     };
-    let x = &accel.values[first..first + angle.len()];
-    let (mean_hz, chunk_min, chunk_max) = speed_profile(&angle, fs);
+    // Channels of one recording are equally long; guard anyway (a truncated WAV frame).
+    let usable = accel.values.len().saturating_sub(first).min(angle.len());
+    let angle = &angle[..usable];
+    let x = &accel.values[first..first + usable];
+    let (mean_hz, chunk_min, chunk_max) = speed_profile(angle, fs);
     if !(mean_hz.is_finite() && mean_hz * x.len() as f64 / fs >= 1.0) {
         return Err(CliError::data(format!(
             "{input}: the shaft angle never advances (less than one revolution in {:.3} s)",
