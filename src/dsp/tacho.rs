@@ -9,6 +9,8 @@
 //!   (Fritsch–Carlson / Fritsch–Butland PCHIP), so it is smooth, never runs
 //!   backwards and needs no speed model. A tacho cannot tell the direction:
 //!   the angle always increases.
+//! * **Streaming** ([`TachoAngle`]): the same angle from pulse times arriving in
+//!   batches of any size, two pulses behind.
 //! * **Coarse encoders** ([`smooth_count_angle`]): the same monotone cubic through
 //!   the instants at which the count changes, instead of the count's staircase
 //!   (which would put up to one count of phase jitter on every order).
@@ -106,6 +108,31 @@ pub fn pulse_times(
     out
 }
 
+/// Fritsch–Butland slope at an interior knot from the two neighbouring intervals.
+#[inline]
+fn interior_slope(h0: f64, h1: f64, d0: f64, d1: f64) -> f64 {
+    if d0 * d1 <= 0.0 {
+        0.0
+    } else {
+        let w1 = 2.0 * h1 + h0;
+        let w2 = h1 + 2.0 * h0;
+        (w1 + w2) / (w1 / d0 + w2 / d1)
+    }
+}
+
+/// Shape-preserving three-point slope at an end knot (h0, d0: the end interval).
+#[inline]
+fn end_slope(h0: f64, h1: f64, d0: f64, d1: f64) -> f64 {
+    let s = ((2.0 * h0 + h1) * d0 - h0 * d1) / (h0 + h1);
+    if s * d0 <= 0.0 {
+        0.0
+    } else if d0 * d1 <= 0.0 && s.abs() > 3.0 * d0.abs() {
+        3.0 * d0
+    } else {
+        s
+    }
+}
+
 /// PCHIP slopes at the knots (Fritsch–Butland weighted harmonic mean inside,
 /// shape-preserving three-point formula at the ends).
 fn pchip_slopes(t: &[f64], y: &[f64]) -> Vec<f64> {
@@ -119,27 +146,117 @@ fn pchip_slopes(t: &[f64], y: &[f64]) -> Vec<f64> {
         return m;
     }
     for k in 1..n - 1 {
-        if d[k - 1] * d[k] <= 0.0 {
-            m[k] = 0.0;
-        } else {
-            let w1 = 2.0 * h[k] + h[k - 1];
-            let w2 = h[k] + 2.0 * h[k - 1];
-            m[k] = (w1 + w2) / (w1 / d[k - 1] + w2 / d[k]);
-        }
+        m[k] = interior_slope(h[k - 1], h[k], d[k - 1], d[k]);
     }
-    let end = |h0: f64, h1: f64, d0: f64, d1: f64| {
-        let s = ((2.0 * h0 + h1) * d0 - h0 * d1) / (h0 + h1);
-        if s * d0 <= 0.0 {
-            0.0
-        } else if d0 * d1 <= 0.0 && s.abs() > 3.0 * d0.abs() {
-            3.0 * d0
-        } else {
-            s
-        }
-    };
-    m[0] = end(h[0], h[1], d[0], d[1]);
-    m[n - 1] = end(h[n - 2], h[n - 3], d[n - 2], d[n - 3]);
+    m[0] = end_slope(h[0], h[1], d[0], d[1]);
+    m[n - 1] = end_slope(h[n - 2], h[n - 3], d[n - 2], d[n - 3]);
     m
+}
+
+/// Cubic Hermite value on a segment of length `h` at fraction `s`.
+#[inline]
+fn hermite(y0: f64, y1: f64, m0: f64, m1: f64, h: f64, s: f64) -> f64 {
+    let s2 = s * s;
+    let s3 = s2 * s;
+    (2.0 * s3 - 3.0 * s2 + 1.0) * y0
+        + (s3 - 2.0 * s2 + s) * h * m0
+        + (-2.0 * s3 + 3.0 * s2) * y1
+        + (s3 - s2) * h * m1
+}
+
+/// Streaming tacho angle: pulse times in (any batch sizes), the angle of every
+/// sample out, as soon as it is known. The segment between pulses k−1 and k needs
+/// the slope at k, hence pulse k+1: the angle runs up to two pulses behind.
+/// It equals [`angle_from_pulses`] on every segment but the record's last.
+#[derive(Debug, Clone)]
+pub struct TachoAngle {
+    step: f64,
+    fs: f64,
+    t0: f64,
+    /// The last four pulse times, oldest first (valid: the last `seen.min(4)`).
+    last: [f64; 4],
+    seen: u64,
+    next_sample: u64,
+}
+
+impl TachoAngle {
+    /// `ppr` pulses per revolution, sample rate `fs`, time of sample 0 `t0`.
+    pub fn new(ppr: u32, fs: f64, t0: f64) -> Result<Self, DspError> {
+        if ppr == 0 || !(fs.is_finite() && fs > 0.0) || !t0.is_finite() {
+            return Err(DspError::Data(format!(
+                "tacho: pulses per revolution {ppr} must be ≥ 1 and the sample rate {fs} finite and > 0"
+            )));
+        }
+        Ok(Self {
+            step: TAU / f64::from(ppr),
+            fs,
+            t0,
+            last: [f64::NAN; 4],
+            seen: 0,
+            next_sample: 0,
+        })
+    }
+
+    /// Index of the sample whose angle comes next.
+    pub fn next_sample(&self) -> u64 {
+        self.next_sample
+    }
+
+    /// Adds pulse times [s] (increasing; a time not after the previous pulse is
+    /// ignored) and appends the angles [rad] of samples `next_sample()..` that became
+    /// known to `out`. Returns the index of the first sample appended.
+    pub fn push_pulses(&mut self, pulses: &[f64], out: &mut Vec<f64>) -> u64 {
+        let mut first = None;
+        for &p in pulses {
+            if !p.is_finite() || (self.seen > 0 && p <= self.last[3]) {
+                continue;
+            }
+            self.last = [self.last[1], self.last[2], self.last[3], p];
+            self.seen += 1;
+            if self.seen < 3 {
+                continue;
+            }
+            let [a, b, c, d] = self.last;
+            // Knot indices: d is pulse seen-1. Emit the segment ending at pulse seen-2.
+            let kend = self.seen - 2;
+            let (t_lo, t_hi, m_lo, m_hi) = if self.seen == 3 {
+                let (h0, h1) = (c - b, d - c);
+                let (d0, d1) = (self.step / h0, self.step / h1);
+                if self.next_sample == 0 {
+                    // Start at the first pulse.
+                    self.next_sample = ((b - self.t0) * self.fs).ceil().max(0.0) as u64;
+                }
+                (
+                    b,
+                    c,
+                    end_slope(h0, h1, d0, d1),
+                    interior_slope(h0, h1, d0, d1),
+                )
+            } else {
+                let (h0, h1, h2) = (b - a, c - b, d - c);
+                let (d0, d1, d2) = (self.step / h0, self.step / h1, self.step / h2);
+                (
+                    b,
+                    c,
+                    interior_slope(h0, h1, d0, d1),
+                    interior_slope(h1, h2, d1, d2),
+                )
+            };
+            let y_lo = (kend - 1) as f64 * self.step;
+            let h = t_hi - t_lo;
+            loop {
+                let t = self.t0 + self.next_sample as f64 / self.fs;
+                if t > t_hi {
+                    break;
+                }
+                let s = ((t - t_lo) / h).clamp(0.0, 1.0);
+                first.get_or_insert(self.next_sample);
+                out.push(hermite(y_lo, y_lo + self.step, m_lo, m_hi, h, s));
+                self.next_sample += 1;
+            }
+        }
+        first.unwrap_or(self.next_sample)
+    }
 }
 
 /// The shaft angle at samples `t0 + i/fs`, i in 0..n, from pulse times (N = `ppr`
@@ -205,15 +322,14 @@ pub fn angle_from_knots(
         }
         let h = times[seg + 1] - times[seg];
         let s = ((t - times[seg]) / h).clamp(0.0, 1.0);
-        let s2 = s * s;
-        let s3 = s2 * s;
-        let h00 = 2.0 * s3 - 3.0 * s2 + 1.0;
-        let h10 = s3 - 2.0 * s2 + s;
-        let h01 = -2.0 * s3 + 3.0 * s2;
-        let h11 = s3 - s2;
-        out.push(
-            h00 * angles[seg] + h10 * h * m[seg] + h01 * angles[seg + 1] + h11 * h * m[seg + 1],
-        );
+        out.push(hermite(
+            angles[seg],
+            angles[seg + 1],
+            m[seg],
+            m[seg + 1],
+            h,
+            s,
+        ));
     }
     Ok((first, out))
 }
@@ -275,5 +391,33 @@ mod tests {
         let t = (first + 123) as f64 / 1000.0;
         assert!((a[123] - TAU * 5.0 * (t - 0.01)).abs() < 1e-9);
         assert!(angle_from_pulses(&pulses[..2], 4, 1000.0, 0.0, 100).is_err());
+    }
+
+    #[test]
+    fn streaming_tacho_angle_equals_batch() {
+        // Pulses of an accelerating shaft, 3 per revolution.
+        let pulses: Vec<f64> = (0..60)
+            .map(|k| 0.013 + 0.04 * (k as f64).powf(0.8))
+            .collect();
+        let fs = 2000.0;
+        let (first, batch) = angle_from_pulses(&pulses, 3, fs, 0.0, 100_000).unwrap();
+        for size in [1usize, 7, 60] {
+            let mut t = TachoAngle::new(3, fs, 0.0).unwrap();
+            let mut out = Vec::new();
+            let mut start = None;
+            for c in pulses.chunks(size) {
+                let s = t.push_pulses(c, &mut out);
+                if start.is_none() && !out.is_empty() {
+                    start = Some(s);
+                }
+            }
+            assert_eq!(start, Some(first as u64));
+            // Everything but the last segment, equal within 1e-12.
+            assert!(out.len() + 200 > batch.len() && out.len() < batch.len());
+            for (a, b) in out.iter().zip(&batch) {
+                assert!((a - b).abs() <= 1e-12, "{a} vs {b}");
+            }
+        }
+        assert!(TachoAngle::new(0, fs, 0.0).is_err());
     }
 }
