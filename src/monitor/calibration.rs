@@ -1,0 +1,814 @@
+//! Model-calibrated baselines and thresholds, cached per operating-point bin
+//! (DESIGN.md §7).
+//!
+//! For each bin of [`BinSpec`], a [`BaselineSource`] (the caller's: the simulator
+//! plus the same analysis as the daemon) gives the healthy drive's amplitude of every
+//! indicator at the bin's centre. That *model baseline* sets the shape: which orders
+//! matter and their ratios. Its absolute scale depends on k and the transfer path,
+//! which a site does not know, so the scale is always explicit ([`ScaleSource`]):
+//!
+//! * `model_units`: the model's amplitudes as they are (simulated streams, the demo);
+//! * `file`: a scale identified beforehand from healthy recordings;
+//! * `learned`: the first `N` healthy blocks seen at the bin give the scale. Per
+//!   block the scale estimate is the energy ratio `√(Σ vᵢ² / Σ bᵢ²)` over the
+//!   indicators (dominated by the strong, well-measured mesh and rotation lines);
+//!   the scale is the median of the `N` per-block estimates (robust to a few odd
+//!   blocks). Until then the calibration is `learning { have, need }` and nothing is
+//!   judged against it — never a silent guess.
+//!
+//! Then `alert = baseline × alert_factor`, `danger = baseline × danger_factor`.
+//! An order that the healthy model leaves (almost) empty, e.g. a fault order with
+//! a noise-free model, would get limits at numerical noise; so every baseline is
+//! raised to at least `baseline_floor_ratio × max(baseline)` (default −60 dB).
+//!
+//! ## Never stalling ingestion
+//!
+//! [`CalibrationCache::request`] answers at once: `Ready`/`Learning` with the
+//! calibration, `Pending` while a job runs, `Failed`, or — the first time a bin is
+//! asked for — `Start(job)`. The caller runs [`CalibrationJob::run`] on a worker
+//! thread (it only needs the job and the source) and hands the result back with
+//! [`CalibrationCache::complete`]. Results of jobs started before a
+//! [`CalibrationCache::reload`] are dropped (their version is stale).
+//!
+//! Calibration ids are stable: `{drive}-{bin label}-v{version}`, e.g.
+//! `fca25g29-s4.0-t10.0-v1`; the version counts reloads. The scale source is a
+//! separate field of the calibration and is cited beside the id.
+
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+
+use super::error::{CalibrationError, SettingsError};
+use super::operating_point::{BinKey, BinSpec, OperatingPoint};
+use super::threshold::{ThresholdFactors, ThresholdSet, Thresholds};
+
+/// The healthy baseline of every indicator at an operating point (the caller's model + analysis).
+///
+/// Called from a worker thread, so it must be `Send + Sync` to be shared there.
+pub trait BaselineSource {
+    /// `(indicator name, healthy RMS amplitude)` for every indicator, at `bin_centre`.
+    fn baseline(&self, bin_centre: &OperatingPoint)
+    -> Result<Vec<(String, f64)>, CalibrationError>;
+}
+
+/// Where the amplitude scale of a calibration comes from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", tag = "kind")]
+pub enum ScaleSource {
+    /// The model's own units (simulated data).
+    ModelUnits,
+    /// Learned from the first `blocks` healthy blocks at the bin.
+    Learned { blocks: u32 },
+    /// Read from a calibration file.
+    File { path: String },
+}
+
+impl ScaleSource {
+    /// `model_units`, `learned` or `file`.
+    pub fn as_str(&self) -> &'static str {
+        match self {
+            ScaleSource::ModelUnits => "model_units",
+            ScaleSource::Learned { .. } => "learned",
+            ScaleSource::File { .. } => "file",
+        }
+    }
+}
+
+/// How the cache scales model baselines: the configured choice.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ScaleMode {
+    /// Use model units.
+    ModelUnits,
+    /// Learn the scale from the first `blocks` healthy blocks at each bin (≥ 1).
+    Learned { blocks: u32 },
+    /// A known scale, read from a calibration file at `path` by the caller.
+    File { path: String, scale: f64 },
+}
+
+/// Whether a calibration can be judged against.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case", tag = "state")]
+pub enum CalibrationState {
+    Ready,
+    /// The scale is being learned: `have` of `need` healthy blocks seen.
+    Learning {
+        have: u32,
+        need: u32,
+    },
+}
+
+/// Baselines and thresholds for one operating-point bin.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Calibration {
+    /// Stable id, cited in every alarm: `fca25g29-s4.0-t10.0-v1`.
+    pub id: String,
+    pub bin: BinKey,
+    /// Where the model was run.
+    pub centre: OperatingPoint,
+    /// The model's healthy amplitudes (after the floor), in model units.
+    pub model_baselines: Vec<(String, f64)>,
+    /// The baselines the thresholds are made from: `scale × model_baselines`.
+    pub baselines: Vec<(String, f64)>,
+    pub scale: ScaleSource,
+    /// Sensor units per model unit (1 for model units; 0 while learning).
+    pub scale_factor: f64,
+    pub state: CalibrationState,
+    /// Empty while learning.
+    pub thresholds: ThresholdSet,
+}
+
+impl Calibration {
+    /// The limits of an indicator, only when the calibration is ready.
+    pub fn thresholds_for(&self, indicator: &str) -> Option<Thresholds> {
+        match self.state {
+            CalibrationState::Ready => self.thresholds.get(indicator),
+            CalibrationState::Learning { .. } => None,
+        }
+    }
+
+    pub fn is_ready(&self) -> bool {
+        self.state == CalibrationState::Ready
+    }
+
+    /// The baseline of an indicator (scaled).
+    pub fn baseline(&self, indicator: &str) -> Option<f64> {
+        self.baselines
+            .iter()
+            .find(|(n, _)| n == indicator)
+            .map(|(_, b)| *b)
+    }
+}
+
+/// Cache settings.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CacheConfig {
+    /// The drive's name, first part of every calibration id.
+    pub drive: String,
+    pub bins: BinSpec,
+    pub factors: ThresholdFactors,
+    pub scale: ScaleMode,
+    /// Least baseline as a fraction of the largest one, in `[0, 1)`.
+    pub baseline_floor_ratio: f64,
+    /// The indicators every calibration must cover (empty: whatever the source gives).
+    pub indicators: Vec<String>,
+}
+
+impl CacheConfig {
+    /// Model units, default bins and factors, a −60 dB floor.
+    pub fn new(drive: impl Into<String>, indicators: Vec<String>) -> Self {
+        Self {
+            drive: drive.into(),
+            bins: BinSpec::default(),
+            factors: ThresholdFactors::default(),
+            scale: ScaleMode::ModelUnits,
+            baseline_floor_ratio: 1e-3,
+            indicators,
+        }
+    }
+
+    /// Keys: `bins.*`, `calibration.learn_blocks`, `calibration.scale`,
+    /// `calibration.baseline_floor_ratio`.
+    pub fn validate(&self) -> Result<(), SettingsError> {
+        self.bins.validate()?;
+        match &self.scale {
+            ScaleMode::Learned { blocks } if *blocks == 0 => {
+                return Err(SettingsError::new(
+                    "calibration.learn_blocks",
+                    blocks,
+                    "an integer ≥ 1",
+                ));
+            }
+            ScaleMode::File { scale, .. } if !(scale.is_finite() && *scale > 0.0) => {
+                return Err(SettingsError::new(
+                    "calibration.scale",
+                    scale,
+                    "a finite scale > 0",
+                ));
+            }
+            _ => {}
+        }
+        if !(self.baseline_floor_ratio >= 0.0 && self.baseline_floor_ratio < 1.0) {
+            return Err(SettingsError::new(
+                "calibration.baseline_floor_ratio",
+                self.baseline_floor_ratio,
+                "a fraction in [0, 1)",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A calibration to run off the ingestion path.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrationJob {
+    pub id: String,
+    pub bin: BinKey,
+    pub centre: OperatingPoint,
+    version: u32,
+}
+
+impl CalibrationJob {
+    /// Runs the model (slow: call it on a worker thread).
+    pub fn run(&self, source: &dyn BaselineSource) -> CalibrationOutcome {
+        CalibrationOutcome {
+            job: self.clone(),
+            result: source.baseline(&self.centre),
+        }
+    }
+}
+
+/// The result of a job, to give back to [`CalibrationCache::complete`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct CalibrationOutcome {
+    pub job: CalibrationJob,
+    pub result: Result<Vec<(String, f64)>, CalibrationError>,
+}
+
+/// The cache's answer for a bin.
+#[derive(Debug, PartialEq)]
+pub enum Lookup<'a> {
+    /// First request: run this job and give the outcome back.
+    Start(CalibrationJob),
+    /// A job for this bin is running.
+    Pending,
+    /// The calibration exists; judge only when [`Calibration::is_ready`].
+    Found(&'a Calibration),
+    /// The calibration failed (kept until [`CalibrationCache::reload`] or
+    /// [`CalibrationCache::retry`]).
+    Failed(&'a CalibrationError),
+}
+
+#[derive(Debug)]
+enum Entry {
+    Pending,
+    Found(Calibration, Learner),
+    Failed(CalibrationError),
+}
+
+/// Per-block scale estimates while learning.
+#[derive(Debug, Default)]
+struct Learner {
+    estimates: Vec<f64>,
+}
+
+/// Calibrations per bin of one machine (the learned scale is a property of the
+/// machine's sensor, so each machine has its own cache).
+#[derive(Debug)]
+pub struct CalibrationCache {
+    cfg: CacheConfig,
+    version: u32,
+    entries: HashMap<BinKey, Entry>,
+}
+
+impl CalibrationCache {
+    /// An empty cache; fails on invalid settings.
+    pub fn new(cfg: CacheConfig) -> Result<Self, SettingsError> {
+        cfg.validate()?;
+        Ok(Self {
+            cfg,
+            version: 1,
+            entries: HashMap::new(),
+        })
+    }
+
+    pub fn config(&self) -> &CacheConfig {
+        &self.cfg
+    }
+
+    /// The bin spec the keys come from.
+    pub fn bins(&self) -> &BinSpec {
+        &self.cfg.bins
+    }
+
+    /// The id a calibration of `bin` has in the current version.
+    pub fn id_of(&self, bin: &BinKey) -> String {
+        format!(
+            "{}-{}-v{}",
+            self.cfg.drive,
+            self.cfg.bins.label(bin),
+            self.version
+        )
+    }
+
+    /// Answers at once; the first request for a bin returns the job to run.
+    pub fn request(&mut self, bin: BinKey) -> Lookup<'_> {
+        if let std::collections::hash_map::Entry::Vacant(slot) = self.entries.entry(bin) {
+            slot.insert(Entry::Pending);
+            return Lookup::Start(CalibrationJob {
+                id: self.id_of(&bin),
+                bin,
+                centre: self.cfg.bins.centre(&bin),
+                version: self.version,
+            });
+        }
+        match self.entries.get(&bin) {
+            Some(Entry::Found(c, _)) => Lookup::Found(c),
+            Some(Entry::Failed(e)) => Lookup::Failed(e),
+            _ => Lookup::Pending,
+        }
+    }
+
+    /// The calibration of a bin, if there is one (ready or learning).
+    pub fn get(&self, bin: &BinKey) -> Option<&Calibration> {
+        match self.entries.get(bin) {
+            Some(Entry::Found(c, _)) => Some(c),
+            _ => None,
+        }
+    }
+
+    /// Stores a job's result. Returns the calibration's state, `Ok(None)` for a
+    /// stale result (from before a reload, or for a bin no longer pending), or the
+    /// error (which is also kept for the bin).
+    pub fn complete(
+        &mut self,
+        outcome: CalibrationOutcome,
+    ) -> Result<Option<CalibrationState>, CalibrationError> {
+        let job = outcome.job;
+        if job.version != self.version
+            || !matches!(self.entries.get(&job.bin), Some(Entry::Pending))
+        {
+            return Ok(None);
+        }
+        match outcome.result.and_then(|b| self.build(&job, b)) {
+            Ok(cal) => {
+                let state = cal.state;
+                self.entries
+                    .insert(job.bin, Entry::Found(cal, Learner::default()));
+                Ok(Some(state))
+            }
+            Err(e) => {
+                self.entries.insert(job.bin, Entry::Failed(e.clone()));
+                Err(e)
+            }
+        }
+    }
+
+    fn build(
+        &self,
+        job: &CalibrationJob,
+        raw: Vec<(String, f64)>,
+    ) -> Result<Calibration, CalibrationError> {
+        let id = job.id.clone();
+        // Keep the configured indicators' order; every one must be there.
+        let picked: Vec<(String, f64)> = if self.cfg.indicators.is_empty() {
+            raw
+        } else {
+            self.cfg
+                .indicators
+                .iter()
+                .map(|name| {
+                    raw.iter()
+                        .find(|(n, _)| n == name)
+                        .map(|(n, b)| (n.clone(), *b))
+                        .ok_or_else(|| CalibrationError::MissingIndicator {
+                            id: id.clone(),
+                            indicator: name.clone(),
+                        })
+                })
+                .collect::<Result<_, _>>()?
+        };
+        for (n, b) in &picked {
+            if !(b.is_finite() && *b >= 0.0) {
+                return Err(CalibrationError::BadBaseline {
+                    id: id.clone(),
+                    indicator: n.clone(),
+                    value: *b,
+                });
+            }
+        }
+        let max = picked.iter().map(|(_, b)| *b).fold(0.0, f64::max);
+        if max <= 0.0 {
+            let indicator = picked.first().map(|(n, _)| n.clone()).unwrap_or_default();
+            return Err(CalibrationError::BadBaseline {
+                id,
+                indicator,
+                value: 0.0,
+            });
+        }
+        let floor = self.cfg.baseline_floor_ratio * max;
+        let model: Vec<(String, f64)> =
+            picked.into_iter().map(|(n, b)| (n, b.max(floor))).collect();
+        let (scale, scale_factor, state) = match &self.cfg.scale {
+            ScaleMode::ModelUnits => (ScaleSource::ModelUnits, 1.0, CalibrationState::Ready),
+            ScaleMode::File { path, scale } => (
+                ScaleSource::File { path: path.clone() },
+                *scale,
+                CalibrationState::Ready,
+            ),
+            ScaleMode::Learned { blocks } => (
+                ScaleSource::Learned { blocks: *blocks },
+                0.0,
+                CalibrationState::Learning {
+                    have: 0,
+                    need: *blocks,
+                },
+            ),
+        };
+        let mut cal = Calibration {
+            id,
+            bin: job.bin,
+            centre: job.centre,
+            model_baselines: model,
+            baselines: Vec::new(),
+            scale,
+            scale_factor,
+            state,
+            thresholds: ThresholdSet::new(),
+        };
+        if state == CalibrationState::Ready {
+            apply_scale(&mut cal, scale_factor, &self.cfg.factors)?;
+        }
+        Ok(cal)
+    }
+
+    /// Feeds one healthy block's indicator values to a bin that is learning its
+    /// scale. Blocks whose values give no usable estimate (non-finite, all zero) are
+    /// skipped. Returns the state after the block, `None` when the bin is not
+    /// learning (ready, pending, failed or unknown).
+    pub fn observe(&mut self, bin: &BinKey, values: &[(&str, f64)]) -> Option<CalibrationState> {
+        let factors = self.cfg.factors;
+        let Some(Entry::Found(cal, learner)) = self.entries.get_mut(bin) else {
+            return None;
+        };
+        let CalibrationState::Learning { need, .. } = cal.state else {
+            return None;
+        };
+        let (mut num, mut den) = (0.0, 0.0);
+        for (name, v) in values {
+            let Some((_, b)) = cal.model_baselines.iter().find(|(n, _)| n == name) else {
+                continue;
+            };
+            if v.is_finite() && *v >= 0.0 {
+                num += v * v;
+                den += b * b;
+            }
+        }
+        if den > 0.0 && num > 0.0 {
+            learner.estimates.push((num / den).sqrt());
+        }
+        let have = learner.estimates.len() as u32;
+        if have < need {
+            cal.state = CalibrationState::Learning { have, need };
+            return Some(cal.state);
+        }
+        let scale = median(&mut learner.estimates);
+        if apply_scale(cal, scale, &factors).is_err() {
+            // Cannot happen for a finite scale > 0; keep learning rather than judge badly.
+            learner.estimates.clear();
+            cal.state = CalibrationState::Learning { have: 0, need };
+            return Some(cal.state);
+        }
+        cal.state = CalibrationState::Ready;
+        Some(cal.state)
+    }
+
+    /// Lets a failed bin be tried again at its next request.
+    pub fn retry(&mut self, bin: &BinKey) {
+        if matches!(self.entries.get(bin), Some(Entry::Failed(_))) {
+            self.entries.remove(bin);
+        }
+    }
+
+    /// Drops every calibration and bumps the version (settings or model reloaded):
+    /// the next requests start new jobs with new ids, and late results of old jobs
+    /// are ignored.
+    pub fn reload(&mut self, cfg: Option<CacheConfig>) -> Result<(), SettingsError> {
+        if let Some(c) = cfg {
+            c.validate()?;
+            self.cfg = c;
+        }
+        self.version += 1;
+        self.entries.clear();
+        Ok(())
+    }
+
+    /// The current version (1 at start, +1 per reload).
+    pub fn version(&self) -> u32 {
+        self.version
+    }
+
+    /// Number of bins known (any state).
+    pub fn len(&self) -> usize {
+        self.entries.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.entries.is_empty()
+    }
+}
+
+fn apply_scale(
+    cal: &mut Calibration,
+    scale: f64,
+    factors: &ThresholdFactors,
+) -> Result<(), CalibrationError> {
+    let scaled: Vec<(String, f64)> = cal
+        .model_baselines
+        .iter()
+        .map(|(n, b)| (n.clone(), b * scale))
+        .collect();
+    let set = ThresholdSet::from_baselines(scaled.iter().map(|(n, b)| (n.as_str(), *b)), factors)
+        .map_err(|(indicator, value)| CalibrationError::BadBaseline {
+        id: cal.id.clone(),
+        indicator,
+        value,
+    })?;
+    cal.baselines = scaled;
+    cal.thresholds = set;
+    cal.scale_factor = scale;
+    Ok(())
+}
+
+/// Median (mean of the middle two for an even count); the slice is sorted in place.
+fn median(x: &mut [f64]) -> f64 {
+    x.sort_by(f64::total_cmp);
+    let n = x.len();
+    if n == 0 {
+        return f64::NAN;
+    }
+    if n % 2 == 1 {
+        x[n / 2]
+    } else {
+        0.5 * (x[n / 2 - 1] + x[n / 2])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::monitor::threshold::Factor;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, Normal};
+    use std::sync::atomic::{AtomicUsize, Ordering};
+
+    /// A model whose mesh amplitude grows with speed², rotation with speed.
+    struct Toy {
+        calls: AtomicUsize,
+    }
+
+    impl BaselineSource for Toy {
+        fn baseline(&self, c: &OperatingPoint) -> Result<Vec<(String, f64)>, CalibrationError> {
+            self.calls.fetch_add(1, Ordering::SeqCst);
+            if c.torque_nm > 100.0 {
+                return Err(CalibrationError::Source {
+                    speed_hz: c.speed_hz,
+                    torque_nm: c.torque_nm,
+                    message: "torque beyond the model's range".into(),
+                });
+            }
+            let s = c.speed_hz.abs();
+            Ok(vec![
+                ("rotation_1".into(), 0.01 * s),
+                ("mesh_1".into(), 0.02 * s * s),
+                ("housing_pin".into(), 0.0),
+            ])
+        }
+    }
+
+    fn toy() -> Toy {
+        Toy {
+            calls: AtomicUsize::new(0),
+        }
+    }
+
+    fn names() -> Vec<String> {
+        vec!["rotation_1".into(), "mesh_1".into(), "housing_pin".into()]
+    }
+
+    fn cache(scale: ScaleMode) -> CalibrationCache {
+        let mut cfg = CacheConfig::new("fca25g29", names());
+        cfg.factors = ThresholdFactors::new(Factor::Ratio(2.0), Factor::Ratio(4.0)).unwrap();
+        cfg.scale = scale;
+        CalibrationCache::new(cfg).unwrap()
+    }
+
+    fn bin(c: &CalibrationCache, s: f64, t: f64) -> BinKey {
+        c.bins().bin_of(&OperatingPoint::new(s, t)).unwrap()
+    }
+
+    #[test]
+    fn pending_then_ready() {
+        let src = toy();
+        let mut c = cache(ScaleMode::ModelUnits);
+        let b = bin(&c, 4.0, 9.0);
+        let Lookup::Start(job) = c.request(b) else {
+            panic!("first request starts a job")
+        };
+        assert_eq!(job.id, "fca25g29-s4.0-t10.0-v1");
+        assert_eq!(job.centre, OperatingPoint::new(4.0, 10.0));
+        // Asked again while the job runs: pending, and no second job.
+        assert_eq!(c.request(b), Lookup::Pending);
+        assert_eq!(c.request(b), Lookup::Pending);
+        // The job runs elsewhere (here: another thread), the cache does not wait.
+        let outcome = std::thread::scope(|s| s.spawn(|| job.run(&src)).join().unwrap());
+        assert_eq!(c.complete(outcome).unwrap(), Some(CalibrationState::Ready));
+        let Lookup::Found(cal) = c.request(b) else {
+            panic!()
+        };
+        assert!(cal.is_ready());
+        assert_eq!(cal.scale, ScaleSource::ModelUnits);
+        let t = cal.thresholds_for("mesh_1").unwrap();
+        assert!((t.alert - 2.0 * 0.32).abs() < 1e-12);
+        assert!((t.danger - 4.0 * 0.32).abs() < 1e-12);
+        // The empty housing-pin order got the −60 dB floor, not zero limits.
+        let hp = cal.baseline("housing_pin").unwrap();
+        assert!((hp - 1e-3 * 0.32).abs() < 1e-15, "{hp}");
+        assert_eq!(src.calls.load(Ordering::SeqCst), 1);
+    }
+
+    #[test]
+    fn each_bin_its_own_calibration_and_reload_changes_ids() {
+        let src = toy();
+        let mut c = cache(ScaleMode::ModelUnits);
+        let slow = bin(&c, 2.0, 0.0);
+        let fast = bin(&c, -8.0, 0.0);
+        let Lookup::Start(j1) = c.request(slow) else {
+            panic!()
+        };
+        let Lookup::Start(j2) = c.request(fast) else {
+            panic!()
+        };
+        assert_eq!(j2.id, "fca25g29-s-8.0-t0.0-v1");
+        c.complete(j2.run(&src)).unwrap();
+        c.complete(j1.run(&src)).unwrap();
+        let a = c.get(&slow).unwrap().thresholds_for("mesh_1").unwrap();
+        let b = c.get(&fast).unwrap().thresholds_for("mesh_1").unwrap();
+        assert!((b.alert / a.alert - 16.0).abs() < 1e-9);
+        // Reload: new version, old results dropped, new ids.
+        let Lookup::Start(stale) = c.request(bin(&c, 6.0, 0.0)) else {
+            panic!()
+        };
+        c.reload(None).unwrap();
+        assert!(c.is_empty());
+        assert_eq!(c.complete(stale.run(&src)).unwrap(), None);
+        let Lookup::Start(j) = c.request(slow) else {
+            panic!()
+        };
+        assert_eq!(j.id, "fca25g29-s2.0-t0.0-v2");
+    }
+
+    #[test]
+    fn failures_are_kept_and_can_be_retried() {
+        let src = toy();
+        let mut c = cache(ScaleMode::ModelUnits);
+        let b = bin(&c, 4.0, 200.0);
+        let Lookup::Start(j) = c.request(b) else {
+            panic!()
+        };
+        let e = c.complete(j.run(&src)).unwrap_err();
+        assert!(e.to_string().contains("torque beyond"));
+        assert!(matches!(c.request(b), Lookup::Failed(_)));
+        c.retry(&b);
+        assert!(matches!(c.request(b), Lookup::Start(_)));
+    }
+
+    #[test]
+    fn bad_baselines_are_errors() {
+        struct Bad(f64, bool);
+        impl BaselineSource for Bad {
+            fn baseline(&self, _: &OperatingPoint) -> Result<Vec<(String, f64)>, CalibrationError> {
+                let mut v = vec![("rotation_1".into(), 0.1), ("mesh_1".into(), self.0)];
+                if self.1 {
+                    v.push(("housing_pin".into(), 0.0));
+                }
+                Ok(v)
+            }
+        }
+        let mut c = cache(ScaleMode::ModelUnits);
+        let b = bin(&c, 4.0, 0.0);
+        let Lookup::Start(j) = c.request(b) else {
+            panic!()
+        };
+        let e = c.complete(j.run(&Bad(0.1, false))).unwrap_err();
+        assert!(
+            matches!(e, CalibrationError::MissingIndicator { ref indicator, .. } if indicator == "housing_pin")
+        );
+        c.retry(&b);
+        let Lookup::Start(j) = c.request(b) else {
+            panic!()
+        };
+        let e = c.complete(j.run(&Bad(f64::NAN, true))).unwrap_err();
+        assert!(
+            matches!(e, CalibrationError::BadBaseline { ref indicator, .. } if indicator == "mesh_1")
+        );
+        assert!(e.to_string().contains("mesh_1"));
+    }
+
+    #[test]
+    fn learned_scale_from_healthy_blocks() {
+        let src = toy();
+        let mut c = cache(ScaleMode::Learned { blocks: 20 });
+        let b = bin(&c, 4.0, 0.0);
+        let Lookup::Start(j) = c.request(b) else {
+            panic!()
+        };
+        assert_eq!(
+            c.complete(j.run(&src)).unwrap(),
+            Some(CalibrationState::Learning { have: 0, need: 20 })
+        );
+        let cal = c.get(&b).unwrap();
+        assert!(
+            cal.thresholds_for("mesh_1").is_none(),
+            "nothing is judged while learning"
+        );
+        // The real sensor reads 37× the model, with 10 % noise on each line.
+        let k = 37.0;
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let noise = Normal::new(1.0, 0.1).unwrap();
+        for blk in 0..20u32 {
+            let v = [
+                ("rotation_1", k * 0.04 * noise.sample(&mut rng)),
+                ("mesh_1", k * 0.32 * noise.sample(&mut rng)),
+                ("housing_pin", k * 0.00032 * noise.sample(&mut rng)),
+            ];
+            let st = c.observe(&b, &v).unwrap();
+            if blk < 19 {
+                assert_eq!(
+                    st,
+                    CalibrationState::Learning {
+                        have: blk + 1,
+                        need: 20
+                    }
+                );
+            } else {
+                assert_eq!(st, CalibrationState::Ready);
+            }
+        }
+        let cal = c.get(&b).unwrap();
+        assert_eq!(cal.scale, ScaleSource::Learned { blocks: 20 });
+        assert!(
+            (cal.scale_factor / k - 1.0).abs() < 0.05,
+            "{}",
+            cal.scale_factor
+        );
+        let t = cal.thresholds_for("mesh_1").unwrap();
+        assert!((t.alert / (2.0 * k * 0.32) - 1.0).abs() < 0.05);
+        // Once ready, more blocks change nothing.
+        assert_eq!(c.observe(&b, &[("mesh_1", 1e6)]), None);
+    }
+
+    #[test]
+    fn learning_skips_useless_blocks_and_a_file_scale_is_ready_at_once() {
+        let src = toy();
+        let mut c = cache(ScaleMode::Learned { blocks: 2 });
+        let b = bin(&c, 4.0, 0.0);
+        let Lookup::Start(j) = c.request(b) else {
+            panic!()
+        };
+        c.complete(j.run(&src)).unwrap();
+        let st = c
+            .observe(&b, &[("mesh_1", f64::NAN), ("other", 3.0)])
+            .unwrap();
+        assert_eq!(st, CalibrationState::Learning { have: 0, need: 2 });
+        let mut f = cache(ScaleMode::File {
+            path: "site.toml".into(),
+            scale: 5.0,
+        });
+        let Lookup::Start(j) = f.request(b) else {
+            panic!()
+        };
+        assert_eq!(
+            f.complete(j.run(&src)).unwrap(),
+            Some(CalibrationState::Ready)
+        );
+        let cal = f.get(&b).unwrap();
+        assert_eq!(
+            cal.scale,
+            ScaleSource::File {
+                path: "site.toml".into()
+            }
+        );
+        assert!((cal.thresholds_for("mesh_1").unwrap().alert - 2.0 * 5.0 * 0.32).abs() < 1e-12);
+    }
+
+    #[test]
+    fn settings_are_validated() {
+        let mut cfg = CacheConfig::new("d", vec![]);
+        cfg.scale = ScaleMode::Learned { blocks: 0 };
+        assert_eq!(
+            CalibrationCache::new(cfg.clone()).unwrap_err().key,
+            "calibration.learn_blocks"
+        );
+        cfg.scale = ScaleMode::File {
+            path: "x".into(),
+            scale: -1.0,
+        };
+        assert_eq!(
+            CalibrationCache::new(cfg.clone()).unwrap_err().key,
+            "calibration.scale"
+        );
+        cfg.scale = ScaleMode::ModelUnits;
+        cfg.baseline_floor_ratio = 1.0;
+        assert_eq!(
+            CalibrationCache::new(cfg).unwrap_err().key,
+            "calibration.baseline_floor_ratio"
+        );
+    }
+
+    #[test]
+    fn median_of_odd_and_even() {
+        assert_eq!(median(&mut [3.0, 1.0, 2.0]), 2.0);
+        assert_eq!(median(&mut [4.0, 1.0, 2.0, 3.0]), 2.5);
+        assert!(median(&mut []).is_nan());
+    }
+}
