@@ -19,6 +19,7 @@
 //! | [`alarm`] | the state machine: on/off delays, hysteresis, latching, `not_ok`, `inactive`, transitions, status |
 //! | [`quality`] | NaN/Inf, clipping, flat line, stalled or missing encoder |
 //! | [`diagnosis`] | worst level and suspects, naming every family on a shared order |
+//! | [`machine`] | the three wired together per machine, as the daemon and `analyze` use them |
 //!
 //! Conventions: indicator values and thresholds are RMS amplitudes (a sinusoid of
 //! peak A shows A/√2) in the calibration's scale (model units unless a scale is
@@ -36,6 +37,7 @@ pub mod calibration;
 pub mod diagnosis;
 pub mod error;
 pub mod level;
+pub mod machine;
 pub mod operating_point;
 pub mod quality;
 pub mod threshold;
@@ -50,6 +52,7 @@ pub use calibration::{
 pub use diagnosis::{Diagnosis, diagnose};
 pub use error::{CalibrationError, SettingsError};
 pub use level::Level;
+pub use machine::MachineMonitor;
 pub use operating_point::{BinKey, BinSpec, BinTracker, OperatingPoint};
 pub use quality::{NotOkReason, QualityConfig, QualityVerdict};
 pub use threshold::{Factor, ThresholdFactors, ThresholdSet, Thresholds};

@@ -1,0 +1,157 @@
+//! One machine's monitor: bin tracker + calibration cache + alarm state, wired
+//! the way the daemon and `cyclomon analyze` both use them.
+//!
+//! Per block, [`MachineMonitor::process_block`]:
+//!
+//! 1. moves the [`BinTracker`] to the block's operating point (only for blocks of
+//!    good quality with a finite point; otherwise the current bin stays);
+//! 2. asks the [`CalibrationCache`] for the bin. The first time it hands back a
+//!    [`CalibrationJob`]: the caller runs it on a worker thread and gives the
+//!    outcome to [`MachineMonitor::complete`]. Until then nothing is judged, and
+//!    ingestion goes on;
+//! 3. judges the block with [`MachineAlarms`] against the bin's calibration;
+//! 4. while the calibration learns its scale, feeds the block to it — only a block
+//!    of good quality on an active machine counts as a healthy block.
+//!
+//! The caller must not lose a job: a bin stays `pending` until its outcome is
+//! completed (or the cache is reloaded).
+
+use super::alarm::{
+    AlarmConfig, BlockInput, MachineAlarms, MachineStatus, Transition, UnknownIndicator,
+};
+use super::calibration::{
+    CacheConfig, CalibrationCache, CalibrationJob, CalibrationOutcome, CalibrationState, Lookup,
+};
+use super::diagnosis::Diagnosis;
+use super::error::{CalibrationError, SettingsError};
+use super::level::Level;
+use super::operating_point::{BinKey, BinTracker};
+use crate::drive::orders::CharacteristicOrder;
+
+/// Tracker, cache and alarm state of one machine.
+#[derive(Debug)]
+pub struct MachineMonitor {
+    tracker: BinTracker,
+    cache: CalibrationCache,
+    alarms: MachineAlarms,
+    names: Vec<String>,
+}
+
+impl MachineMonitor {
+    /// `cache.indicators` is filled from `indicators` when left empty.
+    pub fn new(
+        machine: impl Into<String>,
+        indicators: &[CharacteristicOrder],
+        alarm: AlarmConfig,
+        mut cache: CacheConfig,
+    ) -> Result<Self, SettingsError> {
+        let names: Vec<String> = indicators.iter().map(|o| o.name.clone()).collect();
+        if cache.indicators.is_empty() {
+            cache.indicators = names.clone();
+        }
+        Ok(Self {
+            tracker: BinTracker::new(cache.bins),
+            cache: CalibrationCache::new(cache)?,
+            alarms: MachineAlarms::new(machine, indicators, alarm)?,
+            names,
+        })
+    }
+
+    /// Judges one block, appends its transitions to `out`, and returns a calibration
+    /// job to run when the block entered a bin never seen before.
+    pub fn process_block(
+        &mut self,
+        block: &BlockInput<'_>,
+        out: &mut Vec<Transition>,
+    ) -> Option<CalibrationJob> {
+        let key = if block.quality.is_good() && block.point.is_finite() {
+            self.tracker.update(&block.point).map(|u| u.key)
+        } else {
+            self.tracker.current()
+        };
+        let Some(key) = key else {
+            self.alarms.process_block(block, None, out);
+            return None;
+        };
+        let (job, learning) = match self.cache.request(key) {
+            Lookup::Start(job) => {
+                self.alarms.process_block(block, None, out);
+                (Some(job), false)
+            }
+            Lookup::Found(cal) => {
+                let learning = !cal.is_ready();
+                self.alarms.process_block(block, Some(cal), out);
+                (None, learning)
+            }
+            Lookup::Pending | Lookup::Failed(_) => {
+                self.alarms.process_block(block, None, out);
+                (None, false)
+            }
+        };
+        if learning && block.quality.is_good() && self.alarms.machine_level() == Level::Ok {
+            self.learn(&key, block.values);
+        }
+        job
+    }
+
+    fn learn(&mut self, key: &BinKey, values: &[f64]) {
+        let named: Vec<(&str, f64)> = self
+            .names
+            .iter()
+            .map(String::as_str)
+            .zip(values.iter().copied())
+            .collect();
+        self.cache.observe(key, &named);
+    }
+
+    /// Stores a job's outcome (see [`CalibrationCache::complete`]).
+    pub fn complete(
+        &mut self,
+        outcome: CalibrationOutcome,
+    ) -> Result<Option<CalibrationState>, CalibrationError> {
+        self.cache.complete(outcome)
+    }
+
+    /// See [`MachineAlarms::acknowledge`].
+    pub fn acknowledge(
+        &mut self,
+        indicator: Option<&str>,
+        time_ns: i64,
+        out: &mut Vec<Transition>,
+    ) -> Result<usize, UnknownIndicator> {
+        self.alarms.acknowledge(indicator, time_ns, out)
+    }
+
+    /// The alarm status, with the calibration state of the current bin as it is
+    /// now (the alarm state saw it before the block's learning step).
+    pub fn status(&self) -> MachineStatus {
+        let mut st = self.alarms.status();
+        if let Some(cal) = self.tracker.current().and_then(|b| self.cache.get(&b)) {
+            st.calibration_id = Some(cal.id.clone());
+            st.calibration_state = Some(cal.state);
+        }
+        st
+    }
+
+    pub fn diagnosis(&self, tolerance: f64) -> Diagnosis {
+        self.alarms.diagnosis(tolerance)
+    }
+
+    /// The bin the machine is in, if any.
+    pub fn bin(&self) -> Option<BinKey> {
+        self.tracker.current()
+    }
+
+    pub fn alarms(&self) -> &MachineAlarms {
+        &self.alarms
+    }
+
+    pub fn cache(&self) -> &CalibrationCache {
+        &self.cache
+    }
+
+    /// Settings or model reloaded: every calibration is made again (new ids).
+    pub fn reload(&mut self, cache: Option<CacheConfig>) -> Result<(), SettingsError> {
+        self.cache.reload(cache)
+    }
+}
