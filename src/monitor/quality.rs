@@ -288,21 +288,30 @@ pub fn min_advance_rad(angles: &[f64], span: usize) -> Option<f64> {
     // Unwrapped angle relative to the first sample, built on the fly in a ring of
     // the last `span` values, so nothing is allocated beyond that window.
     let mut ring = vec![0.0f64; span];
+    // `head` is where u[k] goes; it also holds u[k − span], the value it replaces,
+    // so the window's first sample u[k − span + 1] sits one slot further on.
+    let mut head = 1usize % span;
     let mut u = 0.0;
     let mut min = f64::INFINITY;
     for (k, w) in angles.windows(2).enumerate() {
-        let mut d = (w[1] - w[0]) % TAU;
-        if d > PI {
-            d -= TAU;
-        } else if d <= -PI {
-            d += TAU;
+        let mut d = w[1] - w[0];
+        // Only a wrap (or a jump) needs the remainder; plain steps skip it.
+        if !(-PI < d && d <= PI) {
+            d %= TAU;
+            if d > PI {
+                d -= TAU;
+            } else if d <= -PI {
+                d += TAU;
+            }
         }
         u += d;
-        let idx = k + 1;
-        ring[idx % span] = u;
-        if idx + 1 >= span {
-            let start = ring[(idx + 1) % span];
-            min = min.min((u - start).abs());
+        ring[head] = u;
+        head += 1;
+        if head == span {
+            head = 0;
+        }
+        if k + 2 >= span {
+            min = min.min((u - ring[head]).abs());
         }
     }
     Some(min)
@@ -310,36 +319,50 @@ pub fn min_advance_rad(angles: &[f64], span: usize) -> Option<f64> {
 
 /// Checks the accelerometer samples of one block: `nan`, `no_data`, `clipping`, `flat_line`.
 pub fn check_samples<T: Copy + Into<f64>>(x: &[T], cfg: &QualityConfig) -> QualityVerdict {
+    check_samples_sd(x, cfg).0
+}
+
+/// [`check_samples`] and the standard deviation it found (0 when it stopped before).
+fn check_samples_sd<T: Copy + Into<f64>>(x: &[T], cfg: &QualityConfig) -> (QualityVerdict, f64) {
     let bad = count_non_finite(x);
     if bad > 0 {
-        return QualityVerdict::NotOk(QualityIssue {
-            reason: NotOkReason::Nan,
-            measured: bad as f64,
-            limit: 0.0,
-        });
+        return (
+            QualityVerdict::NotOk(QualityIssue {
+                reason: NotOkReason::Nan,
+                measured: bad as f64,
+                limit: 0.0,
+            }),
+            0.0,
+        );
     }
     if x.is_empty() {
-        return QualityVerdict::not_ok(NotOkReason::NoData);
+        return (QualityVerdict::not_ok(NotOkReason::NoData), 0.0);
     }
     if let Some(fs) = cfg.full_scale {
         let f = clipped_fraction(x, fs, cfg.rail_tolerance);
         if f > cfg.max_clipped_fraction {
-            return QualityVerdict::NotOk(QualityIssue {
-                reason: NotOkReason::Clipping,
-                measured: f,
-                limit: cfg.max_clipped_fraction,
-            });
+            return (
+                QualityVerdict::NotOk(QualityIssue {
+                    reason: NotOkReason::Clipping,
+                    measured: f,
+                    limit: cfg.max_clipped_fraction,
+                }),
+                0.0,
+            );
         }
     }
     let sd = std_dev(x);
     if sd < cfg.flat_std_floor {
-        return QualityVerdict::NotOk(QualityIssue {
-            reason: NotOkReason::FlatLine,
-            measured: sd,
-            limit: cfg.flat_std_floor,
-        });
+        return (
+            QualityVerdict::NotOk(QualityIssue {
+                reason: NotOkReason::FlatLine,
+                measured: sd,
+                limit: cfg.flat_std_floor,
+            }),
+            sd,
+        );
     }
-    QualityVerdict::Good
+    (QualityVerdict::Good, sd)
 }
 
 /// Checks the encoder angles of one block: `nan`, `encoder_stalled` (see the module
@@ -375,14 +398,14 @@ pub fn check_block<T: Copy + Into<f64>>(
     angles: Option<&[f64]>,
     cfg: &QualityConfig,
 ) -> QualityVerdict {
-    let v = check_samples(accel, cfg);
+    let (v, sd) = check_samples_sd(accel, cfg);
     if !v.is_good() {
         return v;
     }
     match angles {
         None if cfg.encoder_required => QualityVerdict::not_ok(NotOkReason::EncoderMissing),
         None => QualityVerdict::Good,
-        Some(a) => check_angles(a, std_dev(accel), cfg),
+        Some(a) => check_angles(a, sd, cfg),
     }
 }
 
