@@ -219,3 +219,41 @@ fn model_units_on_a_mis_scaled_sensor_would_alarm() {
     }
     assert!(d.transitions.len() >= 9);
 }
+
+#[test]
+fn standstill_and_bad_blocks_start_no_job() {
+    let mut d = Drive::new(ScaleMode::ModelUnits);
+    assert!(d.block(OperatingPoint::new(0.0, 0.0), 1.0, 1.0).is_none());
+    assert!(d.block(OperatingPoint::new(0.2, 0.0), 1.0, 1.0).is_none());
+    assert!(d.m.cache().is_empty());
+    assert_eq!(d.transitions.len(), 1);
+    assert_eq!(d.transitions[0].level, Level::Inactive);
+    // Running again: a job, and the machine is active.
+    assert!(d.block(AT4, 1.0, 1.0).is_some());
+    assert_eq!(d.m.alarms().machine_level(), Level::Ok);
+}
+
+#[test]
+fn a_silent_stream_is_reported_without_a_block() {
+    let mut d = Drive::new(ScaleMode::ModelUnits);
+    let job = d.block(AT4, 1.0, 1.0).unwrap();
+    d.m.complete(job.run(&Model)).unwrap();
+    d.block(AT4, 1.0, 1.0);
+    let mut out = Vec::new();
+    d.m.report_fault(cyclomon::monitor::NotOkReason::NoData, 42, &mut out);
+    assert_eq!(out.len(), 1);
+    assert_eq!(
+        (out[0].level, out[0].reason, out[0].time_ns),
+        (
+            Level::NotOk,
+            Some(cyclomon::monitor::NotOkReason::NoData),
+            42
+        )
+    );
+    assert_eq!((out[0].speed_hz, out[0].torque_nm), (4.0, 10.0));
+    // Data again: back to ok after quality_off_delay = 2 good blocks.
+    d.block(AT4, 1.0, 1.0);
+    assert_eq!(d.m.alarms().machine_level(), Level::NotOk);
+    d.block(AT4, 1.0, 1.0);
+    assert_eq!(d.m.alarms().machine_level(), Level::Ok);
+}

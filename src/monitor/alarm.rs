@@ -130,7 +130,8 @@ pub struct SpeedWindow {
 }
 
 impl SpeedWindow {
-    fn contains(&self, speed_hz: f64, margin: f64) -> bool {
+    /// True when `min_hz − margin ≤ |speed_hz| ≤ max_hz + margin` (false for NaN).
+    pub fn contains(&self, speed_hz: f64, margin: f64) -> bool {
         let s = speed_hz.abs();
         s >= self.min_hz - margin && s <= self.max_hz + margin
     }
@@ -558,6 +559,20 @@ impl MachineAlarms {
                 out.push(self.indicator_transition(k, previous, block.time_ns));
             }
         }
+    }
+
+    /// A stream fault found without a block (no data for too long, a sequence gap):
+    /// counts as one bad block at the last block's operating point.
+    pub fn report_fault(&mut self, reason: NotOkReason, time_ns: i64, out: &mut Vec<Transition>) {
+        let block = BlockInput {
+            block_start_ns: self.last.start_ns,
+            block_end_ns: self.last.end_ns,
+            time_ns,
+            point: self.last.point,
+            quality: QualityVerdict::not_ok(reason),
+            values: &[],
+        };
+        self.process_block(&block, None, out);
     }
 
     /// Brings latched levels down to the live ones: `indicator` = `None` for all.

@@ -43,7 +43,8 @@ use super::threshold::{ThresholdFactors, ThresholdSet, Thresholds};
 
 /// The healthy baseline of every indicator at an operating point (the caller's model + analysis).
 ///
-/// Called from a worker thread, so it must be `Send + Sync` to be shared there.
+/// Called from a worker thread: share an implementation there as
+/// `Arc<dyn BaselineSource + Send + Sync>`.
 pub trait BaselineSource {
     /// `(indicator name, healthy RMS amplitude)` for every indicator, at `bin_centre`.
     fn baseline(&self, bin_centre: &OperatingPoint)

@@ -3,8 +3,10 @@
 //!
 //! Per block, [`MachineMonitor::process_block`]:
 //!
-//! 1. moves the [`BinTracker`] to the block's operating point (only for blocks of
-//!    good quality with a finite point; otherwise the current bin stays);
+//! 1. moves the [`BinTracker`] to the block's operating point — only for a block
+//!    that can be judged (good quality, a finite point inside the speed window with
+//!    its hysteresis); any other block is passed to the alarm state without a
+//!    calibration, and starts no job (no model run at standstill);
 //! 2. asks the [`CalibrationCache`] for the bin. The first time it hands back a
 //!    [`CalibrationJob`]: the caller runs it on a worker thread and gives the
 //!    outcome to [`MachineMonitor::complete`]. Until then nothing is judged, and
@@ -64,10 +66,16 @@ impl MachineMonitor {
         block: &BlockInput<'_>,
         out: &mut Vec<Transition>,
     ) -> Option<CalibrationJob> {
-        let key = if block.quality.is_good() && block.point.is_finite() {
+        // No calibration for a point that cannot be judged: a stopped drive must not
+        // start a model run at standstill.
+        let w = self.alarms.config().window;
+        let judgeable = block.quality.is_good()
+            && block.point.is_finite()
+            && w.contains(block.point.speed_hz, w.hysteresis_hz);
+        let key = if judgeable {
             self.tracker.update(&block.point).map(|u| u.key)
         } else {
-            self.tracker.current()
+            None
         };
         let Some(key) = key else {
             self.alarms.process_block(block, None, out);
@@ -102,6 +110,16 @@ impl MachineMonitor {
             .zip(values.iter().copied())
             .collect();
         self.cache.observe(key, &named);
+    }
+
+    /// See [`MachineAlarms::report_fault`].
+    pub fn report_fault(
+        &mut self,
+        reason: super::quality::NotOkReason,
+        time_ns: i64,
+        out: &mut Vec<Transition>,
+    ) {
+        self.alarms.report_fault(reason, time_ns, out);
     }
 
     /// Stores a job's outcome (see [`CalibrationCache::complete`]).

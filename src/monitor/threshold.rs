@@ -283,6 +283,9 @@ mod tests {
         assert_eq!(t.a, Factor::Ratio(2.0));
         assert_eq!(t.b, Factor::Db(12.0));
         assert!(toml::from_str::<T>("a = 2.0\nb = \"lots\"").is_err());
+        // An integer is a ratio too; a string number (an environment override) as well.
+        let t: T = toml::from_str("a = 2\nb = \"4.5\"").unwrap();
+        assert_eq!((t.a, t.b), (Factor::Ratio(2.0), Factor::Ratio(4.5)));
         assert_eq!(serde_json::to_string(&Factor::Db(6.0)).unwrap(), "\"6 dB\"");
     }
 
