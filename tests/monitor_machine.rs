@@ -257,3 +257,38 @@ fn a_silent_stream_is_reported_without_a_block() {
     d.block(AT4, 1.0, 1.0);
     assert_eq!(d.m.alarms().machine_level(), Level::Ok);
 }
+
+#[test]
+fn a_failed_calibration_is_visible_and_can_be_retried() {
+    struct Broken;
+    impl BaselineSource for Broken {
+        fn baseline(&self, p: &OperatingPoint) -> Result<Vec<(String, f64)>, CalibrationError> {
+            Err(CalibrationError::Source {
+                speed_hz: p.speed_hz,
+                torque_nm: p.torque_nm,
+                message: "the simulation diverged".into(),
+            })
+        }
+    }
+    let mut d = Drive::new(ScaleMode::ModelUnits);
+    let job = d.block(AT4, 1.0, 10.0).unwrap();
+    assert!(d.m.complete(job.run(&Broken)).is_err());
+    for _ in 0..10 {
+        assert!(d.block(AT4, 1.0, 10.0).is_none());
+    }
+    assert!(d.transitions.is_empty());
+    assert!(
+        d.m.calibration_failure()
+            .unwrap()
+            .to_string()
+            .contains("diverged")
+    );
+    d.m.retry_calibration();
+    let job = d.block(AT4, 1.0, 10.0).expect("retried");
+    d.m.complete(job.run(&Model)).unwrap();
+    assert!(d.m.calibration_failure().is_none());
+    for _ in 0..3 {
+        d.block(AT4, 1.0, 10.0);
+    }
+    assert_eq!(d.transitions.len(), 1);
+}

@@ -316,6 +316,14 @@ impl CalibrationCache {
         }
     }
 
+    /// Why the calibration of a bin failed, if it did.
+    pub fn failure(&self, bin: &BinKey) -> Option<&CalibrationError> {
+        match self.entries.get(bin) {
+            Some(Entry::Failed(e)) => Some(e),
+            _ => None,
+        }
+    }
+
     /// Stores a job's result. Returns the calibration's state, `Ok(None)` for a
     /// stale result (from before a reload, or for a bin no longer pending), or the
     /// error (which is also kept for the bin).
@@ -659,6 +667,7 @@ mod tests {
         let e = c.complete(j.run(&src)).unwrap_err();
         assert!(e.to_string().contains("torque beyond"));
         assert!(matches!(c.request(b), Lookup::Failed(_)));
+        assert_eq!(c.failure(&b), Some(&e));
         c.retry(&b);
         assert!(matches!(c.request(b), Lookup::Start(_)));
     }

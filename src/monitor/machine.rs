@@ -155,6 +155,19 @@ impl MachineMonitor {
         self.alarms.diagnosis(tolerance)
     }
 
+    /// Why the current bin's calibration failed, if it did: nothing is judged there
+    /// until [`MachineMonitor::retry_calibration`] or a reload.
+    pub fn calibration_failure(&self) -> Option<&CalibrationError> {
+        self.tracker.current().and_then(|b| self.cache.failure(&b))
+    }
+
+    /// Lets the current bin's failed calibration start again at the next block.
+    pub fn retry_calibration(&mut self) {
+        if let Some(b) = self.tracker.current() {
+            self.cache.retry(&b);
+        }
+    }
+
     /// The bin the machine is in, if any.
     pub fn bin(&self) -> Option<BinKey> {
         self.tracker.current()
