@@ -1,0 +1,160 @@
+# Set-up of the outside tools the tests use; sourced by scripts/test.
+#
+# Installs, each with its own package manager, only what is missing, and says
+# in one line what it found:
+#   * Debian's `prometheus` package: prometheus and promtool;
+#   * Debian's `systemd` package when systemd-analyze is missing (harmless in
+#     a container: it brings the tools, it does not become init);
+#   * a Python virtualenv in $CYCLOMON_CACHE/venv with eclipse-zenoh;
+#   * zenohd from crates.io (`cargo install zenohd --locked`) into
+#     $CYCLOMON_CACHE/zenohd, the same minor version as the zenoh crate in
+#     Cargo.lock (about 7.5 min cold on 2 cores; skipped once installed).
+# and exports their paths for the tests:
+#   CYCLOMON_TEST_PYTHON, CYCLOMON_TEST_ZENOHD, CYCLOMON_TEST_PROMETHEUS,
+#   CYCLOMON_TEST_PROMTOOL, CYCLOMON_TEST_SYSTEMD_ANALYZE (empty if absent).
+# A variable already set to an executable is used as it is.
+#
+# Works as root with no terminal (CI=true); as another user it uses sudo -n
+# for apt-get when it can, and otherwise says what to install.
+
+CYCLOMON_CACHE="${CYCLOMON_CACHE:-${XDG_CACHE_HOME:-$HOME/.cache}/cyclomon}"
+export CYCLOMON_CACHE
+
+# The zenoh minor version the project builds against (1.10 until Cargo.lock
+# says otherwise): zenohd and the Python package must speak the same protocol.
+zenoh_minor() {
+    local v
+    v="$(awk '/^name = "zenoh"$/ { getline; gsub(/version = |"/, ""); print; exit }' Cargo.lock 2>/dev/null || true)"
+    if [[ "$v" =~ ^([0-9]+)\.([0-9]+)\. ]]; then
+        echo "${BASH_REMATCH[1]}.${BASH_REMATCH[2]}"
+    else
+        echo "1.10"
+    fi
+}
+
+_apt_updated=""
+apt_install() {
+    # apt_install PACKAGE...: install Debian packages, `apt-get update` once per run.
+    local sudo=""
+    if [[ "$(id -u)" != 0 ]]; then
+        if command -v sudo >/dev/null && sudo -n true 2>/dev/null; then
+            sudo="sudo -n"
+        else
+            echo "setup: need root to install Debian packages: $*" >&2
+            echo "setup: run as root, or install them yourself: apt-get install $*" >&2
+            return 1
+        fi
+    fi
+    if ! command -v apt-get >/dev/null; then
+        echo "setup: no apt-get here; install these packages by hand: $*" >&2
+        return 1
+    fi
+    local log="$CYCLOMON_CACHE/apt.log"
+    mkdir -p "$CYCLOMON_CACHE"
+    if [[ -z "$_apt_updated" ]]; then
+        if ! $sudo env DEBIAN_FRONTEND=noninteractive apt-get update -q >"$log" 2>&1; then
+            cat "$log" >&2
+            return 1
+        fi
+        _apt_updated=1
+    fi
+    if ! $sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends "$@" >>"$log" 2>&1; then
+        tail -n 40 "$log" >&2
+        return 1
+    fi
+}
+
+setup_prometheus() {
+    if [[ -x "${CYCLOMON_TEST_PROMTOOL:-}" && -x "${CYCLOMON_TEST_PROMETHEUS:-}" ]]; then
+        :
+    elif command -v promtool >/dev/null && command -v prometheus >/dev/null; then
+        CYCLOMON_TEST_PROMTOOL="$(command -v promtool)"
+        CYCLOMON_TEST_PROMETHEUS="$(command -v prometheus)"
+    else
+        echo "setup: installing Debian's prometheus package"
+        apt_install prometheus
+        CYCLOMON_TEST_PROMTOOL="$(command -v promtool)"
+        CYCLOMON_TEST_PROMETHEUS="$(command -v prometheus)"
+    fi
+    export CYCLOMON_TEST_PROMTOOL CYCLOMON_TEST_PROMETHEUS
+    echo "setup: prometheus $("$CYCLOMON_TEST_PROMETHEUS" --version 2>&1 | awk 'NR==1 {print $3}'), promtool: $CYCLOMON_TEST_PROMTOOL"
+}
+
+setup_systemd_analyze() {
+    CYCLOMON_TEST_SYSTEMD_ANALYZE="${CYCLOMON_TEST_SYSTEMD_ANALYZE:-$(command -v systemd-analyze || true)}"
+    if [[ -z "$CYCLOMON_TEST_SYSTEMD_ANALYZE" ]]; then
+        # Debian's systemd package in a container only brings the tools (it
+        # does not take over PID 1); a host that booted systemd has it already.
+        echo "setup: installing Debian's systemd package for systemd-analyze"
+        if apt_install systemd; then
+            CYCLOMON_TEST_SYSTEMD_ANALYZE="$(command -v systemd-analyze || true)"
+        fi
+    fi
+    export CYCLOMON_TEST_SYSTEMD_ANALYZE
+    if [[ -n "$CYCLOMON_TEST_SYSTEMD_ANALYZE" ]]; then
+        echo "setup: $("$CYCLOMON_TEST_SYSTEMD_ANALYZE" --version | head -n 1)"
+    else
+        echo "setup: NOTE no systemd-analyze: the unit file check will be skipped"
+    fi
+}
+
+setup_python() {
+    local minor="$1" venv="$CYCLOMON_CACHE/venv"
+    if [[ -x "${CYCLOMON_TEST_PYTHON:-}" ]]; then
+        export CYCLOMON_TEST_PYTHON
+        echo "setup: python (given): $CYCLOMON_TEST_PYTHON"
+        return
+    fi
+    local have=""
+    if [[ -x "$venv/bin/python" ]]; then
+        have="$("$venv/bin/python" -c 'import importlib.metadata as m; print(m.version("eclipse-zenoh"))' 2>/dev/null || true)"
+    fi
+    if [[ "$have" != "$minor".* ]]; then
+        echo "setup: creating $venv with eclipse-zenoh ~=$minor.0"
+        if ! command -v python3 >/dev/null; then
+            apt_install python3 python3-venv
+        fi
+        if ! python3 -m venv --clear "$venv" >/dev/null 2>&1; then
+            # Debian splits venv (and ensurepip) out of python3.
+            apt_install python3-venv
+            python3 -m venv --clear "$venv"
+        fi
+        "$venv/bin/python" -m pip install -q --disable-pip-version-check --no-input "eclipse-zenoh~=$minor.0"
+        have="$("$venv/bin/python" -c 'import importlib.metadata as m; print(m.version("eclipse-zenoh"))')"
+    fi
+    CYCLOMON_TEST_PYTHON="$venv/bin/python"
+    export CYCLOMON_TEST_PYTHON
+    echo "setup: python eclipse-zenoh $have: $CYCLOMON_TEST_PYTHON"
+}
+
+# zenohd_version PATH: prints e.g. 1.10.2, or nothing.
+zenohd_version() {
+    "$1" --version 2>/dev/null | grep -oE '[0-9]+\.[0-9]+\.[0-9]+' | head -n 1 || true
+}
+
+setup_zenohd() {
+    local minor="$1" root="$CYCLOMON_CACHE/zenohd" candidate v
+    for candidate in "${CYCLOMON_TEST_ZENOHD:-}" "$root/bin/zenohd" "$(command -v zenohd || true)"; do
+        [[ -n "$candidate" && -x "$candidate" ]] || continue
+        v="$(zenohd_version "$candidate")"
+        if [[ "$v" == "$minor".* ]]; then
+            CYCLOMON_TEST_ZENOHD="$candidate"
+            export CYCLOMON_TEST_ZENOHD
+            echo "setup: zenohd $v: $candidate"
+            return
+        fi
+    done
+    local log="$CYCLOMON_CACHE/zenohd-install.log"
+    mkdir -p "$CYCLOMON_CACHE"
+    echo "setup: installing zenohd ~$minor with cargo into $root (about 7.5 min cold on 2 cores; log $log)"
+    # A temporary target directory, removed after the install: the project's
+    # CARGO_TARGET_DIR keeps only the project's own build.
+    if ! env -u CARGO_TARGET_DIR cargo install --locked --quiet --root "$root" \
+        --version "~$minor" zenohd >"$log" 2>&1; then
+        tail -n 40 "$log" >&2
+        return 1
+    fi
+    CYCLOMON_TEST_ZENOHD="$root/bin/zenohd"
+    export CYCLOMON_TEST_ZENOHD
+    echo "setup: zenohd $(zenohd_version "$CYCLOMON_TEST_ZENOHD"): $CYCLOMON_TEST_ZENOHD"
+}
