@@ -22,6 +22,8 @@ check and a closing "N passed, N failed" line; exits 1 if any check failed.
 """
 
 import argparse
+import importlib.util
+import io
 import json
 import os
 import queue
@@ -325,6 +327,27 @@ def test_alarm_client(endpoint, client, r):
             f"rc {bad.returncode}: {bad.stderr.strip()}")
 
 
+def test_alarm_printer(client, r):
+    """The client's formatting, without a network."""
+    spec = importlib.util.spec_from_file_location("cyclomon_alarms", client)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    out, err = io.StringIO(), io.StringIO()
+    printer = module.AlarmPrinter("text", out=out, err=err)
+    a = alarm("m1", "housing_pin", "danger", "alert", 3)
+    r.check(printer.handle("cyclomon/m1/alarm", "application/json", json.dumps(a).encode()),
+            "text format prints a JSON alarm")
+    line = out.getvalue().strip()
+    r.check(line.startswith("m1 housing_pin (order 29): alert -> danger, value 3.5 (alert 0.4, danger 0.8)")
+            and "calibration cal-3" in line, "text format says machine, indicator, levels, limits", line)
+    printer.handle("cyclomon/m1/alarm", "application/json", b"{not json")
+    printer.handle("cyclomon/m1/alarm", "application/json", b'{"machine": "m1"}')
+    printer.handle("cyclomon/m1/alarm", "application/json", b"[1, 2]")
+    notes = err.getvalue()
+    r.check("not valid JSON" in notes and "without key(s) indicator, order" in notes and "not an object" in notes,
+            "bad JSON, missing keys and a non-object are reported on stderr", notes)
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True)
@@ -334,6 +357,7 @@ def main():
     # Quiet by default: the refused login of check 3 would log an error.
     zenoh.init_log_from_env_or("off")
     r = Results()
+    test_alarm_printer(args.client, r)
     with tempfile.TemporaryDirectory() as tmp:
         users_path = os.path.join(tmp, "users.txt")
         with open(users_path, "w") as f:
