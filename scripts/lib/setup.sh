@@ -58,7 +58,23 @@ apt_install() {
         fi
         _apt_updated=1
     fi
-    if ! $sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends "$@" >>"$log" 2>&1; then
+    # A server package (prometheus) starts its daemon from its maintainer
+    # script, listening on every interface. The tests start their own, on
+    # loopback, and stop them: forbid service starts while installing, the
+    # way Debian's container images do, unless a policy is already in place.
+    local policy="/usr/sbin/policy-rc.d" own_policy=""
+    if [[ ! -e "$policy" ]]; then
+        printf '#!/bin/sh\n# cyclomon scripts/test: no service starts during its installs\nexit 101\n' |
+            $sudo tee "$policy" >/dev/null
+        $sudo chmod 0755 "$policy"
+        own_policy=1
+    fi
+    local rc=0
+    $sudo env DEBIAN_FRONTEND=noninteractive apt-get install -y -q --no-install-recommends "$@" >>"$log" 2>&1 || rc=$?
+    if [[ -n "$own_policy" ]]; then
+        $sudo rm -f "$policy"
+    fi
+    if ((rc != 0)); then
         tail -n 40 "$log" >&2
         return 1
     fi
