@@ -4,7 +4,7 @@
 # in one line what it found:
 #   * Debian's `prometheus` package: prometheus and promtool;
 #   * Debian's `systemd` package when systemd-analyze is missing (harmless in
-#     a container: it brings the tools, it does not become init);
+#     a container: it brings the tools, it does not become init), and strace;
 #   * a Python virtualenv in $CYCLOMON_CACHE/venv with eclipse-zenoh;
 #   * zenohd from crates.io (`cargo install zenohd --locked`) into
 #     $CYCLOMON_CACHE/zenohd, the same minor version as the zenoh crate in
@@ -94,6 +94,14 @@ setup_prometheus() {
     fi
     export CYCLOMON_TEST_PROMTOOL CYCLOMON_TEST_PROMETHEUS
     echo "setup: prometheus $("$CYCLOMON_TEST_PROMETHEUS" --version 2>&1 | awk 'NR==1 {print $3}'), promtool: $CYCLOMON_TEST_PROMTOOL"
+}
+
+setup_strace() {
+    # For the sandbox check of the systemd units (scripts/deploy/sandbox_check.py).
+    if ! command -v strace >/dev/null; then
+        echo "setup: installing Debian's strace package"
+        apt_install strace || echo "setup: NOTE no strace: the sandbox check will be skipped"
+    fi
 }
 
 setup_systemd_analyze() {
