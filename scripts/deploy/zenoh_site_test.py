@@ -3,6 +3,9 @@
 
 Usage: zenoh_site_test.py --config ZENOHD.json5 --client CLIENT.py [--zenohd PATH]
 
+First, without a router: the alarm client against a plain Zenoh peer on
+loopback (the daemon's default set-up), and its formatting on its own.
+
 Starts a router with the site config on a free loopback port (the real
 `zenohd` with --zenohd, otherwise a router opened by the Python eclipse-zenoh
 package with the same file), with a throw-away user/password file, and checks:
@@ -348,6 +351,38 @@ def test_alarm_printer(client, r):
             "bad JSON, missing keys and a non-object are reported on stderr", notes)
 
 
+def test_client_against_peer(client, r):
+    """The daemon's default: a Zenoh peer listening on loopback, no router, no
+    credentials (as `cyclomon demo`). The client connects to it directly."""
+    port = free_port()
+    config = zenoh.Config()
+    config.insert_json5("mode", '"peer"')
+    config.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    config.insert_json5("scouting/multicast/enabled", "false")
+    peer = zenoh.open(config)
+    cmd = [sys.executable, client, "--connect", f"tcp/127.0.0.1:{port}", "--machine", "m7",
+           "--format", "text", "--count", "1", "--timeout", "20"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 15
+        seq = 0
+        while proc.poll() is None and time.monotonic() < deadline:
+            seq += 1
+            peer.put("cyclomon/m8/alarm", json.dumps(alarm("m8", "mesh_1", "alert", "ok", seq)),
+                     encoding=zenoh.Encoding.APPLICATION_JSON)
+            peer.put("cyclomon/m7/alarm", json.dumps(alarm("m7", "housing_pin", "alert", "ok", seq)),
+                     encoding=zenoh.Encoding.APPLICATION_JSON)
+            time.sleep(0.2)
+        out, err = proc.communicate(timeout=WAIT)
+    finally:
+        stop(proc)
+        peer.close()
+    lines = out.splitlines()
+    r.check(proc.returncode == 0 and len(lines) == 1 and lines[0].startswith("m7 housing_pin"),
+            "alarm client reads a peer like `cyclomon demo`, --machine m7 only, text format",
+            f"rc {proc.returncode}, out {out!r}, err {err!r}")
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--config", required=True)
@@ -358,6 +393,7 @@ def main():
     zenoh.init_log_from_env_or("off")
     r = Results()
     test_alarm_printer(args.client, r)
+    test_client_against_peer(args.client, r)
     with tempfile.TemporaryDirectory() as tmp:
         users_path = os.path.join(tmp, "users.txt")
         with open(users_path, "w") as f:

@@ -6,7 +6,7 @@
 #   * Debian's `systemd` package when systemd-analyze is missing (harmless in
 #     a container: it brings the tools, it does not become init), and strace;
 #   * a Python virtualenv in $CYCLOMON_CACHE/venv with eclipse-zenoh;
-#   * zenohd from crates.io (`cargo install zenohd --locked`) into
+#   * zenohd with `cargo install zenohd --locked`, into
 #     $CYCLOMON_CACHE/zenohd, the same minor version as the zenoh crate in
 #     Cargo.lock (about 7.5 min cold on 2 cores; skipped once installed).
 # and exports their paths for the tests:
