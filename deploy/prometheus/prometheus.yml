@@ -25,8 +25,8 @@ rule_files:
 
 scrape_configs:
   - job_name: cyclomon
-    # The daemon binds /metrics to loopback by default (`metrics.listen` in
-    # cyclomon.toml). A Prometheus on another host needs an explicit
+    # The daemon binds /metrics to loopback by default (`bind` in the
+    # [metrics] section of cyclomon.toml). A Prometheus on another host needs an explicit
     # non-loopback bind there; the daemon logs that choice at start.
     static_configs:
       - targets: ["127.0.0.1:9464"]

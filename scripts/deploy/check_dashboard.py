@@ -26,8 +26,9 @@ import sys
 import tempfile
 
 # DESIGN.md §8, plus cyclomon_processing_load_ratio (issue 5: processing load
-# per machine) and cyclomon_calibration_failures_total (the alert on failed
-# calibrations). Histograms expose _bucket, _sum and _count.
+# per machine), cyclomon_calibration_failures_total (the alert on failed
+# calibrations) and the daemon's batches received, time jumps and alarms
+# published. Histograms expose _bucket, _sum and _count.
 METRICS = {
     "cyclomon_build_info": set(),
     "cyclomon_samples_received_total": {"machine"},
@@ -46,6 +47,9 @@ METRICS = {
     "cyclomon_calibration_failures_total": {"machine"},
     "cyclomon_efficiency_ratio": {"machine"},
     "cyclomon_processing_load_ratio": {"machine"},
+    "cyclomon_batches_received_total": {"machine"},
+    "cyclomon_time_jumps_total": {"machine"},
+    "cyclomon_alarms_published_total": {"machine"},
 }
 HISTOGRAM_SUFFIXES = ("_bucket", "_sum", "_count")
 
