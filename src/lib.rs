@@ -13,6 +13,7 @@
 //! | [`drive`] | geometry, reduction ratio, characteristic orders, internal loads, efficiency | §1–3 |
 //! | [`dsp`]   | order tracking: angle, angular resampling, order spectra and maps, indicators | §4.2 |
 //! | [`io`]    | CSV / WAV recordings, PNG plots                                             |       |
+//! | [`monitor`] | thresholds, calibration cache, alarm state machine, data quality, diagnosis |       |
 //!
 //! ## Conventions
 //!
@@ -28,6 +29,7 @@ pub mod drive;
 pub mod dsp;
 pub mod error;
 pub mod io;
+pub mod monitor;
 
 /// Version string reported by `--version`, logs and `cyclomon_build_info`.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");
