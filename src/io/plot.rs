@@ -217,8 +217,13 @@ fn draw_body<'a, Y>(
 where
     Y: Ranged<ValueType = f64> + plotters::coord::ranged1d::ValueFormatter<f64>,
 {
-    ctx.configure_mesh()
-        .x_desc(chart.x_label.as_str())
+    let log_label = |v: &f64| format!("{v:.0e}");
+    let mut mesh = ctx.configure_mesh();
+    if chart.y_log {
+        // plotters prints log ticks as 9.99999999e-5; one significant digit reads better.
+        mesh.y_label_formatter(&log_label);
+    }
+    mesh.x_desc(chart.x_label.as_str())
         .y_desc(chart.y_label.as_str())
         .label_style(("sans-serif", 16))
         .axis_desc_style(("sans-serif", 18))
