@@ -12,6 +12,7 @@
 //! |-----------|---------------------------------------------------------------------------|-------|
 //! | [`drive`] | geometry, reduction ratio, characteristic orders, internal loads, efficiency | §1–3 |
 //! | [`io`]    | CSV / WAV recordings, PNG plots                                             |       |
+//! | [`service`] | the async edges: protobuf messages, config, Zenoh session, ingest, metrics HTTP |  |
 //!
 //! ## Conventions
 //!
@@ -26,6 +27,7 @@
 pub mod drive;
 pub mod error;
 pub mod io;
+pub mod service;
 
 /// Version string reported by `--version`, logs and `cyclomon_build_info`.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

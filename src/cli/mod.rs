@@ -8,6 +8,9 @@ use clap::{Parser, Subcommand};
 use cyclomon::error::{CliError, ExitCode};
 
 mod orders;
+mod status;
+mod validate;
+mod watch;
 
 /// Condition monitoring for cycloidal gear drives.
 #[derive(Debug, Parser)]
@@ -21,6 +24,12 @@ struct Cli {
 enum Command {
     /// Print the drive's characteristic orders (and their frequencies at a speed).
     Orders(orders::Args),
+    /// Ask a running daemon (Zenoh queryable) for the state of its machines.
+    Status(status::Args),
+    /// Check a daemon configuration: exit 0, or list every error and exit 64.
+    Validate(validate::Args),
+    /// Print alarms as they are published (JSON lines with --json).
+    Watch(watch::Args),
 }
 
 /// Parses the arguments, runs the subcommand and turns its result into an exit code.
@@ -39,6 +48,9 @@ pub fn main() -> std::process::ExitCode {
     };
     let result: Result<(), CliError> = match cli.command {
         Command::Orders(args) => orders::run(args),
+        Command::Status(args) => status::run(args),
+        Command::Validate(args) => validate::run(args),
+        Command::Watch(args) => watch::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

@@ -1,0 +1,91 @@
+//! `cyclomon watch [--machine ID] [--json] [--connect EP]`: subscribes to
+//! `{prefix}/{machine|*}/alarm` and prints each alarm as it comes: one readable line, or one
+//! JSON object per line with `--json` (the keys of DESIGN.md §6). Undecodable payloads are
+//! reported on stderr and skipped.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use cyclomon::error::CliError;
+use cyclomon::service::codec::decode_alarm;
+use cyclomon::service::keys::Topics;
+use cyclomon::service::proto::AlarmJson;
+use cyclomon::service::{logging, session};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Only this machine's alarms (default: every machine).
+    #[arg(long, value_name = "ID")]
+    machine: Option<String>,
+    /// Print JSON lines instead of readable lines.
+    #[arg(long)]
+    json: bool,
+    /// Zenoh endpoint to connect to.
+    #[arg(long, value_name = "ENDPOINT", default_value = session::DEFAULT_ENDPOINT)]
+    connect: String,
+    /// A Zenoh JSON5 configuration file (e.g. client mode to a router with TLS).
+    #[arg(long, value_name = "FILE")]
+    zenoh_config: Option<PathBuf>,
+    /// Key prefix of the daemon.
+    #[arg(long, default_value = "cyclomon")]
+    prefix: String,
+    /// Exit after this many alarms (default: run until interrupted).
+    #[arg(long, value_name = "N")]
+    count: Option<u64>,
+    /// Log as JSON lines.
+    #[arg(long)]
+    log_json: bool,
+}
+
+pub fn run(args: Args) -> Result<(), CliError> {
+    logging::init("warn", args.log_json);
+    let machine = args.machine.as_deref().unwrap_or("*");
+    if machine.is_empty() || machine.contains(['/', '?', '#', '$']) {
+        return Err(CliError::usage(format!(
+            "--machine \"{machine}\": allowed a machine id of [a-z0-9_-]"
+        )));
+    }
+    let key = Topics::new(args.prefix.clone()).alarm(machine);
+    let config = session::client_config(Some(&args.connect), args.zenoh_config.as_deref())?;
+    let rt = session::runtime()?;
+    rt.block_on(async move {
+        let session = session::open(config).await?;
+        let sub = session
+            .declare_subscriber(key.as_str())
+            .await
+            .map_err(|e| CliError::runtime(format!("cannot subscribe to {key}: {e}")))?;
+        eprintln!("cyclomon watch: subscribed to {key} via {}", args.connect);
+        let mut seen = 0u64;
+        loop {
+            tokio::select! {
+                sample = sub.recv_async() => {
+                    let Ok(sample) = sample else { break };
+                    let encoding = sample.encoding().to_string();
+                    match decode_alarm(&encoding, &sample.payload().to_bytes()) {
+                        Ok(alarm) => {
+                            if args.json {
+                                let line = serde_json::to_string(&AlarmJson::from(&alarm))
+                                    .map_err(|e| CliError::runtime(format!("cannot write JSON: {e}")))?;
+                                println!("{line}");
+                            } else {
+                                println!("{}", alarm.display_line());
+                            }
+                            seen += 1;
+                            if args.count.is_some_and(|n| seen >= n) {
+                                break;
+                            }
+                        }
+                        Err(e) => eprintln!(
+                            "cyclomon watch: skipped a payload on {}: {e}",
+                            sample.key_expr()
+                        ),
+                    }
+                }
+                _ = tokio::signal::ctrl_c() => break,
+            }
+        }
+        drop(sub);
+        let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
+        Ok::<(), CliError>(())
+    })
+}

@@ -1,0 +1,821 @@
+//! Ingest: Zenoh sensor samples → checked, typed events in one bounded queue per machine.
+//!
+//! The Zenoh callbacks only decode (at the edge), check and `try_send`; no DSP ever runs in
+//! a callback, and a callback never blocks (a full queue drops the batch and counts it,
+//! `cyclomon_queue_dropped_total{queue="ingest"}`). The per-machine pipeline consumes the
+//! [`IngestEvent`]s on a worker thread (`std::sync::mpsc::Receiver::recv`).
+//!
+//! A batch is **rejected** — counted in `cyclomon_batches_rejected_total{machine,stream,reason}`,
+//! logged once per burst (at most once per `ingest.reject_log_interval_s` per machine, stream
+//! and reason, with the number suppressed), and otherwise without effect — when it
+//! ([`RejectReason`]): does not decode; carries another encoding; holds NaN/Inf values; has a
+//! sample rate that is not finite and > 0 (or above 10 MHz); is empty or longer than
+//! `ingest.max_batch_samples`; goes back in sequence (see below); names an unknown machine or
+//! channel, or a stream the machine is not configured for; says it holds another quantity
+//! than the key; or (tacho) has pulse indices that are not increasing within the batch or a
+//! pulses-per-rev other than configured.
+//!
+//! **Sequence numbers**, per stream (machine × stream × channel): the first batch sets the
+//! origin; `n + 1` is the normal case; a jump forward is a gap (`cyclomon_sequence_gaps_total`)
+//! and an [`IngestEvent::Gap`] goes into the queue before the batch so the pipeline resets its
+//! block; a number that does not increase is rejected (`sequence_back`) — unless the batch
+//! starts after the end of the last accepted one, which is a sensor restart: a gap, accepted.
+//! A batch whose first-sample time is off the previous batch's end by more than half a batch
+//! (and at least two sample periods) while its number follows is a time jump
+//! (`cyclomon_time_jumps_total`), also signalled as a `Gap`. A batch dropped because the
+//! queue was full leaves a hole too: the next batch of that stream is preceded by a `Gap`.
+//!
+//! Times are ns since the Unix epoch; sample rates in Hz; accelerations in m/s² (model units
+//! for simulated streams), torques in N·m, angles in rad.
+
+use std::collections::HashMap;
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use zenoh::Session;
+use zenoh::pubsub::Subscriber;
+
+use super::codec::{CodecError, decode_protobuf};
+use super::config::{AngleSource, Settings, TorqueSource};
+use super::keys::Topics;
+use super::metrics::Metrics;
+use super::proto::{AngleBatch, PulseBatch, Quantity, SampleBatch, names};
+use super::session::SessionError;
+
+/// Highest sample rate accepted [Hz].
+pub const MAX_SAMPLE_RATE_HZ: f64 = 10.0e6;
+
+/// Machine label used for batches naming no configured machine (keeps labels bounded).
+pub const UNKNOWN_MACHINE: &str = "unknown";
+
+/// The kind of a sensor stream (the `stream` label).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum StreamKind {
+    Accel,
+    Encoder,
+    Tacho,
+    Torque,
+}
+
+impl StreamKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Accel => "accel",
+            Self::Encoder => "encoder",
+            Self::Tacho => "tacho",
+            Self::Torque => "torque",
+        }
+    }
+    fn from_key_chunk(s: &str) -> Option<Self> {
+        Some(match s {
+            "accel" => Self::Accel,
+            "encoder" => Self::Encoder,
+            "tacho" => Self::Tacho,
+            "torque" => Self::Torque,
+            _ => return None,
+        })
+    }
+}
+
+/// One stream of a machine; `Accel(i)` is `accel_channels[i]` of its [`super::config::MachineSettings`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum StreamId {
+    Accel(usize),
+    Encoder,
+    Tacho,
+    Torque,
+}
+
+impl StreamId {
+    pub fn kind(self) -> StreamKind {
+        match self {
+            Self::Accel(_) => StreamKind::Accel,
+            Self::Encoder => StreamKind::Encoder,
+            Self::Tacho => StreamKind::Tacho,
+            Self::Torque => StreamKind::Torque,
+        }
+    }
+}
+
+/// Why a gap was signalled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum GapCause {
+    /// Sequence numbers jumped forward (`lost` batches never arrived).
+    Sequence { lost: u64 },
+    /// The sensor restarted its sequence numbering (numbers went back, time went on).
+    Restart,
+    /// The first-sample time does not follow the previous batch (`offset_ns` = actual − expected).
+    TimeJump { offset_ns: i64 },
+    /// Batches of this stream were dropped here because the queue was full.
+    QueueFull { dropped: u64 },
+}
+
+/// What the pipeline receives, in arrival order per machine.
+#[derive(Debug, Clone, PartialEq)]
+pub enum IngestEvent {
+    /// An accelerometer batch of channel `accel_channels[channel]` (values in m/s²).
+    Accel { channel: usize, batch: SampleBatch },
+    /// An encoder batch (angles in rad).
+    Angle(AngleBatch),
+    /// A tacho batch.
+    Pulses(PulseBatch),
+    /// A torque batch (values in N·m).
+    Torque(SampleBatch),
+    /// The stream has a hole before its next batch: reset the block in hand.
+    Gap { stream: StreamId, cause: GapCause },
+}
+
+/// Why a batch was refused (the bounded `reason` label set).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum RejectReason {
+    Decode,
+    Encoding,
+    NonFinite,
+    BadRate,
+    Empty,
+    Oversized,
+    SequenceBack,
+    UnknownMachine,
+    UnknownChannel,
+    UnexpectedStream,
+    WrongQuantity,
+    BadPulses,
+}
+
+impl RejectReason {
+    /// Every reason, for documentation and for creating the series up front.
+    pub const ALL: [RejectReason; 12] = [
+        Self::Decode,
+        Self::Encoding,
+        Self::NonFinite,
+        Self::BadRate,
+        Self::Empty,
+        Self::Oversized,
+        Self::SequenceBack,
+        Self::UnknownMachine,
+        Self::UnknownChannel,
+        Self::UnexpectedStream,
+        Self::WrongQuantity,
+        Self::BadPulses,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Decode => "decode",
+            Self::Encoding => "encoding",
+            Self::NonFinite => "non_finite",
+            Self::BadRate => "bad_rate",
+            Self::Empty => "empty",
+            Self::Oversized => "oversized",
+            Self::SequenceBack => "sequence_back",
+            Self::UnknownMachine => "unknown_machine",
+            Self::UnknownChannel => "unknown_channel",
+            Self::UnexpectedStream => "unexpected_stream",
+            Self::WrongQuantity => "wrong_quantity",
+            Self::BadPulses => "bad_pulses",
+        }
+    }
+}
+
+/// A rejection with its detail (for the log line).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Rejection {
+    pub reason: RejectReason,
+    pub detail: String,
+}
+
+fn reject(reason: RejectReason, detail: impl Into<String>) -> Rejection {
+    Rejection {
+        reason,
+        detail: detail.into(),
+    }
+}
+
+impl From<CodecError> for Rejection {
+    fn from(e: CodecError) -> Self {
+        match e {
+            CodecError::Encoding { .. } => reject(RejectReason::Encoding, e.to_string()),
+            CodecError::Decode { .. } => reject(RejectReason::Decode, e.to_string()),
+        }
+    }
+}
+
+/// What `handle` did with one sample (for tests and tracing).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Outcome {
+    /// Queued (preceded by a `Gap` event when `gap` is set).
+    Accepted { gap: Option<GapCause> },
+    /// Refused; nothing else changed.
+    Rejected(RejectReason),
+    /// Valid but the queue was full: dropped and counted.
+    Dropped,
+}
+
+#[derive(Debug, Default)]
+struct SequenceState {
+    last: Option<u64>,
+    /// Expected first-sample time of the next batch [ns].
+    next_start_ns: i64,
+    /// Duration of the last batch [ns].
+    last_duration_ns: i64,
+    /// Batches of this stream dropped on a full queue since the last queued one.
+    dropped: u64,
+}
+
+struct MachineIngest {
+    id: String,
+    channels: HashMap<String, usize>,
+    angle_source: AngleSource,
+    torque_stream: bool,
+    tx: SyncSender<IngestEvent>,
+    streams: Mutex<HashMap<StreamId, SequenceState>>,
+}
+
+/// (machine label, stream, reason): the rate-limited log's key.
+type BurstKey = (String, &'static str, &'static str);
+
+struct RejectLog {
+    interval: Duration,
+    /// Last logged and suppressed since, per key.
+    last: Mutex<HashMap<BurstKey, (Instant, u64)>>,
+}
+
+impl RejectLog {
+    fn note(&self, machine: &str, stream: &'static str, r: &Rejection, key: &str) {
+        let Ok(mut map) = self.last.lock() else {
+            return;
+        };
+        let now = Instant::now();
+        let k = (machine.to_string(), stream, r.reason.as_str());
+        match map.get_mut(&k) {
+            Some((at, suppressed)) if now.duration_since(*at) < self.interval => {
+                *suppressed += 1;
+            }
+            Some((at, suppressed)) => {
+                tracing::warn!(machine, stream, reason = r.reason.as_str(), key, detail = %r.detail,
+                    suppressed = *suppressed, "Batch rejected.");
+                *at = now;
+                *suppressed = 0;
+            }
+            None => {
+                tracing::warn!(machine, stream, reason = r.reason.as_str(), key, detail = %r.detail,
+                    "Batch rejected.");
+                map.insert(k, (now, 0));
+            }
+        }
+    }
+}
+
+/// The receiving end of one machine's queue.
+pub struct MachineQueue {
+    pub machine: String,
+    pub events: Receiver<IngestEvent>,
+}
+
+/// The edge of the daemon: checks sensor samples and feeds the per-machine queues.
+/// Cheap to share (`Arc`); [`Ingest::handle`] is what the Zenoh callbacks call.
+pub struct Ingest {
+    topics: Topics,
+    machines: HashMap<String, MachineIngest>,
+    max_batch_samples: usize,
+    metrics: Arc<Metrics>,
+    log: RejectLog,
+}
+
+impl Ingest {
+    /// One bounded queue (`queues.ingest` events) per configured machine.
+    pub fn new(settings: &Settings, metrics: Arc<Metrics>) -> (Arc<Self>, Vec<MachineQueue>) {
+        let mut machines = HashMap::new();
+        let mut queues = Vec::new();
+        for m in &settings.machines {
+            let (tx, rx) = sync_channel(settings.queues.ingest);
+            let mut streams = vec!["accel"];
+            streams.push(match m.angle_source {
+                AngleSource::Encoder => "encoder",
+                AngleSource::Tacho { .. } => "tacho",
+            });
+            let torque_stream = matches!(m.torque, TorqueSource::Stream { .. });
+            if torque_stream {
+                streams.push("torque");
+            }
+            metrics.register_machine(&m.id, &streams);
+            machines.insert(
+                m.id.clone(),
+                MachineIngest {
+                    id: m.id.clone(),
+                    channels: m
+                        .accel_channels
+                        .iter()
+                        .enumerate()
+                        .map(|(i, c)| (c.clone(), i))
+                        .collect(),
+                    angle_source: m.angle_source,
+                    torque_stream,
+                    tx,
+                    streams: Mutex::new(HashMap::new()),
+                },
+            );
+            queues.push(MachineQueue {
+                machine: m.id.clone(),
+                events: rx,
+            });
+        }
+        let ingest = Arc::new(Self {
+            topics: Topics::new(settings.zenoh.prefix.clone()),
+            machines,
+            max_batch_samples: settings.ingest.max_batch_samples,
+            metrics,
+            log: RejectLog {
+                interval: Duration::from_secs_f64(settings.ingest.reject_log_interval_s),
+                last: Mutex::new(HashMap::new()),
+            },
+        });
+        (ingest, queues)
+    }
+
+    /// Checks one sample (key, encoding as Zenoh displays it, payload) and queues it.
+    /// Never blocks, never panics.
+    pub fn handle(&self, key: &str, encoding: &str, payload: &[u8]) -> Outcome {
+        let Some((machine_id, stream_chunk, channel)) = self.topics.parse_sensor_key(key) else {
+            // Not one of our sensor keys (the wildcards only route matching keys here).
+            return Outcome::Rejected(RejectReason::UnexpectedStream);
+        };
+        let Some(kind) = StreamKind::from_key_chunk(stream_chunk) else {
+            return Outcome::Rejected(RejectReason::UnexpectedStream);
+        };
+        let Some(machine) = self.machines.get(machine_id) else {
+            let r = reject(
+                RejectReason::UnknownMachine,
+                format!("machine \"{machine_id}\" is not configured"),
+            );
+            return self.rejected(UNKNOWN_MACHINE, kind, r, key);
+        };
+        match self.check(machine, kind, channel, encoding, payload) {
+            Ok((stream, event, first_ns, duration_ns, len)) => {
+                self.enqueue(machine, stream, event, first_ns, duration_ns, len, key)
+            }
+            Err(r) => self.rejected(&machine.id, kind, r, key),
+        }
+    }
+
+    fn rejected(&self, machine: &str, kind: StreamKind, r: Rejection, key: &str) -> Outcome {
+        self.metrics
+            .batches_rejected
+            .with_label_values(&[machine, kind.as_str(), r.reason.as_str()])
+            .inc();
+        self.log.note(machine, kind.as_str(), &r, key);
+        Outcome::Rejected(r.reason)
+    }
+
+    /// Decodes and checks; returns the stream, the event, its start and duration [ns] and
+    /// its length [samples].
+    #[allow(clippy::type_complexity)]
+    fn check(
+        &self,
+        m: &MachineIngest,
+        kind: StreamKind,
+        channel: Option<&str>,
+        encoding: &str,
+        payload: &[u8],
+    ) -> Result<(StreamId, IngestEvent, i64, i64, usize), Rejection> {
+        match kind {
+            StreamKind::Accel => {
+                let ch = channel.unwrap_or("");
+                let Some(&idx) = m.channels.get(ch) else {
+                    return Err(reject(
+                        RejectReason::UnknownChannel,
+                        format!("channel \"{ch}\" is not configured for machine {}", m.id),
+                    ));
+                };
+                let b: SampleBatch = decode_protobuf(encoding, names::SAMPLE_BATCH, payload)?;
+                self.check_samples(&b, Quantity::AccelerationMS2)?;
+                let (t0, d) = span(b.first_sample_ns, b.values.len(), b.sample_rate_hz);
+                let n = b.values.len();
+                Ok((
+                    StreamId::Accel(idx),
+                    IngestEvent::Accel {
+                        channel: idx,
+                        batch: b,
+                    },
+                    t0,
+                    d,
+                    n,
+                ))
+            }
+            StreamKind::Torque => {
+                if !m.torque_stream {
+                    return Err(reject(
+                        RejectReason::UnexpectedStream,
+                        format!("machine {} has torque_stream = false", m.id),
+                    ));
+                }
+                let b: SampleBatch = decode_protobuf(encoding, names::SAMPLE_BATCH, payload)?;
+                self.check_samples(&b, Quantity::TorqueNm)?;
+                let (t0, d) = span(b.first_sample_ns, b.values.len(), b.sample_rate_hz);
+                let n = b.values.len();
+                Ok((StreamId::Torque, IngestEvent::Torque(b), t0, d, n))
+            }
+            StreamKind::Encoder => {
+                if m.angle_source != AngleSource::Encoder {
+                    return Err(reject(
+                        RejectReason::UnexpectedStream,
+                        format!("machine {} takes its angle from a tacho", m.id),
+                    ));
+                }
+                let b: AngleBatch = decode_protobuf(encoding, names::ANGLE_BATCH, payload)?;
+                check_rate(b.sample_rate_hz)?;
+                self.check_len(b.angle_rad.len())?;
+                if let Some(i) = b.angle_rad.iter().position(|v| !v.is_finite()) {
+                    return Err(reject(
+                        RejectReason::NonFinite,
+                        format!("angle_rad[{i}] = {}", b.angle_rad[i]),
+                    ));
+                }
+                let (t0, d) = span(b.first_sample_ns, b.angle_rad.len(), b.sample_rate_hz);
+                let n = b.angle_rad.len();
+                Ok((StreamId::Encoder, IngestEvent::Angle(b), t0, d, n))
+            }
+            StreamKind::Tacho => {
+                let AngleSource::Tacho { pulses_per_rev } = m.angle_source else {
+                    return Err(reject(
+                        RejectReason::UnexpectedStream,
+                        format!("machine {} takes its angle from an encoder", m.id),
+                    ));
+                };
+                let b: PulseBatch = decode_protobuf(encoding, names::PULSE_BATCH, payload)?;
+                check_rate(b.sample_rate_hz)?;
+                self.check_len(b.sample_count as usize)?;
+                if b.pulses_per_rev != pulses_per_rev {
+                    return Err(reject(
+                        RejectReason::BadPulses,
+                        format!(
+                            "pulses_per_rev {} but machines.{}.tacho_ppr = {pulses_per_rev}",
+                            b.pulses_per_rev, m.id
+                        ),
+                    ));
+                }
+                let mut prev: Option<u32> = None;
+                for &i in &b.pulse_sample_index {
+                    if i >= b.sample_count || prev.is_some_and(|p| i <= p) {
+                        return Err(reject(
+                            RejectReason::BadPulses,
+                            format!(
+                                "pulse_sample_index {i}: must increase and stay below sample_count {}",
+                                b.sample_count
+                            ),
+                        ));
+                    }
+                    prev = Some(i);
+                }
+                let n = b.sample_count as usize;
+                let (t0, d) = span(b.first_sample_ns, n, b.sample_rate_hz);
+                Ok((StreamId::Tacho, IngestEvent::Pulses(b), t0, d, n))
+            }
+        }
+    }
+
+    fn check_len(&self, n: usize) -> Result<(), Rejection> {
+        if n == 0 {
+            return Err(reject(RejectReason::Empty, "batch holds no sample"));
+        }
+        if n > self.max_batch_samples {
+            return Err(reject(
+                RejectReason::Oversized,
+                format!(
+                    "{n} samples > ingest.max_batch_samples = {}",
+                    self.max_batch_samples
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    fn check_samples(&self, b: &SampleBatch, expected: Quantity) -> Result<(), Rejection> {
+        let q = Quantity::try_from(b.quantity).unwrap_or(Quantity::Unspecified);
+        if q != Quantity::Unspecified && q != expected {
+            return Err(reject(
+                RejectReason::WrongQuantity,
+                format!(
+                    "quantity {} on a key for {}",
+                    q.as_str_name(),
+                    expected.as_str_name()
+                ),
+            ));
+        }
+        check_rate(b.sample_rate_hz)?;
+        self.check_len(b.values.len())?;
+        if let Some(i) = b.values.iter().position(|v| !v.is_finite()) {
+            return Err(reject(
+                RejectReason::NonFinite,
+                format!("values[{i}] = {}", b.values[i]),
+            ));
+        }
+        Ok(())
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn enqueue(
+        &self,
+        m: &MachineIngest,
+        stream: StreamId,
+        event: IngestEvent,
+        first_ns: i64,
+        duration_ns: i64,
+        len: usize,
+        key: &str,
+    ) -> Outcome {
+        let kind = stream.kind().as_str();
+        let seq = match &event {
+            IngestEvent::Accel { batch, .. } | IngestEvent::Torque(batch) => batch.sequence,
+            IngestEvent::Angle(b) => b.sequence,
+            IngestEvent::Pulses(b) => b.sequence,
+            IngestEvent::Gap { .. } => return Outcome::Rejected(RejectReason::UnexpectedStream),
+        };
+        // The lock covers sequence state and the send so that events of one stream are
+        // queued in the order their numbers were checked.
+        let Ok(mut streams) = m.streams.lock() else {
+            return Outcome::Dropped;
+        };
+        let st = streams.entry(stream).or_default();
+        let mut cause = None;
+        if let Some(last) = st.last {
+            if seq <= last {
+                if first_ns > st.next_start_ns {
+                    cause = Some(GapCause::Restart);
+                } else {
+                    drop(streams);
+                    let r = reject(
+                        RejectReason::SequenceBack,
+                        format!("sequence {seq} after {last}"),
+                    );
+                    return self.rejected(&m.id, stream.kind(), r, key);
+                }
+            } else if seq > last + 1 {
+                cause = Some(GapCause::Sequence {
+                    lost: seq - last - 1,
+                });
+            } else {
+                let offset = first_ns.saturating_sub(st.next_start_ns);
+                let period_ns = if len > 0 { duration_ns / len as i64 } else { 0 };
+                let tolerance = (st.last_duration_ns / 2).max(2 * period_ns);
+                if offset.abs() > tolerance {
+                    cause = Some(GapCause::TimeJump { offset_ns: offset });
+                }
+            }
+        }
+        if st.dropped > 0 && cause.is_none() {
+            cause = Some(GapCause::QueueFull {
+                dropped: st.dropped,
+            });
+        }
+        if let Some(c) = cause {
+            match c {
+                GapCause::Sequence { .. } | GapCause::Restart => self
+                    .metrics
+                    .sequence_gaps
+                    .with_label_values(&[&m.id, kind])
+                    .inc(),
+                GapCause::TimeJump { .. } => self
+                    .metrics
+                    .time_jumps
+                    .with_label_values(&[&m.id, kind])
+                    .inc(),
+                GapCause::QueueFull { .. } => {}
+            }
+            if m.tx
+                .try_send(IngestEvent::Gap { stream, cause: c })
+                .is_err()
+            {
+                // No room even for the gap marker: drop the batch too; the marker is
+                // retried with the next batch of this stream.
+                st.dropped += 1;
+                st.last = Some(seq);
+                st.next_start_ns = first_ns.saturating_add(duration_ns);
+                st.last_duration_ns = duration_ns;
+                drop(streams);
+                self.count_drop(&m.id);
+                return Outcome::Dropped;
+            }
+        }
+        st.last = Some(seq);
+        st.next_start_ns = first_ns.saturating_add(duration_ns);
+        st.last_duration_ns = duration_ns;
+        match m.tx.try_send(event) {
+            Ok(()) => {
+                st.dropped = 0;
+                drop(streams);
+                self.metrics
+                    .batches_received
+                    .with_label_values(&[&m.id, kind])
+                    .inc();
+                self.metrics
+                    .samples_received
+                    .with_label_values(&[&m.id, kind])
+                    .inc_by(len as u64);
+                Outcome::Accepted { gap: cause }
+            }
+            Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
+                st.dropped += 1;
+                drop(streams);
+                self.count_drop(&m.id);
+                Outcome::Dropped
+            }
+        }
+    }
+
+    fn count_drop(&self, machine: &str) {
+        self.metrics
+            .queue_dropped
+            .with_label_values(&[machine, "ingest"])
+            .inc();
+        tracing::debug!(
+            machine,
+            queue = "ingest",
+            "Ingest queue full; batch dropped."
+        );
+    }
+
+    /// Declares the wildcard sensor subscribers on `session`, each with a callback that only
+    /// calls [`Ingest::handle`]. Keep the returned subscribers alive; dropping one undeclares it.
+    pub async fn declare_subscribers(
+        self: &Arc<Self>,
+        session: &Session,
+    ) -> Result<Vec<Subscriber<()>>, SessionError> {
+        let mut subs = Vec::new();
+        for key in self.topics.sensor_wildcards() {
+            let ingest = Arc::clone(self);
+            let sub = session
+                .declare_subscriber(key.as_str())
+                .callback(move |sample| {
+                    let payload = sample.payload().to_bytes();
+                    let encoding = sample.encoding().to_string();
+                    ingest.handle(sample.key_expr().as_str(), &encoding, &payload);
+                })
+                .await
+                .map_err(|e| SessionError::Transport {
+                    what: "declare_subscriber",
+                    key: key.clone(),
+                    detail: e.to_string(),
+                })?;
+            subs.push(sub);
+        }
+        Ok(subs)
+    }
+}
+
+fn check_rate(rate: f64) -> Result<(), Rejection> {
+    if rate.is_finite() && rate > 0.0 && rate <= MAX_SAMPLE_RATE_HZ {
+        Ok(())
+    } else {
+        Err(reject(
+            RejectReason::BadRate,
+            format!("sample_rate_hz {rate}: allowed 0 < rate ≤ {MAX_SAMPLE_RATE_HZ}"),
+        ))
+    }
+}
+
+/// (first-sample time, duration) [ns] of `n` samples at `rate` Hz.
+fn span(first_ns: i64, n: usize, rate: f64) -> (i64, i64) {
+    let d = (n as f64 * 1e9 / rate).round();
+    let d = if d.is_finite() && d < i64::MAX as f64 {
+        d as i64
+    } else {
+        i64::MAX
+    };
+    (first_ns, d)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use prost::Message;
+
+    fn setup(capacity: usize) -> (Arc<Ingest>, Vec<MachineQueue>, Arc<Metrics>) {
+        let mut s = Settings::defaults().expect("defaults");
+        s.queues.ingest = capacity;
+        let metrics = Arc::new(Metrics::new().expect("metrics"));
+        let (i, q) = Ingest::new(&s, Arc::clone(&metrics));
+        (i, q, metrics)
+    }
+
+    fn accel(seq: u64, n: usize, t0: i64) -> Vec<u8> {
+        SampleBatch {
+            sensor_id: "s".into(),
+            sequence: seq,
+            first_sample_ns: t0,
+            sample_rate_hz: 1000.0,
+            quantity: Quantity::AccelerationMS2 as i32,
+            values: vec![0.5; n],
+        }
+        .encode_to_vec()
+    }
+
+    const ENC: &str = "application/protobuf;cyclomon.v1.SampleBatch";
+    const KEY: &str = "cyclomon/drive1/accel/a1";
+
+    #[test]
+    fn consecutive_batches_pass_and_a_jump_is_a_gap() {
+        let (ing, q, m) = setup(16);
+        assert_eq!(
+            ing.handle(KEY, ENC, &accel(5, 100, 0)),
+            Outcome::Accepted { gap: None }
+        );
+        assert_eq!(
+            ing.handle(KEY, ENC, &accel(6, 100, 100_000_000)),
+            Outcome::Accepted { gap: None }
+        );
+        assert_eq!(
+            ing.handle(KEY, ENC, &accel(9, 100, 400_000_000)),
+            Outcome::Accepted {
+                gap: Some(GapCause::Sequence { lost: 2 })
+            }
+        );
+        let events: Vec<IngestEvent> = q[0].events.try_iter().collect();
+        assert_eq!(events.len(), 4);
+        assert!(matches!(
+            events[2],
+            IngestEvent::Gap {
+                stream: StreamId::Accel(0),
+                ..
+            }
+        ));
+        assert_eq!(
+            m.sequence_gaps
+                .with_label_values(&["drive1", "accel"])
+                .get(),
+            1
+        );
+    }
+
+    #[test]
+    fn a_time_jump_with_consecutive_numbers_is_signalled() {
+        let (ing, _q, m) = setup(16);
+        ing.handle(KEY, ENC, &accel(1, 100, 0));
+        let out = ing.handle(KEY, ENC, &accel(2, 100, 5_000_000_000));
+        assert!(matches!(
+            out,
+            Outcome::Accepted {
+                gap: Some(GapCause::TimeJump { .. })
+            }
+        ));
+        assert_eq!(
+            m.time_jumps.with_label_values(&["drive1", "accel"]).get(),
+            1
+        );
+    }
+
+    #[test]
+    fn a_restarted_sensor_is_a_gap_not_a_lockout() {
+        let (ing, _q, _m) = setup(16);
+        ing.handle(KEY, ENC, &accel(100, 100, 0));
+        assert_eq!(
+            ing.handle(KEY, ENC, &accel(100, 100, 0)),
+            Outcome::Rejected(RejectReason::SequenceBack)
+        );
+        assert_eq!(
+            ing.handle(KEY, ENC, &accel(0, 100, 10_000_000_000)),
+            Outcome::Accepted {
+                gap: Some(GapCause::Restart)
+            }
+        );
+    }
+
+    #[test]
+    fn a_full_queue_drops_counts_and_then_signals_the_hole() {
+        let (ing, q, m) = setup(2);
+        let mut t = 0;
+        for seq in 0..4u64 {
+            ing.handle(KEY, ENC, &accel(seq, 100, t));
+            t += 100_000_000;
+        }
+        assert_eq!(
+            m.queue_dropped
+                .with_label_values(&["drive1", "ingest"])
+                .get(),
+            2
+        );
+        let drained: Vec<_> = q[0].events.try_iter().collect();
+        assert_eq!(drained.len(), 2);
+        let out = ing.handle(KEY, ENC, &accel(4, 100, t));
+        assert_eq!(
+            out,
+            Outcome::Accepted {
+                gap: Some(GapCause::QueueFull { dropped: 2 })
+            }
+        );
+    }
+
+    #[test]
+    fn unknown_machine_is_counted_under_a_bounded_label() {
+        let (ing, _q, m) = setup(4);
+        let out = ing.handle("cyclomon/nosuch/accel/a1", ENC, &accel(0, 10, 0));
+        assert_eq!(out, Outcome::Rejected(RejectReason::UnknownMachine));
+        assert_eq!(
+            m.batches_rejected
+                .with_label_values(&[UNKNOWN_MACHINE, "accel", "unknown_machine"])
+                .get(),
+            1
+        );
+    }
+}

@@ -1,0 +1,386 @@
+//! Prometheus metrics of the daemon (DESIGN.md §8) and the readiness flags of `/readyz`.
+//!
+//! One [`Metrics`] owns its own `prometheus::Registry` (no global state, so tests can run
+//! several daemons in one process). Conventions: base units (`_seconds`, `_hertz`,
+//! `_ratio`), `_total` for counters, bounded labels only — `machine` (configured ids, or
+//! `unknown` for a key naming no configured machine), `stream` (`accel`, `encoder`,
+//! `tacho`, `torque`), `reason` (the fixed set of [`super::ingest::RejectReason`]),
+//! `queue`, `indicator`, `level`, `state`. Never a sample value, channel name from the wire
+//! or a sequence number. Counted per batch or per block, never per sample (except the one
+//! `samples_received_total` increment per batch by its length).
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use prometheus::{
+    Encoder, GaugeVec, Histogram, HistogramOpts, HistogramVec, IntCounterVec, IntGaugeVec, Opts,
+    Registry, TextEncoder,
+};
+
+/// Machine states of `cyclomon_machine_state` (one of them is 1 per machine).
+pub const MACHINE_STATES: [&str; 6] = ["starting", "ok", "alert", "danger", "not_ok", "inactive"];
+
+/// Every metric family of the daemon.
+pub struct Metrics {
+    registry: Registry,
+    pub build_info: IntGaugeVec,
+    pub samples_received: IntCounterVec,
+    pub batches_received: IntCounterVec,
+    pub batches_rejected: IntCounterVec,
+    pub sequence_gaps: IntCounterVec,
+    pub time_jumps: IntCounterVec,
+    pub queue_dropped: IntCounterVec,
+    pub shaft_speed: GaugeVec,
+    pub indicator_value: GaugeVec,
+    pub indicator_threshold: GaugeVec,
+    pub alarm_level: GaugeVec,
+    pub machine_state: GaugeVec,
+    pub blocks_processed: IntCounterVec,
+    pub block_processing: HistogramVec,
+    pub alarm_publish_latency: Histogram,
+    pub alarms_published: IntCounterVec,
+    pub calibrations: IntCounterVec,
+    pub calibration_failures: IntCounterVec,
+    pub efficiency: GaugeVec,
+    pub processing_load: GaugeVec,
+}
+
+/// Building a family failed (a name clash: a programming error, reported, not panicked on).
+#[derive(Debug, thiserror::Error)]
+#[error("cannot register metric: {0}")]
+pub struct MetricsError(#[from] prometheus::Error);
+
+impl crate::error::Classify for MetricsError {
+    fn exit_code(&self) -> crate::error::ExitCode {
+        crate::error::ExitCode::Runtime
+    }
+}
+
+impl Metrics {
+    /// Registers every family; `cyclomon_build_info{version}` is set to 1.
+    pub fn new() -> Result<Self, MetricsError> {
+        let registry = Registry::new();
+        fn counter(
+            r: &Registry,
+            name: &str,
+            help: &str,
+            labels: &[&str],
+        ) -> Result<IntCounterVec, prometheus::Error> {
+            let c = IntCounterVec::new(Opts::new(name, help), labels)?;
+            r.register(Box::new(c.clone()))?;
+            Ok(c)
+        }
+        fn gauge(
+            r: &Registry,
+            name: &str,
+            help: &str,
+            labels: &[&str],
+        ) -> Result<GaugeVec, prometheus::Error> {
+            let g = GaugeVec::new(Opts::new(name, help), labels)?;
+            r.register(Box::new(g.clone()))?;
+            Ok(g)
+        }
+        let build_info = IntGaugeVec::new(
+            Opts::new(
+                "cyclomon_build_info",
+                "Always 1; the label says which cyclomon version runs.",
+            ),
+            &["version"],
+        )?;
+        registry.register(Box::new(build_info.clone()))?;
+        build_info.with_label_values(&[crate::VERSION]).set(1);
+
+        let block_processing = HistogramVec::new(
+            HistogramOpts::new(
+                "cyclomon_block_processing_seconds",
+                "Time to analyse one block (resampling, spectrum, indicators, alarm state) [s].",
+            )
+            .buckets(vec![
+                0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0,
+            ]),
+            &["machine"],
+        )?;
+        registry.register(Box::new(block_processing.clone()))?;
+        let alarm_publish_latency = Histogram::with_opts(
+            HistogramOpts::new(
+                "cyclomon_alarm_publish_latency_seconds",
+                "Time from the arrival of a block's last batch to the put of its alarm [s].",
+            )
+            .buckets(vec![
+                0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 5.0,
+            ]),
+        )?;
+        registry.register(Box::new(alarm_publish_latency.clone()))?;
+
+        let r = &registry;
+        Ok(Self {
+            build_info,
+            samples_received: counter(
+                r,
+                "cyclomon_samples_received_total",
+                "Samples in accepted sensor batches.",
+                &["machine", "stream"],
+            )?,
+            batches_received: counter(
+                r,
+                "cyclomon_batches_received_total",
+                "Sensor batches accepted into the ingest queue.",
+                &["machine", "stream"],
+            )?,
+            batches_rejected: counter(
+                r,
+                "cyclomon_batches_rejected_total",
+                "Sensor batches rejected at the edge, by reason (decode, encoding, non_finite, bad_rate, empty, oversized, sequence_back, unknown_machine, unknown_channel, unexpected_stream, wrong_quantity, bad_pulses).",
+                &["machine", "stream", "reason"],
+            )?,
+            sequence_gaps: counter(
+                r,
+                "cyclomon_sequence_gaps_total",
+                "Forward jumps of a stream's batch sequence number (lost batches); each resets the block in hand.",
+                &["machine", "stream"],
+            )?,
+            time_jumps: counter(
+                r,
+                "cyclomon_time_jumps_total",
+                "Batches whose first-sample time does not follow the previous batch; each resets the block in hand.",
+                &["machine", "stream"],
+            )?,
+            queue_dropped: counter(
+                r,
+                "cyclomon_queue_dropped_total",
+                "Items dropped because a bounded queue was full.",
+                &["machine", "queue"],
+            )?,
+            shaft_speed: gauge(
+                r,
+                "cyclomon_shaft_speed_hertz",
+                "Mean input-shaft speed of the last block [Hz].",
+                &["machine"],
+            )?,
+            indicator_value: gauge(
+                r,
+                "cyclomon_indicator_value",
+                "Indicator value of the last block (RMS amplitude at the order, stream unit).",
+                &["machine", "indicator"],
+            )?,
+            indicator_threshold: gauge(
+                r,
+                "cyclomon_indicator_threshold",
+                "Indicator limit in use (level alert or danger), same unit as cyclomon_indicator_value.",
+                &["machine", "indicator", "level"],
+            )?,
+            alarm_level: gauge(
+                r,
+                "cyclomon_alarm_level",
+                "Alarm level of an indicator: 0 ok, 1 alert, 2 danger.",
+                &["machine", "indicator"],
+            )?,
+            machine_state: gauge(
+                r,
+                "cyclomon_machine_state",
+                "1 for the machine's current state (starting, ok, alert, danger, not_ok, inactive), 0 for the others.",
+                &["machine", "state"],
+            )?,
+            blocks_processed: counter(
+                r,
+                "cyclomon_blocks_processed_total",
+                "Analysis blocks processed.",
+                &["machine"],
+            )?,
+            block_processing,
+            alarm_publish_latency,
+            alarms_published: counter(
+                r,
+                "cyclomon_alarms_published_total",
+                "Alarms put on {prefix}/{machine}/alarm, by new level.",
+                &["machine", "level"],
+            )?,
+            calibrations: counter(
+                r,
+                "cyclomon_calibrations_total",
+                "Threshold calibrations run (model simulations of the healthy drive).",
+                &["machine"],
+            )?,
+            calibration_failures: counter(
+                r,
+                "cyclomon_calibration_failures_total",
+                "Threshold calibrations that failed.",
+                &["machine"],
+            )?,
+            efficiency: gauge(
+                r,
+                "cyclomon_efficiency_ratio",
+                "Modelled efficiency of the drive at the current operating point (0 to 1).",
+                &["machine"],
+            )?,
+            processing_load: gauge(
+                r,
+                "cyclomon_processing_load_ratio",
+                "Time spent on the last block divided by the block's duration (1 = just keeping up).",
+                &["machine"],
+            )?,
+            registry,
+        })
+    }
+
+    /// Creates the label sets of a configured machine at zero, so that dashboards and alert
+    /// rules see the series before the first event.
+    pub fn register_machine(&self, machine: &str, streams: &[&str]) {
+        for s in streams {
+            self.samples_received.with_label_values(&[machine, s]);
+            self.batches_received.with_label_values(&[machine, s]);
+            self.sequence_gaps.with_label_values(&[machine, s]);
+        }
+        self.queue_dropped.with_label_values(&[machine, "ingest"]);
+        self.blocks_processed.with_label_values(&[machine]);
+        self.calibrations.with_label_values(&[machine]);
+        self.calibration_failures.with_label_values(&[machine]);
+        self.set_machine_state(machine, "starting");
+    }
+
+    /// Sets `cyclomon_machine_state{machine, state}` to 1 for `state`, 0 for the others.
+    pub fn set_machine_state(&self, machine: &str, state: &str) {
+        for s in MACHINE_STATES {
+            self.machine_state
+                .with_label_values(&[machine, s])
+                .set(if s == state { 1.0 } else { 0.0 });
+        }
+    }
+
+    /// Records one processed block: count, processing time [s] and load (time ÷ block duration).
+    pub fn observe_block(&self, machine: &str, processing_s: f64, block_duration_s: f64) {
+        self.blocks_processed.with_label_values(&[machine]).inc();
+        self.block_processing
+            .with_label_values(&[machine])
+            .observe(processing_s);
+        if block_duration_s > 0.0 && block_duration_s.is_finite() {
+            self.processing_load
+                .with_label_values(&[machine])
+                .set(processing_s / block_duration_s);
+        }
+    }
+
+    /// The Prometheus text exposition of every family.
+    pub fn render(&self) -> String {
+        let mut buf = Vec::new();
+        // Encoding into a Vec cannot fail for well-formed families.
+        if TextEncoder::new()
+            .encode(&self.registry.gather(), &mut buf)
+            .is_err()
+        {
+            return String::new();
+        }
+        String::from_utf8(buf).unwrap_or_default()
+    }
+
+    /// The registry, for adding families of other stages.
+    pub fn registry(&self) -> &Registry {
+        &self.registry
+    }
+}
+
+/// What `/readyz` waits for: the Zenoh session is open, the subscriptions are declared and
+/// the first calibration is done (issue 5). `/healthz` only says the process serves HTTP.
+#[derive(Debug, Default)]
+pub struct Readiness {
+    session_open: AtomicBool,
+    subscriptions_declared: AtomicBool,
+    calibrated: AtomicBool,
+}
+
+impl Readiness {
+    pub fn set_session_open(&self) {
+        self.session_open.store(true, Ordering::Release);
+    }
+    pub fn set_subscriptions_declared(&self) {
+        self.subscriptions_declared.store(true, Ordering::Release);
+    }
+    pub fn set_calibrated(&self) {
+        self.calibrated.store(true, Ordering::Release);
+    }
+    /// All three conditions hold.
+    pub fn is_ready(&self) -> bool {
+        self.missing().is_empty()
+    }
+    /// The conditions that do not hold yet (for the `/readyz` body).
+    pub fn missing(&self) -> Vec<&'static str> {
+        let mut m = Vec::new();
+        if !self.session_open.load(Ordering::Acquire) {
+            m.push("zenoh session not open");
+        }
+        if !self.subscriptions_declared.load(Ordering::Acquire) {
+            m.push("subscriptions not declared");
+        }
+        if !self.calibrated.load(Ordering::Acquire) {
+            m.push("first calibration not done");
+        }
+        m
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_design_family_is_exposed_with_help() {
+        let m = Metrics::new().expect("metrics");
+        m.register_machine("drive1", &["accel", "encoder"]);
+        m.shaft_speed.with_label_values(&["drive1"]).set(4.0);
+        m.indicator_value
+            .with_label_values(&["drive1", "mesh_1"])
+            .set(0.1);
+        m.indicator_threshold
+            .with_label_values(&["drive1", "mesh_1", "alert"])
+            .set(0.2);
+        m.alarm_level
+            .with_label_values(&["drive1", "mesh_1"])
+            .set(0.0);
+        m.batches_rejected
+            .with_label_values(&["drive1", "accel", "decode"])
+            .inc();
+        m.efficiency.with_label_values(&["drive1"]).set(0.9);
+        m.observe_block("drive1", 0.01, 1.0);
+        m.alarm_publish_latency.observe(0.002);
+        let text = m.render();
+        for family in [
+            "cyclomon_build_info",
+            "cyclomon_samples_received_total",
+            "cyclomon_batches_rejected_total",
+            "cyclomon_sequence_gaps_total",
+            "cyclomon_queue_dropped_total",
+            "cyclomon_shaft_speed_hertz",
+            "cyclomon_indicator_value",
+            "cyclomon_indicator_threshold",
+            "cyclomon_alarm_level",
+            "cyclomon_machine_state",
+            "cyclomon_blocks_processed_total",
+            "cyclomon_block_processing_seconds",
+            "cyclomon_alarm_publish_latency_seconds",
+            "cyclomon_calibrations_total",
+            "cyclomon_efficiency_ratio",
+            "cyclomon_processing_load_ratio",
+        ] {
+            assert!(
+                text.contains(&format!("# HELP {family} ")),
+                "no help for {family}"
+            );
+            assert!(
+                text.contains(&format!("# TYPE {family} ")),
+                "no type for {family}"
+            );
+        }
+        assert!(text.contains("cyclomon_processing_load_ratio{machine=\"drive1\"} 0.01"));
+        assert!(text.contains("cyclomon_machine_state{machine=\"drive1\",state=\"starting\"} 1"));
+    }
+
+    #[test]
+    fn readiness_needs_all_three_conditions() {
+        let r = Readiness::default();
+        assert!(!r.is_ready());
+        r.set_session_open();
+        r.set_subscriptions_declared();
+        assert_eq!(r.missing(), vec!["first calibration not done"]);
+        r.set_calibrated();
+        assert!(r.is_ready());
+    }
+}

@@ -1,0 +1,31 @@
+//! The daemon's edges: the only async part of cyclomon (tokio multi-thread runtime, Zenoh).
+//!
+//! Data flow (DESIGN.md §1): Zenoh subscriber → [`ingest`] (decode at the edge, check,
+//! count) → one bounded queue per machine → the per-machine pipeline on a worker thread
+//! (in `monitor`, not here) → alarm / spectrum publishers ([`session`]) and [`metrics`].
+//!
+//! | module      | what it holds |
+//! |-------------|---------------|
+//! | [`proto`]   | the protobuf messages of `proto/cyclomon/v1/` and the JSON forms of alarms and status |
+//! | [`codec`]   | payload ↔ message with the Zenoh encoding check |
+//! | [`config`]  | `configs/cyclomon.toml` ← `--config FILE` ← `CYCLOMON__*` → validated [`config::Settings`] |
+//! | [`keys`]    | the key expressions of DESIGN.md §5 |
+//! | [`session`] | Zenoh session from the settings (peer, no multicast, loopback) and put helpers |
+//! | [`ingest`]  | sensor subscribers → checked [`ingest::IngestEvent`]s in bounded queues |
+//! | [`metrics`] | the Prometheus families of DESIGN.md §8 and the readiness flags |
+//! | [`http`]    | `/metrics`, `/healthz`, `/readyz` |
+//! | [`logging`] | `tracing` subscriber set-up (text or JSON lines) |
+//!
+//! Conventions: times in ns since the Unix epoch (UTC), sample rates in Hz, amplitudes RMS,
+//! orders per input revolution. Backpressure is chosen at every edge and every drop is
+//! counted with a reason.
+
+pub mod codec;
+pub mod config;
+pub mod http;
+pub mod ingest;
+pub mod keys;
+pub mod logging;
+pub mod metrics;
+pub mod proto;
+pub mod session;
