@@ -141,8 +141,58 @@ fn an_unknown_key_is_an_error() {
         .expect("run");
     assert_eq!(out.status.code(), Some(64));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("prefx"), "{err}");
-    assert!(err.contains("colour"), "{err}");
+    assert!(err.contains("zenoh.prefx: unknown key"), "{err}");
+    assert!(err.contains("colour: unknown key"), "{err}");
+}
+
+#[test]
+fn structural_and_value_errors_are_reported_together() {
+    let dir = tempfile::tempdir().expect("tmp");
+    let p = write_config(
+        &dir,
+        "mixed.toml",
+        r#"
+[zenoh]
+mode = "router"
+prefx = 1
+
+[analysis]
+samples_per_rev = "many"
+window = "kaiser"
+
+[machines.m1]
+drive = "fca25g29"
+accel_channels = ["a1"]
+torque_nm = 5
+speed_min_hz = "fast"
+angle_source = "laser"
+"#,
+    );
+    let out = bin()
+        .arg("validate")
+        .arg("--config")
+        .arg(&p)
+        .output()
+        .expect("run");
+    assert_eq!(out.status.code(), Some(64));
+    let err = String::from_utf8_lossy(&out.stderr);
+    for key in [
+        "zenoh.prefx",
+        "zenoh.mode",
+        "analysis.samples_per_rev",
+        "analysis.window",
+        "machines.m1.speed_min_hz",
+        "machines.m1.angle_source",
+    ] {
+        assert!(
+            err.contains(&format!("  {key}: ")),
+            "no error for {key} in:\n{err}"
+        );
+    }
+    assert!(
+        err.contains("5 error(s)") || err.contains("6 error(s)"),
+        "{err}"
+    );
 }
 
 #[test]

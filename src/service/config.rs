@@ -13,8 +13,10 @@
 //! `deny_unknown_fields`), then every value is checked. Every problem found is collected
 //! with its key path and the allowed values, so `cyclomon validate` can list all of them at
 //! once ([`ConfigError::Invalid`], exit code 64). Serde stops at the first structural error
-//! (unknown key, wrong type) *within* one section or machine; the other sections are still
-//! checked.
+//! of a table and does not name the key, so a table that fails is probed key by key on top
+//! of its documented defaults: each unknown key and each wrongly typed value is reported with
+//! its full path (`zenoh.prefx`, `machines.m1.speed_min_hz`), and the table's good keys still
+//! get their value checks.
 //!
 //! Units are in the names: `_hz` (Hz), `_s` (seconds), `_nm` (N·m); thresholds are factors on
 //! the model-calibrated healthy baseline (amplitude ratios; `"6 dB"` = ×10^(6/20)).
@@ -537,43 +539,65 @@ pub fn load_raw(
         }),
     }
 
-    fn section<T: serde::de::DeserializeOwned>(
-        merged: &config::Config,
-        name: &str,
-        problems: &mut Vec<Problem>,
-    ) -> Option<T> {
-        match merged.get::<T>(name) {
-            Ok(v) => Some(v),
-            Err(e) => {
-                problems.push(Problem {
-                    key: name.to_string(),
-                    message: clean_config_message(&e.to_string()),
-                });
-                None
-            }
-        }
-    }
-    let zenoh = section::<RawZenoh>(&merged, "zenoh", &mut problems);
-    let ingest = section::<RawIngest>(&merged, "ingest", &mut problems);
-    let analysis = section::<RawAnalysis>(&merged, "analysis", &mut problems);
-    let thresholds = section::<RawThresholds>(&merged, "thresholds", &mut problems);
-    let alarms = section::<RawAlarms>(&merged, "alarms", &mut problems);
-    let queues = section::<RawQueues>(&merged, "queues", &mut problems);
-    let metrics = section::<RawMetrics>(&merged, "metrics", &mut problems);
-    let logging = section::<RawLogging>(&merged, "logging", &mut problems);
+    // The defaults as a tree: the base for probing which key of a failed table is wrong.
+    let defaults_tree = config::Config::builder()
+        .add_source(File::from_str(DEFAULT_CONFIG_TOML, FileFormat::Toml))
+        .build()
+        .map_err(|e| {
+            invalid(vec![Problem {
+                key: "<defaults>".into(),
+                message: e.to_string(),
+            }])
+        })?;
+    let default_table = |path: &str| {
+        defaults_tree
+            .get::<HashMap<String, config::Value>>(path)
+            .unwrap_or_default()
+    };
 
+    let zenoh = section::<RawZenoh>(&merged, "zenoh", &default_table("zenoh"), &mut problems);
+    let ingest = section::<RawIngest>(&merged, "ingest", &default_table("ingest"), &mut problems);
+    let analysis = section::<RawAnalysis>(
+        &merged,
+        "analysis",
+        &default_table("analysis"),
+        &mut problems,
+    );
+    let thresholds = section::<RawThresholds>(
+        &merged,
+        "thresholds",
+        &default_table("thresholds"),
+        &mut problems,
+    );
+    let alarms = section::<RawAlarms>(&merged, "alarms", &default_table("alarms"), &mut problems);
+    let queues = section::<RawQueues>(&merged, "queues", &default_table("queues"), &mut problems);
+    let metrics =
+        section::<RawMetrics>(&merged, "metrics", &default_table("metrics"), &mut problems);
+    let logging =
+        section::<RawLogging>(&merged, "logging", &default_table("logging"), &mut problems);
+
+    let example_machine = default_table("machines.drive1");
     let mut machines = BTreeMap::new();
+    let mut machine_problems = false;
     match merged.get::<HashMap<String, config::Value>>("machines") {
         Ok(table) => {
             for (id, value) in table {
-                match value.try_deserialize::<RawMachine>() {
+                let path = format!("machines.{id}");
+                match value.clone().try_deserialize::<RawMachine>() {
                     Ok(m) => {
                         machines.insert(id, m);
                     }
-                    Err(e) => problems.push(Problem {
-                        key: format!("machines.{id}"),
-                        message: clean_config_message(&e.to_string()),
-                    }),
+                    Err(e) => {
+                        machine_problems = true;
+                        let user = value
+                            .try_deserialize::<HashMap<String, config::Value>>()
+                            .unwrap_or_default();
+                        let bad =
+                            probe::<RawMachine>(&path, &user, &example_machine, &e, &mut problems);
+                        if let Some(m) = repaired(&user, &example_machine, &bad) {
+                            machines.insert(id, m);
+                        }
+                    }
                 }
             }
         }
@@ -587,43 +611,156 @@ pub fn load_raw(
         }),
     }
 
-    match (
-        zenoh, ingest, analysis, thresholds, alarms, queues, metrics, logging,
-    ) {
-        (
-            Some(zenoh),
-            Some(ingest),
-            Some(analysis),
-            Some(thresholds),
-            Some(alarms),
-            Some(queues),
-            Some(metrics),
-            Some(logging),
-        ) if problems.is_empty() => Ok(RawConfig {
-            zenoh,
-            ingest,
-            analysis,
-            thresholds,
-            alarms,
-            queues,
-            metrics,
-            logging,
+    let base_dir = file
+        .and_then(Path::parent)
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from("."));
+    let structural = !problems.is_empty();
+    // A section that did not parse is replaced by its defaults so that the value checks of
+    // the other sections still run and every problem is reported at once.
+    fn or_default<T: serde::de::DeserializeOwned>(
+        v: Option<T>,
+        name: &str,
+        defaults: &config::Config,
+    ) -> Result<T, Problem> {
+        match v {
+            Some(v) => Ok(v),
+            None => defaults.get(name).map_err(|e| Problem {
+                key: "<defaults>".into(),
+                message: e.to_string(),
+            }),
+        }
+    }
+    let d = &defaults_tree;
+    let built = (|| -> Result<RawConfig, Problem> {
+        Ok(RawConfig {
+            zenoh: or_default(zenoh, "zenoh", d)?,
+            ingest: or_default(ingest, "ingest", d)?,
+            analysis: or_default(analysis, "analysis", d)?,
+            thresholds: or_default(thresholds, "thresholds", d)?,
+            alarms: or_default(alarms, "alarms", d)?,
+            queues: or_default(queues, "queues", d)?,
+            metrics: or_default(metrics, "metrics", d)?,
+            logging: or_default(logging, "logging", d)?,
             machines,
-            base_dir: file
-                .and_then(Path::parent)
-                .map(Path::to_path_buf)
-                .unwrap_or_else(|| PathBuf::from(".")),
-        }),
-        _ => {
-            // Report the value problems of the sections that did parse as well.
-            Err(invalid(problems))
+            base_dir,
+        })
+    })();
+    let raw = match built {
+        Ok(r) => r,
+        Err(p) => {
+            problems.push(p);
+            return Err(invalid(problems));
+        }
+    };
+    if !structural {
+        return Ok(raw);
+    }
+    if let Err(more) = validate(&raw) {
+        problems.extend(
+            more.into_iter()
+                .filter(|p| !(machine_problems && p.key == "machines")),
+        );
+    }
+    Err(invalid(problems))
+}
+
+/// Deserialises one table; on failure, finds the offending keys (see [`probe`]).
+fn section<T: serde::de::DeserializeOwned>(
+    merged: &config::Config,
+    name: &str,
+    defaults: &HashMap<String, config::Value>,
+    problems: &mut Vec<Problem>,
+) -> Option<T> {
+    match merged.get::<T>(name) {
+        Ok(v) => Some(v),
+        Err(e) => {
+            let user = merged
+                .get::<HashMap<String, config::Value>>(name)
+                .unwrap_or_default();
+            let bad = probe::<T>(name, &user, defaults, &e, problems);
+            repaired(&user, defaults, &bad)
         }
     }
 }
 
+/// Serde stops at the first error of a table and does not say which key it was on. So try
+/// each key of the user's table on its own, on top of the documented defaults of that
+/// table: an unknown key or a value of the wrong type shows with its full key path. Falls
+/// back to the whole-table message when no single key explains the failure.
+fn probe<T: serde::de::DeserializeOwned>(
+    path: &str,
+    user: &HashMap<String, config::Value>,
+    defaults: &HashMap<String, config::Value>,
+    whole: &config::ConfigError,
+    problems: &mut Vec<Problem>,
+) -> Vec<String> {
+    let before = problems.len();
+    let mut bad = Vec::new();
+    let mut keys: Vec<&String> = user.keys().collect();
+    keys.sort();
+    let allowed = {
+        let mut k: Vec<&str> = defaults.keys().map(String::as_str).collect();
+        k.sort_unstable();
+        k.join(", ")
+    };
+    for k in keys {
+        if !defaults.contains_key(k) {
+            problems.push(Problem {
+                key: format!("{path}.{k}"),
+                message: format!("unknown key; allowed keys: {allowed}"),
+            });
+            bad.push(k.clone());
+            continue;
+        }
+        let mut candidate = defaults.clone();
+        candidate.insert(k.clone(), user[k].clone());
+        let value = config::Value::new(
+            None,
+            config::ValueKind::Table(candidate.into_iter().collect()),
+        );
+        if let Err(e) = value.try_deserialize::<T>() {
+            problems.push(Problem {
+                key: format!("{path}.{k}"),
+                message: clean_config_message(&e.to_string()),
+            });
+            bad.push(k.clone());
+        }
+    }
+    if problems.len() == before {
+        problems.push(Problem {
+            key: path.to_string(),
+            message: clean_config_message(&whole.to_string()),
+        });
+    }
+    bad
+}
+
+/// The user's table with its bad keys replaced by the defaults (unknown keys dropped), so
+/// that the value checks can still run on the good keys.
+fn repaired<T: serde::de::DeserializeOwned>(
+    user: &HashMap<String, config::Value>,
+    defaults: &HashMap<String, config::Value>,
+    bad: &[String],
+) -> Option<T> {
+    let mut table = defaults.clone();
+    for (k, v) in user {
+        if !bad.contains(k) {
+            table.insert(k.clone(), v.clone());
+        }
+    }
+    config::Value::new(None, config::ValueKind::Table(table.into_iter().collect()))
+        .try_deserialize::<T>()
+        .ok()
+}
+
 /// The `config` crate appends " for key `x`" and wraps; keep the message readable.
 fn clean_config_message(s: &str) -> String {
-    s.replace('\n', " ")
+    let s = s.replace('\n', " ");
+    match s.rfind(" for key `") {
+        Some(i) => s[..i].to_string(),
+        None => s,
+    }
 }
 
 // ---------------------------------------------------------------------------------------
@@ -871,7 +1008,7 @@ pub fn validate(raw: &RawConfig) -> Result<Settings, Vec<Problem>> {
         Ok(v) => {
             c.push(
                 key,
-                format!("factor {v}: allowed 1 < factor ≤ 1000 (0 dB < level ≤ 60 dB)"),
+                format!("factor {v:.4}: allowed 1 < factor ≤ 1000 (0 dB < level ≤ 60 dB)"),
             );
             None
         }
@@ -886,7 +1023,7 @@ pub fn validate(raw: &RawConfig) -> Result<Settings, Vec<Problem>> {
         if da <= al {
             c.push(
                 "thresholds.danger",
-                format!("factor {da}: must be above thresholds.alert (factor {al})"),
+                format!("factor {da:.4}: must be above thresholds.alert (factor {al:.4})"),
             );
         }
     }
