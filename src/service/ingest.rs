@@ -807,6 +807,73 @@ mod tests {
     }
 
     #[test]
+    fn tacho_batches_are_checked_against_the_configured_pulses_per_rev() {
+        let mut s = Settings::defaults().expect("defaults");
+        s.machines[0].angle_source = AngleSource::Tacho { pulses_per_rev: 2 };
+        let metrics = Arc::new(Metrics::new().expect("metrics"));
+        let (ing, q) = Ingest::new(&s, Arc::clone(&metrics));
+        let enc = "application/protobuf;cyclomon.v1.PulseBatch";
+        let key = "cyclomon/drive1/tacho";
+        let pulses = |seq: u64, ppr: u32, idx: Vec<u32>| PulseBatch {
+            sensor_id: "t".into(),
+            sequence: seq,
+            first_sample_ns: seq as i64 * 1_000_000,
+            sample_rate_hz: 1000.0,
+            sample_count: 1,
+            pulses_per_rev: ppr,
+            pulse_sample_index: idx,
+        };
+        let mut b = pulses(0, 2, vec![]);
+        b.sample_count = 1;
+        assert_eq!(
+            ing.handle(key, enc, &b.encode_to_vec()),
+            Outcome::Accepted { gap: None }
+        );
+        let mut b = pulses(1, 2, vec![0, 3, 2]);
+        b.sample_count = 10;
+        assert_eq!(
+            ing.handle(key, enc, &b.encode_to_vec()),
+            Outcome::Rejected(RejectReason::BadPulses)
+        );
+        let mut b = pulses(1, 2, vec![0, 10]);
+        b.sample_count = 10;
+        assert_eq!(
+            ing.handle(key, enc, &b.encode_to_vec()),
+            Outcome::Rejected(RejectReason::BadPulses)
+        );
+        let b = pulses(1, 1, vec![0]);
+        assert_eq!(
+            ing.handle(key, enc, &b.encode_to_vec()),
+            Outcome::Rejected(RejectReason::BadPulses)
+        );
+        let mut b = pulses(1, 2, vec![]);
+        b.sample_count = 0;
+        assert_eq!(
+            ing.handle(key, enc, &b.encode_to_vec()),
+            Outcome::Rejected(RejectReason::Empty)
+        );
+        // An encoder batch for a tacho machine is an unexpected stream.
+        assert_eq!(
+            ing.handle("cyclomon/drive1/encoder", "application/protobuf", &[]),
+            Outcome::Rejected(RejectReason::UnexpectedStream)
+        );
+        assert_eq!(
+            metrics
+                .batches_rejected
+                .with_label_values(&["drive1", "tacho", "bad_pulses"])
+                .get(),
+            3
+        );
+        let mut b = pulses(1, 2, vec![1, 4]);
+        b.sample_count = 10;
+        assert_eq!(
+            ing.handle(key, enc, &b.encode_to_vec()),
+            Outcome::Accepted { gap: None }
+        );
+        assert_eq!(q[0].events.try_iter().count(), 2);
+    }
+
+    #[test]
     fn unknown_machine_is_counted_under_a_bounded_label() {
         let (ing, _q, m) = setup(4);
         let out = ing.handle("cyclomon/nosuch/accel/a1", ENC, &accel(0, 10, 0));

@@ -470,6 +470,17 @@ mod tests {
     }
 
     #[test]
+    fn the_readable_line_names_transition_suspect_and_calibration() {
+        let line = sample_alarm().display_line();
+        assert!(
+            line.starts_with("1970-01-01T00:00:00.000Z drive1 housing_pin ok -> alert"),
+            "{line}"
+        );
+        assert!(line.contains("suspect=housing_pin"), "{line}");
+        assert!(line.contains("cal=cal-1"), "{line}");
+    }
+
+    #[test]
     fn every_level_name_maps_back() {
         for l in [
             Level::Ok,
