@@ -38,7 +38,8 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<(), CliError> {
-    logging::init("warn", args.log_json);
+    // Zenoh warns about its own start-up conditions; a client only needs errors from it.
+    logging::init("warn,zenoh=error", args.log_json);
     if !(args.timeout_s.is_finite() && args.timeout_s > 0.0 && args.timeout_s <= 3600.0) {
         return Err(CliError::usage(format!(
             "--timeout-s {}: allowed 0 < S ≤ 3600",

@@ -38,7 +38,8 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<(), CliError> {
-    logging::init("warn", args.log_json);
+    // Zenoh warns about its own start-up conditions; a client only needs errors from it.
+    logging::init("warn,zenoh=error", args.log_json);
     let machine = args.machine.as_deref().unwrap_or("*");
     if machine.is_empty() || machine.contains(['/', '?', '#', '$']) {
         return Err(CliError::usage(format!(
