@@ -14,6 +14,7 @@
 //! | [`dsp`]   | order tracking: angle, angular resampling, order spectra and maps, indicators | §4.2 |
 //! | [`io`]    | CSV / WAV recordings, PNG plots                                             |       |
 //! | [`monitor`] | thresholds, calibration cache, alarm state machine, data quality, diagnosis |       |
+//! | [`service`] | the async edges: protobuf messages, config, Zenoh session, ingest, metrics HTTP |  |
 //!
 //! ## Conventions
 //!
@@ -30,6 +31,7 @@ pub mod dsp;
 pub mod error;
 pub mod io;
 pub mod monitor;
+pub mod service;
 
 /// Version string reported by `--version`, logs and `cyclomon_build_info`.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");

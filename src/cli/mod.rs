@@ -10,6 +10,9 @@ use cyclomon::error::{CliError, ExitCode};
 mod analyze;
 mod loads;
 mod orders;
+mod status;
+mod validate;
+mod watch;
 
 /// Condition monitoring for cycloidal gear drives.
 #[derive(Debug, Parser)]
@@ -27,6 +30,12 @@ enum Command {
     Analyze(Box<analyze::Args>),
     /// Internal loads of every disc at a crank angle (§3.2) and the efficiency (§3.3).
     Loads(loads::Args),
+    /// Ask a running daemon (Zenoh queryable) for the state of its machines.
+    Status(status::Args),
+    /// Check a daemon configuration: exit 0, or list every error and exit 64.
+    Validate(validate::Args),
+    /// Print alarms as they are published (JSON lines with --json).
+    Watch(watch::Args),
 }
 
 /// Parses the arguments, runs the subcommand and turns its result into an exit code.
@@ -47,6 +56,9 @@ pub fn main() -> std::process::ExitCode {
         Command::Orders(args) => orders::run(args),
         Command::Analyze(args) => analyze::run(*args),
         Command::Loads(args) => loads::run(args),
+        Command::Status(args) => status::run(args),
+        Command::Validate(args) => validate::run(args),
+        Command::Watch(args) => watch::run(args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
