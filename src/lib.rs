@@ -11,6 +11,7 @@
 //! | module    | what it holds                                                             | paper |
 //! |-----------|---------------------------------------------------------------------------|-------|
 //! | [`drive`] | geometry, reduction ratio, characteristic orders, internal loads, efficiency | §1–3 |
+//! | [`model`] | motion profiles, event skeleton, SDOF kernel, simulator, scenarios          | §2, §4 |
 //! | [`io`]    | CSV / WAV recordings, PNG plots                                             |       |
 //!
 //! ## Conventions
@@ -26,6 +27,7 @@
 pub mod drive;
 pub mod error;
 pub mod io;
+pub mod model;
 
 /// Version string reported by `--version`, logs and `cyclomon_build_info`.
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");
