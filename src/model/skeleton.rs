@@ -102,6 +102,10 @@ pub struct Event {
 pub struct EventScanner {
     trains: Vec<TrainTurns>,
     last_m: Vec<i64>,
+    /// Per train, an angle band `[lo, hi)` [rev] inside which `m` cannot have changed:
+    /// the exact bin shrunk by a margin far above rounding, so the common case is two
+    /// comparisons and the exact floor runs only near an event.
+    band: Vec<(f64, f64)>,
     last_turns: f64,
     started: bool,
 }
@@ -112,6 +116,7 @@ impl EventScanner {
         Self {
             trains,
             last_m: vec![0; n],
+            band: vec![(f64::INFINITY, f64::NEG_INFINITY); n],
             last_turns: 0.0,
             started: false,
         }
@@ -126,6 +131,13 @@ impl EventScanner {
         ((turns - train.offset) / train.spacing + EVENT_TOLERANCE).floor() as i64
     }
 
+    fn band_of(train: &TrainTurns, m: i64) -> (f64, f64) {
+        let margin = 1e-6 * train.spacing;
+        let lo = train.event_turns(m) - EVENT_TOLERANCE * train.spacing + margin;
+        let hi = train.event_turns(m + 1) - EVENT_TOLERANCE * train.spacing - margin;
+        (lo, hi)
+    }
+
     /// Feeds the angle of the next sample [rev]; calls `f` for every event in the interval
     /// that ends at this sample (for the first sample: the events exactly at its angle).
     pub fn push(&mut self, turns: f64, mut f: impl FnMut(Event)) {
@@ -134,6 +146,7 @@ impl EventScanner {
             for (ti, tr) in self.trains.iter().enumerate() {
                 let m = Self::index(tr, turns);
                 self.last_m[ti] = m;
+                self.band[ti] = Self::band_of(tr, m);
                 // On an event (within tolerance)? It falls on sample 0.
                 let x = (turns - tr.offset) / tr.spacing;
                 if (x - m as f64).abs() <= EVENT_TOLERANCE * 2.0 {
@@ -151,8 +164,13 @@ impl EventScanner {
         let prev = self.last_turns;
         let span = turns - prev;
         for (ti, tr) in self.trains.iter().enumerate() {
+            let (lo, hi) = self.band[ti];
+            if turns >= lo && turns < hi {
+                continue;
+            }
             let m = Self::index(tr, turns);
             let m0 = self.last_m[ti];
+            self.band[ti] = Self::band_of(tr, m);
             if m != m0 {
                 // Forward: events m0+1..=m; backward: events m+1..=m0 (each boundary crossed).
                 let (lo, hi) = if m > m0 { (m0 + 1, m) } else { (m + 1, m0) };

@@ -1,0 +1,364 @@
+//! `cyclomon simulate`: the paper's signal model (§2.2) written to a recording.
+//!
+//! Settings come from the defaults (the paper's Table 2 without noise), then a scenario
+//! file (`--scenario`), then the flags; the flags win. `--fault` adds faults to the
+//! scenario's. `--snr-db inf` switches noise off. Every bad value fails with exit code 64
+//! and names the flag (or the file and key) and the allowed range.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use cyclomon::drive::{DriveGeometry, FaultKind, FaultKinematics};
+use cyclomon::error::CliError;
+use cyclomon::io::write::{Format, wav_channel_map, write_recording};
+use cyclomon::model::profile::PiecewiseLinear;
+use cyclomon::model::scenario::parse_snr_db;
+use cyclomon::model::simulator::MAX_SAMPLES;
+use cyclomon::model::{
+    Engine, EventTiming, FaultSpec, KernelSign, MotionProfile, Scenario, SimConfig, simulate,
+};
+
+#[derive(Debug, clap::Args)]
+#[command(after_help = "Examples:\n  \
+    cyclomon simulate --scenario configs/scenarios/table2.toml --out table2.csv\n  \
+    cyclomon simulate --speed 4 --snr-db inf --fault housing_pin:discs=3:severity=0.5:onset=10 --out pin.wav")]
+pub struct Args {
+    /// Scenario file (TOML, e.g. configs/scenarios/table2.toml); flags override it.
+    #[arg(long, value_name = "FILE")]
+    scenario: Option<PathBuf>,
+    /// Drive description (TOML); default: the scenario's, else the embedded FCA 25 G29.
+    #[arg(long, value_name = "FILE")]
+    drive: Option<PathBuf>,
+    /// Constant input-shaft speed [Hz]; negative turns backwards.
+    #[arg(
+        long,
+        value_name = "HZ",
+        conflicts_with = "profile",
+        allow_negative_numbers = true
+    )]
+    speed: Option<f64>,
+    /// Speed profile: a CSV `time_s,speed_hz`, piecewise linear, held after the last row.
+    #[arg(long, value_name = "FILE")]
+    profile: Option<PathBuf>,
+    /// Input torque M_in [N·m].
+    #[arg(long, value_name = "NM", allow_negative_numbers = true)]
+    torque: Option<f64>,
+    /// A fault, repeatable: KIND[:discs=N][:severity=X][:onset=S], KIND one of
+    /// housing_pin, disc_lobe, output_roller. Severity 1 = the largest contact force.
+    #[arg(long, value_name = "SPEC")]
+    fault: Vec<String>,
+    /// Natural frequency f_n of the SDOF kernel [Hz].
+    #[arg(long = "fn", value_name = "HZ", allow_negative_numbers = true)]
+    natural_hz: Option<f64>,
+    /// Damping ratio ζ, 0 < ζ < 1.
+    #[arg(long, value_name = "Z", allow_negative_numbers = true)]
+    zeta: Option<f64>,
+    /// Stiffness k [N/m] (a scale of the model units).
+    #[arg(long, value_name = "N_PER_M", allow_negative_numbers = true)]
+    k: Option<f64>,
+    /// Sample rate f_s [Hz].
+    #[arg(long, value_name = "HZ", allow_negative_numbers = true)]
+    fs: Option<f64>,
+    /// Record length n [samples].
+    #[arg(
+        long,
+        value_name = "N",
+        conflicts_with = "seconds",
+        allow_negative_numbers = true
+    )]
+    samples: Option<i64>,
+    /// Record length [s].
+    #[arg(long, value_name = "S", allow_negative_numbers = true)]
+    seconds: Option<f64>,
+    /// Kernel length n_s ≤ n [samples] (default n_s = n).
+    #[arg(long, value_name = "N", allow_negative_numbers = true)]
+    filter_samples: Option<i64>,
+    /// Signal-to-noise ratio [dB] of white Gaussian noise; `inf` for none.
+    #[arg(long, value_name = "DB", allow_negative_numbers = true)]
+    snr_db: Option<String>,
+    /// Seed of the noise generator (same seed, same file).
+    #[arg(long, value_name = "N")]
+    seed: Option<u64>,
+    /// Event timing between samples: first_after (paper), nearest, linear, exact.
+    #[arg(long, value_name = "RULE")]
+    timing: Option<EventTiming>,
+    /// Fault kinematics: kinematic (corrected, default) or paper (Eq. 7, 8, 10 as printed).
+    #[arg(long, value_name = "K")]
+    kinematics: Option<FaultKinematics>,
+    /// Use Eq. 16's printed sign C = +2ζ instead of the corrected −2ζ.
+    #[arg(long)]
+    paper_sign: bool,
+    /// Convolution engine: auto, fft, recursion.
+    #[arg(long, value_name = "E")]
+    engine: Option<Engine>,
+    /// Output recording: FILE.csv (time_s,accel_m_s2,angle_rad,torque_nm) or FILE.wav
+    /// (32-bit float, channels accel,angle,torque; angle wrapped to [0, 2π)).
+    #[arg(long, value_name = "FILE")]
+    out: PathBuf,
+    /// Print nothing on success.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+/// Maps a configuration key to the flag that sets it, for error messages.
+fn flag_of(key: &str) -> &str {
+    match key {
+        "fs_hz" => "--fs",
+        "samples" => "--samples/--seconds",
+        "filter_samples" => "--filter-samples",
+        "sdof.natural_hz" => "--fn",
+        "sdof.damping_ratio" => "--zeta",
+        "sdof.stiffness_n_per_m" => "--k",
+        "torque_nm" => "--torque",
+        "profile" => "--speed/--profile",
+        "noise.snr_db" => "--snr-db",
+        "timing" => "--timing",
+        "engine" => "--engine",
+        k if k.starts_with("faults") => "--fault",
+        k => k,
+    }
+}
+
+fn read_text(p: &Path) -> std::io::Result<String> {
+    std::fs::read_to_string(p)
+}
+
+/// Parses `KIND[:discs=N][:severity=X][:onset=S]`.
+fn parse_fault(spec: &str, drive: &DriveGeometry) -> Result<FaultSpec, CliError> {
+    let bad = |m: String| CliError::usage(format!("--fault {spec}: {m}"));
+    let mut parts = spec.split(':');
+    let kind: FaultKind = parts.next().unwrap_or("").parse().map_err(bad)?;
+    let mut f = FaultSpec {
+        kind,
+        discs: 1,
+        severity: 1.0,
+        onset_s: 0.0,
+    };
+    for p in parts {
+        let (key, value) = p.split_once('=').ok_or_else(|| {
+            bad(format!(
+                "`{p}`: expected key=value (discs, severity, onset)"
+            ))
+        })?;
+        match key {
+            "discs" => {
+                f.discs = value
+                    .parse::<u32>()
+                    .ok()
+                    .filter(|d| (1..=drive.discs).contains(d))
+                    .ok_or_else(|| bad(format!("discs={value}: allowed 1 to {}", drive.discs)))?
+            }
+            "severity" => {
+                f.severity = value
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|s| s.is_finite() && *s >= 0.0 && *s <= 1e6)
+                    .ok_or_else(|| {
+                        bad(format!(
+                            "severity={value}: allowed 0 to 1e6 (1 = the largest contact force)"
+                        ))
+                    })?
+            }
+            "onset" => {
+                f.onset_s = value
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|s| s.is_finite() && *s >= 0.0)
+                    .ok_or_else(|| bad(format!("onset={value}: allowed a time ≥ 0 s")))?
+            }
+            other => {
+                return Err(bad(format!(
+                    "unknown key `{other}` (allowed: discs, severity, onset)"
+                )));
+            }
+        }
+    }
+    Ok(f)
+}
+
+/// Resolves defaults ← scenario ← flags into a validated configuration.
+fn resolve(args: &Args) -> Result<(DriveGeometry, SimConfig, String), CliError> {
+    let load_drive = |p: &Path| DriveGeometry::from_file(p).map_err(CliError::from);
+    // The drive is needed to validate the scenario; a scenario's own `drive` key is
+    // honoured when --drive is absent.
+    let (drive, mut cfg, label) = match &args.scenario {
+        Some(path) => {
+            let text = std::fs::read_to_string(path).map_err(|e| {
+                CliError::usage(format!("{}: cannot read the scenario: {e}", path.display()))
+            })?;
+            let drive0 = match &args.drive {
+                Some(p) => load_drive(p)?,
+                None => DriveGeometry::fca25g29(),
+            };
+            let sc = Scenario::from_toml_str(&text, path, &drive0, &read_text)?;
+            let drive = match (&args.drive, &sc.drive) {
+                (None, Some(p)) => {
+                    let d = load_drive(p)?;
+                    // Re-validate against the scenario's own drive.
+                    Scenario::from_toml_str(&text, path, &d, &read_text)?;
+                    d
+                }
+                _ => drive0,
+            };
+            let label = if sc.description.is_empty() {
+                path.display().to_string()
+            } else {
+                sc.description.clone()
+            };
+            (drive, sc.config, label)
+        }
+        None => {
+            let drive = match &args.drive {
+                Some(p) => load_drive(p)?,
+                None => DriveGeometry::fca25g29(),
+            };
+            let cfg = SimConfig {
+                snr_db: None,
+                ..SimConfig::table2()
+            };
+            (drive, cfg, "Table 2 defaults".to_owned())
+        }
+    };
+    let usage = |flag: &str, value: String, allowed: &str| {
+        CliError::usage(format!("{flag} {value}: {allowed}"))
+    };
+    if let Some(v) = args.fs {
+        cfg.fs_hz = v;
+    }
+    if !(cfg.fs_hz.is_finite() && cfg.fs_hz > 0.0) {
+        return Err(usage(
+            "--fs",
+            cfg.fs_hz.to_string(),
+            "allowed: a rate > 0 Hz",
+        ));
+    }
+    if let Some(n) = args.samples {
+        if n < 1 || n as u64 > MAX_SAMPLES {
+            return Err(usage(
+                "--samples",
+                n.to_string(),
+                &format!("allowed: 1 to {MAX_SAMPLES}"),
+            ));
+        }
+        cfg.samples = n as u64;
+    }
+    if let Some(s) = args.seconds {
+        let n = (s * cfg.fs_hz).round();
+        if !(s.is_finite() && n >= 1.0 && n <= MAX_SAMPLES as f64) {
+            return Err(usage(
+                "--seconds",
+                s.to_string(),
+                &format!("allowed: at least one sample and at most {MAX_SAMPLES} samples"),
+            ));
+        }
+        cfg.samples = n as u64;
+    }
+    if let Some(ns) = args.filter_samples {
+        if ns < 1 || ns as u64 > cfg.samples {
+            return Err(usage(
+                "--filter-samples",
+                ns.to_string(),
+                &format!("allowed: 1 to the record length {} (n_s ≤ n)", cfg.samples),
+            ));
+        }
+        cfg.filter_samples = Some(ns as u64);
+    } else if cfg.filter_samples.is_some_and(|ns| ns > cfg.samples) {
+        // A shorter record than the scenario's: keep n_s ≤ n.
+        cfg.filter_samples = Some(cfg.samples);
+    }
+    if let Some(v) = args.speed {
+        cfg.profile = MotionProfile::Constant { speed_hz: v };
+    }
+    if let Some(p) = &args.profile {
+        let text = std::fs::read_to_string(p).map_err(|e| {
+            CliError::usage(format!("{}: cannot read the profile: {e}", p.display()))
+        })?;
+        let prof = PiecewiseLinear::from_csv_str(&text)
+            .map_err(|e| CliError::usage(format!("{}: {e}", p.display())))?;
+        cfg.profile = MotionProfile::Piecewise(prof);
+    }
+    if let Some(v) = args.torque {
+        cfg.torque_nm = v;
+    }
+    if let Some(v) = args.natural_hz {
+        cfg.sdof.natural_hz = v;
+    }
+    if let Some(v) = args.zeta {
+        cfg.sdof.damping_ratio = v;
+    }
+    if let Some(v) = args.k {
+        cfg.sdof.stiffness_n_per_m = v;
+    }
+    if args.paper_sign {
+        cfg.sdof.sign = KernelSign::Paper;
+    }
+    if let Some(s) = &args.snr_db {
+        cfg.snr_db = parse_snr_db(s).map_err(|a| usage("--snr-db", s.clone(), &a))?;
+    }
+    if let Some(s) = args.seed {
+        cfg.seed = s;
+    }
+    if let Some(t) = args.timing {
+        cfg.timing = t;
+    }
+    if let Some(k) = args.kinematics {
+        cfg.kinematics = k;
+    }
+    if let Some(e) = args.engine {
+        cfg.engine = e;
+    }
+    for spec in &args.fault {
+        cfg.faults.push(parse_fault(spec, &drive)?);
+    }
+    cfg.validate(&drive).map_err(|e| {
+        let origin = match &args.scenario {
+            Some(p) => format!(" (from the flags or {})", p.display()),
+            None => String::new(),
+        };
+        CliError::usage(format!(
+            "{} = {}{origin}: {}",
+            flag_of(e.key),
+            e.value,
+            e.allowed
+        ))
+    })?;
+    Ok((drive, cfg, label))
+}
+
+pub fn run(args: Args) -> Result<(), CliError> {
+    let format = Format::from_path(&args.out).ok_or_else(|| {
+        CliError::usage(format!(
+            "--out {}: the file name must end in .csv or .wav",
+            args.out.display()
+        ))
+    })?;
+    let (drive, cfg, label) = resolve(&args)?;
+    let t0 = Instant::now();
+    let sim = simulate(&drive, &cfg).map_err(|e| CliError::usage(e.to_string()))?;
+    let engine = sim.engine;
+    let (n, sigma) = (sim.accel.len(), sim.noise_sigma);
+    let t_sim = t0.elapsed();
+    let rec = sim.into_recording();
+    let map = wav_channel_map(&rec);
+    write_recording(&rec, &args.out)?;
+    if !args.quiet {
+        let noise = match cfg.snr_db {
+            Some(s) => format!("SNR {s} dB (σ = {sigma:.4e}, seed {})", cfg.seed),
+            None => "no noise".into(),
+        };
+        let channels = match format {
+            Format::Csv => String::new(),
+            Format::Wav => format!(", channels {map}"),
+        };
+        eprintln!(
+            "cyclomon simulate: {label}: {n} samples at {} Hz ({:.3} s), {} fault(s), {noise}, \
+             {engine:?} engine in {:.1} ms → {}{channels}",
+            cfg.fs_hz,
+            n as f64 / cfg.fs_hz,
+            cfg.faults.len(),
+            t_sim.as_secs_f64() * 1e3,
+            args.out.display()
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,265 @@
+//! Writing a [`Recording`] as CSV or WAV (DESIGN.md §3).
+//!
+//! **CSV**: UTF-8, one header row, one row per sample, columns in this order and only
+//! those the recording has: `time_s`, the acceleration column(s) (`accel_m_s2`, or
+//! `accel_<ch>_m_s2` per channel), `angle_rad`, `tacho_v`, `torque_nm`. Numbers are the
+//! shortest decimal that reads back to the same `f64` (`ryu`), so a CSV round-trips
+//! exactly; `time_s` is `start_s + k/fs`.
+//!
+//! **WAV**: 32-bit IEEE float PCM at the (integer) sample rate, one channel per signal in
+//! the order **accel channel(s), angle, tacho, torque** — the channel map to give
+//! `cyclomon analyze --channels`, e.g. `accel,angle,torque` for a simulated recording
+//! ([`wav_channel_map`] returns it). Because f32 keeps only 24 bits, the angle channel is
+//! written **wrapped to [0, 2π)** (resolution better than 5e-7 rad); readers unwrap it.
+//! Acceleration and torque are written as they are (f32 rounding, ~6e-8 relative).
+
+use std::f64::consts::TAU;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use super::recording::Recording;
+use crate::error::{Classify, ExitCode};
+
+/// Errors of writing a recording.
+#[derive(Debug, thiserror::Error)]
+pub enum WriteError {
+    #[error("{path}: cannot write: {source}")]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Format { path: PathBuf, message: String },
+}
+
+impl Classify for WriteError {
+    fn exit_code(&self) -> ExitCode {
+        match self {
+            WriteError::Io { .. } => ExitCode::Runtime,
+            WriteError::Format { .. } => ExitCode::Usage,
+        }
+    }
+}
+
+/// The file formats a recording can be written in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    Csv,
+    Wav,
+}
+
+impl Format {
+    /// From a file name's extension (`.csv`, `.wav`, any case).
+    pub fn from_path(path: &Path) -> Option<Self> {
+        let ext = path.extension()?.to_str()?.to_ascii_lowercase();
+        match ext.as_str() {
+            "csv" => Some(Self::Csv),
+            "wav" => Some(Self::Wav),
+            _ => None,
+        }
+    }
+}
+
+fn columns(rec: &Recording) -> Vec<(String, &[f64])> {
+    let mut cols: Vec<(String, &[f64])> = rec
+        .accel
+        .iter()
+        .map(|c| (c.column_name(), c.values.as_slice()))
+        .collect();
+    if let Some(a) = &rec.angle_rad {
+        cols.push(("angle_rad".into(), a));
+    }
+    if let Some(t) = &rec.tacho_v {
+        cols.push(("tacho_v".into(), t));
+    }
+    if let Some(t) = &rec.torque_nm {
+        cols.push(("torque_nm".into(), t));
+    }
+    cols
+}
+
+fn push_f64(buf: &mut Vec<u8>, fmt: &mut ryu::Buffer, v: f64) {
+    if v.is_finite() {
+        let s = fmt.format_finite(v);
+        // ryu writes "4.0" for 4: keep it, it reads back everywhere.
+        buf.extend_from_slice(s.as_bytes());
+    } else if v.is_nan() {
+        buf.extend_from_slice(b"NaN");
+    } else if v > 0.0 {
+        buf.extend_from_slice(b"inf");
+    } else {
+        buf.extend_from_slice(b"-inf");
+    }
+}
+
+/// Writes the CSV form to any writer (buffered internally, in large chunks).
+pub fn write_csv_to<W: Write>(rec: &Recording, mut out: W) -> std::io::Result<()> {
+    let cols = columns(rec);
+    let n = rec.len();
+    let mut buf = Vec::with_capacity(1 << 20);
+    buf.extend_from_slice(b"time_s");
+    for (name, _) in &cols {
+        buf.push(b',');
+        buf.extend_from_slice(name.as_bytes());
+    }
+    buf.push(b'\n');
+    let mut fmt = ryu::Buffer::new();
+    for k in 0..n {
+        push_f64(&mut buf, &mut fmt, rec.time_s(k));
+        for (_, v) in &cols {
+            buf.push(b',');
+            push_f64(&mut buf, &mut fmt, v.get(k).copied().unwrap_or(f64::NAN));
+        }
+        buf.push(b'\n');
+        if buf.len() > (1 << 20) - 512 {
+            out.write_all(&buf)?;
+            buf.clear();
+        }
+    }
+    out.write_all(&buf)?;
+    out.flush()
+}
+
+/// Writes the CSV file.
+pub fn write_csv(rec: &Recording, path: &Path) -> Result<(), WriteError> {
+    let io = |source| WriteError::Io {
+        path: path.to_owned(),
+        source,
+    };
+    let file = std::fs::File::create(path).map_err(io)?;
+    write_csv_to(rec, file).map_err(io)
+}
+
+/// The WAV channel map of a recording, e.g. `accel,angle,torque` (one `accel_<ch>` per
+/// named channel).
+pub fn wav_channel_map(rec: &Recording) -> String {
+    let mut names: Vec<String> = rec
+        .accel
+        .iter()
+        .map(|c| {
+            if c.name.is_empty() {
+                "accel".to_owned()
+            } else {
+                format!("accel_{}", c.name)
+            }
+        })
+        .collect();
+    if rec.angle_rad.is_some() {
+        names.push("angle".into());
+    }
+    if rec.tacho_v.is_some() {
+        names.push("tacho".into());
+    }
+    if rec.torque_nm.is_some() {
+        names.push("torque".into());
+    }
+    names.join(",")
+}
+
+/// Writes a 32-bit float WAV with the channel order of [`wav_channel_map`].
+pub fn write_wav(rec: &Recording, path: &Path) -> Result<(), WriteError> {
+    let format_err = |message: String| WriteError::Format {
+        path: path.to_owned(),
+        message,
+    };
+    let fs = rec.sample_rate_hz;
+    if !(fs.is_finite() && fs >= 1.0 && fs <= f64::from(u32::MAX) && fs.fract() == 0.0) {
+        return Err(format_err(format!(
+            "sample rate {fs} Hz: WAV needs a whole number of Hz (1 to {}); write CSV instead",
+            u32::MAX
+        )));
+    }
+    let cols = columns(rec);
+    let channels = u16::try_from(cols.len())
+        .map_err(|_| format_err(format!("{} channels: WAV allows at most 65535", cols.len())))?;
+    let spec = hound::WavSpec {
+        channels,
+        sample_rate: fs as u32,
+        bits_per_sample: 32,
+        sample_format: hound::SampleFormat::Float,
+    };
+    let hound_err = |e: hound::Error| match e {
+        hound::Error::IoError(source) => WriteError::Io {
+            path: path.to_owned(),
+            source,
+        },
+        other => format_err(other.to_string()),
+    };
+    let mut w = hound::WavWriter::create(path, spec).map_err(hound_err)?;
+    let angle_col = rec.angle_rad.as_ref().map(|_| rec.accel.len());
+    for k in 0..rec.len() {
+        for (c, (_, v)) in cols.iter().enumerate() {
+            let mut x = v.get(k).copied().unwrap_or(f64::NAN);
+            if Some(c) == angle_col {
+                x = x.rem_euclid(TAU);
+            }
+            w.write_sample(x as f32).map_err(hound_err)?;
+        }
+    }
+    w.finalize().map_err(hound_err)
+}
+
+/// Writes CSV or WAV, chosen by the file name's extension.
+pub fn write_recording(rec: &Recording, path: &Path) -> Result<(), WriteError> {
+    match Format::from_path(path) {
+        Some(Format::Csv) => write_csv(rec, path),
+        Some(Format::Wav) => write_wav(rec, path),
+        None => Err(WriteError::Format {
+            path: path.to_owned(),
+            message: "unknown output format: the name must end in .csv or .wav".into(),
+        }),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::recording::AccelChannel;
+
+    fn rec() -> Recording {
+        Recording {
+            sample_rate_hz: 4.0,
+            start_s: 0.0,
+            accel: vec![AccelChannel {
+                name: String::new(),
+                values: vec![0.1, -2.5e-8, 3.0],
+            }],
+            angle_rad: Some(vec![0.0, 1.0, 7.0]),
+            tacho_v: None,
+            torque_nm: Some(vec![9.0; 3]),
+        }
+    }
+
+    #[test]
+    fn csv_layout_and_round_trip() {
+        let mut out = Vec::new();
+        write_csv_to(&rec(), &mut out).unwrap();
+        let text = String::from_utf8(out).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], "time_s,accel_m_s2,angle_rad,torque_nm");
+        assert_eq!(lines.len(), 4);
+        let row: Vec<f64> = lines[2].split(',').map(|v| v.parse().unwrap()).collect();
+        assert_eq!(row, vec![0.25, -2.5e-8, 1.0, 9.0]);
+    }
+
+    #[test]
+    fn wav_channels_and_wrapped_angle() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("r.wav");
+        write_recording(&rec(), &p).unwrap();
+        assert_eq!(wav_channel_map(&rec()), "accel,angle,torque");
+        let mut r = hound::WavReader::open(&p).unwrap();
+        assert_eq!(r.spec().channels, 3);
+        assert_eq!(r.spec().sample_rate, 4);
+        let v: Vec<f32> = r.samples::<f32>().map(|s| s.unwrap()).collect();
+        assert_eq!(v.len(), 9);
+        assert_eq!(v[6], 3.0);
+        assert!((f64::from(v[7]) - (7.0 - TAU)).abs() < 1e-6);
+        let bad = write_recording(&rec(), &dir.path().join("r.txt")).unwrap_err();
+        assert!(bad.to_string().contains(".csv or .wav"));
+        let mut odd = rec();
+        odd.sample_rate_hz = 2.5;
+        let e = write_wav(&odd, &p).unwrap_err();
+        assert!(e.to_string().contains("whole number"), "{e}");
+    }
+}
