@@ -23,7 +23,7 @@ enum Command {
     /// Print the drive's characteristic orders (and their frequencies at a speed).
     Orders(orders::Args),
     /// Simulate the paper's signal model (§2.2) and write a recording (CSV or WAV).
-    Simulate(simulate::Args),
+    Simulate(Box<simulate::Args>),
 }
 
 /// Parses the arguments, runs the subcommand and turns its result into an exit code.
@@ -42,7 +42,7 @@ pub fn main() -> std::process::ExitCode {
     };
     let result: Result<(), CliError> = match cli.command {
         Command::Orders(args) => orders::run(args),
-        Command::Simulate(args) => simulate::run(args),
+        Command::Simulate(args) => simulate::run(*args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,
