@@ -7,6 +7,7 @@
 use clap::{Parser, Subcommand};
 use cyclomon::error::{CliError, ExitCode};
 
+mod loads;
 mod orders;
 mod simulate;
 
@@ -22,6 +23,8 @@ struct Cli {
 enum Command {
     /// Print the drive's characteristic orders (and their frequencies at a speed).
     Orders(orders::Args),
+    /// Internal loads of every disc at a crank angle (§3.2) and the efficiency (§3.3).
+    Loads(loads::Args),
     /// Simulate the paper's signal model (§2.2) and write a recording (CSV or WAV).
     Simulate(Box<simulate::Args>),
 }
@@ -42,6 +45,7 @@ pub fn main() -> std::process::ExitCode {
     };
     let result: Result<(), CliError> = match cli.command {
         Command::Orders(args) => orders::run(args),
+        Command::Loads(args) => loads::run(args),
         Command::Simulate(args) => simulate::run(*args),
     };
     match result {
@@ -50,5 +54,19 @@ pub fn main() -> std::process::ExitCode {
             eprintln!("cyclomon: {}", e.message);
             std::process::ExitCode::from(e.code as u8)
         }
+    }
+}
+
+/// Writes to stdout; a closed pipe (`| head`) is not an error.
+pub(crate) fn emit(text: &str) -> Result<(), CliError> {
+    use std::io::Write;
+    let mut stdout = std::io::stdout().lock();
+    match stdout
+        .write_all(text.as_bytes())
+        .and_then(|()| stdout.flush())
+    {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::BrokenPipe => Ok(()),
+        Err(e) => Err(CliError::runtime(format!("cannot write to stdout: {e}"))),
     }
 }
