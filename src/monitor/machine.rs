@@ -1,0 +1,188 @@
+//! One machine's monitor: bin tracker + calibration cache + alarm state, wired
+//! the way the daemon and `cyclomon analyze` both use them.
+//!
+//! Per block, [`MachineMonitor::process_block`]:
+//!
+//! 1. moves the [`BinTracker`] to the block's operating point — only for a block
+//!    that can be judged (good quality, a finite point inside the speed window with
+//!    its hysteresis); any other block is passed to the alarm state without a
+//!    calibration, and starts no job (no model run at standstill);
+//! 2. asks the [`CalibrationCache`] for the bin. The first time it hands back a
+//!    [`CalibrationJob`]: the caller runs it on a worker thread and gives the
+//!    outcome to [`MachineMonitor::complete`]. Until then nothing is judged, and
+//!    ingestion goes on;
+//! 3. judges the block with [`MachineAlarms`] against the bin's calibration;
+//! 4. while the calibration learns its scale, feeds the block to it — only a block
+//!    of good quality on an active machine counts as a healthy block.
+//!
+//! The caller must not lose a job: a bin stays `pending` until its outcome is
+//! completed (or the cache is reloaded).
+
+use super::alarm::{
+    AlarmConfig, BlockInput, MachineAlarms, MachineStatus, Transition, UnknownIndicator,
+};
+use super::calibration::{
+    CacheConfig, CalibrationCache, CalibrationJob, CalibrationOutcome, CalibrationState, Lookup,
+};
+use super::diagnosis::Diagnosis;
+use super::error::{CalibrationError, SettingsError};
+use super::level::Level;
+use super::operating_point::{BinKey, BinTracker};
+use crate::drive::orders::CharacteristicOrder;
+
+/// Tracker, cache and alarm state of one machine.
+#[derive(Debug)]
+pub struct MachineMonitor {
+    tracker: BinTracker,
+    cache: CalibrationCache,
+    alarms: MachineAlarms,
+    names: Vec<String>,
+}
+
+impl MachineMonitor {
+    /// `cache.indicators` is filled from `indicators` when left empty.
+    pub fn new(
+        machine: impl Into<String>,
+        indicators: &[CharacteristicOrder],
+        alarm: AlarmConfig,
+        mut cache: CacheConfig,
+    ) -> Result<Self, SettingsError> {
+        let names: Vec<String> = indicators.iter().map(|o| o.name.clone()).collect();
+        if cache.indicators.is_empty() {
+            cache.indicators = names.clone();
+        }
+        Ok(Self {
+            tracker: BinTracker::new(cache.bins),
+            cache: CalibrationCache::new(cache)?,
+            alarms: MachineAlarms::new(machine, indicators, alarm)?,
+            names,
+        })
+    }
+
+    /// Judges one block, appends its transitions to `out`, and returns a calibration
+    /// job to run when the block entered a bin never seen before.
+    pub fn process_block(
+        &mut self,
+        block: &BlockInput<'_>,
+        out: &mut Vec<Transition>,
+    ) -> Option<CalibrationJob> {
+        // No calibration for a point that cannot be judged: a stopped drive must not
+        // start a model run at standstill.
+        let w = self.alarms.config().window;
+        let judgeable = block.quality.is_good()
+            && block.point.is_finite()
+            && w.contains(block.point.speed_hz, w.hysteresis_hz);
+        let key = if judgeable {
+            self.tracker.update(&block.point).map(|u| u.key)
+        } else {
+            None
+        };
+        let Some(key) = key else {
+            self.alarms.process_block(block, None, out);
+            return None;
+        };
+        let (job, learning) = match self.cache.request(key) {
+            Lookup::Start(job) => {
+                self.alarms.process_block(block, None, out);
+                (Some(job), false)
+            }
+            Lookup::Found(cal) => {
+                let learning = !cal.is_ready();
+                self.alarms.process_block(block, Some(cal), out);
+                (None, learning)
+            }
+            Lookup::Pending | Lookup::Failed(_) => {
+                self.alarms.process_block(block, None, out);
+                (None, false)
+            }
+        };
+        if learning && block.quality.is_good() && self.alarms.machine_level() == Level::Ok {
+            self.learn(&key, block.values);
+        }
+        job
+    }
+
+    fn learn(&mut self, key: &BinKey, values: &[f64]) {
+        let named: Vec<(&str, f64)> = self
+            .names
+            .iter()
+            .map(String::as_str)
+            .zip(values.iter().copied())
+            .collect();
+        self.cache.observe(key, &named);
+    }
+
+    /// See [`MachineAlarms::report_fault`].
+    pub fn report_fault(
+        &mut self,
+        reason: super::quality::NotOkReason,
+        time_ns: i64,
+        out: &mut Vec<Transition>,
+    ) {
+        self.alarms.report_fault(reason, time_ns, out);
+    }
+
+    /// Stores a job's outcome (see [`CalibrationCache::complete`]).
+    pub fn complete(
+        &mut self,
+        outcome: CalibrationOutcome,
+    ) -> Result<Option<CalibrationState>, CalibrationError> {
+        self.cache.complete(outcome)
+    }
+
+    /// See [`MachineAlarms::acknowledge`].
+    pub fn acknowledge(
+        &mut self,
+        indicator: Option<&str>,
+        time_ns: i64,
+        out: &mut Vec<Transition>,
+    ) -> Result<usize, UnknownIndicator> {
+        self.alarms.acknowledge(indicator, time_ns, out)
+    }
+
+    /// The alarm status, with the calibration state of the current bin as it is
+    /// now (the alarm state saw it before the block's learning step).
+    pub fn status(&self) -> MachineStatus {
+        let mut st = self.alarms.status();
+        if let Some(cal) = self.tracker.current().and_then(|b| self.cache.get(&b)) {
+            st.calibration_id = Some(cal.id.clone());
+            st.calibration_state = Some(cal.state);
+        }
+        st
+    }
+
+    pub fn diagnosis(&self, tolerance: f64) -> Diagnosis {
+        self.alarms.diagnosis(tolerance)
+    }
+
+    /// Why the current bin's calibration failed, if it did: nothing is judged there
+    /// until [`MachineMonitor::retry_calibration`] or a reload.
+    pub fn calibration_failure(&self) -> Option<&CalibrationError> {
+        self.tracker.current().and_then(|b| self.cache.failure(&b))
+    }
+
+    /// Lets the current bin's failed calibration start again at the next block.
+    pub fn retry_calibration(&mut self) {
+        if let Some(b) = self.tracker.current() {
+            self.cache.retry(&b);
+        }
+    }
+
+    /// The bin the machine is in, if any.
+    pub fn bin(&self) -> Option<BinKey> {
+        self.tracker.current()
+    }
+
+    pub fn alarms(&self) -> &MachineAlarms {
+        &self.alarms
+    }
+
+    pub fn cache(&self) -> &CalibrationCache {
+        &self.cache
+    }
+
+    /// Settings or model reloaded: every calibration is made again (new ids).
+    pub fn reload(&mut self, cache: Option<CacheConfig>) -> Result<(), SettingsError> {
+        self.cache.reload(cache)
+    }
+}
