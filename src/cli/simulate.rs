@@ -15,7 +15,8 @@ use cyclomon::model::profile::PiecewiseLinear;
 use cyclomon::model::scenario::parse_snr_db;
 use cyclomon::model::simulator::MAX_SAMPLES;
 use cyclomon::model::{
-    Engine, EventTiming, FaultSpec, KernelSign, MotionProfile, Scenario, SimConfig, simulate,
+    Engine, EventTiming, FaultSpec, KernelSign, LoadWeighting, MotionProfile, Scenario, SimConfig,
+    simulate,
 };
 
 #[derive(Debug, clap::Args)]
@@ -82,6 +83,9 @@ pub struct Args {
     /// Event timing between samples: first_after (paper), nearest, linear, exact.
     #[arg(long, value_name = "RULE")]
     timing: Option<EventTiming>,
+    /// Load weighting: simplified (paper §4.1, constant) or full (§3 loads at each event's crank angle).
+    #[arg(long, value_name = "W")]
+    weighting: Option<LoadWeighting>,
     /// Fault kinematics: kinematic (corrected, default) or paper (Eq. 7, 8, 10 as printed).
     #[arg(long, value_name = "K")]
     kinematics: Option<FaultKinematics>,
@@ -300,6 +304,9 @@ fn resolve(args: &Args) -> Result<(DriveGeometry, SimConfig, String), CliError> 
     }
     if let Some(t) = args.timing {
         cfg.timing = t;
+    }
+    if let Some(w) = args.weighting {
+        cfg.weighting = w;
     }
     if let Some(k) = args.kinematics {
         cfg.kinematics = k;

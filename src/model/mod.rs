@@ -7,8 +7,9 @@
 //! 2. [`skeleton`] — the events of every family at their exact shaft angles
 //!    (from [`crate::drive::orders`]), found on the sampled θ(t_i); coincident events sum;
 //!    sub-sample timing rules (a)–(d).
-//! 3. [`weights`] — each event weighted by a force of the internal loads (paper §4.1's
-//!    simplified loads).
+//! 3. [`weights`] — each event weighted by a force of the internal loads
+//!    ([`crate::drive::loads`]): the paper's simplified §4.1 weights, or the full §3
+//!    loads at the crank angle of each event.
 //! 4. [`kernel`] — the SDOF acceleration kernel of Eq. 15, with Eq. 16's sign corrected.
 //! 5. [`convolve`] — Eq. 14 by FFT overlap-add; [`simulator`] — the one-shot simulation,
 //!    the exact streaming recursion, several faults with onset and severity, and seeded

@@ -17,7 +17,7 @@
 //! filter_samples = 400000            # n_s ≤ n (default n)
 //! torque_nm = 9.0
 //! families = ["rotation", "mesh"]    # healthy event families
-//! weighting = "simplified"
+//! weighting = "simplified"        # simplified (paper §4.1) | full (§3 loads per event)
 //! timing = "first_after"             # first_after | nearest | linear | exact
 //! kinematics = "kinematic"           # kinematic | paper
 //! roller_defect = "fixed"            # fixed | free_sleeve

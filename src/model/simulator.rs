@@ -38,7 +38,7 @@ use super::convolve::OverlapAdd;
 use super::kernel::Sdof;
 use super::profile::MotionProfile;
 use super::skeleton::{Event, EventScanner, EventTiming, TrainTurns};
-use super::weights::{LoadWeighting, ReferenceForces};
+use super::weights::{EventSource, LoadWeighting, ReferenceForces, full_weight};
 use crate::drive::{DriveGeometry, FaultKind, FaultKinematics, RollerDefect};
 
 /// Largest record [samples] a one-shot simulation accepts (about 83 min at 20 kHz).
@@ -340,41 +340,51 @@ impl Simulation {
 /// How one train's events are weighted.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Source {
+    /// The simplified weight, or the severity factor under the full weighting.
     weight_n: f64,
     onset_s: f64,
+    what: EventSource,
 }
 
 /// The event trains and weights of a configuration.
 fn sources(drive: &DriveGeometry, cfg: &SimConfig) -> (Vec<TrainTurns>, Vec<Source>) {
-    let f = match cfg.weighting {
-        LoadWeighting::Simplified => ReferenceForces::simplified(drive, cfg.torque_nm),
-    };
+    let full = cfg.weighting == LoadWeighting::Full;
+    let f = ReferenceForces::simplified(drive, cfg.torque_nm);
+    // Under the full weighting the per-event force is computed at the event's angle
+    // and `weight_n` is only the severity factor.
+    let pick = |simplified: f64, factor: f64| if full { factor } else { simplified * factor };
     let mut trains = Vec::new();
     let mut src = Vec::new();
     if cfg.families.rotation {
         trains.push(TrainTurns::from_train(&drive.rotation_train()));
         src.push(Source {
-            weight_n: f.rotation_n,
+            weight_n: pick(f.rotation_n, 1.0),
             onset_s: 0.0,
+            what: EventSource::Rotation,
         });
     }
     if cfg.families.mesh {
         trains.push(TrainTurns::from_train(&drive.mesh_train()));
         src.push(Source {
-            weight_n: f.max_pin_n,
+            weight_n: pick(f.max_pin_n, 1.0),
             onset_s: 0.0,
+            what: EventSource::Mesh,
         });
     }
     for fault in &cfg.faults {
-        let reference = match fault.kind {
-            FaultKind::HousingPin | FaultKind::DiscLobe => f.max_pin_n,
-            FaultKind::OutputRoller => f.max_roller_n,
-        };
         for t in drive.fault_trains(fault.kind, fault.discs, cfg.kinematics, cfg.roller_defect) {
+            let disc = t.disc.unwrap_or(0);
+            let (reference, what) = match fault.kind {
+                FaultKind::HousingPin | FaultKind::DiscLobe => {
+                    (f.max_pin_n, EventSource::PinContact { disc })
+                }
+                FaultKind::OutputRoller => (f.max_roller_n, EventSource::RollerContact { disc }),
+            };
             trains.push(TrainTurns::from_train(&t));
             src.push(Source {
-                weight_n: fault.severity * reference,
+                weight_n: pick(reference, fault.severity),
                 onset_s: fault.onset_s,
+                what,
             });
         }
     }
@@ -389,6 +399,14 @@ struct Placed {
     at_start: f64,
     at_end: f64,
     exact: Complex64,
+}
+
+/// The force of one event: constant (simplified), or the §3 loads at its crank angle.
+fn event_weight(full: Option<&DriveGeometry>, torque_nm: f64, s: &Source, e: &Event) -> f64 {
+    match full {
+        None => s.weight_n,
+        Some(g) => s.weight_n * full_weight(g, torque_nm, s.what, std::f64::consts::TAU * e.turns),
+    }
 }
 
 fn place(timing: EventTiming, e: &Event, w: f64, g: Complex64, pole_dt: Complex64, p: &mut Placed) {
@@ -417,6 +435,8 @@ fn place(timing: EventTiming, e: &Event, w: f64, g: Complex64, pole_dt: Complex6
 #[derive(Debug, Clone)]
 pub struct Simulator {
     fs_hz: f64,
+    /// The drive, for the full load weighting (None: simplified constant weights).
+    full_loads: Option<DriveGeometry>,
     profile: MotionProfile,
     torque_nm: f64,
     timing: EventTiming,
@@ -461,16 +481,20 @@ impl Simulator {
         let g = cfg.sdof.residue();
         let pole_dt = cfg.sdof.pole() / cfg.fs_hz;
         let turns0 = cfg.profile.turns(0.0);
+        let full_loads = (cfg.weighting == LoadWeighting::Full).then(|| drive.clone());
+        let torque = cfg.torque_nm;
         let mut start = Placed::default();
         scanner.push(turns0, |e| {
             let s = &sources[e.train];
             if s.onset_s <= 0.0 {
                 // Events on sample 0 itself: frac = 1 puts them on sample 0 for every rule.
-                place(cfg.timing, &e, s.weight_n, g, pole_dt, &mut start);
+                let w = event_weight(full_loads.as_ref(), torque, s, &e);
+                place(cfg.timing, &e, w, g, pole_dt, &mut start);
             }
         });
         Self {
             fs_hz: cfg.fs_hz,
+            full_loads,
             profile: cfg.profile.clone(),
             torque_nm: cfg.torque_nm,
             timing: cfg.timing,
@@ -590,12 +614,15 @@ impl Simulator {
             let turns_end = self.profile.turns(t_end);
             let mut p = Placed::default();
             let sources = &self.sources;
+            let full = self.full_loads.as_ref();
+            let torque = self.torque_nm;
             self.scanner.push(turns_end, |e| {
                 let s = &sources[e.train];
                 if s.onset_s > 0.0 && (i as f64 + e.frac) / fs < s.onset_s {
                     return;
                 }
-                place(timing, &e, s.weight_n, g, pole_dt, &mut p);
+                let w = event_weight(full, torque, s, &e);
+                place(timing, &e, w, g, pole_dt, &mut p);
             });
             self.x_buf[b] = self.carry + p.at_start;
             if exact {
@@ -1104,6 +1131,44 @@ mod tests {
         assert!((241.0..=244.0).contains(&events.round()), "{events}");
     }
     const TAU_: f64 = std::f64::consts::TAU;
+
+    #[test]
+    fn full_load_weighting_uses_the_crank_angle_of_each_event() {
+        let cfg = SimConfig {
+            samples: 10_000,
+            weighting: LoadWeighting::Full,
+            faults: vec![FaultSpec {
+                kind: FaultKind::DiscLobe,
+                discs: 1,
+                severity: 2.0,
+                onset_s: 0.0,
+            }],
+            ..clean_table2()
+        };
+        let mut s = Simulator::build(&drive(), &cfg);
+        let mut x = vec![0.0; 10_000];
+        let mut a = vec![0.0; 10_000];
+        s.next_skeleton(10_000, &mut x, &mut a);
+        let g = drive();
+        // Sample 0: rotation |R| + mesh max P + the lobe fault (2 × max P), all at φ = 0.
+        let want0 = full_weight(&g, 9.0, EventSource::Rotation, 0.0) + 3.0 * 299.93;
+        assert!((x[0] - want0).abs() < 0.05, "{} vs {want0}", x[0]);
+        assert!((x[0] - (4726.9 + 3.0 * 299.93)).abs() < 5.0);
+        // The lobe fault's second event is at 348°, a multiple of 6°: max P again; the
+        // mesh event there coincides with it.
+        let i = (5000.0f64 * 348.0 / 360.0).ceil() as usize;
+        assert!((x[i] - 3.0 * 299.93).abs() < 0.05, "{}", x[i]);
+        // Simplified and full agree for the mesh at constant torque.
+        let simple = SimConfig {
+            weighting: LoadWeighting::Simplified,
+            ..cfg.clone()
+        };
+        let mut s2 = Simulator::build(&drive(), &simple);
+        let mut x2 = vec![0.0; 10_000];
+        s2.next_skeleton(10_000, &mut x2, &mut a);
+        assert!((x2[84] - x[84]).abs() < 1e-6 && x[84] > 0.0);
+        assert!((x2[0] - (3000.0 + 3.0 * 299.93)).abs() < 0.05);
+    }
 
     #[test]
     fn invalid_configs_are_refused() {
