@@ -323,6 +323,22 @@ impl MotionProfile {
         }
     }
 
+    /// `out[b] = turns((first + b)/fs_hz)`: the revolutions at consecutive sample times.
+    pub fn fill_turns(&self, first: u64, fs_hz: f64, out: &mut [f64]) {
+        match self {
+            Self::Constant { speed_hz } => {
+                for (b, o) in out.iter_mut().enumerate() {
+                    *o = speed_hz * ((first + b as u64) as f64 / fs_hz);
+                }
+            }
+            _ => {
+                for (b, o) in out.iter_mut().enumerate() {
+                    *o = self.turns((first + b as u64) as f64 / fs_hz);
+                }
+            }
+        }
+    }
+
     /// Shaft angle θ(t) = 2π·turns(t) [rad].
     pub fn angle_rad(&self, t: f64) -> f64 {
         TAU * self.turns(t)

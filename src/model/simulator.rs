@@ -458,6 +458,9 @@ pub struct Simulator {
     noise_sigma: f64,
     x_buf: Vec<f64>,
     exact_buf: Vec<Complex64>,
+    turns_buf: Vec<f64>,
+    end_buf: Vec<f64>,
+    start_buf: Vec<f64>,
 }
 
 impl Simulator {
@@ -517,6 +520,9 @@ impl Simulator {
             noise_sigma: 0.0,
             x_buf: Vec::new(),
             exact_buf: Vec::new(),
+            turns_buf: Vec::new(),
+            end_buf: Vec::new(),
+            start_buf: Vec::new(),
         }
     }
 
@@ -597,42 +603,68 @@ impl Simulator {
 
     /// Angles of the next `n` samples into `out_angle`, the skeleton into `x_buf`
     /// (and `exact_buf`); advances the event state by `n` samples.
+    ///
+    /// Sample `next + b` collects the part of the events of the interval that ends on it
+    /// (`end_buf[b]`, the first entry being the carry from the previous call) and the
+    /// part of the interval that starts on it (`start_buf[b]`, timing b and c). Both are
+    /// summed train by train, so the bits do not depend on how a stream is batched.
     fn fill_skeleton(&mut self, n: usize, out_angle: &mut [f64]) {
-        self.x_buf.clear();
-        self.x_buf.resize(n, 0.0);
         let exact = self.timing == EventTiming::Exact;
+        self.turns_buf.resize(n, 0.0);
+        self.profile
+            .fill_turns(self.next + 1, self.fs_hz, &mut self.turns_buf[..n]);
+        self.end_buf.clear();
+        self.end_buf.resize(n + 1, 0.0);
+        self.end_buf[0] = self.carry;
+        self.start_buf.clear();
+        self.start_buf.resize(n, 0.0);
+        self.exact_buf.clear();
         if exact {
-            self.exact_buf.clear();
-            self.exact_buf.resize(n, Complex64::new(0.0, 0.0));
+            self.exact_buf.resize(n + 1, Complex64::new(0.0, 0.0));
+            self.exact_buf[0] = self.carry_exact;
         }
         let (g, pole_dt, timing) = (self.g, self.pole_dt, self.timing);
         let fs = self.fs_hz;
-        for (b, angle) in out_angle[..n].iter_mut().enumerate() {
-            let i = self.next;
-            *angle = std::f64::consts::TAU * self.turns_next;
-            let t_end = (i + 1) as f64 / fs;
-            let turns_end = self.profile.turns(t_end);
-            let mut p = Placed::default();
-            let sources = &self.sources;
-            let full = self.full_loads.as_ref();
-            let torque = self.torque_nm;
-            self.scanner.push(turns_end, |e| {
-                let s = &sources[e.train];
-                if s.onset_s > 0.0 && (i as f64 + e.frac) / fs < s.onset_s {
-                    return;
-                }
-                let w = event_weight(full, torque, s, &e);
-                place(timing, &e, w, g, pole_dt, &mut p);
-            });
-            self.x_buf[b] = self.carry + p.at_start;
-            if exact {
-                self.exact_buf[b] = self.carry_exact;
+        let first = self.next;
+        let sources = &self.sources;
+        let full = self.full_loads.as_ref();
+        let torque = self.torque_nm;
+        let (end_buf, start_buf, exact_buf) =
+            (&mut self.end_buf, &mut self.start_buf, &mut self.exact_buf);
+        self.scanner.scan_batch(&self.turns_buf[..n], |b, e| {
+            let s = &sources[e.train];
+            // Interval (t_i, t_{i+1}] with i = first + b.
+            if s.onset_s > 0.0 && ((first + b as u64) as f64 + e.frac) / fs < s.onset_s {
+                return;
             }
-            self.carry = p.at_end;
-            self.carry_exact = p.exact;
-            self.turns_next = turns_end;
-            self.next = i + 1;
+            let w = event_weight(full, torque, s, &e);
+            let mut p = Placed::default();
+            place(timing, &e, w, g, pole_dt, &mut p);
+            start_buf[b] += p.at_start;
+            end_buf[b + 1] += p.at_end;
+            if exact {
+                exact_buf[b + 1] += p.exact;
+            }
+        });
+        self.x_buf.clear();
+        self.x_buf.extend(
+            self.end_buf[..n]
+                .iter()
+                .zip(&self.start_buf)
+                .map(|(e, s)| e + s),
+        );
+        if n > 0 {
+            out_angle[0] = std::f64::consts::TAU * self.turns_next;
+            for (o, t) in out_angle[1..n].iter_mut().zip(&self.turns_buf) {
+                *o = std::f64::consts::TAU * t;
+            }
+            self.turns_next = self.turns_buf[n - 1];
         }
+        self.carry = self.end_buf[n];
+        if exact {
+            self.carry_exact = self.exact_buf[n];
+        }
+        self.next = first + n as u64;
     }
 
     /// The weighted event skeleton x (Eq. 14's input) of the next `n` samples, and their
@@ -678,10 +710,14 @@ pub fn simulate(drive: &DriveGeometry, cfg: &SimConfig) -> Result<Simulation, In
     let mut sim = Simulator::build(drive, cfg);
     let mut accel = vec![0.0; n];
     let mut angle = vec![0.0; n];
+    // Work in cache-sized batches; a stream's bits do not depend on the batching.
+    const BATCH: usize = 8192;
     match engine {
         Engine::Fft => {
             let mut x = vec![0.0; n];
-            sim.next_skeleton(n, &mut x, &mut angle);
+            for (xs, a) in x.chunks_mut(BATCH).zip(angle.chunks_mut(BATCH)) {
+                sim.next_skeleton(xs.len(), xs, a);
+            }
             let kernel = cfg.sdof.samples(cfg.fs_hz, ns);
             let mut ola = OverlapAdd::new(&kernel, n);
             ola.process(&x, &mut accel);
@@ -692,7 +728,11 @@ pub fn simulate(drive: &DriveGeometry, cfg: &SimConfig) -> Result<Simulation, In
                 }
             }
         }
-        _ => sim.next_batch(n, &mut accel, &mut angle),
+        _ => {
+            for (y, a) in accel.chunks_mut(BATCH).zip(angle.chunks_mut(BATCH)) {
+                sim.next_batch(y.len(), y, a);
+            }
+        }
     }
     let ms = chunked_sum_sq(&accel) / n as f64;
     let mut sigma = 0.0;

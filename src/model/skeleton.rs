@@ -141,57 +141,88 @@ impl EventScanner {
     /// Feeds the angle of the next sample [rev]; calls `f` for every event in the interval
     /// that ends at this sample (for the first sample: the events exactly at its angle).
     pub fn push(&mut self, turns: f64, mut f: impl FnMut(Event)) {
-        if !self.started {
-            self.started = true;
-            for (ti, tr) in self.trains.iter().enumerate() {
-                let m = Self::index(tr, turns);
-                self.last_m[ti] = m;
-                self.band[ti] = Self::band_of(tr, m);
-                // On an event (within tolerance)? It falls on sample 0.
-                let x = (turns - tr.offset) / tr.spacing;
-                if (x - m as f64).abs() <= EVENT_TOLERANCE * 2.0 {
-                    f(Event {
-                        train: ti,
-                        k: m,
-                        turns: tr.event_turns(m),
-                        frac: 1.0,
-                    });
-                }
-            }
-            self.last_turns = turns;
-            return;
+        if self.started {
+            self.scan_batch(&[turns], |_, e| f(e));
+        } else {
+            self.start(turns, &mut f);
         }
-        let prev = self.last_turns;
-        let span = turns - prev;
+    }
+
+    /// The first sample: events exactly at its angle (within tolerance) fall on it.
+    fn start(&mut self, turns: f64, f: &mut dyn FnMut(Event)) {
+        self.started = true;
         for (ti, tr) in self.trains.iter().enumerate() {
-            let (lo, hi) = self.band[ti];
-            if turns >= lo && turns < hi {
-                continue;
-            }
             let m = Self::index(tr, turns);
-            let m0 = self.last_m[ti];
+            self.last_m[ti] = m;
             self.band[ti] = Self::band_of(tr, m);
-            if m != m0 {
+            let x = (turns - tr.offset) / tr.spacing;
+            if (x - m as f64).abs() <= EVENT_TOLERANCE * 2.0 {
+                f(Event {
+                    train: ti,
+                    k: m,
+                    turns: tr.event_turns(m),
+                    frac: 1.0,
+                });
+            }
+        }
+        self.last_turns = turns;
+    }
+
+    /// Feeds the angles of the next samples [rev] at once (after the first sample has been
+    /// pushed); calls `f(b, event)` for every event in the interval that ends at
+    /// `turns[b]`. Trains are scanned one after the other, each over the whole batch:
+    /// inside a band the test is two comparisons, so the cost is about one nanosecond per
+    /// sample and train.
+    pub fn scan_batch(&mut self, turns: &[f64], mut f: impl FnMut(usize, Event)) {
+        let Some(&last) = turns.last() else {
+            return;
+        };
+        let mut off = 0;
+        if !self.started {
+            // The first sample: the events exactly at θ(0).
+            self.start(turns[0], &mut |e| f(0, e));
+            off = 1;
+        }
+        let first_prev = self.last_turns;
+        for (ti, tr) in self.trains.iter().enumerate() {
+            let (mut lo, mut hi) = self.band[ti];
+            let mut m0 = self.last_m[ti];
+            for (b, &t) in turns.iter().enumerate().skip(off) {
+                if t >= lo && t < hi {
+                    continue;
+                }
+                let m = Self::index(tr, t);
+                (lo, hi) = Self::band_of(tr, m);
+                if m == m0 {
+                    continue;
+                }
+                let prev = if b == off { first_prev } else { turns[b - 1] };
+                let span = t - prev;
                 // Forward: events m0+1..=m; backward: events m+1..=m0 (each boundary crossed).
-                let (lo, hi) = if m > m0 { (m0 + 1, m) } else { (m + 1, m0) };
-                for k in lo..=hi {
+                let (a, z) = if m > m0 { (m0 + 1, m) } else { (m + 1, m0) };
+                for k in a..=z {
                     let at = tr.event_turns(k);
                     let frac = if span != 0.0 {
                         ((at - prev) / span).clamp(0.0, 1.0)
                     } else {
                         1.0
                     };
-                    f(Event {
-                        train: ti,
-                        k,
-                        turns: at,
-                        frac,
-                    });
+                    f(
+                        b,
+                        Event {
+                            train: ti,
+                            k,
+                            turns: at,
+                            frac,
+                        },
+                    );
                 }
-                self.last_m[ti] = m;
+                m0 = m;
             }
+            self.band[ti] = (lo, hi);
+            self.last_m[ti] = m0;
         }
-        self.last_turns = turns;
+        self.last_turns = last;
     }
 }
 
