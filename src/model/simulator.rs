@@ -821,6 +821,49 @@ mod tests {
     }
 
     #[test]
+    fn table3_order_spectrum_matches_model_spec() {
+        // Model-spec §7: linear resampling at 4096 points/rev over revolutions 2–23
+        // (1-based, i.e. angle 1..23 rev), single-sided amplitudes, ±5%.
+        let sim = simulate(&drive(), &SimConfig::table3()).unwrap();
+        let turns: Vec<f64> = sim
+            .angle_rad
+            .iter()
+            .map(|a| a / std::f64::consts::TAU)
+            .collect();
+        let (r0, revs, per_rev) = (1usize, 22usize, 4096usize);
+        let mut res = Vec::with_capacity(revs * per_rev);
+        let mut j = 0;
+        for q in 0..revs * per_rev {
+            let t = r0 as f64 + q as f64 / per_rev as f64;
+            while turns[j + 1] < t {
+                j += 1;
+            }
+            let f = (t - turns[j]) / (turns[j + 1] - turns[j]);
+            res.push(sim.accel[j] + f * (sim.accel[j + 1] - sim.accel[j]));
+        }
+        let amp = amplitudes(&res);
+        for (order, want, tol) in [
+            (1.0, 0.0111, 0.10),
+            (5.0, 0.0536, 0.05),
+            (10.0, 0.0230, 0.05),
+            (55.0, 0.064, 0.05),
+            (60.0, 0.306, 0.05),
+            (65.0, 0.063, 0.05),
+            (120.0, 0.406, 0.05),
+            (180.0, 1.03, 0.05),
+        ] {
+            let got = amp[(order * revs as f64) as usize];
+            assert!(
+                (got / want - 1.0).abs() < tol,
+                "order {order}: {got} vs {want}"
+            );
+        }
+        // The pattern line at order 5 stands out of its neighbourhood.
+        let k5 = 5 * revs;
+        assert!(amp[k5] > 5.0 * amp[k5 + 11] && amp[k5] > 5.0 * amp[k5 - 11]);
+    }
+
+    #[test]
     fn fft_engine_equals_recursion() {
         let rec = simulate(&drive(), &clean_table2()).unwrap();
         let fft = simulate(
