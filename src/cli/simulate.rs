@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use cyclomon::drive::{DriveGeometry, FaultKind, FaultKinematics};
+use cyclomon::drive::{DriveGeometry, FaultKind, FaultKinematics, RollerDefect};
 use cyclomon::error::CliError;
 use cyclomon::io::write::{Format, wav_channel_map, write_recording};
 use cyclomon::model::profile::PiecewiseLinear;
@@ -92,6 +92,12 @@ pub struct Args {
     /// Use Eq. 16's printed sign C = +2ζ instead of the corrected −2ζ.
     #[arg(long)]
     paper_sign: bool,
+    /// Add the δ term of h'' that Eq. 15 leaves out (model-spec §3; off as in the paper).
+    #[arg(long)]
+    delta_term: bool,
+    /// An output-roller defect on a free sleeve (order × (1 + e/r_r)) rather than a fixed pin.
+    #[arg(long)]
+    free_sleeve: bool,
     /// Convolution engine: auto, fft, recursion.
     #[arg(long, value_name = "E")]
     engine: Option<Engine>,
@@ -295,6 +301,12 @@ fn resolve(args: &Args) -> Result<(DriveGeometry, SimConfig, String), CliError> 
     }
     if args.paper_sign {
         cfg.sdof.sign = KernelSign::Paper;
+    }
+    if args.delta_term {
+        cfg.delta_term = true;
+    }
+    if args.free_sleeve {
+        cfg.roller_defect = RollerDefect::FreeSleeve;
     }
     if let Some(s) = &args.snr_db {
         cfg.snr_db = parse_snr_db(s).map_err(|a| usage("--snr-db", s.clone(), &a))?;
