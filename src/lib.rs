@@ -12,6 +12,7 @@
 //! |-----------|---------------------------------------------------------------------------|-------|
 //! | [`drive`] | geometry, reduction ratio, characteristic orders, internal loads, efficiency | §1–3 |
 //! | [`model`] | motion profiles, event skeleton, SDOF kernel, simulator, scenarios          | §2, §4 |
+//! | [`dsp`]   | order tracking: angle, angular resampling, order spectra and maps, indicators | §4.2 |
 //! | [`io`]    | CSV / WAV recordings, PNG plots                                             |       |
 //! | [`monitor`] | thresholds, calibration cache, alarm state machine, data quality, diagnosis |       |
 //!
@@ -26,6 +27,7 @@
 //!   printed form is an option. `docs/paper-corrections.md` lists where and why.
 
 pub mod drive;
+pub mod dsp;
 pub mod error;
 pub mod io;
 pub mod model;

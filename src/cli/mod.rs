@@ -7,6 +7,7 @@
 use clap::{Parser, Subcommand};
 use cyclomon::error::{CliError, ExitCode};
 
+mod analyze;
 mod loads;
 mod orders;
 mod simulate;
@@ -23,6 +24,8 @@ struct Cli {
 enum Command {
     /// Print the drive's characteristic orders (and their frequencies at a speed).
     Orders(orders::Args),
+    /// Order analysis of a recording: order spectrum, peaks, indicators, plots.
+    Analyze(Box<analyze::Args>),
     /// Internal loads of every disc at a crank angle (§3.2) and the efficiency (§3.3).
     Loads(loads::Args),
     /// Simulate the paper's signal model (§2.2) and write a recording (CSV or WAV).
@@ -45,6 +48,7 @@ pub fn main() -> std::process::ExitCode {
     };
     let result: Result<(), CliError> = match cli.command {
         Command::Orders(args) => orders::run(args),
+        Command::Analyze(args) => analyze::run(*args),
         Command::Loads(args) => loads::run(args),
         Command::Simulate(args) => simulate::run(*args),
     };
