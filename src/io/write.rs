@@ -243,6 +243,58 @@ mod tests {
     }
 
     #[test]
+    fn simulated_recording_round_trips_through_the_readers() {
+        let sim = crate::model::simulate(
+            &crate::drive::DriveGeometry::fca25g29(),
+            &crate::model::SimConfig {
+                samples: 5000,
+                ..crate::model::SimConfig::table2()
+            },
+        )
+        .unwrap();
+        let rec = sim.into_recording();
+        let dir = tempfile::tempdir().unwrap();
+        let csv = dir.path().join("s.csv");
+        write_recording(&rec, &csv).unwrap();
+        let back = crate::io::read::read_recording(&csv, None, None).unwrap();
+        // ryu writes the shortest exact decimal; the reader converts within one ulp.
+        let close = |a: &[f64], b: &[f64]| {
+            a.len() == b.len()
+                && a.iter()
+                    .zip(b)
+                    .all(|(x, y)| (x - y).abs() <= 4.0 * f64::EPSILON * y.abs())
+        };
+        assert!(close(&back.accel[0].values, &rec.accel[0].values));
+        assert!(close(
+            back.angle_rad.as_deref().unwrap(),
+            rec.angle_rad.as_deref().unwrap()
+        ));
+        assert_eq!(back.torque_nm, rec.torque_nm);
+        assert!((back.sample_rate_hz - 2e4).abs() < 1e-6);
+        let wav = dir.path().join("s.wav");
+        write_recording(&rec, &wav).unwrap();
+        let map: Vec<String> = wav_channel_map(&rec)
+            .split(',')
+            .map(str::to_owned)
+            .collect();
+        let w = crate::io::read::read_recording(&wav, None, Some(&map)).unwrap();
+        let a = w.angle_rad.unwrap();
+        for (k, (x, y)) in w.accel[0]
+            .values
+            .iter()
+            .zip(&rec.accel[0].values)
+            .enumerate()
+        {
+            assert!((x - y).abs() <= 1e-6 * y.abs().max(1e-3), "{k}");
+        }
+        let orig = rec.angle_rad.unwrap();
+        for k in (0..5000).step_by(97) {
+            let d = (a[k] - orig[k]).rem_euclid(TAU);
+            assert!(d < 1e-5 || TAU - d < 1e-5, "{k}: {} vs {}", a[k], orig[k]);
+        }
+    }
+
+    #[test]
     fn wav_channels_and_wrapped_angle() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("r.wav");
