@@ -238,7 +238,7 @@ fn resolve(args: &Args) -> Result<(DriveGeometry, SimConfig, String), CliError> 
     if !(cfg.fs_hz.is_finite() && cfg.fs_hz > 0.0) {
         return Err(usage(
             "--fs",
-            cfg.fs_hz.to_string(),
+            format!("{:?}", cfg.fs_hz),
             "allowed: a rate > 0 Hz",
         ));
     }
@@ -246,7 +246,7 @@ fn resolve(args: &Args) -> Result<(DriveGeometry, SimConfig, String), CliError> 
         if n < 1 || n as u64 > MAX_SAMPLES {
             return Err(usage(
                 "--samples",
-                n.to_string(),
+                format!("{:?}", n),
                 &format!("allowed: 1 to {MAX_SAMPLES}"),
             ));
         }
@@ -257,7 +257,7 @@ fn resolve(args: &Args) -> Result<(DriveGeometry, SimConfig, String), CliError> 
         if !(s.is_finite() && n >= 1.0 && n <= MAX_SAMPLES as f64) {
             return Err(usage(
                 "--seconds",
-                s.to_string(),
+                format!("{:?}", s),
                 &format!("allowed: at least one sample and at most {MAX_SAMPLES} samples"),
             ));
         }
@@ -267,7 +267,7 @@ fn resolve(args: &Args) -> Result<(DriveGeometry, SimConfig, String), CliError> 
         if ns < 1 || ns as u64 > cfg.samples {
             return Err(usage(
                 "--filter-samples",
-                ns.to_string(),
+                format!("{:?}", ns),
                 &format!("allowed: 1 to the record length {} (n_s ≤ n)", cfg.samples),
             ));
         }

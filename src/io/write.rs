@@ -165,7 +165,7 @@ pub fn write_wav(rec: &Recording, path: &Path) -> Result<(), WriteError> {
     let fs = rec.sample_rate_hz;
     if !(fs.is_finite() && fs >= 1.0 && fs <= f64::from(u32::MAX) && fs.fract() == 0.0) {
         return Err(format_err(format!(
-            "sample rate {fs} Hz: WAV needs a whole number of Hz (1 to {}); write CSV instead",
+            "sample rate {fs:?} Hz: WAV needs a whole number of Hz (1 to {}); write CSV instead",
             u32::MAX
         )));
     }

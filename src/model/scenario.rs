@@ -224,7 +224,7 @@ impl Scenario {
         if !(cfg.fs_hz.is_finite() && cfg.fs_hz > 0.0) {
             return Err(invalid(
                 "fs_hz",
-                cfg.fs_hz.to_string(),
+                format!("{:?}", cfg.fs_hz),
                 "allowed: a finite rate > 0 Hz".into(),
             ));
         }
@@ -241,7 +241,7 @@ impl Scenario {
                 if n < 1 || n as u64 > max {
                     return Err(invalid(
                         "samples",
-                        n.to_string(),
+                        format!("{:?}", n),
                         format!("allowed: 1 to {max}"),
                     ));
                 }
@@ -252,7 +252,7 @@ impl Scenario {
                 if !(s.is_finite() && n >= 1.0 && n <= max as f64) {
                     return Err(invalid(
                         "seconds",
-                        s.to_string(),
+                        format!("{:?}", s),
                         format!("allowed: 1/fs_hz to {max}/fs_hz s (1 to {max} samples)"),
                     ));
                 }
@@ -264,7 +264,7 @@ impl Scenario {
             if ns < 1 || ns as u64 > cfg.samples {
                 return Err(invalid(
                     "filter_samples",
-                    ns.to_string(),
+                    format!("{:?}", ns),
                     format!("allowed: 1 to samples = {} (n_s ≤ n)", cfg.samples),
                 ));
             }
@@ -356,7 +356,7 @@ impl Scenario {
                     if !(frequency_hz.is_finite() && frequency_hz >= 0.0) {
                         return Err(invalid(
                             "profile.frequency_hz",
-                            frequency_hz.to_string(),
+                            format!("{:?}", frequency_hz),
                             "allowed: a finite frequency ≥ 0 Hz".into(),
                         ));
                     }
@@ -380,7 +380,7 @@ impl Scenario {
         let snr = match &noise.snr_db {
             None => None,
             Some(toml::Value::Float(v)) => parse_snr_db(&v.to_string())
-                .map_err(|a| invalid("noise.snr_db", v.to_string(), a))?,
+                .map_err(|a| invalid("noise.snr_db", format!("{:?}", v), a))?,
             Some(toml::Value::Integer(v)) => Some(*v as f64),
             Some(toml::Value::String(s)) => {
                 parse_snr_db(s).map_err(|a| invalid("noise.snr_db", format!("\"{s}\""), a))?
@@ -402,7 +402,7 @@ impl Scenario {
             if seed < 0 {
                 return Err(invalid(
                     "noise.seed",
-                    seed.to_string(),
+                    format!("{:?}", seed),
                     "allowed: 0 to 2^63−1".into(),
                 ));
             }
@@ -413,7 +413,7 @@ impl Scenario {
             if discs < 1 || discs > i64::from(drive.discs) {
                 return Err(invalid(
                     &format!("faults[{k}].discs"),
-                    discs.to_string(),
+                    format!("{:?}", discs),
                     format!("allowed: 1 to Z_D = {}", drive.discs),
                 ));
             }

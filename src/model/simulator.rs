@@ -182,14 +182,14 @@ impl SimConfig {
         if !(self.fs_hz.is_finite() && self.fs_hz > 0.0) {
             return Err(bad(
                 "fs_hz",
-                self.fs_hz.to_string(),
+                format!("{:?}", self.fs_hz),
                 "allowed: a finite rate > 0 Hz".into(),
             ));
         }
         if self.samples < 1 || self.samples > MAX_SAMPLES {
             return Err(bad(
                 "samples",
-                self.samples.to_string(),
+                format!("{:?}", self.samples),
                 format!("allowed: 1 to {MAX_SAMPLES}"),
             ));
         }
@@ -198,7 +198,7 @@ impl SimConfig {
         {
             return Err(bad(
                 "filter_samples",
-                ns.to_string(),
+                format!("{:?}", ns),
                 format!("allowed: 1 to samples = {} (n_s ≤ n)", self.samples),
             ));
         }
@@ -206,28 +206,31 @@ impl SimConfig {
         if !(sd.natural_hz.is_finite() && sd.natural_hz > 0.0 && sd.natural_hz < self.fs_hz / 2.0) {
             return Err(bad(
                 "sdof.natural_hz",
-                sd.natural_hz.to_string(),
+                format!("{:?}", sd.natural_hz),
                 format!("allowed: 0 < f_n < f_s/2 = {} Hz", self.fs_hz / 2.0),
             ));
         }
         if !(sd.damping_ratio.is_finite() && sd.damping_ratio > 0.0 && sd.damping_ratio < 1.0) {
             return Err(bad(
                 "sdof.damping_ratio",
-                sd.damping_ratio.to_string(),
+                format!("{:?}", sd.damping_ratio),
                 "allowed: 0 < ζ < 1 (Eq. 15 is the underdamped response)".into(),
             ));
         }
-        if !(sd.stiffness_n_per_m.is_finite() && sd.stiffness_n_per_m > 0.0) {
+        if !(sd.stiffness_n_per_m.is_finite()
+            && sd.stiffness_n_per_m > 0.0
+            && sd.coefficients().0.is_finite())
+        {
             return Err(bad(
                 "sdof.stiffness_n_per_m",
-                sd.stiffness_n_per_m.to_string(),
-                "allowed: a finite stiffness > 0 N/m".into(),
+                format!("{:?}", sd.stiffness_n_per_m),
+                "allowed: a finite stiffness > 0 N/m with ω_n³/k finite".into(),
             ));
         }
         if !(self.torque_nm.is_finite() && self.torque_nm.abs() <= 1e9) {
             return Err(bad(
                 "torque_nm",
-                self.torque_nm.to_string(),
+                format!("{:?}", self.torque_nm),
                 "allowed: a finite torque, |M_in| ≤ 1e9 N·m".into(),
             ));
         }
@@ -235,7 +238,7 @@ impl SimConfig {
         if !(vmax.is_finite() && vmax <= 1e5) {
             return Err(bad(
                 "profile",
-                vmax.to_string(),
+                format!("{:?}", vmax),
                 "allowed: speeds of at most 1e5 Hz in magnitude".into(),
             ));
         }
@@ -244,7 +247,7 @@ impl SimConfig {
         {
             return Err(bad(
                 "noise.snr_db",
-                snr.to_string(),
+                format!("{:?}", snr),
                 "allowed: −300 to 300 dB, or `inf` for no noise".into(),
             ));
         }
@@ -252,21 +255,21 @@ impl SimConfig {
             if f.discs < 1 || f.discs > drive.discs {
                 return Err(bad(
                     "faults.discs",
-                    f.discs.to_string(),
+                    format!("{:?}", f.discs),
                     format!("allowed: 1 to Z_D = {}", drive.discs),
                 ));
             }
             if !(f.severity.is_finite() && f.severity >= 0.0 && f.severity <= 1e6) {
                 return Err(bad(
                     "faults.severity",
-                    f.severity.to_string(),
+                    format!("{:?}", f.severity),
                     "allowed: 0 to 1e6 (1 = the largest contact force)".into(),
                 ));
             }
             if !(f.onset_s.is_finite() && f.onset_s >= 0.0) {
                 return Err(bad(
                     "faults.onset_s",
-                    f.onset_s.to_string(),
+                    format!("{:?}", f.onset_s),
                     "allowed: a time ≥ 0 s".into(),
                 ));
             }
