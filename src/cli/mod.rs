@@ -13,6 +13,7 @@ mod orders;
 mod status;
 mod validate;
 mod watch;
+mod simulate;
 
 /// Condition monitoring for cycloidal gear drives.
 #[derive(Debug, Parser)]
@@ -36,6 +37,8 @@ enum Command {
     Validate(validate::Args),
     /// Print alarms as they are published (JSON lines with --json).
     Watch(watch::Args),
+    /// Simulate the paper's signal model (§2.2) and write a recording (CSV or WAV).
+    Simulate(Box<simulate::Args>),
 }
 
 /// Parses the arguments, runs the subcommand and turns its result into an exit code.
@@ -59,6 +62,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Status(args) => status::run(args),
         Command::Validate(args) => validate::run(args),
         Command::Watch(args) => watch::run(args),
+        Command::Simulate(args) => simulate::run(*args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

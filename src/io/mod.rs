@@ -9,3 +9,4 @@ pub mod heatmap;
 pub mod plot;
 pub mod read;
 pub mod recording;
+pub mod write;
