@@ -3,9 +3,16 @@
 //! Drives the streaming core of `cyclomon::dsp` over the file: angle (encoder or
 //! tacho) → angular resampling → blocks of R revolutions → order spectra (averaged)
 //! → peaks and indicators at the drive's characteristic orders; plus a Welch
-//! frequency spectrum. Prints a summary, or the JSON of DESIGN.md §4 with `--json`
-//! (the threshold-dependent keys `alert`, `danger`, `level`, `diagnosis` come with
-//! the monitor).
+//! frequency spectrum. Prints a summary, or the JSON of DESIGN.md §4 with `--json`.
+//!
+//! With a torque (`--torque`, or the mean of a `torque_nm` column) the thresholds
+//! come from the monitor as the daemon makes them (DESIGN.md §7): the bin of the
+//! record's mean speed and the torque, the healthy model at the bin centre analysed
+//! by the same chain ([`cyclomon::dsp::analysis`], [`cyclomon::monitor::ModelBaseline`]),
+//! the factors of the embedded daemon defaults unless `--alert-db`/`--danger-db`
+//! are given. The recording is taken in model units (`"scale": "model_units"`).
+//! Each indicator of the averaged spectrum then gets `alert`, `danger` and `level`,
+//! and the record a `diagnosis` and the `calibration` it was judged against.
 
 use std::f64::consts::TAU;
 use std::fmt::Write as _;
@@ -13,20 +20,28 @@ use std::path::PathBuf;
 
 use cyclomon::drive::DriveGeometry;
 use cyclomon::drive::orders::OrderOptions;
+use cyclomon::dsp::analysis::{ChainSettings, OrderAnalysis};
 use cyclomon::dsp::angle::{AngleUnit, unwrap_all};
 use cyclomon::dsp::frequency::frequency_spectrum;
-use cyclomon::dsp::indicators::{IndicatorBank, overall_rms};
+use cyclomon::dsp::indicators::{IndicatorValue, overall_rms};
 use cyclomon::dsp::ordermap::OrderMap;
 use cyclomon::dsp::peaks::largest_peaks;
 use cyclomon::dsp::plan::{default_revs_per_block, default_samples_per_rev};
-use cyclomon::dsp::spectrum::{Averaging, OrderSpectrumAnalyzer, SpectrumAverager};
+use cyclomon::dsp::spectrum::{Averaging, SpectrumAverager};
 use cyclomon::dsp::tacho::{angle_from_pulses, pulse_times, smooth_count_angle};
-use cyclomon::dsp::tracker::{OrderTracker, TrackerSettings};
+use cyclomon::dsp::tracker::TrackerSettings;
 use cyclomon::dsp::window::WindowKind;
 use cyclomon::error::CliError;
 use cyclomon::io::heatmap::write_order_map;
 use cyclomon::io::plot::{Chart, Marker, SeriesStyle, write_chart};
 use cyclomon::io::read::read_recording;
+use cyclomon::model::simulator::SimConfig;
+use cyclomon::monitor::diagnosis::{DEFAULT_TOLERANCE, diagnose_orders};
+use cyclomon::monitor::{
+    BinSpec, CacheConfig, Calibration, CalibrationCache, Diagnosis, Factor, Level, Lookup,
+    ModelBaseline, OperatingPoint, ThresholdFactors, Thresholds,
+};
+use cyclomon::service::config::Settings;
 use serde_json::json;
 
 #[derive(Debug, clap::Args)]
@@ -73,6 +88,20 @@ pub struct Args {
     /// Number of peaks to report.
     #[arg(long, value_name = "N", default_value_t = 10)]
     peaks: usize,
+    /// Discs a housing-pin fault is assumed to span: its indicator sits at this order
+    /// (1: on the rotation line; 3 on the FCA25: on `rotation_3`).
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    pin_fault_discs: u32,
+    /// Input torque [N·m] for the model-calibrated thresholds; default: the mean of the
+    /// `torque_nm` column, if any (without either, no thresholds are reported).
+    #[arg(long, value_name = "NM", allow_negative_numbers = true)]
+    torque: Option<f64>,
+    /// Alert limit = healthy baseline + this many amplitude dB; default: the daemon's (6 dB).
+    #[arg(long, value_name = "DB")]
+    alert_db: Option<f64>,
+    /// Danger limit = healthy baseline + this many amplitude dB; default: the daemon's (12 dB).
+    #[arg(long, value_name = "DB")]
+    danger_db: Option<f64>,
     /// Print JSON (DESIGN.md §4) instead of a summary.
     #[arg(long)]
     json: bool,
@@ -157,7 +186,16 @@ pub fn run(args: Args) -> Result<(), CliError> {
         Some(p) => DriveGeometry::from_file(p)?,
         None => DriveGeometry::fca25g29(),
     };
-    let orders = drive.characteristic_orders(&OrderOptions::default());
+    if !(1..=drive.discs).contains(&args.pin_fault_discs) {
+        return Err(CliError::usage(format!(
+            "--pin-fault-discs {}: allowed 1 to {} (the drive's discs)",
+            args.pin_fault_discs, drive.discs
+        )));
+    }
+    let orders = drive.characteristic_orders(&OrderOptions {
+        pin_fault_discs: args.pin_fault_discs,
+        ..OrderOptions::default()
+    });
     let k = args
         .samples_per_rev
         .unwrap_or_else(|| default_samples_per_rev(&orders));
@@ -251,44 +289,58 @@ pub fn run(args: Args) -> Result<(), CliError> {
         start_time_s: rec.start_s + first as f64 / fs,
         ..TrackerSettings::new(fs, k, r).with_overlap(args.overlap)
     };
-    let mut tracker = OrderTracker::new(settings).map_err(|e| CliError::data(e.to_string()))?;
-    let mut analyzer =
-        OrderSpectrumAnalyzer::new(k, r, args.window).map_err(|e| CliError::data(e.to_string()))?;
-    let mut averager = SpectrumAverager::new(match args.exp_average {
+    let averaging = match args.exp_average {
         Some(alpha) => Averaging::Exponential { alpha },
         None => Averaging::Linear,
-    })
-    .map_err(|e| CliError::usage(format!("--exp-average: {e}")))?;
-    let mut map = OrderMap::new(analyzer.resolution());
-    let mut blocks = Vec::new();
-    let mut spectrum = Vec::new();
-    let (mut smin, mut smax) = (f64::INFINITY, 0.0f64);
+    };
+    SpectrumAverager::new(averaging).map_err(|e| CliError::usage(format!("--exp-average: {e}")))?;
+    let chain = ChainSettings {
+        tracker: settings,
+        window: args.window,
+        averaging,
+        band_bins: args.band_bins,
+    };
+    let mut analysis =
+        OrderAnalysis::new(&chain, &orders).map_err(|e| CliError::data(e.to_string()))?;
+    let mut map = OrderMap::new(analysis.resolution());
+    let want_map = args.map.is_some();
     for (xs, a) in x.chunks(1 << 16).zip(angle.chunks(1 << 16)) {
-        tracker.push(xs, a, &mut blocks);
-        for b in &blocks {
-            analyzer.process(&b.samples, &mut spectrum);
-            averager.add(&spectrum);
-            smin = smin.min(b.speed.min_hz);
-            smax = smax.max(b.speed.max_hz);
-            if args.map.is_some() {
-                map.push(b, &spectrum);
+        analysis.push(xs, a, |b, spectrum| {
+            if want_map {
+                map.push(b, spectrum);
             }
-        }
-        tracker.recycle(blocks.drain(..));
+        });
     }
-    if averager.count() == 0 {
+    if analysis.blocks() == 0 {
         return Err(CliError::data(format!(
             "{input}: fewer samples than one block: the record holds {revs_total:.1} revolutions \
              of the shaft, a block needs {r} whole revolutions in one direction \
              (lower --revs-per-block)"
         )));
     }
-    let amp = averager.amplitude_rms();
-    let resolution = analyzer.resolution();
-    let enbw = analyzer.window().enbw_bins();
-    let bank = IndicatorBank::new(orders.clone(), args.band_bins, resolution, enbw);
-    let mut indicators = Vec::new();
-    bank.compute(&amp, &mut indicators);
+    let (smin, smax) = analysis.speed_range_hz();
+    let amp = analysis.amplitude_rms();
+    let resolution = analysis.resolution();
+    let enbw = analysis.enbw_bins();
+    let indicators = analysis.indicators_of(&amp);
+    let torque = match (args.torque, rec.torque_nm.as_deref()) {
+        (Some(t), _) => Some(t),
+        (None, Some(col)) if !col.is_empty() => Some(col.iter().sum::<f64>() / col.len() as f64),
+        _ => None,
+    };
+    let judged = match torque {
+        Some(t) => Some(judge(
+            &args,
+            &drive,
+            chain,
+            &orders,
+            fs,
+            mean_hz,
+            t,
+            &indicators,
+        )?),
+        None => None,
+    };
     let peaks = largest_peaks(&amp, resolution, 0.5 * resolution, args.peaks);
     let fspec = frequency_spectrum(&accel.values, fs, 1 << 18, args.window);
     let fpeaks = fspec.as_ref().map_or_else(Vec::new, |f| {
@@ -317,7 +369,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
                 "resolution": resolution,
                 "samples_per_rev": k,
                 "revs_per_block": r,
-                "blocks": averager.count(),
+                "blocks": analysis.blocks(),
                 "window": args.window.as_str(),
                 "overall_rms": overall_rms(&amp, enbw),
                 "orders": (0..amp.len()).map(|b| b as f64 * resolution).collect::<Vec<_>>(),
@@ -328,8 +380,19 @@ pub fn run(args: Args) -> Result<(), CliError> {
                 "peaks": fpeaks.iter().map(|p| json!({"hz": p.position, "amplitude_rms": p.amplitude_rms})).collect::<Vec<_>>(),
             },
             "peaks": peaks.iter().map(|p| json!({"order": p.position, "amplitude_rms": p.amplitude_rms})).collect::<Vec<_>>(),
-            "indicators": indicators,
+            "indicators": indicators_json(&indicators, judged.as_ref()),
         });
+        let mut out = out;
+        if let Some(j) = &judged {
+            out["diagnosis"] =
+                json!({"level": j.diagnosis.level, "suspects": j.diagnosis.suspects});
+            out["calibration"] = json!({
+                "id": j.calibration.id,
+                "scale": j.calibration.scale.as_str(),
+                "speed_hz": j.calibration.centre.speed_hz,
+                "torque_nm": j.calibration.centre.torque_nm,
+            });
+        }
         text.push_str(&format!("{out}\n"));
     } else {
         let _ = writeln!(
@@ -342,7 +405,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
             text,
             "speed: mean {mean_hz:.4} Hz, blocks from {smin:.4} to {smax:.4} Hz; \
              {} blocks of {r} revolutions at {k} samples/rev (resolution {resolution:.5} orders, up to order {max_order:.1}), {} window",
-            averager.count(),
+            analysis.blocks(),
             args.window
         );
         let _ = writeln!(text, "largest order peaks:");
@@ -354,12 +417,48 @@ pub fn run(args: Args) -> Result<(), CliError> {
             );
         }
         let _ = writeln!(text, "indicators (band RMS, ±{} bins):", args.band_bins);
-        for i in &indicators {
-            let _ = writeln!(
+        for (n, i) in indicators.iter().enumerate() {
+            let _ = write!(
                 text,
                 "  {:<14} {:<14} order {:>9.4}  {:>12.5e} RMS",
                 i.name, i.family, i.order, i.amplitude_rms
             );
+            if let Some((t, level)) = judged
+                .as_ref()
+                .and_then(|j| j.limits.get(n).copied().flatten())
+            {
+                let _ = write!(
+                    text,
+                    "  alert {:>11.4e}  danger {:>11.4e}  {level}",
+                    t.alert, t.danger
+                );
+            }
+            text.push('\n');
+        }
+        match &judged {
+            Some(j) => {
+                let _ = writeln!(
+                    text,
+                    "diagnosis: {}{}",
+                    j.diagnosis.level,
+                    if j.diagnosis.suspects.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" (suspects: {})", j.diagnosis.suspects.join(", "))
+                    }
+                );
+                let _ = writeln!(
+                    text,
+                    "calibration {}: healthy model at {} Hz, {} N·m, amplitudes taken in model units",
+                    j.calibration.id, j.calibration.centre.speed_hz, j.calibration.centre.torque_nm
+                );
+            }
+            None => {
+                let _ = writeln!(
+                    text,
+                    "note: no torque (give --torque NM or a torque_nm column): no thresholds or levels"
+                );
+            }
         }
         if let Some(f) = &fspec {
             let _ = writeln!(
@@ -407,7 +506,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
         let mut chart = Chart::new(
             format!(
                 "Order spectrum ({} blocks of {r} rev, {} window, mean speed {mean_hz:.2} Hz)",
-                averager.count(),
+                analysis.blocks(),
                 args.window
             ),
             "order [cycles per input revolution]",
@@ -466,4 +565,152 @@ pub fn run(args: Args) -> Result<(), CliError> {
         write_chart(path, &chart)?;
     }
     Ok(())
+}
+
+/// The calibration a record was judged against, and the judgement.
+struct Judged {
+    calibration: Calibration,
+    /// Per indicator (in order): its limits and level, `None` without limits.
+    limits: Vec<Option<(Thresholds, Level)>>,
+    diagnosis: Diagnosis,
+}
+
+/// The level of a value against its limits, as the daemon's alarm state raises it
+/// (strictly over a limit).
+fn level_of(value: f64, t: Thresholds) -> Level {
+    if !value.is_finite() {
+        Level::NotOk
+    } else if value > t.danger {
+        Level::Danger
+    } else if value > t.alert {
+        Level::Alert
+    } else {
+        Level::Ok
+    }
+}
+
+/// Calibrates the bin of (mean speed, torque) with the healthy model analysed by the
+/// same chain, and judges the indicators against it.
+#[allow(clippy::too_many_arguments)]
+fn judge(
+    args: &Args,
+    drive: &DriveGeometry,
+    chain: ChainSettings,
+    orders: &[cyclomon::drive::orders::CharacteristicOrder],
+    fs: f64,
+    mean_hz: f64,
+    torque: f64,
+    indicators: &[IndicatorValue],
+) -> Result<Judged, CliError> {
+    if !torque.is_finite() {
+        return Err(CliError::usage(format!(
+            "--torque {torque}: allowed a finite torque in N·m"
+        )));
+    }
+    let daemon = Settings::defaults().map_err(|e| CliError::runtime(e.to_string()))?;
+    let th = &daemon.thresholds;
+    let alert = match args.alert_db {
+        Some(db) => Factor::Db(db),
+        None => Factor::Ratio(th.alert_factor),
+    };
+    let danger = match args.danger_db {
+        Some(db) => Factor::Db(db),
+        None => Factor::Ratio(th.danger_factor),
+    };
+    let factors = ThresholdFactors::new(alert, danger)
+        .map_err(|e| CliError::usage(format!("--alert-db/--danger-db: {e}")))?;
+    let bins = BinSpec {
+        speed_band_hz: th.speed_bin_hz,
+        torque_band_nm: th.torque_bin_nm,
+        ..BinSpec::default()
+    };
+    let cfg = CacheConfig {
+        bins,
+        factors,
+        ..CacheConfig::new(
+            drive_slug(&drive.name),
+            orders.iter().map(|o| o.name.clone()).collect(),
+        )
+    };
+    let mut cache = CalibrationCache::new(cfg).map_err(|e| CliError::usage(e.to_string()))?;
+    let point = OperatingPoint::new(mean_hz, torque);
+    let bin = bins.bin_of(&point).ok_or_else(|| {
+        CliError::data(format!(
+            "operating point {mean_hz} Hz, {torque} N·m is outside every bin"
+        ))
+    })?;
+    // Lines closer than half a bin cannot be told apart (monitor::diagnosis).
+    let resolution = 1.0 / chain.tracker.revs_per_block.max(1) as f64;
+    let source = ModelBaseline::new(
+        drive.clone(),
+        SimConfig {
+            fs_hz: fs,
+            snr_db: None,
+            ..SimConfig::table2()
+        },
+        chain,
+        orders.to_vec(),
+    );
+    let job = match cache.request(bin) {
+        Lookup::Start(job) => job,
+        _ => {
+            return Err(CliError::runtime(
+                "calibration cache: a new cache had the bin",
+            ));
+        }
+    };
+    cache
+        .complete(job.run(&source))
+        .map_err(|e| CliError::data(format!("torque {torque} N·m: {e}")))?;
+    let calibration = cache
+        .get(&bin)
+        .cloned()
+        .ok_or_else(|| CliError::runtime("calibration cache: no calibration after completing"))?;
+    let limits: Vec<Option<(Thresholds, Level)>> = indicators
+        .iter()
+        .map(|i| {
+            calibration
+                .thresholds_for(&i.name)
+                .map(|t| (t, level_of(i.amplitude_rms, t)))
+        })
+        .collect();
+    let levels: Vec<Level> = limits
+        .iter()
+        .map(|l| l.map_or(Level::NotOk, |(_, level)| level))
+        .collect();
+    let tolerance = DEFAULT_TOLERANCE.max(0.5 * resolution);
+    let diagnosis = diagnose_orders(orders, &levels, tolerance);
+    Ok(Judged {
+        calibration,
+        limits,
+        diagnosis,
+    })
+}
+
+/// `indicators[]` of DESIGN.md §4, with `alert`, `danger` and `level` when judged.
+fn indicators_json(indicators: &[IndicatorValue], judged: Option<&Judged>) -> serde_json::Value {
+    let list = indicators
+        .iter()
+        .enumerate()
+        .map(|(n, i)| {
+            let mut v = json!(i);
+            if let Some((t, level)) = judged.and_then(|j| j.limits.get(n).copied().flatten()) {
+                v["alert"] = json!(t.alert);
+                v["danger"] = json!(t.danger);
+                v["level"] = json!(level);
+            }
+            v
+        })
+        .collect();
+    serde_json::Value::Array(list)
+}
+
+/// The drive's name as the first part of a calibration id: `FCA25 G29` → `fca25g29`.
+fn drive_slug(name: &str) -> String {
+    let s: String = name
+        .chars()
+        .filter(|c| c.is_ascii_alphanumeric() || *c == '-' || *c == '_')
+        .map(|c| c.to_ascii_lowercase())
+        .collect();
+    if s.is_empty() { "drive".to_owned() } else { s }
 }

@@ -10,10 +10,10 @@ use cyclomon::error::{CliError, ExitCode};
 mod analyze;
 mod loads;
 mod orders;
+mod simulate;
 mod status;
 mod validate;
 mod watch;
-mod simulate;
 
 /// Condition monitoring for cycloidal gear drives.
 #[derive(Debug, Parser)]

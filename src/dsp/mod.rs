@@ -15,6 +15,7 @@
 //! | frequency | [`frequency`] | Welch frequency spectrum for constant-speed records (Figure 8) |
 //! | peaks | [`peaks`] | largest local maxima of a spectrum |
 //! | indicators | [`indicators`] | band RMS at the drive's characteristic orders, band RMS between orders, overall RMS |
+//! | chain | [`analysis`] | tracker → spectrum → averager → indicators in one place (`analyze` and the model baseline) |
 //!
 //! ## Conventions
 //!
@@ -42,6 +43,7 @@
 //! cascade of half-band decimators), which is what makes orders above the angular
 //! Nyquist vanish at every speed; with the paper's linear resampling they fold back.
 
+pub mod analysis;
 pub mod angle;
 pub mod frequency;
 pub mod indicators;

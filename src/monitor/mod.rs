@@ -19,6 +19,7 @@
 //! | [`alarm`] | the state machine: on/off delays, hysteresis, latching, `not_ok`, `inactive`, transitions, status |
 //! | [`quality`] | NaN/Inf, clipping, flat line, stalled or missing encoder |
 //! | [`diagnosis`] | worst level and suspects, naming every family on a shared order |
+//! | [`model_baseline`] | the healthy model at a bin centre, analysed by the shared dsp chain |
 //! | [`machine`] | the three wired together per machine, as the daemon and `analyze` use them |
 //!
 //! Conventions: indicator values and thresholds are RMS amplitudes (a sinusoid of
@@ -38,6 +39,7 @@ pub mod diagnosis;
 pub mod error;
 pub mod level;
 pub mod machine;
+pub mod model_baseline;
 pub mod operating_point;
 pub mod quality;
 pub mod threshold;
@@ -53,6 +55,7 @@ pub use diagnosis::{Diagnosis, diagnose};
 pub use error::{CalibrationError, SettingsError};
 pub use level::Level;
 pub use machine::MachineMonitor;
+pub use model_baseline::ModelBaseline;
 pub use operating_point::{BinKey, BinSpec, BinTracker, OperatingPoint};
 pub use quality::{NotOkReason, QualityConfig, QualityVerdict};
 pub use threshold::{Factor, ThresholdFactors, ThresholdSet, Thresholds};

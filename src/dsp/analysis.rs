@@ -1,0 +1,121 @@
+//! The one "stream → averaged order spectrum → indicators" chain, shared by
+//! `cyclomon analyze` and the model baseline of the monitor
+//! ([`crate::monitor::model_baseline`]), so that thresholds are calibrated with
+//! exactly the analysis the measured data get.
+//!
+//! [`OrderTracker`] (angular resampling into blocks of R whole revolutions) →
+//! [`OrderSpectrumAnalyzer`] (windowed FFT, RMS amplitude per order bin) →
+//! [`SpectrumAverager`] → [`IndicatorBank`] (band RMS at the characteristic orders).
+//!
+//! Conventions: amplitudes are RMS (a sinusoid of peak A shows A/√2) in the input's
+//! unit; orders are events per input revolution; the order resolution is 1/R.
+//! The paper (§3) resamples the whole record at once; this chain is streaming, which
+//! gives the same spectra block by block (see [`crate::dsp::tracker`]).
+
+use super::DspError;
+use super::indicators::{IndicatorBank, IndicatorValue};
+use super::spectrum::{Averaging, OrderSpectrumAnalyzer, SpectrumAverager};
+use super::tracker::{OrderTracker, RevBlock, TrackerSettings};
+use super::window::WindowKind;
+use crate::drive::orders::CharacteristicOrder;
+
+/// The analysis settings besides the tracker's.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChainSettings {
+    pub tracker: TrackerSettings,
+    pub window: WindowKind,
+    pub averaging: Averaging,
+    /// Indicator band: ± this many bins around each order.
+    pub band_bins: usize,
+}
+
+/// The running chain: push samples, then read the averaged spectrum and indicators.
+#[derive(Debug)]
+pub struct OrderAnalysis {
+    tracker: OrderTracker,
+    analyzer: OrderSpectrumAnalyzer,
+    averager: SpectrumAverager,
+    bank: IndicatorBank,
+    blocks: Vec<RevBlock>,
+    spectrum: Vec<f64>,
+    speed_min_hz: f64,
+    speed_max_hz: f64,
+}
+
+impl OrderAnalysis {
+    /// Fails on settings out of range (K, R, overlap, averaging weight).
+    pub fn new(settings: &ChainSettings, orders: &[CharacteristicOrder]) -> Result<Self, DspError> {
+        let t = &settings.tracker;
+        let tracker = OrderTracker::new(*t)?;
+        let analyzer =
+            OrderSpectrumAnalyzer::new(t.samples_per_rev, t.revs_per_block, settings.window)?;
+        let averager = SpectrumAverager::new(settings.averaging)?;
+        let bank = IndicatorBank::new(
+            orders.to_vec(),
+            settings.band_bins,
+            analyzer.resolution(),
+            analyzer.window().enbw_bins(),
+        );
+        Ok(Self {
+            tracker,
+            analyzer,
+            averager,
+            bank,
+            blocks: Vec::new(),
+            spectrum: Vec::new(),
+            speed_min_hz: f64::INFINITY,
+            speed_max_hz: 0.0,
+        })
+    }
+
+    /// Feeds acceleration and unwrapped angle samples (equally long); `on_block` sees
+    /// every finished block with its (unaveraged) RMS order spectrum.
+    pub fn push(
+        &mut self,
+        accel: &[f64],
+        angle: &[f64],
+        mut on_block: impl FnMut(&RevBlock, &[f64]),
+    ) {
+        self.tracker.push(accel, angle, &mut self.blocks);
+        for b in &self.blocks {
+            self.analyzer.process(&b.samples, &mut self.spectrum);
+            self.averager.add(&self.spectrum);
+            self.speed_min_hz = self.speed_min_hz.min(b.speed.min_hz);
+            self.speed_max_hz = self.speed_max_hz.max(b.speed.max_hz);
+            on_block(b, &self.spectrum);
+        }
+        self.tracker.recycle(self.blocks.drain(..));
+    }
+
+    /// Blocks averaged so far.
+    pub fn blocks(&self) -> u64 {
+        self.averager.count()
+    }
+
+    /// Order resolution [orders per bin] = 1/R.
+    pub fn resolution(&self) -> f64 {
+        self.analyzer.resolution()
+    }
+
+    /// Equivalent noise bandwidth of the window [bins].
+    pub fn enbw_bins(&self) -> f64 {
+        self.analyzer.window().enbw_bins()
+    }
+
+    /// Lowest and highest speed seen in the blocks [Hz] (∞, 0 before the first block).
+    pub fn speed_range_hz(&self) -> (f64, f64) {
+        (self.speed_min_hz, self.speed_max_hz)
+    }
+
+    /// The averaged RMS order spectrum (empty before the first block).
+    pub fn amplitude_rms(&self) -> Vec<f64> {
+        self.averager.amplitude_rms()
+    }
+
+    /// The indicators of an averaged spectrum, in the order of the characteristic orders.
+    pub fn indicators_of(&self, amplitude_rms: &[f64]) -> Vec<IndicatorValue> {
+        let mut out = Vec::new();
+        self.bank.compute(amplitude_rms, &mut out);
+        out
+    }
+}
