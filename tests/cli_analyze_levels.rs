@@ -208,3 +208,26 @@ fn model_baseline_is_deterministic_and_scales_with_torque() {
     // No speed, no model: an error, not a panic.
     assert!(src.baseline(&OperatingPoint::new(0.0, 10.0)).is_err());
 }
+
+/// Regression: at analyze's default block length (R = 87) the disc-lobe/output-roller
+/// band (order 30/29) is three bins from the rotation line and empty in the healthy
+/// model; with limits on the model baseline alone (raised to −60 dB of the largest)
+/// a healthy record at SNR 20 dB read `danger` there. The limits now stand on the
+/// model baseline plus the record's own noise in the band.
+#[test]
+fn healthy_record_at_the_default_block_length_is_ok() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("h87.csv").display().to_string();
+    let (code, _, err) = run(&["simulate", "--seconds", "45", "--snr-db", "20", "--out", &p]);
+    assert_eq!(code, 0, "{err}");
+    let (code, out, err) = run(&["analyze", "--input", &p, "--json"]);
+    assert_eq!(code, 0, "{err}");
+    let v: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["order_spectrum"]["revs_per_block"], 87);
+    for i in v["indicators"].as_array().unwrap() {
+        assert_eq!(i["level"], "ok", "{i}");
+        let floor = i["noise_floor"].as_f64().unwrap();
+        assert!(floor > 0.0 && i["alert"].as_f64().unwrap() > floor, "{i}");
+    }
+    assert_eq!(v["diagnosis"]["level"], "ok");
+}

@@ -323,6 +323,9 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let resolution = analysis.resolution();
     let enbw = analysis.enbw_bins();
     let indicators = analysis.indicators_of(&amp);
+    // The record's own noise at each order, over ± half an order (at least 8 bins).
+    let floor_half_width = ((0.5 / resolution).round() as usize).max(8);
+    let noise_floor = analysis.noise_floor_of(&amp, floor_half_width);
     let torque = match (args.torque, rec.torque_nm.as_deref()) {
         (Some(t), _) => Some(t),
         (None, Some(col)) if !col.is_empty() => Some(col.iter().sum::<f64>() / col.len() as f64),
@@ -338,6 +341,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
             mean_hz,
             t,
             &indicators,
+            &noise_floor,
         )?),
         None => None,
     };
@@ -572,6 +576,8 @@ struct Judged {
     calibration: Calibration,
     /// Per indicator (in order): its limits and level, `None` without limits.
     limits: Vec<Option<(Thresholds, Level)>>,
+    /// Per indicator (in order): the model baseline and the record's noise floor.
+    baselines: Vec<(f64, f64)>,
     diagnosis: Diagnosis,
 }
 
@@ -601,6 +607,7 @@ fn judge(
     mean_hz: f64,
     torque: f64,
     indicators: &[IndicatorValue],
+    noise_floor: &[f64],
 ) -> Result<Judged, CliError> {
     if !torque.is_finite() {
         return Err(CliError::usage(format!(
@@ -666,11 +673,28 @@ fn judge(
         .get(&bin)
         .cloned()
         .ok_or_else(|| CliError::runtime("calibration cache: no calibration after completing"))?;
+    // The limits stand on the healthy amplitude the record should show: the model's
+    // line plus the record's own noise in the band (power sum). A fault order that
+    // the healthy model leaves empty would otherwise get limits below the noise and
+    // alarm on a healthy drive (docs/calibration.md).
+    let baselines: Vec<(f64, f64)> = indicators
+        .iter()
+        .zip(noise_floor)
+        .map(|(i, &floor)| {
+            let model = calibration
+                .baselines
+                .iter()
+                .find(|(n, _)| *n == i.name)
+                .map_or(f64::NAN, |(_, b)| *b);
+            (model, floor)
+        })
+        .collect();
     let limits: Vec<Option<(Thresholds, Level)>> = indicators
         .iter()
-        .map(|i| {
-            calibration
-                .thresholds_for(&i.name)
+        .zip(&baselines)
+        .map(|(i, &(model, floor))| {
+            let floor = if floor.is_finite() { floor } else { 0.0 };
+            Thresholds::from_baseline(model.hypot(floor), &factors)
                 .map(|t| (t, level_of(i.amplitude_rms, t)))
         })
         .collect();
@@ -683,6 +707,7 @@ fn judge(
     Ok(Judged {
         calibration,
         limits,
+        baselines,
         diagnosis,
     })
 }
@@ -694,10 +719,16 @@ fn indicators_json(indicators: &[IndicatorValue], judged: Option<&Judged>) -> se
         .enumerate()
         .map(|(n, i)| {
             let mut v = json!(i);
-            if let Some((t, level)) = judged.and_then(|j| j.limits.get(n).copied().flatten()) {
-                v["alert"] = json!(t.alert);
-                v["danger"] = json!(t.danger);
-                v["level"] = json!(level);
+            if let Some(j) = judged {
+                if let Some((t, level)) = j.limits.get(n).copied().flatten() {
+                    v["alert"] = json!(t.alert);
+                    v["danger"] = json!(t.danger);
+                    v["level"] = json!(level);
+                }
+                if let Some(&(model, floor)) = j.baselines.get(n) {
+                    v["model_baseline"] = json!(model);
+                    v["noise_floor"] = json!(floor);
+                }
             }
             v
         })

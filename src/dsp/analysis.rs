@@ -112,6 +112,12 @@ impl OrderAnalysis {
         self.averager.amplitude_rms()
     }
 
+    /// The noise-only band RMS at each characteristic order, estimated from the
+    /// spectrum over ± `half_width_bins` ([`IndicatorBank::noise_floor`]).
+    pub fn noise_floor_of(&self, amplitude_rms: &[f64], half_width_bins: usize) -> Vec<f64> {
+        self.bank.noise_floor(amplitude_rms, half_width_bins)
+    }
+
     /// The indicators of an averaged spectrum, in the order of the characteristic orders.
     pub fn indicators_of(&self, amplitude_rms: &[f64]) -> Vec<IndicatorValue> {
         let mut out = Vec::new();

@@ -102,14 +102,76 @@ impl IndicatorBank {
             });
         }
     }
+
+    /// The band RMS that broadband noise alone would give at each characteristic
+    /// order, estimated from the spectrum itself: the median power of the bins within
+    /// ± `half_width_bins` of the order (robust to the few lines in that range),
+    /// turned into a mean power (÷ ln 2, exact for the exponential power of a single
+    /// block, conservative for averaged ones), then into the band RMS of the ± b band.
+    ///
+    /// Why: the model baseline of an order the healthy drive leaves empty (a fault
+    /// order between the lines) is ~0, while a real or noisy record always has
+    /// noise in that band; a limit below the noise would alarm on a healthy drive.
+    pub fn noise_floor(&self, amplitude: &[f64], half_width_bins: usize) -> Vec<f64> {
+        let mut powers = Vec::with_capacity(2 * half_width_bins + 1);
+        self.orders
+            .iter()
+            .map(|o| {
+                let c = (o.order / self.resolution).round() as usize;
+                if c >= amplitude.len() {
+                    return f64::NAN;
+                }
+                let lo = c.saturating_sub(half_width_bins).max(1);
+                let hi = (c + half_width_bins).min(amplitude.len() - 1);
+                powers.clear();
+                powers.extend(amplitude[lo..=hi.max(lo)].iter().map(|a| a * a));
+                powers.sort_by(f64::total_cmp);
+                let median = powers[powers.len() / 2];
+                let mean_power = median / std::f64::consts::LN_2;
+                let band = (2 * self.band_bins + 1) as f64;
+                (band * mean_power / self.enbw_bins).sqrt()
+            })
+            .collect()
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::drive::DriveGeometry;
+    use crate::drive::orders::OrderOptions;
     use crate::dsp::spectrum::OrderSpectrumAnalyzer;
     use crate::dsp::window::WindowKind;
     use std::f64::consts::TAU;
+
+    #[test]
+    fn noise_floor_reads_white_noise_and_ignores_lines() {
+        use rand::{Rng, SeedableRng};
+        use rand_chacha::ChaCha8Rng;
+        // A spectrum of white noise, exponential powers of mean 1e-6 per bin (one
+        // block), with strong lines at the orders themselves.
+        let resolution = 1.0 / 64.0;
+        let orders = DriveGeometry::fca25g29().characteristic_orders(&OrderOptions::default());
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let mut amp: Vec<f64> = (0..13_000)
+            .map(|_| {
+                let u: f64 = rng.random::<f64>().max(1e-300);
+                (-(u.ln()) * 1e-6).sqrt()
+            })
+            .collect();
+        for o in &orders {
+            amp[(o.order / resolution).round() as usize] = 1.0;
+        }
+        let bank = IndicatorBank::new(orders, 2, resolution, 1.5);
+        let floor = bank.noise_floor(&amp, 32);
+        let want = (5.0 * 1e-6 / 1.5f64).sqrt();
+        for f in floor {
+            assert!(
+                (f / want - 1.0).abs() < 0.35,
+                "floor {f:e}, white noise gives {want:e}"
+            );
+        }
+    }
 
     #[test]
     fn band_rms_is_robust_to_scalloping() {
