@@ -191,7 +191,12 @@ fn bad_input_gives_one_message_and_exit_65() {
             })],
             "pulses",
         ),
-        (vec![good.to_owned()], "fewer samples than one block"),
+        // An explicit R longer than the record is an error; the default R falls
+        // back to the record's length (`short_record_with_the_default_block_length`).
+        (
+            vec![good.to_owned(), "--revs-per-block".into(), "87".into()],
+            "fewer samples than one block",
+        ),
         (
             vec![good.to_owned(), "--samples-per-rev".into(), "7".into()],
             "--samples-per-rev 7",
@@ -253,4 +258,23 @@ fn wav_with_a_channel_map() {
     let (code, _, err) = analyze(&["--input", path, "--json"]);
     assert_eq!(code, 65);
     assert!(err.contains("--channels"), "{err}");
+}
+
+/// A record shorter than one default block (here 10 s ≈ 45 revolutions against the
+/// drive-derived R = 87, like the paper's 20 s Table 2 record) is analysed in one
+/// block as long as the record allows, with a note saying so.
+#[test]
+fn short_record_with_the_default_block_length() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = write_csv(dir.path(), 10.0);
+    let (code, out, err) = analyze(&["--input", input.to_str().unwrap(), "--json"]);
+    assert_eq!(code, 0, "{err}");
+    assert!(
+        err.contains("note:") && err.contains("fewer than the 87"),
+        "{err}"
+    );
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let r = v["order_spectrum"]["revs_per_block"].as_u64().unwrap();
+    assert!((40..87).contains(&r), "fallback block of {r} revolutions");
+    assert_eq!(v["order_spectrum"]["blocks"], 1);
 }

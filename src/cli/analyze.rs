@@ -281,6 +281,22 @@ pub fn run(args: Args) -> Result<(), CliError> {
         )));
     }
     let revs_total = mean_hz * x.len() as f64 / fs;
+    // The default R resolves the fault orders; a record too short for one such block
+    // (the paper's 20 s Table 2 record at 4 Hz holds 80 revolutions, R = 87) is still
+    // analysed, in one block as long as it allows, with a note. An explicit R is kept.
+    let r = match args.revs_per_block {
+        None if revs_total < (r + 1) as f64 && revs_total >= (MIN_FALLBACK_REVS + 1) as f64 => {
+            let fit = revs_total.floor() as usize - 1;
+            eprintln!(
+                "cyclomon analyze: note: {input} holds {revs_total:.1} revolutions, fewer than \
+                 the {r} of one block that separates the drive's closest orders; using blocks \
+                 of {fit} revolutions (resolution {:.4} orders)",
+                1.0 / fit as f64
+            );
+            fit
+        }
+        _ => r,
+    };
     // Anti-aliasing holds down to this speed (see dsp::resample); slower stretches
     // (a stop, a reversal) are rare and short in practice.
     let min_speed = chunk_min.max(mean_hz / 8.0);
@@ -570,6 +586,9 @@ pub fn run(args: Args) -> Result<(), CliError> {
     }
     Ok(())
 }
+
+/// The shortest block the default falls back to for a short record [revolutions].
+const MIN_FALLBACK_REVS: usize = 8;
 
 /// The calibration a record was judged against, and the judgement.
 struct Judged {
