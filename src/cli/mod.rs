@@ -10,10 +10,11 @@ use cyclomon::error::{CliError, ExitCode};
 mod analyze;
 mod loads;
 mod orders;
+mod replay;
+mod simulate;
 mod status;
 mod validate;
 mod watch;
-mod simulate;
 
 /// Condition monitoring for cycloidal gear drives.
 #[derive(Debug, Parser)]
@@ -39,6 +40,8 @@ enum Command {
     Watch(watch::Args),
     /// Simulate the paper's signal model (§2.2) and write a recording (CSV or WAV).
     Simulate(Box<simulate::Args>),
+    /// Publish a recording (CSV/WAV) as sensor batches over Zenoh, paced at real time × --rate.
+    Replay(Box<replay::Args>),
 }
 
 /// Parses the arguments, runs the subcommand and turns its result into an exit code.
@@ -63,6 +66,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Validate(args) => validate::run(args),
         Command::Watch(args) => watch::run(args),
         Command::Simulate(args) => simulate::run(*args),
+        Command::Replay(args) => replay::run(*args),
     };
     match result {
         Ok(()) => std::process::ExitCode::SUCCESS,

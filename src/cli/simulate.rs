@@ -1,4 +1,5 @@
-//! `cyclomon simulate`: the paper's signal model (§2.2) written to a recording.
+//! `cyclomon simulate`: the paper's signal model (§2.2) written to a recording, or with
+//! `--publish` streamed over Zenoh (`cyclomon::service::source`, flags shared with `replay`).
 //!
 //! Settings come from the defaults (the paper's Table 2 without noise), then a scenario
 //! file (`--scenario`), then the flags; the flags win. `--fault` adds faults to the
@@ -13,7 +14,10 @@ use cyclomon::error::CliError;
 use cyclomon::io::write::{Format, wav_channel_map, write_recording};
 use cyclomon::model::profile::PiecewiseLinear;
 use cyclomon::model::scenario::parse_snr_db;
-use cyclomon::model::simulator::MAX_SAMPLES;
+use cyclomon::model::simulator::{MAX_SAMPLES, Simulator};
+use cyclomon::service::source::SimSource;
+
+use super::replay::PublishArgs;
 use cyclomon::model::{
     Engine, EventTiming, FaultSpec, KernelSign, LoadWeighting, MotionProfile, Scenario, SimConfig,
     simulate,
@@ -103,8 +107,19 @@ pub struct Args {
     engine: Option<Engine>,
     /// Output recording: FILE.csv (time_s,accel_m_s2,angle_rad,torque_nm) or FILE.wav
     /// (32-bit float, channels accel,angle,torque; angle wrapped to [0, 2π)).
-    #[arg(long, value_name = "FILE")]
-    out: PathBuf,
+    #[arg(
+        long,
+        value_name = "FILE",
+        required_unless_present = "publish",
+        conflicts_with = "publish"
+    )]
+    out: Option<PathBuf>,
+    /// Publish the stream over Zenoh instead of writing a file (until --seconds/--samples
+    /// of stream time, or Ctrl-C); needs --machine.
+    #[arg(long)]
+    publish: bool,
+    #[command(flatten)]
+    publishing: PublishArgs,
     /// Print nothing on success.
     #[arg(long, short)]
     quiet: bool,
@@ -345,10 +360,14 @@ fn resolve(args: &Args) -> Result<(DriveGeometry, SimConfig, String), CliError> 
 }
 
 pub fn run(args: Args) -> Result<(), CliError> {
-    let format = Format::from_path(&args.out).ok_or_else(|| {
+    if args.publish {
+        return run_publish(args);
+    }
+    let out = args.out.clone().unwrap_or_default();
+    let format = Format::from_path(&out).ok_or_else(|| {
         CliError::usage(format!(
             "--out {}: the file name must end in .csv or .wav",
-            args.out.display()
+            out.display()
         ))
     })?;
     let (drive, cfg, label) = resolve(&args)?;
@@ -359,7 +378,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let t_sim = t0.elapsed();
     let rec = sim.into_recording();
     let map = wav_channel_map(&rec);
-    write_recording(&rec, &args.out)?;
+    write_recording(&rec, &out)?;
     if !args.quiet {
         let noise = match cfg.snr_db {
             Some(s) => format!("SNR {s} dB (σ = {sigma:.4e}, seed {})", cfg.seed),
@@ -376,8 +395,28 @@ pub fn run(args: Args) -> Result<(), CliError> {
             n as f64 / cfg.fs_hz,
             cfg.faults.len(),
             t_sim.as_secs_f64() * 1e3,
-            args.out.display()
+            out.display()
         );
     }
     Ok(())
+}
+
+/// `--publish`: the streaming simulator (recursion, the same samples as the file mode's
+/// recursion engine) paced onto Zenoh.
+fn run_publish(args: Args) -> Result<(), CliError> {
+    let machine = args.publishing.checked_machine()?;
+    args.publishing.checked_rate()?;
+    let (drive, cfg, label) = resolve(&args)?;
+    let sim = Simulator::new(&drive, &cfg)
+        .map_err(|e| CliError::usage(format!("{} = {}: {}", flag_of(e.key), e.value, e.allowed)))?;
+    let limit = (args.seconds.is_some() || args.samples.is_some()).then_some(cfg.samples);
+    super::replay::run_publish(
+        &args.publishing,
+        &machine,
+        Box::new(SimSource::new(sim, limit)),
+        vec![args.publishing.channel.clone()],
+        "simulate",
+        &label,
+        args.quiet,
+    )
 }

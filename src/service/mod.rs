@@ -14,6 +14,7 @@
 //! | [`ingest`]  | sensor subscribers → checked [`ingest::IngestEvent`]s in bounded queues |
 //! | [`metrics`] | the Prometheus families of DESIGN.md §8 and the readiness flags |
 //! | [`http`]    | `/metrics`, `/healthz`, `/readyz` |
+//! | [`source`]  | simulator or recording → paced sensor batches on Zenoh (`simulate --publish`, `replay`) |
 //! | [`logging`] | `tracing` subscriber set-up (text or JSON lines) |
 //!
 //! Conventions: times in ns since the Unix epoch (UTC), sample rates in Hz, amplitudes RMS,
@@ -29,3 +30,4 @@ pub mod logging;
 pub mod metrics;
 pub mod proto;
 pub mod session;
+pub mod source;

@@ -1,0 +1,208 @@
+//! `cyclomon replay --input FILE --machine ID [--rate X] [--connect EP] [--loop]`: publishes a
+//! recording (CSV or WAV, read as `analyze` reads it) as sensor batches over Zenoh, paced at
+//! real time × `--rate` (`max` or 0: as fast as possible). The publishing flags and the
+//! runner are shared with `cyclomon simulate --publish` (see `cyclomon::service::source`).
+//!
+//! Exit codes: 64 for a bad flag, 65 for a recording that cannot be read or published, 1 when
+//! no peer answers on the endpoint within `--connect-timeout-s` (default 3 s) or a put fails.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use cyclomon::error::CliError;
+use cyclomon::io::read::read_recording;
+use cyclomon::service::keys::Topics;
+use cyclomon::service::source::{
+    self, DEFAULT_BATCH_S, Rate, RecordingSource, SampleSource, StreamConfig, ZenohSink,
+};
+use cyclomon::service::{logging, session};
+
+/// The flags every publishing command shares.
+#[derive(Debug, Clone, clap::Args)]
+pub struct PublishArgs {
+    /// Machine id the batches are published for (a [a-z0-9_-] id of the daemon's config).
+    #[arg(long, value_name = "ID")]
+    pub machine: Option<String>,
+    /// Stream seconds per wall-clock second: 1 = real time, `max` (or 0) = as fast as possible.
+    #[arg(
+        long,
+        value_name = "X",
+        default_value = "1",
+        allow_negative_numbers = true
+    )]
+    pub rate: String,
+    /// Zenoh endpoint to connect to.
+    #[arg(long, value_name = "ENDPOINT", default_value = session::DEFAULT_ENDPOINT)]
+    pub connect: String,
+    /// A Zenoh JSON5 configuration file (e.g. client mode to a router with TLS).
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Key prefix of the daemon.
+    #[arg(long, default_value = "cyclomon")]
+    pub prefix: String,
+    /// Batch length [s].
+    #[arg(long, value_name = "S", default_value_t = DEFAULT_BATCH_S, allow_negative_numbers = true)]
+    pub batch_s: f64,
+    /// Key chunk of an unnamed accelerometer channel (CSV column accel_m_s2, the simulator).
+    #[arg(long, value_name = "NAME", default_value = "a1")]
+    pub channel: String,
+    /// Publish the torque too (for a machine with torque_stream = true).
+    #[arg(long)]
+    pub torque_stream: bool,
+    /// How long to wait for a peer on the endpoint before giving up [s].
+    #[arg(long, value_name = "S", default_value_t = 3.0)]
+    pub connect_timeout_s: f64,
+}
+
+#[derive(Debug, clap::Args)]
+#[command(after_help = "Examples:\n  \
+    cyclomon replay --input pin.csv --machine drive1\n  \
+    cyclomon replay --input pin.wav --channels accel,angle --machine drive1 --rate max --loop")]
+pub struct Args {
+    /// The recording: CSV (DESIGN.md §3) or WAV (with --channels).
+    #[arg(long, value_name = "FILE")]
+    input: PathBuf,
+    /// WAV channel map, e.g. accel,angle,torque.
+    #[arg(long, value_name = "LIST", value_delimiter = ',')]
+    channels: Option<Vec<String>>,
+    /// Sample rate [Hz] overriding the file's.
+    #[arg(long, value_name = "HZ")]
+    fs: Option<f64>,
+    /// Start over at the end (sequence numbers and time go on) until interrupted.
+    #[arg(long = "loop")]
+    looping: bool,
+    #[command(flatten)]
+    publish: PublishArgs,
+    /// Print nothing on success.
+    #[arg(long, short)]
+    quiet: bool,
+}
+
+pub fn run(args: Args) -> Result<(), CliError> {
+    let machine = args.publish.checked_machine()?;
+    args.publish.checked_rate()?;
+    if args.fs.is_some_and(|f| !(f.is_finite() && f > 0.0)) {
+        return Err(CliError::usage(format!(
+            "--fs {}: allowed a rate > 0 Hz",
+            args.fs.unwrap_or(0.0)
+        )));
+    }
+    let rec = read_recording(&args.input, args.fs, args.channels.as_deref())?;
+    let src = RecordingSource::new(rec, args.looping)
+        .map_err(|e| CliError::data(format!("{}: {e}", args.input.display())))?;
+    let channels: Vec<String> = src
+        .channel_names()
+        .into_iter()
+        .map(|c| {
+            if c.is_empty() {
+                args.publish.channel.clone()
+            } else {
+                c
+            }
+        })
+        .collect();
+    let label = args.input.display().to_string();
+    run_publish(
+        &args.publish,
+        &machine,
+        Box::new(src),
+        channels,
+        "replay",
+        &label,
+        args.quiet,
+    )
+}
+
+impl PublishArgs {
+    /// The machine id, required and checked.
+    pub fn checked_machine(&self) -> Result<String, CliError> {
+        let Some(m) = self.machine.clone() else {
+            return Err(CliError::usage(
+                "--machine ID is required to publish (the machine id of the daemon's config)",
+            ));
+        };
+        let ok = !m.is_empty()
+            && m.chars()
+                .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_' || c == '-');
+        if ok {
+            Ok(m)
+        } else {
+            Err(CliError::usage(format!(
+                "--machine \"{m}\": allowed a machine id of [a-z0-9_-]"
+            )))
+        }
+    }
+
+    /// The pacing rate, checked.
+    pub fn checked_rate(&self) -> Result<Rate, CliError> {
+        self.rate
+            .parse()
+            .map_err(|a| CliError::usage(format!("--rate {}: {a}", self.rate)))
+    }
+}
+
+/// Opens the session, waits for a peer, publishes until the source ends or Ctrl-C, closes.
+pub(crate) fn run_publish(
+    p: &PublishArgs,
+    machine: &str,
+    src: Box<dyn SampleSource>,
+    accel_channels: Vec<String>,
+    what: &str,
+    label: &str,
+    quiet: bool,
+) -> Result<(), CliError> {
+    logging::init("warn,zenoh=error", false);
+    let rate = p.checked_rate()?;
+    if !(p.connect_timeout_s.is_finite()
+        && p.connect_timeout_s > 0.0
+        && p.connect_timeout_s <= 600.0)
+    {
+        return Err(CliError::usage(format!(
+            "--connect-timeout-s {}: allowed 0 < S ≤ 600",
+            p.connect_timeout_s
+        )));
+    }
+    let cfg = StreamConfig {
+        topics: Topics::new(p.prefix.clone()),
+        machine: machine.to_string(),
+        accel_channels,
+        sensor_prefix: what.to_string(),
+        batch_s: p.batch_s,
+        rate,
+        start_ns: source::now_ns(),
+        torque: p.torque_stream,
+    };
+    let config = session::client_config(Some(&p.connect), p.zenoh_config.as_deref())?;
+    let rt = session::runtime()?;
+    let wait = Duration::from_secs_f64(p.connect_timeout_s);
+    rt.block_on(async move {
+        let session = session::open(config).await?;
+        let result = async {
+            source::wait_connected(&session, &p.connect, wait).await?;
+            let first = cfg.topics.accel(machine, &cfg.accel_channels[0]);
+            if !source::wait_subscribed(&session, &first, wait).await && !quiet {
+                eprintln!("cyclomon {what}: nobody subscribes to {first} yet; publishing anyway");
+            }
+            let stop = async {
+                let _ = tokio::signal::ctrl_c().await;
+            };
+            let mut sink = ZenohSink { session: &session };
+            source::publish(&mut sink, &cfg, src, stop).await
+        }
+        .await;
+        let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
+        let stats = result?;
+        if !quiet {
+            eprintln!(
+                "cyclomon {what}: {label}: {} batches per stream ({} messages, {:.3} s of data) \
+                 for machine {machine} via {}{}",
+                stats.rounds,
+                stats.messages,
+                stats.stream_s,
+                p.connect,
+                if stats.stopped { ", interrupted" } else { "" }
+            );
+        }
+        Ok::<(), CliError>(())
+    })
+}
