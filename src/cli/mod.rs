@@ -44,6 +44,21 @@ enum Command {
     Replay(Box<replay::Args>),
 }
 
+/// How a client command reaches the daemon's Zenoh network (shared by `watch`,
+/// `status`, `simulate --publish` and `replay`).
+#[derive(Debug, Clone, clap::Args)]
+pub(crate) struct ZenohArgs {
+    /// Zenoh endpoint to connect to.
+    #[arg(long, value_name = "ENDPOINT", default_value = cyclomon::service::session::DEFAULT_ENDPOINT)]
+    pub connect: String,
+    /// A Zenoh JSON5 configuration file (e.g. client mode to a router with TLS).
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<std::path::PathBuf>,
+    /// Key prefix of the daemon.
+    #[arg(long, default_value = "cyclomon")]
+    pub prefix: String,
+}
+
 /// Parses the arguments, runs the subcommand and turns its result into an exit code.
 pub fn main() -> std::process::ExitCode {
     let cli = match Cli::try_parse() {

@@ -31,15 +31,8 @@ pub struct PublishArgs {
         allow_negative_numbers = true
     )]
     pub rate: String,
-    /// Zenoh endpoint to connect to.
-    #[arg(long, value_name = "ENDPOINT", default_value = session::DEFAULT_ENDPOINT)]
-    pub connect: String,
-    /// A Zenoh JSON5 configuration file (e.g. client mode to a router with TLS).
-    #[arg(long, value_name = "FILE")]
-    pub zenoh_config: Option<PathBuf>,
-    /// Key prefix of the daemon.
-    #[arg(long, default_value = "cyclomon")]
-    pub prefix: String,
+    #[command(flatten)]
+    pub zenoh: super::ZenohArgs,
     /// Batch length [s].
     #[arg(long, value_name = "S", default_value_t = DEFAULT_BATCH_S, allow_negative_numbers = true)]
     pub batch_s: f64,
@@ -163,7 +156,7 @@ pub(crate) fn run_publish(
         )));
     }
     let cfg = StreamConfig {
-        topics: Topics::new(p.prefix.clone()),
+        topics: Topics::new(p.zenoh.prefix.clone()),
         machine: machine.to_string(),
         accel_channels,
         sensor_prefix: what.to_string(),
@@ -172,13 +165,13 @@ pub(crate) fn run_publish(
         start_ns: source::now_ns(),
         torque: p.torque_stream,
     };
-    let config = session::client_config(Some(&p.connect), p.zenoh_config.as_deref())?;
+    let config = session::client_config(Some(&p.zenoh.connect), p.zenoh.zenoh_config.as_deref())?;
     let rt = session::runtime()?;
     let wait = Duration::from_secs_f64(p.connect_timeout_s);
     rt.block_on(async move {
         let session = session::open(config).await?;
         let result = async {
-            source::wait_connected(&session, &p.connect, wait).await?;
+            source::wait_connected(&session, &p.zenoh.connect, wait).await?;
             let first = cfg.topics.accel(machine, &cfg.accel_channels[0]);
             if !source::wait_subscribed(&session, &first, wait).await && !quiet {
                 eprintln!("cyclomon {what}: nobody subscribes to {first} yet; publishing anyway");
@@ -199,7 +192,7 @@ pub(crate) fn run_publish(
                 stats.rounds,
                 stats.messages,
                 stats.stream_s,
-                p.connect,
+                p.zenoh.connect,
                 if stats.stopped { ", interrupted" } else { "" }
             );
         }

@@ -2,7 +2,6 @@
 //! and prints every reply (readable, or JSON lines with `--json`). When nobody answers
 //! within `--timeout-s`, it says so and exits 1.
 
-use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use cyclomon::error::CliError;
@@ -20,15 +19,8 @@ pub struct Args {
     /// Print JSON lines instead of readable text.
     #[arg(long)]
     json: bool,
-    /// Zenoh endpoint to connect to.
-    #[arg(long, value_name = "ENDPOINT", default_value = session::DEFAULT_ENDPOINT)]
-    connect: String,
-    /// A Zenoh JSON5 configuration file (e.g. client mode to a router with TLS).
-    #[arg(long, value_name = "FILE")]
-    zenoh_config: Option<PathBuf>,
-    /// Key prefix of the daemon.
-    #[arg(long, default_value = "cyclomon")]
-    prefix: String,
+    #[command(flatten)]
+    zenoh: super::ZenohArgs,
     /// How long to wait for an answer [s].
     #[arg(long, value_name = "S", default_value_t = 3.0)]
     timeout_s: f64,
@@ -52,8 +44,11 @@ pub fn run(args: Args) -> Result<(), CliError> {
             "--machine \"{machine}\": allowed a machine id of [a-z0-9_-]"
         )));
     }
-    let key = Topics::new(args.prefix.clone()).status(machine);
-    let config = session::client_config(Some(&args.connect), args.zenoh_config.as_deref())?;
+    let key = Topics::new(args.zenoh.prefix.clone()).status(machine);
+    let config = session::client_config(
+        Some(&args.zenoh.connect),
+        args.zenoh.zenoh_config.as_deref(),
+    )?;
     let timeout = Duration::from_secs_f64(args.timeout_s);
     let rt = session::runtime()?;
     let mut statuses = rt.block_on(async {
@@ -107,7 +102,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
     if statuses.is_empty() {
         return Err(CliError::runtime(format!(
             "no daemon answered {key} within {} s: is `cyclomon run` or `cyclomon demo` running and reachable at {}? (set --connect ENDPOINT)",
-            args.timeout_s, args.connect
+            args.timeout_s, args.zenoh.connect
         )));
     }
     statuses.sort_by(|a, b| a.machine.cmp(&b.machine));

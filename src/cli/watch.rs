@@ -3,7 +3,6 @@
 //! JSON object per line with `--json` (the keys of DESIGN.md §6). Undecodable payloads are
 //! reported on stderr and skipped.
 
-use std::path::PathBuf;
 use std::time::Duration;
 
 use cyclomon::error::CliError;
@@ -20,15 +19,8 @@ pub struct Args {
     /// Print JSON lines instead of readable lines.
     #[arg(long)]
     json: bool,
-    /// Zenoh endpoint to connect to.
-    #[arg(long, value_name = "ENDPOINT", default_value = session::DEFAULT_ENDPOINT)]
-    connect: String,
-    /// A Zenoh JSON5 configuration file (e.g. client mode to a router with TLS).
-    #[arg(long, value_name = "FILE")]
-    zenoh_config: Option<PathBuf>,
-    /// Key prefix of the daemon.
-    #[arg(long, default_value = "cyclomon")]
-    prefix: String,
+    #[command(flatten)]
+    zenoh: super::ZenohArgs,
     /// Exit after this many alarms (default: run until interrupted).
     #[arg(long, value_name = "N")]
     count: Option<u64>,
@@ -46,8 +38,11 @@ pub fn run(args: Args) -> Result<(), CliError> {
             "--machine \"{machine}\": allowed a machine id of [a-z0-9_-]"
         )));
     }
-    let key = Topics::new(args.prefix.clone()).alarm(machine);
-    let config = session::client_config(Some(&args.connect), args.zenoh_config.as_deref())?;
+    let key = Topics::new(args.zenoh.prefix.clone()).alarm(machine);
+    let config = session::client_config(
+        Some(&args.zenoh.connect),
+        args.zenoh.zenoh_config.as_deref(),
+    )?;
     let rt = session::runtime()?;
     rt.block_on(async move {
         let session = session::open(config).await?;
@@ -55,7 +50,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
             .declare_subscriber(key.as_str())
             .await
             .map_err(|e| CliError::runtime(format!("cannot subscribe to {key}: {e}")))?;
-        eprintln!("cyclomon watch: subscribed to {key} via {}", args.connect);
+        eprintln!("cyclomon watch: subscribed to {key} via {}", args.zenoh.connect);
         let mut seen = 0u64;
         loop {
             tokio::select! {
