@@ -59,6 +59,27 @@ pub(crate) struct ZenohArgs {
     pub prefix: String,
 }
 
+impl ZenohArgs {
+    /// The client session configuration these flags describe.
+    pub fn client_config(&self) -> Result<zenoh::Config, CliError> {
+        Ok(cyclomon::service::session::client_config(
+            Some(&self.connect),
+            self.zenoh_config.as_deref(),
+        )?)
+    }
+}
+
+/// The key chunk for `--machine`: the id, checked, or `*` for every machine.
+pub(crate) fn machine_selector(machine: Option<&str>) -> Result<&str, CliError> {
+    match machine {
+        None => Ok("*"),
+        Some(m) if cyclomon::service::keys::is_valid_machine_id(m) => Ok(m),
+        Some(m) => Err(CliError::usage(format!(
+            "--machine \"{m}\": allowed a machine id of [a-z0-9_-], 1 to 64 characters"
+        ))),
+    }
+}
+
 /// Parses the arguments, runs the subcommand and turns its result into an exit code.
 pub fn main() -> std::process::ExitCode {
     let cli = match Cli::try_parse() {

@@ -109,20 +109,11 @@ pub fn run(args: Args) -> Result<(), CliError> {
 impl PublishArgs {
     /// The machine id, required and checked.
     pub fn checked_machine(&self) -> Result<String, CliError> {
-        let Some(m) = self.machine.clone() else {
-            return Err(CliError::usage(
+        match self.machine.as_deref() {
+            None => Err(CliError::usage(
                 "--machine ID is required to publish (the machine id of the daemon's config)",
-            ));
-        };
-        let ok = !m.is_empty()
-            && m.chars()
-                .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_' || c == '-');
-        if ok {
-            Ok(m)
-        } else {
-            Err(CliError::usage(format!(
-                "--machine \"{m}\": allowed a machine id of [a-z0-9_-]"
-            )))
+            )),
+            Some(m) => super::machine_selector(Some(m)).map(str::to_owned),
         }
     }
 
@@ -165,7 +156,7 @@ pub(crate) fn run_publish(
         start_ns: source::now_ns(),
         torque: p.torque_stream,
     };
-    let config = session::client_config(Some(&p.zenoh.connect), p.zenoh.zenoh_config.as_deref())?;
+    let config = p.zenoh.client_config()?;
     let rt = session::runtime()?;
     let wait = Duration::from_secs_f64(p.connect_timeout_s);
     rt.block_on(async move {

@@ -38,17 +38,9 @@ pub fn run(args: Args) -> Result<(), CliError> {
             args.timeout_s
         )));
     }
-    let machine = args.machine.as_deref().unwrap_or("*");
-    if machine.is_empty() || machine.contains(['/', '?', '#', '$']) {
-        return Err(CliError::usage(format!(
-            "--machine \"{machine}\": allowed a machine id of [a-z0-9_-]"
-        )));
-    }
+    let machine = super::machine_selector(args.machine.as_deref())?;
     let key = Topics::new(args.zenoh.prefix.clone()).status(machine);
-    let config = session::client_config(
-        Some(&args.zenoh.connect),
-        args.zenoh.zenoh_config.as_deref(),
-    )?;
+    let config = args.zenoh.client_config()?;
     let timeout = Duration::from_secs_f64(args.timeout_s);
     let rt = session::runtime()?;
     let mut statuses = rt.block_on(async {

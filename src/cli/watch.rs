@@ -32,17 +32,9 @@ pub struct Args {
 pub fn run(args: Args) -> Result<(), CliError> {
     // Zenoh warns about its own start-up conditions; a client only needs errors from it.
     logging::init("warn,zenoh=error", args.log_json);
-    let machine = args.machine.as_deref().unwrap_or("*");
-    if machine.is_empty() || machine.contains(['/', '?', '#', '$']) {
-        return Err(CliError::usage(format!(
-            "--machine \"{machine}\": allowed a machine id of [a-z0-9_-]"
-        )));
-    }
+    let machine = super::machine_selector(args.machine.as_deref())?;
     let key = Topics::new(args.zenoh.prefix.clone()).alarm(machine);
-    let config = session::client_config(
-        Some(&args.zenoh.connect),
-        args.zenoh.zenoh_config.as_deref(),
-    )?;
+    let config = args.zenoh.client_config()?;
     let rt = session::runtime()?;
     rt.block_on(async move {
         let session = session::open(config).await?;

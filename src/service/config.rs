@@ -1095,12 +1095,7 @@ pub fn validate(raw: &RawConfig) -> Result<Settings, Vec<Problem>> {
     }
     for (id, m) in &raw.machines {
         let key = |k: &str| format!("machines.{id}.{k}");
-        let id_ok = !id.is_empty()
-            && id.len() <= 64
-            && id
-                .chars()
-                .all(|ch| ch.is_ascii_lowercase() || ch.is_ascii_digit() || ch == '_' || ch == '-');
-        if !id_ok {
+        if !super::keys::is_valid_machine_id(id) {
             c.push(
                 format!("machines.{id}"),
                 "machine id: allowed [a-z0-9_-], 1 to 64 characters",

@@ -5,6 +5,17 @@
 //! with `@` are matched only verbatim by Zenoh, which is why the liveliness token lives
 //! under `{prefix}/@daemon/` and is not caught by `{prefix}/**` subscribers.
 
+/// Whether `id` is a valid machine id: 1 to 64 characters of `[a-z0-9_-]`, so it is one
+/// plain key chunk (no `/`, wildcard or `@`) and survives the config crate's
+/// lower-casing of environment keys.
+pub fn is_valid_machine_id(id: &str) -> bool {
+    !id.is_empty()
+        && id.len() <= 64
+        && id
+            .chars()
+            .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_' || c == '-')
+}
+
 /// The topics of one prefix.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Topics {
