@@ -160,46 +160,9 @@ pub fn write_chart(path: &Path, chart: &Chart) -> Result<(), PlotError> {
         path: path.to_owned(),
         message: m,
     };
-    let x_range = chart
-        .x_range
-        .or_else(|| finite_range(chart.series.iter().flat_map(|s| s.x.iter().copied())))
-        .map(widen)
-        .ok_or_else(|| err("no finite data to plot".into()))?;
-    let in_x = |x: f64| x >= x_range.0 && x <= x_range.1;
-    let ys = chart.series.iter().flat_map(|s| {
-        s.x.iter()
-            .zip(&s.y)
-            .filter(|(x, _)| in_x(**x))
-            .map(|(_, y)| *y)
-    });
     let root = BitMapBackend::new(path, chart.size).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
-    if chart.y_log {
-        let (lo, hi) = finite_range(ys.filter(|y| *y > 0.0))
-            .ok_or_else(|| err("no positive data for a log axis".into()))?;
-        let (lo, hi) = (lo * 0.5, hi * 2.0);
-        let mut ctx = ChartBuilder::on(&root)
-            .caption(&chart.title, ("sans-serif", 26))
-            .margin(16)
-            .x_label_area_size(50)
-            .y_label_area_size(90)
-            .build_cartesian_2d(x_range.0..x_range.1, (lo..hi).log_scale())
-            .map_err(|e| err(e.to_string()))?;
-        draw_body(&mut ctx, chart, lo, hi, lo).map_err(|e| err(e.to_string()))?;
-    } else {
-        let (lo, hi) = widen(finite_range(ys).ok_or_else(|| err("no finite data to plot".into()))?);
-        let pad = 0.06 * (hi - lo);
-        let lo = if lo >= 0.0 { 0.0 } else { lo - pad };
-        let hi = hi + pad;
-        let mut ctx = ChartBuilder::on(&root)
-            .caption(&chart.title, ("sans-serif", 26))
-            .margin(16)
-            .x_label_area_size(50)
-            .y_label_area_size(90)
-            .build_cartesian_2d(x_range.0..x_range.1, lo..hi)
-            .map_err(|e| err(e.to_string()))?;
-        draw_body(&mut ctx, chart, lo, hi, 0.0f64.clamp(lo, hi)).map_err(|e| err(e.to_string()))?;
-    }
+    draw_panel(&root, chart, PanelStyle::SINGLE).map_err(err)?;
     root.present().map_err(|e| err(e.to_string()))?;
     Ok(())
 }
@@ -354,22 +317,43 @@ pub fn write_panels(
         .map_err(|e| err(e.to_string()))?;
     let areas = body.split_evenly((panels.len(), 1));
     for (area, chart) in areas.iter().zip(panels) {
-        draw_panel(area, chart).map_err(err)?;
+        draw_panel(area, chart, PanelStyle::STACKED)
+            .map_err(|m| format!("panel `{}`: {m}", chart.title))
+            .map_err(err)?;
     }
     root.present().map_err(|e| err(e.to_string()))?;
     Ok(())
 }
 
-/// One panel of [`write_panels`]: the ranges and axes of [`write_chart`].
+/// Caption size and margin of a chart: larger alone on a page, smaller when stacked.
+#[derive(Clone, Copy)]
+struct PanelStyle {
+    caption: u32,
+    margin: u32,
+}
+
+impl PanelStyle {
+    const SINGLE: Self = Self {
+        caption: 26,
+        margin: 16,
+    };
+    const STACKED: Self = Self {
+        caption: 22,
+        margin: 14,
+    };
+}
+
+/// Draws one chart into `area`: ranges from the data (log or linear y), axes, series.
 fn draw_panel(
     area: &DrawingArea<BitMapBackend<'_>, plotters::coord::Shift>,
     chart: &Chart,
+    style: PanelStyle,
 ) -> Result<(), String> {
     let x_range = chart
         .x_range
         .or_else(|| finite_range(chart.series.iter().flat_map(|s| s.x.iter().copied())))
         .map(widen)
-        .ok_or_else(|| format!("panel `{}`: no finite data to plot", chart.title))?;
+        .ok_or_else(|| "no finite data to plot".to_owned())?;
     let in_x = |x: f64| x >= x_range.0 && x <= x_range.1;
     let ys = chart.series.iter().flat_map(|s| {
         s.x.iter()
@@ -377,31 +361,26 @@ fn draw_panel(
             .filter(|(x, _)| in_x(**x))
             .map(|(_, y)| *y)
     });
+    let mut builder = ChartBuilder::on(area);
+    builder
+        .caption(&chart.title, ("sans-serif", style.caption))
+        .margin(style.margin)
+        .x_label_area_size(50)
+        .y_label_area_size(90);
     if chart.y_log {
         let (lo, hi) = finite_range(ys.filter(|y| *y > 0.0))
-            .ok_or_else(|| format!("panel `{}`: no positive data for a log axis", chart.title))?;
+            .ok_or_else(|| "no positive data for a log axis".to_owned())?;
         let (lo, hi) = (lo * 0.5, hi * 2.0);
-        let mut ctx = ChartBuilder::on(area)
-            .caption(&chart.title, ("sans-serif", 22))
-            .margin(14)
-            .x_label_area_size(50)
-            .y_label_area_size(90)
+        let mut ctx = builder
             .build_cartesian_2d(x_range.0..x_range.1, (lo..hi).log_scale())
             .map_err(|e| e.to_string())?;
         draw_body(&mut ctx, chart, lo, hi, lo).map_err(|e| e.to_string())?;
     } else {
-        let (lo, hi) = widen(
-            finite_range(ys)
-                .ok_or_else(|| format!("panel `{}`: no finite data to plot", chart.title))?,
-        );
+        let (lo, hi) = widen(finite_range(ys).ok_or_else(|| "no finite data to plot".to_owned())?);
         let pad = 0.06 * (hi - lo);
         let lo = if lo >= 0.0 { 0.0 } else { lo - pad };
         let hi = hi + pad;
-        let mut ctx = ChartBuilder::on(area)
-            .caption(&chart.title, ("sans-serif", 22))
-            .margin(14)
-            .x_label_area_size(50)
-            .y_label_area_size(90)
+        let mut ctx = builder
             .build_cartesian_2d(x_range.0..x_range.1, lo..hi)
             .map_err(|e| e.to_string())?;
         draw_body(&mut ctx, chart, lo, hi, 0.0f64.clamp(lo, hi)).map_err(|e| e.to_string())?;
