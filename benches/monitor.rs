@@ -62,6 +62,7 @@ fn judge(c: &mut Criterion) {
             point: p,
             quality: QualityVerdict::Good,
             values: &values,
+            noise_floor: &[],
         };
         m.process_block(&b, out)
     };

@@ -95,6 +95,7 @@ impl Rig {
             point: OperatingPoint::new(speed, 10.0),
             quality: q,
             values,
+            noise_floor: &[],
         };
         let mut out = Vec::new();
         self.alarms.process_block(&b, Some(&self.cal), &mut out);
@@ -371,6 +372,7 @@ fn no_ready_calibration_judges_nothing() {
         point: P,
         quality: QualityVerdict::Good,
         values: &[100.0],
+        noise_floor: &[],
     };
     let mut out = Vec::new();
     m.process_block(&b, None, &mut out);
@@ -476,6 +478,7 @@ fn a_long_noisy_healthy_run_raises_nothing() {
                 point: P,
                 quality: QualityVerdict::Good,
                 values: &values,
+                noise_floor: &[],
             };
             m.process_block(&b, Some(&cal), &mut out);
         }
@@ -545,6 +548,7 @@ fn status_snapshot_of_every_indicator() {
         point: P,
         quality: QualityVerdict::Good,
         values: &values,
+        noise_floor: &[],
     };
     let mut out = Vec::new();
     m.process_block(&b, Some(&cal), &mut out);

@@ -88,6 +88,7 @@ impl Drive {
             point: p,
             quality: QualityVerdict::Good,
             values: &values,
+            noise_floor: &[],
         };
         self.m.process_block(&b, &mut self.transitions)
     }

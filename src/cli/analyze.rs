@@ -340,7 +340,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let enbw = analysis.enbw_bins();
     let indicators = analysis.indicators_of(&amp);
     // The record's own noise at each order, over ± half an order (at least 8 bins).
-    let floor_half_width = ((0.5 / resolution).round() as usize).max(8);
+    let floor_half_width = cyclomon::dsp::analysis::floor_half_width_bins(resolution);
     let noise_floor = analysis.noise_floor_of(&amp, floor_half_width);
     let torque = match (args.torque, rec.torque_nm.as_deref()) {
         (Some(t), _) => Some(t),

@@ -8,9 +8,12 @@ use clap::{Parser, Subcommand};
 use cyclomon::error::{CliError, ExitCode};
 
 mod analyze;
+mod daemon_loop;
+mod demo;
 mod loads;
 mod orders;
 mod replay;
+mod run;
 mod simulate;
 mod status;
 mod validate;
@@ -26,6 +29,10 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Run the daemon: subscribe to sensor streams, analyse, publish alarms and metrics.
+    Run(run::Args),
+    /// Daemon and simulator in one process on the embedded default; prints the alarms.
+    Demo(demo::Args),
     /// Print the drive's characteristic orders (and their frequencies at a speed).
     Orders(orders::Args),
     /// Order analysis of a recording: order spectrum, peaks, indicators, plots.
@@ -95,6 +102,8 @@ pub fn main() -> std::process::ExitCode {
         }
     };
     let result: Result<(), CliError> = match cli.command {
+        Command::Run(args) => run::run(args),
+        Command::Demo(args) => demo::run(args),
         Command::Orders(args) => orders::run(args),
         Command::Analyze(args) => analyze::run(*args),
         Command::Loads(args) => loads::run(args),

@@ -15,7 +15,7 @@
 use super::DspError;
 use super::indicators::{IndicatorBank, IndicatorValue};
 use super::spectrum::{Averaging, OrderSpectrumAnalyzer, SpectrumAverager};
-use super::tracker::{OrderTracker, RevBlock, TrackerSettings};
+use super::tracker::{OrderTracker, RevBlock, SpeedStats, TrackerSettings};
 use super::window::WindowKind;
 use crate::drive::orders::CharacteristicOrder;
 
@@ -27,6 +27,31 @@ pub struct ChainSettings {
     pub averaging: Averaging,
     /// Indicator band: ± this many bins around each order.
     pub band_bins: usize,
+}
+
+/// One finished block as a monitor sees it ([`OrderAnalysis::push_reports`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct BlockReport {
+    /// Blocks emitted since the chain was made.
+    pub index: u64,
+    /// When the shaft passed the block's first and end angle [s, the tracker's clock].
+    pub start_time_s: f64,
+    pub end_time_s: f64,
+    /// +1 forward, −1 backward.
+    pub direction: i8,
+    pub speed: SpeedStats,
+    /// The averaged RMS order spectrum as of this block.
+    pub averaged_rms: Vec<f64>,
+    /// The indicators of `averaged_rms`, in the order of the characteristic orders.
+    pub indicators: Vec<IndicatorValue>,
+    /// The noise-only band RMS at each characteristic order ([`IndicatorBank::noise_floor`]).
+    pub noise_floor: Vec<f64>,
+}
+
+/// Half-width [bins] of the neighbourhood the noise floor is read over: ± half an
+/// order, at least 8 bins (what `cyclomon analyze` and the daemon both use).
+pub fn floor_half_width_bins(resolution: f64) -> usize {
+    ((0.5 / resolution).round() as usize).max(8)
 }
 
 /// The running chain: push samples, then read the averaged spectrum and indicators.
@@ -85,6 +110,47 @@ impl OrderAnalysis {
             on_block(b, &self.spectrum);
         }
         self.tracker.recycle(self.blocks.drain(..));
+    }
+
+    /// Like [`OrderAnalysis::push`], for a monitor that judges every block: appends one
+    /// [`BlockReport`] per finished block, with the running average as of that block,
+    /// its indicators and the noise floor at each order (over ± `floor_half_width_bins`).
+    pub fn push_reports(
+        &mut self,
+        accel: &[f64],
+        angle: &[f64],
+        floor_half_width_bins: usize,
+        out: &mut Vec<BlockReport>,
+    ) {
+        self.tracker.push(accel, angle, &mut self.blocks);
+        for b in &self.blocks {
+            self.analyzer.process(&b.samples, &mut self.spectrum);
+            self.averager.add(&self.spectrum);
+            self.speed_min_hz = self.speed_min_hz.min(b.speed.min_hz);
+            self.speed_max_hz = self.speed_max_hz.max(b.speed.max_hz);
+            let averaged = self.averager.amplitude_rms();
+            let mut indicators = Vec::with_capacity(self.bank.orders().len());
+            self.bank.compute(&averaged, &mut indicators);
+            let noise_floor = self.bank.noise_floor(&averaged, floor_half_width_bins);
+            out.push(BlockReport {
+                index: b.index,
+                start_time_s: b.start_time_s,
+                end_time_s: b.end_time_s,
+                direction: b.direction,
+                speed: b.speed,
+                averaged_rms: averaged,
+                indicators,
+                noise_floor,
+            });
+        }
+        self.tracker.recycle(self.blocks.drain(..));
+    }
+
+    /// Starts afresh after a gap: drops the partial block and the average; the next
+    /// pushed sample is at `next_time_s`.
+    pub fn reset(&mut self, next_time_s: f64) {
+        self.tracker.reset(next_time_s);
+        self.averager.reset();
     }
 
     /// Blocks averaged so far.

@@ -229,6 +229,13 @@ pub struct BlockInput<'a> {
     /// Indicator values (RMS amplitudes), in the order the indicators were given to
     /// [`MachineAlarms::new`]. Missing or non-finite values are not judged.
     pub values: &'a [f64],
+    /// The measurement's own noise at each indicator (band RMS that noise alone
+    /// gives, same order as `values`), or empty. When given, each limit stands on
+    /// the power sum of the calibration's baseline and this floor,
+    /// `limit × √(b² + n²) / b`: a fault order the healthy model leaves empty would
+    /// otherwise get limits below the noise and alarm on a healthy drive
+    /// (docs/calibration.md). Non-finite entries count as no floor.
+    pub noise_floor: &'a [f64],
 }
 
 /// A change of an announced level: the fields of the `Alarm` message (DESIGN.md §6).
@@ -429,6 +436,14 @@ impl MachineAlarms {
         })
     }
 
+    /// New alarm settings in place (a reload): levels, runs and latches are kept;
+    /// the new delays, hysteresis and window apply from the next block.
+    pub fn set_config(&mut self, cfg: AlarmConfig) -> Result<(), SettingsError> {
+        cfg.validate()?;
+        self.cfg = cfg;
+        Ok(())
+    }
+
     pub fn machine(&self) -> &str {
         &self.machine
     }
@@ -536,10 +551,21 @@ impl MachineAlarms {
         for k in 0..self.indicators.len() {
             let value = block.values.get(k).copied().unwrap_or(f64::NAN);
             let ind = &mut self.indicators[k];
-            let Some(t) = cal.thresholds_for(&ind.name) else {
+            let Some(mut t) = cal.thresholds_for(&ind.name) else {
                 ind.runs = Runs::default();
                 continue;
             };
+            if let (Some(&floor), Some(b)) = (block.noise_floor.get(k), cal.baseline(&ind.name))
+                && floor.is_finite()
+                && floor > 0.0
+                && b > 0.0
+            {
+                let s = b.hypot(floor) / b;
+                t = Thresholds {
+                    alert: t.alert * s,
+                    danger: t.danger * s,
+                };
+            }
             ind.limits = Some(t);
             if !value.is_finite() {
                 ind.runs = Runs::default();
@@ -571,6 +597,7 @@ impl MachineAlarms {
             point: self.last.point,
             quality: QualityVerdict::not_ok(reason),
             values: &[],
+            noise_floor: &[],
         };
         self.process_block(&block, None, out);
     }

@@ -181,6 +181,23 @@ impl MachineMonitor {
         &self.cache
     }
 
+    /// New alarm and calibration settings (a configuration reload): the alarm state is
+    /// kept, every calibration is made again (new ids). Checks both before changing
+    /// anything, so a bad new setting leaves the monitor as it was.
+    pub fn reconfigure(&mut self, alarm: AlarmConfig, cache: CacheConfig) -> Result<(), SettingsError> {
+        alarm.validate()?;
+        cache.validate()?;
+        let mut cache = cache;
+        if cache.indicators.is_empty() {
+            cache.indicators = self.names.clone();
+        }
+        if cache.bins != *self.tracker.spec() {
+            self.tracker = BinTracker::new(cache.bins);
+        }
+        self.alarms.set_config(alarm)?;
+        self.cache.reload(Some(cache))
+    }
+
     /// Settings or model reloaded: every calibration is made again (new ids).
     pub fn reload(&mut self, cache: Option<CacheConfig>) -> Result<(), SettingsError> {
         self.cache.reload(cache)

@@ -87,6 +87,7 @@ pub struct RawAnalysis {
     pub overlap: f64,
     pub window: String,
     pub band_bins: u64,
+    pub average_alpha: f64,
 }
 
 /// A factor written as a number (`2.0`) or as amplitude decibels (`"6 dB"`).
@@ -156,6 +157,9 @@ fn default_speed_min_hz() -> f64 {
 fn default_speed_max_hz() -> f64 {
     50.0
 }
+fn default_pin_fault_discs() -> u64 {
+    1
+}
 
 /// `[machines.ID]` as written. The optional keys' defaults are those documented in
 /// `configs/cyclomon.toml`.
@@ -176,6 +180,8 @@ pub struct RawMachine {
     pub speed_min_hz: f64,
     #[serde(default = "default_speed_max_hz")]
     pub speed_max_hz: f64,
+    #[serde(default = "default_pin_fault_discs")]
+    pub pin_fault_discs: u64,
 }
 
 /// The whole file as written (each section already deserialised).
@@ -257,6 +263,8 @@ pub struct AnalysisSettings {
     pub overlap: f64,
     pub window: Window,
     pub band_bins: usize,
+    /// Weight of the newest block in the exponential average of the power spectrum (1: none).
+    pub average_alpha: f64,
 }
 
 /// `[thresholds]`, validated: factors on the healthy baseline (amplitude ratios).
@@ -341,6 +349,9 @@ pub struct MachineSettings {
     pub torque: TorqueSource,
     pub speed_min_hz: f64,
     pub speed_max_hz: f64,
+    /// Discs whose lobes strike a damaged housing pin (1 to the drive's discs): the
+    /// housing-pin fault order is this × 1 per input revolution.
+    pub pin_fault_discs: usize,
 }
 
 /// The validated configuration the daemon runs on.
@@ -1000,6 +1011,7 @@ pub fn validate(raw: &RawConfig) -> Result<Settings, Vec<Problem>> {
         )
         .unwrap_or(Window::Hann);
     let band_bins = c.range_u64("analysis.band_bins", a.band_bins, 0, 16);
+    let average_alpha = c.range_f64("analysis.average_alpha", a.average_alpha, 0.01, 1.0, true);
 
     // [thresholds]
     let t = &raw.thresholds;
@@ -1206,8 +1218,11 @@ pub fn validate(raw: &RawConfig) -> Result<Settings, Vec<Problem>> {
                 );
             }
         }
+        let discs = drive.as_ref().map_or(1, |d| d.discs as u64);
+        let pin_fault_discs = c.range_u64(&key("pin_fault_discs"), m.pin_fault_discs, 1, discs);
         if let Some(drive) = drive {
             machines.push(MachineSettings {
+                pin_fault_discs: pin_fault_discs as usize,
                 id: id.clone(),
                 drive_name: m.drive.clone(),
                 drive,
@@ -1243,6 +1258,7 @@ pub fn validate(raw: &RawConfig) -> Result<Settings, Vec<Problem>> {
             overlap,
             window,
             band_bins: band_bins as usize,
+            average_alpha,
         },
         thresholds: ThresholdSettings {
             alert_factor: alert.unwrap_or(2.0),

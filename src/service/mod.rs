@@ -8,11 +8,13 @@
 //! |-------------|---------------|
 //! | [`proto`]   | the protobuf messages of `proto/cyclomon/v1/` and the JSON forms of alarms and status |
 //! | [`codec`]   | payload ↔ message with the Zenoh encoding check |
+//! | [`daemon`] | the running daemon: session, subscribers, workers, publishers, queryables, shutdown |
 //! | [`config`]  | `configs/cyclomon.toml` ← `--config FILE` ← `CYCLOMON__*` → validated [`config::Settings`] |
 //! | [`keys`]    | the key expressions of DESIGN.md §5 |
 //! | [`session`] | Zenoh session from the settings (peer, no multicast, loopback) and put helpers |
 //! | [`ingest`]  | sensor subscribers → checked [`ingest::IngestEvent`]s in bounded queues |
 //! | [`metrics`] | the Prometheus families of DESIGN.md §8 and the readiness flags |
+//! | [`pipeline`] | one machine, synchronous: streams aligned by time → order analysis per channel → alarm state |
 //! | [`http`]    | `/metrics`, `/healthz`, `/readyz` |
 //! | [`source`]  | simulator or recording → paced sensor batches on Zenoh (`simulate --publish`, `replay`) |
 //! | [`logging`] | `tracing` subscriber set-up (text or JSON lines) |
@@ -23,11 +25,13 @@
 
 pub mod codec;
 pub mod config;
+pub mod daemon;
 pub mod http;
 pub mod ingest;
 pub mod keys;
 pub mod logging;
 pub mod metrics;
+pub mod pipeline;
 pub mod proto;
 pub mod session;
 pub mod source;

@@ -1,0 +1,233 @@
+//! `cyclomon demo`: the daemon and the simulator in one process, on the embedded default
+//! configuration (machine `drive1`, an FCA 25 G29 at 4 Hz and 20 N·m, one accelerometer
+//! and an encoder). The drive runs healthy, then a fault appears (`--fault`, default a
+//! housing pin, after `--fault-after` seconds of machine time); the alarms are printed as
+//! they are published (readable lines, or JSON lines with `--json`). The simulated sensor
+//! batches go through the daemon's own Zenoh session, so they take the same path as a real
+//! sensor's: subscriber → checks → queue → worker. The session listens on
+//! `tcp/127.0.0.1:7447` and metrics are served on `127.0.0.1:9464`, so a second terminal
+//! can run `cyclomon watch` or `cyclomon status`, or scrape `/metrics`.
+//!
+//! `--seconds S` is machine time: the simulator publishes S seconds of data (at `--rate X`
+//! that takes S/X seconds), then the daemon finishes what is queued and the demo exits.
+
+use std::time::Duration;
+
+use cyclomon::drive::DriveGeometry;
+use cyclomon::drive::orders::FaultKind;
+use cyclomon::error::CliError;
+use cyclomon::model::profile::MotionProfile;
+use cyclomon::model::simulator::{FaultSpec, SimConfig, Simulator};
+use cyclomon::service::daemon::{Daemon, DaemonOptions};
+use cyclomon::service::keys::Topics;
+use cyclomon::service::proto::AlarmJson;
+use cyclomon::service::source::{self, Rate, SimSource, StreamConfig, ZenohSink};
+use cyclomon::service::{config, logging, session};
+
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Machine time to simulate [s]; without it the demo runs until interrupted.
+    #[arg(long, value_name = "S")]
+    seconds: Option<f64>,
+    /// Machine time at which the fault appears [s].
+    #[arg(long, value_name = "S", default_value_t = 120.0)]
+    fault_after: f64,
+    /// The fault: housing_pin, disc_lobe, output_roller, or none.
+    #[arg(long, value_name = "KIND", default_value = "housing_pin")]
+    fault: String,
+    /// Impact force of the fault as a fraction of the reference force (see `simulate`).
+    #[arg(long, value_name = "X", default_value_t = 40.0)]
+    severity: f64,
+    /// Pace: machine seconds per wall-clock second (`max`: as fast as possible; the
+    /// analysis may then fall behind and drop batches, which are counted).
+    #[arg(long, value_name = "X", default_value = "10")]
+    rate: String,
+    /// Input-shaft speed [Hz].
+    #[arg(long, value_name = "HZ", default_value_t = 4.0)]
+    speed_hz: f64,
+    /// Signal-to-noise ratio of the accelerometer [dB].
+    #[arg(long, value_name = "DB", default_value_t = 20.0)]
+    snr_db: f64,
+    /// Noise seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Print alarms as JSON lines (the keys of DESIGN.md §6).
+    #[arg(long)]
+    json: bool,
+    /// Also log the daemon's info messages (calibrations, blocks) on stderr.
+    #[arg(long)]
+    verbose: bool,
+}
+
+const FS: f64 = 25_600.0;
+
+fn fault_kind(s: &str) -> Result<Option<FaultKind>, CliError> {
+    if s == "none" {
+        return Ok(None);
+    }
+    FaultKind::ALL
+        .into_iter()
+        .find(|k| k.as_str() == s)
+        .map(Some)
+        .ok_or_else(|| {
+            CliError::usage(format!(
+                "--fault {s}: allowed housing_pin, disc_lobe, output_roller, none"
+            ))
+        })
+}
+
+pub fn run(args: Args) -> Result<(), CliError> {
+    let fault = fault_kind(&args.fault)?;
+    let rate: Rate = args
+        .rate
+        .parse()
+        .map_err(|e| CliError::usage(format!("--rate {}: {e}", args.rate)))?;
+    if let Some(s) = args.seconds
+        && !(s.is_finite() && s > 0.0 && s <= 1e6)
+    {
+        return Err(CliError::usage(format!("--seconds {s}: allowed 0 < S ≤ 1e6")));
+    }
+    if !(args.fault_after.is_finite() && args.fault_after >= 0.0) {
+        return Err(CliError::usage(format!(
+            "--fault-after {}: allowed S ≥ 0",
+            args.fault_after
+        )));
+    }
+    if !(args.severity.is_finite() && args.severity >= 0.0) {
+        return Err(CliError::usage(format!(
+            "--severity {}: allowed X ≥ 0",
+            args.severity
+        )));
+    }
+    let settings = config::load(None)?;
+    let Some(machine) = settings.machines.first().cloned() else {
+        return Err(CliError::usage("the configuration has no machine"));
+    };
+    if !(args.speed_hz.is_finite()
+        && args.speed_hz >= machine.speed_min_hz
+        && args.speed_hz <= machine.speed_max_hz)
+    {
+        return Err(CliError::usage(format!(
+            "--speed-hz {}: allowed {} to {} Hz (the machine's monitored window)",
+            args.speed_hz, machine.speed_min_hz, machine.speed_max_hz
+        )));
+    }
+    let filter = if args.verbose {
+        "info,zenoh=warn"
+    } else {
+        "warn,zenoh=error"
+    };
+    logging::init(filter, false);
+    let drive = DriveGeometry::fca25g29();
+    let faults = fault
+        .map(|kind| FaultSpec {
+            kind,
+            discs: 1,
+            severity: args.severity,
+            onset_s: args.fault_after,
+        })
+        .into_iter()
+        .collect();
+    let torque = machine.torque.initial_nm();
+    let cfg = SimConfig {
+        fs_hz: FS,
+        // The noise level is set on the healthy part (at most the first 20 s).
+        samples: ((args.fault_after.clamp(1.0, 20.0)) * FS) as u64,
+        profile: MotionProfile::Constant {
+            speed_hz: args.speed_hz,
+        },
+        torque_nm: torque,
+        faults,
+        snr_db: Some(args.snr_db),
+        seed: args.seed,
+        ..SimConfig::table2()
+    };
+    let sim = Simulator::new(&drive, &cfg).map_err(|e| {
+        CliError::usage(format!("simulator: {} = {}: {}", e.key, e.value, e.allowed))
+    })?;
+    let limit = args.seconds.map(|s| (s * FS).round() as u64);
+    let stream = StreamConfig {
+        topics: Topics::new(settings.zenoh.prefix.clone()),
+        machine: machine.id.clone(),
+        accel_channels: machine.accel_channels.iter().take(1).cloned().collect(),
+        sensor_prefix: "demo".into(),
+        batch_s: 0.1,
+        rate,
+        start_ns: source::now_ns(),
+        torque: false,
+    };
+    let json = args.json;
+    let rt = session::runtime()?;
+    rt.block_on(async move {
+        let daemon = Daemon::start(settings.clone(), DaemonOptions::default()).await?;
+        let mut alarms = daemon.subscribe_alarms();
+        let printer = tokio::spawn(async move {
+            loop {
+                match alarms.recv().await {
+                    Ok(a) => {
+                        let line = if json {
+                            serde_json::to_string(&AlarmJson::from(&a)).unwrap_or_default()
+                        } else {
+                            a.display_line()
+                        };
+                        if super::emit(&format!("{line}\n")).is_err() {
+                            break;
+                        }
+                    }
+                    Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
+                        eprintln!("cyclomon demo: {n} alarms not printed (the terminal is slow)");
+                    }
+                    Err(_) => break,
+                }
+            }
+        });
+        let metrics = daemon
+            .metrics_addr()
+            .map_or_else(|| "off".to_string(), |a| format!("http://{a}/metrics"));
+        eprintln!(
+            "cyclomon demo: machine {} ({}) at {} Hz, {torque} N·m, SNR {} dB; {}; pace {}; \
+             Zenoh on {}; metrics {metrics}. Another terminal: cyclomon watch",
+            machine.id,
+            drive.name,
+            args.speed_hz,
+            args.snr_db,
+            match fault {
+                Some(k) => format!(
+                    "{} fault (severity {}) from {} s",
+                    k.as_str(),
+                    args.severity,
+                    args.fault_after
+                ),
+                None => "no fault".into(),
+            },
+            args.rate,
+            settings.zenoh.listen.join(", "),
+        );
+        let session = daemon.session().clone();
+        let publish = async {
+            let mut sink = ZenohSink { session: &session };
+            let stop = async {
+                let _ = tokio::signal::ctrl_c().await;
+            };
+            source::publish(
+                &mut sink,
+                &stream,
+                Box::new(SimSource::new(sim, limit)),
+                stop,
+            )
+            .await
+        };
+        let published = tokio::sync::Mutex::new(None);
+        let done = async {
+            let r = publish.await;
+            *published.lock().await = Some(r);
+        };
+        let result =
+            super::daemon_loop::serve_until(daemon, None, Duration::from_secs(10), done).await;
+        let _ = tokio::time::timeout(Duration::from_secs(2), printer).await;
+        if let Some(Err(e)) = published.into_inner() {
+            return Err(CliError::runtime(format!("publishing the simulation: {e}")));
+        }
+        result
+    })
+}

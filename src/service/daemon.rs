@@ -1,0 +1,1151 @@
+//! The daemon: one Zenoh session, the ingest subscribers, one worker thread per
+//! machine running its [`MachinePipeline`], a calibration thread, the alarm and
+//! spectrum publishers, the status / history / acknowledgement queryables, the
+//! liveliness token and the metrics server (DESIGN.md §1, §5–§8).
+//!
+//! ```text
+//! Zenoh callback ── Ingest (decode, check, count) ──▶ bounded queue per machine
+//!                                                        │ (std mpsc, worker thread)
+//!   calibration thread ◀── jobs ── MachinePipeline ──────┤
+//!          └── outcomes ──▶ control queue (bounded) ─────┘
+//!   alarms ──▶ alarm queue (bounded) ──▶ publisher task: put, Block, InteractiveHigh
+//!   spectra, indicator sets ──▶ spectrum queue (bounded) ──▶ put, Drop
+//!   status / history ──▶ shared snapshot ◀── queryables
+//! ```
+//!
+//! No DSP or model work ever runs on the async runtime: the Zenoh callbacks only
+//! decode and `try_send`, the workers and the calibration thread are plain OS threads.
+//! Every queue is bounded and counts what it drops
+//! (`cyclomon_queue_dropped_total{machine, queue}` with `queue` = `ingest`,
+//! `spectrum`, `alarm`, `control`). An alarm that finds its queue full is still in the
+//! history queryable and the status; the drop is counted and logged.
+//!
+//! Shutdown ([`Daemon::shutdown`]): the subscribers are undeclared, each worker
+//! handles what is already in its queue and publishes its final status, the alarm
+//! queue is flushed, the queryables and the liveliness token go, the session is
+//! closed — all within the grace time.
+
+use std::collections::VecDeque;
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use prost::Message;
+use zenoh::Session;
+use zenoh::Wait;
+use zenoh::bytes::Encoding;
+use zenoh::liveliness::LivelinessToken;
+use zenoh::pubsub::Subscriber;
+use zenoh::qos::CongestionControl;
+use zenoh::query::{Query, Queryable};
+
+use super::codec::{decode_protobuf, encode_history, encode_status, protobuf_encoding};
+use super::config::{AlarmEncoding, Settings};
+use super::http::{HttpError, MetricsServer};
+use super::ingest::{Ingest, IngestEvent, MachineQueue};
+use super::keys::Topics;
+use super::metrics::{Metrics, MetricsError, Readiness};
+use super::pipeline::{BlockOutput, MachinePipeline, Outbox, PipelineSettings, proto_level};
+use super::proto::{
+    Acknowledgement, AcknowledgementResult, Alarm, AlarmHistory, AmplitudeScale, IndicatorSet,
+    IndicatorStatus, OrderSpectrum, Status, names,
+};
+use super::session::{self, SessionError};
+use super::source::now_ns;
+use crate::drive::efficiency::efficiency;
+use crate::drive::loads::LoadForm;
+use crate::error::{Classify, ExitCode};
+use crate::monitor::calibration::{BaselineSource, CalibrationJob, CalibrationOutcome};
+use crate::monitor::{ModelBaseline, OperatingPoint, SettingsError, Transition};
+
+/// How often a worker wakes without data (timeouts, control messages, heartbeat).
+const TICK: Duration = Duration::from_millis(100);
+
+/// Capacity of each worker's control queue.
+const CONTROL_QUEUE: usize = 256;
+
+/// Why the daemon could not start or run.
+#[derive(Debug, thiserror::Error)]
+pub enum DaemonError {
+    #[error(transparent)]
+    Session(#[from] SessionError),
+    #[error(transparent)]
+    Http(#[from] HttpError),
+    #[error("metrics registry: {0}")]
+    Metrics(#[from] MetricsError),
+    #[error("machines.{machine}: {source}")]
+    Settings {
+        machine: String,
+        source: SettingsError,
+    },
+    #[error("the model cannot calibrate machine {machine}: {message}")]
+    Model { machine: String, message: String },
+    #[error("cannot start a thread: {0}")]
+    Thread(std::io::Error),
+}
+
+impl Classify for DaemonError {
+    fn exit_code(&self) -> ExitCode {
+        match self {
+            Self::Session(e) => e.exit_code(),
+            Self::Http(_) => ExitCode::Usage,
+            Self::Settings { .. } | Self::Model { .. } => ExitCode::Usage,
+            Self::Metrics(_) | Self::Thread(_) => ExitCode::Runtime,
+        }
+    }
+}
+
+/// An alarm on its way to the publisher.
+#[derive(Debug, Clone)]
+pub struct OutgoingAlarm {
+    pub key: String,
+    pub alarm: Alarm,
+    /// When the worker took the event that caused it.
+    pub caused_at: Instant,
+}
+
+/// Messages to a machine's worker besides the data.
+enum Control {
+    Calibrated(CalibrationOutcome),
+    Ack {
+        indicator: Option<String>,
+        who: String,
+        reply: Option<tokio::sync::oneshot::Sender<AcknowledgementResult>>,
+    },
+    Reload(Box<PipelineSettings>),
+}
+
+/// What the queryables read: kept up to date by the machine's worker.
+#[derive(Debug, Default)]
+struct Shared {
+    status: Status,
+    history: VecDeque<Alarm>,
+}
+
+/// One machine as the daemon holds it.
+struct MachineHandle {
+    id: String,
+    control: SyncSender<Control>,
+    shared: Arc<Mutex<Shared>>,
+    heartbeat: Arc<AtomicU64>,
+    thread: Option<JoinHandle<()>>,
+}
+
+/// Options of a daemon run besides the settings.
+#[derive(Debug, Clone, Default)]
+pub struct DaemonOptions {
+    /// Where the settings came from (logged, and re-read on reload by the caller).
+    pub config_path: Option<PathBuf>,
+    /// Serve metrics on this address instead of `metrics.bind` (tests: port 0).
+    pub metrics_bind: Option<SocketAddr>,
+}
+
+/// A running daemon.
+pub struct Daemon {
+    settings: Settings,
+    session: Session,
+    metrics: Arc<Metrics>,
+    readiness: Arc<Readiness>,
+    metrics_addr: Option<SocketAddr>,
+    http_stop: Option<tokio::sync::watch::Sender<bool>>,
+    http_task: Option<tokio::task::JoinHandle<()>>,
+    ingest: Option<Arc<Ingest>>,
+    subscribers: Vec<Subscriber<()>>,
+    ack_subscribers: Vec<Subscriber<()>>,
+    queryables: Vec<Queryable<()>>,
+    token: Option<LivelinessToken>,
+    machines: Vec<MachineHandle>,
+    calibration: Option<(SyncSender<CalJob>, JoinHandle<()>)>,
+    alarm_task: Option<tokio::task::JoinHandle<()>>,
+    spectrum_task: Option<tokio::task::JoinHandle<()>>,
+    alarm_tx: Option<tokio::sync::mpsc::Sender<OutgoingAlarm>>,
+    spectrum_tx: Option<tokio::sync::mpsc::Sender<(String, Vec<u8>, Encoding)>>,
+    local_alarms: tokio::sync::broadcast::Sender<Alarm>,
+    started: Instant,
+}
+
+/// A job for the calibration thread.
+struct CalJob {
+    machine: usize,
+    job: CalibrationJob,
+    source: Arc<ModelBaseline>,
+}
+
+fn ms_since(start: Instant) -> u64 {
+    u64::try_from(start.elapsed().as_millis()).unwrap_or(u64::MAX)
+}
+
+impl Daemon {
+    /// Starts everything; returns once the session is open, the subscriptions and
+    /// queryables are declared and every machine's model has passed its start-up
+    /// calibration (so `/readyz` is ready and READY=1 may be sent).
+    pub async fn start(settings: Settings, opts: DaemonOptions) -> Result<Self, DaemonError> {
+        let started = Instant::now();
+        let metrics = Arc::new(Metrics::new()?);
+        let readiness = Arc::new(Readiness::default());
+        let topics = Topics::new(settings.zenoh.prefix.clone());
+
+        // Pipelines first: a machine whose settings do not work fails the start.
+        let mut pipelines = Vec::new();
+        for m in &settings.machines {
+            let ps = PipelineSettings::from_settings(&settings, m).map_err(|source| {
+                DaemonError::Settings {
+                    machine: m.id.clone(),
+                    source,
+                }
+            })?;
+            let p = MachinePipeline::new(ps).map_err(|source| DaemonError::Settings {
+                machine: m.id.clone(),
+                source,
+            })?;
+            pipelines.push(p);
+        }
+
+        // Metrics server: a port in use fails the start.
+        let (metrics_addr, http_stop, http_task) = if settings.metrics.enabled {
+            let addr = opts.metrics_bind.unwrap_or(settings.metrics.bind);
+            let server =
+                MetricsServer::bind(addr, Arc::clone(&metrics), Arc::clone(&readiness)).await?;
+            let local = server.local_addr();
+            let (tx, mut rx) = tokio::sync::watch::channel(false);
+            let task = tokio::spawn(async move {
+                let stop = async move {
+                    while !*rx.borrow() {
+                        if rx.changed().await.is_err() {
+                            break;
+                        }
+                    }
+                };
+                if let Err(e) = server.serve(stop).await {
+                    tracing::error!(error = %e, "Metrics server stopped.");
+                }
+            });
+            (local, Some(tx), Some(task))
+        } else {
+            (None, None, None)
+        };
+
+        let zcfg = session::daemon_config(&settings.zenoh)?;
+        let session = session::open(zcfg).await?;
+        readiness.set_session_open();
+        tracing::info!(
+            zid = %session.zid(),
+            prefix = %settings.zenoh.prefix,
+            machines = settings.machines.len(),
+            "Zenoh session open."
+        );
+
+        // Publishers.
+        let (alarm_tx, alarm_rx) = tokio::sync::mpsc::channel(settings.queues.alarm);
+        let (local_alarms, _) = tokio::sync::broadcast::channel(1024);
+        let alarm_task = tokio::spawn(alarm_publisher(
+            session.clone(),
+            alarm_rx,
+            settings.zenoh.alarm_encoding,
+            Arc::clone(&metrics),
+            local_alarms.clone(),
+        ));
+        let (spectrum_tx, spectrum_rx) = tokio::sync::mpsc::channel(settings.queues.spectrum);
+        let spectrum_task = tokio::spawn(spectrum_publisher(session.clone(), spectrum_rx));
+
+        // Ingest and its queues.
+        let (ingest, queues) = Ingest::new(&settings, Arc::clone(&metrics));
+
+        // Calibration thread.
+        let (cal_tx, cal_rx) = sync_channel::<CalJob>(settings.machines.len().max(1) * 16);
+        let controls: Arc<Mutex<Vec<SyncSender<Control>>>> = Arc::new(Mutex::new(Vec::new()));
+        let cal_metrics = Arc::clone(&metrics);
+        let cal_controls = Arc::clone(&controls);
+        let machine_ids: Vec<String> = settings.machines.iter().map(|m| m.id.clone()).collect();
+        let cal_thread = std::thread::Builder::new()
+            .name("cyclomon-calibration".into())
+            .spawn(move || calibration_thread(cal_rx, cal_controls, machine_ids, cal_metrics))
+            .map_err(DaemonError::Thread)?;
+
+        // Start-up calibration: the model runs for every machine at a nominal point
+        // (the geometric mean of its speed window, its initial torque, 25.6 kHz) before
+        // we call ourselves ready; a model that cannot run fails the start here.
+        let checks: Vec<_> = settings
+            .machines
+            .iter()
+            .zip(&pipelines)
+            .map(|(m, p)| {
+                let ps = p.settings().clone();
+                let id = m.id.clone();
+                let speed = (m.speed_min_hz * m.speed_max_hz).sqrt();
+                let torque = m.torque.initial_nm();
+                let drive = m.drive.clone();
+                tokio::task::spawn_blocking(move || {
+                    let fs = 25_600.0;
+                    let chain = crate::dsp::analysis::ChainSettings {
+                        tracker: crate::dsp::tracker::TrackerSettings::new(
+                            fs,
+                            ps.samples_per_rev,
+                            ps.revs_per_block,
+                        )
+                        .with_overlap(ps.overlap),
+                        window: ps.window,
+                        averaging: ps.averaging,
+                        band_bins: ps.band_bins,
+                    };
+                    let src = ModelBaseline::new(
+                        drive.clone(),
+                        crate::model::simulator::SimConfig {
+                            fs_hz: fs,
+                            ..ps.model.clone()
+                        },
+                        chain,
+                        ps.orders.clone(),
+                    );
+                    let r = src.baseline(&OperatingPoint::new(speed, torque));
+                    let eta = efficiency(&drive, &drive.efficiency, LoadForm::default(), 720);
+                    (id, r.map(|_| ()), eta.overall)
+                })
+            })
+            .collect();
+        for c in checks {
+            let (id, r, eta) = c.await.map_err(|e| DaemonError::Model {
+                machine: "?".into(),
+                message: e.to_string(),
+            })?;
+            r.map_err(|e| DaemonError::Model {
+                machine: id.clone(),
+                message: e.to_string(),
+            })?;
+            metrics.efficiency.with_label_values(&[&id]).set(eta);
+        }
+        readiness.set_calibrated();
+
+        // Workers.
+        let mut machines = Vec::new();
+        let mut queues: Vec<Option<MachineQueue>> = queues.into_iter().map(Some).collect();
+        for p in pipelines {
+            let id = p.id().to_string();
+            let queue = queues
+                .iter_mut()
+                .find(|q| q.as_ref().is_some_and(|q| q.machine == id))
+                .and_then(Option::take);
+            let Some(queue) = queue else {
+                continue;
+            };
+            let (ctl_tx, ctl_rx) = sync_channel(CONTROL_QUEUE);
+            let shared = Arc::new(Mutex::new(Shared::default()));
+            let heartbeat = Arc::new(AtomicU64::new(ms_since(started)));
+            metrics.register_machine(&id, &["accel", "encoder", "tacho", "torque"]);
+            for q in ["spectrum", "alarm", "control"] {
+                metrics.queue_dropped.with_label_values(&[&id, q]);
+            }
+            let mut worker = Worker {
+                pipeline: p,
+                index: machines.len(),
+                events: queue.events,
+                control: ctl_rx,
+                shared: Arc::clone(&shared),
+                heartbeat: Arc::clone(&heartbeat),
+                started,
+                metrics: Arc::clone(&metrics),
+                topics: topics.clone(),
+                instance: settings.zenoh.instance.clone(),
+                history_len: settings.alarms.history_len,
+                alarm_tx: alarm_tx.clone(),
+                spectrum_tx: spectrum_tx.clone(),
+                cal_tx: cal_tx.clone(),
+                alarm_sequence: 0,
+                busy: Duration::ZERO,
+            };
+            worker.publish_status(now_ns());
+            let thread = std::thread::Builder::new()
+                .name(format!("cyclomon-{id}"))
+                .spawn(move || worker.run())
+                .map_err(DaemonError::Thread)?;
+            controls
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .push(ctl_tx.clone());
+            machines.push(MachineHandle {
+                id,
+                control: ctl_tx,
+                shared,
+                heartbeat,
+                thread: Some(thread),
+            });
+        }
+
+        // Queryables and the acknowledgement key.
+        let encoding = settings.zenoh.alarm_encoding;
+        let mut queryables = Vec::new();
+        let mut ack_subscribers = Vec::new();
+        let rt = tokio::runtime::Handle::current();
+        for m in &machines {
+            let shared = Arc::clone(&m.shared);
+            let q = session
+                .declare_queryable(topics.status(&m.id))
+                .callback(move |query| {
+                    let mut st = lock(&shared).status.clone();
+                    st.time_ns = now_ns();
+                    let (bytes, enc) = encode_status(&st, encoding);
+                    reply(&query, bytes, enc);
+                })
+                .await
+                .map_err(|e| transport("declare_queryable", &topics.status(&m.id), e))?;
+            queryables.push(q);
+            let shared = Arc::clone(&m.shared);
+            let id = m.id.clone();
+            let q = session
+                .declare_queryable(topics.alarm_history(&m.id))
+                .callback(move |query| {
+                    let h = AlarmHistory {
+                        machine: id.clone(),
+                        alarms: lock(&shared).history.iter().cloned().collect(),
+                    };
+                    let (bytes, enc) = encode_history(&h, encoding);
+                    reply(&query, bytes, enc);
+                })
+                .await
+                .map_err(|e| transport("declare_queryable", &topics.alarm_history(&m.id), e))?;
+            queryables.push(q);
+            // Acknowledgement: a put (fire and forget) or a query (answered with the result).
+            let ctl = m.control.clone();
+            let id = m.id.clone();
+            let ack_metrics = Arc::clone(&metrics);
+            let s = session
+                .declare_subscriber(topics.alarm_ack(&m.id))
+                .callback(move |sample| {
+                    let enc = sample.encoding().to_string();
+                    let payload = sample.payload().to_bytes();
+                    match parse_ack(&enc, &payload) {
+                        Ok((indicator, who)) => {
+                            let c = Control::Ack {
+                                indicator,
+                                who,
+                                reply: None,
+                            };
+                            if ctl.try_send(c).is_err() {
+                                ack_metrics
+                                    .queue_dropped
+                                    .with_label_values(&[&id, "control"])
+                                    .inc();
+                            }
+                        }
+                        Err(e) => tracing::warn!(machine = %id, error = %e, "Acknowledgement refused."),
+                    }
+                })
+                .await
+                .map_err(|e| transport("declare_subscriber", &topics.alarm_ack(&m.id), e))?;
+            ack_subscribers.push(s);
+            let ctl = m.control.clone();
+            let rt = rt.clone();
+            let q = session
+                .declare_queryable(topics.alarm_ack(&m.id))
+                .callback(move |query| {
+                    let enc = query.encoding().map(|e| e.to_string()).unwrap_or_default();
+                    let payload = query.payload().map(|p| p.to_bytes().to_vec()).unwrap_or_default();
+                    let parsed = parse_ack(&enc, &payload);
+                    let ctl = ctl.clone();
+                    rt.spawn(async move {
+                        let result = match parsed {
+                            Err(e) => AcknowledgementResult {
+                                cleared: vec![],
+                                error: e,
+                            },
+                            Ok((indicator, who)) => {
+                                let (tx, rx) = tokio::sync::oneshot::channel();
+                                let c = Control::Ack {
+                                    indicator,
+                                    who,
+                                    reply: Some(tx),
+                                };
+                                if ctl.try_send(c).is_err() {
+                                    AcknowledgementResult {
+                                        cleared: vec![],
+                                        error: "the machine's worker is busy; try again".into(),
+                                    }
+                                } else {
+                                    match tokio::time::timeout(Duration::from_secs(5), rx).await {
+                                        Ok(Ok(r)) => r,
+                                        _ => AcknowledgementResult {
+                                            cleared: vec![],
+                                            error: "the machine's worker did not answer".into(),
+                                        },
+                                    }
+                                }
+                            }
+                        };
+                        let _ = query
+                            .reply(query.key_expr().clone(), result.encode_to_vec())
+                            .encoding(protobuf_encoding(names::ACKNOWLEDGEMENT_RESULT))
+                            .await;
+                    });
+                })
+                .await
+                .map_err(|e| transport("declare_queryable", &topics.alarm_ack(&m.id), e))?;
+            queryables.push(q);
+        }
+
+        let subscribers = ingest.declare_subscribers(&session).await?;
+        readiness.set_subscriptions_declared();
+        let token_key = topics.liveliness(&settings.zenoh.instance);
+        let token = session
+            .liveliness()
+            .declare_token(token_key.as_str())
+            .await
+            .map_err(|e| transport("declare_token", &token_key, e))?;
+        tracing::info!(
+            instance = %settings.zenoh.instance,
+            metrics = ?metrics_addr,
+            config = ?opts.config_path,
+            "cyclomon is ready."
+        );
+        Ok(Self {
+            settings,
+            session,
+            metrics,
+            readiness,
+            metrics_addr,
+            http_stop,
+            http_task,
+            ingest: Some(ingest),
+            subscribers,
+            ack_subscribers,
+            queryables,
+            token: Some(token),
+            machines,
+            calibration: Some((cal_tx, cal_thread)),
+            alarm_task: Some(alarm_task),
+            spectrum_task: Some(spectrum_task),
+            alarm_tx: Some(alarm_tx),
+            spectrum_tx: Some(spectrum_tx),
+            local_alarms,
+            started,
+        })
+    }
+
+    pub fn session(&self) -> &Session {
+        &self.session
+    }
+
+    pub fn settings(&self) -> &Settings {
+        &self.settings
+    }
+
+    pub fn metrics(&self) -> &Arc<Metrics> {
+        &self.metrics
+    }
+
+    pub fn readiness(&self) -> &Arc<Readiness> {
+        &self.readiness
+    }
+
+    /// The metrics server's address, if it serves.
+    pub fn metrics_addr(&self) -> Option<SocketAddr> {
+        self.metrics_addr
+    }
+
+    /// Every alarm as it is published (for `demo`; a slow reader loses the oldest).
+    pub fn subscribe_alarms(&self) -> tokio::sync::broadcast::Receiver<Alarm> {
+        self.local_alarms.subscribe()
+    }
+
+    /// The machines' current status.
+    pub fn status(&self) -> Vec<Status> {
+        self.machines
+            .iter()
+            .map(|m| lock(&m.shared).status.clone())
+            .collect()
+    }
+
+    /// Workers that have not looped for longer than `max_silence` (a wedged worker):
+    /// empty when every worker is alive.
+    pub fn silent_workers(&self, max_silence: Duration) -> Vec<String> {
+        let now = ms_since(self.started);
+        let limit = u64::try_from(max_silence.as_millis()).unwrap_or(u64::MAX);
+        self.machines
+            .iter()
+            .filter(|m| now.saturating_sub(m.heartbeat.load(Ordering::Relaxed)) > limit)
+            .map(|m| m.id.clone())
+            .collect()
+    }
+
+    /// New settings in place (SIGHUP): thresholds, alarm settings, torque and speed
+    /// window of every machine change without losing alarm state; every calibration is
+    /// made again. Settings that need a restart (Zenoh, metrics, the set of machines
+    /// and their streams, the analysis) are reported in the returned list and not applied.
+    /// A machine whose new settings are invalid fails the whole reload, and nothing changes.
+    pub fn reload(&mut self, new: Settings) -> Result<Vec<String>, DaemonError> {
+        let mut ignored = Vec::new();
+        if new.zenoh != self.settings.zenoh {
+            ignored.push("[zenoh]".to_string());
+        }
+        if new.metrics != self.settings.metrics {
+            ignored.push("[metrics]".to_string());
+        }
+        if new.analysis != self.settings.analysis {
+            ignored.push("[analysis]".to_string());
+        }
+        if new.queues != self.settings.queues || new.ingest != self.settings.ingest {
+            ignored.push("[queues]/[ingest]".to_string());
+        }
+        let mut updates = Vec::new();
+        for m in &self.machines {
+            let Some(nm) = new.machine(&m.id) else {
+                ignored.push(format!("machines.{} (removed)", m.id));
+                continue;
+            };
+            let old = self.settings.machine(&m.id);
+            if old.is_some_and(|o| {
+                o.drive != nm.drive
+                    || o.accel_channels != nm.accel_channels
+                    || o.angle_source != nm.angle_source
+                    || o.pin_fault_discs != nm.pin_fault_discs
+            }) {
+                ignored.push(format!("machines.{} (drive or streams)", m.id));
+            }
+            let ps = PipelineSettings::from_settings(&new, nm).map_err(|source| {
+                DaemonError::Settings {
+                    machine: m.id.clone(),
+                    source,
+                }
+            })?;
+            updates.push((m.control.clone(), ps));
+        }
+        for nm in &new.machines {
+            if !self.machines.iter().any(|m| m.id == nm.id) {
+                ignored.push(format!("machines.{} (added)", nm.id));
+            }
+        }
+        for (ctl, ps) in updates {
+            let _ = ctl.send(Control::Reload(Box::new(ps)));
+        }
+        // Keep what was not applied, take the rest.
+        let mut kept = new;
+        kept.zenoh = self.settings.zenoh.clone();
+        kept.metrics = self.settings.metrics.clone();
+        kept.analysis = self.settings.analysis.clone();
+        kept.queues = self.settings.queues.clone();
+        kept.ingest = self.settings.ingest.clone();
+        kept.machines = self.settings.machines.clone();
+        self.settings = Settings {
+            thresholds: kept.thresholds.clone(),
+            alarms: kept.alarms.clone(),
+            logging: kept.logging.clone(),
+            ..kept
+        };
+        Ok(ignored)
+    }
+
+    /// Stops within `grace`: see the module docs. Returns whether everything stopped in time.
+    pub async fn shutdown(mut self, grace: Duration) -> bool {
+        let deadline = tokio::time::Instant::now() + grace;
+        tracing::info!("Stopping: no new data; finishing what is queued.");
+        // 1. No new data: undeclare the sensor subscribers and drop the ingest senders.
+        for s in self.subscribers.drain(..) {
+            let _ = s.undeclare().await;
+        }
+        for s in self.ack_subscribers.drain(..) {
+            let _ = s.undeclare().await;
+        }
+        self.ingest = None;
+        // 2. Workers finish their queues and publish their final status.
+        let mut in_time = true;
+        for m in &mut self.machines {
+            if let Some(t) = m.thread.take() {
+                let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+                let joined = tokio::time::timeout(left, tokio::task::spawn_blocking(move || t.join()))
+                    .await;
+                if joined.is_err() {
+                    tracing::warn!(machine = %m.id, "Worker did not finish within the grace time.");
+                    in_time = false;
+                }
+            }
+        }
+        // 3. Calibration thread: its queue closes with the workers' senders.
+        if let Some((tx, t)) = self.calibration.take() {
+            drop(tx);
+            let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+            let _ = tokio::time::timeout(left, tokio::task::spawn_blocking(move || t.join())).await;
+        }
+        // 4. Flush the alarm queue, then the spectra.
+        self.alarm_tx = None;
+        self.spectrum_tx = None;
+        for task in [self.alarm_task.take(), self.spectrum_task.take()]
+            .into_iter()
+            .flatten()
+        {
+            let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+            if tokio::time::timeout(left, task).await.is_err() {
+                tracing::warn!("A publisher did not flush within the grace time.");
+                in_time = false;
+            }
+        }
+        // 5. Queryables, token, session, metrics server.
+        for q in self.queryables.drain(..) {
+            let _ = q.undeclare().await;
+        }
+        if let Some(t) = self.token.take() {
+            let _ = t.undeclare().await;
+        }
+        let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+        if tokio::time::timeout(left.max(Duration::from_millis(500)), self.session.close())
+            .await
+            .is_err()
+        {
+            in_time = false;
+        }
+        if let Some(tx) = self.http_stop.take() {
+            let _ = tx.send(true);
+        }
+        if let Some(t) = self.http_task.take() {
+            let _ = tokio::time::timeout(Duration::from_secs(2), t).await;
+        }
+        tracing::info!(in_time, "Stopped.");
+        in_time
+    }
+}
+
+fn lock(m: &Mutex<Shared>) -> std::sync::MutexGuard<'_, Shared> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn transport(what: &'static str, key: &str, e: impl std::fmt::Display) -> DaemonError {
+    DaemonError::Session(SessionError::Transport {
+        what,
+        key: key.to_string(),
+        detail: e.to_string(),
+    })
+}
+
+fn reply(query: &Query, bytes: Vec<u8>, enc: Encoding) {
+    if let Err(e) = query
+        .reply(query.key_expr().clone(), bytes)
+        .encoding(enc)
+        .wait()
+    {
+        tracing::debug!(error = %e, key = %query.key_expr(), "Reply failed.");
+    }
+}
+
+/// An acknowledgement payload: protobuf `Acknowledgement`, JSON `{"indicator": …,
+/// "operator": …}`, or empty (every latched indicator). Returns (indicator, who).
+fn parse_ack(encoding: &str, payload: &[u8]) -> Result<(Option<String>, String), String> {
+    if payload.is_empty() {
+        return Ok((None, String::new()));
+    }
+    if encoding.starts_with("application/json") || encoding.starts_with("text/json") {
+        let v: serde_json::Value = serde_json::from_slice(payload)
+            .map_err(|e| format!("acknowledgement: not valid JSON: {e}"))?;
+        let indicator = v["indicator"]
+            .as_str()
+            .filter(|s| !s.is_empty())
+            .map(String::from);
+        let who = v["operator"].as_str().unwrap_or("").to_string();
+        return Ok((indicator, who));
+    }
+    let a: Acknowledgement = decode_protobuf(encoding, names::ACKNOWLEDGEMENT, payload)
+        .map_err(|e| format!("acknowledgement: {e}"))?;
+    let indicator = (!a.indicator.is_empty()).then_some(a.indicator);
+    Ok((indicator, a.operator))
+}
+
+async fn alarm_publisher(
+    session: Session,
+    mut rx: tokio::sync::mpsc::Receiver<OutgoingAlarm>,
+    form: AlarmEncoding,
+    metrics: Arc<Metrics>,
+    local: tokio::sync::broadcast::Sender<Alarm>,
+) {
+    while let Some(a) = rx.recv().await {
+        match session::put_alarm(&session, &a.key, &a.alarm, form).await {
+            Ok(()) => {
+                metrics
+                    .alarm_publish_latency
+                    .observe(a.caused_at.elapsed().as_secs_f64());
+                let level = super::proto::Level::try_from(a.alarm.level)
+                    .map_or("unspecified", |l| l.name());
+                metrics
+                    .alarms_published
+                    .with_label_values(&[&a.alarm.machine, level])
+                    .inc();
+            }
+            Err(e) => tracing::error!(error = %e, "Alarm put failed."),
+        }
+        let _ = local.send(a.alarm);
+    }
+}
+
+async fn spectrum_publisher(
+    session: Session,
+    mut rx: tokio::sync::mpsc::Receiver<(String, Vec<u8>, Encoding)>,
+) {
+    while let Some((key, bytes, enc)) = rx.recv().await {
+        if let Err(e) = session
+            .put(key.as_str(), bytes)
+            .encoding(enc)
+            .congestion_control(CongestionControl::Drop)
+            .await
+        {
+            tracing::debug!(error = %e, key, "Spectrum put failed.");
+        }
+    }
+}
+
+fn calibration_thread(
+    rx: Receiver<CalJob>,
+    controls: Arc<Mutex<Vec<SyncSender<Control>>>>,
+    machines: Vec<String>,
+    metrics: Arc<Metrics>,
+) {
+    while let Ok(j) = rx.recv() {
+        let t = Instant::now();
+        let outcome = j.job.run(j.source.as_ref());
+        let machine = machines.get(j.machine).map_or("?", String::as_str);
+        match &outcome.result {
+            Ok(_) => tracing::info!(
+                machine,
+                calibration_id = %outcome.job.id,
+                speed_hz = outcome.job.centre.speed_hz,
+                torque_nm = outcome.job.centre.torque_nm,
+                seconds = t.elapsed().as_secs_f64(),
+                "Model calibration done."
+            ),
+            Err(e) => {
+                metrics
+                    .calibration_failures
+                    .with_label_values(&[machine])
+                    .inc();
+                tracing::error!(machine, calibration_id = %outcome.job.id, error = %e, "Model calibration failed.");
+            }
+        }
+        let ctl = controls
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(j.machine)
+            .cloned();
+        if let Some(ctl) = ctl {
+            // Blocking: a calibration outcome must not be lost.
+            let _ = ctl.send(Control::Calibrated(outcome));
+        }
+    }
+}
+
+/// One machine's worker thread.
+struct Worker {
+    pipeline: MachinePipeline,
+    index: usize,
+    events: Receiver<IngestEvent>,
+    control: Receiver<Control>,
+    shared: Arc<Mutex<Shared>>,
+    heartbeat: Arc<AtomicU64>,
+    started: Instant,
+    metrics: Arc<Metrics>,
+    topics: Topics,
+    instance: String,
+    history_len: usize,
+    alarm_tx: tokio::sync::mpsc::Sender<OutgoingAlarm>,
+    spectrum_tx: tokio::sync::mpsc::Sender<(String, Vec<u8>, Encoding)>,
+    cal_tx: SyncSender<CalJob>,
+    alarm_sequence: u64,
+    /// Time spent in the pipeline since the last block.
+    busy: Duration,
+}
+
+impl Worker {
+    fn run(mut self) {
+        let mut out = Outbox::default();
+        self.pipeline.start_clock(now_ns());
+        let mut last_tick = Instant::now();
+        loop {
+            self.heartbeat
+                .store(ms_since(self.started), Ordering::Relaxed);
+            while let Ok(c) = self.control.try_recv() {
+                self.on_control(c, &mut out);
+            }
+            match self.events.recv_timeout(TICK) {
+                Ok(ev) => {
+                    let caused_at = Instant::now();
+                    self.pipeline.handle(ev, now_ns(), &mut out);
+                    self.busy += caused_at.elapsed();
+                    self.flush(&mut out, caused_at);
+                }
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+            if last_tick.elapsed() >= TICK {
+                last_tick = Instant::now();
+                self.pipeline.tick(now_ns(), &mut out);
+                self.flush(&mut out, last_tick);
+            }
+        }
+        // Shutting down: the queue is drained (disconnected only once empty).
+        while let Ok(c) = self.control.try_recv() {
+            self.on_control(c, &mut out);
+        }
+        self.flush(&mut out, Instant::now());
+        self.publish_status(now_ns());
+        tracing::info!(machine = %self.pipeline.id(), blocks = self.pipeline.blocks(), "Worker finished.");
+    }
+
+    fn on_control(&mut self, c: Control, out: &mut Outbox) {
+        let id = self.pipeline.id().to_string();
+        match c {
+            Control::Calibrated(outcome) => {
+                let ok = outcome.result.is_ok();
+                match self.pipeline.complete(outcome) {
+                    Ok(()) if ok => self.metrics.calibrations.with_label_values(&[&id]).inc(),
+                    Ok(()) => {}
+                    Err(e) => tracing::warn!(machine = %id, error = %e, "Calibration not used."),
+                }
+                self.publish_status(now_ns());
+            }
+            Control::Ack {
+                indicator,
+                who,
+                reply,
+            } => {
+                let before = out.transitions.len();
+                let r = self
+                    .pipeline
+                    .acknowledge(indicator.as_deref(), now_ns(), out);
+                let result = match r {
+                    Ok(_) => AcknowledgementResult {
+                        cleared: out.transitions[before..]
+                            .iter()
+                            .map(|t| t.indicator.clone())
+                            .collect(),
+                        error: String::new(),
+                    },
+                    Err(e) => AcknowledgementResult {
+                        cleared: vec![],
+                        error: e.to_string(),
+                    },
+                };
+                tracing::info!(machine = %id, operator = %who, indicator = ?indicator, cleared = ?result.cleared, error = %result.error, "Acknowledgement.");
+                self.flush(out, Instant::now());
+                if let Some(tx) = reply {
+                    let _ = tx.send(result);
+                }
+            }
+            Control::Reload(ps) => match self.pipeline.reload(&ps) {
+                Ok(()) => {
+                    tracing::info!(machine = %id, "Settings reloaded; alarm state kept.");
+                    self.publish_status(now_ns());
+                }
+                Err(e) => tracing::error!(machine = %id, error = %e, "Reload refused."),
+            },
+        }
+    }
+
+    /// Publishes and records what the pipeline produced.
+    fn flush(&mut self, out: &mut Outbox, caused_at: Instant) {
+        if out.is_empty() {
+            return;
+        }
+        let id = self.pipeline.id().to_string();
+        for n in out.notes.drain(..) {
+            tracing::warn!(machine = %id, "{n}");
+        }
+        for (job, source) in out.jobs.drain(..) {
+            let j = CalJob {
+                machine: self.index,
+                job,
+                source,
+            };
+            match self.cal_tx.try_send(j) {
+                Ok(()) => {}
+                Err(TrySendError::Full(j)) | Err(TrySendError::Disconnected(j)) => {
+                    // Never lose a job: run it here (this machine waits, the others go on).
+                    let outcome = j.job.run(j.source.as_ref());
+                    let ok = outcome.result.is_ok();
+                    if self.pipeline.complete(outcome).is_ok() && ok {
+                        self.metrics.calibrations.with_label_values(&[&id]).inc();
+                    }
+                }
+            }
+        }
+        let blocks: Vec<BlockOutput> = out.blocks.drain(..).collect();
+        for b in &blocks {
+            self.on_block(b);
+        }
+        let transitions: Vec<Transition> = out.transitions.drain(..).collect();
+        for t in &transitions {
+            self.on_transition(t, caused_at);
+        }
+        if !blocks.is_empty() || !transitions.is_empty() {
+            self.publish_status(now_ns());
+        }
+    }
+
+    fn on_block(&mut self, b: &BlockOutput) {
+        let id = self.pipeline.id().to_string();
+        let m = &self.metrics;
+        m.observe_block(&id, self.busy.as_secs_f64(), b.duration_s);
+        self.busy = Duration::ZERO;
+        m.shaft_speed.with_label_values(&[&id]).set(b.speed_hz);
+        for i in &b.indicators {
+            if i.value.is_finite() {
+                m.indicator_value
+                    .with_label_values(&[&id, &i.name])
+                    .set(i.value);
+            }
+            if i.alert.is_finite() && i.danger.is_finite() {
+                m.indicator_threshold
+                    .with_label_values(&[&id, &i.name, "alert"])
+                    .set(i.alert);
+                m.indicator_threshold
+                    .with_label_values(&[&id, &i.name, "danger"])
+                    .set(i.danger);
+            }
+            if let Some(v) = super::proto::Level::try_from(i.level)
+                .ok()
+                .and_then(|l| l.gauge_value())
+            {
+                m.alarm_level.with_label_values(&[&id, &i.name]).set(v);
+            }
+        }
+        let set = IndicatorSet {
+            machine: id.clone(),
+            block_sequence: b.sequence,
+            block_start_ns: b.block_start_ns,
+            block_end_ns: b.block_end_ns,
+            speed_hz: b.speed_hz,
+            torque_nm: b.torque_nm,
+            operating_point: b.operating_point.clone(),
+            calibration_id: b.calibration_id.clone(),
+            indicators: b.indicators.clone(),
+        };
+        self.put_spectrum(
+            self.topics.indicators(&id),
+            set.encode_to_vec(),
+            names::INDICATOR_SET,
+        );
+        for (channel, amp) in &b.spectra {
+            let s = OrderSpectrum {
+                machine: id.clone(),
+                channel: channel.clone(),
+                block_sequence: b.sequence,
+                block_start_ns: b.block_start_ns,
+                block_end_ns: b.block_end_ns,
+                revolutions: b.revolutions,
+                speed_hz: b.speed_hz,
+                torque_nm: b.torque_nm,
+                order_resolution: b.order_resolution,
+                amplitude_rms: amp.iter().map(|&v| v as f32).collect(),
+            };
+            self.put_spectrum(
+                self.topics.spectrum(&id),
+                s.encode_to_vec(),
+                names::ORDER_SPECTRUM,
+            );
+        }
+    }
+
+    fn put_spectrum(&self, key: String, bytes: Vec<u8>, schema: &str) {
+        if self
+            .spectrum_tx
+            .try_send((key, bytes, protobuf_encoding(schema)))
+            .is_err()
+        {
+            self.metrics
+                .queue_dropped
+                .with_label_values(&[self.pipeline.id(), "spectrum"])
+                .inc();
+        }
+    }
+
+    fn on_transition(&mut self, t: &Transition, caused_at: Instant) {
+        self.alarm_sequence += 1;
+        let latched = self.pipeline.settings().alarm.latching && t.level.is_raised();
+        let alarm = Alarm {
+            machine: t.machine.clone(),
+            indicator: t.indicator.clone(),
+            order: t.order,
+            suspects: self.pipeline.suspects_of(&t.indicator).to_vec(),
+            level: proto_level(t.level) as i32,
+            previous_level: proto_level(t.previous_level) as i32,
+            value: t.value,
+            alert: t.alert,
+            danger: t.danger,
+            speed_hz: t.speed_hz,
+            torque_nm: t.torque_nm,
+            operating_point: self.pipeline.operating_point(),
+            block_start_ns: t.block_start_ns,
+            block_end_ns: t.block_end_ns,
+            calibration_id: t.calibration_id.clone(),
+            scale: AmplitudeScale::ModelUnits as i32,
+            time_ns: t.time_ns,
+            reason: t.reason.map(|r| r.as_str().to_string()).unwrap_or_default(),
+            alarm_sequence: self.alarm_sequence,
+            latched,
+        };
+        tracing::info!(
+            machine = %t.machine,
+            indicator = %t.indicator,
+            level = t.level.as_str(),
+            previous = t.previous_level.as_str(),
+            value = t.value,
+            alert = t.alert,
+            reason = ?t.reason,
+            "Alarm."
+        );
+        {
+            let mut s = lock(&self.shared);
+            s.history.push_back(alarm.clone());
+            while s.history.len() > self.history_len {
+                s.history.pop_front();
+            }
+        }
+        let id = self.pipeline.id().to_string();
+        let o = OutgoingAlarm {
+            key: self.topics.alarm(&id),
+            alarm,
+            caused_at,
+        };
+        if let Err(e) = self.alarm_tx.try_send(o) {
+            self.metrics
+                .queue_dropped
+                .with_label_values(&[&id, "alarm"])
+                .inc();
+            tracing::error!(machine = %id, error = %e, "Alarm queue full: alarm not published (it is in the history).");
+        }
+    }
+
+    fn publish_status(&mut self, now: i64) {
+        let st = self.pipeline.status();
+        let id = self.pipeline.id().to_string();
+        self.metrics.set_machine_state(&id, st.level.as_str());
+        let status = Status {
+            machine: id,
+            instance: self.instance.clone(),
+            version: crate::VERSION.to_string(),
+            time_ns: now,
+            level: proto_level(st.level) as i32,
+            reason: st.reason.map(|r| r.as_str().to_string()).unwrap_or_default(),
+            speed_hz: st.speed_hz,
+            torque_nm: st.torque_nm,
+            operating_point: self.pipeline.operating_point(),
+            last_block_end_ns: st.block_end_ns,
+            blocks_processed: self.pipeline.blocks(),
+            calibration_id: st.calibration_id.clone().unwrap_or_default(),
+            scale: AmplitudeScale::ModelUnits as i32,
+            indicators: st
+                .indicators
+                .iter()
+                .map(|i| IndicatorStatus {
+                    indicator: i.indicator.clone(),
+                    order: i.order,
+                    suspects: self.pipeline.suspects_of(&i.indicator).to_vec(),
+                    level: proto_level(i.level) as i32,
+                    value: i.value,
+                    alert: i.alert,
+                    danger: i.danger,
+                    since_ns: i.since_ns.unwrap_or(0),
+                    latched: i.latched,
+                })
+                .collect(),
+        };
+        lock(&self.shared).status = status;
+    }
+}

@@ -1,0 +1,1019 @@
+//! One machine's pipeline: checked ingest events → accelerometer samples aligned
+//! with the shaft angle → order analysis per channel → [`MachineMonitor`] →
+//! transitions, block reports and calibration jobs.
+//!
+//! Synchronous and free of I/O, clocks and Zenoh: the daemon runs one
+//! [`MachinePipeline`] per machine on a worker thread ([`super::daemon`]), feeds it
+//! [`IngestEvent`]s in arrival order plus a [`MachinePipeline::tick`] now and then,
+//! and publishes what lands in the [`Outbox`]. Tests drive it the same way with no
+//! network.
+//!
+//! * **Alignment by timestamps.** Every batch carries the time of its first sample
+//!   (ns since the Unix epoch) and its sample rate. The shaft angle (encoder
+//!   `AngleBatch`, or a tacho `PulseBatch` turned into an angle by the streaming PCHIP
+//!   of [`crate::dsp::tacho::TachoAngle`]) is kept as a time series; each accelerometer
+//!   sample gets the angle at its own instant, linear between the two angle samples
+//!   around it (exact when both streams share a clock, as a DAQ's channels do; the
+//!   angle is smooth, so the error of linear interpolation at encoder rates is far below
+//!   an encoder count). Accelerometer samples wait until the angle covers them; samples
+//!   before the angle stream starts are dropped. Several accelerometer channels share
+//!   the one angle stream.
+//! * **Gaps.** A `Gap` event (sequence gap, time jump, restart, batches dropped on a
+//!   full queue) or a change of sample rate resets the whole machine: the partial
+//!   blocks and the spectrum averages of every channel, and the angle. A gap loses the
+//!   block in hand but does not by itself make the machine `not_ok` (a lost batch on a
+//!   busy network would otherwise make it flap); no data for `no_data_timeout` does.
+//! * **Blocks.** Each channel runs [`OrderAnalysis`] (K samples/rev, R revolutions,
+//!   overlap, window, exponential averaging of the power spectrum). The machine's block
+//!   is the set of channel blocks that start at the same instant: per indicator the
+//!   largest channel value is judged, with that channel's noise floor; the report
+//!   names the channel.
+//! * **Quality.** Flat line and clipping are checked on every accelerometer batch; the
+//!   worst verdict since the previous block goes with the block. An encoder that does
+//!   not advance while the accelerometer still shows at least a quarter of the running
+//!   RMS is `encoder_stalled` (`not_ok`); with a quiet accelerometer the drive has
+//!   stopped and the machine is `inactive`. No angle for `no_data_timeout` while the
+//!   accelerometer streams is `encoder_missing`; no data at all is `no_data`.
+//! * **Thresholds** come from the model calibration of the block's operating-point bin
+//!   ([`MachineMonitor`], [`crate::monitor::ModelBaseline`]); each limit stands on the
+//!   power sum of the model baseline and the channel's own noise floor at that order
+//!   (as `cyclomon analyze` does).
+//!
+//! Units: times in ns since the Unix epoch, speeds in Hz of the input shaft
+//! (negative for reversal), torques in N·m, amplitudes RMS in the stream's unit.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use super::config::{AngleSource, MachineSettings, Settings, TorqueSource, Window};
+use super::ingest::IngestEvent;
+use super::proto::{self, AngleBatch, PulseBatch, SampleBatch};
+use crate::drive::orders::{CharacteristicOrder, OrderOptions};
+use crate::dsp::analysis::{BlockReport, ChainSettings, OrderAnalysis, floor_half_width_bins};
+use crate::dsp::spectrum::Averaging;
+use crate::dsp::tacho::TachoAngle;
+use crate::dsp::tracker::TrackerSettings;
+use crate::dsp::window::WindowKind;
+use crate::model::simulator::SimConfig;
+use crate::monitor::alarm::{AlarmConfig, BlockInput, Hysteresis, MachineStatus, SpeedWindow};
+use crate::monitor::calibration::{CacheConfig, CalibrationJob, CalibrationOutcome, ScaleMode};
+use crate::monitor::diagnosis::{DEFAULT_TOLERANCE, SUSPECTS};
+use crate::monitor::quality::{NotOkReason, QualityConfig, QualityVerdict, check_samples};
+use crate::monitor::{
+    BinSpec, CalibrationError, Factor, Level, MachineMonitor, ModelBaseline, OperatingPoint,
+    SettingsError, ThresholdFactors, Transition,
+};
+
+/// Longest accelerometer backlog kept per channel while waiting for the angle [s].
+const MAX_WAIT_S: f64 = 10.0;
+
+/// Fraction of the running accelerometer RMS above which a still encoder is a stall.
+const STALL_RMS_FRACTION: f64 = 0.25;
+
+/// One channel's contribution to a machine block.
+#[derive(Debug, Clone)]
+struct ChannelBlock {
+    channel: usize,
+    report: BlockReport,
+}
+
+/// A finished machine block, as published (`IndicatorSet`, `OrderSpectrum`, metrics).
+#[derive(Debug, Clone)]
+pub struct BlockOutput {
+    /// Machine blocks since start.
+    pub sequence: u64,
+    pub block_start_ns: i64,
+    pub block_end_ns: i64,
+    /// Revolutions in the block (R).
+    pub revolutions: f64,
+    /// Signed mean speed [Hz].
+    pub speed_hz: f64,
+    pub torque_nm: f64,
+    pub order_resolution: f64,
+    /// Operating-point bin label, empty when not judged.
+    pub operating_point: String,
+    pub calibration_id: String,
+    /// The indicators as judged: value of the worst channel, limits in force, level.
+    pub indicators: Vec<proto::Indicator>,
+    /// Averaged RMS order spectrum of every channel in the block: (channel name, spectrum).
+    pub spectra: Vec<(String, Vec<f64>)>,
+    /// Data-quality problem of the block, if any.
+    pub quality: Option<NotOkReason>,
+    /// Duration of the block [s].
+    pub duration_s: f64,
+}
+
+/// What a pipeline call produced; the caller drains it.
+#[derive(Debug, Default)]
+pub struct Outbox {
+    pub transitions: Vec<Transition>,
+    pub blocks: Vec<BlockOutput>,
+    /// Calibration jobs to run off this thread, each with the source to run it on;
+    /// give the outcome back with [`MachinePipeline::complete`].
+    pub jobs: Vec<(CalibrationJob, Arc<ModelBaseline>)>,
+    /// Human-readable notes for the log (rate changes, dropped backlog).
+    pub notes: Vec<String>,
+}
+
+impl Outbox {
+    pub fn is_empty(&self) -> bool {
+        self.transitions.is_empty()
+            && self.blocks.is_empty()
+            && self.jobs.is_empty()
+            && self.notes.is_empty()
+    }
+}
+
+/// The settings of one machine's pipeline, derived from the daemon's [`Settings`].
+#[derive(Debug, Clone)]
+pub struct PipelineSettings {
+    pub machine: MachineSettings,
+    pub orders: Vec<CharacteristicOrder>,
+    pub samples_per_rev: usize,
+    pub revs_per_block: usize,
+    pub overlap: f64,
+    pub window: WindowKind,
+    pub averaging: Averaging,
+    pub band_bins: usize,
+    pub alarm: AlarmConfig,
+    pub cache: CacheConfig,
+    pub quality: QualityConfig,
+    /// The model the calibration runs (its sample rate is set from the stream).
+    pub model: SimConfig,
+    pub no_data_timeout_ns: i64,
+    /// Copy each channel's averaged spectrum into the block output.
+    pub keep_spectra: bool,
+}
+
+/// The calibration id's drive part: the drive name in lower case, `[a-z0-9]` only.
+pub fn drive_slug(name: &str) -> String {
+    let s: String = name
+        .chars()
+        .filter(|c| c.is_ascii_alphanumeric())
+        .map(|c| c.to_ascii_lowercase())
+        .collect();
+    if s.is_empty() { "drive".into() } else { s }
+}
+
+impl PipelineSettings {
+    /// The pipeline of `machine` under the daemon's settings.
+    pub fn from_settings(s: &Settings, machine: &MachineSettings) -> Result<Self, SettingsError> {
+        let orders = machine.drive.characteristic_orders(&OrderOptions {
+            pin_fault_discs: machine.pin_fault_discs as u32,
+            ..OrderOptions::default()
+        });
+        let a = &s.analysis;
+        let window = match a.window {
+            Window::Hann => WindowKind::Hann,
+            Window::FlatTop => WindowKind::FlatTop,
+            Window::Rectangular => WindowKind::Rectangular,
+        };
+        let averaging = if a.average_alpha >= 1.0 {
+            Averaging::Exponential { alpha: 1.0 }
+        } else {
+            Averaging::Exponential {
+                alpha: a.average_alpha,
+            }
+        };
+        let al = &s.alarms;
+        let alarm = AlarmConfig {
+            on_delay: al.on_delay_blocks,
+            off_delay: al.off_delay_blocks,
+            hysteresis: Hysteresis::Fraction(al.hysteresis),
+            latching: al.latching,
+            window: SpeedWindow {
+                min_hz: machine.speed_min_hz,
+                max_hz: machine.speed_max_hz,
+                hysteresis_hz: (0.1f64).min(machine.speed_min_hz),
+            },
+            ..AlarmConfig::default()
+        };
+        alarm.validate()?;
+        let t = &s.thresholds;
+        let factors = ThresholdFactors::new(
+            Factor::Ratio(t.alert_factor),
+            Factor::Ratio(t.danger_factor),
+        )?;
+        let cache = CacheConfig {
+            bins: BinSpec {
+                speed_band_hz: t.speed_bin_hz,
+                torque_band_nm: t.torque_bin_nm,
+                ..BinSpec::default()
+            },
+            factors,
+            scale: ScaleMode::ModelUnits,
+            ..CacheConfig::new(
+                drive_slug(&machine.drive.name),
+                orders.iter().map(|o| o.name.clone()).collect(),
+            )
+        };
+        cache.validate()?;
+        Ok(Self {
+            machine: machine.clone(),
+            orders,
+            samples_per_rev: a.samples_per_rev,
+            revs_per_block: a.revs_per_block,
+            overlap: a.overlap,
+            window,
+            averaging,
+            band_bins: a.band_bins,
+            alarm,
+            cache,
+            quality: QualityConfig {
+                // The daemon reports a missing encoder from its timeout, not per block.
+                encoder_required: false,
+                ..QualityConfig::default()
+            },
+            model: SimConfig {
+                snr_db: None,
+                ..SimConfig::table2()
+            },
+            no_data_timeout_ns: (al.no_data_timeout_s * 1e9) as i64,
+            keep_spectra: true,
+        })
+    }
+
+    fn chain(&self, fs: f64, start_time_s: f64) -> ChainSettings {
+        ChainSettings {
+            tracker: TrackerSettings {
+                min_speed_hz: self.machine.speed_min_hz,
+                start_time_s,
+                ..TrackerSettings::new(fs, self.samples_per_rev, self.revs_per_block)
+                    .with_overlap(self.overlap)
+            },
+            window: self.window,
+            averaging: self.averaging,
+            band_bins: self.band_bins,
+        }
+    }
+
+    /// Shared-order tolerance of the diagnosis: half a bin, at least 0.01 orders.
+    pub fn tolerance(&self) -> f64 {
+        DEFAULT_TOLERANCE.max(0.5 / self.revs_per_block.max(1) as f64)
+    }
+}
+
+/// The shaft angle since the last reset, as a uniformly sampled time series.
+#[derive(Debug)]
+struct AngleSeries {
+    /// Time of segment sample 0 [ns].
+    start_ns: i64,
+    rate: f64,
+    /// Segment index of `values[0]`.
+    first: u64,
+    values: VecDeque<f64>,
+    /// Encoder: the last raw angle, to unwrap; tacho: the angle generator.
+    last_raw: f64,
+    unwrap_offset: f64,
+    tacho: Option<TachoAngle>,
+    /// Tacho: samples the segment has spanned so far.
+    tacho_samples: u64,
+}
+
+impl AngleSeries {
+    fn new(start_ns: i64, rate: f64) -> Self {
+        Self {
+            start_ns,
+            rate,
+            first: 0,
+            values: VecDeque::new(),
+            last_raw: f64::NAN,
+            unwrap_offset: 0.0,
+            tacho: None,
+            tacho_samples: 0,
+        }
+    }
+
+    /// Segment index just after the last value.
+    fn end(&self) -> u64 {
+        self.first + self.values.len() as u64
+    }
+
+    /// The angle at `t_rel_ns` after `start_ns`, if covered.
+    fn at(&self, t_rel_ns: f64) -> Option<f64> {
+        let u = t_rel_ns * self.rate * 1e-9 - self.first as f64;
+        if u < 0.0 || self.values.is_empty() {
+            return None;
+        }
+        let i = u.floor() as usize;
+        if i + 1 >= self.values.len() {
+            // The last sample itself is covered exactly.
+            return (i + 1 == self.values.len() && u == i as f64).then(|| self.values[i]);
+        }
+        let f = u - i as f64;
+        Some(self.values[i] + f * (self.values[i + 1] - self.values[i]))
+    }
+
+    /// Whether `t_rel_ns` lies before the series (can never be covered).
+    fn before(&self, t_rel_ns: f64) -> bool {
+        t_rel_ns * self.rate * 1e-9 < self.first as f64
+    }
+
+    /// Drops values older than segment index `keep_from`.
+    fn trim(&mut self, keep_from: u64) {
+        while self.first < keep_from && !self.values.is_empty() {
+            self.values.pop_front();
+            self.first += 1;
+        }
+    }
+}
+
+/// One accelerometer channel.
+#[derive(Debug)]
+struct Channel {
+    name: String,
+    /// Time of segment sample 0 [ns] and rate; `None` before the first batch.
+    start_ns: i64,
+    rate: f64,
+    /// Segment index of `pending[0]`.
+    next: u64,
+    pending: VecDeque<f64>,
+    chain: Option<OrderAnalysis>,
+    /// Segment index the chain expects next (a skip resets it).
+    chain_next: Option<u64>,
+    /// RMS of the last batch.
+    last_rms: f64,
+    scratch_x: Vec<f64>,
+    scratch_a: Vec<f64>,
+    reports: Vec<BlockReport>,
+}
+
+impl Channel {
+    fn new(name: String) -> Self {
+        Self {
+            name,
+            start_ns: 0,
+            rate: f64::NAN,
+            next: 0,
+            pending: VecDeque::new(),
+            chain: None,
+            chain_next: None,
+            last_rms: f64::NAN,
+            scratch_x: Vec::new(),
+            scratch_a: Vec::new(),
+            reports: Vec::new(),
+        }
+    }
+
+    fn reset(&mut self) {
+        self.rate = f64::NAN;
+        self.pending.clear();
+        self.next = 0;
+        self.chain = None;
+        self.chain_next = None;
+    }
+}
+
+/// Blocks of several channels that started at the same instant.
+#[derive(Debug)]
+struct PendingBlock {
+    start_time_s: f64,
+    parts: Vec<ChannelBlock>,
+}
+
+/// One machine, from ingest events to transitions.
+#[derive(Debug)]
+pub struct MachinePipeline {
+    settings: PipelineSettings,
+    monitor: MachineMonitor,
+    /// Origin of the trackers' clocks [ns].
+    origin_ns: Option<i64>,
+    angle: Option<AngleSeries>,
+    channels: Vec<Channel>,
+    pending_blocks: Vec<PendingBlock>,
+    baseline: Option<(f64, Arc<ModelBaseline>)>,
+    torque_nm: f64,
+    quality: QualityVerdict,
+    blocks: u64,
+    /// When the clock started, and when angle / accelerometer data last arrived [caller's clock, ns].
+    started_ns: Option<i64>,
+    last_angle_ns: Option<i64>,
+    last_accel_ns: Option<i64>,
+    /// A stream fault already reported (cleared by the data that ends it).
+    reported: Option<NotOkReason>,
+    /// RMS of the accelerometer over the last judged block.
+    running_rms: f64,
+    stalled: bool,
+    suspects: Vec<Vec<String>>,
+    block_revs: f64,
+}
+
+impl MachinePipeline {
+    pub fn new(settings: PipelineSettings) -> Result<Self, SettingsError> {
+        let monitor = MachineMonitor::new(
+            settings.machine.id.clone(),
+            &settings.orders,
+            settings.alarm.clone(),
+            settings.cache.clone(),
+        )?;
+        settings.quality.validate()?;
+        let tol = settings.tolerance();
+        let suspects = settings
+            .orders
+            .iter()
+            .map(|o| {
+                let mut s: Vec<&'static str> = settings
+                    .orders
+                    .iter()
+                    .filter(|p| (p.order - o.order).abs() <= tol)
+                    .map(|p| p.suspect)
+                    .collect();
+                s.sort_by_key(|x| SUSPECTS.iter().position(|k| k == x).unwrap_or(99));
+                s.dedup();
+                s.into_iter().map(String::from).collect()
+            })
+            .collect();
+        let channels = settings
+            .machine
+            .accel_channels
+            .iter()
+            .map(|c| Channel::new(c.clone()))
+            .collect();
+        Ok(Self {
+            torque_nm: settings.machine.torque.initial_nm(),
+            block_revs: settings.revs_per_block as f64,
+            settings,
+            monitor,
+            origin_ns: None,
+            angle: None,
+            channels,
+            pending_blocks: Vec::new(),
+            baseline: None,
+            quality: QualityVerdict::Good,
+            blocks: 0,
+            started_ns: None,
+            last_angle_ns: None,
+            last_accel_ns: None,
+            reported: None,
+            running_rms: f64::NAN,
+            stalled: false,
+            suspects,
+        })
+    }
+
+    pub fn id(&self) -> &str {
+        &self.settings.machine.id
+    }
+
+    pub fn settings(&self) -> &PipelineSettings {
+        &self.settings
+    }
+
+    pub fn monitor(&self) -> &MachineMonitor {
+        &self.monitor
+    }
+
+    /// The suspects an alarm on indicator `k` names: every component whose order
+    /// coincides with it (within the diagnosis tolerance).
+    pub fn suspects_of(&self, indicator: &str) -> &[String] {
+        self.settings
+            .orders
+            .iter()
+            .position(|o| o.name == indicator)
+            .map_or(&[], |k| self.suspects[k].as_slice())
+    }
+
+    /// Machine blocks judged so far.
+    pub fn blocks(&self) -> u64 {
+        self.blocks
+    }
+
+    /// The torque now assumed [N·m].
+    pub fn torque_nm(&self) -> f64 {
+        self.torque_nm
+    }
+
+    /// Handles one event; `now_ns` is the caller's clock (for timeouts and transition times).
+    pub fn handle(&mut self, ev: IngestEvent, now_ns: i64, out: &mut Outbox) {
+        self.start_clock(now_ns);
+        match ev {
+            IngestEvent::Accel { channel, batch } => self.on_accel(channel, batch, now_ns, out),
+            IngestEvent::Angle(b) => self.on_angle(b, now_ns, out),
+            IngestEvent::Pulses(b) => self.on_pulses(b, now_ns, out),
+            IngestEvent::Torque(b) => self.on_torque(&b),
+            IngestEvent::Gap { .. } => self.reset_streams(),
+        }
+    }
+
+    /// Checks the timeouts: no data → `no_data`; accelerometer without angle →
+    /// `encoder_missing`. Call it regularly (the daemon: every 100 ms).
+    pub fn tick(&mut self, now_ns: i64, out: &mut Outbox) {
+        let Some(started) = self.started_ns else {
+            return;
+        };
+        let timeout = self.settings.no_data_timeout_ns;
+        let stale = |t: Option<i64>| now_ns.saturating_sub(t.unwrap_or(started)) > timeout;
+        let reason = match (stale(self.last_accel_ns), stale(self.last_angle_ns)) {
+            (true, true) => Some(NotOkReason::NoData),
+            (false, true) => Some(NotOkReason::EncoderMissing),
+            _ => None,
+        };
+        if let Some(r) = reason
+            && self.reported != Some(r)
+        {
+            self.reported = Some(r);
+            self.monitor.report_fault(r, now_ns, &mut out.transitions);
+        }
+    }
+
+    /// Starts the no-data clock (the daemon calls it once at start; the first event
+    /// starts it otherwise).
+    pub fn start_clock(&mut self, now_ns: i64) {
+        self.started_ns.get_or_insert(now_ns);
+    }
+
+    /// A calibration job's outcome.
+    pub fn complete(&mut self, outcome: CalibrationOutcome) -> Result<(), CalibrationError> {
+        self.monitor.complete(outcome).map(|_| ())
+    }
+
+    /// See [`MachineMonitor::acknowledge`].
+    pub fn acknowledge(
+        &mut self,
+        indicator: Option<&str>,
+        now_ns: i64,
+        out: &mut Outbox,
+    ) -> Result<usize, crate::monitor::alarm::UnknownIndicator> {
+        self.monitor
+            .acknowledge(indicator, now_ns, &mut out.transitions)
+    }
+
+    /// New thresholds and alarm settings, in place: alarm states are kept; every
+    /// calibration is made again (new ids). Analysis settings (K, R, window) and the
+    /// machine's streams are not changed by a reload.
+    pub fn reload(&mut self, new: &PipelineSettings) -> Result<(), SettingsError> {
+        self.monitor
+            .reconfigure(new.alarm.clone(), new.cache.clone())?;
+        self.settings.alarm = new.alarm.clone();
+        self.settings.cache = new.cache.clone();
+        self.settings.no_data_timeout_ns = new.no_data_timeout_ns;
+        if let TorqueSource::Fixed { nm } = new.machine.torque {
+            self.torque_nm = nm;
+        }
+        self.settings.machine.torque = new.machine.torque;
+        self.settings.machine.speed_min_hz = new.machine.speed_min_hz;
+        self.settings.machine.speed_max_hz = new.machine.speed_max_hz;
+        Ok(())
+    }
+
+    /// The alarm status now.
+    pub fn status(&self) -> MachineStatus {
+        self.monitor.status()
+    }
+
+    /// The operating-point label of the current bin, empty if none.
+    pub fn operating_point(&self) -> String {
+        self.monitor
+            .bin()
+            .map(|b| self.settings.cache.bins.label(&b))
+            .unwrap_or_default()
+    }
+
+    fn origin(&mut self, t_ns: i64) -> i64 {
+        *self.origin_ns.get_or_insert(t_ns)
+    }
+
+    fn reset_streams(&mut self) {
+        self.angle = None;
+        for c in &mut self.channels {
+            c.reset();
+        }
+        self.pending_blocks.clear();
+        self.quality = QualityVerdict::Good;
+    }
+
+    fn on_torque(&mut self, b: &SampleBatch) {
+        if !matches!(self.settings.machine.torque, TorqueSource::Stream { .. }) || b.values.is_empty()
+        {
+            return;
+        }
+        let mean = b.values.iter().map(|&v| f64::from(v)).sum::<f64>() / b.values.len() as f64;
+        if mean.is_finite() {
+            self.torque_nm = mean;
+        }
+    }
+
+    fn on_accel(&mut self, channel: usize, b: SampleBatch, now_ns: i64, out: &mut Outbox) {
+        let Some(old_rate) = self.channels.get(channel).map(|c| c.rate) else {
+            return;
+        };
+        self.last_accel_ns = Some(now_ns);
+        if self.reported == Some(NotOkReason::NoData) {
+            self.reported = None;
+        }
+        let rate = b.sample_rate_hz;
+        if old_rate.is_finite() && old_rate != rate {
+            out.notes.push(format!(
+                "machine {}: channel {} changed its sample rate from {old_rate} Hz to {rate} Hz: \
+                 analysis and calibration restarted",
+                self.settings.machine.id, self.channels[channel].name
+            ));
+            self.reset_streams();
+            self.baseline = None;
+            let _ = self.monitor.reload(None);
+        }
+        self.origin(b.first_sample_ns);
+        let v = check_samples(&b.values, &self.settings.quality);
+        self.quality = self.quality.and(v);
+        let ch = &mut self.channels[channel];
+        if !ch.rate.is_finite() {
+            ch.rate = rate;
+            ch.start_ns = b.first_sample_ns;
+            ch.next = 0;
+        }
+        let n = b.values.len().max(1) as f64;
+        ch.last_rms = (b.values.iter().map(|&x| f64::from(x).powi(2)).sum::<f64>() / n).sqrt();
+        ch.pending.extend(b.values.iter().map(|&x| f64::from(x)));
+        // Bound the backlog (no angle for a long time): keep the newest MAX_WAIT_S.
+        let cap = (MAX_WAIT_S * rate).ceil() as usize;
+        if ch.pending.len() > cap {
+            let drop = ch.pending.len() - cap;
+            ch.pending.drain(..drop);
+            ch.next += drop as u64;
+        }
+        if self.baseline.is_none() {
+            let chain = self.settings.chain(rate, 0.0);
+            let model = SimConfig {
+                fs_hz: rate,
+                ..self.settings.model.clone()
+            };
+            self.baseline = Some((
+                rate,
+                Arc::new(ModelBaseline::new(
+                    self.settings.machine.drive.clone(),
+                    model,
+                    chain,
+                    self.settings.orders.clone(),
+                )),
+            ));
+        }
+        self.drain(now_ns, out);
+    }
+
+    fn on_angle(&mut self, b: AngleBatch, now_ns: i64, out: &mut Outbox) {
+        if !matches!(self.settings.machine.angle_source, AngleSource::Encoder) {
+            return;
+        }
+        self.last_angle_ns = Some(now_ns);
+        if matches!(
+            self.reported,
+            Some(NotOkReason::EncoderMissing | NotOkReason::NoData)
+        ) {
+            self.reported = None;
+        }
+        self.origin(b.first_sample_ns);
+        let rate = b.sample_rate_hz;
+        if self.angle.as_ref().is_some_and(|a| a.rate != rate) {
+            self.reset_streams();
+        }
+        let a = self
+            .angle
+            .get_or_insert_with(|| AngleSeries::new(b.first_sample_ns, rate));
+        let first_value = a.values.back().copied();
+        for &raw in &b.angle_rad {
+            if a.last_raw.is_finite() {
+                let d = raw - a.last_raw;
+                // Unwrap: the shaft turns less than half a turn between samples.
+                if d > std::f64::consts::PI {
+                    a.unwrap_offset -= std::f64::consts::TAU;
+                } else if d < -std::f64::consts::PI {
+                    a.unwrap_offset += std::f64::consts::TAU;
+                }
+            }
+            a.last_raw = raw;
+            a.values.push_back(raw + a.unwrap_offset);
+        }
+        let advance = match (first_value, a.values.back()) {
+            (Some(f), Some(&l)) => (l - f).abs(),
+            (None, Some(&l)) => (l - a.values.front().copied().unwrap_or(l)).abs(),
+            _ => 0.0,
+        };
+        let span_s = b.angle_rad.len() as f64 / rate;
+        self.check_stall(advance, span_s, now_ns, out);
+        self.drain(now_ns, out);
+    }
+
+    fn on_pulses(&mut self, b: PulseBatch, now_ns: i64, out: &mut Outbox) {
+        let AngleSource::Tacho { pulses_per_rev } = self.settings.machine.angle_source else {
+            return;
+        };
+        self.last_angle_ns = Some(now_ns);
+        if matches!(
+            self.reported,
+            Some(NotOkReason::EncoderMissing | NotOkReason::NoData)
+        ) {
+            self.reported = None;
+        }
+        self.origin(b.first_sample_ns);
+        let rate = b.sample_rate_hz;
+        if self.angle.as_ref().is_some_and(|a| a.rate != rate) {
+            self.reset_streams();
+        }
+        let a = self.angle.get_or_insert_with(|| {
+            let mut s = AngleSeries::new(b.first_sample_ns, rate);
+            s.tacho = TachoAngle::new(pulses_per_rev, rate, 0.0).ok();
+            s
+        });
+        let base = a.tacho_samples;
+        a.tacho_samples += u64::from(b.sample_count);
+        let times: Vec<f64> = b
+            .pulse_sample_index
+            .iter()
+            .map(|&i| (base + u64::from(i)) as f64 / rate)
+            .collect();
+        let before = a.values.back().copied();
+        let mut angles = Vec::new();
+        let Some(t) = a.tacho.as_mut() else {
+            return;
+        };
+        let first = t.push_pulses(&times, &mut angles);
+        if a.values.is_empty() {
+            a.first = first;
+        }
+        a.values.extend(angles);
+        let after = a.values.back().copied();
+        // No pulse in a whole batch spanning more than a revolution's worth at the
+        // lowest monitored speed: the shaft does not turn (or the tacho is stuck).
+        let span_s = f64::from(b.sample_count) / rate;
+        let advance = match (before, after) {
+            (Some(x), Some(y)) => y - x,
+            (None, Some(_)) => 1.0,
+            _ => 0.0,
+        };
+        if b.pulse_sample_index.is_empty() && span_s * self.settings.machine.speed_min_hz >= 1.0 {
+            self.check_stall(0.0, span_s, now_ns, out);
+        } else if advance > 0.0 {
+            self.check_stall(advance.max(1.0), span_s, now_ns, out);
+        }
+        self.drain(now_ns, out);
+    }
+
+    /// An angle batch that did not advance: a stalled encoder if the drive still
+    /// vibrates, a stopped drive if it does not.
+    fn check_stall(&mut self, advance_rad: f64, span_s: f64, now_ns: i64, out: &mut Outbox) {
+        let min_adv = self.settings.quality.stall_min_advance_rad;
+        if advance_rad >= min_adv || span_s <= 0.0 {
+            if self.stalled {
+                self.stalled = false;
+                if self.reported == Some(NotOkReason::EncoderStalled) {
+                    self.reported = None;
+                }
+            }
+            return;
+        }
+        self.stalled = true;
+        let rms = self
+            .channels
+            .iter()
+            .map(|c| c.last_rms)
+            .filter(|r| r.is_finite())
+            .fold(f64::NAN, f64::max);
+        let vibrating = rms.is_finite()
+            && (self.running_rms.is_nan() && rms > 0.0
+                || rms >= STALL_RMS_FRACTION * self.running_rms);
+        if vibrating {
+            if self.reported != Some(NotOkReason::EncoderStalled) {
+                self.reported = Some(NotOkReason::EncoderStalled);
+                self.monitor
+                    .report_fault(NotOkReason::EncoderStalled, now_ns, &mut out.transitions);
+            }
+        } else {
+            // Stopped: judge an empty block at zero speed, which makes the machine inactive.
+            let st = self.monitor.status();
+            let block = BlockInput {
+                block_start_ns: st.block_end_ns,
+                block_end_ns: now_ns,
+                time_ns: now_ns,
+                point: OperatingPoint::new(0.0, self.torque_nm),
+                quality: QualityVerdict::Good,
+                values: &[],
+                noise_floor: &[],
+            };
+            if self.monitor.status().level != Level::Inactive {
+                let _ = self.monitor.process_block(&block, &mut out.transitions);
+            }
+        }
+    }
+
+    /// Feeds every accelerometer sample the angle now covers into its channel chain.
+    fn drain(&mut self, now_ns: i64, out: &mut Outbox) {
+        let Some(angle) = self.angle.as_ref() else {
+            return;
+        };
+        let origin = self.origin_ns.unwrap_or(angle.start_ns);
+        let floor_hw = floor_half_width_bins(1.0 / self.settings.revs_per_block.max(1) as f64);
+        let mut keep_from = angle.end();
+        for ch in &mut self.channels {
+            if !ch.rate.is_finite() || ch.pending.is_empty() {
+                continue;
+            }
+            let offset_ns = (ch.start_ns - angle.start_ns) as f64;
+            let step_ns = 1e9 / ch.rate;
+            ch.scratch_x.clear();
+            ch.scratch_a.clear();
+            let mut taken = 0usize;
+            let mut first_idx = None;
+            for (j, &x) in ch.pending.iter().enumerate() {
+                let idx = ch.next + j as u64;
+                let t_rel = offset_ns + idx as f64 * step_ns;
+                match angle.at(t_rel) {
+                    Some(a) => {
+                        first_idx.get_or_insert(idx);
+                        ch.scratch_x.push(x);
+                        ch.scratch_a.push(a);
+                        taken = j + 1;
+                    }
+                    None if angle.before(t_rel) => taken = j + 1,
+                    None => break,
+                }
+            }
+            ch.pending.drain(..taken);
+            ch.next += taken as u64;
+            // The angle needed next for this channel.
+            let t_next = offset_ns + ch.next as f64 * step_ns;
+            let u_next = (t_next * angle.rate * 1e-9).floor().max(0.0) as u64;
+            keep_from = keep_from.min(u_next.saturating_sub(1));
+            let Some(first_idx) = first_idx else {
+                continue;
+            };
+            if ch.chain_next != Some(first_idx) || ch.chain.is_none() {
+                let t0_s = (ch.start_ns - origin) as f64 * 1e-9 + first_idx as f64 / ch.rate;
+                let chain = self.settings.chain(ch.rate, t0_s);
+                match &mut ch.chain {
+                    Some(c) if ch.chain_next.is_some() => c.reset(t0_s),
+                    _ => match OrderAnalysis::new(&chain, &self.settings.orders) {
+                        Ok(c) => ch.chain = Some(c),
+                        Err(e) => {
+                            out.notes.push(format!(
+                                "machine {}: channel {}: the analysis cannot run at {} Hz: {e}",
+                                self.settings.machine.id, ch.name, ch.rate
+                            ));
+                            continue;
+                        }
+                    },
+                }
+            }
+            ch.chain_next = Some(first_idx + ch.scratch_x.len() as u64);
+            if let Some(c) = ch.chain.as_mut() {
+                c.push_reports(&ch.scratch_x, &ch.scratch_a, floor_hw, &mut ch.reports);
+            }
+        }
+        if let Some(a) = self.angle.as_mut() {
+            a.trim(keep_from);
+            // Bound the angle backlog when a channel is silent.
+            let cap = (MAX_WAIT_S * a.rate).ceil() as usize;
+            if a.values.len() > cap {
+                let end = a.end();
+                a.trim(end - cap as u64);
+            }
+        }
+        self.collect_blocks(now_ns, out);
+    }
+
+    /// Groups channel blocks by start instant and judges complete groups.
+    fn collect_blocks(&mut self, now_ns: i64, out: &mut Outbox) {
+        let active = self.channels.iter().filter(|c| c.chain.is_some()).count();
+        for (ci, ch) in self.channels.iter_mut().enumerate() {
+            for report in ch.reports.drain(..) {
+                let period = report.end_time_s - report.start_time_s;
+                let tol = 0.5 * period / self.block_revs.max(1.0);
+                let part = ChannelBlock {
+                    channel: ci,
+                    report,
+                };
+                match self
+                    .pending_blocks
+                    .iter_mut()
+                    .find(|p| (p.start_time_s - part.report.start_time_s).abs() <= tol)
+                {
+                    Some(p) => p.parts.push(part),
+                    None => self.pending_blocks.push(PendingBlock {
+                        start_time_s: part.report.start_time_s,
+                        parts: vec![part],
+                    }),
+                }
+            }
+        }
+        self.pending_blocks
+            .sort_by(|a, b| a.start_time_s.total_cmp(&b.start_time_s));
+        // A group is judged when every active channel is in it, or when a later
+        // group is complete (a channel missed this one).
+        let complete = |p: &PendingBlock| p.parts.len() >= active.max(1);
+        let Some(last_complete) = self.pending_blocks.iter().rposition(complete) else {
+            return;
+        };
+        let ready: Vec<PendingBlock> = self.pending_blocks.drain(..=last_complete).collect();
+        for g in ready {
+            self.judge(g, now_ns, out);
+        }
+    }
+
+    fn judge(&mut self, g: PendingBlock, now_ns: i64, out: &mut Outbox) {
+        let Some(first) = g.parts.first() else {
+            return;
+        };
+        let origin = self.origin_ns.unwrap_or(0);
+        let r = &first.report;
+        let to_ns = |s: f64| origin.saturating_add((s * 1e9).round() as i64);
+        let block_start_ns = to_ns(r.start_time_s);
+        let block_end_ns = to_ns(r.end_time_s);
+        let speed_hz = r.speed.mean_hz * f64::from(r.direction);
+        let n = self.settings.orders.len();
+        // Per indicator the worst channel: the largest value.
+        let mut values = vec![f64::NAN; n];
+        let mut floors = vec![f64::NAN; n];
+        let mut from = vec![0usize; n];
+        for p in &g.parts {
+            for (k, ind) in p.report.indicators.iter().enumerate().take(n) {
+                let v = ind.amplitude_rms;
+                if v.is_finite() && !(values[k] >= v) {
+                    values[k] = v;
+                    floors[k] = p.report.noise_floor.get(k).copied().unwrap_or(f64::NAN);
+                    from[k] = p.channel;
+                }
+            }
+        }
+        let quality = std::mem::replace(&mut self.quality, QualityVerdict::Good);
+        let block = BlockInput {
+            block_start_ns,
+            block_end_ns,
+            time_ns: now_ns,
+            point: OperatingPoint::new(speed_hz, self.torque_nm),
+            quality,
+            values: &values,
+            noise_floor: &floors,
+        };
+        if let Some(job) = self.monitor.process_block(&block, &mut out.transitions)
+            && let Some((_, src)) = &self.baseline
+        {
+            out.jobs.push((job, Arc::clone(src)));
+        }
+        self.blocks += 1;
+        if quality.is_good() {
+            self.running_rms = g
+                .parts
+                .iter()
+                .map(|p| self.channels[p.channel].last_rms)
+                .fold(f64::NAN, f64::max);
+        }
+        let st = self.monitor.status();
+        let indicators = self
+            .settings
+            .orders
+            .iter()
+            .enumerate()
+            .map(|(k, o)| {
+                let s = st.indicators.get(k);
+                proto::Indicator {
+                    name: o.name.clone(),
+                    family: o.family.to_owned(),
+                    order: o.order,
+                    channel: self.channels[from[k]].name.clone(),
+                    value: values[k],
+                    alert: s.map_or(f64::NAN, |s| s.alert),
+                    danger: s.map_or(f64::NAN, |s| s.danger),
+                    level: proto_level(s.map_or(Level::NotOk, |s| s.level)) as i32,
+                }
+            })
+            .collect();
+        let spectra = if self.settings.keep_spectra {
+            g.parts
+                .iter()
+                .map(|p| {
+                    (
+                        self.channels[p.channel].name.clone(),
+                        p.report.averaged_rms.clone(),
+                    )
+                })
+                .collect()
+        } else {
+            Vec::new()
+        };
+        out.blocks.push(BlockOutput {
+            sequence: self.blocks,
+            block_start_ns,
+            block_end_ns,
+            revolutions: self.block_revs,
+            speed_hz,
+            torque_nm: self.torque_nm,
+            order_resolution: 1.0 / self.block_revs,
+            operating_point: self.operating_point(),
+            calibration_id: st.calibration_id.clone().unwrap_or_default(),
+            indicators,
+            spectra,
+            quality: quality.reason(),
+            duration_s: r.end_time_s - r.start_time_s,
+        });
+    }
+}
+
+/// The protobuf level of a monitor level.
+pub fn proto_level(l: Level) -> proto::Level {
+    match l {
+        Level::Ok => proto::Level::Ok,
+        Level::Alert => proto::Level::Alert,
+        Level::Danger => proto::Level::Danger,
+        Level::NotOk => proto::Level::NotOk,
+        Level::Inactive => proto::Level::Inactive,
+    }
+}

@@ -1,0 +1,377 @@
+//! The daemon's per-machine pipeline on simulated data, with no network: the same
+//! [`MachinePipeline`] the daemon runs on its worker threads, fed the ingest events the
+//! daemon's subscribers would produce from `cyclomon simulate --publish`.
+//!
+//! Faults are injected at a severity that lifts their fault order by 6 dB at SNR 10 dB
+//! (found for each family by the model itself, see `severity_for_rise`); each must be
+//! raised within 10 blocks of its onset, naming the right suspect, and a healthy drive
+//! must stay quiet over a long run.
+
+use cyclomon::drive::DriveGeometry;
+use cyclomon::drive::orders::FaultKind;
+use cyclomon::dsp::analysis::{ChainSettings, OrderAnalysis};
+use cyclomon::dsp::spectrum::Averaging;
+use cyclomon::dsp::tracker::TrackerSettings;
+use cyclomon::model::profile::MotionProfile;
+use cyclomon::model::simulator::{FaultSpec, SimConfig, Simulator};
+use cyclomon::monitor::Level;
+use cyclomon::service::config::Settings;
+use cyclomon::service::ingest::{GapCause, IngestEvent, StreamId};
+use cyclomon::service::pipeline::{MachinePipeline, Outbox, PipelineSettings};
+use cyclomon::service::proto::{AngleBatch, Quantity, SampleBatch};
+
+const FS: f64 = 25_600.0;
+const SPEED: f64 = 4.0;
+const TORQUE: f64 = 20.0;
+const SNR_DB: f64 = 10.0;
+const BATCH: usize = 2560;
+const T0_NS: i64 = 1_700_000_000_000_000_000;
+
+fn settings() -> PipelineSettings {
+    let s = Settings::defaults().expect("defaults");
+    let m = s.machines[0].clone();
+    PipelineSettings::from_settings(&s, &m).expect("pipeline settings")
+}
+
+fn sim_config(faults: Vec<FaultSpec>, seed: u64) -> SimConfig {
+    SimConfig {
+        fs_hz: FS,
+        // σ of the noise is set from the first 20 s (healthy: every onset is later).
+        samples: (20.0 * FS) as u64,
+        profile: MotionProfile::Constant { speed_hz: SPEED },
+        torque_nm: TORQUE,
+        faults,
+        snr_db: Some(SNR_DB),
+        seed,
+        ..SimConfig::table2()
+    }
+}
+
+/// Everything a run produced.
+#[derive(Default)]
+struct Run {
+    out: Outbox,
+    /// (stream time of the block end [s], transitions of that step)
+    blocks: Vec<(f64, Vec<cyclomon::monitor::Transition>)>,
+}
+
+/// Streams `seconds` of the simulator into a pipeline, running calibration jobs inline.
+/// `encoder(t, angle)` may alter the encoder angle (a stalled encoder).
+fn run(
+    p: &mut MachinePipeline,
+    sim: &mut Simulator,
+    seconds: f64,
+    start_index: u64,
+    mut encoder: impl FnMut(f64, f64) -> f64,
+) -> Run {
+    let mut r = Run::default();
+    let n_batches = (seconds * FS / BATCH as f64).ceil() as u64;
+    let mut x = vec![0.0; BATCH];
+    let mut a = vec![0.0; BATCH];
+    for k in 0..n_batches {
+        let seq = start_index / BATCH as u64 + k;
+        let index = seq * BATCH as u64;
+        let t_ns = T0_NS + (index as f64 * 1e9 / FS).round() as i64;
+        sim.next_batch(BATCH, &mut x, &mut a);
+        let t_s = index as f64 / FS;
+        let angle: Vec<f64> = a
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| encoder(t_s + i as f64 / FS, v))
+            .collect();
+        let mut out = Outbox::default();
+        let now = t_ns + (BATCH as f64 * 1e9 / FS) as i64;
+        p.handle(
+            IngestEvent::Accel {
+                channel: 0,
+                batch: SampleBatch {
+                    sensor_id: "sim-accel-a1".into(),
+                    sequence: seq,
+                    first_sample_ns: t_ns,
+                    sample_rate_hz: FS,
+                    quantity: Quantity::AccelerationMS2 as i32,
+                    values: x.iter().map(|&v| v as f32).collect(),
+                },
+            },
+            now,
+            &mut out,
+        );
+        p.handle(
+            IngestEvent::Angle(AngleBatch {
+                sensor_id: "sim-encoder".into(),
+                sequence: seq,
+                first_sample_ns: t_ns,
+                sample_rate_hz: FS,
+                angle_rad: angle,
+            }),
+            now,
+            &mut out,
+        );
+        p.tick(now, &mut out);
+        for (job, src) in out.jobs.drain(..) {
+            p.complete(job.run(src.as_ref())).expect("calibration");
+        }
+        if !out.blocks.is_empty() || !out.transitions.is_empty() {
+            r.blocks.push((t_s, out.transitions.clone()));
+        }
+        r.out.transitions.append(&mut out.transitions);
+        r.out.blocks.append(&mut out.blocks);
+    }
+    r
+}
+
+#[test]
+fn a_healthy_drive_calibrates_and_stays_quiet() {
+    let mut p = MachinePipeline::new(settings()).expect("pipeline");
+    let drive = DriveGeometry::fca25g29();
+    let mut sim = Simulator::new(&drive, &sim_config(vec![], 11)).expect("sim");
+    let r = run(&mut p, &mut sim, 600.0, 0, |_, a| a);
+    let blocks = &r.out.blocks;
+    assert!(blocks.len() >= 50, "blocks: {}", blocks.len());
+    for b in blocks.iter().rev().take(3) {
+        for i in &b.indicators {
+            eprintln!(
+                "{} {:.4e} alert {:.4e} ratio {:.2}",
+                i.name,
+                i.value,
+                i.alert,
+                i.value / i.alert
+            );
+        }
+    }
+    let raised: Vec<_> = r
+        .out
+        .transitions
+        .iter()
+        .filter(|t| t.level.is_raised())
+        .collect();
+    assert!(raised.is_empty(), "healthy drive raised {raised:#?}");
+    let st = p.status();
+    assert_eq!(st.level, Level::Ok);
+    assert!(st.calibration_id.is_some());
+}
+
+/// Mean band power of every indicator over a run of `seconds` (linear average).
+fn band_power(faults: Vec<FaultSpec>, snr: Option<f64>, seconds: f64, seed: u64) -> Vec<f64> {
+    let ps = settings();
+    let drive = DriveGeometry::fca25g29();
+    let cfg = SimConfig {
+        snr_db: snr,
+        ..sim_config(faults, seed)
+    };
+    let mut sim = Simulator::new(&drive, &cfg).expect("sim");
+    let chain = ChainSettings {
+        tracker: TrackerSettings {
+            min_speed_hz: ps.machine.speed_min_hz,
+            ..TrackerSettings::new(FS, ps.samples_per_rev, ps.revs_per_block)
+                .with_overlap(ps.overlap)
+        },
+        window: ps.window,
+        averaging: Averaging::Linear,
+        band_bins: ps.band_bins,
+    };
+    let mut an = OrderAnalysis::new(&chain, &ps.orders).expect("chain");
+    let n = (seconds * FS) as usize;
+    let mut x = vec![0.0; 8192];
+    let mut a = vec![0.0; 8192];
+    let mut left = n;
+    // Skip the SDOF's start-up transient (3 time constants).
+    let mut warm = (7.0 * FS) as usize;
+    while warm > 0 {
+        let m = warm.min(8192);
+        sim.next_batch(m, &mut x, &mut a);
+        warm -= m;
+    }
+    while left > 0 {
+        let m = left.min(8192);
+        sim.next_batch(m, &mut x, &mut a);
+        an.push(&x[..m], &a[..m], |_, _| {});
+        left -= m;
+    }
+    let amp = an.amplitude_rms();
+    an.indicators_of(&amp)
+        .iter()
+        .map(|i| i.amplitude_rms.powi(2))
+        .collect()
+}
+
+/// The severity at which the fault lifts the band RMS at its order by `rise_db` over
+/// the healthy drive at SNR 10 dB. Per bin the spectrum is linear in the severity s,
+/// so the noise-free band power is a quadratic a + b·s + c·s² (found from s = 0, 1, 2);
+/// the noise adds its own power n², measured on the healthy noisy run.
+fn severity_for_rise(kind: FaultKind, rise_db: f64) -> f64 {
+    let ps = settings();
+    let k = ps
+        .orders
+        .iter()
+        .position(|o| o.name == kind.as_str())
+        .expect("fault indicator");
+    let fault = |severity: f64| FaultSpec {
+        kind,
+        discs: 1,
+        severity,
+        onset_s: 0.0,
+    };
+    let secs = 120.0;
+    let p0 = band_power(vec![], None, secs, 1)[k];
+    let p1 = band_power(vec![fault(1.0)], None, secs, 1)[k];
+    let p2 = band_power(vec![fault(2.0)], None, secs, 1)[k];
+    let noisy = band_power(vec![], Some(SNR_DB), 4.0 * secs, 5)[k];
+    let (_a, c) = (p0, (p2 - 2.0 * p1 + p0) / 2.0);
+    let b = p1 - p0 - c;
+    let target = 10f64.powf(rise_db / 10.0) * noisy;
+    // a + b s + c s² + (noisy − a) = target
+    let rhs = target - noisy;
+    assert!(c > 0.0, "{kind:?}: fault power does not grow with severity");
+    let s = (-b + (b * b + 4.0 * c * rhs).sqrt()) / (2.0 * c);
+    assert!(s.is_finite() && s > 0.0, "{kind:?}: severity {s}");
+    s
+}
+
+#[test]
+fn each_fault_family_lifted_6_db_at_snr_10_db_is_raised_within_10_blocks() {
+    let drive = DriveGeometry::fca25g29();
+    let onset = 150.0;
+    for kind in FaultKind::ALL {
+        let severity = severity_for_rise(kind, 6.0);
+        let mut p = MachinePipeline::new(settings()).expect("pipeline");
+        let faults = vec![FaultSpec {
+            kind,
+            discs: 1,
+            severity,
+            onset_s: onset,
+        }];
+        let mut sim = Simulator::new(&drive, &sim_config(faults, 21)).expect("sim");
+        let r = run(&mut p, &mut sim, onset + 200.0, 0, |_, a| a);
+        let onset_ns = T0_NS + (onset * 1e9) as i64;
+        let early: Vec<_> = r
+            .out
+            .transitions
+            .iter()
+            .filter(|t| t.level.is_raised() && t.block_end_ns < onset_ns)
+            .collect();
+        assert!(early.is_empty(), "{kind:?}: raised before the onset: {early:#?}");
+        let blocks_after: Vec<_> = r
+            .out
+            .blocks
+            .iter()
+            .filter(|b| b.block_end_ns > onset_ns)
+            .collect();
+        let raised = r.out.transitions.iter().find(|t| {
+            t.level.is_raised()
+                && t.indicator == kind.as_str()
+                && p.suspects_of(&t.indicator).iter().any(|s| s == kind.as_str())
+        });
+        for b in &blocks_after {
+            let i = b.indicators.iter().find(|i| i.name == kind.as_str()).expect("indicator");
+            eprintln!("{kind:?} block end {:.1} s: value {:.3e} alert {:.3e} ratio {:.2}", (b.block_end_ns - onset_ns) as f64 * 1e-9, i.value, i.alert, i.value / i.alert);
+        }
+        let Some(t) = raised else {
+            let last = blocks_after.last().expect("blocks after onset");
+            panic!(
+                "{kind:?} (severity {severity:.3}) never raised; last block: {:#?}",
+                last.indicators
+            );
+        };
+        let within = blocks_after
+            .iter()
+            .position(|b| b.block_end_ns >= t.block_end_ns)
+            .expect("the alarm's block")
+            + 1;
+        eprintln!(
+            "{kind:?}: severity {severity:.3} raised {} in block {within} after the onset, suspects {:?}",
+            t.level.as_str(),
+            p.suspects_of(&t.indicator)
+        );
+        assert!(within <= 10, "{kind:?}: raised only in block {within}");
+    }
+}
+
+#[test]
+fn a_stalled_encoder_is_not_ok_and_suppresses_condition_alarms() {
+    let drive = DriveGeometry::fca25g29();
+    let mut p = MachinePipeline::new(settings()).expect("pipeline");
+    // A strong disc-lobe fault from the start of the stall on: the encoder is the problem.
+    let stall = 150.0;
+    let faults = vec![FaultSpec {
+        kind: FaultKind::DiscLobe,
+        discs: 1,
+        severity: 5.0,
+        onset_s: stall,
+    }];
+    let mut sim = Simulator::new(&drive, &sim_config(faults, 3)).expect("sim");
+    let mut frozen = None;
+    let r = run(&mut p, &mut sim, stall + 120.0, 0, |t, a| {
+        if t < stall {
+            a
+        } else {
+            *frozen.get_or_insert(a)
+        }
+    });
+    let not_ok = r
+        .out
+        .transitions
+        .iter()
+        .find(|t| t.level == Level::NotOk)
+        .expect("not_ok");
+    assert_eq!(
+        not_ok.reason,
+        Some(cyclomon::monitor::NotOkReason::EncoderStalled)
+    );
+    let stall_ns = T0_NS + (stall * 1e9) as i64;
+    assert!(not_ok.time_ns >= stall_ns && not_ok.time_ns < stall_ns + 1_000_000_000);
+    assert!(
+        !r.out.transitions.iter().any(|t| t.level.is_raised()),
+        "condition alarms while the encoder is stalled"
+    );
+    assert_eq!(p.status().level, Level::NotOk);
+}
+
+#[test]
+fn a_sequence_gap_restarts_the_block_without_an_alarm() {
+    let drive = DriveGeometry::fca25g29();
+    let mut p = MachinePipeline::new(settings()).expect("pipeline");
+    let mut sim = Simulator::new(&drive, &sim_config(vec![], 4)).expect("sim");
+    let first = run(&mut p, &mut sim, 120.0, 0, |_, a| a);
+    let before = p.blocks();
+    assert!(before >= 8);
+    let mut out = Outbox::default();
+    p.handle(
+        IngestEvent::Gap {
+            stream: StreamId::Accel(0),
+            cause: GapCause::Sequence { lost: 3 },
+        },
+        T0_NS,
+        &mut out,
+    );
+    // Three batches lost: skip them in the simulator too.
+    let mut x = vec![0.0; BATCH];
+    let mut a = vec![0.0; BATCH];
+    for _ in 0..3 {
+        sim.next_batch(BATCH, &mut x, &mut a);
+    }
+    let start = (120.0 * FS / BATCH as f64).ceil() as u64 * BATCH as u64 + 3 * BATCH as u64;
+    let second = run(&mut p, &mut sim, 60.0, start, |_, a| a);
+    assert!(out.transitions.is_empty() && first.out.transitions.iter().all(|t| !t.level.is_raised()));
+    // A fresh block needs R revolutions after the gap: none within 87 / 4 Hz = 21.75 s.
+    let first_after = second.out.blocks.first().expect("blocks after the gap");
+    let gap_end_ns = T0_NS + (start as f64 * 1e9 / FS) as i64;
+    assert!(first_after.block_start_ns >= gap_end_ns);
+    assert!(second.out.transitions.iter().all(|t| !t.level.is_raised()));
+}
+
+#[test]
+fn tmp_check_rise() {
+    for kind in FaultKind::ALL {
+        let ps = settings();
+        let k = ps.orders.iter().position(|o| o.name == kind.as_str()).unwrap();
+        let s = severity_for_rise(kind, 6.0);
+        let f = FaultSpec { kind, discs: 1, severity: s, onset_s: 0.0 };
+        let h = band_power(vec![], Some(SNR_DB), 480.0, 5)[k];
+        let h2 = band_power(vec![], Some(SNR_DB), 480.0, 21)[k];
+        let g = band_power(vec![f], Some(SNR_DB), 480.0, 21)[k];
+        let c0 = band_power(vec![], None, 120.0, 1)[k];
+        let c1 = band_power(vec![f], None, 120.0, 1)[k];
+        eprintln!("{kind:?} s {s:.2}: healthy {h:.3e} / {h2:.3e}, faulty {g:.3e}, rise {:.2} dB; clean {c0:.3e} -> {c1:.3e}", 10.0 * (g / h).log10());
+    }
+}
