@@ -16,6 +16,7 @@
 //! | [`http`]    | `/metrics`, `/healthz`, `/readyz` |
 //! | [`source`]  | simulator or recording → paced sensor batches on Zenoh (`simulate --publish`, `replay`) |
 //! | [`logging`] | `tracing` subscriber set-up (text or JSON lines) |
+//! | [`notify`]  | systemd `sd_notify` (READY, RELOADING, STOPPING, STATUS) and the watchdog fed by worker heartbeats |
 //!
 //! Conventions: times in ns since the Unix epoch (UTC), sample rates in Hz, amplitudes RMS,
 //! orders per input revolution. Backpressure is chosen at every edge and every drop is
@@ -28,6 +29,7 @@ pub mod ingest;
 pub mod keys;
 pub mod logging;
 pub mod metrics;
+pub mod notify;
 pub mod proto;
 pub mod session;
 pub mod source;
