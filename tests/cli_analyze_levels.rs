@@ -85,8 +85,8 @@ fn healthy_record_is_ok_everywhere_and_names_its_calibration() {
         assert_eq!(i["level"], "ok", "{i}");
         let (a, d) = (i["alert"].as_f64().unwrap(), i["danger"].as_f64().unwrap());
         assert!(a > 0.0 && d > a, "{i}");
-        // The daemon's defaults: 6 dB and 12 dB over the same baseline.
-        assert!((d / a - 10f64.powf(6.0 / 20.0)).abs() < 1e-9, "{i}");
+        // Default alert 3 dB and danger 12 dB over the same baseline: 9 dB apart.
+        assert!((d / a - 10f64.powf(9.0 / 20.0)).abs() < 1e-9, "{i}");
     }
     assert_eq!(v["diagnosis"]["level"], "ok");
     assert!(suspects(&v).is_empty());

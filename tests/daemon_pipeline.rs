@@ -125,19 +125,20 @@ fn a_healthy_drive_calibrates_and_stays_quiet() {
     let mut p = MachinePipeline::new(settings()).expect("pipeline");
     let drive = DriveGeometry::fca25g29();
     let mut sim = Simulator::new(&drive, &sim_config(vec![], 11)).expect("sim");
-    let r = run(&mut p, &mut sim, 600.0, 0, |_, a| a);
+    // Half an hour of machine time: about 165 blocks.
+    let r = run(&mut p, &mut sim, 1800.0, 0, |_, a| a);
     let blocks = &r.out.blocks;
-    assert!(blocks.len() >= 50, "blocks: {}", blocks.len());
-    for b in blocks.iter().rev().take(3) {
-        for i in &b.indicators {
-            eprintln!(
-                "{} {:.4e} alert {:.4e} ratio {:.2}",
-                i.name,
-                i.value,
-                i.alert,
-                i.value / i.alert
-            );
-        }
+    assert!(blocks.len() >= 160, "blocks: {}", blocks.len());
+    // Every indicator judged, well under its alert limit on average.
+    let last = blocks.last().expect("a block");
+    for i in &last.indicators {
+        assert!(
+            i.alert.is_finite() && i.value < i.alert,
+            "{}: {} vs {}",
+            i.name,
+            i.value,
+            i.alert
+        );
     }
     let raised: Vec<_> = r
         .out
@@ -250,7 +251,10 @@ fn each_fault_family_lifted_6_db_at_snr_10_db_is_raised_within_10_blocks() {
             .iter()
             .filter(|t| t.level.is_raised() && t.block_end_ns < onset_ns)
             .collect();
-        assert!(early.is_empty(), "{kind:?}: raised before the onset: {early:#?}");
+        assert!(
+            early.is_empty(),
+            "{kind:?}: raised before the onset: {early:#?}"
+        );
         let blocks_after: Vec<_> = r
             .out
             .blocks
@@ -260,12 +264,10 @@ fn each_fault_family_lifted_6_db_at_snr_10_db_is_raised_within_10_blocks() {
         let raised = r.out.transitions.iter().find(|t| {
             t.level.is_raised()
                 && t.indicator == kind.as_str()
-                && p.suspects_of(&t.indicator).iter().any(|s| s == kind.as_str())
+                && p.suspects_of(&t.indicator)
+                    .iter()
+                    .any(|s| s == kind.as_str())
         });
-        for b in &blocks_after {
-            let i = b.indicators.iter().find(|i| i.name == kind.as_str()).expect("indicator");
-            eprintln!("{kind:?} block end {:.1} s: value {:.3e} alert {:.3e} ratio {:.2}", (b.block_end_ns - onset_ns) as f64 * 1e-9, i.value, i.alert, i.value / i.alert);
-        }
         let Some(t) = raised else {
             let last = blocks_after.last().expect("blocks after onset");
             panic!(
@@ -352,26 +354,12 @@ fn a_sequence_gap_restarts_the_block_without_an_alarm() {
     }
     let start = (120.0 * FS / BATCH as f64).ceil() as u64 * BATCH as u64 + 3 * BATCH as u64;
     let second = run(&mut p, &mut sim, 60.0, start, |_, a| a);
-    assert!(out.transitions.is_empty() && first.out.transitions.iter().all(|t| !t.level.is_raised()));
+    assert!(
+        out.transitions.is_empty() && first.out.transitions.iter().all(|t| !t.level.is_raised())
+    );
     // A fresh block needs R revolutions after the gap: none within 87 / 4 Hz = 21.75 s.
     let first_after = second.out.blocks.first().expect("blocks after the gap");
     let gap_end_ns = T0_NS + (start as f64 * 1e9 / FS) as i64;
     assert!(first_after.block_start_ns >= gap_end_ns);
     assert!(second.out.transitions.iter().all(|t| !t.level.is_raised()));
-}
-
-#[test]
-fn tmp_check_rise() {
-    for kind in FaultKind::ALL {
-        let ps = settings();
-        let k = ps.orders.iter().position(|o| o.name == kind.as_str()).unwrap();
-        let s = severity_for_rise(kind, 6.0);
-        let f = FaultSpec { kind, discs: 1, severity: s, onset_s: 0.0 };
-        let h = band_power(vec![], Some(SNR_DB), 480.0, 5)[k];
-        let h2 = band_power(vec![], Some(SNR_DB), 480.0, 21)[k];
-        let g = band_power(vec![f], Some(SNR_DB), 480.0, 21)[k];
-        let c0 = band_power(vec![], None, 120.0, 1)[k];
-        let c1 = band_power(vec![f], None, 120.0, 1)[k];
-        eprintln!("{kind:?} s {s:.2}: healthy {h:.3e} / {h2:.3e}, faulty {g:.3e}, rise {:.2} dB; clean {c0:.3e} -> {c1:.3e}", 10.0 * (g / h).log10());
-    }
 }

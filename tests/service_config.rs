@@ -58,7 +58,8 @@ fn a_good_config_validates_and_exits_0() {
     assert_eq!(s.machines[0].id, "press3");
     assert_eq!(s.zenoh.prefix, "plant7");
     assert_eq!(s.zenoh.mode, ZenohMode::Peer);
-    assert_eq!(s.analysis.revs_per_block, 64);
+    assert_eq!(s.analysis.revs_per_block, 87);
+    assert_eq!(s.machines[0].pin_fault_discs, 1);
 }
 
 #[test]

@@ -85,7 +85,9 @@ pub fn run(args: Args) -> Result<(), CliError> {
     if let Some(s) = args.seconds
         && !(s.is_finite() && s > 0.0 && s <= 1e6)
     {
-        return Err(CliError::usage(format!("--seconds {s}: allowed 0 < S ≤ 1e6")));
+        return Err(CliError::usage(format!(
+            "--seconds {s}: allowed 0 < S ≤ 1e6"
+        )));
     }
     if !(args.fault_after.is_finite() && args.fault_after >= 0.0) {
         return Err(CliError::usage(format!(

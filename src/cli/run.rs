@@ -33,7 +33,10 @@ pub fn run(args: Args) -> Result<(), CliError> {
         )));
     }
     let settings = config::load(args.config.as_deref())?;
-    logging::init(&settings.logging.level, settings.logging.json || args.log_json);
+    logging::init(
+        &settings.logging.level,
+        settings.logging.json || args.log_json,
+    );
     let rt = session::runtime()?;
     let grace = Duration::from_secs_f64(args.grace_s);
     rt.block_on(async move {

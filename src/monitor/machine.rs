@@ -184,7 +184,11 @@ impl MachineMonitor {
     /// New alarm and calibration settings (a configuration reload): the alarm state is
     /// kept, every calibration is made again (new ids). Checks both before changing
     /// anything, so a bad new setting leaves the monitor as it was.
-    pub fn reconfigure(&mut self, alarm: AlarmConfig, cache: CacheConfig) -> Result<(), SettingsError> {
+    pub fn reconfigure(
+        &mut self,
+        alarm: AlarmConfig,
+        cache: CacheConfig,
+    ) -> Result<(), SettingsError> {
         alarm.validate()?;
         cache.validate()?;
         let mut cache = cache;

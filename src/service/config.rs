@@ -1309,7 +1309,7 @@ mod tests {
         assert_eq!(s.zenoh.listen, vec!["tcp/127.0.0.1:7447".to_string()]);
         assert_eq!(s.metrics.bind.to_string(), "127.0.0.1:9464");
         assert_eq!(s.machines.len(), 1);
-        assert!((s.thresholds.alert_factor - 10f64.powf(0.3)).abs() < 1e-12);
+        assert!((s.thresholds.alert_factor - 10f64.powf(0.15)).abs() < 1e-12);
         assert!((s.thresholds.danger_factor - 10f64.powf(0.6)).abs() < 1e-12);
     }
 

@@ -28,7 +28,6 @@
 use std::collections::VecDeque;
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
@@ -49,6 +48,7 @@ use super::http::{HttpError, MetricsServer};
 use super::ingest::{Ingest, IngestEvent, MachineQueue};
 use super::keys::Topics;
 use super::metrics::{Metrics, MetricsError, Readiness};
+use super::notify::{Heartbeat, WatchdogFeed};
 use super::pipeline::{BlockOutput, MachinePipeline, Outbox, PipelineSettings, proto_level};
 use super::proto::{
     Acknowledgement, AcknowledgementResult, Alarm, AlarmHistory, AmplitudeScale, IndicatorSet,
@@ -60,7 +60,7 @@ use crate::drive::efficiency::efficiency;
 use crate::drive::loads::LoadForm;
 use crate::error::{Classify, ExitCode};
 use crate::monitor::calibration::{BaselineSource, CalibrationJob, CalibrationOutcome};
-use crate::monitor::{ModelBaseline, OperatingPoint, SettingsError, Transition};
+use crate::monitor::{Level, ModelBaseline, OperatingPoint, SettingsError, Transition};
 
 /// How often a worker wakes without data (timeouts, control messages, heartbeat).
 const TICK: Duration = Duration::from_millis(100);
@@ -131,7 +131,6 @@ struct MachineHandle {
     id: String,
     control: SyncSender<Control>,
     shared: Arc<Mutex<Shared>>,
-    heartbeat: Arc<AtomicU64>,
     thread: Option<JoinHandle<()>>,
 }
 
@@ -165,7 +164,7 @@ pub struct Daemon {
     alarm_tx: Option<tokio::sync::mpsc::Sender<OutgoingAlarm>>,
     spectrum_tx: Option<tokio::sync::mpsc::Sender<(String, Vec<u8>, Encoding)>>,
     local_alarms: tokio::sync::broadcast::Sender<Alarm>,
-    started: Instant,
+    feed: WatchdogFeed,
 }
 
 /// A job for the calibration thread.
@@ -175,16 +174,12 @@ struct CalJob {
     source: Arc<ModelBaseline>,
 }
 
-fn ms_since(start: Instant) -> u64 {
-    u64::try_from(start.elapsed().as_millis()).unwrap_or(u64::MAX)
-}
-
 impl Daemon {
     /// Starts everything; returns once the session is open, the subscriptions and
     /// queryables are declared and every machine's model has passed its start-up
     /// calibration (so `/readyz` is ready and READY=1 may be sent).
     pub async fn start(settings: Settings, opts: DaemonOptions) -> Result<Self, DaemonError> {
-        let started = Instant::now();
+        let feed = WatchdogFeed::new();
         let metrics = Arc::new(Metrics::new()?);
         let readiness = Arc::new(Readiness::default());
         let topics = Topics::new(settings.zenoh.prefix.clone());
@@ -261,9 +256,12 @@ impl Daemon {
         let cal_metrics = Arc::clone(&metrics);
         let cal_controls = Arc::clone(&controls);
         let machine_ids: Vec<String> = settings.machines.iter().map(|m| m.id.clone()).collect();
+        let cal_beat = feed.register("calibration");
         let cal_thread = std::thread::Builder::new()
             .name("cyclomon-calibration".into())
-            .spawn(move || calibration_thread(cal_rx, cal_controls, machine_ids, cal_metrics))
+            .spawn(move || {
+                calibration_thread(cal_rx, cal_controls, machine_ids, cal_metrics, cal_beat)
+            })
             .map_err(DaemonError::Thread)?;
 
         // Start-up calibration: the model runs for every machine at a nominal point
@@ -334,7 +332,7 @@ impl Daemon {
             };
             let (ctl_tx, ctl_rx) = sync_channel(CONTROL_QUEUE);
             let shared = Arc::new(Mutex::new(Shared::default()));
-            let heartbeat = Arc::new(AtomicU64::new(ms_since(started)));
+            let heartbeat = feed.register(id.clone());
             metrics.register_machine(&id, &["accel", "encoder", "tacho", "torque"]);
             for q in ["spectrum", "alarm", "control"] {
                 metrics.queue_dropped.with_label_values(&[&id, q]);
@@ -345,8 +343,7 @@ impl Daemon {
                 events: queue.events,
                 control: ctl_rx,
                 shared: Arc::clone(&shared),
-                heartbeat: Arc::clone(&heartbeat),
-                started,
+                heartbeat,
                 metrics: Arc::clone(&metrics),
                 topics: topics.clone(),
                 instance: settings.zenoh.instance.clone(),
@@ -370,7 +367,6 @@ impl Daemon {
                 id,
                 control: ctl_tx,
                 shared,
-                heartbeat,
                 thread: Some(thread),
             });
         }
@@ -431,7 +427,9 @@ impl Daemon {
                                     .inc();
                             }
                         }
-                        Err(e) => tracing::warn!(machine = %id, error = %e, "Acknowledgement refused."),
+                        Err(e) => {
+                            tracing::warn!(machine = %id, error = %e, "Acknowledgement refused.")
+                        }
                     }
                 })
                 .await
@@ -443,7 +441,10 @@ impl Daemon {
                 .declare_queryable(topics.alarm_ack(&m.id))
                 .callback(move |query| {
                     let enc = query.encoding().map(|e| e.to_string()).unwrap_or_default();
-                    let payload = query.payload().map(|p| p.to_bytes().to_vec()).unwrap_or_default();
+                    let payload = query
+                        .payload()
+                        .map(|p| p.to_bytes().to_vec())
+                        .unwrap_or_default();
                     let parsed = parse_ack(&enc, &payload);
                     let ctl = ctl.clone();
                     rt.spawn(async move {
@@ -520,7 +521,7 @@ impl Daemon {
             alarm_tx: Some(alarm_tx),
             spectrum_tx: Some(spectrum_tx),
             local_alarms,
-            started,
+            feed,
         })
     }
 
@@ -558,16 +559,15 @@ impl Daemon {
             .collect()
     }
 
-    /// Workers that have not looped for longer than `max_silence` (a wedged worker):
-    /// empty when every worker is alive.
-    pub fn silent_workers(&self, max_silence: Duration) -> Vec<String> {
-        let now = ms_since(self.started);
-        let limit = u64::try_from(max_silence.as_millis()).unwrap_or(u64::MAX);
-        self.machines
-            .iter()
-            .filter(|m| now.saturating_sub(m.heartbeat.load(Ordering::Relaxed)) > limit)
-            .map(|m| m.id.clone())
-            .collect()
+    /// The heartbeats of the worker and calibration threads (for the systemd watchdog:
+    /// a wedged worker stops beating).
+    pub fn watchdog_feed(&self) -> &WatchdogFeed {
+        &self.feed
+    }
+
+    /// Machine ids, in configuration order.
+    pub fn machine_ids(&self) -> Vec<String> {
+        self.machines.iter().map(|m| m.id.clone()).collect()
     }
 
     /// New settings in place (SIGHUP): thresholds, alarm settings, torque and speed
@@ -654,8 +654,8 @@ impl Daemon {
         for m in &mut self.machines {
             if let Some(t) = m.thread.take() {
                 let left = deadline.saturating_duration_since(tokio::time::Instant::now());
-                let joined = tokio::time::timeout(left, tokio::task::spawn_blocking(move || t.join()))
-                    .await;
+                let joined =
+                    tokio::time::timeout(left, tokio::task::spawn_blocking(move || t.join())).await;
                 if joined.is_err() {
                     tracing::warn!(machine = %m.id, "Worker did not finish within the grace time.");
                     in_time = false;
@@ -797,8 +797,15 @@ fn calibration_thread(
     controls: Arc<Mutex<Vec<SyncSender<Control>>>>,
     machines: Vec<String>,
     metrics: Arc<Metrics>,
+    beat: Heartbeat,
 ) {
-    while let Ok(j) = rx.recv() {
+    loop {
+        beat.beat();
+        let j = match rx.recv_timeout(TICK) {
+            Ok(j) => j,
+            Err(RecvTimeoutError::Timeout) => continue,
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
         let t = Instant::now();
         let outcome = j.job.run(j.source.as_ref());
         let machine = machines.get(j.machine).map_or("?", String::as_str);
@@ -829,6 +836,7 @@ fn calibration_thread(
             let _ = ctl.send(Control::Calibrated(outcome));
         }
     }
+    beat.retire();
 }
 
 /// One machine's worker thread.
@@ -838,8 +846,7 @@ struct Worker {
     events: Receiver<IngestEvent>,
     control: Receiver<Control>,
     shared: Arc<Mutex<Shared>>,
-    heartbeat: Arc<AtomicU64>,
-    started: Instant,
+    heartbeat: Heartbeat,
     metrics: Arc<Metrics>,
     topics: Topics,
     instance: String,
@@ -858,8 +865,7 @@ impl Worker {
         self.pipeline.start_clock(now_ns());
         let mut last_tick = Instant::now();
         loop {
-            self.heartbeat
-                .store(ms_since(self.started), Ordering::Relaxed);
+            self.heartbeat.beat();
             while let Ok(c) = self.control.try_recv() {
                 self.on_control(c, &mut out);
             }
@@ -886,6 +892,7 @@ impl Worker {
         self.flush(&mut out, Instant::now());
         self.publish_status(now_ns());
         tracing::info!(machine = %self.pipeline.id(), blocks = self.pipeline.blocks(), "Worker finished.");
+        self.heartbeat.retire();
     }
 
     fn on_control(&mut self, c: Control, out: &mut Outbox) {
@@ -1115,14 +1122,28 @@ impl Worker {
     fn publish_status(&mut self, now: i64) {
         let st = self.pipeline.status();
         let id = self.pipeline.id().to_string();
-        self.metrics.set_machine_state(&id, st.level.as_str());
+        // The machine's level: not_ok / inactive as the machine, else the worst indicator.
+        let level = if st.level == Level::Ok {
+            st.indicators
+                .iter()
+                .map(|i| i.level)
+                .filter(|l| l.is_condition())
+                .max()
+                .unwrap_or(Level::Ok)
+        } else {
+            st.level
+        };
+        self.metrics.set_machine_state(&id, level.as_str());
         let status = Status {
             machine: id,
             instance: self.instance.clone(),
             version: crate::VERSION.to_string(),
             time_ns: now,
-            level: proto_level(st.level) as i32,
-            reason: st.reason.map(|r| r.as_str().to_string()).unwrap_or_default(),
+            level: proto_level(level) as i32,
+            reason: st
+                .reason
+                .map(|r| r.as_str().to_string())
+                .unwrap_or_default(),
             speed_hz: st.speed_hz,
             torque_nm: st.torque_nm,
             operating_point: self.pipeline.operating_point(),

@@ -403,7 +403,7 @@ impl MachinePipeline {
         let monitor = MachineMonitor::new(
             settings.machine.id.clone(),
             &settings.orders,
-            settings.alarm.clone(),
+            settings.alarm,
             settings.cache.clone(),
         )?;
         settings.quality.validate()?;
@@ -542,9 +542,8 @@ impl MachinePipeline {
     /// calibration is made again (new ids). Analysis settings (K, R, window) and the
     /// machine's streams are not changed by a reload.
     pub fn reload(&mut self, new: &PipelineSettings) -> Result<(), SettingsError> {
-        self.monitor
-            .reconfigure(new.alarm.clone(), new.cache.clone())?;
-        self.settings.alarm = new.alarm.clone();
+        self.monitor.reconfigure(new.alarm, new.cache.clone())?;
+        self.settings.alarm = new.alarm;
         self.settings.cache = new.cache.clone();
         self.settings.no_data_timeout_ns = new.no_data_timeout_ns;
         if let TorqueSource::Fixed { nm } = new.machine.torque {
@@ -583,7 +582,8 @@ impl MachinePipeline {
     }
 
     fn on_torque(&mut self, b: &SampleBatch) {
-        if !matches!(self.settings.machine.torque, TorqueSource::Stream { .. }) || b.values.is_empty()
+        if !matches!(self.settings.machine.torque, TorqueSource::Stream { .. })
+            || b.values.is_empty()
         {
             return;
         }
@@ -774,8 +774,11 @@ impl MachinePipeline {
         if vibrating {
             if self.reported != Some(NotOkReason::EncoderStalled) {
                 self.reported = Some(NotOkReason::EncoderStalled);
-                self.monitor
-                    .report_fault(NotOkReason::EncoderStalled, now_ns, &mut out.transitions);
+                self.monitor.report_fault(
+                    NotOkReason::EncoderStalled,
+                    now_ns,
+                    &mut out.transitions,
+                );
             }
         } else {
             // Stopped: judge an empty block at zero speed, which makes the machine inactive.
@@ -926,7 +929,7 @@ impl MachinePipeline {
         for p in &g.parts {
             for (k, ind) in p.report.indicators.iter().enumerate().take(n) {
                 let v = ind.amplitude_rms;
-                if v.is_finite() && !(values[k] >= v) {
+                if v.is_finite() && (values[k].is_nan() || v > values[k]) {
                     values[k] = v;
                     floors[k] = p.report.noise_floor.get(k).copied().unwrap_or(f64::NAN);
                     from[k] = p.channel;
