@@ -4,23 +4,37 @@
     pip install 'eclipse-zenoh~=1.10.0'
     python3 cyclomon_alarms.py                       # every machine, tcp/127.0.0.1:7447
     python3 cyclomon_alarms.py --machine press-3 --format text
+    python3 cyclomon_alarms.py --history --machine press-3   # recent alarms first
     python3 cyclomon_alarms.py --connect tcp/192.0.2.10:7447 --user observer
     python3 cyclomon_alarms.py --zenoh-config observer.json5   # TLS, other settings
+    python3 cyclomon_alarms.py --decode < alarm.bin  # one protobuf Alarm, no network
 
 It subscribes to `{prefix}/{machine}/alarm` (DESIGN.md §5; by default
 `cyclomon/*/alarm`, every machine) and prints one line per alarm, i.e. per
 state transition of one indicator on one machine.
 
-Payloads:
-* `application/json` (the daemon's `alarm_encoding = "json"`): printed as one
-  JSON object a line, as received, with at least the keys of DESIGN.md §6:
-  machine, indicator, order, suspect, level, previous_level, value, alert,
-  danger, speed_hz, torque_nm, block_start_ns, block_end_ns, calibration_id,
-  time_ns. Missing keys are reported on stderr, the line is still printed.
-  `--format text` prints a short sentence instead.
-* the protobuf form (`cyclomon.v1.Alarm`): not decoded yet. Its decoding is
-  added here once the messages in proto/cyclomon/v1 exist; until then such a
-  payload is reported on stderr (key, encoding, size) and skipped.
+Payloads, told apart by the sample's Zenoh encoding:
+* `application/protobuf` with schema `cyclomon.v1.Alarm` or none (the daemon's
+  default, `alarm_encoding = "protobuf"`): decoded here by a small pure-Python
+  reader of the protobuf wire format for the messages `Alarm` and
+  `AlarmHistory` of proto/cyclomon/v1/alarm.proto, so neither protoc nor the
+  protobuf package is needed. Fields this client does not know are skipped
+  (a newer daemon may add some); a truncated or malformed payload is reported
+  on stderr in one line and skipped.
+* `application/json` (`alarm_encoding = "json"`): one JSON object.
+Either way the line printed is the same JSON object, the form `cyclomon watch
+--json` prints: the keys of DESIGN.md §6 (machine, indicator, order, suspect,
+level, previous_level, value, alert, danger, speed_hz, torque_nm,
+block_start_ns, block_end_ns, calibration_id, time_ns) and suspects,
+operating_point, scale, reason, alarm_sequence, latched. Levels are ok, alert,
+danger, not_ok, inactive (null if unset); a NaN value is null. A JSON alarm
+is printed as received; missing keys are reported on stderr, the line is
+still printed. `--format text` prints a short sentence instead.
+
+`--history` first asks the queryable `{prefix}/{machine}/alarm/history` for
+the recent alarms (oldest first) so a client started late catches up; a live
+alarm already printed from the history (same machine and alarm_sequence) is
+not printed twice.
 
 Connection: client mode to the endpoint (default tcp/127.0.0.1:7447, where
 `cyclomon demo` and `cyclomon run` listen by default), multicast scouting off.
@@ -32,14 +46,17 @@ see). `--zenoh-config FILE` loads a complete Zenoh JSON5 config instead
 
 Exit status: 0 on Ctrl-C/SIGTERM, after --timeout, or once --count alarms were
 printed; 1 if the session cannot be opened or --count was not reached before
---timeout; 64 on a usage error.
+--timeout; 64 on a usage error. With --decode: 0 if the payload on stdin
+decodes, 65 if not.
 """
 
 import argparse
 import json
+import math
 import os
 import queue
 import signal
+import struct
 import sys
 import threading
 import time
@@ -62,7 +79,226 @@ ALARM_KEYS = (
     "time_ns",
 )
 JSON_ENCODINGS = {"application/json", "text/json"}
+PROTOBUF_ENCODING = "application/protobuf"
+ALARM_SCHEMA = "cyclomon.v1.Alarm"
+HISTORY_SCHEMA = "cyclomon.v1.AlarmHistory"
 EX_USAGE = 64
+EX_DATAERR = 65
+
+# enum Level and enum AmplitudeScale of alarm.proto, as JSON names.
+LEVEL_NAMES = {1: "ok", 2: "alert", 3: "danger", 4: "not_ok", 5: "inactive"}
+SCALE_NAMES = {0: "unspecified", 1: "model_units", 2: "calibration_file", 3: "learned", 4: "learning"}
+
+
+# --- protobuf wire format -------------------------------------------------------------------
+# https://protobuf.dev/programming-guides/encoding/: a message is a sequence of
+# (tag, value) records, tag = field_number << 3 | wire_type. Wire types: 0 varint,
+# 1 fixed 64-bit (little endian), 2 length-delimited, 3/4 start/end group
+# (deprecated), 5 fixed 32-bit. A repeated field is its records in order; for a
+# non-repeated field the last record wins; an absent field has its default.
+
+VARINT, FIXED64, LEN, SGROUP, EGROUP, FIXED32 = 0, 1, 2, 3, 4, 5
+
+
+class DecodeError(ValueError):
+    """The bytes are not a valid encoding of the message (truncated or malformed)."""
+
+
+def read_varint(buf, pos, end):
+    """Returns (value, new position) of the base-128 varint at `pos` (at most 10 bytes)."""
+    value = 0
+    for i in range(10):
+        if pos >= end:
+            raise DecodeError(f"truncated varint at byte {pos}")
+        b = buf[pos]
+        pos += 1
+        value |= (b & 0x7F) << (7 * i)
+        if b < 0x80:
+            if value >= 1 << 64:
+                raise DecodeError(f"varint ending at byte {pos - 1} is longer than 64 bits")
+            return value, pos
+    raise DecodeError(f"varint at byte {pos - 10} is longer than 10 bytes")
+
+
+def read_record(buf, pos, end):
+    """Reads the record at `pos`: returns (field number, wire type, value, new position).
+
+    Values: int for a varint, bytes (8 or 4) for the fixed types, a memoryview
+    for a length-delimited record, None for a group (skipped, with its content).
+    """
+    at = pos
+    tag, pos = read_varint(buf, pos, end)
+    number, wire = tag >> 3, tag & 7
+    if number == 0:
+        raise DecodeError(f"field number 0 at byte {at}")
+    if wire == VARINT:
+        value, pos = read_varint(buf, pos, end)
+    elif wire in (FIXED64, FIXED32):
+        size = 8 if wire == FIXED64 else 4
+        if pos + size > end:
+            raise DecodeError(f"field {number}: truncated {size * 8}-bit value at byte {pos}")
+        value, pos = bytes(buf[pos:pos + size]), pos + size
+    elif wire == LEN:
+        size, pos = read_varint(buf, pos, end)
+        if size > end - pos:
+            raise DecodeError(f"field {number}: {size} bytes announced at byte {pos}, "
+                              f"only {end - pos} left")
+        value, pos = buf[pos:pos + size], pos + size
+    elif wire == SGROUP:
+        value = None
+        while True:
+            if pos >= end:
+                raise DecodeError(f"group {number} opened at byte {at} is not closed")
+            inner, inner_wire, _, pos = read_record(buf, pos, end)
+            if inner_wire == EGROUP:
+                if inner != number:
+                    raise DecodeError(f"group {number} opened at byte {at} closed as {inner}")
+                break
+    elif wire == EGROUP:
+        value = None  # the caller checks that a group is open
+    else:
+        raise DecodeError(f"field {number}: wire type {wire} at byte {at} does not exist")
+    return number, wire, value, pos
+
+
+def records(buf):
+    """Yields (field number, wire type, value) of every record of a message."""
+    buf = memoryview(buf)
+    pos, end = 0, len(buf)
+    while pos < end:
+        at = pos
+        number, wire, value, pos = read_record(buf, pos, end)
+        if wire == EGROUP:
+            raise DecodeError(f"end of group {number} at byte {at} without a start")
+        if wire != SGROUP:
+            yield number, wire, value
+
+
+def as_string(number, value):
+    try:
+        return bytes(value).decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise DecodeError(f"field {number}: not UTF-8 ({e.reason} at byte {e.start})") from None
+
+
+def as_double(value):
+    return struct.unpack("<d", value)[0]
+
+
+def as_int64(value):
+    return value - (1 << 64) if value >= 1 << 63 else value
+
+
+def as_int32(value):
+    # int32 and enums: the low 32 bits, two's complement (negative ones use 10 bytes).
+    value &= 0xFFFFFFFF
+    return value - (1 << 32) if value >= 1 << 31 else value
+
+
+# Alarm: field number -> (JSON key, wire type, converter). Repeated: suspects only.
+ALARM_FIELDS = {
+    1: ("machine", LEN, as_string),
+    2: ("indicator", LEN, as_string),
+    3: ("order", FIXED64, lambda n, v: as_double(v)),
+    4: ("suspects", LEN, as_string),
+    5: ("level", VARINT, lambda n, v: as_int32(v)),
+    6: ("previous_level", VARINT, lambda n, v: as_int32(v)),
+    7: ("value", FIXED64, lambda n, v: as_double(v)),
+    8: ("alert", FIXED64, lambda n, v: as_double(v)),
+    9: ("danger", FIXED64, lambda n, v: as_double(v)),
+    10: ("speed_hz", FIXED64, lambda n, v: as_double(v)),
+    11: ("torque_nm", FIXED64, lambda n, v: as_double(v)),
+    12: ("operating_point", LEN, as_string),
+    13: ("block_start_ns", VARINT, lambda n, v: as_int64(v)),
+    14: ("block_end_ns", VARINT, lambda n, v: as_int64(v)),
+    15: ("calibration_id", LEN, as_string),
+    16: ("scale", VARINT, lambda n, v: as_int32(v)),
+    17: ("time_ns", VARINT, lambda n, v: as_int64(v)),
+    18: ("reason", LEN, as_string),
+    19: ("alarm_sequence", VARINT, lambda n, v: v),
+    20: ("latched", VARINT, lambda n, v: v != 0),
+}
+WIRE_NAMES = {VARINT: "varint", FIXED64: "64-bit", LEN: "length-delimited", FIXED32: "32-bit"}
+
+
+def decode_alarm_message(buf):
+    """Decodes a protobuf `cyclomon.v1.Alarm` into its raw field values (proto3 defaults)."""
+    raw = {
+        "machine": "", "indicator": "", "order": 0.0, "suspects": [], "level": 0,
+        "previous_level": 0, "value": 0.0, "alert": 0.0, "danger": 0.0, "speed_hz": 0.0,
+        "torque_nm": 0.0, "operating_point": "", "block_start_ns": 0, "block_end_ns": 0,
+        "calibration_id": "", "scale": 0, "time_ns": 0, "reason": "", "alarm_sequence": 0,
+        "latched": False,
+    }
+    for number, wire, value in records(buf):
+        spec = ALARM_FIELDS.get(number)
+        if spec is None:
+            continue  # a field of a newer schema: skipped
+        key, want, convert = spec
+        if wire != want:
+            raise DecodeError(f"field {number} ({key}): {WIRE_NAMES.get(wire, wire)} record, "
+                              f"expected {WIRE_NAMES[want]}")
+        if key == "suspects":
+            raw[key].append(convert(number, value))
+        else:
+            raw[key] = convert(number, value)
+    return raw
+
+
+def finite(x):
+    return x if math.isfinite(x) else None
+
+
+def alarm_json(raw):
+    """The JSON form of a decoded alarm: the keys and values `cyclomon watch --json` prints."""
+    return {
+        "machine": raw["machine"],
+        "indicator": raw["indicator"],
+        "order": raw["order"] if math.isfinite(raw["order"]) else None,
+        "suspect": raw["suspects"][0] if raw["suspects"] else None,
+        "suspects": list(raw["suspects"]),
+        "level": LEVEL_NAMES.get(raw["level"]),
+        "previous_level": LEVEL_NAMES.get(raw["previous_level"]),
+        "value": finite(raw["value"]),
+        "alert": finite(raw["alert"]),
+        "danger": finite(raw["danger"]),
+        "speed_hz": finite(raw["speed_hz"]),
+        "torque_nm": finite(raw["torque_nm"]),
+        "operating_point": raw["operating_point"],
+        "block_start_ns": raw["block_start_ns"],
+        "block_end_ns": raw["block_end_ns"],
+        "calibration_id": raw["calibration_id"],
+        "scale": SCALE_NAMES.get(raw["scale"], "unspecified"),
+        "time_ns": raw["time_ns"],
+        "reason": raw["reason"],
+        "alarm_sequence": raw["alarm_sequence"],
+        "latched": raw["latched"],
+    }
+
+
+def decode_alarm(buf):
+    """Protobuf `cyclomon.v1.Alarm` bytes -> the alarm's JSON object (a dict)."""
+    return alarm_json(decode_alarm_message(buf))
+
+
+def decode_history(buf):
+    """Protobuf `cyclomon.v1.AlarmHistory` bytes -> (machine, [alarm JSON objects])."""
+    machine, alarms = "", []
+    for number, wire, value in records(buf):
+        if number == 1 and wire == LEN:
+            machine = as_string(number, value)
+        elif number == 2 and wire == LEN:
+            try:
+                alarms.append(decode_alarm(value))
+            except DecodeError as e:
+                raise DecodeError(f"alarms[{len(alarms)}]: {e}") from None
+        elif number in (1, 2):
+            raise DecodeError(f"field {number}: {WIRE_NAMES.get(wire, wire)} record, "
+                              "expected length-delimited")
+    return machine, alarms
+
+
+# --- output ------------------------------------------------------------------------------------
 
 
 def parse_args(argv):
@@ -80,8 +316,13 @@ def parse_args(argv):
     parser.add_argument("--zenoh-config", metavar="FILE", help="a Zenoh JSON5 config file")
     parser.add_argument("--format", choices=("json", "text"), default="json",
                         help="json: one JSON object a line (default); text: a sentence per alarm")
+    parser.add_argument("--history", action="store_true",
+                        help="first print the recent alarms of {prefix}/{machine}/alarm/history")
     parser.add_argument("--count", type=int, metavar="N", help="exit after N alarms")
     parser.add_argument("--timeout", type=float, metavar="S", help="exit after S seconds")
+    parser.add_argument("--decode", action="store_true",
+                        help="no network: decode one protobuf Alarm (or AlarmHistory with "
+                             "--history) from stdin and print it")
     args = parser.parse_args(argv)
     for name, value in (("--prefix", args.prefix), ("--machine", args.machine)):
         if not value or "/" in value or any(c in value for c in "?#$ "):
@@ -113,9 +354,14 @@ def zenoh_config(zenoh, args):
     return config
 
 
+def split_encoding(encoding):
+    """"application/protobuf;cyclomon.v1.Alarm" -> ("application/protobuf", "cyclomon.v1.Alarm")."""
+    base, _, schema = str(encoding).partition(";")
+    return base.strip().lower(), schema.strip()
+
+
 def base_encoding(encoding):
-    # "application/json;schema" -> "application/json"
-    return str(encoding).split(";", 1)[0].strip().lower()
+    return split_encoding(encoding)[0]
 
 
 def text_line(alarm):
@@ -123,11 +369,12 @@ def text_line(alarm):
         value = alarm.get(key)
         return format(value, fmt) if isinstance(value, (int, float)) else "?"
     return (
-        f"{alarm.get('machine', '?')} {alarm.get('indicator', '?')} (order {num('order', '.4g')}): "
-        f"{alarm.get('previous_level', '?')} -> {alarm.get('level', '?')}, "
+        f"{alarm.get('machine') or '?'} {alarm.get('indicator') or '?'} (order {num('order', '.4g')}): "
+        f"{alarm.get('previous_level') or '?'} -> {alarm.get('level') or '?'}, "
         f"value {num('value', '.4g')} (alert {num('alert', '.4g')}, danger {num('danger', '.4g')}), "
         f"suspect {alarm.get('suspect') or 'none'}, speed {num('speed_hz', '.3g')} Hz, "
         f"torque {num('torque_nm', '.3g')} N·m, calibration {alarm.get('calibration_id', '?')}"
+        + (f", reason {alarm['reason']}" if alarm.get("reason") else "")
     )
 
 
@@ -139,38 +386,117 @@ class AlarmPrinter:
         self.out = out
         self.err = err
         self.skipped_encodings = set()
+        # (machine, alarm_sequence) of the alarms printed from the history.
+        self.from_history = set()
 
-    def handle(self, key, encoding, payload):
-        """Print one alarm; return True if it was printed."""
-        enc = base_encoding(encoding)
+    def decode(self, key, encoding, payload, schema_wanted=ALARM_SCHEMA):
+        """Payload -> list of alarm objects (dicts), or None after a note on stderr."""
+        enc, schema = split_encoding(encoding)
+        if enc == PROTOBUF_ENCODING:
+            if schema and schema != schema_wanted:
+                return self.skip_encoding(key, f"{enc};{schema}", payload, f"expected {schema_wanted}")
+            try:
+                if schema_wanted == HISTORY_SCHEMA:
+                    return decode_history(payload)[1]
+                return [decode_alarm(payload)]
+            except DecodeError as e:
+                print(f"{key}: protobuf {schema_wanted} of {len(payload)} bytes is malformed "
+                      f"({e}); skipped", file=self.err)
+                return None
         if enc not in JSON_ENCODINGS:
-            if enc not in self.skipped_encodings:
-                self.skipped_encodings.add(enc)
-                print(f"{key}: {enc} payload of {len(payload)} bytes skipped: only JSON alarms are "
-                      "decoded for now (protobuf decoding comes with proto/cyclomon/v1); set "
-                      "alarm_encoding = \"json\" in the daemon", file=self.err)
-            return False
+            return self.skip_encoding(key, enc, payload, "expected application/protobuf or application/json")
         try:
-            alarm = json.loads(payload.decode("utf-8"))
+            value = json.loads(payload.decode("utf-8"))
         except (UnicodeDecodeError, ValueError) as e:
             print(f"{key}: not valid JSON ({e}); skipped", file=self.err)
-            return False
-        if not isinstance(alarm, dict):
-            print(f"{key}: a JSON {type(alarm).__name__}, not an object; skipped", file=self.err)
-            return False
-        missing = [k for k in ALARM_KEYS if k not in alarm]
-        if missing:
-            print(f"{key}: alarm without key(s) {', '.join(missing)}", file=self.err)
+            return None
+        items = value if schema_wanted == HISTORY_SCHEMA and isinstance(value, list) else [value]
+        alarms = []
+        for alarm in items:
+            if not isinstance(alarm, dict):
+                print(f"{key}: a JSON {type(alarm).__name__}, not an object; skipped", file=self.err)
+                continue
+            missing = [k for k in ALARM_KEYS if k not in alarm]
+            if missing:
+                print(f"{key}: alarm without key(s) {', '.join(missing)}", file=self.err)
+            alarms.append(alarm)
+        return alarms or None
+
+    def skip_encoding(self, key, enc, payload, expected):
+        if enc not in self.skipped_encodings:
+            self.skipped_encodings.add(enc)
+            print(f"{key}: {enc} payload of {len(payload)} bytes skipped: {expected}", file=self.err)
+        return None
+
+    def emit(self, alarm):
         if self.fmt == "json":
             line = json.dumps(alarm, separators=(",", ":"), ensure_ascii=False)
         else:
             line = text_line(alarm)
         print(line, file=self.out, flush=True)
-        return True
+
+    def handle(self, key, encoding, payload):
+        """Print the alarm of one sample; return the number printed (0 or 1)."""
+        alarms = self.decode(key, encoding, payload)
+        if not alarms:
+            return 0
+        alarm = alarms[0]
+        if history_id(alarm) in self.from_history:
+            return 0
+        self.emit(alarm)
+        return 1
+
+    def handle_history(self, key, encoding, payload):
+        """Print the alarms of one history reply; return how many were printed."""
+        alarms = self.decode(key, encoding, payload, schema_wanted=HISTORY_SCHEMA) or []
+        for alarm in alarms:
+            ident = history_id(alarm)
+            if ident is not None:
+                self.from_history.add(ident)
+            self.emit(alarm)
+        return len(alarms)
+
+
+def history_id(alarm):
+    seq = alarm.get("alarm_sequence")
+    return (alarm.get("machine"), seq) if isinstance(seq, int) and seq > 0 else None
+
+
+def decode_stdin(args):
+    """--decode: one protobuf message from stdin to stdout (a check without a network)."""
+    payload = sys.stdin.buffer.read()
+    printer = AlarmPrinter(args.format)
+    schema = HISTORY_SCHEMA if args.history else ALARM_SCHEMA
+    alarms = printer.decode("stdin", f"{PROTOBUF_ENCODING};{schema}", payload, schema_wanted=schema)
+    if alarms is None:
+        return EX_DATAERR
+    for alarm in alarms:
+        printer.emit(alarm)
+    return 0
+
+
+def query_history(session, args, printer, limit):
+    """Prints the replies of the alarm/history queryable; returns how many alarms were printed."""
+    key = f"{args.prefix}/{args.machine}/alarm/history"
+    printed = 0
+    try:
+        replies = session.get(key, timeout=limit)
+        for reply in replies:
+            if reply.ok is None:
+                print(f"{key}: error reply: {reply.err.payload.to_bytes()!r}", file=sys.stderr)
+                continue
+            s = reply.ok
+            printed += printer.handle_history(str(s.key_expr), str(s.encoding), s.payload.to_bytes())
+    except Exception as e:  # zenoh raises ZError for a failed query
+        print(f"{key}: query failed: {e}", file=sys.stderr)
+    print(f"history: {printed} alarm(s) from {key}", file=sys.stderr, flush=True)
+    return printed
 
 
 def main(argv):
     args = parse_args(argv)
+    if args.decode:
+        return decode_stdin(args)
     try:
         import zenoh
     except ImportError:
@@ -208,8 +534,12 @@ def main(argv):
     printed = 0
     deadline = time.monotonic() + args.timeout if args.timeout else None
     try:
+        # Subscribe before asking for the history, so no alarm falls between the two.
         session.declare_subscriber(key, on_sample)
         print(f"listening on {key}", file=sys.stderr, flush=True)
+        if args.history:
+            limit = 5.0 if deadline is None else max(0.1, min(5.0, deadline - time.monotonic()))
+            printed += query_history(session, args, printer, limit)
         while not stop.is_set():
             if args.count is not None and printed >= args.count:
                 break
@@ -223,8 +553,7 @@ def main(argv):
                 item = samples.get(timeout=wait)
             except queue.Empty:
                 continue
-            if printer.handle(*item):
-                printed += 1
+            printed += printer.handle(*item)
     finally:
         session.close()
     if dropped[0]:

@@ -18,7 +18,9 @@ package with the same file), with a throw-away user/password file, and checks:
 3. a client with a wrong password gets nothing;
 4. the alarm client (run as a separate process, observer credentials) prints
    the daemon's JSON alarms as JSON lines with the keys of DESIGN.md §6, skips
-   a protobuf payload with a note on stderr, and never prints the forged alarm.
+   a malformed protobuf payload with a note on stderr, and never prints the
+   forged alarm. (Real protobuf alarms, encoded by cyclomon itself, are checked
+   by the Rust test tests/client_python.rs.)
 
 Every wait is bounded; every process started is stopped. Prints one line per
 check and a closing "N passed, N failed" line; exits 1 if any check failed.
@@ -322,8 +324,8 @@ def test_alarm_client(endpoint, client, r):
     r.check(all(p == sent.get(p.get("calibration_id")) for p in parsed) and len(parsed) == len(printed),
             "each printed line is the daemon's alarm, keys and values unchanged", repr(parsed))
     r.check(all(p.get("indicator") != "forged" for p in parsed), "the sensor's forged alarm is not printed")
-    r.check(any("application/protobuf" in e and "skipped" in e for e in errors),
-            "a protobuf alarm is skipped with a note on stderr", "; ".join(errors))
+    r.check(any("protobuf" in e and "malformed" in e and "skipped" in e for e in errors),
+            "a malformed protobuf alarm is skipped with a one-line note on stderr", "; ".join(errors))
 
     bad = subprocess.run([sys.executable, client, "--machine", "a/b"], capture_output=True, text=True, timeout=30)
     r.check(bad.returncode == 2 and "--machine" in bad.stderr, "alarm client refuses a bad --machine",
