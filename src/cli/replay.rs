@@ -3,6 +3,12 @@
 //! real time × `--rate` (`max` or 0: as fast as possible). The publishing flags and the
 //! runner are shared with `cyclomon simulate --publish` (see `cyclomon::service::source`).
 //!
+//! The shaft angle goes out as the recording has it: `angle_rad` as `AngleBatch`es on
+//! `{prefix}/{machine}/encoder`; or, for a recording with `tacho_v` and no `angle_rad` (or with
+//! `--tacho-ppr N`, which then takes precedence over `angle_rad`), the tacho's rising edges as
+//! `PulseBatch`es on `{prefix}/{machine}/tacho` with N pulses per revolution (default 1), for a
+//! machine with `angle_source = "tacho"` and `tacho_ppr = N`.
+//!
 //! Exit codes: 64 for a bad flag, 65 for a recording that cannot be read or published, 1 when
 //! no peer answers on the endpoint within `--connect-timeout-s` (default 3 s) or a put fails.
 
@@ -50,7 +56,8 @@ pub struct PublishArgs {
 #[derive(Debug, clap::Args)]
 #[command(after_help = "Examples:\n  \
     cyclomon replay --input pin.csv --machine drive1\n  \
-    cyclomon replay --input pin.wav --channels accel,angle --machine drive1 --rate max --loop")]
+    cyclomon replay --input pin.wav --channels accel,angle --machine drive1 --rate max --loop\n  \
+    cyclomon replay --input tacho.csv --machine drive1 --tacho-ppr 2")]
 pub struct Args {
     /// The recording: CSV (DESIGN.md §3) or WAV (with --channels).
     #[arg(long, value_name = "FILE")]
@@ -64,6 +71,11 @@ pub struct Args {
     /// Start over at the end (sequence numbers and time go on) until interrupted.
     #[arg(long = "loop")]
     looping: bool,
+    /// Publish the tacho_v column's rising edges (PulseBatch on {prefix}/{machine}/tacho) with N
+    /// pulses per revolution instead of the encoder angle [default: 1 when the recording has
+    /// tacho_v and no angle_rad].
+    #[arg(long, value_name = "N")]
+    tacho_ppr: Option<u32>,
     #[command(flatten)]
     publish: PublishArgs,
     /// Print nothing on success.
@@ -81,8 +93,23 @@ pub fn run(args: Args) -> Result<(), CliError> {
         )));
     }
     let rec = read_recording(&args.input, args.fs, args.channels.as_deref())?;
-    let src = RecordingSource::new(rec, args.looping)
+    let tacho = args
+        .tacho_ppr
+        .or((rec.angle_rad.is_none() && rec.tacho_v.is_some()).then_some(1));
+    let mut src = RecordingSource::new(rec, args.looping)
         .map_err(|e| CliError::data(format!("{}: {e}", args.input.display())))?;
+    if let Some(ppr) = tacho {
+        src = src
+            .with_tacho(ppr)
+            .map_err(|e| CliError::usage(format!("{}: {e}", args.input.display())))?;
+        if !args.quiet {
+            eprintln!(
+                "cyclomon replay: {}: {} tacho pulses, {ppr} per revolution, published on the tacho key",
+                args.input.display(),
+                src.pulse_count().unwrap_or(0)
+            );
+        }
+    }
     let channels: Vec<String> = src
         .channel_names()
         .into_iter()

@@ -5,8 +5,10 @@
 //! Per round of `batch_s` seconds (default 0.1 s, the last one may be shorter) the source
 //! puts one `SampleBatch` per accelerometer channel on `{prefix}/{machine}/accel/{channel}`
 //! (quantity `ACCELERATION_M_S2`, model units for simulated data), one `AngleBatch` on
-//! `{prefix}/{machine}/encoder` (unwrapped input-shaft angle in rad, f64 as produced) and,
-//! when asked, one `SampleBatch` on `{prefix}/{machine}/torque` (quantity `TORQUE_NM`).
+//! `{prefix}/{machine}/encoder` (unwrapped input-shaft angle in rad, f64 as produced) or,
+//! for a recording replayed with its tacho, one `PulseBatch` on `{prefix}/{machine}/tacho`
+//! (see below) and, when asked, one `SampleBatch` on `{prefix}/{machine}/torque`
+//! (quantity `TORQUE_NM`).
 //! Every stream numbers its batches from 0, +1 per batch; `first_sample_ns` is the start
 //! time (ns since the Unix epoch, UTC) plus `round(k · 1e9 / fs)` for the round's first
 //! sample index k, so consecutive batches follow each other without a time jump. Values
@@ -23,7 +25,18 @@
 //! at `--rate max` then runs at the speed the network and the subscriber take, and no
 //! batch is lost on the way (the daemon's ingest queue may still drop, and counts it).
 //!
-//! Tacho pulses of a recording are not published (only an encoder angle is).
+//! **Tacho** ([`RecordingSource::with_tacho`]): a recording with a `tacho_v` column can
+//! publish its pulses instead of the encoder angle: one `PulseBatch` per round on
+//! `{prefix}/{machine}/tacho` with `sample_count` = the round's samples, the configured
+//! `pulses_per_rev` and the index of each rising edge relative to the round's first sample,
+//! strictly increasing (what the daemon's ingest checks). Edges are found by the streaming
+//! [`PulseDetector`](crate::dsp::tacho::PulseDetector) run over the whole recording once, with
+//! the level and hysteresis `cyclomon analyze` uses (middle and 20 % of the signal's range,
+//! [`pulse_times`]); an edge's index is the sample nearest its interpolated level crossing.
+//! Detecting over the whole recording (rather than round by round) puts an edge whose
+//! crossing falls in one round but is only confirmed in the next into the round of its
+//! crossing, so no index is ever shifted by the batching. Looping replays the same edges
+//! in every pass (an edge across the seam, low at the end and high at the start, is missed).
 
 use std::future::Future;
 use std::time::Duration;
@@ -35,8 +48,9 @@ use zenoh::qos::CongestionControl;
 
 use super::codec::protobuf_encoding;
 use super::keys::Topics;
-use super::proto::{AngleBatch, Quantity, SampleBatch, names};
+use super::proto::{AngleBatch, PulseBatch, Quantity, SampleBatch, names};
 use super::session::SessionError;
+use crate::dsp::tacho::pulse_times;
 use crate::error::{Classify, ExitCode};
 use crate::io::recording::Recording;
 use crate::model::simulator::Simulator;
@@ -49,6 +63,9 @@ pub const DEFAULT_BATCH_S: f64 = 0.1;
 
 /// Longest batch accepted [s].
 pub const MAX_BATCH_S: f64 = 10.0;
+
+/// Most tacho pulses per revolution accepted (as `machines.*.tacho_ppr` of the daemon).
+pub const MAX_TACHO_PPR: u32 = 10_000;
 
 /// Why a source could not be set up or stopped publishing.
 #[derive(Debug, thiserror::Error)]
@@ -118,6 +135,18 @@ pub struct Block {
     pub angle_rad: Option<Vec<f64>>,
     /// Input torque [N·m].
     pub torque_nm: Option<Vec<f64>>,
+    /// Tacho rising edges in this block.
+    pub pulses: Option<Pulses>,
+}
+
+/// Tacho rising edges of one block.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Pulses {
+    /// Pulses per input revolution, > 0.
+    pub pulses_per_rev: u32,
+    /// Sample index of each rising edge relative to the block's first sample, strictly
+    /// increasing, below the block's length.
+    pub index: Vec<u32>,
 }
 
 impl Block {
@@ -179,6 +208,7 @@ impl SampleSource for SimSource {
             accel: vec![accel],
             angle_rad: Some(angle),
             torque_nm: Some(vec![self.sim.torque_nm(); n]),
+            pulses: None,
         })
     }
 }
@@ -189,6 +219,9 @@ pub struct RecordingSource {
     rec: Recording,
     pos: usize,
     looping: bool,
+    /// With [`RecordingSource::with_tacho`]: pulses per revolution and the sample index of
+    /// every rising edge of the recording, strictly increasing.
+    tacho: Option<(u32, Vec<usize>)>,
 }
 
 impl RecordingSource {
@@ -206,6 +239,7 @@ impl RecordingSource {
         }
         let ragged = rec.accel.iter().any(|c| c.values.len() != n)
             || rec.angle_rad.as_ref().is_some_and(|v| v.len() != n)
+            || rec.tacho_v.as_ref().is_some_and(|v| v.len() != n)
             || rec.torque_nm.as_ref().is_some_and(|v| v.len() != n);
         if ragged {
             return Err(SourceError::Recording(
@@ -216,7 +250,47 @@ impl RecordingSource {
             rec,
             pos: 0,
             looping,
+            tacho: None,
         })
+    }
+
+    /// Publishes the tacho's rising edges (`PulseBatch`, `pulses_per_rev` as given) instead
+    /// of the encoder angle. Refuses a recording without `tacho_v` and a count outside
+    /// 1..=[`MAX_TACHO_PPR`] (both usage errors, exit 64).
+    pub fn with_tacho(mut self, pulses_per_rev: u32) -> Result<Self, SourceError> {
+        if !(1..=MAX_TACHO_PPR).contains(&pulses_per_rev) {
+            return Err(SourceError::Config {
+                what: "--tacho-ppr",
+                value: pulses_per_rev.to_string(),
+                allowed: format!("allowed 1 to {MAX_TACHO_PPR} pulses per revolution"),
+            });
+        }
+        let Some(tacho) = self.rec.tacho_v.as_deref() else {
+            return Err(SourceError::Config {
+                what: "--tacho-ppr",
+                value: pulses_per_rev.to_string(),
+                allowed: "the recording has no tacho_v column (CSV) or tacho channel (WAV)".into(),
+            });
+        };
+        // At fs = 1 Hz and t0 = 0 the pulse times are the fractional sample indices.
+        let mut index: Vec<usize> = Vec::new();
+        for c in pulse_times(tacho, 1.0, 0.0, None, None) {
+            let i = c.round();
+            if !(i >= 0.0 && i < tacho.len() as f64) {
+                continue;
+            }
+            let i = i as usize;
+            if index.last().is_none_or(|&last| i > last) {
+                index.push(i);
+            }
+        }
+        self.tacho = Some((pulses_per_rev, index));
+        Ok(self)
+    }
+
+    /// Rising edges found in one pass over the recording (`None` without a tacho).
+    pub fn pulse_count(&self) -> Option<usize> {
+        self.tacho.as_ref().map(|(_, idx)| idx.len())
     }
 
     /// The recording's accelerometer channel names (empty for the single `accel_m_s2`).
@@ -243,6 +317,23 @@ impl SampleSource for RecordingSource {
         let end = self.pos.saturating_add(n.max(1)).min(len);
         let r = self.pos..end;
         self.pos = end;
+        let pulses = self.tacho.as_ref().map(|(ppr, all)| {
+            let from = all.partition_point(|&i| i < r.start);
+            let to = all.partition_point(|&i| i < r.end);
+            Pulses {
+                pulses_per_rev: *ppr,
+                index: all[from..to]
+                    .iter()
+                    .map(|&i| u32::try_from(i - r.start).unwrap_or(u32::MAX))
+                    .collect(),
+            }
+        });
+        // A tacho replaces the encoder: a tacho machine takes no encoder stream.
+        let angle_rad = if pulses.is_some() {
+            None
+        } else {
+            self.rec.angle_rad.as_ref().map(|v| v[r.clone()].to_vec())
+        };
         Some(Block {
             accel: self
                 .rec
@@ -250,8 +341,9 @@ impl SampleSource for RecordingSource {
                 .iter()
                 .map(|c| c.values[r.clone()].to_vec())
                 .collect(),
-            angle_rad: self.rec.angle_rad.as_ref().map(|v| v[r.clone()].to_vec()),
+            angle_rad,
             torque_nm: self.rec.torque_nm.as_ref().map(|v| v[r.clone()].to_vec()),
+            pulses,
         })
     }
 }
@@ -295,6 +387,7 @@ pub struct Outgoing {
 pub struct Batcher {
     accel_keys: Vec<(String, String)>,
     encoder_key: String,
+    tacho_key: String,
     torque_key: Option<String>,
     sensor_prefix: String,
     fs: f64,
@@ -315,6 +408,7 @@ impl Batcher {
                 })
                 .collect(),
             encoder_key: cfg.topics.encoder(&cfg.machine),
+            tacho_key: cfg.topics.tacho(&cfg.machine),
             torque_key: cfg.torque.then(|| cfg.topics.torque(&cfg.machine)),
             sensor_prefix: cfg.sensor_prefix.clone(),
             fs,
@@ -336,7 +430,7 @@ impl Batcher {
     /// The messages of round `sequence`, whose first sample has index `index`.
     pub fn encode(&self, sequence: u64, index: u64, block: &Block) -> Vec<Outgoing> {
         let t0 = self.sample_ns(index);
-        let mut out = Vec::with_capacity(self.accel_keys.len() + 2);
+        let mut out = Vec::with_capacity(self.accel_keys.len() + 3);
         for ((key, sensor), values) in self.accel_keys.iter().zip(&block.accel) {
             let b = SampleBatch {
                 sensor_id: sensor.clone(),
@@ -363,6 +457,22 @@ impl Batcher {
             out.push(Outgoing {
                 key: self.encoder_key.clone(),
                 schema: names::ANGLE_BATCH,
+                payload: b.encode_to_vec(),
+            });
+        }
+        if let Some(p) = &block.pulses {
+            let b = PulseBatch {
+                sensor_id: format!("{}-tacho", self.sensor_prefix),
+                sequence,
+                first_sample_ns: t0,
+                sample_rate_hz: self.fs,
+                sample_count: u32::try_from(block.len()).unwrap_or(u32::MAX),
+                pulses_per_rev: p.pulses_per_rev,
+                pulse_sample_index: p.index.clone(),
+            };
+            out.push(Outgoing {
+                key: self.tacho_key.clone(),
+                schema: names::PULSE_BATCH,
                 payload: b.encode_to_vec(),
             });
         }
@@ -736,6 +846,126 @@ mod tests {
             .await
             .expect("stops");
         assert!(stats.stopped);
+    }
+
+    /// A tacho of 0 V with trapezoid pulses of 5 V whose ramps take 10 samples, starting
+    /// 0.3 sample after `starts[k]`: level 2.5 V (middle of the range) is crossed at
+    /// `start + 5.3`, so the edge is sample `start + 5`, and confirmed (3.0 V, level +
+    /// 10 % of the range) only at `start + 7`.
+    fn trapezoid_tacho(n: usize, starts: &[usize]) -> Vec<f64> {
+        (0..n)
+            .map(|i| {
+                starts
+                    .iter()
+                    .map(|&a| {
+                        let t = i as f64 - a as f64 - 0.3;
+                        (0.5 * t).clamp(0.0, 5.0) - (0.5 * (t - 30.0)).clamp(0.0, 5.0)
+                    })
+                    .fold(0.0, f64::max)
+            })
+            .collect()
+    }
+
+    fn tacho_recording(n: usize, starts: &[usize]) -> Recording {
+        let mut r = recording(n);
+        r.angle_rad = None;
+        r.tacho_v = Some(trapezoid_tacho(n, starts));
+        r
+    }
+
+    #[test]
+    fn tacho_edges_go_to_the_batch_of_their_crossing_exactly() {
+        // Crossings at 99.3 (confirmed at 101, in the next batch), 250.3, 405.3, 699.3.
+        let starts = [94, 245, 400, 694];
+        let src = RecordingSource::new(tacho_recording(1000, &starts), false)
+            .expect("ok")
+            .with_tacho(3)
+            .expect("tacho");
+        assert_eq!(src.pulse_count(), Some(4));
+        let mut src = src;
+        let mut got = Vec::new();
+        let mut first = 0usize;
+        while let Some(b) = src.next_block(100) {
+            assert!(b.angle_rad.is_none(), "the tacho replaces the encoder");
+            let p = b.pulses.as_ref().expect("pulses in every block");
+            assert_eq!(p.pulses_per_rev, 3);
+            assert!(p.index.windows(2).all(|w| w[0] < w[1]));
+            assert!(p.index.iter().all(|&i| (i as usize) < b.accel[0].len()));
+            got.extend(p.index.iter().map(|&i| first + i as usize));
+            first += b.len();
+        }
+        assert_eq!(first, 1000);
+        assert_eq!(got, vec![99, 250, 405, 699]);
+    }
+
+    #[test]
+    fn tacho_batches_carry_count_indices_and_replace_the_encoder() {
+        let cfg = config(Rate::Max);
+        let b = Batcher::new(&cfg, 1000.0);
+        let mut src = RecordingSource::new(tacho_recording(300, &[10, 150]), false)
+            .expect("ok")
+            .with_tacho(2)
+            .expect("tacho");
+        let _ = src.next_block(100);
+        let block = src.next_block(100).expect("second block");
+        let out = b.encode(1, 100, &block);
+        let keys: Vec<&str> = out.iter().map(|m| m.key.as_str()).collect();
+        assert_eq!(
+            keys,
+            [
+                "cyclomon/drive1/accel/a1",
+                "cyclomon/drive1/tacho",
+                "cyclomon/drive1/torque"
+            ]
+        );
+        assert_eq!(out[1].schema, names::PULSE_BATCH);
+        let p = PulseBatch::decode(out[1].payload.as_slice()).expect("decodes");
+        assert_eq!(p.sensor_id, "test-tacho");
+        assert_eq!(p.sequence, 1);
+        assert_eq!(p.first_sample_ns, 1_000_000_000_000 + 100_000_000);
+        assert_eq!(p.sample_rate_hz, 1000.0);
+        assert_eq!(p.sample_count, 100);
+        assert_eq!(p.pulses_per_rev, 2);
+        assert_eq!(p.pulse_sample_index, vec![55]);
+    }
+
+    #[test]
+    fn a_tacho_needs_the_column_and_a_sane_count() {
+        let e = RecordingSource::new(recording(10), false)
+            .expect("ok")
+            .with_tacho(1)
+            .expect_err("no tacho_v");
+        assert_eq!(e.exit_code(), ExitCode::Usage);
+        assert!(e.to_string().contains("tacho_v"), "{e}");
+        for bad in [0, MAX_TACHO_PPR + 1] {
+            let e = RecordingSource::new(tacho_recording(10, &[]), false)
+                .expect("ok")
+                .with_tacho(bad)
+                .expect_err("refused");
+            assert_eq!(e.exit_code(), ExitCode::Usage);
+        }
+        // A flat tacho has no edge: empty pulse lists, still one batch per round.
+        let mut src = RecordingSource::new(tacho_recording(10, &[]), false)
+            .expect("ok")
+            .with_tacho(1)
+            .expect("ok");
+        assert_eq!(src.pulse_count(), Some(0));
+        assert_eq!(
+            src.next_block(5).and_then(|b| b.pulses).map(|p| p.index),
+            Some(vec![])
+        );
+    }
+
+    #[test]
+    fn a_looping_tacho_repeats_its_edges_every_pass() {
+        let mut src = RecordingSource::new(tacho_recording(200, &[20]), true)
+            .expect("ok")
+            .with_tacho(1)
+            .expect("tacho");
+        let idx: Vec<Vec<u32>> = (0..4)
+            .map(|_| src.next_block(100).and_then(|b| b.pulses).expect("b").index)
+            .collect();
+        assert_eq!(idx, vec![vec![25], vec![], vec![25], vec![]]);
     }
 
     #[test]
