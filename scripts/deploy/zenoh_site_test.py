@@ -352,6 +352,19 @@ def test_alarm_printer(client, r):
     r.check("not valid JSON" in notes and "without key(s) indicator, order" in notes and "not an object" in notes,
             "bad JSON, missing keys and a non-object are reported on stderr", notes)
 
+    # --history with a daemon that answers in JSON (an array of alarm objects): printed
+    # oldest first; the same alarm (machine, alarm_sequence) arriving live is not repeated.
+    out, err = io.StringIO(), io.StringIO()
+    printer = module.AlarmPrinter("json", out=out, err=err)
+    history = [dict(alarm("m1", "housing_pin", "alert", "ok", k), alarm_sequence=k) for k in (1, 2)]
+    n = printer.handle_history("cyclomon/m1/alarm/history", "application/json", json.dumps(history).encode())
+    again = printer.handle("cyclomon/m1/alarm", "application/json", json.dumps(history[1]).encode())
+    new = dict(alarm("m1", "housing_pin", "danger", "alert", 3), alarm_sequence=3)
+    live = printer.handle("cyclomon/m1/alarm", "application/json", json.dumps(new).encode())
+    printed = [json.loads(line) for line in out.getvalue().splitlines()]
+    r.check(n == 2 and again == 0 and live == 1 and printed == history + [new],
+            "a JSON history reply is printed and not repeated by the live alarms", repr(printed))
+
 
 def test_client_against_peer(client, r):
     """The daemon's default: a Zenoh peer listening on loopback, no router, no
