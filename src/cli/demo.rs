@@ -36,7 +36,7 @@ pub struct Args {
     #[arg(long, value_name = "KIND", default_value = "housing_pin")]
     fault: String,
     /// Impact force of the fault as a fraction of the reference force (see `simulate`).
-    #[arg(long, value_name = "X", default_value_t = 40.0)]
+    #[arg(long, value_name = "X", default_value_t = 20.0)]
     severity: f64,
     /// Pace: machine seconds per wall-clock second (`max`: as fast as possible; the
     /// analysis may then fall behind and drop batches, which are counted).
