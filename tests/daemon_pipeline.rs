@@ -363,3 +363,161 @@ fn a_sequence_gap_restarts_the_block_without_an_alarm() {
     assert!(first_after.block_start_ns >= gap_end_ns);
     assert!(second.out.transitions.iter().all(|t| !t.level.is_raised()));
 }
+
+/// The pipeline of `settings()` with a tacho of one pulse per revolution instead of the encoder.
+fn tacho_settings() -> PipelineSettings {
+    let mut ps = settings();
+    ps.machine.angle_source = cyclomon::service::config::AngleSource::Tacho { pulses_per_rev: 1 };
+    ps
+}
+
+#[test]
+fn a_tacho_drives_the_same_analysis_as_the_encoder() {
+    use cyclomon::service::proto::PulseBatch;
+    let drive = DriveGeometry::fca25g29();
+    let seconds = 300.0;
+    let mut enc = MachinePipeline::new(settings()).expect("pipeline");
+    let mut sim = Simulator::new(&drive, &sim_config(vec![], 8)).expect("sim");
+    let by_encoder = run(&mut enc, &mut sim, seconds, 0, |_, a| a);
+
+    let mut tacho = MachinePipeline::new(tacho_settings()).expect("pipeline");
+    let mut sim = Simulator::new(&drive, &sim_config(vec![], 8)).expect("sim");
+    let mut x = vec![0.0; BATCH];
+    let mut a = vec![0.0; BATCH];
+    let mut prev = f64::NAN;
+    let mut blocks = Vec::new();
+    let n_batches = (seconds * FS / BATCH as f64).ceil() as u64;
+    for seq in 0..n_batches {
+        let index = seq * BATCH as u64;
+        let t_ns = T0_NS + (index as f64 * 1e9 / FS).round() as i64;
+        sim.next_batch(BATCH, &mut x, &mut a);
+        // A pulse on the first sample at or after each whole revolution.
+        let mut pulses = Vec::new();
+        for (i, &v) in a.iter().enumerate() {
+            let rev = (v / std::f64::consts::TAU).floor();
+            if prev.is_finite() && rev > (prev / std::f64::consts::TAU).floor() {
+                pulses.push(i as u32);
+            }
+            prev = v;
+        }
+        let now = t_ns + (BATCH as f64 * 1e9 / FS) as i64;
+        let mut out = Outbox::default();
+        tacho.handle(
+            IngestEvent::Accel {
+                channel: 0,
+                batch: SampleBatch {
+                    sensor_id: "a1".into(),
+                    sequence: seq,
+                    first_sample_ns: t_ns,
+                    sample_rate_hz: FS,
+                    quantity: Quantity::AccelerationMS2 as i32,
+                    values: x.iter().map(|&v| v as f32).collect(),
+                },
+            },
+            now,
+            &mut out,
+        );
+        tacho.handle(
+            IngestEvent::Pulses(PulseBatch {
+                sensor_id: "tacho".into(),
+                sequence: seq,
+                first_sample_ns: t_ns,
+                sample_rate_hz: FS,
+                sample_count: BATCH as u32,
+                pulses_per_rev: 1,
+                pulse_sample_index: pulses,
+            }),
+            now,
+            &mut out,
+        );
+        for (job, src) in out.jobs.drain(..) {
+            tacho.complete(job.run(src.as_ref())).expect("calibration");
+        }
+        blocks.append(&mut out.blocks);
+    }
+    assert!(blocks.len() >= 20, "tacho blocks: {}", blocks.len());
+    assert_eq!(tacho.status().level, Level::Ok);
+    // The mesh line (order 60) read through the tacho agrees with the encoder's within 1 dB:
+    // a pulse sits up to one sample late, and the angle between pulses is interpolated.
+    let mean = |bs: &[cyclomon::service::pipeline::BlockOutput]| {
+        let v: Vec<f64> = bs
+            .iter()
+            .skip(5)
+            .map(|b| {
+                b.indicators
+                    .iter()
+                    .find(|i| i.name == "mesh_1")
+                    .unwrap()
+                    .value
+            })
+            .collect();
+        v.iter().sum::<f64>() / v.len() as f64
+    };
+    let (e, t) = (mean(&by_encoder.out.blocks), mean(&blocks));
+    let db = 20.0 * (t / e).log10();
+    assert!(
+        db.abs() < 1.0,
+        "mesh_1: tacho {t:.4e}, encoder {e:.4e}, {db:.2} dB"
+    );
+}
+
+#[test]
+fn two_channels_are_judged_on_the_stronger_one() {
+    let mut ps = settings();
+    ps.machine.accel_channels = vec!["near".into(), "far".into()];
+    let mut p = MachinePipeline::new(ps).expect("pipeline");
+    let drive = DriveGeometry::fca25g29();
+    let mut sim = Simulator::new(&drive, &sim_config(vec![], 9)).expect("sim");
+    let mut x = vec![0.0; BATCH];
+    let mut a = vec![0.0; BATCH];
+    let mut blocks = Vec::new();
+    for seq in 0..(200.0 * FS / BATCH as f64) as u64 {
+        let index = seq * BATCH as u64;
+        let t_ns = T0_NS + (index as f64 * 1e9 / FS).round() as i64;
+        sim.next_batch(BATCH, &mut x, &mut a);
+        let now = t_ns + (BATCH as f64 * 1e9 / FS) as i64;
+        let mut out = Outbox::default();
+        for (ch, gain) in [(0usize, 1.0f64), (1, 0.25)] {
+            p.handle(
+                IngestEvent::Accel {
+                    channel: ch,
+                    batch: SampleBatch {
+                        sensor_id: format!("a{ch}"),
+                        sequence: seq,
+                        first_sample_ns: t_ns,
+                        sample_rate_hz: FS,
+                        quantity: Quantity::AccelerationMS2 as i32,
+                        values: x.iter().map(|&v| (v * gain) as f32).collect(),
+                    },
+                },
+                now,
+                &mut out,
+            );
+        }
+        p.handle(
+            IngestEvent::Angle(AngleBatch {
+                sensor_id: "enc".into(),
+                sequence: seq,
+                first_sample_ns: t_ns,
+                sample_rate_hz: FS,
+                angle_rad: a.clone(),
+            }),
+            now,
+            &mut out,
+        );
+        for (job, src) in out.jobs.drain(..) {
+            p.complete(job.run(src.as_ref())).expect("calibration");
+        }
+        blocks.append(&mut out.blocks);
+    }
+    assert!(blocks.len() >= 14, "blocks: {}", blocks.len());
+    let b = blocks.last().unwrap();
+    assert_eq!(b.spectra.len(), 2, "a spectrum per channel");
+    assert!(
+        b.indicators.iter().all(|i| i.channel == "near"),
+        "{:?}",
+        b.indicators
+    );
+    // The machine's blocks are the channels' blocks, not twice as many.
+    assert_eq!(p.blocks() as usize, blocks.len());
+}
