@@ -164,9 +164,18 @@ pub fn run(args: Args) -> Result<(), CliError> {
         let daemon = Daemon::start(settings.clone(), DaemonOptions::default()).await?;
         let mut alarms = daemon.subscribe_alarms();
         let printer = tokio::spawn(async move {
+            // indicator → (level, suspects) as last announced, and the count.
+            let mut last: std::collections::BTreeMap<String, (String, Vec<String>)> =
+                std::collections::BTreeMap::new();
+            let mut count = 0u64;
             loop {
                 match alarms.recv().await {
                     Ok(a) => {
+                        count += 1;
+                        let level = cyclomon::service::proto::Level::try_from(a.level)
+                            .map_or("unspecified", |l| l.name())
+                            .to_string();
+                        last.insert(a.indicator.clone(), (level, a.suspects.clone()));
                         let line = if json {
                             serde_json::to_string(&AlarmJson::from(&a)).unwrap_or_default()
                         } else {
@@ -182,6 +191,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
                     Err(_) => break,
                 }
             }
+            (count, last)
         });
         let metrics = daemon
             .metrics_addr()
@@ -226,7 +236,36 @@ pub fn run(args: Args) -> Result<(), CliError> {
         };
         let result =
             super::daemon_loop::serve_until(daemon, None, Duration::from_secs(10), done).await;
-        let _ = tokio::time::timeout(Duration::from_secs(2), printer).await;
+        if let Ok(Ok((count, last))) = tokio::time::timeout(Duration::from_secs(2), printer).await {
+            let raised: Vec<String> = last
+                .iter()
+                .filter(|(_, (l, _))| l == "alert" || l == "danger" || l == "not_ok")
+                .map(|(i, (l, _))| format!("{i} {l}"))
+                .collect();
+            let mut suspects: Vec<String> = Vec::new();
+            for (_, (l, s)) in &last {
+                if l == "alert" || l == "danger" {
+                    for x in s {
+                        if !suspects.contains(x) {
+                            suspects.push(x.clone());
+                        }
+                    }
+                }
+            }
+            eprintln!(
+                "cyclomon demo: {count} alarm(s); at the end: {}{}",
+                if raised.is_empty() {
+                    "every indicator ok".to_string()
+                } else {
+                    raised.join(", ")
+                },
+                if suspects.is_empty() {
+                    String::new()
+                } else {
+                    format!("; suspects: {}", suspects.join(", "))
+                }
+            );
+        }
         if let Some(Err(e)) = published.into_inner() {
             return Err(CliError::runtime(format!("publishing the simulation: {e}")));
         }
