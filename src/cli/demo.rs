@@ -243,7 +243,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
                 .map(|(i, (l, _))| format!("{i} {l}"))
                 .collect();
             let mut suspects: Vec<String> = Vec::new();
-            for (_, (l, s)) in &last {
+            for (l, s) in last.values() {
                 if l == "alert" || l == "danger" {
                     for x in s {
                         if !suspects.contains(x) {
