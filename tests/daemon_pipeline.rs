@@ -62,6 +62,18 @@ fn run(
     sim: &mut Simulator,
     seconds: f64,
     start_index: u64,
+    encoder: impl FnMut(f64, f64) -> f64,
+) -> Run {
+    run_scaled(p, sim, seconds, start_index, 1.0, encoder)
+}
+
+/// [`run`] with the accelerometer multiplied by `gain` (a sensor in other units).
+fn run_scaled(
+    p: &mut MachinePipeline,
+    sim: &mut Simulator,
+    seconds: f64,
+    start_index: u64,
+    gain: f64,
     mut encoder: impl FnMut(f64, f64) -> f64,
 ) -> Run {
     let mut r = Run::default();
@@ -90,7 +102,7 @@ fn run(
                     first_sample_ns: t_ns,
                     sample_rate_hz: FS,
                     quantity: Quantity::AccelerationMS2 as i32,
-                    values: x.iter().map(|&v| v as f32).collect(),
+                    values: x.iter().map(|&v| (v * gain) as f32).collect(),
                 },
             },
             now,
@@ -520,4 +532,67 @@ fn two_channels_are_judged_on_the_stronger_one() {
     );
     // The machine's blocks are the channels' blocks, not twice as many.
     assert_eq!(p.blocks() as usize, blocks.len());
+}
+
+#[test]
+fn a_learned_scale_judges_a_sensor_in_other_units() {
+    use cyclomon::monitor::CalibrationState;
+    use cyclomon::service::config::AmplitudeScaleChoice;
+    let drive = DriveGeometry::fca25g29();
+    let gain = 1000.0; // e.g. the sensor's m/s² against the model's units
+    let onset = 250.0;
+    let severity = severity_for_rise(FaultKind::DiscLobe, 6.0);
+    let faults = vec![FaultSpec {
+        kind: FaultKind::DiscLobe,
+        discs: 1,
+        severity,
+        onset_s: onset,
+    }];
+    // Judged in model units, the scaled healthy part alarms at once: the scale matters.
+    let mut model_units = MachinePipeline::new(settings()).expect("pipeline");
+    let mut sim = Simulator::new(&drive, &sim_config(faults.clone(), 12)).expect("sim");
+    let r = run_scaled(&mut model_units, &mut sim, 120.0, 0, gain, |_, a| a);
+    assert!(r.out.transitions.iter().any(|t| t.level.is_raised()));
+
+    let mut ps = settings();
+    ps.machine.amplitude_scale = AmplitudeScaleChoice::Learned { blocks: 6 };
+    let s = Settings::defaults().expect("defaults");
+    let mut m = s.machines[0].clone();
+    m.amplitude_scale = AmplitudeScaleChoice::Learned { blocks: 6 };
+    let ps2 = PipelineSettings::from_settings(&s, &m).expect("settings");
+    assert_eq!(
+        ps2.cache.scale,
+        cyclomon::monitor::ScaleMode::Learned { blocks: 6 }
+    );
+    ps.cache = ps2.cache;
+    let mut p = MachinePipeline::new(ps).expect("pipeline");
+    let mut sim = Simulator::new(&drive, &sim_config(faults, 12)).expect("sim");
+    let r = run_scaled(&mut p, &mut sim, onset + 150.0, 0, gain, |_, a| a);
+    let onset_ns = T0_NS + (onset * 1e9) as i64;
+    assert!(
+        r.out
+            .transitions
+            .iter()
+            .all(|t| !t.level.is_raised() || t.block_end_ns > onset_ns),
+        "a raised level before the onset"
+    );
+    let st = p.status();
+    assert_eq!(st.calibration_state, Some(CalibrationState::Ready));
+    let cal = p
+        .monitor()
+        .cache()
+        .get(&p.monitor().bin().expect("bin"))
+        .expect("cal");
+    assert!(
+        (cal.scale_factor / gain - 1.0).abs() < 0.3,
+        "learned scale {} for a gain of {gain}",
+        cal.scale_factor
+    );
+    assert!(
+        r.out
+            .transitions
+            .iter()
+            .any(|t| t.level.is_raised() && t.indicator == "disc_lobe"),
+        "the fault is raised on the learned scale"
+    );
 }

@@ -77,6 +77,7 @@ alarm_encoding = "xml"
 overlap = 2.0
 window = "kaiser"
 samples_per_rev = 100
+average_alpha = 0.0
 
 [thresholds]
 alert = "12 dB"
@@ -92,6 +93,7 @@ bind = "localhost"
 drive = "no/such/drive.toml"
 accel_channels = []
 angle_source = "laser"
+amplitude_scale = "guess"
 "#,
     );
     let out = bin()
@@ -115,6 +117,8 @@ angle_source = "laser"
         "machines.m1.accel_channels",
         "machines.m1.angle_source",
         "machines.m1.torque_nm",
+        "machines.m1.amplitude_scale",
+        "analysis.average_alpha",
     ] {
         assert!(err.contains(key), "no error for {key} in:\n{err}");
     }
@@ -124,6 +128,7 @@ angle_source = "laser"
         err.contains("\"hann\", \"flattop\", \"rectangular\""),
         "{err}"
     );
+    assert!(err.contains("\"model_units\", \"learned\""), "{err}");
 }
 
 #[test]

@@ -160,6 +160,12 @@ fn default_speed_max_hz() -> f64 {
 fn default_pin_fault_discs() -> u64 {
     1
 }
+fn default_amplitude_scale() -> String {
+    "model_units".into()
+}
+fn default_learn_blocks() -> u64 {
+    8
+}
 
 /// `[machines.ID]` as written. The optional keys' defaults are those documented in
 /// `configs/cyclomon.toml`.
@@ -182,6 +188,10 @@ pub struct RawMachine {
     pub speed_max_hz: f64,
     #[serde(default = "default_pin_fault_discs")]
     pub pin_fault_discs: u64,
+    #[serde(default = "default_amplitude_scale")]
+    pub amplitude_scale: String,
+    #[serde(default = "default_learn_blocks")]
+    pub learn_blocks: u64,
 }
 
 /// The whole file as written (each section already deserialised).
@@ -352,6 +362,17 @@ pub struct MachineSettings {
     /// Discs whose lobes strike a damaged housing pin (1 to the drive's discs): the
     /// housing-pin fault order is this × 1 per input revolution.
     pub pin_fault_discs: usize,
+    /// How the model's amplitudes are scaled to the sensor's.
+    pub amplitude_scale: AmplitudeScaleChoice,
+}
+
+/// `machines.ID.amplitude_scale`, validated.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AmplitudeScaleChoice {
+    /// The model's own units (simulated streams, the demo).
+    ModelUnits,
+    /// Learned from the first `blocks` healthy blocks at each operating-point bin.
+    Learned { blocks: u32 },
 }
 
 /// The validated configuration the daemon runs on.
@@ -1220,9 +1241,24 @@ pub fn validate(raw: &RawConfig) -> Result<Settings, Vec<Problem>> {
         }
         let discs = drive.as_ref().map_or(1, |d| d.discs as u64);
         let pin_fault_discs = c.range_u64(&key("pin_fault_discs"), m.pin_fault_discs, 1, discs);
+        let amplitude_scale = match m.amplitude_scale.as_str() {
+            "model_units" => AmplitudeScaleChoice::ModelUnits,
+            "learned" => {
+                let n = c.range_u64(&key("learn_blocks"), m.learn_blocks, 1, 1000);
+                AmplitudeScaleChoice::Learned { blocks: n as u32 }
+            }
+            other => {
+                c.push(
+                    key("amplitude_scale"),
+                    format!("\"{other}\": allowed values are \"model_units\", \"learned\""),
+                );
+                AmplitudeScaleChoice::ModelUnits
+            }
+        };
         if let Some(drive) = drive {
             machines.push(MachineSettings {
                 pin_fault_discs: pin_fault_discs as usize,
+                amplitude_scale,
                 id: id.clone(),
                 drive_name: m.drive.clone(),
                 drive,

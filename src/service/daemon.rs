@@ -49,10 +49,12 @@ use super::ingest::{Ingest, IngestEvent, MachineQueue};
 use super::keys::Topics;
 use super::metrics::{Metrics, MetricsError, Readiness};
 use super::notify::{Heartbeat, WatchdogFeed};
-use super::pipeline::{BlockOutput, MachinePipeline, Outbox, PipelineSettings, proto_level};
+use super::pipeline::{
+    BlockOutput, MachinePipeline, Outbox, PipelineSettings, proto_level, proto_scale,
+};
 use super::proto::{
-    Acknowledgement, AcknowledgementResult, Alarm, AlarmHistory, AmplitudeScale, IndicatorSet,
-    IndicatorStatus, OrderSpectrum, Status, names,
+    Acknowledgement, AcknowledgementResult, Alarm, AlarmHistory, IndicatorSet, IndicatorStatus,
+    OrderSpectrum, Status, names,
 };
 use super::session::{self, SessionError};
 use super::source::now_ns;
@@ -1081,7 +1083,10 @@ impl Worker {
             block_start_ns: t.block_start_ns,
             block_end_ns: t.block_end_ns,
             calibration_id: t.calibration_id.clone(),
-            scale: AmplitudeScale::ModelUnits as i32,
+            scale: proto_scale(
+                &self.pipeline.settings().cache.scale,
+                self.pipeline.status().calibration_state,
+            ) as i32,
             time_ns: t.time_ns,
             reason: t.reason.map(|r| r.as_str().to_string()).unwrap_or_default(),
             alarm_sequence: self.alarm_sequence,
@@ -1150,7 +1155,7 @@ impl Worker {
             last_block_end_ns: st.block_end_ns,
             blocks_processed: self.pipeline.blocks(),
             calibration_id: st.calibration_id.clone().unwrap_or_default(),
-            scale: AmplitudeScale::ModelUnits as i32,
+            scale: proto_scale(&self.pipeline.settings().cache.scale, st.calibration_state) as i32,
             indicators: st
                 .indicators
                 .iter()

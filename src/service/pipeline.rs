@@ -45,7 +45,9 @@
 use std::collections::VecDeque;
 use std::sync::Arc;
 
-use super::config::{AngleSource, MachineSettings, Settings, TorqueSource, Window};
+use super::config::{
+    AmplitudeScaleChoice, AngleSource, MachineSettings, Settings, TorqueSource, Window,
+};
 use super::ingest::IngestEvent;
 use super::proto::{self, AngleBatch, PulseBatch, SampleBatch};
 use crate::drive::orders::{CharacteristicOrder, OrderOptions};
@@ -201,7 +203,10 @@ impl PipelineSettings {
                 ..BinSpec::default()
             },
             factors,
-            scale: ScaleMode::ModelUnits,
+            scale: match machine.amplitude_scale {
+                AmplitudeScaleChoice::ModelUnits => ScaleMode::ModelUnits,
+                AmplitudeScaleChoice::Learned { blocks } => ScaleMode::Learned { blocks },
+            },
             ..CacheConfig::new(
                 drive_slug(&machine.drive.name),
                 orders.iter().map(|o| o.name.clone()).collect(),
@@ -1007,6 +1012,21 @@ impl MachinePipeline {
             quality: quality.reason(),
             duration_s: r.end_time_s - r.start_time_s,
         });
+    }
+}
+
+/// The `scale` of alarms and status: model units, learned, or still learning.
+pub fn proto_scale(
+    scale: &ScaleMode,
+    state: Option<crate::monitor::CalibrationState>,
+) -> proto::AmplitudeScale {
+    match (scale, state) {
+        (ScaleMode::ModelUnits, _) => proto::AmplitudeScale::ModelUnits,
+        (ScaleMode::File { .. }, _) => proto::AmplitudeScale::CalibrationFile,
+        (ScaleMode::Learned { .. }, Some(crate::monitor::CalibrationState::Ready)) => {
+            proto::AmplitudeScale::Learned
+        }
+        (ScaleMode::Learned { .. }, _) => proto::AmplitudeScale::Learning,
     }
 }
 
