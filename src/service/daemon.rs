@@ -94,7 +94,7 @@ impl Classify for DaemonError {
     fn exit_code(&self) -> ExitCode {
         match self {
             Self::Session(e) => e.exit_code(),
-            Self::Http(_) => ExitCode::Usage,
+            Self::Http(e) => e.exit_code(),
             Self::Settings { .. } | Self::Model { .. } => ExitCode::Usage,
             Self::Metrics(_) | Self::Thread(_) => ExitCode::Runtime,
         }
