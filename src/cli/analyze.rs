@@ -654,7 +654,7 @@ fn judge(
         bins,
         factors,
         ..CacheConfig::new(
-            drive_slug(&drive.name),
+            cyclomon::monitor::calibration::drive_slug(&drive.name),
             orders.iter().map(|o| o.name.clone()).collect(),
         )
     };
@@ -753,14 +753,4 @@ fn indicators_json(indicators: &[IndicatorValue], judged: Option<&Judged>) -> se
         })
         .collect();
     serde_json::Value::Array(list)
-}
-
-/// The drive's name as the first part of a calibration id: `FCA25 G29` → `fca25g29`.
-fn drive_slug(name: &str) -> String {
-    let s: String = name
-        .chars()
-        .filter(|c| c.is_ascii_alphanumeric() || *c == '-' || *c == '_')
-        .map(|c| c.to_ascii_lowercase())
-        .collect();
-    if s.is_empty() { "drive".to_owned() } else { s }
 }

@@ -101,15 +101,7 @@ impl OrderAnalysis {
         angle: &[f64],
         mut on_block: impl FnMut(&RevBlock, &[f64]),
     ) {
-        self.tracker.push(accel, angle, &mut self.blocks);
-        for b in &self.blocks {
-            self.analyzer.process(&b.samples, &mut self.spectrum);
-            self.averager.add(&self.spectrum);
-            self.speed_min_hz = self.speed_min_hz.min(b.speed.min_hz);
-            self.speed_max_hz = self.speed_max_hz.max(b.speed.max_hz);
-            on_block(b, &self.spectrum);
-        }
-        self.tracker.recycle(self.blocks.drain(..));
+        self.each_block(accel, angle, |b, spectrum, _, _| on_block(b, spectrum));
     }
 
     /// Like [`OrderAnalysis::push`], for a monitor that judges every block: appends one
@@ -122,16 +114,11 @@ impl OrderAnalysis {
         floor_half_width_bins: usize,
         out: &mut Vec<BlockReport>,
     ) {
-        self.tracker.push(accel, angle, &mut self.blocks);
-        for b in &self.blocks {
-            self.analyzer.process(&b.samples, &mut self.spectrum);
-            self.averager.add(&self.spectrum);
-            self.speed_min_hz = self.speed_min_hz.min(b.speed.min_hz);
-            self.speed_max_hz = self.speed_max_hz.max(b.speed.max_hz);
-            let averaged = self.averager.amplitude_rms();
-            let mut indicators = Vec::with_capacity(self.bank.orders().len());
-            self.bank.compute(&averaged, &mut indicators);
-            let noise_floor = self.bank.noise_floor(&averaged, floor_half_width_bins);
+        self.each_block(accel, angle, |b, _, averager, bank| {
+            let averaged = averager.amplitude_rms();
+            let mut indicators = Vec::with_capacity(bank.orders().len());
+            bank.compute(&averaged, &mut indicators);
+            let noise_floor = bank.noise_floor(&averaged, floor_half_width_bins);
             out.push(BlockReport {
                 index: b.index,
                 start_time_s: b.start_time_s,
@@ -142,6 +129,24 @@ impl OrderAnalysis {
                 indicators,
                 noise_floor,
             });
+        });
+    }
+
+    /// Tracks, analyses and averages; `f` sees each finished block, its spectrum, the
+    /// averager after it and the indicator bank.
+    fn each_block(
+        &mut self,
+        accel: &[f64],
+        angle: &[f64],
+        mut f: impl FnMut(&RevBlock, &[f64], &SpectrumAverager, &IndicatorBank),
+    ) {
+        self.tracker.push(accel, angle, &mut self.blocks);
+        for b in &self.blocks {
+            self.analyzer.process(&b.samples, &mut self.spectrum);
+            self.averager.add(&self.spectrum);
+            self.speed_min_hz = self.speed_min_hz.min(b.speed.min_hz);
+            self.speed_max_hz = self.speed_max_hz.max(b.speed.max_hz);
+            f(b, &self.spectrum, &self.averager, &self.bank);
         }
         self.tracker.recycle(self.blocks.drain(..));
     }

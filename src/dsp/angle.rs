@@ -77,6 +77,17 @@ impl AngleUnwrapper {
         })
     }
 
+    /// An unwrapper of angles in radians (wrapped at 2π or already continuous).
+    pub fn radians() -> Self {
+        Self {
+            scale: 1.0,
+            period: TAU,
+            prev_raw: 0.0,
+            offset: 0.0,
+            started: false,
+        }
+    }
+
     /// Forgets the history (after a gap the next value starts a new unwrap).
     pub fn reset(&mut self) {
         self.started = false;

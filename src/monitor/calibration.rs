@@ -51,6 +51,17 @@ pub trait BaselineSource {
     -> Result<Vec<(String, f64)>, CalibrationError>;
 }
 
+/// The drive part of a calibration id: the drive's name in lower case, keeping
+/// `[a-z0-9_-]` (`FCA25 G29` → `fca25g29`), or `drive` if nothing is left.
+pub fn drive_slug(name: &str) -> String {
+    let s: String = name
+        .chars()
+        .filter(|c| c.is_ascii_alphanumeric() || *c == '-' || *c == '_')
+        .map(|c| c.to_ascii_lowercase())
+        .collect();
+    if s.is_empty() { "drive".to_owned() } else { s }
+}
+
 /// Where the amplitude scale of a calibration comes from.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case", tag = "kind")]

@@ -52,13 +52,16 @@ use super::ingest::IngestEvent;
 use super::proto::{self, AngleBatch, PulseBatch, SampleBatch};
 use crate::drive::orders::{CharacteristicOrder, OrderOptions};
 use crate::dsp::analysis::{BlockReport, ChainSettings, OrderAnalysis, floor_half_width_bins};
+use crate::dsp::angle::AngleUnwrapper;
 use crate::dsp::spectrum::Averaging;
 use crate::dsp::tacho::TachoAngle;
 use crate::dsp::tracker::TrackerSettings;
 use crate::dsp::window::WindowKind;
 use crate::model::simulator::SimConfig;
 use crate::monitor::alarm::{AlarmConfig, BlockInput, Hysteresis, MachineStatus, SpeedWindow};
-use crate::monitor::calibration::{CacheConfig, CalibrationJob, CalibrationOutcome, ScaleMode};
+use crate::monitor::calibration::{
+    CacheConfig, CalibrationJob, CalibrationOutcome, ScaleMode, drive_slug,
+};
 use crate::monitor::diagnosis::{DEFAULT_TOLERANCE, SUSPECTS};
 use crate::monitor::quality::{NotOkReason, QualityConfig, QualityVerdict, check_samples};
 use crate::monitor::{
@@ -145,16 +148,6 @@ pub struct PipelineSettings {
     pub no_data_timeout_ns: i64,
     /// Copy each channel's averaged spectrum into the block output.
     pub keep_spectra: bool,
-}
-
-/// The calibration id's drive part: the drive name in lower case, `[a-z0-9]` only.
-pub fn drive_slug(name: &str) -> String {
-    let s: String = name
-        .chars()
-        .filter(|c| c.is_ascii_alphanumeric())
-        .map(|c| c.to_ascii_lowercase())
-        .collect();
-    if s.is_empty() { "drive".into() } else { s }
 }
 
 impl PipelineSettings {
@@ -267,9 +260,8 @@ struct AngleSeries {
     /// Segment index of `values[0]`.
     first: u64,
     values: VecDeque<f64>,
-    /// Encoder: the last raw angle, to unwrap; tacho: the angle generator.
-    last_raw: f64,
-    unwrap_offset: f64,
+    /// Encoder: the unwrapper; tacho: the angle generator.
+    unwrap: AngleUnwrapper,
     tacho: Option<TachoAngle>,
     /// Tacho: samples the segment has spanned so far.
     tacho_samples: u64,
@@ -282,8 +274,7 @@ impl AngleSeries {
             rate,
             first: 0,
             values: VecDeque::new(),
-            last_raw: f64::NAN,
-            unwrap_offset: 0.0,
+            unwrap: AngleUnwrapper::radians(),
             tacho: None,
             tacho_samples: 0,
         }
@@ -655,10 +646,9 @@ impl MachinePipeline {
         self.drain(now_ns, out);
     }
 
-    fn on_angle(&mut self, b: AngleBatch, now_ns: i64, out: &mut Outbox) {
-        if !matches!(self.settings.machine.angle_source, AngleSource::Encoder) {
-            return;
-        }
+    /// An angle batch (encoder or tacho) arrived: the angle stream is alive again; a
+    /// new sample rate restarts the streams.
+    fn angle_arrived(&mut self, first_sample_ns: i64, rate: f64, now_ns: i64) {
         self.last_angle_ns = Some(now_ns);
         if matches!(
             self.reported,
@@ -666,27 +656,25 @@ impl MachinePipeline {
         ) {
             self.reported = None;
         }
-        self.origin(b.first_sample_ns);
-        let rate = b.sample_rate_hz;
+        self.origin(first_sample_ns);
         if self.angle.as_ref().is_some_and(|a| a.rate != rate) {
             self.reset_streams();
         }
+    }
+
+    fn on_angle(&mut self, b: AngleBatch, now_ns: i64, out: &mut Outbox) {
+        if !matches!(self.settings.machine.angle_source, AngleSource::Encoder) {
+            return;
+        }
+        let rate = b.sample_rate_hz;
+        self.angle_arrived(b.first_sample_ns, rate, now_ns);
         let a = self
             .angle
             .get_or_insert_with(|| AngleSeries::new(b.first_sample_ns, rate));
         let first_value = a.values.back().copied();
+        // Wrapped or continuous radians: the shaft turns less than half a turn per sample.
         for &raw in &b.angle_rad {
-            if a.last_raw.is_finite() {
-                let d = raw - a.last_raw;
-                // Unwrap: the shaft turns less than half a turn between samples.
-                if d > std::f64::consts::PI {
-                    a.unwrap_offset -= std::f64::consts::TAU;
-                } else if d < -std::f64::consts::PI {
-                    a.unwrap_offset += std::f64::consts::TAU;
-                }
-            }
-            a.last_raw = raw;
-            a.values.push_back(raw + a.unwrap_offset);
+            a.values.push_back(a.unwrap.next(raw));
         }
         let advance = match (first_value, a.values.back()) {
             (Some(f), Some(&l)) => (l - f).abs(),
@@ -702,18 +690,8 @@ impl MachinePipeline {
         let AngleSource::Tacho { pulses_per_rev } = self.settings.machine.angle_source else {
             return;
         };
-        self.last_angle_ns = Some(now_ns);
-        if matches!(
-            self.reported,
-            Some(NotOkReason::EncoderMissing | NotOkReason::NoData)
-        ) {
-            self.reported = None;
-        }
-        self.origin(b.first_sample_ns);
         let rate = b.sample_rate_hz;
-        if self.angle.as_ref().is_some_and(|a| a.rate != rate) {
-            self.reset_streams();
-        }
+        self.angle_arrived(b.first_sample_ns, rate, now_ns);
         let a = self.angle.get_or_insert_with(|| {
             let mut s = AngleSeries::new(b.first_sample_ns, rate);
             s.tacho = TachoAngle::new(pulses_per_rev, rate, 0.0).ok();
