@@ -12,7 +12,9 @@
 //! (`listen/exit_on_failure` defaults to true), so a port in use is an error at start; a
 //! peer with a `connect` endpoint opens at once and keeps retrying in the background
 //! (`connect/timeout_ms` peer default -1, `exit_on_failure` false); publishers default to
-//! congestion control `Drop`, so alarms are put with `Block` and high priority.
+//! congestion control `Drop`, so alarms are put with `Block` and high priority. A client
+//! with `connect/timeout_ms` -1 retries in `open` without end, so the daemon in client mode
+//! waits [`CLIENT_CONNECT_TIMEOUT_MS`] for its router and then fails (exit 1).
 
 use std::path::Path;
 
@@ -24,6 +26,10 @@ use super::codec::{encode_alarm, protobuf_encoding};
 use super::config::{AlarmEncoding, ZenohMode, ZenohSettings, endpoint_is_loopback};
 use super::proto::Alarm;
 use crate::error::{Classify, ExitCode};
+
+/// How long the daemon in client mode (`zenoh.mode = "client"`) waits at start for its
+/// router [ms] before `open` fails.
+pub const CLIENT_CONNECT_TIMEOUT_MS: i64 = 5000;
 
 /// Where the clients connect unless told otherwise.
 pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
@@ -103,8 +109,15 @@ pub fn daemon_config(z: &ZenohSettings) -> Result<zenoh::Config, SessionError> {
         }
     }
     if z.mode == ZenohMode::Client {
-        // Keep trying instead of failing when the router starts after us (systemd ordering).
-        insert(&mut c, "connect/timeout_ms", "-1".into())?;
+        // Wait a little for a router that starts at the same time as we do (systemd
+        // ordering), but not forever: with -1 `open` retried without end and the daemon hung
+        // at start with no message. After the wait `open` fails (exit 1) and systemd's
+        // Restart=on-failure tries again.
+        insert(
+            &mut c,
+            "connect/timeout_ms",
+            CLIENT_CONNECT_TIMEOUT_MS.to_string(),
+        )?;
     }
     Ok(c)
 }
