@@ -522,15 +522,33 @@ fn a_fault_goes_from_the_simulator_through_a_router_to_both_clients_and_promethe
             .unwrap_or_else(|e| ch.fail("prometheus", &format!("query {q}: {e}")));
         assert!(!r.is_empty(), "Prometheus has no series for {q}");
     }
-    let before: Vec<_> = samples.iter().filter(|&&(t, _)| t <= onset_wall).collect();
+    // Level 0 before the fault: every sample scraped before the onset (in wall time:
+    // the simulator's start + 90 s / 40) is 0, and the series began at 0 before it rose. On
+    // a loaded machine the first analysed block can land after the onset's wall time, so
+    // a sample before the onset is not required, only a 0 before the rise.
+    let rise = samples
+        .iter()
+        .position(|&(_, v)| v >= 1.0)
+        .expect("a sample ≥ 1 (waited for above)");
     assert!(
-        !before.is_empty(),
-        "no housing-pin level sample before the fault onset (wall {onset_wall:.3}): {samples:?}"
+        rise > 0 && samples[..rise].iter().all(|&(_, v)| v == 0.0),
+        "the housing-pin level did not start at 0 before it rose: {samples:?}"
     );
     assert!(
-        before.iter().all(|&&(_, v)| v == 0.0),
+        samples
+            .iter()
+            .filter(|&&(t, _)| t <= onset_wall)
+            .all(|&(_, v)| v == 0.0),
         "the housing-pin level was not 0 before the fault onset (wall {onset_wall:.3}): {samples:?}"
     );
+    let at_onset = prom_query(pport, &format!("max_over_time({hp}[1m])"), Some(onset_wall))
+        .unwrap_or_else(|e| ch.fail("prometheus", &format!("query at the onset: {e}")));
+    if let Some(v) = at_onset.first().and_then(|s| s["value"][1].as_str()) {
+        assert_eq!(
+            v, "0",
+            "max level up to the onset (time={onset_wall:.3}) is {v}, expected 0"
+        );
+    }
     let q = format!("max_over_time({hp}[5m])");
     let r = prom_query(pport, &q, None)
         .unwrap_or_else(|e| ch.fail("prometheus", &format!("query {q}: {e}")));
