@@ -50,6 +50,7 @@ use prost::Message;
 
 use cyclomon::drive::DriveGeometry;
 use cyclomon::drive::orders::FaultKind;
+use cyclomon::dsp::resample::{DecimatorCascade, dense_factor};
 use cyclomon::model::profile::MotionProfile;
 use cyclomon::model::simulator::{FaultSpec, SimConfig, Simulator};
 use cyclomon::service::config;
@@ -256,6 +257,9 @@ fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
 /// What the latency subscribers need per machine: the sample clock and the put times.
 struct MachineClock {
     start_ns: i64,
+    /// How long after the block's end instant the last sample it needs was taken [ns]:
+    /// the angular resampler's delay (decimation filters, cubic interpolation).
+    lag_ns: i64,
     round_put: Arc<Mutex<Vec<Instant>>>,
 }
 
@@ -266,17 +270,44 @@ struct Latencies {
     unmatched: u64,
 }
 
-/// Latency [s] from the put of the round holding `block_end_ns` to `received`.
+/// Latency [s] from the put of the round that completed the block ending at `block_end_ns`
+/// to `received`: the round holding the last sample the block needs (`block_end_ns` plus
+/// the resampler's delay, an upper bound); if that round was put after the receipt, the
+/// block was out earlier and the round before it completed the block.
 fn latency(clock: &MachineClock, block_end_ns: i64, received: Instant) -> Option<f64> {
-    let rel_ns = block_end_ns.checked_sub(clock.start_ns)?;
-    if rel_ns < 0 {
-        return None;
-    }
-    let index = (rel_ns as f64 * FS / 1e9).floor();
-    let per_round = (BATCH_S * FS).round();
-    let round = (index / per_round).floor() as usize;
-    let put = *lock(&clock.round_put).get(round)?;
-    Some(received.saturating_duration_since(put).as_secs_f64())
+    let round_of = |t_ns: i64| -> Option<usize> {
+        let rel_ns = t_ns.checked_sub(clock.start_ns)?;
+        if rel_ns < 0 {
+            return None;
+        }
+        let index = (rel_ns as f64 * FS / 1e9).floor();
+        Some((index / (BATCH_S * FS).round()).floor() as usize)
+    };
+    let first = round_of(block_end_ns)?;
+    let last = round_of(block_end_ns.saturating_add(clock.lag_ns))?;
+    let puts = lock(&clock.round_put);
+    let put = (first..=last)
+        .rev()
+        .filter_map(|r| puts.get(r))
+        .find(|&&p| p <= received)?;
+    Some(received.saturating_duration_since(*put).as_secs_f64())
+}
+
+/// The resampler's delay [ns] of a machine at `speed_hz` whose window starts at
+/// `min_speed_hz` (the daemon's chain: K = 512 at 25.6 kHz).
+fn resampler_lag_ns(speed_hz: f64, min_speed_hz: f64) -> i64 {
+    const K: usize = 512;
+    let u = dense_factor(FS, K, min_speed_hz);
+    let cascade = DecimatorCascade::new(u);
+    let dense: usize = cascade
+        .stages()
+        .iter()
+        .enumerate()
+        .map(|(s, hb)| (hb.delay() + 2) << s)
+        .sum();
+    let revs = dense as f64 / (u * K) as f64;
+    // Plus the cubic interpolation's two samples ahead and one of slack.
+    ((revs / speed_hz + 3.0 / FS) * 1e9).ceil() as i64
 }
 
 fn percentile(sorted: &[f64], p: f64) -> f64 {
@@ -579,11 +610,14 @@ fn run(a: &Args) -> Result<(), String> {
         let start_ns = source::now_ns();
         let clocks: Arc<HashMap<String, MachineClock>> = Arc::new(
             ids.iter()
-                .map(|id| {
+                .enumerate()
+                .map(|(m, id)| {
+                    let speed = class_speed(a, m % a.speeds);
                     (
                         id.clone(),
                         MachineClock {
                             start_ns,
+                            lag_ns: resampler_lag_ns(speed, speed / 2.0),
                             round_put: Arc::new(Mutex::new(Vec::new())),
                         },
                     )
