@@ -355,6 +355,7 @@ impl Daemon {
                 cal_tx: cal_tx.clone(),
                 alarm_sequence: 0,
                 busy: Duration::ZERO,
+                last_block_end_ns: None,
             };
             worker.publish_status(now_ns());
             let thread = std::thread::Builder::new()
@@ -859,6 +860,9 @@ struct Worker {
     alarm_sequence: u64,
     /// Time spent in the pipeline since the last block.
     busy: Duration,
+    /// End of the previous block [ns, data time]: blocks overlap, so the work per block
+    /// is measured against the machine time between block ends.
+    last_block_end_ns: Option<i64>,
 }
 
 impl Worker {
@@ -990,7 +994,12 @@ impl Worker {
     fn on_block(&mut self, b: &BlockOutput) {
         let id = self.pipeline.id().to_string();
         let m = &self.metrics;
-        m.observe_block(&id, self.busy.as_secs_f64(), b.duration_s);
+        let span_s = match self.last_block_end_ns {
+            Some(prev) if b.block_end_ns > prev => (b.block_end_ns - prev) as f64 * 1e-9,
+            _ => b.duration_s,
+        };
+        self.last_block_end_ns = Some(b.block_end_ns);
+        m.observe_block(&id, self.busy.as_secs_f64(), span_s);
         self.busy = Duration::ZERO;
         m.shaft_speed.with_label_values(&[&id]).set(b.speed_hz);
         for i in &b.indicators {

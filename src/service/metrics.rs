@@ -92,7 +92,7 @@ impl Metrics {
         let block_processing = HistogramVec::new(
             HistogramOpts::new(
                 "cyclomon_block_processing_seconds",
-                "Time to analyse one block (resampling, spectrum, indicators, alarm state) [s].",
+                "Pipeline time per block: the work on every sample since the previous block (resampling, spectra, indicators, alarm state) [s].",
             )
             .buckets(vec![
                 0.0005, 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0,
@@ -103,7 +103,7 @@ impl Metrics {
         let alarm_publish_latency = Histogram::with_opts(
             HistogramOpts::new(
                 "cyclomon_alarm_publish_latency_seconds",
-                "Time from the arrival of a block's last batch to the put of its alarm [s].",
+                "Time from the worker taking the batch that completed a block to the put of its alarm [s].",
             )
             .buckets(vec![
                 0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 5.0,
@@ -215,7 +215,7 @@ impl Metrics {
             processing_load: gauge(
                 r,
                 "cyclomon_processing_load_ratio",
-                "Time spent on the last block divided by the block's duration (1 = just keeping up).",
+                "Pipeline time per block divided by the machine time between the last two block ends (1 = just keeping up).",
                 &["machine"],
             )?,
             registry,
