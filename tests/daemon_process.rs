@@ -1,0 +1,528 @@
+//! The `cyclomon` binary as a service: `cyclomon run` under a fake systemd (a datagram
+//! socket in `NOTIFY_SOCKET`) reports READY=1, STATUS=, WATCHDOG=1 and STOPPING=1 and exits
+//! 0 on SIGTERM within its grace time; SIGHUP applies a new `thresholds.alert` in place
+//! (new limits, calibration version bumped) and refuses a broken file (process up, stderr
+//! names the key, old limits kept), with READY=1 after each reload; `cyclomon demo --json`
+//! prints the housing-pin alarm only after the fault onset and exits 0; and the Python
+//! client (`deploy/clients/cyclomon_alarms.py`, eclipse-zenoh) prints a raised alarm of a
+//! running `cyclomon run` fed by `cyclomon simulate --publish`.
+//!
+//! Child processes are killed when a test fails (a guard), every wait is bounded, every
+//! port is a free loopback port. Signals are sent with `kill(1)`. Times are wall-clock
+//! unless called machine time (the publishers run at 50 × real time).
+
+use std::io::{BufRead, BufReader};
+use std::os::unix::net::UnixDatagram;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use cyclomon::service::codec;
+use cyclomon::service::keys::Topics;
+use cyclomon::service::proto::Status;
+use cyclomon::service::session;
+use serde_json::Value;
+
+const BIN: &str = env!("CARGO_BIN_EXE_cyclomon");
+/// Longest wait for a start-up, a reload or a calibration (the machine may be busy).
+const WAIT: Duration = Duration::from_secs(60);
+
+fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind 0");
+    l.local_addr().expect("addr").port()
+}
+
+/// A child that is killed (by its pid) when the test ends without stopping it.
+struct Guard(Child);
+
+impl Drop for Guard {
+    fn drop(&mut self) {
+        if matches!(self.0.try_wait(), Ok(None)) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
+impl Guard {
+    fn pid(&self) -> String {
+        self.0.id().to_string()
+    }
+
+    fn signal(&self, sig: &str) {
+        let st = Command::new("kill")
+            .args([format!("-{sig}"), self.pid()])
+            .status()
+            .expect("kill(1) runs");
+        assert!(st.success(), "kill -{sig} {}", self.pid());
+    }
+
+    /// The exit status, if the child ends within `wait`.
+    fn wait_for(&mut self, wait: Duration) -> Option<ExitStatus> {
+        let deadline = Instant::now() + wait;
+        loop {
+            if let Ok(Some(st)) = self.0.try_wait() {
+                return Some(st);
+            }
+            if Instant::now() >= deadline {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    fn is_running(&mut self) -> bool {
+        matches!(self.0.try_wait(), Ok(None))
+    }
+}
+
+/// Collects a child's stderr lines on a thread.
+#[derive(Clone, Default)]
+struct Lines(Arc<Mutex<Vec<String>>>);
+
+impl Lines {
+    fn follow(stream: impl std::io::Read + Send + 'static) -> Self {
+        let lines = Self::default();
+        let l = lines.clone();
+        std::thread::spawn(move || {
+            for line in BufReader::new(stream).lines().map_while(Result::ok) {
+                l.0.lock().unwrap_or_else(|e| e.into_inner()).push(line);
+            }
+        });
+        lines
+    }
+
+    fn text(&self) -> String {
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).join("\n")
+    }
+}
+
+/// A fake systemd notification socket.
+struct NotifySocket {
+    sock: UnixDatagram,
+    path: PathBuf,
+    /// Every message received so far, in order.
+    seen: Vec<String>,
+}
+
+impl NotifySocket {
+    fn bind(dir: &Path) -> Self {
+        let path = dir.join("notify.sock");
+        let sock = UnixDatagram::bind(&path).expect("bind the notify socket");
+        sock.set_read_timeout(Some(Duration::from_millis(100)))
+            .expect("timeout");
+        Self {
+            sock,
+            path,
+            seen: Vec::new(),
+        }
+    }
+
+    /// Waits (at most `wait`) for a message with the assignment line `line` (e.g.
+    /// `READY=1`) or, when `line` ends in `=`, one starting so; returns the message.
+    fn expect(&mut self, line: &str, wait: Duration) -> String {
+        let deadline = Instant::now() + wait;
+        let mut buf = [0u8; 4096];
+        loop {
+            if let Ok(n) = self.sock.recv(&mut buf) {
+                let msg = String::from_utf8_lossy(&buf[..n]).into_owned();
+                self.seen.push(msg.clone());
+                let hit = msg.lines().any(|l| {
+                    if line.ends_with('=') {
+                        l.starts_with(line)
+                    } else {
+                        l == line
+                    }
+                });
+                if hit {
+                    return msg;
+                }
+            }
+            assert!(
+                Instant::now() < deadline,
+                "no {line} within {wait:?}; received {:#?}",
+                self.seen
+            );
+        }
+    }
+}
+
+/// A config file: the daemon listens on `zenoh_port`, serves metrics on a free port.
+fn write_config(path: &Path, zenoh_port: u16, extra: &str) {
+    let metrics = free_port();
+    let text = format!(
+        "[zenoh]\nlisten = [\"tcp/127.0.0.1:{zenoh_port}\"]\n\
+         [metrics]\nbind = \"127.0.0.1:{metrics}\"\n\
+         [logging]\nlevel = \"info,zenoh=warn\"\n{extra}\n"
+    );
+    std::fs::write(path, text).expect("write config");
+}
+
+fn run_daemon(config: &Path, notify: Option<&Path>) -> (Guard, Lines) {
+    let mut cmd = Command::new(BIN);
+    cmd.args(["run", "--config"])
+        .arg(config)
+        .args(["--grace-s", "5"])
+        .env_remove("RUST_LOG")
+        .env_remove("WATCHDOG_PID")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    for (k, _) in std::env::vars() {
+        if k.starts_with("CYCLOMON__") {
+            cmd.env_remove(k);
+        }
+    }
+    match notify {
+        Some(p) => {
+            cmd.env("NOTIFY_SOCKET", p).env("WATCHDOG_USEC", "2000000");
+        }
+        None => {
+            cmd.env_remove("NOTIFY_SOCKET").env_remove("WATCHDOG_USEC");
+        }
+    }
+    let mut child = cmd.spawn().expect("spawn cyclomon run");
+    let lines = Lines::follow(child.stderr.take().expect("stderr"));
+    (Guard(child), lines)
+}
+
+#[test]
+fn run_under_systemd_reports_ready_status_watchdog_and_stops_on_sigterm() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("cyclomon.toml");
+    write_config(&config, free_port(), "");
+    let mut sd = NotifySocket::bind(dir.path());
+    let (mut child, stderr) = run_daemon(&config, Some(&sd.path));
+
+    let ready = sd.expect("READY=1", WAIT);
+    let status = if ready.contains("STATUS=") {
+        ready
+    } else {
+        sd.expect("STATUS=", Duration::from_secs(5))
+    };
+    assert!(status.contains("drive1"), "{status}");
+    // WatchdogSec = 2 s: a ping every second while the workers beat.
+    let t = Instant::now();
+    sd.expect("WATCHDOG=1", Duration::from_secs(3));
+    sd.expect("WATCHDOG=1", Duration::from_secs(3));
+    assert!(t.elapsed() < Duration::from_secs(4), "{:?}", t.elapsed());
+    assert!(child.is_running(), "{}", stderr.text());
+
+    child.signal("TERM");
+    sd.expect("STOPPING=1", Duration::from_secs(5));
+    let st = child
+        .wait_for(Duration::from_secs(5 + 2))
+        .unwrap_or_else(|| panic!("exits within the grace time; stderr:\n{}", stderr.text()));
+    assert_eq!(st.code(), Some(0), "stderr:\n{}", stderr.text());
+    assert!(
+        !sd.seen.iter().any(|m| m.contains("ERRNO=")),
+        "{:#?}",
+        sd.seen
+    );
+}
+
+/// The status of drive1, asked over Zenoh (bounded).
+async fn status(s: &zenoh::Session, topics: &Topics) -> Option<Status> {
+    let replies = s
+        .get(topics.status("drive1"))
+        .timeout(Duration::from_secs(3))
+        .await
+        .ok()?;
+    let reply = tokio::time::timeout(Duration::from_secs(5), replies.recv_async())
+        .await
+        .ok()?
+        .ok()?;
+    let sample = reply.result().ok()?;
+    codec::decode_status(&sample.encoding().to_string(), &sample.payload().to_bytes()).ok()
+}
+
+/// (calibration id, alert ÷ danger limit per indicator) once every indicator has finite
+/// limits. The limits themselves follow each block's noise floor (both are raised by the
+/// same factor), their ratio is the configured one: 10^((alert dB − danger dB)/20).
+fn limits(st: &Status) -> Option<(String, Vec<(String, f64)>)> {
+    let l: Vec<(String, f64)> = st
+        .indicators
+        .iter()
+        .map(|i| (i.indicator.clone(), i.alert / i.danger))
+        .collect();
+    (!l.is_empty() && l.iter().all(|(_, r)| r.is_finite() && *r > 0.0))
+        .then(|| (st.calibration_id.clone(), l))
+}
+
+fn ratios_are(l: &[(String, f64)], alert_db: f64, danger_db: f64) -> bool {
+    let want = 10f64.powf((alert_db - danger_db) / 20.0);
+    l.iter().all(|(_, r)| (r - want).abs() < 1e-6 * want)
+}
+
+/// Polls the status until `pred` holds for its limits (bounded).
+async fn limits_where(
+    s: &zenoh::Session,
+    topics: &Topics,
+    what: &str,
+    pred: impl Fn(&(String, Vec<(String, f64)>)) -> bool,
+) -> (String, Vec<(String, f64)>) {
+    let deadline = Instant::now() + WAIT;
+    let mut last = None;
+    loop {
+        if let Some(st) = status(s, topics).await {
+            if let Some(l) = limits(&st)
+                && pred(&l)
+            {
+                return l;
+            }
+            last = Some(st);
+        }
+        assert!(
+            Instant::now() < deadline,
+            "status never showed {what}; last {last:#?}"
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+/// `cyclomon simulate --publish` into `endpoint` for `seconds` of machine time at rate 50.
+fn simulate(endpoint: &str, seconds: u32, fault: Option<&str>) -> Guard {
+    let mut cmd = Command::new(BIN);
+    cmd.args(["simulate", "--publish", "--machine", "drive1"])
+        .args(["--speed", "4", "--torque", "20", "--snr-db", "20"])
+        .args(["--seconds", &seconds.to_string(), "--rate", "50"])
+        .args(["--connect", endpoint, "--connect-timeout-s", "20"])
+        .env_remove("RUST_LOG")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null());
+    if let Some(f) = fault {
+        cmd.args(["--fault", f]);
+    }
+    Guard(cmd.spawn().expect("spawn cyclomon simulate"))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sighup_applies_new_thresholds_in_place_and_refuses_a_broken_file() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("cyclomon.toml");
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    write_config(&config, port, "[thresholds]\nalert = \"3 dB\"\n");
+    let mut sd = NotifySocket::bind(dir.path());
+    let (mut child, stderr) = run_daemon(&config, Some(&sd.path));
+    sd.expect("READY=1", WAIT);
+
+    let topics = Topics::new("cyclomon");
+    let client = session::open(session::client_config(Some(&endpoint), None).expect("cfg"))
+        .await
+        .expect("open");
+    let feed = simulate(&endpoint, 600, None);
+
+    let (id1, before) = limits_where(&client, &topics, "a first calibration", |(id, l)| {
+        id.ends_with("-v1") && ratios_are(l, 3.0, 12.0)
+    })
+    .await;
+
+    // A new alert factor: 3 dB → 6 dB (danger stays 12 dB).
+    write_config(&config, port, "[thresholds]\nalert = \"6 dB\"\n");
+    child.signal("HUP");
+    sd.expect("RELOADING=1", Duration::from_secs(10));
+    sd.expect("READY=1", Duration::from_secs(10));
+    let stem = id1.trim_end_matches("-v1").to_string();
+    let want = format!("{stem}-v2");
+    let (id2, after) = limits_where(&client, &topics, "the new limits", |(id, l)| {
+        id == &want && ratios_are(l, 6.0, 12.0)
+    })
+    .await;
+    assert_eq!(after.len(), before.len());
+    assert!(child.is_running(), "{}", stderr.text());
+
+    // A broken file: refused, the process stays, the key is named, the limits stay.
+    std::fs::write(
+        &config,
+        std::fs::read_to_string(&config)
+            .expect("read")
+            .replace("alert = \"6 dB\"", "alert = \"loud\""),
+    )
+    .expect("rewrite");
+    child.signal("HUP");
+    sd.expect("RELOADING=1", Duration::from_secs(10));
+    sd.expect("READY=1", Duration::from_secs(10));
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !stderr.text().contains("thresholds.alert") {
+        assert!(
+            Instant::now() < deadline,
+            "stderr names the bad key:\n{}",
+            stderr.text()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    assert!(stderr.text().contains("refused"), "{}", stderr.text());
+    // Let a few blocks pass (a block every ~0.2 s at rate 50): nothing changes.
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    assert!(child.is_running(), "{}", stderr.text());
+    let (id3, kept) = limits_where(&client, &topics, "the same limits", |_| true).await;
+    assert_eq!(id3, id2);
+    assert!(ratios_are(&kept, 6.0, 12.0), "{kept:?}");
+
+    drop(feed);
+    let _ = client.close().await;
+    child.signal("TERM");
+    let st = child.wait_for(Duration::from_secs(8)).expect("stops");
+    assert_eq!(st.code(), Some(0), "{}", stderr.text());
+}
+
+#[test]
+fn demo_prints_the_housing_pin_alarm_after_the_fault_onset_and_exits_0() {
+    let t0 = cyclomon::service::source::now_ns();
+    let mut cmd = Command::new(BIN);
+    cmd.args(["demo", "--seconds", "300", "--rate", "50", "--json"])
+        .env_remove("RUST_LOG")
+        .env(
+            "CYCLOMON__METRICS__BIND",
+            format!("127.0.0.1:{}", free_port()),
+        )
+        .env(
+            "CYCLOMON__ZENOH__LISTEN",
+            format!("tcp/127.0.0.1:{}", free_port()),
+        )
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let mut child = cmd.spawn().expect("spawn demo");
+    let stdout = Lines::follow(child.stdout.take().expect("stdout"));
+    let stderr = Lines::follow(child.stderr.take().expect("stderr"));
+    let mut child = Guard(child);
+    let st = child
+        .wait_for(Duration::from_secs(90))
+        .unwrap_or_else(|| panic!("demo ends; stderr:\n{}", stderr.text()));
+    // The reader threads get the rest of the output.
+    std::thread::sleep(Duration::from_millis(200));
+    assert_eq!(st.code(), Some(0), "stderr:\n{}", stderr.text());
+    let out = stdout.text();
+    let alarms: Vec<Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect();
+    let raised = |a: &Value| matches!(a["level"].as_str(), Some("alert" | "danger"));
+    let first = alarms
+        .iter()
+        .find(|a| raised(a))
+        .unwrap_or_else(|| panic!("a raised alarm; stdout:\n{out}"));
+    let pin = alarms
+        .iter()
+        .find(|a| {
+            raised(a)
+                && a["suspects"]
+                    .as_array()
+                    .is_some_and(|s| s.iter().any(|x| x == "housing_pin"))
+        })
+        .unwrap_or_else(|| panic!("a raised alarm naming housing_pin; stdout:\n{out}"));
+    assert_eq!(pin["machine"], "drive1");
+    // Machine time of the first raised alarm's block end: the stream starts just after t0
+    // (the demo takes its start time before the daemon starts), so this over-estimates by
+    // at most the process start; the fault begins at 120 s.
+    let end = first["block_end_ns"].as_i64().expect("block_end_ns");
+    let machine_s = (end - t0) as f64 / 1e9;
+    assert!(
+        machine_s >= 120.0,
+        "first raised alarm at {machine_s:.1} s of machine time: {first}"
+    );
+    assert!(machine_s <= 300.0, "{first}");
+}
+
+/// The Python with eclipse-zenoh (`scripts/test` sets CYCLOMON_TEST_PYTHON), else the
+/// virtualenv `scripts/test` keeps in the user's cache.
+fn zenoh_python() -> Option<PathBuf> {
+    if let Some(p) = std::env::var_os("CYCLOMON_TEST_PYTHON").filter(|p| !p.is_empty()) {
+        return Some(PathBuf::from(p));
+    }
+    let cache = std::env::var_os("XDG_CACHE_HOME")
+        .filter(|p| !p.is_empty())
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))?;
+    let venv = cache.join("cyclomon/venv/bin/python");
+    venv.is_file().then_some(venv)
+}
+
+#[test]
+fn the_python_client_prints_a_raised_alarm_of_a_running_daemon() {
+    let Some(python) = zenoh_python() else {
+        eprintln!(
+            "NOTE: no Python with eclipse-zenoh (CYCLOMON_TEST_PYTHON unset, no cached \
+             virtualenv): the Python client check is left out; scripts/test runs it"
+        );
+        return;
+    };
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("cyclomon.toml");
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    write_config(&config, port, "");
+    let mut sd = NotifySocket::bind(dir.path());
+    let (_daemon, daemon_err) = run_daemon(&config, Some(&sd.path));
+    sd.expect("READY=1", WAIT);
+
+    let client =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("deploy/clients/cyclomon_alarms.py");
+    let mut py = Command::new(&python)
+        .arg(client)
+        .args([
+            "--connect",
+            &endpoint,
+            "--machine",
+            "drive1",
+            "--timeout",
+            "80",
+        ])
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawn the Python client");
+    let (tx, rx) = mpsc::channel::<String>();
+    let out = py.stdout.take().expect("stdout");
+    std::thread::spawn(move || {
+        for line in BufReader::new(out).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let py_err = Lines::follow(py.stderr.take().expect("stderr"));
+    let py = Guard(py);
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !py_err.text().contains("listening on") {
+        assert!(
+            Instant::now() < deadline,
+            "the client subscribes: {}",
+            py_err.text()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+
+    let _feed = simulate(&endpoint, 300, Some("housing_pin:severity=40:onset=60"));
+    let deadline = Instant::now() + Duration::from_secs(70);
+    let mut seen = Vec::new();
+    let alarm = loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let Ok(line) = rx.recv_timeout(left) else {
+            panic!(
+                "no raised alarm from the Python client; lines {seen:#?}\nclient stderr:\n{}\ndaemon stderr:\n{}",
+                py_err.text(),
+                daemon_err.text()
+            );
+        };
+        let v: Value = serde_json::from_str(&line).unwrap_or_else(|e| panic!("{e}: {line}"));
+        if matches!(v["level"].as_str(), Some("alert" | "danger"))
+            && v["suspects"]
+                .as_array()
+                .is_some_and(|s| s.iter().any(|x| x == "housing_pin"))
+        {
+            break v;
+        }
+        seen.push(line);
+    };
+    assert_eq!(alarm["machine"], "drive1");
+    let (value, alert) = (alarm["value"].as_f64(), alarm["alert"].as_f64());
+    assert!(value.zip(alert).is_some_and(|(v, a)| v > a), "{alarm}");
+    drop(py);
+}

@@ -1,0 +1,642 @@
+//! The whole daemon in this process ([`Daemon::start`] on settings loaded from a temporary
+//! TOML file), fed over loopback Zenoh by a second session that publishes the streaming
+//! simulator (`source::publish` + `ZenohSink`, paced at 50 × real time): a housing-pin fault
+//! is alarmed on `{prefix}/drive1/alarm` naming the suspect and shows in the `status` and
+//! `alarm/history` queryables; a latched alarm stays after the fault is gone until an
+//! `alarm/ack` query clears it (and the clearing is published); bad input on the sensor
+//! topics is counted while the alarms still come; the liveliness token lives exactly as
+//! long as the daemon, which stops within its grace time.
+//!
+//! Every wait is bounded; the sessions use distinct free loopback ports, multicast scouting
+//! off. Times are machine time unless said otherwise (the publisher runs at 50 × real time).
+
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use cyclomon::drive::DriveGeometry;
+use cyclomon::drive::orders::FaultKind;
+use cyclomon::model::profile::MotionProfile;
+use cyclomon::model::simulator::{FaultSpec, SimConfig, Simulator};
+use cyclomon::service::codec;
+use cyclomon::service::config;
+use cyclomon::service::daemon::{Daemon, DaemonOptions};
+use cyclomon::service::ingest::RejectReason;
+use cyclomon::service::keys::Topics;
+use cyclomon::service::proto::{
+    Acknowledgement, AcknowledgementResult, Alarm, AlarmHistory, Level, Quantity, SampleBatch,
+    Status, names,
+};
+use cyclomon::service::session;
+use cyclomon::service::source::{
+    self, Block, PublishStats, Rate, SampleSource, SimSource, StreamConfig, ZenohSink,
+};
+use prost::Message;
+use tokio::time::timeout;
+
+/// Longest wait for anything the daemon should do.
+const WAIT: Duration = Duration::from_secs(40);
+const FS: f64 = 25_600.0;
+const SPEED_HZ: f64 = 4.0;
+/// Machine seconds per wall-clock second.
+const RATE: f64 = 50.0;
+
+fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind 0");
+    l.local_addr().expect("addr").port()
+}
+
+/// A daemon on its own port and temp dir (kept alive with it).
+struct Running {
+    daemon: Daemon,
+    endpoint: String,
+    _dir: tempfile::TempDir,
+}
+
+async fn start_daemon(instance: &str, extra_toml: &str) -> Running {
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let dir = tempfile::tempdir().expect("tempdir");
+    let file: PathBuf = dir.path().join("cyclomon.toml");
+    let text = format!(
+        "[zenoh]\nlisten = [\"{endpoint}\"]\ninstance = \"{instance}\"\n\
+         [logging]\nlevel = \"warn\"\n{extra_toml}\n"
+    );
+    std::fs::write(&file, text).expect("write config");
+    let settings = config::load_with_env(Some(&file), &HashMap::new()).expect("valid config");
+    let opts = DaemonOptions {
+        config_path: Some(file),
+        metrics_bind: Some("127.0.0.1:0".parse().expect("addr")),
+    };
+    let daemon = timeout(WAIT, Daemon::start(settings, opts))
+        .await
+        .expect("the daemon starts in time")
+        .expect("the daemon starts");
+    Running {
+        daemon,
+        endpoint,
+        _dir: dir,
+    }
+}
+
+/// The sensor side: a peer session connected to the daemon, once the daemon's accel
+/// subscription has reached it.
+async fn sensor_session(endpoint: &str, topics: &Topics) -> zenoh::Session {
+    let s = session::open(session::client_config(Some(endpoint), None).expect("cfg"))
+        .await
+        .expect("open the sensor session");
+    source::wait_connected(&s, endpoint, Duration::from_secs(10))
+        .await
+        .expect("connected to the daemon");
+    assert!(
+        source::wait_subscribed(&s, &topics.accel("drive1", "a1"), Duration::from_secs(10)).await,
+        "the daemon's sensor subscription reaches the sensor session"
+    );
+    s
+}
+
+fn sim_config(fault: Option<FaultSpec>) -> SimConfig {
+    SimConfig {
+        fs_hz: FS,
+        // The noise level is set on the healthy start, as `cyclomon demo` does.
+        samples: (20.0 * FS) as u64,
+        profile: MotionProfile::Constant { speed_hz: SPEED_HZ },
+        torque_nm: 20.0,
+        faults: fault.into_iter().collect(),
+        snr_db: Some(20.0),
+        seed: 7,
+        ..SimConfig::table2()
+    }
+}
+
+fn housing_pin(onset_s: f64) -> FaultSpec {
+    FaultSpec {
+        kind: FaultKind::HousingPin,
+        discs: 1,
+        severity: 40.0,
+        onset_s,
+    }
+}
+
+fn simulator(fault: Option<FaultSpec>) -> Simulator {
+    Simulator::new(&DriveGeometry::fca25g29(), &sim_config(fault)).expect("simulator")
+}
+
+/// A housing-pin fault from `onset_s` that is gone again at `end_s`: a faulty and a healthy
+/// simulator run in step (same angle, same noise seed) and the accelerometer samples are
+/// taken from the faulty one only inside [onset, end).
+struct FaultWindow {
+    faulty: Simulator,
+    healthy: Simulator,
+    end_sample: u64,
+    pos: u64,
+    left: u64,
+}
+
+impl SampleSource for FaultWindow {
+    fn sample_rate_hz(&self) -> f64 {
+        self.faulty.fs_hz()
+    }
+    fn accel_channels(&self) -> usize {
+        1
+    }
+    fn next_block(&mut self, n: usize) -> Option<Block> {
+        let n = n.min(usize::try_from(self.left).unwrap_or(usize::MAX));
+        if n == 0 {
+            return None;
+        }
+        let mut accel = vec![0.0; n];
+        let mut angle = vec![0.0; n];
+        let mut healthy = vec![0.0; n];
+        let mut healthy_angle = vec![0.0; n];
+        self.faulty.next_batch(n, &mut accel, &mut angle);
+        self.healthy.next_batch(n, &mut healthy, &mut healthy_angle);
+        for (k, a) in accel.iter_mut().enumerate() {
+            if self.pos + k as u64 >= self.end_sample {
+                *a = healthy[k];
+            }
+        }
+        self.pos += n as u64;
+        self.left -= n as u64;
+        Some(Block {
+            accel: vec![accel],
+            angle_rad: Some(angle),
+            torque_nm: None,
+            pulses: None,
+        })
+    }
+}
+
+fn stream(topics: &Topics) -> StreamConfig {
+    StreamConfig {
+        topics: topics.clone(),
+        machine: "drive1".into(),
+        accel_channels: vec!["a1".into()],
+        sensor_prefix: "test".into(),
+        batch_s: 0.1,
+        rate: Rate::Factor(RATE),
+        start_ns: source::now_ns(),
+        torque: false,
+    }
+}
+
+/// Publishes `src` on a task; the returned sender stops it early.
+fn spawn_publisher(
+    sensor: zenoh::Session,
+    topics: &Topics,
+    src: Box<dyn SampleSource>,
+) -> (
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<Result<PublishStats, source::SourceError>>,
+) {
+    let cfg = stream(topics);
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let task = tokio::spawn(async move {
+        let mut sink = ZenohSink { session: &sensor };
+        let stop = async move {
+            let _ = stop_rx.await;
+        };
+        source::publish(&mut sink, &cfg, src, stop).await
+    });
+    (stop_tx, task)
+}
+
+fn level(v: i32) -> Level {
+    Level::try_from(v).unwrap_or(Level::Unspecified)
+}
+
+fn is_raised(v: i32) -> bool {
+    matches!(level(v), Level::Alert | Level::Danger)
+}
+
+/// Waits (bounded) for the next alarm on the subscriber matching `pred`; returns it and
+/// every alarm seen before it.
+async fn alarm_where(
+    sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    what: &str,
+    pred: impl Fn(&Alarm) -> bool,
+) -> (Alarm, Vec<Alarm>) {
+    let mut seen = Vec::new();
+    let r = timeout(WAIT, async {
+        loop {
+            let sample = sub.recv_async().await.expect("alarm subscriber open");
+            let enc = sample.encoding().to_string();
+            let a = codec::decode_alarm(&enc, &sample.payload().to_bytes())
+                .expect("the daemon's alarms decode");
+            if pred(&a) {
+                return a;
+            }
+            seen.push(a);
+        }
+    })
+    .await;
+    match r {
+        Ok(a) => (a, seen),
+        Err(_) => panic!("no alarm {what} within {WAIT:?}; seen: {seen:#?}"),
+    }
+}
+
+/// One reply of a query (bounded), as (encoding, bytes).
+async fn query(
+    s: &zenoh::Session,
+    key: &str,
+    payload: Option<(Vec<u8>, zenoh::bytes::Encoding)>,
+) -> (String, Vec<u8>) {
+    let r = timeout(WAIT, async {
+        let get = s.get(key).timeout(Duration::from_secs(10));
+        let replies = match payload {
+            Some((bytes, enc)) => get.payload(bytes).encoding(enc).await,
+            None => get.await,
+        }
+        .expect("get");
+        let reply = replies.recv_async().await.expect("a reply");
+        let sample = reply.result().expect("an ok reply").clone();
+        (
+            sample.encoding().to_string(),
+            sample.payload().to_bytes().to_vec(),
+        )
+    })
+    .await;
+    r.unwrap_or_else(|_| panic!("no reply on {key} within {WAIT:?}"))
+}
+
+async fn status_of(s: &zenoh::Session, topics: &Topics) -> Status {
+    let (enc, bytes) = query(s, &topics.status("drive1"), None).await;
+    codec::decode_status(&enc, &bytes).expect("status decodes")
+}
+
+async fn history_of(s: &zenoh::Session, topics: &Topics) -> AlarmHistory {
+    let (enc, bytes) = query(s, &topics.alarm_history("drive1"), None).await;
+    codec::decode_protobuf(&enc, names::ALARM_HISTORY, &bytes).expect("history decodes")
+}
+
+fn rejected(d: &Daemon, machine: &str, reason: RejectReason) -> u64 {
+    d.metrics()
+        .batches_rejected
+        .with_label_values(&[machine, "accel", reason.as_str()])
+        .get()
+}
+
+/// Puts bad batches on the sensor topics every 200 ms (wall) until stopped: bytes that do
+/// not decode, a batch with a NaN sample (its own sensor id and sequence numbers, so it
+/// cannot be mistaken for the good stream), and a good batch for a machine that is not
+/// configured.
+fn spawn_bad_input(
+    sensor: zenoh::Session,
+    topics: &Topics,
+) -> (
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<u64>,
+) {
+    let (stop_tx, mut stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let key = topics.accel("drive1", "a1");
+    let unknown = topics.accel("drive9", "a1");
+    let task = tokio::spawn(async move {
+        let enc = codec::protobuf_encoding(names::SAMPLE_BATCH);
+        let mut rounds = 0u64;
+        loop {
+            let mut nan = SampleBatch {
+                sensor_id: "bad-accel".into(),
+                sequence: 1_000_000 + rounds,
+                first_sample_ns: source::now_ns(),
+                sample_rate_hz: FS,
+                quantity: Quantity::AccelerationMS2 as i32,
+                values: vec![0.5; 256],
+            };
+            nan.values[17] = f32::NAN;
+            let mut other = nan.clone();
+            other.values[17] = 0.5;
+            let puts = [
+                (&key, vec![0xff, 0xff, 0xff, 0x01]),
+                (&key, nan.encode_to_vec()),
+                (&unknown, other.encode_to_vec()),
+            ];
+            for (k, bytes) in puts {
+                sensor
+                    .put(k.as_str(), bytes)
+                    .encoding(enc.clone())
+                    .await
+                    .expect("put bad input");
+            }
+            rounds += 1;
+            tokio::select! {
+                _ = &mut stop_rx => break,
+                () = tokio::time::sleep(Duration::from_millis(200)) => {}
+            }
+        }
+        rounds
+    });
+    (stop_tx, task)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_fault_is_alarmed_with_its_suspect_in_status_and_history_despite_bad_input() {
+    let Running {
+        daemon, endpoint, ..
+    } = start_daemon("zfault", "").await;
+    let topics = Topics::new("cyclomon");
+    let sensor = sensor_session(&endpoint, &topics).await;
+    let alarms = sensor
+        .declare_subscriber(topics.alarm("drive1"))
+        .await
+        .expect("subscribe alarms");
+
+    let (bad_stop, bad_task) = spawn_bad_input(sensor.clone(), &topics);
+    let src = SimSource::new(
+        simulator(Some(housing_pin(60.0))),
+        Some((200.0 * FS) as u64),
+    );
+    let (stop, publisher) = spawn_publisher(sensor.clone(), &topics, Box::new(src));
+
+    let (raised, before) = alarm_where(&alarms, "raised with suspect housing_pin", |a| {
+        is_raised(a.level) && a.suspects.iter().any(|s| s == "housing_pin")
+    })
+    .await;
+    assert!(
+        before.iter().all(|a| !is_raised(a.level)),
+        "no condition alarm before the fault's: {before:#?}"
+    );
+    assert_eq!(raised.machine, "drive1");
+    assert!(raised.value > raised.alert, "{raised:?}");
+    assert!(raised.calibration_id.starts_with("fca25g29-"), "{raised:?}");
+
+    // The status queryable shows the raised indicator.
+    let st = status_of(&sensor, &topics).await;
+    assert_eq!(st.machine, "drive1");
+    assert_eq!(st.instance, "zfault");
+    let ind = st
+        .indicators
+        .iter()
+        .find(|i| i.indicator == raised.indicator)
+        .unwrap_or_else(|| panic!("status lists {}: {st:#?}", raised.indicator));
+    assert!(is_raised(ind.level), "{ind:?}");
+    assert!(ind.suspects.iter().any(|s| s == "housing_pin"), "{ind:?}");
+    assert!(is_raised(st.level), "machine level {:?}", level(st.level));
+
+    // Bad input has been flowing all along: counted, no harm done.
+    let _ = bad_stop.send(());
+    let bad_rounds = timeout(WAIT, bad_task)
+        .await
+        .expect("bad input stops")
+        .expect("join");
+    assert!(bad_rounds >= 2, "bad input was put ({bad_rounds} rounds)");
+    for (machine, reason) in [
+        ("drive1", RejectReason::Decode),
+        ("drive1", RejectReason::NonFinite),
+        ("unknown", RejectReason::UnknownMachine),
+    ] {
+        let n = rejected(&daemon, machine, reason);
+        assert!(
+            n >= 1,
+            "{machine}/{}: {n} rejected; metrics:\n{}",
+            reason.as_str(),
+            daemon.metrics().render()
+        );
+    }
+    let render = daemon.metrics().render();
+    assert!(
+        render.contains(
+            "cyclomon_batches_rejected_total{machine=\"unknown\",reason=\"unknown_machine\",stream=\"accel\"}"
+        ),
+        "{render}"
+    );
+
+    // A client that joins late catches up from the history.
+    let late = session::open(session::client_config(Some(&endpoint), None).expect("cfg"))
+        .await
+        .expect("late session");
+    source::wait_connected(&late, &endpoint, Duration::from_secs(10))
+        .await
+        .expect("late client connected");
+    let h = history_of(&late, &topics).await;
+    assert_eq!(h.machine, "drive1");
+    assert!(
+        h.alarms
+            .iter()
+            .any(|a| a.alarm_sequence == raised.alarm_sequence && a == &raised),
+        "history holds the raised alarm {raised:?}: {h:#?}"
+    );
+
+    let _ = stop.send(());
+    let stats = timeout(WAIT, publisher)
+        .await
+        .expect("publisher stops")
+        .expect("join")
+        .expect("publishing works");
+    assert!(stats.messages > 0);
+    assert_eq!(
+        daemon
+            .metrics()
+            .queue_dropped
+            .with_label_values(&["drive1", "ingest"])
+            .get(),
+        0,
+        "nothing dropped at rate {RATE}"
+    );
+    let _ = late.close().await;
+    let _ = sensor.close().await;
+    assert!(daemon.shutdown(Duration::from_secs(10)).await);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_latched_alarm_stays_after_the_fault_until_acknowledged() {
+    let Running {
+        daemon, endpoint, ..
+    } = start_daemon("zlatch", "[alarms]\nlatching = true\n").await;
+    let topics = Topics::new("cyclomon");
+    let sensor = sensor_session(&endpoint, &topics).await;
+    let alarms = sensor
+        .declare_subscriber(topics.alarm("drive1"))
+        .await
+        .expect("subscribe alarms");
+
+    // Fault from 60 s to 110 s, then healthy.
+    let src = FaultWindow {
+        faulty: simulator(Some(housing_pin(60.0))),
+        healthy: simulator(None),
+        end_sample: (110.0 * FS) as u64,
+        pos: 0,
+        left: (400.0 * FS) as u64,
+    };
+    let (stop, publisher) = spawn_publisher(sensor.clone(), &topics, Box::new(src));
+
+    let (raised, _) = alarm_where(&alarms, "raised with suspect housing_pin", |a| {
+        is_raised(a.level) && a.suspects.iter().any(|s| s == "housing_pin")
+    })
+    .await;
+    assert!(raised.latched, "a raised alarm is latched: {raised:?}");
+    let name = raised.indicator.clone();
+
+    // The fault is gone: the value falls under the alert limit's clearing level and stays
+    // there for more than the off delay (3 blocks), so the live level is `ok`; the
+    // announced one stays (latched).
+    let st = timeout(WAIT, async {
+        let mut below_since: Option<u64> = None;
+        loop {
+            let st = status_of(&sensor, &topics).await;
+            let below = st
+                .indicators
+                .iter()
+                .any(|i| i.indicator == name && i.latched && i.value < 0.9 * i.alert);
+            match (below, below_since) {
+                (false, _) => below_since = None,
+                (true, None) => below_since = Some(st.blocks_processed),
+                (true, Some(b)) if st.blocks_processed >= b + 4 => return st,
+                (true, Some(_)) => {}
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    })
+    .await
+    .expect("the indicator's value falls after the fault, the level stays latched");
+    let ind = st
+        .indicators
+        .iter()
+        .find(|i| i.indicator == name)
+        .expect("indicator");
+    assert!(is_raised(ind.level), "still announced raised: {ind:?}");
+    assert!(
+        ind.value < ind.alert,
+        "the value is back under alert: {ind:?}"
+    );
+
+    // No clearing was published by itself: drain what came, none lowers our indicator.
+    while let Ok(Some(s)) = alarms.try_recv() {
+        let a = codec::decode_alarm(&s.encoding().to_string(), &s.payload().to_bytes())
+            .expect("decode");
+        if a.indicator == name {
+            assert!(
+                is_raised(a.level),
+                "a latched indicator does not fall by itself: {a:?}"
+            );
+        }
+    }
+
+    // An unknown indicator is refused with a reason.
+    let bad = Acknowledgement {
+        machine: "drive1".into(),
+        indicator: "no_such_indicator".into(),
+        operator: "test".into(),
+        ..Default::default()
+    };
+    let enc = codec::protobuf_encoding(names::ACKNOWLEDGEMENT);
+    let (renc, rbytes) = query(
+        &sensor,
+        &topics.alarm_ack("drive1"),
+        Some((bad.encode_to_vec(), enc.clone())),
+    )
+    .await;
+    let r: AcknowledgementResult =
+        codec::decode_protobuf(&renc, names::ACKNOWLEDGEMENT_RESULT, &rbytes).expect("decode");
+    assert!(r.cleared.is_empty() && !r.error.is_empty(), "{r:?}");
+
+    // Acknowledge every latched indicator: ours is in the answer...
+    let ack = Acknowledgement {
+        machine: "drive1".into(),
+        indicator: String::new(),
+        operator: "test".into(),
+        ..Default::default()
+    };
+    let (renc, rbytes) = query(
+        &sensor,
+        &topics.alarm_ack("drive1"),
+        Some((ack.encode_to_vec(), enc)),
+    )
+    .await;
+    let r: AcknowledgementResult =
+        codec::decode_protobuf(&renc, names::ACKNOWLEDGEMENT_RESULT, &rbytes).expect("decode");
+    assert!(r.error.is_empty(), "{r:?}");
+    assert!(
+        r.cleared.contains(&name),
+        "cleared {:?} holds {name}",
+        r.cleared
+    );
+
+    // ...and the clearing transition is published.
+    let (cleared, _) = alarm_where(&alarms, "clearing the latched indicator", |a| {
+        a.indicator == name && level(a.level) == Level::Ok
+    })
+    .await;
+    assert!(is_raised(cleared.previous_level), "{cleared:?}");
+    assert!(!cleared.latched, "{cleared:?}");
+    let st = status_of(&sensor, &topics).await;
+    let ind = st
+        .indicators
+        .iter()
+        .find(|i| i.indicator == name)
+        .expect("indicator");
+    assert_eq!(level(ind.level), Level::Ok, "{ind:?}");
+    assert!(!ind.latched, "{ind:?}");
+
+    let _ = stop.send(());
+    let _ = timeout(WAIT, publisher).await.expect("publisher stops");
+    let _ = sensor.close().await;
+    assert!(daemon.shutdown(Duration::from_secs(10)).await);
+}
+
+/// Liveliness tokens under `key` that answer a liveliness query (bounded).
+async fn alive(s: &zenoh::Session, key: &str) -> usize {
+    let replies = s
+        .liveliness()
+        .get(key)
+        .timeout(Duration::from_secs(2))
+        .await
+        .expect("liveliness get");
+    let mut n = 0;
+    while let Ok(Ok(r)) = timeout(Duration::from_secs(5), replies.recv_async()).await {
+        if r.result().is_ok() {
+            n += 1;
+        }
+    }
+    n
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_liveliness_token_lives_as_long_as_the_daemon_which_stops_in_its_grace_time() {
+    let Running {
+        daemon, endpoint, ..
+    } = start_daemon("zlive", "").await;
+    let topics = Topics::new("cyclomon");
+    let client = session::open(session::client_config(Some(&endpoint), None).expect("cfg"))
+        .await
+        .expect("open");
+    source::wait_connected(&client, &endpoint, Duration::from_secs(10))
+        .await
+        .expect("connected");
+    let key = topics.liveliness("zlive");
+    assert_eq!(key, "cyclomon/@daemon/zlive");
+    let found = timeout(WAIT, async {
+        loop {
+            if alive(&client, &key).await == 1 {
+                return;
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    })
+    .await;
+    assert!(found.is_ok(), "the daemon's token {key} is visible");
+    assert_eq!(alive(&client, "cyclomon/@daemon/other").await, 0);
+
+    let grace = Duration::from_secs(5);
+    let t = std::time::Instant::now();
+    let stopped = timeout(grace * 2, daemon.shutdown(grace))
+        .await
+        .expect("shutdown returns");
+    assert!(stopped, "shutdown reports it stopped in time");
+    assert!(
+        t.elapsed() <= grace + Duration::from_millis(500),
+        "{:?}",
+        t.elapsed()
+    );
+    let gone = timeout(WAIT, async {
+        loop {
+            if alive(&client, &key).await == 0 {
+                return;
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    })
+    .await;
+    assert!(gone.is_ok(), "the token {key} is gone after shutdown");
+    let _ = client.close().await;
+}
