@@ -314,7 +314,7 @@ async fn sighup_applies_new_thresholds_in_place_and_refuses_a_broken_file() {
     let client = session::open(session::client_config(Some(&endpoint), None).expect("cfg"))
         .await
         .expect("open");
-    let feed = simulate(&endpoint, 600, None);
+    let feed = simulate(&endpoint, 1800, None);
 
     let (id1, before) = limits_where(&client, &topics, "a first calibration", |(id, l)| {
         id.ends_with("-v1") && ratios_are(l, 3.0, 12.0)

@@ -456,7 +456,7 @@ async fn a_latched_alarm_stays_after_the_fault_until_acknowledged() {
         healthy: simulator(None),
         end_sample: (110.0 * FS) as u64,
         pos: 0,
-        left: (400.0 * FS) as u64,
+        left: (600.0 * FS) as u64,
     };
     let (stop, publisher) = spawn_publisher(sensor.clone(), &topics, Box::new(src));
 
