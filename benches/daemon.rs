@@ -791,9 +791,11 @@ fn run(a: &Args) -> Result<(), String> {
             histogram_summary(&text, "cyclomon_alarm_publish_latency_seconds")
         );
         let ok = dropped_ingest == 0.0 && gaps == 0.0 && rejected == 0.0;
-        let p99 = percentile(&l.blocks, 99.0);
+        // The goal is on the alarm path (issue: "to its alarm put"); the indicator sets
+        // (b) take the spectrum path and are reported beside it.
+        let p99 = percentile(&l.alarms, 99.0);
         println!(
-            "goal (no batch dropped, p99 < 50 ms): {}",
+            "goal (no batch dropped, alarm p99 < 50 ms): {}",
             if ok && p99 < 0.050 { "met" } else { "NOT met" }
         );
         let _ = sensors.close().await;

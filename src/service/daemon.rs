@@ -163,6 +163,8 @@ pub struct Daemon {
     calibration: Option<(SyncSender<CalJob>, JoinHandle<()>)>,
     alarm_task: Option<tokio::task::JoinHandle<()>>,
     spectrum_task: Option<tokio::task::JoinHandle<()>>,
+    indicator_task: Option<tokio::task::JoinHandle<()>>,
+    indicator_tx: Option<tokio::sync::mpsc::Sender<(String, Vec<u8>, Encoding)>>,
     alarm_tx: Option<tokio::sync::mpsc::Sender<OutgoingAlarm>>,
     spectrum_tx: Option<tokio::sync::mpsc::Sender<(String, Vec<u8>, Encoding)>>,
     local_alarms: tokio::sync::broadcast::Sender<Alarm>,
@@ -248,6 +250,9 @@ impl Daemon {
         ));
         let (spectrum_tx, spectrum_rx) = tokio::sync::mpsc::channel(settings.queues.spectrum);
         let spectrum_task = tokio::spawn(spectrum_publisher(session.clone(), spectrum_rx));
+        // Indicator sets (small, one per block) do not wait behind the spectra.
+        let (indicator_tx, indicator_rx) = tokio::sync::mpsc::channel(settings.queues.spectrum);
+        let indicator_task = tokio::spawn(spectrum_publisher(session.clone(), indicator_rx));
 
         // Ingest and its queues.
         let (ingest, queues) = Ingest::new(&settings, Arc::clone(&metrics));
@@ -352,6 +357,7 @@ impl Daemon {
                 history_len: settings.alarms.history_len,
                 alarm_tx: alarm_tx.clone(),
                 spectrum_tx: spectrum_tx.clone(),
+                indicator_tx: indicator_tx.clone(),
                 cal_tx: cal_tx.clone(),
                 alarm_sequence: 0,
                 busy: Duration::ZERO,
@@ -521,6 +527,8 @@ impl Daemon {
             calibration: Some((cal_tx, cal_thread)),
             alarm_task: Some(alarm_task),
             spectrum_task: Some(spectrum_task),
+            indicator_task: Some(indicator_task),
+            indicator_tx: Some(indicator_tx),
             alarm_tx: Some(alarm_tx),
             spectrum_tx: Some(spectrum_tx),
             local_alarms,
@@ -674,9 +682,14 @@ impl Daemon {
         // 4. Flush the alarm queue, then the spectra.
         self.alarm_tx = None;
         self.spectrum_tx = None;
-        for task in [self.alarm_task.take(), self.spectrum_task.take()]
-            .into_iter()
-            .flatten()
+        self.indicator_tx = None;
+        for task in [
+            self.alarm_task.take(),
+            self.indicator_task.take(),
+            self.spectrum_task.take(),
+        ]
+        .into_iter()
+        .flatten()
         {
             let left = deadline.saturating_duration_since(tokio::time::Instant::now());
             if tokio::time::timeout(left, task).await.is_err() {
@@ -856,6 +869,7 @@ struct Worker {
     history_len: usize,
     alarm_tx: tokio::sync::mpsc::Sender<OutgoingAlarm>,
     spectrum_tx: tokio::sync::mpsc::Sender<(String, Vec<u8>, Encoding)>,
+    indicator_tx: tokio::sync::mpsc::Sender<(String, Vec<u8>, Encoding)>,
     cal_tx: SyncSender<CalJob>,
     alarm_sequence: u64,
     /// Time spent in the pipeline since the last block.
@@ -978,13 +992,14 @@ impl Worker {
                 }
             }
         }
-        let blocks: Vec<BlockOutput> = out.blocks.drain(..).collect();
-        for b in &blocks {
-            self.on_block(b);
-        }
+        // Alarms first: encoding the block's spectra must not delay them.
         let transitions: Vec<Transition> = out.transitions.drain(..).collect();
         for t in &transitions {
             self.on_transition(t, caused_at);
+        }
+        let blocks: Vec<BlockOutput> = out.blocks.drain(..).collect();
+        for b in &blocks {
+            self.on_block(b);
         }
         if !blocks.is_empty() || !transitions.is_empty() {
             self.publish_status(now_ns());
@@ -1034,11 +1049,17 @@ impl Worker {
             calibration_id: b.calibration_id.clone(),
             indicators: b.indicators.clone(),
         };
-        self.put_spectrum(
+        let sent = self.indicator_tx.try_send((
             self.topics.indicators(&id),
             set.encode_to_vec(),
-            names::INDICATOR_SET,
-        );
+            protobuf_encoding(names::INDICATOR_SET),
+        ));
+        if sent.is_err() {
+            self.metrics
+                .queue_dropped
+                .with_label_values(&[&id, "spectrum"])
+                .inc();
+        }
         for (channel, amp) in &b.spectra {
             let s = OrderSpectrum {
                 machine: id.clone(),
