@@ -580,7 +580,12 @@ fn run(a: &Args) -> Result<(), String> {
     let settings =
         config::load_with_env(Some(&path), &HashMap::new()).map_err(|e| e.to_string())?;
     let rt = session::runtime().map_err(|e| e.to_string())?;
-    rt.block_on(async move {
+    // The sensors' publisher tasks run on a runtime of their own, as they would in their
+    // own processes: a put with congestion control Block may hold a runtime thread, and
+    // must not delay the daemon's alarm task.
+    let sensor_rt = session::runtime().map_err(|e| e.to_string())?;
+    let sensor_handle = sensor_rt.handle().clone();
+    let result = rt.block_on(async move {
         let t = Instant::now();
         let daemon = Daemon::start(
             settings,
@@ -696,7 +701,7 @@ fn run(a: &Args) -> Result<(), String> {
                 count: 0,
                 round_put: Arc::clone(&clocks[id].round_put),
             };
-            tasks.push(tokio::spawn(async move {
+            tasks.push(sensor_handle.spawn(async move {
                 source::publish(&mut sink, &cfg, Box::new(src), std::future::pending()).await
             }));
         }
@@ -802,5 +807,7 @@ fn run(a: &Args) -> Result<(), String> {
         daemon.shutdown(Duration::from_secs(10)).await;
         println!("wall time {:.1} s", wall.elapsed().as_secs_f64());
         Ok(())
-    })
+    });
+    sensor_rt.shutdown_background();
+    result
 }
