@@ -285,27 +285,7 @@ impl Daemon {
                 let torque = m.torque.initial_nm();
                 let drive = m.drive.clone();
                 tokio::task::spawn_blocking(move || {
-                    let fs = 25_600.0;
-                    let chain = crate::dsp::analysis::ChainSettings {
-                        tracker: crate::dsp::tracker::TrackerSettings::new(
-                            fs,
-                            ps.samples_per_rev,
-                            ps.revs_per_block,
-                        )
-                        .with_overlap(ps.overlap),
-                        window: ps.window,
-                        averaging: ps.averaging,
-                        band_bins: ps.band_bins,
-                    };
-                    let src = ModelBaseline::new(
-                        drive.clone(),
-                        crate::model::simulator::SimConfig {
-                            fs_hz: fs,
-                            ..ps.model.clone()
-                        },
-                        chain,
-                        ps.orders.clone(),
-                    );
+                    let src = ps.baseline(25_600.0);
                     let r = src.baseline(&OperatingPoint::new(speed, torque));
                     let eta = efficiency(&drive, &drive.efficiency, LoadForm::default(), 720);
                     (id, r.map(|_| ()), eta.overall)
@@ -631,20 +611,14 @@ impl Daemon {
         for (ctl, ps) in updates {
             let _ = ctl.send(Control::Reload(Box::new(ps)));
         }
-        // Keep what was not applied, take the rest.
-        let mut kept = new;
-        kept.zenoh = self.settings.zenoh.clone();
-        kept.metrics = self.settings.metrics.clone();
-        kept.analysis = self.settings.analysis.clone();
-        kept.queues = self.settings.queues.clone();
-        kept.ingest = self.settings.ingest.clone();
-        kept.machines = self.settings.machines.clone();
-        self.settings = Settings {
-            thresholds: kept.thresholds.clone(),
-            alarms: kept.alarms.clone(),
-            logging: kept.logging.clone(),
-            ..kept
-        };
+        // Take what was applied; keep what needs a restart.
+        let old = std::mem::replace(&mut self.settings, new);
+        self.settings.zenoh = old.zenoh;
+        self.settings.metrics = old.metrics;
+        self.settings.analysis = old.analysis;
+        self.settings.queues = old.queues;
+        self.settings.ingest = old.ingest;
+        self.settings.machines = old.machines;
         Ok(ignored)
     }
 
@@ -1049,17 +1023,12 @@ impl Worker {
             calibration_id: b.calibration_id.clone(),
             indicators: b.indicators.clone(),
         };
-        let sent = self.indicator_tx.try_send((
+        self.put_spectrum(
+            &self.indicator_tx,
             self.topics.indicators(&id),
             set.encode_to_vec(),
-            protobuf_encoding(names::INDICATOR_SET),
-        ));
-        if sent.is_err() {
-            self.metrics
-                .queue_dropped
-                .with_label_values(&[&id, "spectrum"])
-                .inc();
-        }
+            names::INDICATOR_SET,
+        );
         for (channel, amp) in &b.spectra {
             let s = OrderSpectrum {
                 machine: id.clone(),
@@ -1074,6 +1043,7 @@ impl Worker {
                 amplitude_rms: amp.iter().map(|&v| v as f32).collect(),
             };
             self.put_spectrum(
+                &self.spectrum_tx,
                 self.topics.spectrum(&id),
                 s.encode_to_vec(),
                 names::ORDER_SPECTRUM,
@@ -1081,9 +1051,15 @@ impl Worker {
         }
     }
 
-    fn put_spectrum(&self, key: String, bytes: Vec<u8>, schema: &str) {
-        if self
-            .spectrum_tx
+    /// Queues a spectrum or an indicator set; a full queue drops it and counts the drop.
+    fn put_spectrum(
+        &self,
+        queue: &tokio::sync::mpsc::Sender<(String, Vec<u8>, Encoding)>,
+        key: String,
+        bytes: Vec<u8>,
+        schema: &str,
+    ) {
+        if queue
             .try_send((key, bytes, protobuf_encoding(schema)))
             .is_err()
         {

@@ -245,6 +245,20 @@ impl PipelineSettings {
         }
     }
 
+    /// The model baseline of this machine for a stream sampled at `fs`: the healthy model
+    /// analysed by the same chain as the data (what the calibration runs).
+    pub fn baseline(&self, fs: f64) -> ModelBaseline {
+        ModelBaseline::new(
+            self.machine.drive.clone(),
+            SimConfig {
+                fs_hz: fs,
+                ..self.model.clone()
+            },
+            self.chain(fs, 0.0),
+            self.orders.clone(),
+        )
+    }
+
     /// Shared-order tolerance of the diagnosis: half a bin, at least 0.01 orders.
     pub fn tolerance(&self) -> f64 {
         DEFAULT_TOLERANCE.max(0.5 / self.revs_per_block.max(1) as f64)
@@ -628,20 +642,7 @@ impl MachinePipeline {
             ch.next += drop as u64;
         }
         if self.baseline.is_none() {
-            let chain = self.settings.chain(rate, 0.0);
-            let model = SimConfig {
-                fs_hz: rate,
-                ..self.settings.model.clone()
-            };
-            self.baseline = Some((
-                rate,
-                Arc::new(ModelBaseline::new(
-                    self.settings.machine.drive.clone(),
-                    model,
-                    chain,
-                    self.settings.orders.clone(),
-                )),
-            ));
+            self.baseline = Some((rate, Arc::new(self.settings.baseline(rate))));
         }
         self.drain(now_ns, out);
     }
