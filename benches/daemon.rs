@@ -612,7 +612,7 @@ fn run(a: &Args) -> Result<(), String> {
             .map_err(|e| e.to_string())?;
         let topics = Topics::new("bench");
         let ids: Vec<String> = (0..a.machines).map(|m| format!("m{m:03}")).collect();
-        let start_ns = source::now_ns();
+        let start_ns = cyclomon::service::clock::now_ns();
         let clocks: Arc<HashMap<String, MachineClock>> = Arc::new(
             ids.iter()
                 .enumerate()

@@ -15,6 +15,7 @@
 //! | [`dsp`]   | order tracking: angle, angular resampling, order spectra and maps, indicators | §4.2 |
 //! | [`io`]    | CSV / WAV recordings, PNG plots                                             |       |
 //! | [`monitor`] | thresholds, calibration cache, alarm state machine, data quality, diagnosis |       |
+//! | [`pipeline`] | one machine: sensor batches → order analysis → judged blocks and alarm records |  |
 //! | [`service`] | the async edges: protobuf messages, config, Zenoh session, ingest, metrics HTTP |  |
 //!
 //! ## Conventions
@@ -33,6 +34,7 @@ pub mod error;
 pub mod io;
 pub mod model;
 pub mod monitor;
+pub mod pipeline;
 pub mod service;
 
 /// Version string reported by `--version`, logs and `cyclomon_build_info`.

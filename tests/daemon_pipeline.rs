@@ -15,9 +15,10 @@ use cyclomon::dsp::tracker::TrackerSettings;
 use cyclomon::model::profile::MotionProfile;
 use cyclomon::model::simulator::{FaultSpec, SimConfig, Simulator};
 use cyclomon::monitor::Level;
+use cyclomon::pipeline::{
+    GapCause, MachinePipeline, Outbox, PipelineSettings, SensorEvent, StreamId,
+};
 use cyclomon::service::config::Settings;
-use cyclomon::service::ingest::{GapCause, IngestEvent, StreamId};
-use cyclomon::service::pipeline::{MachinePipeline, Outbox, PipelineSettings};
 use cyclomon::service::proto::{AngleBatch, Quantity, SampleBatch};
 
 const FS: f64 = 25_600.0;
@@ -30,7 +31,7 @@ const T0_NS: i64 = 1_700_000_000_000_000_000;
 fn settings() -> PipelineSettings {
     let s = Settings::defaults().expect("defaults");
     let m = s.machines[0].clone();
-    PipelineSettings::from_settings(&s, &m).expect("pipeline settings")
+    s.pipeline(&m).expect("pipeline settings")
 }
 
 fn sim_config(faults: Vec<FaultSpec>, seed: u64) -> SimConfig {
@@ -52,7 +53,7 @@ fn sim_config(faults: Vec<FaultSpec>, seed: u64) -> SimConfig {
 struct Run {
     out: Outbox,
     /// (stream time of the block end [s], transitions of that step)
-    blocks: Vec<(f64, Vec<cyclomon::monitor::Transition>)>,
+    blocks: Vec<(f64, Vec<cyclomon::pipeline::AlarmRecord>)>,
 }
 
 /// Streams `seconds` of the simulator into a pipeline, running calibration jobs inline.
@@ -94,7 +95,7 @@ fn run_scaled(
         let mut out = Outbox::default();
         let now = t_ns + (BATCH as f64 * 1e9 / FS) as i64;
         p.handle(
-            IngestEvent::Accel {
+            SensorEvent::Accel {
                 channel: 0,
                 batch: SampleBatch {
                     sensor_id: "sim-accel-a1".into(),
@@ -103,19 +104,23 @@ fn run_scaled(
                     sample_rate_hz: FS,
                     quantity: Quantity::AccelerationMS2 as i32,
                     values: x.iter().map(|&v| (v * gain) as f32).collect(),
-                },
+                }
+                .into(),
             },
             now,
             &mut out,
         );
         p.handle(
-            IngestEvent::Angle(AngleBatch {
-                sensor_id: "sim-encoder".into(),
-                sequence: seq,
-                first_sample_ns: t_ns,
-                sample_rate_hz: FS,
-                angle_rad: angle,
-            }),
+            SensorEvent::Angle(
+                AngleBatch {
+                    sensor_id: "sim-encoder".into(),
+                    sequence: seq,
+                    first_sample_ns: t_ns,
+                    sample_rate_hz: FS,
+                    angle_rad: angle,
+                }
+                .into(),
+            ),
             now,
             &mut out,
         );
@@ -123,10 +128,10 @@ fn run_scaled(
         for (job, src) in out.jobs.drain(..) {
             p.complete(job.run(src.as_ref())).expect("calibration");
         }
-        if !out.blocks.is_empty() || !out.transitions.is_empty() {
-            r.blocks.push((t_s, out.transitions.clone()));
+        if !out.blocks.is_empty() || !out.alarms.is_empty() {
+            r.blocks.push((t_s, out.alarms.clone()));
         }
-        r.out.transitions.append(&mut out.transitions);
+        r.out.alarms.append(&mut out.alarms);
         r.out.blocks.append(&mut out.blocks);
     }
     r
@@ -154,7 +159,7 @@ fn a_healthy_drive_calibrates_and_stays_quiet() {
     }
     let raised: Vec<_> = r
         .out
-        .transitions
+        .alarms
         .iter()
         .filter(|t| t.level.is_raised())
         .collect();
@@ -259,7 +264,7 @@ fn each_fault_family_lifted_6_db_at_snr_10_db_is_raised_within_10_blocks() {
         let onset_ns = T0_NS + (onset * 1e9) as i64;
         let early: Vec<_> = r
             .out
-            .transitions
+            .alarms
             .iter()
             .filter(|t| t.level.is_raised() && t.block_end_ns < onset_ns)
             .collect();
@@ -273,7 +278,7 @@ fn each_fault_family_lifted_6_db_at_snr_10_db_is_raised_within_10_blocks() {
             .iter()
             .filter(|b| b.block_end_ns > onset_ns)
             .collect();
-        let raised = r.out.transitions.iter().find(|t| {
+        let raised = r.out.alarms.iter().find(|t| {
             t.level.is_raised()
                 && t.indicator == kind.as_str()
                 && p.suspects_of(&t.indicator)
@@ -324,7 +329,7 @@ fn a_stalled_encoder_is_not_ok_and_suppresses_condition_alarms() {
     });
     let not_ok = r
         .out
-        .transitions
+        .alarms
         .iter()
         .find(|t| t.level == Level::NotOk)
         .expect("not_ok");
@@ -335,7 +340,7 @@ fn a_stalled_encoder_is_not_ok_and_suppresses_condition_alarms() {
     let stall_ns = T0_NS + (stall * 1e9) as i64;
     assert!(not_ok.time_ns >= stall_ns && not_ok.time_ns < stall_ns + 1_000_000_000);
     assert!(
-        !r.out.transitions.iter().any(|t| t.level.is_raised()),
+        !r.out.alarms.iter().any(|t| t.level.is_raised()),
         "condition alarms while the encoder is stalled"
     );
     assert_eq!(p.status().level, Level::NotOk);
@@ -351,7 +356,7 @@ fn a_sequence_gap_restarts_the_block_without_an_alarm() {
     assert!(before >= 8);
     let mut out = Outbox::default();
     p.handle(
-        IngestEvent::Gap {
+        SensorEvent::Gap {
             stream: StreamId::Accel(0),
             cause: GapCause::Sequence { lost: 3 },
         },
@@ -366,14 +371,12 @@ fn a_sequence_gap_restarts_the_block_without_an_alarm() {
     }
     let start = (120.0 * FS / BATCH as f64).ceil() as u64 * BATCH as u64 + 3 * BATCH as u64;
     let second = run(&mut p, &mut sim, 60.0, start, |_, a| a);
-    assert!(
-        out.transitions.is_empty() && first.out.transitions.iter().all(|t| !t.level.is_raised())
-    );
+    assert!(out.alarms.is_empty() && first.out.alarms.iter().all(|t| !t.level.is_raised()));
     // A fresh block needs R revolutions after the gap: none within 87 / 4 Hz = 21.75 s.
     let first_after = second.out.blocks.first().expect("blocks after the gap");
     let gap_end_ns = T0_NS + (start as f64 * 1e9 / FS) as i64;
     assert!(first_after.block_start_ns >= gap_end_ns);
-    assert!(second.out.transitions.iter().all(|t| !t.level.is_raised()));
+    assert!(second.out.alarms.iter().all(|t| !t.level.is_raised()));
 }
 
 /// The pipeline of `settings()` with a tacho of one pulse per revolution instead of the encoder.
@@ -415,7 +418,7 @@ fn a_tacho_drives_the_same_analysis_as_the_encoder() {
         let now = t_ns + (BATCH as f64 * 1e9 / FS) as i64;
         let mut out = Outbox::default();
         tacho.handle(
-            IngestEvent::Accel {
+            SensorEvent::Accel {
                 channel: 0,
                 batch: SampleBatch {
                     sensor_id: "a1".into(),
@@ -424,21 +427,25 @@ fn a_tacho_drives_the_same_analysis_as_the_encoder() {
                     sample_rate_hz: FS,
                     quantity: Quantity::AccelerationMS2 as i32,
                     values: x.iter().map(|&v| v as f32).collect(),
-                },
+                }
+                .into(),
             },
             now,
             &mut out,
         );
         tacho.handle(
-            IngestEvent::Pulses(PulseBatch {
-                sensor_id: "tacho".into(),
-                sequence: seq,
-                first_sample_ns: t_ns,
-                sample_rate_hz: FS,
-                sample_count: BATCH as u32,
-                pulses_per_rev: 1,
-                pulse_sample_index: pulses,
-            }),
+            SensorEvent::Pulses(
+                PulseBatch {
+                    sensor_id: "tacho".into(),
+                    sequence: seq,
+                    first_sample_ns: t_ns,
+                    sample_rate_hz: FS,
+                    sample_count: BATCH as u32,
+                    pulses_per_rev: 1,
+                    pulse_sample_index: pulses,
+                }
+                .into(),
+            ),
             now,
             &mut out,
         );
@@ -451,7 +458,7 @@ fn a_tacho_drives_the_same_analysis_as_the_encoder() {
     assert_eq!(tacho.status().level, Level::Ok);
     // The mesh line (order 60) read through the tacho agrees with the encoder's within 1 dB:
     // a pulse sits up to one sample late, and the angle between pulses is interpolated.
-    let mean = |bs: &[cyclomon::service::pipeline::BlockOutput]| {
+    let mean = |bs: &[cyclomon::pipeline::BlockRecord]| {
         let v: Vec<f64> = bs
             .iter()
             .skip(5)
@@ -491,7 +498,7 @@ fn two_channels_are_judged_on_the_stronger_one() {
         let mut out = Outbox::default();
         for (ch, gain) in [(0usize, 1.0f64), (1, 0.25)] {
             p.handle(
-                IngestEvent::Accel {
+                SensorEvent::Accel {
                     channel: ch,
                     batch: SampleBatch {
                         sensor_id: format!("a{ch}"),
@@ -500,20 +507,24 @@ fn two_channels_are_judged_on_the_stronger_one() {
                         sample_rate_hz: FS,
                         quantity: Quantity::AccelerationMS2 as i32,
                         values: x.iter().map(|&v| (v * gain) as f32).collect(),
-                    },
+                    }
+                    .into(),
                 },
                 now,
                 &mut out,
             );
         }
         p.handle(
-            IngestEvent::Angle(AngleBatch {
-                sensor_id: "enc".into(),
-                sequence: seq,
-                first_sample_ns: t_ns,
-                sample_rate_hz: FS,
-                angle_rad: a.clone(),
-            }),
+            SensorEvent::Angle(
+                AngleBatch {
+                    sensor_id: "enc".into(),
+                    sequence: seq,
+                    first_sample_ns: t_ns,
+                    sample_rate_hz: FS,
+                    angle_rad: a.clone(),
+                }
+                .into(),
+            ),
             now,
             &mut out,
         );
@@ -537,7 +548,7 @@ fn two_channels_are_judged_on_the_stronger_one() {
 #[test]
 fn a_learned_scale_judges_a_sensor_in_other_units() {
     use cyclomon::monitor::CalibrationState;
-    use cyclomon::service::config::AmplitudeScaleChoice;
+    use cyclomon::monitor::ScaleMode;
     let drive = DriveGeometry::fca25g29();
     let gain = 1000.0; // e.g. the sensor's m/s² against the model's units
     let onset = 250.0;
@@ -552,14 +563,14 @@ fn a_learned_scale_judges_a_sensor_in_other_units() {
     let mut model_units = MachinePipeline::new(settings()).expect("pipeline");
     let mut sim = Simulator::new(&drive, &sim_config(faults.clone(), 12)).expect("sim");
     let r = run_scaled(&mut model_units, &mut sim, 120.0, 0, gain, |_, a| a);
-    assert!(r.out.transitions.iter().any(|t| t.level.is_raised()));
+    assert!(r.out.alarms.iter().any(|t| t.level.is_raised()));
 
     let mut ps = settings();
-    ps.machine.amplitude_scale = AmplitudeScaleChoice::Learned { blocks: 6 };
+    ps.machine.amplitude_scale = ScaleMode::Learned { blocks: 6 };
     let s = Settings::defaults().expect("defaults");
     let mut m = s.machines[0].clone();
-    m.amplitude_scale = AmplitudeScaleChoice::Learned { blocks: 6 };
-    let ps2 = PipelineSettings::from_settings(&s, &m).expect("settings");
+    m.amplitude_scale = ScaleMode::Learned { blocks: 6 };
+    let ps2 = s.pipeline(&m).expect("settings");
     assert_eq!(
         ps2.cache.scale,
         cyclomon::monitor::ScaleMode::Learned { blocks: 6 }
@@ -571,7 +582,7 @@ fn a_learned_scale_judges_a_sensor_in_other_units() {
     let onset_ns = T0_NS + (onset * 1e9) as i64;
     assert!(
         r.out
-            .transitions
+            .alarms
             .iter()
             .all(|t| !t.level.is_raised() || t.block_end_ns > onset_ns),
         "a raised level before the onset"
@@ -590,7 +601,7 @@ fn a_learned_scale_judges_a_sensor_in_other_units() {
     );
     assert!(
         r.out
-            .transitions
+            .alarms
             .iter()
             .any(|t| t.level.is_raised() && t.indicator == "disc_lobe"),
         "the fault is raised on the learned scale"

@@ -372,7 +372,7 @@ async fn sighup_applies_new_thresholds_in_place_and_refuses_a_broken_file() {
 
 #[test]
 fn demo_prints_the_housing_pin_alarm_after_the_fault_onset_and_exits_0() {
-    let t0 = cyclomon::service::source::now_ns();
+    let t0 = cyclomon::service::clock::now_ns();
     let mut cmd = Command::new(BIN);
     cmd.args(["demo", "--seconds", "300", "--rate", "50", "--json"])
         .env_remove("RUST_LOG")

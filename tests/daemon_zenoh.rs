@@ -175,7 +175,7 @@ fn stream(topics: &Topics) -> StreamConfig {
         sensor_prefix: "test".into(),
         batch_s: 0.1,
         rate: Rate::Factor(RATE),
-        start_ns: source::now_ns(),
+        start_ns: cyclomon::service::clock::now_ns(),
         torque: false,
     }
 }
@@ -298,7 +298,7 @@ fn spawn_bad_input(
             let mut nan = SampleBatch {
                 sensor_id: "bad-accel".into(),
                 sequence: 1_000_000 + rounds,
-                first_sample_ns: source::now_ns(),
+                first_sample_ns: cyclomon::service::clock::now_ns(),
                 sample_rate_hz: FS,
                 quantity: Quantity::AccelerationMS2 as i32,
                 values: vec![0.5; 256],

@@ -9,8 +9,9 @@ use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::time::Duration;
 
+use cyclomon::pipeline::SensorEvent;
 use cyclomon::service::config::{AngleSource, Settings};
-use cyclomon::service::ingest::{Ingest, IngestEvent, MachineQueue};
+use cyclomon::service::ingest::{Ingest, MachineQueue};
 use cyclomon::service::metrics::Metrics;
 use cyclomon::service::session;
 use tokio::time::timeout;
@@ -61,7 +62,7 @@ fn rejected_total(m: &Metrics) -> f64 {
         .sum()
 }
 
-async fn collect(q: &MachineQueue, n: usize) -> Vec<IngestEvent> {
+async fn collect(q: &MachineQueue, n: usize) -> Vec<SensorEvent> {
     let mut got = Vec::new();
     timeout(WAIT, async {
         while got.len() < n {
@@ -123,30 +124,34 @@ async fn replay(args: &[&str]) -> std::process::Output {
 
 /// Checks the events of one replay of `N` samples in 0.1 s rounds: accel and pulse batches in
 /// sequence, spanning every sample, with the expected edges; nothing else.
-fn check_events(events: &[IngestEvent], ppr: u32, want_edges: &[usize]) {
+fn check_events(events: &[SensorEvent], ppr: u32, want_edges: &[usize]) {
     let (mut accel_seq, mut pulse_seq) = (0u64, 0u64);
     let (mut accel_samples, mut pulse_samples) = (0usize, 0usize);
     let mut got_edges = Vec::new();
     for e in events {
         match e {
-            IngestEvent::Accel { channel: 0, batch } => {
-                assert_eq!(batch.sequence, accel_seq);
+            SensorEvent::Accel { channel: 0, batch } => {
+                assert_eq!(batch.header.sequence, accel_seq);
                 accel_seq += 1;
                 accel_samples += batch.values.len();
             }
-            IngestEvent::Pulses(b) => {
-                assert_eq!(b.sequence, pulse_seq, "pulse sequence");
+            SensorEvent::Pulses(b) => {
+                assert_eq!(b.header.sequence, pulse_seq, "pulse sequence");
                 pulse_seq += 1;
                 assert_eq!(b.pulses_per_rev, ppr);
                 // The rate is derived from time_s, so it may differ from FS in the last bit.
-                assert!((b.sample_rate_hz - FS).abs() < 1e-6, "{}", b.sample_rate_hz);
-                assert_eq!(b.sensor_id, "replay-tacho");
+                assert!(
+                    (b.header.sample_rate_hz - FS).abs() < 1e-6,
+                    "{}",
+                    b.header.sample_rate_hz
+                );
+                assert_eq!(b.header.sensor_id, "replay-tacho");
                 // The batch spans the same samples as the accelerometer batch of its round.
                 let expected_len = (N - pulse_samples).min(1000);
                 assert_eq!(
                     b.sample_count as usize, expected_len,
                     "round {}",
-                    b.sequence
+                    b.header.sequence
                 );
                 got_edges.extend(
                     b.pulse_sample_index

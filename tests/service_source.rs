@@ -11,8 +11,9 @@ use cyclomon::drive::DriveGeometry;
 use cyclomon::io::read::read_recording;
 use cyclomon::model::SimConfig;
 use cyclomon::model::simulator::Simulator;
+use cyclomon::pipeline::SensorEvent;
 use cyclomon::service::config::{Settings, TorqueSource};
-use cyclomon::service::ingest::{Ingest, IngestEvent, MachineQueue};
+use cyclomon::service::ingest::{Ingest, MachineQueue};
 use cyclomon::service::keys::Topics;
 use cyclomon::service::metrics::Metrics;
 use cyclomon::service::session;
@@ -67,7 +68,7 @@ fn rejected_total(m: &Metrics) -> f64 {
 }
 
 /// Collects `n` events (bounded wait).
-async fn collect(q: &MachineQueue, n: usize) -> Vec<IngestEvent> {
+async fn collect(q: &MachineQueue, n: usize) -> Vec<SensorEvent> {
     let mut got = Vec::new();
     timeout(WAIT, async {
         while got.len() < n {
@@ -83,28 +84,28 @@ async fn collect(q: &MachineQueue, n: usize) -> Vec<IngestEvent> {
 }
 
 /// Splits events into accel values, angles and torques, asserting order and no gap.
-fn split(events: &[IngestEvent]) -> (Vec<f32>, Vec<f64>, Vec<f32>) {
+fn split(events: &[SensorEvent]) -> (Vec<f32>, Vec<f64>, Vec<f32>) {
     let (mut a, mut th, mut tq) = (Vec::new(), Vec::new(), Vec::new());
     let (mut sa, mut se, mut st) = (0u64, 0u64, 0u64);
     let mut last_ns = None;
     for e in events {
         match e {
-            IngestEvent::Accel { channel: 0, batch } => {
-                assert_eq!(batch.sequence, sa, "accel sequence");
+            SensorEvent::Accel { channel: 0, batch } => {
+                assert_eq!(batch.header.sequence, sa, "accel sequence");
                 sa += 1;
                 if let Some(t) = last_ns {
-                    assert!(batch.first_sample_ns > t);
+                    assert!(batch.header.first_sample_ns > t);
                 }
-                last_ns = Some(batch.first_sample_ns);
+                last_ns = Some(batch.header.first_sample_ns);
                 a.extend_from_slice(&batch.values);
             }
-            IngestEvent::Angle(b) => {
-                assert_eq!(b.sequence, se, "encoder sequence");
+            SensorEvent::Angle(b) => {
+                assert_eq!(b.header.sequence, se, "encoder sequence");
                 se += 1;
                 th.extend_from_slice(&b.angle_rad);
             }
-            IngestEvent::Torque(b) => {
-                assert_eq!(b.sequence, st, "torque sequence");
+            SensorEvent::Torque(b) => {
+                assert_eq!(b.header.sequence, st, "torque sequence");
                 st += 1;
                 tq.extend_from_slice(&b.values);
             }

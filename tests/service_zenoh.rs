@@ -9,8 +9,9 @@ use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::time::Duration;
 
+use cyclomon::pipeline::SensorEvent;
 use cyclomon::service::config::{AlarmEncoding, Settings, ZenohSettings};
-use cyclomon::service::ingest::{Ingest, IngestEvent, MachineQueue, RejectReason};
+use cyclomon::service::ingest::{Ingest, MachineQueue, RejectReason};
 use cyclomon::service::keys::Topics;
 use cyclomon::service::metrics::{Metrics, Readiness};
 use cyclomon::service::proto::{
@@ -58,7 +59,7 @@ fn accel(seq: u64, t0: i64, values: Vec<f32>) -> SampleBatch {
 }
 
 /// Waits (bounded) for the next event of the queue.
-async fn next_event(q: &MachineQueue) -> IngestEvent {
+async fn next_event(q: &MachineQueue) -> SensorEvent {
     timeout(WAIT, async {
         loop {
             if let Ok(e) = q.events.try_recv() {
@@ -77,7 +78,7 @@ async fn put_until_received(
     key: &str,
     msg: &SampleBatch,
     q: &MachineQueue,
-) -> IngestEvent {
+) -> SensorEvent {
     timeout(WAIT, async {
         loop {
             session::put_protobuf(b, key, names::SAMPLE_BATCH, msg)
@@ -105,9 +106,9 @@ async fn a_batch_put_by_one_session_arrives_decoded_in_the_other_sessions_queue(
     let first = accel(1, 1_000_000_000, vec![0.25; 64]);
     let key = topics.accel("drive1", "a1");
     match put_until_received(&b, &key, &first, &queues[0]).await {
-        IngestEvent::Accel { channel, batch } => {
+        SensorEvent::Accel { channel, batch } => {
             assert_eq!(channel, 0);
-            assert_eq!(batch, first);
+            assert_eq!(batch, first.clone().into());
         }
         other => panic!("unexpected event {other:?}"),
     }
@@ -126,7 +127,10 @@ async fn a_batch_put_by_one_session_arrives_decoded_in_the_other_sessions_queue(
     session::put_protobuf(&b, &topics.encoder("drive1"), names::ANGLE_BATCH, &angles)
         .await
         .expect("put");
-    assert_eq!(next_event(&queues[0]).await, IngestEvent::Angle(angles));
+    assert_eq!(
+        next_event(&queues[0]).await,
+        SensorEvent::Angle(angles.into())
+    );
     assert!(
         metrics
             .render()
@@ -300,7 +304,9 @@ async fn each_bad_input_is_rejected_counted_and_the_next_good_batch_passes() {
             .await
             .expect("put");
         match next_event(&queues[0]).await {
-            IngestEvent::Accel { batch, .. } => assert_eq!(batch, good, "after {reason:?}"),
+            SensorEvent::Accel { batch, .. } => {
+                assert_eq!(batch, good.clone().into(), "after {reason:?}")
+            }
             other => panic!("after {reason:?}: unexpected {other:?}"),
         }
     }

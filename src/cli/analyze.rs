@@ -1,64 +1,79 @@
-//! `cyclomon analyze`: offline order analysis of a recording (CSV or WAV).
+//! `cyclomon analyze`: a recording (CSV or WAV) through the daemon's own pipeline.
 //!
-//! Drives the streaming core of `cyclomon::dsp` over the file: angle (encoder or
-//! tacho) → angular resampling → blocks of R revolutions → order spectra (averaged)
-//! → peaks and indicators at the drive's characteristic orders; plus a Welch
-//! frequency spectrum. Prints a summary, or the JSON of DESIGN.md §4 with `--json`.
+//! The recording is cut into the batches its sensors would have sent (0.1 s each,
+//! [`cyclomon::pipeline::feed`]) and fed to a [`MachinePipeline`] built from the daemon's
+//! configuration: the embedded default (`configs/cyclomon.toml`) or `--config FILE`
+//! (`--machine ID` picks the machine; flags override single values). Every block is
+//! judged as the daemon judges it — angle (encoder or tacho) → angular resampling →
+//! order spectrum → indicators → model-calibrated limits → alarm state — and appears in
+//! `--json`'s `blocks` with its values, limits and level; a calibration runs as soon as a
+//! block asks for it (in the daemon it runs on another thread, so the first block of a
+//! bin is judged without limits in both).
 //!
-//! With a torque (`--torque`, or the mean of a `torque_nm` column) the thresholds
-//! come from the monitor as the daemon makes them (DESIGN.md §7): the bin of the
-//! record's mean speed and the torque, the healthy model at the bin centre analysed
-//! by the same chain ([`cyclomon::dsp::analysis`], [`cyclomon::monitor::ModelBaseline`]),
-//! the factors of the embedded daemon defaults unless `--alert-db`/`--danger-db`
-//! are given. The recording is taken in model units (`"scale": "model_units"`).
-//! Each indicator of the averaged spectrum then gets `alert`, `danger` and `level`,
-//! and the record a `diagnosis` and the `calibration` it was judged against.
+//! The record as a whole: the linear average of all block spectra (peaks, the averaged
+//! order spectrum, plots) and its indicators, judged by the same rule
+//! ([`cyclomon::monitor::Calibration::limits_with_floor`], strictly over a limit)
+//! against the calibration of the record's mean speed and torque; plus a Welch frequency
+//! spectrum. Prints a summary, or JSON (docs/reference.md §4) with `--json`.
+//!
+//! Without a torque (`--torque`, or a `torque_nm` column fed as the machine's torque
+//! stream) nothing is calibrated: no limits, no levels.
 
 use std::f64::consts::TAU;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
 use cyclomon::drive::DriveGeometry;
-use cyclomon::drive::orders::OrderOptions;
-use cyclomon::dsp::analysis::{ChainSettings, OrderAnalysis};
+use cyclomon::drive::orders::{CharacteristicOrder, OrderOptions};
 use cyclomon::dsp::angle::{AngleUnit, unwrap_all};
 use cyclomon::dsp::frequency::frequency_spectrum;
-use cyclomon::dsp::indicators::{IndicatorValue, overall_rms};
-use cyclomon::dsp::ordermap::OrderMap;
+use cyclomon::dsp::indicators::{IndicatorBank, IndicatorValue, overall_rms};
+use cyclomon::dsp::ordermap::{OrderMap, OrderMapRow};
 use cyclomon::dsp::peaks::largest_peaks;
-use cyclomon::dsp::plan::{default_revs_per_block, default_samples_per_rev};
 use cyclomon::dsp::spectrum::{Averaging, SpectrumAverager};
 use cyclomon::dsp::tacho::{angle_from_pulses, pulse_times, smooth_count_angle};
-use cyclomon::dsp::tracker::TrackerSettings;
-use cyclomon::dsp::window::WindowKind;
+use cyclomon::dsp::tracker::SpeedStats;
+use cyclomon::dsp::window::{Window, WindowKind};
 use cyclomon::error::CliError;
 use cyclomon::io::heatmap::write_order_map;
 use cyclomon::io::plot::{Chart, Marker, SeriesStyle, write_chart};
 use cyclomon::io::read::read_recording;
-use cyclomon::model::simulator::SimConfig;
-use cyclomon::monitor::diagnosis::{DEFAULT_TOLERANCE, diagnose_orders};
-use cyclomon::monitor::{
-    BinSpec, CacheConfig, Calibration, CalibrationCache, Diagnosis, Factor, Level, Lookup,
-    ModelBaseline, OperatingPoint, ThresholdFactors, Thresholds,
+use cyclomon::io::recording::{AccelChannel, Recording};
+use cyclomon::monitor::diagnosis::diagnose_orders;
+use cyclomon::monitor::{Calibration, Diagnosis, Level, OperatingPoint, Thresholds};
+use cyclomon::pipeline::feed::{self, DEFAULT_BATCH_S, RecordingSource, SampleSource};
+use cyclomon::pipeline::{
+    AngleSource, BlockRecord, MachinePipeline, MachineSettings, Outbox, PipelineSettings,
+    TorqueSource,
 };
-use cyclomon::service::config::Settings;
+use cyclomon::service::config::{self, Settings};
 use serde_json::json;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Recording: CSV (DESIGN.md §3) or WAV (with --channels).
+    /// Recording: CSV (docs/reference.md §3) or WAV (with --channels).
     #[arg(long, value_name = "FILE")]
     input: PathBuf,
-    /// Drive description (TOML); default: the embedded FCA 25 G29 of the paper's Table 1.
+    /// The daemon's configuration to judge by (default: the embedded one,
+    /// configs/cyclomon.toml); `CYCLOMON__SECTION__KEY` variables apply as for `run`.
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// The configured machine to judge as (default: the only one, or the default's `drive1`).
+    #[arg(long, value_name = "ID")]
+    machine: Option<String>,
+    /// Drive description (TOML); default: the machine's (the embedded FCA 25 G29 of the
+    /// paper's Table 1 for the default configuration).
     #[arg(long, value_name = "FILE")]
     drive: Option<PathBuf>,
     /// Sample rate [Hz]; default: derived from `time_s` (CSV) or the WAV header.
     #[arg(long, value_name = "HZ")]
     fs: Option<f64>,
-    /// K, samples per revolution (even, 8–65536); default: from the drive's highest order.
+    /// K, samples per revolution (even, 8–65536); default: the configuration's
+    /// `analysis.samples_per_rev` (512).
     #[arg(long, value_name = "K")]
     samples_per_rev: Option<usize>,
-    /// R, revolutions per block (1–100000); default: resolves the drive's closest orders.
+    /// R, revolutions per block (1–100000); default: the configuration's
+    /// `analysis.revs_per_block` (87, which resolves the drive's closest orders).
     #[arg(long, value_name = "R")]
     revs_per_block: Option<usize>,
     /// Use the `tacho_v` channel with N pulses per revolution (default when there is no `angle_rad`).
@@ -73,36 +88,42 @@ pub struct Args {
     /// Acceleration channel to analyse (the `<ch>` of `accel_<ch>_m_s2`); default: the first.
     #[arg(long, value_name = "NAME")]
     channel: Option<String>,
-    /// Window: hann, flattop or rectangular.
-    #[arg(long, default_value = "hann")]
-    window: WindowKind,
-    /// Block overlap, 0 to 0.95.
-    #[arg(long, default_value_t = 0.0)]
-    overlap: f64,
-    /// Exponential averaging with this weight of the newest block (0 < α ≤ 1); default: linear.
+    /// Window: hann, flattop or rectangular; default: the configuration's `analysis.window` (hann).
+    #[arg(long)]
+    window: Option<WindowKind>,
+    /// Block overlap, 0 to 0.95; default: the configuration's `analysis.overlap` (0.5).
+    #[arg(long)]
+    overlap: Option<f64>,
+    /// Weight of the newest block in the exponential average each block is judged on
+    /// (0 < α ≤ 1, 1: none); default: the configuration's `analysis.average_alpha` (0.5).
+    /// The record's summary spectrum is always the linear average of all blocks.
     #[arg(long, value_name = "ALPHA")]
     exp_average: Option<f64>,
-    /// Indicator band: ± this many bins around each characteristic order.
-    #[arg(long, value_name = "BINS", default_value_t = 1)]
-    band_bins: usize,
+    /// Indicator band: ± this many bins around each characteristic order; default: the
+    /// configuration's `analysis.band_bins` (1).
+    #[arg(long, value_name = "BINS")]
+    band_bins: Option<usize>,
     /// Number of peaks to report.
     #[arg(long, value_name = "N", default_value_t = 10)]
     peaks: usize,
     /// Discs a housing-pin fault is assumed to span: its indicator sits at this order
-    /// (1: on the rotation line; 3 on the FCA25: on `rotation_3`).
-    #[arg(long, value_name = "N", default_value_t = 1)]
-    pin_fault_discs: u32,
-    /// Input torque [N·m] for the model-calibrated thresholds; default: the mean of the
-    /// `torque_nm` column, if any (without either, no thresholds are reported).
+    /// (1: on the rotation line; 3 on the FCA25: on `rotation_3`); default: the
+    /// machine's `pin_fault_discs` (1).
+    #[arg(long, value_name = "N")]
+    pin_fault_discs: Option<u32>,
+    /// Input torque [N·m] for the model-calibrated thresholds; default: the `torque_nm`
+    /// column, fed as the machine's torque stream (without either, no thresholds).
     #[arg(long, value_name = "NM", allow_negative_numbers = true)]
     torque: Option<f64>,
-    /// Alert limit = healthy baseline + this many amplitude dB; default: the daemon's (6 dB).
+    /// Alert limit = healthy baseline + this many amplitude dB; default: the
+    /// configuration's `thresholds.alert` (3 dB).
     #[arg(long, value_name = "DB")]
     alert_db: Option<f64>,
-    /// Danger limit = healthy baseline + this many amplitude dB; default: the daemon's (12 dB).
+    /// Danger limit = healthy baseline + this many amplitude dB; default: the
+    /// configuration's `thresholds.danger` (12 dB).
     #[arg(long, value_name = "DB")]
     danger_db: Option<f64>,
-    /// Print JSON (DESIGN.md §4) instead of a summary.
+    /// Print JSON (docs/reference.md §4) instead of a summary.
     #[arg(long)]
     json: bool,
     /// Write the averaged order spectrum as PNG (characteristic orders marked).
@@ -168,6 +189,230 @@ fn speed_profile(angle: &[f64], fs: f64) -> (f64, f64, f64) {
     (mean, min, max)
 }
 
+/// The shortest block the default falls back to for a short record [revolutions].
+const MIN_FALLBACK_REVS: usize = 8;
+
+/// The machine of the configuration to judge as.
+fn machine_of<'a>(settings: &'a Settings, args: &Args) -> Result<&'a MachineSettings, CliError> {
+    let ids = || {
+        settings
+            .machines
+            .iter()
+            .map(|m| m.id.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    match &args.machine {
+        Some(id) => settings.machine(id).ok_or_else(|| {
+            CliError::usage(format!(
+                "--machine {id}: the configuration has the machines {}",
+                ids()
+            ))
+        }),
+        None if settings.machines.len() == 1 || args.config.is_none() => settings
+            .machines
+            .first()
+            .ok_or_else(|| CliError::usage("the configuration has no [machines.*] to judge as")),
+        None => Err(CliError::usage(format!(
+            "--config has {} machines ({}): name one with --machine ID",
+            settings.machines.len(),
+            ids()
+        ))),
+    }
+}
+
+/// The record as the pipeline is fed it: one accelerometer channel, the shaft angle in
+/// radians (or the tacho), the torque stream if any.
+struct Feed {
+    recording: Recording,
+    tacho_ppr: Option<u32>,
+    torque_stream: bool,
+    /// What the summary reads the speed from: the angle [rad] (from the tacho's pulses
+    /// for a tacho record) and the source's name.
+    angle: Vec<f64>,
+    source: &'static str,
+}
+
+fn prepare(args: &Args, rec: &Recording, accel: &AccelChannel) -> Result<Feed, CliError> {
+    let fs = rec.sample_rate_hz;
+    let input = args.input.display();
+    let use_tacho = args.tacho_ppr.is_some() || rec.angle_rad.is_none();
+    let (first, angle, angle_rad, source) = if use_tacho {
+        let tacho = rec.tacho_v.as_deref().ok_or_else(|| {
+            CliError::data(format!(
+                "{input}: no shaft angle: the recording has neither `angle_rad` nor `tacho_v`"
+            ))
+        })?;
+        let ppr = args.tacho_ppr.unwrap_or(1);
+        if ppr == 0 {
+            return Err(CliError::usage("--tacho-ppr 0: allowed 1 or more"));
+        }
+        let pulses = pulse_times(tacho, fs, 0.0, None, None);
+        let (first, angle) = angle_from_pulses(&pulses, ppr, fs, 0.0, rec.len())
+            .map_err(|e| CliError::data(format!("{input}: column `tacho_v`: {e}")))?;
+        (first, angle, None, "tacho")
+    } else {
+        let raw = rec.angle_rad.as_deref().unwrap_or(&[]);
+        let unit = match args.counts_per_rev {
+            Some(c) => AngleUnit::Counts {
+                per_rev: c,
+                modulus: c,
+            },
+            None => AngleUnit::Radians,
+        };
+        let angle = unwrap_all(raw, unit).map_err(|e| CliError::usage(e.to_string()))?;
+        if args.counts_per_rev.is_some() {
+            // Counts are a staircase: interpolate through the instants they change.
+            let (first, smooth) = smooth_count_angle(&angle, fs, 0.0).map_err(|e| {
+                CliError::data(format!("{input}: column `angle_rad` (counts): {e}"))
+            })?;
+            (first, smooth.clone(), Some(smooth), "encoder")
+        } else {
+            (0, angle.clone(), Some(angle), "encoder")
+        }
+    };
+    // Channels of one recording are equally long; guard anyway (a truncated WAV frame).
+    let usable = accel.values.len().saturating_sub(first).min(angle.len());
+    let cut = |v: &[f64]| v[first..first + usable].to_vec();
+    let torque_stream = args.torque.is_none() && rec.torque_nm.is_some();
+    let recording = Recording {
+        sample_rate_hz: fs,
+        start_s: rec.start_s + first as f64 / fs,
+        accel: vec![AccelChannel {
+            name: accel.name.clone(),
+            values: cut(&accel.values),
+        }],
+        angle_rad: angle_rad.map(|a| a[..usable].to_vec()),
+        tacho_v: if use_tacho {
+            rec.tacho_v.as_deref().map(cut)
+        } else {
+            None
+        },
+        torque_nm: if torque_stream {
+            rec.torque_nm.as_deref().map(cut)
+        } else {
+            None
+        },
+    };
+    Ok(Feed {
+        recording,
+        tacho_ppr: use_tacho.then(|| args.tacho_ppr.unwrap_or(1)),
+        torque_stream,
+        angle: angle[..usable].to_vec(),
+        source,
+    })
+}
+
+/// Runs the pipeline over the record's batches; calibrations run as soon as a block asks.
+fn run_pipeline(
+    pipeline: &mut MachinePipeline,
+    feed: Feed,
+    channel: &str,
+) -> Result<Vec<BlockRecord>, CliError> {
+    let fs = feed.recording.sample_rate_hz;
+    let mut source = RecordingSource::new(feed.recording, false)?;
+    if let Some(ppr) = feed.tacho_ppr {
+        source = source.with_tacho(ppr)?;
+    }
+    let batcher = feed::Batcher::new(&[channel.to_string()], "analyze", feed.torque_stream, fs, 0);
+    let n = ((DEFAULT_BATCH_S * fs).round() as usize).max(1);
+    let mut out = Outbox::default();
+    let mut blocks = Vec::new();
+    let (mut sequence, mut index) = (0u64, 0u64);
+    while let Some(block) = source.next_block(n) {
+        let end = index + block.len() as u64;
+        let now = batcher.sample_ns(end);
+        for ev in batcher.batches(sequence, index, &block) {
+            pipeline.handle(ev, now, &mut out);
+            for (job, src) in out.jobs.drain(..) {
+                let outcome = job.run(src.as_ref());
+                if let Err(e) = &outcome.result {
+                    eprintln!("cyclomon analyze: calibration failed: {e}");
+                }
+                if let Err(e) = pipeline.complete(outcome) {
+                    eprintln!("cyclomon analyze: calibration not used: {e}");
+                }
+            }
+            for note in out.notes.drain(..) {
+                eprintln!("cyclomon analyze: note: {note}");
+            }
+            blocks.append(&mut out.blocks);
+            out.alarms.clear();
+        }
+        sequence += 1;
+        index = end;
+    }
+    Ok(blocks)
+}
+
+/// The record's summary judged against one calibration.
+struct Judged {
+    calibration: Calibration,
+    /// Per indicator (in order): its limits and level, `None` without limits.
+    limits: Vec<Option<(Thresholds, Level)>>,
+    /// Per indicator (in order): the model baseline and the record's noise floor.
+    baselines: Vec<(f64, f64)>,
+    diagnosis: Diagnosis,
+}
+
+fn judge_summary(
+    calibration: Calibration,
+    orders: &[CharacteristicOrder],
+    indicators: &[IndicatorValue],
+    noise_floor: &[f64],
+    tolerance: f64,
+) -> Judged {
+    let baselines: Vec<(f64, f64)> = indicators
+        .iter()
+        .zip(noise_floor)
+        .map(|(i, &floor)| (calibration.baseline(&i.name).unwrap_or(f64::NAN), floor))
+        .collect();
+    let limits: Vec<Option<(Thresholds, Level)>> = indicators
+        .iter()
+        .zip(noise_floor)
+        .map(|(i, &floor)| {
+            calibration
+                .limits_with_floor(&i.name, floor)
+                .map(|t| (t, t.level_of(i.amplitude_rms)))
+        })
+        .collect();
+    let levels: Vec<Level> = limits
+        .iter()
+        .map(|l| l.map_or(Level::NotOk, |(_, level)| level))
+        .collect();
+    Judged {
+        diagnosis: diagnose_orders(orders, &levels, tolerance),
+        calibration,
+        limits,
+        baselines,
+    }
+}
+
+/// `blocks[]` of docs/reference.md §4: times from the record's first sample.
+fn blocks_json(blocks: &[BlockRecord]) -> serde_json::Value {
+    let finite = |v: f64| v.is_finite().then_some(v);
+    blocks
+        .iter()
+        .map(|b| {
+            let s = |ns: i64| (ns - b.origin_ns) as f64 * 1e-9;
+            json!({
+                "start_s": s(b.block_start_ns),
+                "end_s": s(b.block_end_ns),
+                "speed_hz": b.speed_hz,
+                "torque_nm": finite(b.torque_nm),
+                "calibration_id": b.calibration_id,
+                "indicators": b.indicators.iter().map(|i| json!({
+                    "name": i.name,
+                    "value": finite(i.value),
+                    "alert": finite(i.alert),
+                    "danger": finite(i.danger),
+                    "level": i.level,
+                })).collect::<Vec<_>>(),
+            })
+        })
+        .collect()
+}
+
 pub fn run(args: Args) -> Result<(), CliError> {
     if let Some(f) = args.fs
         && !(f.is_finite() && f > 0.0)
@@ -176,36 +421,47 @@ pub fn run(args: Args) -> Result<(), CliError> {
             "--fs {f}: must be a finite sample rate > 0 Hz"
         )));
     }
-    if !(0.0..=0.95).contains(&args.overlap) {
+    if let Some(o) = args.overlap
+        && !(0.0..=0.95).contains(&o)
+    {
+        return Err(CliError::usage(format!("--overlap {o}: allowed 0 to 0.95")));
+    }
+    if let Some(a) = args.exp_average
+        && !(a > 0.0 && a <= 1.0)
+    {
         return Err(CliError::usage(format!(
-            "--overlap {}: allowed 0 to 0.95",
-            args.overlap
+            "--exp-average {a}: allowed 0 < α ≤ 1"
         )));
     }
+    if let Some(t) = args.torque
+        && !t.is_finite()
+    {
+        return Err(CliError::usage(format!(
+            "--torque {t}: allowed a finite torque in N·m"
+        )));
+    }
+    let settings = config::load(args.config.as_deref())?;
+    let template = machine_of(&settings, &args)?;
     let drive = match &args.drive {
         Some(p) => DriveGeometry::from_file(p)?,
-        None => DriveGeometry::fca25g29(),
+        None => template.drive.clone(),
     };
-    if !(1..=drive.discs).contains(&args.pin_fault_discs) {
+    let pin_fault_discs = args
+        .pin_fault_discs
+        .unwrap_or(template.pin_fault_discs as u32);
+    if !(1..=drive.discs).contains(&pin_fault_discs) {
         return Err(CliError::usage(format!(
-            "--pin-fault-discs {}: allowed 1 to {} (the drive's discs)",
-            args.pin_fault_discs, drive.discs
+            "--pin-fault-discs {pin_fault_discs}: allowed 1 to {} (the drive's discs)",
+            drive.discs
         )));
     }
     let orders = drive.characteristic_orders(&OrderOptions {
-        pin_fault_discs: args.pin_fault_discs,
+        pin_fault_discs,
         ..OrderOptions::default()
     });
-    let k = args
-        .samples_per_rev
-        .unwrap_or_else(|| default_samples_per_rev(&orders));
-    let r = args.revs_per_block.unwrap_or_else(|| {
-        default_revs_per_block(
-            &orders,
-            args.window.main_lobe_half_width_bins(),
-            args.band_bins,
-        )
-    });
+    let mut analysis = settings.analysis.clone();
+    let k = args.samples_per_rev.unwrap_or(analysis.samples_per_rev);
+    let r = args.revs_per_block.unwrap_or(analysis.revs_per_block);
     if !(8..=65_536).contains(&k) || k % 2 != 0 {
         return Err(CliError::data(format!(
             "--samples-per-rev {k}: allowed an even number from 8 to 65536"
@@ -215,6 +471,20 @@ pub fn run(args: Args) -> Result<(), CliError> {
         return Err(CliError::data(format!(
             "--revs-per-block {r}: allowed 1 to 100000"
         )));
+    }
+    let window = args.window.unwrap_or(analysis.window);
+    analysis.samples_per_rev = k;
+    analysis.window = window;
+    analysis.overlap = args.overlap.unwrap_or(analysis.overlap);
+    analysis.band_bins = args.band_bins.unwrap_or(analysis.band_bins);
+    analysis.average_alpha = args.exp_average.unwrap_or(analysis.average_alpha);
+    let mut thresholds = settings.thresholds.clone();
+    let ratio = |db: f64| 10f64.powf(db / 20.0);
+    if let Some(db) = args.alert_db {
+        thresholds.alert_factor = ratio(db);
+    }
+    if let Some(db) = args.danger_db {
+        thresholds.danger_factor = ratio(db);
     }
 
     let rec = read_recording(&args.input, args.fs, args.channels.as_deref())?;
@@ -233,58 +503,20 @@ pub fn run(args: Args) -> Result<(), CliError> {
             ))
         })?,
     };
-    // The shaft angle: encoder unless told to use the tacho (or there is no encoder).
-    let use_tacho = args.tacho_ppr.is_some() || rec.angle_rad.is_none();
-    let (first, angle, source) = if use_tacho {
-        let tacho = rec.tacho_v.as_deref().ok_or_else(|| {
-            CliError::data(format!(
-                "{input}: no shaft angle: the recording has neither `angle_rad` nor `tacho_v`"
-            ))
-        })?;
-        let ppr = args.tacho_ppr.unwrap_or(1);
-        if ppr == 0 {
-            return Err(CliError::usage("--tacho-ppr 0: allowed 1 or more"));
-        }
-        let pulses = pulse_times(tacho, fs, 0.0, None, None);
-        let (first, angle) = angle_from_pulses(&pulses, ppr, fs, 0.0, rec.len())
-            .map_err(|e| CliError::data(format!("{input}: column `tacho_v`: {e}")))?;
-        (first, angle, "tacho")
-    } else {
-        let raw = rec.angle_rad.as_deref().unwrap_or(&[]);
-        let unit = match args.counts_per_rev {
-            Some(c) => AngleUnit::Counts {
-                per_rev: c,
-                modulus: c,
-            },
-            None => AngleUnit::Radians,
-        };
-        let angle = unwrap_all(raw, unit).map_err(|e| CliError::usage(e.to_string()))?;
-        if args.counts_per_rev.is_some() {
-            // Counts are a staircase: interpolate through the instants they change.
-            let (first, smooth) = smooth_count_angle(&angle, fs, 0.0).map_err(|e| {
-                CliError::data(format!("{input}: column `angle_rad` (counts): {e}"))
-            })?;
-            (first, smooth, "encoder")
-        } else {
-            (0, angle, "encoder")
-        }
-    };
-    // Channels of one recording are equally long; guard anyway (a truncated WAV frame).
-    let usable = accel.values.len().saturating_sub(first).min(angle.len());
-    let angle = &angle[..usable];
-    let x = &accel.values[first..first + usable];
-    let (mean_hz, chunk_min, chunk_max) = speed_profile(angle, fs);
-    if !(mean_hz.is_finite() && mean_hz * x.len() as f64 / fs >= 1.0) {
+    let feed = prepare(&args, &rec, accel)?;
+    let samples = feed.angle.len();
+    let (mean_hz, chunk_min, chunk_max) = speed_profile(&feed.angle, fs);
+    if !(mean_hz.is_finite() && mean_hz * samples as f64 / fs >= 1.0) {
         return Err(CliError::data(format!(
             "{input}: the shaft angle never advances (less than one revolution in {:.3} s)",
-            x.len() as f64 / fs
+            samples as f64 / fs
         )));
     }
-    let revs_total = mean_hz * x.len() as f64 / fs;
+    let revs_total = mean_hz * samples as f64 / fs;
     // The default R resolves the fault orders; a record too short for one such block
     // (the paper's 20 s Table 2 record at 4 Hz holds 80 revolutions, R = 87) is still
     // analysed, in one block as long as it allows, with a note. An explicit R is kept.
-    let r = match args.revs_per_block {
+    analysis.revs_per_block = match args.revs_per_block {
         None if revs_total < (r + 1) as f64 && revs_total >= (MIN_FALLBACK_REVS + 1) as f64 => {
             let fit = revs_total.floor() as usize - 1;
             eprintln!(
@@ -297,72 +529,123 @@ pub fn run(args: Args) -> Result<(), CliError> {
         }
         _ => r,
     };
-    // Anti-aliasing holds down to this speed (see dsp::resample); slower stretches
-    // (a stop, a reversal) are rare and short in practice.
-    let min_speed = chunk_min.max(mean_hz / 8.0);
-    let settings = TrackerSettings {
-        min_speed_hz: min_speed,
-        start_time_s: rec.start_s + first as f64 / fs,
-        ..TrackerSettings::new(fs, k, r).with_overlap(args.overlap)
+    let r = analysis.revs_per_block;
+
+    // The machine as the daemon would run it. With --config its speed window is the
+    // configured one (anti-aliasing holds down to its minimum); without, the record's own
+    // slowest stretch (at least an eighth of its mean speed) sets the minimum.
+    let torque = match (args.torque, rec.torque_nm.as_deref()) {
+        (Some(t), _) => Some(t),
+        (None, Some(col)) if !col.is_empty() => Some(col.iter().sum::<f64>() / col.len() as f64),
+        _ => None,
     };
-    let averaging = match args.exp_average {
-        Some(alpha) => Averaging::Exponential { alpha },
-        None => Averaging::Linear,
+    let mut machine = template.clone();
+    machine.drive = drive;
+    machine.pin_fault_discs = pin_fault_discs as usize;
+    machine.accel_channels = vec![if accel.name.is_empty() {
+        "accel".to_string()
+    } else {
+        accel.name.clone()
+    }];
+    machine.angle_source = match feed.tacho_ppr {
+        Some(pulses_per_rev) => AngleSource::Tacho { pulses_per_rev },
+        None => AngleSource::Encoder,
     };
-    SpectrumAverager::new(averaging).map_err(|e| CliError::usage(format!("--exp-average: {e}")))?;
-    let chain = ChainSettings {
-        tracker: settings,
-        window: args.window,
-        averaging,
-        band_bins: args.band_bins,
+    machine.torque = match (args.torque, feed.torque_stream) {
+        (Some(nm), _) => TorqueSource::Fixed { nm },
+        (None, true) => TorqueSource::Stream {
+            initial_nm: torque.unwrap_or(f64::NAN),
+        },
+        (None, false) => TorqueSource::Fixed { nm: f64::NAN },
     };
-    let mut analysis =
-        OrderAnalysis::new(&chain, &orders).map_err(|e| CliError::data(e.to_string()))?;
-    let mut map = OrderMap::new(analysis.resolution());
-    let want_map = args.map.is_some();
-    for (xs, a) in x.chunks(1 << 16).zip(angle.chunks(1 << 16)) {
-        analysis.push(xs, a, |b, spectrum| {
-            if want_map {
-                map.push(b, spectrum);
-            }
-        });
+    if args.config.is_none() {
+        machine.speed_min_hz = chunk_min.max(mean_hz / 8.0);
+        machine.speed_max_hz = machine.speed_max_hz.max(2.0 * chunk_max);
     }
-    if analysis.blocks() == 0 {
+    let mut ps = PipelineSettings::new(&analysis, &thresholds, &settings.alarms, &machine)
+        .map_err(|e| {
+            CliError::usage(format!("--alert-db/--danger-db or the configuration: {e}"))
+        })?;
+    ps.keep_spectra = false;
+    ps.keep_block_spectra = true;
+    let mut pipeline = MachinePipeline::new(ps.clone())
+        .map_err(|e| CliError::usage(format!("the analysis settings: {e}")))?;
+    let channel = machine.accel_channels[0].clone();
+    let source = feed.source;
+    let blocks = run_pipeline(&mut pipeline, feed, &channel)?;
+    if blocks.is_empty() {
         return Err(CliError::data(format!(
             "{input}: fewer samples than one block: the record holds {revs_total:.1} revolutions \
              of the shaft, a block needs {r} whole revolutions in one direction \
              (lower --revs-per-block)"
         )));
     }
-    let (smin, smax) = analysis.speed_range_hz();
-    let amp = analysis.amplitude_rms();
-    let resolution = analysis.resolution();
-    let enbw = analysis.enbw_bins();
-    let indicators = analysis.indicators_of(&amp);
+
+    // The record as a whole: the linear average of every block's own spectrum.
+    let resolution = 1.0 / r as f64;
+    let mut averager =
+        SpectrumAverager::new(Averaging::Linear).map_err(|e| CliError::runtime(e.to_string()))?;
+    let mut map = OrderMap::new(resolution);
+    for b in &blocks {
+        let Some((_, spectrum)) = b.block_spectra.first() else {
+            continue;
+        };
+        averager.add(spectrum);
+        if args.map.is_some() {
+            let s = |ns: i64| (ns - b.origin_ns) as f64 * 1e-9;
+            map.rows.push(OrderMapRow {
+                start_time_s: s(b.block_start_ns),
+                end_time_s: s(b.block_end_ns),
+                speed: SpeedStats {
+                    mean_hz: b.speed_hz.abs(),
+                    min_hz: b.speed_min_hz,
+                    max_hz: b.speed_max_hz,
+                },
+                direction: if b.speed_hz < 0.0 { -1 } else { 1 },
+                amplitude_rms: spectrum.clone(),
+            });
+        }
+    }
+    let smin = blocks
+        .iter()
+        .map(|b| b.speed_min_hz)
+        .fold(f64::INFINITY, f64::min);
+    let smax = blocks.iter().map(|b| b.speed_max_hz).fold(0.0, f64::max);
+    let amp = averager.amplitude_rms();
+    let enbw = Window::new(window, k * r).enbw_bins();
+    let bank = IndicatorBank::new(orders.clone(), analysis.band_bins, resolution, enbw);
+    let mut indicators = Vec::new();
+    bank.compute(&amp, &mut indicators);
     // The record's own noise at each order, over ± half an order (at least 8 bins).
     let floor_half_width = cyclomon::dsp::analysis::floor_half_width_bins(resolution);
-    let noise_floor = analysis.noise_floor_of(&amp, floor_half_width);
-    let torque = match (args.torque, rec.torque_nm.as_deref()) {
-        (Some(t), _) => Some(t),
-        (None, Some(col)) if !col.is_empty() => Some(col.iter().sum::<f64>() / col.len() as f64),
-        _ => None,
-    };
+    let noise_floor = bank.noise_floor(&amp, floor_half_width);
     let judged = match torque {
-        Some(t) => Some(judge(
-            &args,
-            &drive,
-            chain,
-            &orders,
-            fs,
-            mean_hz,
-            t,
-            &indicators,
-            &noise_floor,
-        )?),
+        Some(t) => {
+            let point = OperatingPoint::new(mean_hz, t);
+            let bin = ps.cache.bins.bin_of(&point).ok_or_else(|| {
+                CliError::data(format!(
+                    "operating point {mean_hz} Hz, {t} N·m is outside every bin"
+                ))
+            })?;
+            let calibration = match pipeline.monitor().cache().get(&bin) {
+                Some(c) => c.clone(),
+                None => ps
+                    .calibrate_at(fs, &point)
+                    .map_err(|e| CliError::data(format!("torque {t} N·m: {e}")))?
+                    .ok_or_else(|| CliError::runtime("no calibration for the record's bin"))?,
+            };
+            Some(judge_summary(
+                calibration,
+                &orders,
+                &indicators,
+                &noise_floor,
+                ps.tolerance(),
+            ))
+        }
         None => None,
     };
     let peaks = largest_peaks(&amp, resolution, 0.5 * resolution, args.peaks);
-    let fspec = frequency_spectrum(&accel.values, fs, 1 << 18, args.window);
+    let fspec = frequency_spectrum(&accel.values, fs, 1 << 18, window);
     let fpeaks = fspec.as_ref().map_or_else(Vec::new, |f| {
         largest_peaks(
             &f.amplitude_rms,
@@ -375,7 +658,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
 
     let mut text = String::new();
     if args.json {
-        let out = json!({
+        let mut out = json!({
             "input": {
                 "file": args.input.display().to_string(),
                 "samples": rec.len(),
@@ -389,8 +672,9 @@ pub fn run(args: Args) -> Result<(), CliError> {
                 "resolution": resolution,
                 "samples_per_rev": k,
                 "revs_per_block": r,
-                "blocks": analysis.blocks(),
-                "window": args.window.as_str(),
+                "blocks": blocks.len(),
+                "window": window.as_str(),
+                "overlap": analysis.overlap,
                 "overall_rms": overall_rms(&amp, enbw),
                 "orders": (0..amp.len()).map(|b| b as f64 * resolution).collect::<Vec<_>>(),
                 "amplitude_rms": amp,
@@ -401,8 +685,8 @@ pub fn run(args: Args) -> Result<(), CliError> {
             },
             "peaks": peaks.iter().map(|p| json!({"order": p.position, "amplitude_rms": p.amplitude_rms})).collect::<Vec<_>>(),
             "indicators": indicators_json(&indicators, judged.as_ref()),
+            "blocks": blocks_json(&blocks),
         });
-        let mut out = out;
         if let Some(j) = &judged {
             out["diagnosis"] =
                 json!({"level": j.diagnosis.level, "suspects": j.diagnosis.suspects});
@@ -424,9 +708,8 @@ pub fn run(args: Args) -> Result<(), CliError> {
         let _ = writeln!(
             text,
             "speed: mean {mean_hz:.4} Hz, blocks from {smin:.4} to {smax:.4} Hz; \
-             {} blocks of {r} revolutions at {k} samples/rev (resolution {resolution:.5} orders, up to order {max_order:.1}), {} window",
-            analysis.blocks(),
-            args.window
+             {} blocks of {r} revolutions at {k} samples/rev (resolution {resolution:.5} orders, up to order {max_order:.1}), {window} window",
+            blocks.len(),
         );
         let _ = writeln!(text, "largest order peaks:");
         for p in &peaks {
@@ -436,7 +719,11 @@ pub fn run(args: Args) -> Result<(), CliError> {
                 p.position, p.amplitude_rms
             );
         }
-        let _ = writeln!(text, "indicators (band RMS, ±{} bins):", args.band_bins);
+        let _ = writeln!(
+            text,
+            "indicators of the averaged spectrum (band RMS, ±{} bins):",
+            analysis.band_bins
+        );
         for (n, i) in indicators.iter().enumerate() {
             let _ = write!(
                 text,
@@ -471,6 +758,17 @@ pub fn run(args: Args) -> Result<(), CliError> {
                     text,
                     "calibration {}: healthy model at {} Hz, {} N·m, amplitudes taken in model units",
                     j.calibration.id, j.calibration.centre.speed_hz, j.calibration.centre.torque_nm
+                );
+                let worst = blocks
+                    .iter()
+                    .flat_map(|b| b.indicators.iter().map(|i| i.level))
+                    .filter(|l| l.is_condition())
+                    .max()
+                    .unwrap_or(Level::Ok);
+                let _ = writeln!(
+                    text,
+                    "per block, as the daemon judges it: worst level {worst} over {} blocks (--json: blocks)",
+                    blocks.len()
                 );
             }
             None => {
@@ -526,8 +824,8 @@ pub fn run(args: Args) -> Result<(), CliError> {
         let mut chart = Chart::new(
             format!(
                 "Order spectrum ({} blocks of {r} rev, {} window, mean speed {mean_hz:.2} Hz)",
-                analysis.blocks(),
-                args.window
+                blocks.len(),
+                window
             ),
             "order [cycles per input revolution]",
             "amplitude [RMS, input units]",
@@ -587,151 +885,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
     Ok(())
 }
 
-/// The shortest block the default falls back to for a short record [revolutions].
-const MIN_FALLBACK_REVS: usize = 8;
-
-/// The calibration a record was judged against, and the judgement.
-struct Judged {
-    calibration: Calibration,
-    /// Per indicator (in order): its limits and level, `None` without limits.
-    limits: Vec<Option<(Thresholds, Level)>>,
-    /// Per indicator (in order): the model baseline and the record's noise floor.
-    baselines: Vec<(f64, f64)>,
-    diagnosis: Diagnosis,
-}
-
-/// The level of a value against its limits, as the daemon's alarm state raises it
-/// (strictly over a limit).
-fn level_of(value: f64, t: Thresholds) -> Level {
-    if !value.is_finite() {
-        Level::NotOk
-    } else if value > t.danger {
-        Level::Danger
-    } else if value > t.alert {
-        Level::Alert
-    } else {
-        Level::Ok
-    }
-}
-
-/// Calibrates the bin of (mean speed, torque) with the healthy model analysed by the
-/// same chain, and judges the indicators against it.
-#[allow(clippy::too_many_arguments)]
-fn judge(
-    args: &Args,
-    drive: &DriveGeometry,
-    chain: ChainSettings,
-    orders: &[cyclomon::drive::orders::CharacteristicOrder],
-    fs: f64,
-    mean_hz: f64,
-    torque: f64,
-    indicators: &[IndicatorValue],
-    noise_floor: &[f64],
-) -> Result<Judged, CliError> {
-    if !torque.is_finite() {
-        return Err(CliError::usage(format!(
-            "--torque {torque}: allowed a finite torque in N·m"
-        )));
-    }
-    let daemon = Settings::defaults().map_err(|e| CliError::runtime(e.to_string()))?;
-    let th = &daemon.thresholds;
-    let alert = match args.alert_db {
-        Some(db) => Factor::Db(db),
-        None => Factor::Ratio(th.alert_factor),
-    };
-    let danger = match args.danger_db {
-        Some(db) => Factor::Db(db),
-        None => Factor::Ratio(th.danger_factor),
-    };
-    let factors = ThresholdFactors::new(alert, danger)
-        .map_err(|e| CliError::usage(format!("--alert-db/--danger-db: {e}")))?;
-    let bins = BinSpec {
-        speed_band_hz: th.speed_bin_hz,
-        torque_band_nm: th.torque_bin_nm,
-        ..BinSpec::default()
-    };
-    let cfg = CacheConfig {
-        bins,
-        factors,
-        ..CacheConfig::new(
-            cyclomon::monitor::calibration::drive_slug(&drive.name),
-            orders.iter().map(|o| o.name.clone()).collect(),
-        )
-    };
-    let mut cache = CalibrationCache::new(cfg).map_err(|e| CliError::usage(e.to_string()))?;
-    let point = OperatingPoint::new(mean_hz, torque);
-    let bin = bins.bin_of(&point).ok_or_else(|| {
-        CliError::data(format!(
-            "operating point {mean_hz} Hz, {torque} N·m is outside every bin"
-        ))
-    })?;
-    // Lines closer than half a bin cannot be told apart (monitor::diagnosis).
-    let resolution = 1.0 / chain.tracker.revs_per_block.max(1) as f64;
-    let source = ModelBaseline::new(
-        drive.clone(),
-        SimConfig {
-            fs_hz: fs,
-            snr_db: None,
-            ..SimConfig::table2()
-        },
-        chain,
-        orders.to_vec(),
-    );
-    let job = match cache.request(bin) {
-        Lookup::Start(job) => job,
-        _ => {
-            return Err(CliError::runtime(
-                "calibration cache: a new cache had the bin",
-            ));
-        }
-    };
-    cache
-        .complete(job.run(&source))
-        .map_err(|e| CliError::data(format!("torque {torque} N·m: {e}")))?;
-    let calibration = cache
-        .get(&bin)
-        .cloned()
-        .ok_or_else(|| CliError::runtime("calibration cache: no calibration after completing"))?;
-    // The limits stand on the healthy amplitude the record should show: the model's
-    // line plus the record's own noise in the band (power sum). A fault order that
-    // the healthy model leaves empty would otherwise get limits below the noise and
-    // alarm on a healthy drive (docs/calibration.md).
-    let baselines: Vec<(f64, f64)> = indicators
-        .iter()
-        .zip(noise_floor)
-        .map(|(i, &floor)| {
-            let model = calibration
-                .baselines
-                .iter()
-                .find(|(n, _)| *n == i.name)
-                .map_or(f64::NAN, |(_, b)| *b);
-            (model, floor)
-        })
-        .collect();
-    let limits: Vec<Option<(Thresholds, Level)>> = indicators
-        .iter()
-        .zip(&baselines)
-        .map(|(i, &(model, floor))| {
-            let floor = if floor.is_finite() { floor } else { 0.0 };
-            Thresholds::from_baseline(model.hypot(floor), &factors)
-                .map(|t| (t, level_of(i.amplitude_rms, t)))
-        })
-        .collect();
-    let levels: Vec<Level> = limits
-        .iter()
-        .map(|l| l.map_or(Level::NotOk, |(_, level)| level))
-        .collect();
-    let tolerance = DEFAULT_TOLERANCE.max(0.5 * resolution);
-    let diagnosis = diagnose_orders(orders, &levels, tolerance);
-    Ok(Judged {
-        calibration,
-        limits,
-        baselines,
-        diagnosis,
-    })
-}
-
-/// `indicators[]` of DESIGN.md §4, with `alert`, `danger` and `level` when judged.
+/// `indicators[]` of docs/reference.md §4, with `alert`, `danger` and `level` when judged.
 fn indicators_json(indicators: &[IndicatorValue], judged: Option<&Judged>) -> serde_json::Value {
     let list = indicators
         .iter()

@@ -155,7 +155,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
         sensor_prefix: "demo".into(),
         batch_s: 0.1,
         rate,
-        start_ns: source::now_ns(),
+        start_ns: cyclomon::service::clock::now_ns(),
         torque: false,
     };
     let json = args.json;

@@ -180,7 +180,7 @@ pub(crate) fn run_publish(
         sensor_prefix: what.to_string(),
         batch_s: p.batch_s,
         rate,
-        start_ns: source::now_ns(),
+        start_ns: cyclomon::service::clock::now_ns(),
         torque: p.torque_stream,
     };
     let config = p.zenoh.client_config()?;

@@ -42,6 +42,8 @@ pub struct BlockReport {
     pub speed: SpeedStats,
     /// The averaged RMS order spectrum as of this block.
     pub averaged_rms: Vec<f64>,
+    /// This block's own RMS order spectrum, unaveraged (empty unless asked for).
+    pub block_rms: Vec<f64>,
     /// The indicators of `averaged_rms`, in the order of the characteristic orders.
     pub indicators: Vec<IndicatorValue>,
     /// The noise-only band RMS at each characteristic order ([`IndicatorBank::noise_floor`]).
@@ -106,15 +108,17 @@ impl OrderAnalysis {
 
     /// Like [`OrderAnalysis::push`], for a monitor that judges every block: appends one
     /// [`BlockReport`] per finished block, with the running average as of that block,
-    /// its indicators and the noise floor at each order (over ± `floor_half_width_bins`).
+    /// its indicators and the noise floor at each order (over ± `floor_half_width_bins`);
+    /// with `keep_block`, the block's own spectrum too.
     pub fn push_reports(
         &mut self,
         accel: &[f64],
         angle: &[f64],
         floor_half_width_bins: usize,
+        keep_block: bool,
         out: &mut Vec<BlockReport>,
     ) {
-        self.each_block(accel, angle, |b, _, averager, bank| {
+        self.each_block(accel, angle, |b, spectrum, averager, bank| {
             let averaged = averager.amplitude_rms();
             let mut indicators = Vec::with_capacity(bank.orders().len());
             bank.compute(&averaged, &mut indicators);
@@ -126,6 +130,11 @@ impl OrderAnalysis {
                 direction: b.direction,
                 speed: b.speed,
                 averaged_rms: averaged,
+                block_rms: if keep_block {
+                    spectrum.to_vec()
+                } else {
+                    Vec::new()
+                },
                 indicators,
                 noise_floor,
             });

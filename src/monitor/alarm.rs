@@ -391,6 +391,8 @@ pub struct MachineAlarms {
     bad_run: u32,
     good_run: u32,
     blocks: u64,
+    /// Whether the last block was judged against a ready calibration.
+    last_judged: bool,
     calibration_id: Option<String>,
     calibration_state: Option<CalibrationState>,
     last: LastBlock,
@@ -426,6 +428,7 @@ impl MachineAlarms {
             bad_run: 0,
             good_run: 0,
             blocks: 0,
+            last_judged: false,
             calibration_id: None,
             calibration_state: None,
             last: LastBlock {
@@ -453,6 +456,12 @@ impl MachineAlarms {
     }
 
     /// `ok` (active), `not_ok` or `inactive`.
+    /// Whether the last block was judged against a ready calibration (its limits are
+    /// those of the status; otherwise the status still shows older limits).
+    pub fn last_block_judged(&self) -> bool {
+        self.last_judged
+    }
+
     pub fn machine_level(&self) -> Level {
         self.level
     }
@@ -472,6 +481,7 @@ impl MachineAlarms {
         out: &mut Vec<Transition>,
     ) {
         self.blocks += 1;
+        self.last_judged = false;
         self.last = LastBlock {
             point: block.point,
             start_ns: block.block_start_ns,
@@ -548,24 +558,15 @@ impl MachineAlarms {
         }
 
         // 4. Each indicator.
+        self.last_judged = true;
         for k in 0..self.indicators.len() {
             let value = block.values.get(k).copied().unwrap_or(f64::NAN);
             let ind = &mut self.indicators[k];
-            let Some(mut t) = cal.thresholds_for(&ind.name) else {
+            let floor = block.noise_floor.get(k).copied().unwrap_or(f64::NAN);
+            let Some(t) = cal.limits_with_floor(&ind.name, floor) else {
                 ind.runs = Runs::default();
                 continue;
             };
-            if let (Some(&floor), Some(b)) = (block.noise_floor.get(k), cal.baseline(&ind.name))
-                && floor.is_finite()
-                && floor > 0.0
-                && b > 0.0
-            {
-                let s = b.hypot(floor) / b;
-                t = Thresholds {
-                    alert: t.alert * s,
-                    danger: t.danger * s,
-                };
-            }
             ind.limits = Some(t);
             if !value.is_finite() {
                 ind.runs = Runs::default();

@@ -148,6 +148,26 @@ impl Calibration {
             .find(|(n, _)| n == indicator)
             .map(|(_, b)| *b)
     }
+
+    /// The limits of an indicator measured with the noise floor `floor` in its band: the
+    /// limits stand on the power sum of the model baseline and the floor (both raised by
+    /// the same factor), so that an order the healthy model leaves empty is not judged
+    /// against limits below the measurement's own noise (docs/calibration.md). A floor
+    /// that is not finite and > 0 leaves the limits as calibrated. `None` while learning
+    /// or for an unknown indicator.
+    pub fn limits_with_floor(&self, indicator: &str, floor: f64) -> Option<Thresholds> {
+        let t = self.thresholds_for(indicator)?;
+        match self.baseline(indicator) {
+            Some(b) if floor.is_finite() && floor > 0.0 && b > 0.0 => {
+                let s = b.hypot(floor) / b;
+                Some(Thresholds {
+                    alert: t.alert * s,
+                    danger: t.danger * s,
+                })
+            }
+            _ => Some(t),
+        }
+    }
 }
 
 /// Cache settings.

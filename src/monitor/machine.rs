@@ -142,6 +142,11 @@ impl MachineMonitor {
 
     /// The alarm status, with the calibration state of the current bin as it is
     /// now (the alarm state saw it before the block's learning step).
+    /// See [`MachineAlarms::last_block_judged`].
+    pub fn last_block_judged(&self) -> bool {
+        self.alarms.last_block_judged()
+    }
+
     pub fn status(&self) -> MachineStatus {
         let mut st = self.alarms.status();
         if let Some(cal) = self.tracker.current().and_then(|b| self.cache.get(&b)) {

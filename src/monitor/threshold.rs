@@ -9,6 +9,7 @@
 //! In a settings file a factor is a plain number (`2.0`) or a string with a `dB`
 //! suffix (`"6 dB"`, `"6dB"`, `"-3 dB"` parses but fails validation).
 
+use super::level::Level;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::fmt;
@@ -188,6 +189,21 @@ impl Thresholds {
             return None;
         }
         Self::new(baseline * factors.alert, baseline * factors.danger)
+    }
+
+    /// The level of one value against these limits, strictly over a limit (the rule the
+    /// alarm state raises by, without its delays and hysteresis); `not_ok` for a value
+    /// that is not finite.
+    pub fn level_of(&self, value: f64) -> Level {
+        if !value.is_finite() {
+            Level::NotOk
+        } else if value > self.danger {
+            Level::Danger
+        } else if value > self.alert {
+            Level::Alert
+        } else {
+            Level::Ok
+        }
     }
 }
 

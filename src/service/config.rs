@@ -30,7 +30,14 @@ use serde::Deserialize;
 
 use crate::drive::DriveGeometry;
 use crate::drive::orders::OrderOptions;
+use crate::dsp::window::WindowKind;
 use crate::error::{Classify, ExitCode};
+use crate::monitor::ScaleMode;
+use crate::monitor::SettingsError;
+use crate::pipeline::PipelineSettings;
+pub use crate::pipeline::settings::{
+    AlarmSettings, AnalysisSettings, AngleSource, MachineSettings, ThresholdSettings, TorqueSource,
+};
 
 /// The embedded defaults (`configs/cyclomon.toml`).
 pub const DEFAULT_CONFIG_TOML: &str = include_str!("../../configs/cyclomon.toml");
@@ -257,46 +264,6 @@ pub struct IngestSettings {
     pub reject_log_interval_s: f64,
 }
 
-/// Spectral window of the order analysis.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Window {
-    Hann,
-    FlatTop,
-    Rectangular,
-}
-
-/// `[analysis]`, validated.
-#[derive(Debug, Clone, PartialEq)]
-pub struct AnalysisSettings {
-    pub samples_per_rev: usize,
-    pub revs_per_block: usize,
-    pub overlap: f64,
-    pub window: Window,
-    pub band_bins: usize,
-    /// Weight of the newest block in the exponential average of the power spectrum (1: none).
-    pub average_alpha: f64,
-}
-
-/// `[thresholds]`, validated: factors on the healthy baseline (amplitude ratios).
-#[derive(Debug, Clone, PartialEq)]
-pub struct ThresholdSettings {
-    pub alert_factor: f64,
-    pub danger_factor: f64,
-    pub speed_bin_hz: f64,
-    pub torque_bin_nm: f64,
-}
-
-/// `[alarms]`, validated.
-#[derive(Debug, Clone, PartialEq)]
-pub struct AlarmSettings {
-    pub on_delay_blocks: u32,
-    pub off_delay_blocks: u32,
-    pub hysteresis: f64,
-    pub latching: bool,
-    pub no_data_timeout_s: f64,
-    pub history_len: usize,
-}
-
 /// `[queues]`, validated capacities.
 #[derive(Debug, Clone, PartialEq)]
 pub struct QueueSettings {
@@ -319,62 +286,6 @@ pub struct LoggingSettings {
     pub json: bool,
 }
 
-/// Where a machine's shaft angle comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum AngleSource {
-    /// `{prefix}/{machine}/encoder`, `AngleBatch`.
-    Encoder,
-    /// `{prefix}/{machine}/tacho`, `PulseBatch`.
-    Tacho { pulses_per_rev: u32 },
-}
-
-/// Where a machine's torque comes from.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum TorqueSource {
-    /// `{prefix}/{machine}/torque`; `initial_nm` until the first batch.
-    Stream { initial_nm: f64 },
-    /// A configured constant [N·m].
-    Fixed { nm: f64 },
-}
-
-impl TorqueSource {
-    /// The torque to assume before any measurement [N·m].
-    pub fn initial_nm(&self) -> f64 {
-        match *self {
-            Self::Stream { initial_nm } => initial_nm,
-            Self::Fixed { nm } => nm,
-        }
-    }
-}
-
-/// One monitored machine, validated.
-#[derive(Debug, Clone, PartialEq)]
-pub struct MachineSettings {
-    pub id: String,
-    /// `fca25g29` or the drive file's path as written.
-    pub drive_name: String,
-    pub drive: DriveGeometry,
-    pub accel_channels: Vec<String>,
-    pub angle_source: AngleSource,
-    pub torque: TorqueSource,
-    pub speed_min_hz: f64,
-    pub speed_max_hz: f64,
-    /// Discs whose lobes strike a damaged housing pin (1 to the drive's discs): the
-    /// housing-pin fault order is this × 1 per input revolution.
-    pub pin_fault_discs: usize,
-    /// How the model's amplitudes are scaled to the sensor's.
-    pub amplitude_scale: AmplitudeScaleChoice,
-}
-
-/// `machines.ID.amplitude_scale`, validated.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum AmplitudeScaleChoice {
-    /// The model's own units (simulated streams, the demo).
-    ModelUnits,
-    /// Learned from the first `blocks` healthy blocks at each operating-point bin.
-    Learned { blocks: u32 },
-}
-
 /// The validated configuration the daemon runs on.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Settings {
@@ -394,6 +305,11 @@ impl Settings {
     /// The machine with this id.
     pub fn machine(&self, id: &str) -> Option<&MachineSettings> {
         self.machines.iter().find(|m| m.id == id)
+    }
+
+    /// The pipeline of `machine` under these settings.
+    pub fn pipeline(&self, machine: &MachineSettings) -> Result<PipelineSettings, SettingsError> {
+        PipelineSettings::new(&self.analysis, &self.thresholds, &self.alarms, machine)
     }
 }
 
@@ -1025,12 +941,12 @@ pub fn validate(raw: &RawConfig) -> Result<Settings, Vec<Problem>> {
             "analysis.window",
             &a.window,
             &[
-                ("hann", Window::Hann),
-                ("flattop", Window::FlatTop),
-                ("rectangular", Window::Rectangular),
+                ("hann", WindowKind::Hann),
+                ("flattop", WindowKind::FlatTop),
+                ("rectangular", WindowKind::Rectangular),
             ],
         )
-        .unwrap_or(Window::Hann);
+        .unwrap_or(WindowKind::Hann);
     let band_bins = c.range_u64("analysis.band_bins", a.band_bins, 0, 16);
     let average_alpha = c.range_f64("analysis.average_alpha", a.average_alpha, 0.01, 1.0, true);
 
@@ -1242,17 +1158,17 @@ pub fn validate(raw: &RawConfig) -> Result<Settings, Vec<Problem>> {
         let discs = drive.as_ref().map_or(1, |d| d.discs as u64);
         let pin_fault_discs = c.range_u64(&key("pin_fault_discs"), m.pin_fault_discs, 1, discs);
         let amplitude_scale = match m.amplitude_scale.as_str() {
-            "model_units" => AmplitudeScaleChoice::ModelUnits,
+            "model_units" => ScaleMode::ModelUnits,
             "learned" => {
                 let n = c.range_u64(&key("learn_blocks"), m.learn_blocks, 1, 1000);
-                AmplitudeScaleChoice::Learned { blocks: n as u32 }
+                ScaleMode::Learned { blocks: n as u32 }
             }
             other => {
                 c.push(
                     key("amplitude_scale"),
                     format!("\"{other}\": allowed values are \"model_units\", \"learned\""),
                 );
-                AmplitudeScaleChoice::ModelUnits
+                ScaleMode::ModelUnits
             }
         };
         if let Some(drive) = drive {

@@ -42,27 +42,25 @@ use zenoh::pubsub::Subscriber;
 use zenoh::qos::CongestionControl;
 use zenoh::query::{Query, Queryable};
 
+use super::clock::now_ns;
 use super::codec::{decode_protobuf, encode_history, encode_status, protobuf_encoding};
 use super::config::{AlarmEncoding, Settings};
+use super::convert::{indicator_set, order_spectra, status_message};
 use super::http::{HttpError, MetricsServer};
-use super::ingest::{Ingest, IngestEvent, MachineQueue};
+use super::ingest::{Ingest, MachineQueue};
 use super::keys::Topics;
 use super::metrics::{Metrics, MetricsError, Readiness};
 use super::notify::{Heartbeat, WatchdogFeed};
-use super::pipeline::{
-    BlockOutput, MachinePipeline, Outbox, PipelineSettings, proto_level, proto_scale,
-};
-use super::proto::{
-    Acknowledgement, AcknowledgementResult, Alarm, AlarmHistory, IndicatorSet, IndicatorStatus,
-    OrderSpectrum, Status, names,
-};
+use super::proto::{Acknowledgement, AcknowledgementResult, Alarm, AlarmHistory, Status, names};
 use super::session::{self, SessionError};
-use super::source::now_ns;
 use crate::drive::efficiency::efficiency;
 use crate::drive::loads::LoadForm;
 use crate::error::{Classify, ExitCode};
 use crate::monitor::calibration::{BaselineSource, CalibrationJob, CalibrationOutcome};
-use crate::monitor::{Level, ModelBaseline, OperatingPoint, SettingsError, Transition};
+use crate::monitor::{ModelBaseline, OperatingPoint, SettingsError};
+use crate::pipeline::{
+    AlarmRecord, BlockRecord, MachinePipeline, Outbox, PipelineSettings, SensorEvent,
+};
 
 /// How often a worker wakes without data (timeouts, control messages, heartbeat).
 const TICK: Duration = Duration::from_millis(100);
@@ -108,6 +106,14 @@ pub struct OutgoingAlarm {
     pub alarm: Alarm,
     /// When the worker took the event that caused it.
     pub caused_at: Instant,
+}
+
+/// A spectrum or an indicator set on its way to its publisher.
+#[derive(Debug, Clone)]
+pub struct OutgoingPut {
+    pub key: String,
+    pub payload: Vec<u8>,
+    pub encoding: Encoding,
 }
 
 /// Messages to a machine's worker besides the data.
@@ -164,9 +170,9 @@ pub struct Daemon {
     alarm_task: Option<tokio::task::JoinHandle<()>>,
     spectrum_task: Option<tokio::task::JoinHandle<()>>,
     indicator_task: Option<tokio::task::JoinHandle<()>>,
-    indicator_tx: Option<tokio::sync::mpsc::Sender<(String, Vec<u8>, Encoding)>>,
+    indicator_tx: Option<tokio::sync::mpsc::Sender<OutgoingPut>>,
     alarm_tx: Option<tokio::sync::mpsc::Sender<OutgoingAlarm>>,
-    spectrum_tx: Option<tokio::sync::mpsc::Sender<(String, Vec<u8>, Encoding)>>,
+    spectrum_tx: Option<tokio::sync::mpsc::Sender<OutgoingPut>>,
     local_alarms: tokio::sync::broadcast::Sender<Alarm>,
     feed: WatchdogFeed,
 }
@@ -191,12 +197,12 @@ impl Daemon {
         // Pipelines first: a machine whose settings do not work fails the start.
         let mut pipelines = Vec::new();
         for m in &settings.machines {
-            let ps = PipelineSettings::from_settings(&settings, m).map_err(|source| {
-                DaemonError::Settings {
+            let ps = settings
+                .pipeline(m)
+                .map_err(|source| DaemonError::Settings {
                     machine: m.id.clone(),
                     source,
-                }
-            })?;
+                })?;
             let p = MachinePipeline::new(ps).map_err(|source| DaemonError::Settings {
                 machine: m.id.clone(),
                 source,
@@ -339,7 +345,6 @@ impl Daemon {
                 spectrum_tx: spectrum_tx.clone(),
                 indicator_tx: indicator_tx.clone(),
                 cal_tx: cal_tx.clone(),
-                alarm_sequence: 0,
                 busy: Duration::ZERO,
                 last_block_end_ns: None,
             };
@@ -595,11 +600,9 @@ impl Daemon {
             }) {
                 ignored.push(format!("machines.{} (drive or streams)", m.id));
             }
-            let ps = PipelineSettings::from_settings(&new, nm).map_err(|source| {
-                DaemonError::Settings {
-                    machine: m.id.clone(),
-                    source,
-                }
+            let ps = new.pipeline(nm).map_err(|source| DaemonError::Settings {
+                machine: m.id.clone(),
+                source,
             })?;
             updates.push((m.control.clone(), ps));
         }
@@ -766,14 +769,16 @@ async fn alarm_publisher(
     }
 }
 
-async fn spectrum_publisher(
-    session: Session,
-    mut rx: tokio::sync::mpsc::Receiver<(String, Vec<u8>, Encoding)>,
-) {
-    while let Some((key, bytes, enc)) = rx.recv().await {
+async fn spectrum_publisher(session: Session, mut rx: tokio::sync::mpsc::Receiver<OutgoingPut>) {
+    while let Some(OutgoingPut {
+        key,
+        payload,
+        encoding,
+    }) = rx.recv().await
+    {
         if let Err(e) = session
-            .put(key.as_str(), bytes)
-            .encoding(enc)
+            .put(key.as_str(), payload)
+            .encoding(encoding)
             .congestion_control(CongestionControl::Drop)
             .await
         {
@@ -833,7 +838,7 @@ fn calibration_thread(
 struct Worker {
     pipeline: MachinePipeline,
     index: usize,
-    events: Receiver<IngestEvent>,
+    events: Receiver<SensorEvent>,
     control: Receiver<Control>,
     shared: Arc<Mutex<Shared>>,
     heartbeat: Heartbeat,
@@ -842,10 +847,9 @@ struct Worker {
     instance: String,
     history_len: usize,
     alarm_tx: tokio::sync::mpsc::Sender<OutgoingAlarm>,
-    spectrum_tx: tokio::sync::mpsc::Sender<(String, Vec<u8>, Encoding)>,
-    indicator_tx: tokio::sync::mpsc::Sender<(String, Vec<u8>, Encoding)>,
+    spectrum_tx: tokio::sync::mpsc::Sender<OutgoingPut>,
+    indicator_tx: tokio::sync::mpsc::Sender<OutgoingPut>,
     cal_tx: SyncSender<CalJob>,
-    alarm_sequence: u64,
     /// Time spent in the pipeline since the last block.
     busy: Duration,
     /// End of the previous block [ns, data time]: blocks overlap, so the work per block
@@ -906,16 +910,12 @@ impl Worker {
                 who,
                 reply,
             } => {
-                let before = out.transitions.len();
                 let r = self
                     .pipeline
                     .acknowledge(indicator.as_deref(), now_ns(), out);
                 let result = match r {
-                    Ok(_) => AcknowledgementResult {
-                        cleared: out.transitions[before..]
-                            .iter()
-                            .map(|t| t.indicator.clone())
-                            .collect(),
+                    Ok(cleared) => AcknowledgementResult {
+                        cleared,
                         error: String::new(),
                     },
                     Err(e) => AcknowledgementResult {
@@ -967,20 +967,20 @@ impl Worker {
             }
         }
         // Alarms first: encoding the block's spectra must not delay them.
-        let transitions: Vec<Transition> = out.transitions.drain(..).collect();
-        for t in &transitions {
-            self.on_transition(t, caused_at);
+        let alarms: Vec<AlarmRecord> = out.alarms.drain(..).collect();
+        for a in &alarms {
+            self.on_alarm(a, caused_at);
         }
-        let blocks: Vec<BlockOutput> = out.blocks.drain(..).collect();
+        let blocks: Vec<BlockRecord> = out.blocks.drain(..).collect();
         for b in &blocks {
             self.on_block(b);
         }
-        if !blocks.is_empty() || !transitions.is_empty() {
+        if !blocks.is_empty() || !alarms.is_empty() {
             self.publish_status(now_ns());
         }
     }
 
-    fn on_block(&mut self, b: &BlockOutput) {
+    fn on_block(&mut self, b: &BlockRecord) {
         let id = self.pipeline.id().to_string();
         let m = &self.metrics;
         let span_s = match self.last_block_end_ns {
@@ -1005,43 +1005,17 @@ impl Worker {
                     .with_label_values(&[&id, &i.name, "danger"])
                     .set(i.danger);
             }
-            if let Some(v) = super::proto::Level::try_from(i.level)
-                .ok()
-                .and_then(|l| l.gauge_value())
-            {
+            if let Some(v) = super::proto::Level::from(i.level).gauge_value() {
                 m.alarm_level.with_label_values(&[&id, &i.name]).set(v);
             }
         }
-        let set = IndicatorSet {
-            machine: id.clone(),
-            block_sequence: b.sequence,
-            block_start_ns: b.block_start_ns,
-            block_end_ns: b.block_end_ns,
-            speed_hz: b.speed_hz,
-            torque_nm: b.torque_nm,
-            operating_point: b.operating_point.clone(),
-            calibration_id: b.calibration_id.clone(),
-            indicators: b.indicators.clone(),
-        };
         self.put_spectrum(
             &self.indicator_tx,
             self.topics.indicators(&id),
-            set.encode_to_vec(),
+            indicator_set(&id, b).encode_to_vec(),
             names::INDICATOR_SET,
         );
-        for (channel, amp) in &b.spectra {
-            let s = OrderSpectrum {
-                machine: id.clone(),
-                channel: channel.clone(),
-                block_sequence: b.sequence,
-                block_start_ns: b.block_start_ns,
-                block_end_ns: b.block_end_ns,
-                revolutions: b.revolutions,
-                speed_hz: b.speed_hz,
-                torque_nm: b.torque_nm,
-                order_resolution: b.order_resolution,
-                amplitude_rms: amp.iter().map(|&v| v as f32).collect(),
-            };
+        for s in order_spectra(&id, b) {
             self.put_spectrum(
                 &self.spectrum_tx,
                 self.topics.spectrum(&id),
@@ -1054,15 +1028,17 @@ impl Worker {
     /// Queues a spectrum or an indicator set; a full queue drops it and counts the drop.
     fn put_spectrum(
         &self,
-        queue: &tokio::sync::mpsc::Sender<(String, Vec<u8>, Encoding)>,
+        queue: &tokio::sync::mpsc::Sender<OutgoingPut>,
         key: String,
         bytes: Vec<u8>,
         schema: &str,
     ) {
-        if queue
-            .try_send((key, bytes, protobuf_encoding(schema)))
-            .is_err()
-        {
+        let put = OutgoingPut {
+            key,
+            payload: bytes,
+            encoding: protobuf_encoding(schema),
+        };
+        if queue.try_send(put).is_err() {
             self.metrics
                 .queue_dropped
                 .with_label_values(&[self.pipeline.id(), "spectrum"])
@@ -1070,42 +1046,16 @@ impl Worker {
         }
     }
 
-    fn on_transition(&mut self, t: &Transition, caused_at: Instant) {
-        self.alarm_sequence += 1;
-        let latched = self.pipeline.settings().alarm.latching && t.level.is_raised();
-        let alarm = Alarm {
-            machine: t.machine.clone(),
-            indicator: t.indicator.clone(),
-            order: t.order,
-            suspects: self.pipeline.suspects_of(&t.indicator).to_vec(),
-            level: proto_level(t.level) as i32,
-            previous_level: proto_level(t.previous_level) as i32,
-            value: t.value,
-            alert: t.alert,
-            danger: t.danger,
-            speed_hz: t.speed_hz,
-            torque_nm: t.torque_nm,
-            operating_point: self.pipeline.operating_point(),
-            block_start_ns: t.block_start_ns,
-            block_end_ns: t.block_end_ns,
-            calibration_id: t.calibration_id.clone(),
-            scale: proto_scale(
-                &self.pipeline.settings().cache.scale,
-                self.pipeline.status().calibration_state,
-            ) as i32,
-            time_ns: t.time_ns,
-            reason: t.reason.map(|r| r.as_str().to_string()).unwrap_or_default(),
-            alarm_sequence: self.alarm_sequence,
-            latched,
-        };
+    fn on_alarm(&mut self, a: &AlarmRecord, caused_at: Instant) {
+        let alarm = Alarm::from(a);
         tracing::info!(
-            machine = %t.machine,
-            indicator = %t.indicator,
-            level = t.level.as_str(),
-            previous = t.previous_level.as_str(),
-            value = t.value,
-            alert = t.alert,
-            reason = ?t.reason,
+            machine = %a.machine,
+            indicator = %a.indicator,
+            level = a.level.as_str(),
+            previous = a.previous_level.as_str(),
+            value = a.value,
+            alert = a.alert,
+            reason = ?a.reason,
             "Alarm."
         );
         {
@@ -1131,53 +1081,9 @@ impl Worker {
     }
 
     fn publish_status(&mut self, now: i64) {
-        let st = self.pipeline.status();
-        let id = self.pipeline.id().to_string();
-        // The machine's level: not_ok / inactive as the machine, else the worst indicator.
-        let level = if st.level == Level::Ok {
-            st.indicators
-                .iter()
-                .map(|i| i.level)
-                .filter(|l| l.is_condition())
-                .max()
-                .unwrap_or(Level::Ok)
-        } else {
-            st.level
-        };
-        self.metrics.set_machine_state(&id, level.as_str());
-        let status = Status {
-            machine: id,
-            instance: self.instance.clone(),
-            version: crate::VERSION.to_string(),
-            time_ns: now,
-            level: proto_level(level) as i32,
-            reason: st
-                .reason
-                .map(|r| r.as_str().to_string())
-                .unwrap_or_default(),
-            speed_hz: st.speed_hz,
-            torque_nm: st.torque_nm,
-            operating_point: self.pipeline.operating_point(),
-            last_block_end_ns: st.block_end_ns,
-            blocks_processed: self.pipeline.blocks(),
-            calibration_id: st.calibration_id.clone().unwrap_or_default(),
-            scale: proto_scale(&self.pipeline.settings().cache.scale, st.calibration_state) as i32,
-            indicators: st
-                .indicators
-                .iter()
-                .map(|i| IndicatorStatus {
-                    indicator: i.indicator.clone(),
-                    order: i.order,
-                    suspects: self.pipeline.suspects_of(&i.indicator).to_vec(),
-                    level: proto_level(i.level) as i32,
-                    value: i.value,
-                    alert: i.alert,
-                    danger: i.danger,
-                    since_ns: i.since_ns.unwrap_or(0),
-                    latched: i.latched,
-                })
-                .collect(),
-        };
-        lock(&self.shared).status = status;
+        let st = self.pipeline.status_record();
+        self.metrics
+            .set_machine_state(&st.machine, st.level.as_str());
+        lock(&self.shared).status = status_message(&st, &self.instance, now);
     }
 }

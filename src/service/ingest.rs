@@ -3,7 +3,7 @@
 //! The Zenoh callbacks only decode (at the edge), check and `try_send`; no DSP ever runs in
 //! a callback, and a callback never blocks (a full queue drops the batch and counts it,
 //! `cyclomon_queue_dropped_total{queue="ingest"}`). The per-machine pipeline consumes the
-//! [`IngestEvent`]s on a worker thread (`std::sync::mpsc::Receiver::recv`).
+//! [`SensorEvent`]s on a worker thread (`std::sync::mpsc::Receiver::recv`).
 //!
 //! A batch is **rejected** — counted in `cyclomon_batches_rejected_total{machine,stream,reason}`,
 //! logged once per burst (at most once per `ingest.reject_log_interval_s` per machine, stream
@@ -17,7 +17,7 @@
 //!
 //! **Sequence numbers**, per stream (machine × stream × channel): the first batch sets the
 //! origin; `n + 1` is the normal case; a jump forward is a gap (`cyclomon_sequence_gaps_total`)
-//! and an [`IngestEvent::Gap`] goes into the queue before the batch so the pipeline resets its
+//! and an [`SensorEvent::Gap`] goes into the queue before the batch so the pipeline resets its
 //! block; a number that does not increase is rejected (`sequence_back`) — unless the batch
 //! starts after the end of the last accepted one, which is a sensor restart: a gap, accepted.
 //! A batch whose first-sample time is off the previous batch's end by more than half a batch
@@ -40,8 +40,9 @@ use super::codec::{CodecError, decode_protobuf};
 use super::config::{AngleSource, Settings, TorqueSource};
 use super::keys::Topics;
 use super::metrics::Metrics;
-use super::proto::{AngleBatch, PulseBatch, Quantity, SampleBatch, names};
+use super::proto::{self, Quantity, names};
 use super::session::SessionError;
+use crate::pipeline::{GapCause, SensorEvent, StreamId};
 
 /// Highest sample rate accepted [Hz].
 pub const MAX_SAMPLE_RATE_HZ: f64 = 10.0e6;
@@ -78,52 +79,40 @@ impl StreamKind {
     }
 }
 
-/// One stream of a machine; `Accel(i)` is `accel_channels[i]` of its [`super::config::MachineSettings`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
-pub enum StreamId {
-    Accel(usize),
-    Encoder,
-    Tacho,
-    Torque,
-}
-
-impl StreamId {
-    pub fn kind(self) -> StreamKind {
-        match self {
-            Self::Accel(_) => StreamKind::Accel,
-            Self::Encoder => StreamKind::Encoder,
-            Self::Tacho => StreamKind::Tacho,
-            Self::Torque => StreamKind::Torque,
+impl StreamKind {
+    /// The kind of a stream.
+    pub fn of(stream: StreamId) -> Self {
+        match stream {
+            StreamId::Accel(_) => Self::Accel,
+            StreamId::Encoder => Self::Encoder,
+            StreamId::Tacho => Self::Tacho,
+            StreamId::Torque => Self::Torque,
         }
     }
 }
 
-/// Why a gap was signalled.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum GapCause {
-    /// Sequence numbers jumped forward (`lost` batches never arrived).
-    Sequence { lost: u64 },
-    /// The sensor restarted its sequence numbering (numbers went back, time went on).
-    Restart,
-    /// The first-sample time does not follow the previous batch (`offset_ns` = actual − expected).
-    TimeJump { offset_ns: i64 },
-    /// Batches of this stream were dropped here because the queue was full.
-    QueueFull { dropped: u64 },
+/// A batch that passed every check, as the pipeline will see it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CheckedBatch {
+    pub event: SensorEvent,
+    /// Time of the first sample and the batch's duration [ns].
+    pub first_ns: i64,
+    pub duration_ns: i64,
 }
 
-/// What the pipeline receives, in arrival order per machine.
-#[derive(Debug, Clone, PartialEq)]
-pub enum IngestEvent {
-    /// An accelerometer batch of channel `accel_channels[channel]` (values in m/s²).
-    Accel { channel: usize, batch: SampleBatch },
-    /// An encoder batch (angles in rad).
-    Angle(AngleBatch),
-    /// A tacho batch.
-    Pulses(PulseBatch),
-    /// A torque batch (values in N·m).
-    Torque(SampleBatch),
-    /// The stream has a hole before its next batch: reset the block in hand.
-    Gap { stream: StreamId, cause: GapCause },
+impl CheckedBatch {
+    fn new(event: SensorEvent, rate: f64) -> Self {
+        let (first_ns, duration_ns) = span(
+            event.header().map_or(0, |h| h.first_sample_ns),
+            event.len(),
+            rate,
+        );
+        Self {
+            event,
+            first_ns,
+            duration_ns,
+        }
+    }
 }
 
 /// Why a batch was refused (the bounded `reason` label set).
@@ -228,7 +217,7 @@ struct MachineIngest {
     channels: HashMap<String, usize>,
     angle_source: AngleSource,
     torque_stream: bool,
-    tx: SyncSender<IngestEvent>,
+    tx: SyncSender<SensorEvent>,
     streams: Mutex<HashMap<StreamId, SequenceState>>,
 }
 
@@ -270,7 +259,7 @@ impl RejectLog {
 /// The receiving end of one machine's queue.
 pub struct MachineQueue {
     pub machine: String,
-    pub events: Receiver<IngestEvent>,
+    pub events: Receiver<SensorEvent>,
 }
 
 /// The edge of the daemon: checks sensor samples and feeds the per-machine queues.
@@ -352,9 +341,7 @@ impl Ingest {
             return self.rejected(UNKNOWN_MACHINE, kind, r, key);
         };
         match self.check(machine, kind, channel, encoding, payload) {
-            Ok((stream, event, first_ns, duration_ns, len)) => {
-                self.enqueue(machine, stream, event, first_ns, duration_ns, len, key)
-            }
+            Ok(batch) => self.enqueue(machine, batch, key),
             Err(r) => self.rejected(&machine.id, kind, r, key),
         }
     }
@@ -368,9 +355,7 @@ impl Ingest {
         Outcome::Rejected(r.reason)
     }
 
-    /// Decodes and checks; returns the stream, the event, its start and duration [ns] and
-    /// its length [samples].
-    #[allow(clippy::type_complexity)]
+    /// Decodes and checks; the batch as the pipeline will see it.
     fn check(
         &self,
         m: &MachineIngest,
@@ -378,7 +363,7 @@ impl Ingest {
         channel: Option<&str>,
         encoding: &str,
         payload: &[u8],
-    ) -> Result<(StreamId, IngestEvent, i64, i64, usize), Rejection> {
+    ) -> Result<CheckedBatch, Rejection> {
         match kind {
             StreamKind::Accel => {
                 let ch = channel.unwrap_or("");
@@ -388,20 +373,15 @@ impl Ingest {
                         format!("channel \"{ch}\" is not configured for machine {}", m.id),
                     ));
                 };
-                let b: SampleBatch = decode_protobuf(encoding, names::SAMPLE_BATCH, payload)?;
+                let b: proto::SampleBatch =
+                    decode_protobuf(encoding, names::SAMPLE_BATCH, payload)?;
                 self.check_samples(&b, Quantity::AccelerationMS2)?;
-                let (t0, d) = span(b.first_sample_ns, b.values.len(), b.sample_rate_hz);
-                let n = b.values.len();
-                Ok((
-                    StreamId::Accel(idx),
-                    IngestEvent::Accel {
-                        channel: idx,
-                        batch: b,
-                    },
-                    t0,
-                    d,
-                    n,
-                ))
+                let rate = b.sample_rate_hz;
+                let event = SensorEvent::Accel {
+                    channel: idx,
+                    batch: b.into(),
+                };
+                Ok(CheckedBatch::new(event, rate))
             }
             StreamKind::Torque => {
                 if !m.torque_stream {
@@ -410,11 +390,11 @@ impl Ingest {
                         format!("machine {} has torque_stream = false", m.id),
                     ));
                 }
-                let b: SampleBatch = decode_protobuf(encoding, names::SAMPLE_BATCH, payload)?;
+                let b: proto::SampleBatch =
+                    decode_protobuf(encoding, names::SAMPLE_BATCH, payload)?;
                 self.check_samples(&b, Quantity::TorqueNm)?;
-                let (t0, d) = span(b.first_sample_ns, b.values.len(), b.sample_rate_hz);
-                let n = b.values.len();
-                Ok((StreamId::Torque, IngestEvent::Torque(b), t0, d, n))
+                let rate = b.sample_rate_hz;
+                Ok(CheckedBatch::new(SensorEvent::Torque(b.into()), rate))
             }
             StreamKind::Encoder => {
                 if m.angle_source != AngleSource::Encoder {
@@ -423,7 +403,7 @@ impl Ingest {
                         format!("machine {} takes its angle from a tacho", m.id),
                     ));
                 }
-                let b: AngleBatch = decode_protobuf(encoding, names::ANGLE_BATCH, payload)?;
+                let b: proto::AngleBatch = decode_protobuf(encoding, names::ANGLE_BATCH, payload)?;
                 check_rate(b.sample_rate_hz)?;
                 self.check_len(b.angle_rad.len())?;
                 if let Some(i) = b.angle_rad.iter().position(|v| !v.is_finite()) {
@@ -432,9 +412,8 @@ impl Ingest {
                         format!("angle_rad[{i}] = {}", b.angle_rad[i]),
                     ));
                 }
-                let (t0, d) = span(b.first_sample_ns, b.angle_rad.len(), b.sample_rate_hz);
-                let n = b.angle_rad.len();
-                Ok((StreamId::Encoder, IngestEvent::Angle(b), t0, d, n))
+                let rate = b.sample_rate_hz;
+                Ok(CheckedBatch::new(SensorEvent::Angle(b.into()), rate))
             }
             StreamKind::Tacho => {
                 let AngleSource::Tacho { pulses_per_rev } = m.angle_source else {
@@ -443,7 +422,7 @@ impl Ingest {
                         format!("machine {} takes its angle from an encoder", m.id),
                     ));
                 };
-                let b: PulseBatch = decode_protobuf(encoding, names::PULSE_BATCH, payload)?;
+                let b: proto::PulseBatch = decode_protobuf(encoding, names::PULSE_BATCH, payload)?;
                 check_rate(b.sample_rate_hz)?;
                 self.check_len(b.sample_count as usize)?;
                 if b.pulses_per_rev != pulses_per_rev {
@@ -468,9 +447,8 @@ impl Ingest {
                     }
                     prev = Some(i);
                 }
-                let n = b.sample_count as usize;
-                let (t0, d) = span(b.first_sample_ns, n, b.sample_rate_hz);
-                Ok((StreamId::Tacho, IngestEvent::Pulses(b), t0, d, n))
+                let rate = b.sample_rate_hz;
+                Ok(CheckedBatch::new(SensorEvent::Pulses(b.into()), rate))
             }
         }
     }
@@ -491,7 +469,7 @@ impl Ingest {
         Ok(())
     }
 
-    fn check_samples(&self, b: &SampleBatch, expected: Quantity) -> Result<(), Rejection> {
+    fn check_samples(&self, b: &proto::SampleBatch, expected: Quantity) -> Result<(), Rejection> {
         let q = Quantity::try_from(b.quantity).unwrap_or(Quantity::Unspecified);
         if q != Quantity::Unspecified && q != expected {
             return Err(reject(
@@ -514,23 +492,17 @@ impl Ingest {
         Ok(())
     }
 
-    #[allow(clippy::too_many_arguments)]
-    fn enqueue(
-        &self,
-        m: &MachineIngest,
-        stream: StreamId,
-        event: IngestEvent,
-        first_ns: i64,
-        duration_ns: i64,
-        len: usize,
-        key: &str,
-    ) -> Outcome {
-        let kind = stream.kind().as_str();
-        let seq = match &event {
-            IngestEvent::Accel { batch, .. } | IngestEvent::Torque(batch) => batch.sequence,
-            IngestEvent::Angle(b) => b.sequence,
-            IngestEvent::Pulses(b) => b.sequence,
-            IngestEvent::Gap { .. } => return Outcome::Rejected(RejectReason::UnexpectedStream),
+    fn enqueue(&self, m: &MachineIngest, batch: CheckedBatch, key: &str) -> Outcome {
+        let CheckedBatch {
+            event,
+            first_ns,
+            duration_ns,
+        } = batch;
+        let stream = event.stream();
+        let len = event.len();
+        let kind = StreamKind::of(stream).as_str();
+        let Some(seq) = event.header().map(|h| h.sequence) else {
+            return Outcome::Rejected(RejectReason::UnexpectedStream);
         };
         // The lock covers sequence state and the send so that events of one stream are
         // queued in the order their numbers were checked.
@@ -549,7 +521,7 @@ impl Ingest {
                         RejectReason::SequenceBack,
                         format!("sequence {seq} after {last}"),
                     );
-                    return self.rejected(&m.id, stream.kind(), r, key);
+                    return self.rejected(&m.id, StreamKind::of(stream), r, key);
                 }
             } else if seq > last + 1 {
                 cause = Some(GapCause::Sequence {
@@ -584,7 +556,7 @@ impl Ingest {
                 GapCause::QueueFull { .. } => {}
             }
             if m.tx
-                .try_send(IngestEvent::Gap { stream, cause: c })
+                .try_send(SensorEvent::Gap { stream, cause: c })
                 .is_err()
             {
                 // No room even for the gap marker: drop the batch too; the marker is
@@ -689,6 +661,7 @@ fn span(first_ns: i64, n: usize, rate: f64) -> (i64, i64) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::service::proto::{PulseBatch, SampleBatch};
     use prost::Message;
 
     fn setup(capacity: usize) -> (Arc<Ingest>, Vec<MachineQueue>, Arc<Metrics>) {
@@ -731,11 +704,11 @@ mod tests {
                 gap: Some(GapCause::Sequence { lost: 2 })
             }
         );
-        let events: Vec<IngestEvent> = q[0].events.try_iter().collect();
+        let events: Vec<SensorEvent> = q[0].events.try_iter().collect();
         assert_eq!(events.len(), 4);
         assert!(matches!(
             events[2],
-            IngestEvent::Gap {
+            SensorEvent::Gap {
                 stream: StreamId::Accel(0),
                 ..
             }

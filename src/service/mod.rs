@@ -2,19 +2,20 @@
 //!
 //! Data flow (DESIGN.md §1): Zenoh subscriber → [`ingest`] (decode at the edge, check,
 //! count) → one bounded queue per machine → the per-machine pipeline on a worker thread
-//! (in `monitor`, not here) → alarm / spectrum publishers ([`session`]) and [`metrics`].
+//! ([`crate::pipeline`], not here) → alarm / spectrum publishers ([`session`]) and [`metrics`].
 //!
 //! | module      | what it holds |
 //! |-------------|---------------|
 //! | [`proto`]   | the protobuf messages of `proto/cyclomon/v1/` and the JSON forms of alarms and status |
 //! | [`codec`]   | payload ↔ message with the Zenoh encoding check |
+//! | [`convert`] | protobuf ↔ the core's domain types (batches in; alarm, status, indicator records out) |
+//! | [`clock`]   | the wall clock (`now_ns`) |
 //! | [`daemon`] | the running daemon: session, subscribers, workers, publishers, queryables, shutdown |
 //! | [`config`]  | `configs/cyclomon.toml` ← `--config FILE` ← `CYCLOMON__*` → validated [`config::Settings`] |
 //! | [`keys`]    | the key expressions of DESIGN.md §5 |
 //! | [`session`] | Zenoh session from the settings (peer, no multicast, loopback) and put helpers |
 //! | [`ingest`]  | sensor subscribers → checked [`ingest::IngestEvent`]s in bounded queues |
 //! | [`metrics`] | the Prometheus families of DESIGN.md §8 and the readiness flags |
-//! | [`pipeline`] | one machine, synchronous: streams aligned by time → order analysis per channel → alarm state |
 //! | [`http`]    | `/metrics`, `/healthz`, `/readyz` |
 //! | [`source`]  | simulator or recording → paced sensor batches on Zenoh (`simulate --publish`, `replay`) |
 //! | [`logging`] | `tracing` subscriber set-up (text or JSON lines) |
@@ -24,8 +25,10 @@
 //! orders per input revolution. Backpressure is chosen at every edge and every drop is
 //! counted with a reason.
 
+pub mod clock;
 pub mod codec;
 pub mod config;
+pub mod convert;
 pub mod daemon;
 pub mod http;
 pub mod ingest;
@@ -33,7 +36,6 @@ pub mod keys;
 pub mod logging;
 pub mod metrics;
 pub mod notify;
-pub mod pipeline;
 pub mod proto;
 pub mod session;
 pub mod source;

@@ -25,18 +25,8 @@
 //! at `--rate max` then runs at the speed the network and the subscriber take, and no
 //! batch is lost on the way (the daemon's ingest queue may still drop, and counts it).
 //!
-//! **Tacho** ([`RecordingSource::with_tacho`]): a recording with a `tacho_v` column can
-//! publish its pulses instead of the encoder angle: one `PulseBatch` per round on
-//! `{prefix}/{machine}/tacho` with `sample_count` = the round's samples, the configured
-//! `pulses_per_rev` and the index of each rising edge relative to the round's first sample,
-//! strictly increasing (what the daemon's ingest checks). Edges are found by the streaming
-//! [`PulseDetector`](crate::dsp::tacho::PulseDetector) run over the whole recording once, with
-//! the level and hysteresis `cyclomon analyze` uses (middle and 20 % of the signal's range,
-//! [`pulse_times`]); an edge's index is the sample nearest its interpolated level crossing.
-//! Detecting over the whole recording (rather than round by round) puts an edge whose
-//! crossing falls in one round but is only confirmed in the next into the round of its
-//! crossing, so no index is ever shifted by the batching. Looping replays the same edges
-//! in every pass (an edge across the seam, low at the end and high at the start, is missed).
+//! The sources and the batching itself are the core's ([`crate::pipeline::feed`]); this
+//! module encodes the batches as protobuf, keys them and paces them.
 
 use std::future::Future;
 use std::time::Duration;
@@ -48,24 +38,20 @@ use zenoh::qos::CongestionControl;
 
 use super::codec::protobuf_encoding;
 use super::keys::Topics;
-use super::proto::{AngleBatch, PulseBatch, Quantity, SampleBatch, names};
+use super::proto::{self, Quantity, names};
 use super::session::SessionError;
-use crate::dsp::tacho::pulse_times;
 use crate::error::{Classify, ExitCode};
-use crate::io::recording::Recording;
-use crate::model::simulator::Simulator;
+pub use crate::pipeline::feed::{
+    Block, DEFAULT_BATCH_S, FeedError, MAX_TACHO_PPR, Pulses, RecordingSource, SampleSource,
+    SimSource,
+};
+use crate::pipeline::{SensorEvent, feed};
 
 /// Blocks produced ahead of the publisher (the bound of the producer's channel).
 pub const PREFETCH: usize = 4;
 
-/// Default length of a batch [s].
-pub const DEFAULT_BATCH_S: f64 = 0.1;
-
 /// Longest batch accepted [s].
 pub const MAX_BATCH_S: f64 = 10.0;
-
-/// Most tacho pulses per revolution accepted (as `machines.*.tacho_ppr` of the daemon).
-pub const MAX_TACHO_PPR: u32 = 10_000;
 
 /// Why a source could not be set up or stopped publishing.
 #[derive(Debug, thiserror::Error)]
@@ -80,6 +66,9 @@ pub enum SourceError {
     /// The recording cannot be published (exit 65).
     #[error("the recording cannot be published: {0}")]
     Recording(String),
+    /// The source refused its settings or its recording (exit 64 or 65).
+    #[error(transparent)]
+    Feed(#[from] FeedError),
     /// Nobody answered on the endpoint within the wait (exit 1).
     #[error(
         "no Zenoh peer reachable at {endpoint} within {seconds} s (is the daemon running? see --connect)"
@@ -95,6 +84,7 @@ impl Classify for SourceError {
         match self {
             Self::Config { .. } => ExitCode::Usage,
             Self::Recording(_) => ExitCode::DataErr,
+            Self::Feed(e) => e.exit_code(),
             Self::Unreachable { .. } => ExitCode::Runtime,
             Self::Session(e) => e.exit_code(),
         }
@@ -126,228 +116,6 @@ impl std::str::FromStr for Rate {
     }
 }
 
-/// One block of samples on a shared time base.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Block {
-    /// One vector per accelerometer channel [m/s² or model units].
-    pub accel: Vec<Vec<f64>>,
-    /// Input-shaft angle [rad].
-    pub angle_rad: Option<Vec<f64>>,
-    /// Input torque [N·m].
-    pub torque_nm: Option<Vec<f64>>,
-    /// Tacho rising edges in this block.
-    pub pulses: Option<Pulses>,
-}
-
-/// Tacho rising edges of one block.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct Pulses {
-    /// Pulses per input revolution, > 0.
-    pub pulses_per_rev: u32,
-    /// Sample index of each rising edge relative to the block's first sample, strictly
-    /// increasing, below the block's length.
-    pub index: Vec<u32>,
-}
-
-impl Block {
-    /// Number of samples.
-    pub fn len(&self) -> usize {
-        self.accel.first().map_or(0, Vec::len)
-    }
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
-}
-
-/// Something that yields samples block by block (runs on a blocking thread).
-pub trait SampleSource: Send + 'static {
-    /// Sample rate [Hz].
-    fn sample_rate_hz(&self) -> f64;
-    /// Number of accelerometer channels of every block.
-    fn accel_channels(&self) -> usize;
-    /// The next at most `n` samples; `None` once the source has ended.
-    fn next_block(&mut self, n: usize) -> Option<Block>;
-}
-
-/// The streaming simulator, one accelerometer channel, angle and (constant) torque.
-#[derive(Debug)]
-pub struct SimSource {
-    sim: Simulator,
-    left: Option<u64>,
-}
-
-impl SimSource {
-    /// `limit`: samples to produce (`None`: without end).
-    pub fn new(sim: Simulator, limit: Option<u64>) -> Self {
-        Self { sim, left: limit }
-    }
-}
-
-impl SampleSource for SimSource {
-    fn sample_rate_hz(&self) -> f64 {
-        self.sim.fs_hz()
-    }
-    fn accel_channels(&self) -> usize {
-        1
-    }
-    fn next_block(&mut self, n: usize) -> Option<Block> {
-        let n = match self.left {
-            Some(left) => n.min(usize::try_from(left).unwrap_or(usize::MAX)),
-            None => n,
-        };
-        if n == 0 {
-            return None;
-        }
-        let mut accel = vec![0.0; n];
-        let mut angle = vec![0.0; n];
-        self.sim.next_batch(n, &mut accel, &mut angle);
-        if let Some(left) = &mut self.left {
-            *left -= n as u64;
-        }
-        Some(Block {
-            accel: vec![accel],
-            angle_rad: Some(angle),
-            torque_nm: Some(vec![self.sim.torque_nm(); n]),
-            pulses: None,
-        })
-    }
-}
-
-/// A recording, once or in a loop (the sample index, and so time, goes on across loops).
-#[derive(Debug)]
-pub struct RecordingSource {
-    rec: Recording,
-    pos: usize,
-    looping: bool,
-    /// With [`RecordingSource::with_tacho`]: pulses per revolution and the sample index of
-    /// every rising edge of the recording, strictly increasing.
-    tacho: Option<(u32, Vec<usize>)>,
-}
-
-impl RecordingSource {
-    /// Refuses an empty recording, one without a usable sample rate or with ragged channels.
-    pub fn new(rec: Recording, looping: bool) -> Result<Self, SourceError> {
-        let n = rec.len();
-        if n == 0 {
-            return Err(SourceError::Recording("it holds no sample".into()));
-        }
-        if !(rec.sample_rate_hz.is_finite() && rec.sample_rate_hz > 0.0) {
-            return Err(SourceError::Recording(format!(
-                "sample rate {} Hz: must be > 0",
-                rec.sample_rate_hz
-            )));
-        }
-        let ragged = rec.accel.iter().any(|c| c.values.len() != n)
-            || rec.angle_rad.as_ref().is_some_and(|v| v.len() != n)
-            || rec.tacho_v.as_ref().is_some_and(|v| v.len() != n)
-            || rec.torque_nm.as_ref().is_some_and(|v| v.len() != n);
-        if ragged {
-            return Err(SourceError::Recording(
-                "its channels differ in length".into(),
-            ));
-        }
-        Ok(Self {
-            rec,
-            pos: 0,
-            looping,
-            tacho: None,
-        })
-    }
-
-    /// Publishes the tacho's rising edges (`PulseBatch`, `pulses_per_rev` as given) instead
-    /// of the encoder angle. Refuses a recording without `tacho_v` and a count outside
-    /// 1..=[`MAX_TACHO_PPR`] (both usage errors, exit 64).
-    pub fn with_tacho(mut self, pulses_per_rev: u32) -> Result<Self, SourceError> {
-        if !(1..=MAX_TACHO_PPR).contains(&pulses_per_rev) {
-            return Err(SourceError::Config {
-                what: "--tacho-ppr",
-                value: pulses_per_rev.to_string(),
-                allowed: format!("allowed 1 to {MAX_TACHO_PPR} pulses per revolution"),
-            });
-        }
-        let Some(tacho) = self.rec.tacho_v.as_deref() else {
-            return Err(SourceError::Config {
-                what: "--tacho-ppr",
-                value: pulses_per_rev.to_string(),
-                allowed: "the recording has no tacho_v column (CSV) or tacho channel (WAV)".into(),
-            });
-        };
-        // At fs = 1 Hz and t0 = 0 the pulse times are the fractional sample indices.
-        let mut index: Vec<usize> = Vec::new();
-        for c in pulse_times(tacho, 1.0, 0.0, None, None) {
-            let i = c.round();
-            if !(i >= 0.0 && i < tacho.len() as f64) {
-                continue;
-            }
-            let i = i as usize;
-            if index.last().is_none_or(|&last| i > last) {
-                index.push(i);
-            }
-        }
-        self.tacho = Some((pulses_per_rev, index));
-        Ok(self)
-    }
-
-    /// Rising edges found in one pass over the recording (`None` without a tacho).
-    pub fn pulse_count(&self) -> Option<usize> {
-        self.tacho.as_ref().map(|(_, idx)| idx.len())
-    }
-
-    /// The recording's accelerometer channel names (empty for the single `accel_m_s2`).
-    pub fn channel_names(&self) -> Vec<String> {
-        self.rec.accel.iter().map(|c| c.name.clone()).collect()
-    }
-}
-
-impl SampleSource for RecordingSource {
-    fn sample_rate_hz(&self) -> f64 {
-        self.rec.sample_rate_hz
-    }
-    fn accel_channels(&self) -> usize {
-        self.rec.accel.len()
-    }
-    fn next_block(&mut self, n: usize) -> Option<Block> {
-        let len = self.rec.len();
-        if self.pos >= len {
-            if !self.looping {
-                return None;
-            }
-            self.pos = 0;
-        }
-        let end = self.pos.saturating_add(n.max(1)).min(len);
-        let r = self.pos..end;
-        self.pos = end;
-        let pulses = self.tacho.as_ref().map(|(ppr, all)| {
-            let from = all.partition_point(|&i| i < r.start);
-            let to = all.partition_point(|&i| i < r.end);
-            Pulses {
-                pulses_per_rev: *ppr,
-                index: all[from..to]
-                    .iter()
-                    .map(|&i| u32::try_from(i - r.start).unwrap_or(u32::MAX))
-                    .collect(),
-            }
-        });
-        // A tacho replaces the encoder: a tacho machine takes no encoder stream.
-        let angle_rad = if pulses.is_some() {
-            None
-        } else {
-            self.rec.angle_rad.as_ref().map(|v| v[r.clone()].to_vec())
-        };
-        Some(Block {
-            accel: self
-                .rec
-                .accel
-                .iter()
-                .map(|c| c.values[r.clone()].to_vec())
-                .collect(),
-            angle_rad,
-            torque_nm: self.rec.torque_nm.as_ref().map(|v| v[r.clone()].to_vec()),
-            pulses,
-        })
-    }
-}
-
 /// Where and how a source publishes.
 #[derive(Debug, Clone)]
 pub struct StreamConfig {
@@ -366,14 +134,6 @@ pub struct StreamConfig {
     pub torque: bool,
 }
 
-/// Now, in ns since the Unix epoch.
-pub fn now_ns() -> i64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| i64::try_from(d.as_nanos()).unwrap_or(i64::MAX))
-        .unwrap_or(0)
-}
-
 /// One encoded message, ready to put.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Outgoing {
@@ -382,116 +142,80 @@ pub struct Outgoing {
     pub payload: Vec<u8>,
 }
 
-/// Cuts blocks into messages: keys, sensor ids, sequence numbers, times.
+/// Cuts blocks into messages: the core's batches ([`feed::Batcher`]) encoded as protobuf
+/// on their keys.
 #[derive(Debug, Clone)]
 pub struct Batcher {
-    accel_keys: Vec<(String, String)>,
+    batches: feed::Batcher,
+    accel_keys: Vec<String>,
     encoder_key: String,
     tacho_key: String,
-    torque_key: Option<String>,
-    sensor_prefix: String,
-    fs: f64,
-    start_ns: i64,
+    torque_key: String,
 }
 
 impl Batcher {
     pub fn new(cfg: &StreamConfig, fs: f64) -> Self {
         Self {
+            batches: feed::Batcher::new(
+                &cfg.accel_channels,
+                &cfg.sensor_prefix,
+                cfg.torque,
+                fs,
+                cfg.start_ns,
+            ),
             accel_keys: cfg
                 .accel_channels
                 .iter()
-                .map(|c| {
-                    (
-                        cfg.topics.accel(&cfg.machine, c),
-                        format!("{}-accel-{c}", cfg.sensor_prefix),
-                    )
-                })
+                .map(|c| cfg.topics.accel(&cfg.machine, c))
                 .collect(),
             encoder_key: cfg.topics.encoder(&cfg.machine),
             tacho_key: cfg.topics.tacho(&cfg.machine),
-            torque_key: cfg.torque.then(|| cfg.topics.torque(&cfg.machine)),
-            sensor_prefix: cfg.sensor_prefix.clone(),
-            fs,
-            start_ns: cfg.start_ns,
+            torque_key: cfg.topics.torque(&cfg.machine),
         }
     }
 
     /// Time of sample `index` [ns since the epoch].
     pub fn sample_ns(&self, index: u64) -> i64 {
-        let offset = (index as f64 * 1e9 / self.fs).round();
-        let offset = if offset < i64::MAX as f64 {
-            offset as i64
-        } else {
-            i64::MAX
-        };
-        self.start_ns.saturating_add(offset)
+        self.batches.sample_ns(index)
     }
 
     /// The messages of round `sequence`, whose first sample has index `index`.
     pub fn encode(&self, sequence: u64, index: u64, block: &Block) -> Vec<Outgoing> {
-        let t0 = self.sample_ns(index);
-        let mut out = Vec::with_capacity(self.accel_keys.len() + 3);
-        for ((key, sensor), values) in self.accel_keys.iter().zip(&block.accel) {
-            let b = SampleBatch {
-                sensor_id: sensor.clone(),
-                sequence,
-                first_sample_ns: t0,
-                sample_rate_hz: self.fs,
-                quantity: Quantity::AccelerationMS2 as i32,
-                values: values.iter().map(|&v| v as f32).collect(),
-            };
-            out.push(Outgoing {
-                key: key.clone(),
-                schema: names::SAMPLE_BATCH,
-                payload: b.encode_to_vec(),
-            });
-        }
-        if let Some(angle) = &block.angle_rad {
-            let b = AngleBatch {
-                sensor_id: format!("{}-encoder", self.sensor_prefix),
-                sequence,
-                first_sample_ns: t0,
-                sample_rate_hz: self.fs,
-                angle_rad: angle.clone(),
-            };
-            out.push(Outgoing {
-                key: self.encoder_key.clone(),
-                schema: names::ANGLE_BATCH,
-                payload: b.encode_to_vec(),
-            });
-        }
-        if let Some(p) = &block.pulses {
-            let b = PulseBatch {
-                sensor_id: format!("{}-tacho", self.sensor_prefix),
-                sequence,
-                first_sample_ns: t0,
-                sample_rate_hz: self.fs,
-                sample_count: u32::try_from(block.len()).unwrap_or(u32::MAX),
-                pulses_per_rev: p.pulses_per_rev,
-                pulse_sample_index: p.index.clone(),
-            };
-            out.push(Outgoing {
-                key: self.tacho_key.clone(),
-                schema: names::PULSE_BATCH,
-                payload: b.encode_to_vec(),
-            });
-        }
-        if let (Some(key), Some(torque)) = (&self.torque_key, &block.torque_nm) {
-            let b = SampleBatch {
-                sensor_id: format!("{}-torque", self.sensor_prefix),
-                sequence,
-                first_sample_ns: t0,
-                sample_rate_hz: self.fs,
-                quantity: Quantity::TorqueNm as i32,
-                values: torque.iter().map(|&v| v as f32).collect(),
-            };
-            out.push(Outgoing {
-                key: key.clone(),
-                schema: names::SAMPLE_BATCH,
-                payload: b.encode_to_vec(),
-            });
-        }
-        out
+        self.batches
+            .batches(sequence, index, block)
+            .into_iter()
+            .filter_map(|ev| {
+                let (key, schema, payload) = match ev {
+                    SensorEvent::Accel { channel, batch } => (
+                        self.accel_keys.get(channel)?.clone(),
+                        names::SAMPLE_BATCH,
+                        proto::SampleBatch::from_domain(batch, Quantity::AccelerationMS2)
+                            .encode_to_vec(),
+                    ),
+                    SensorEvent::Angle(b) => (
+                        self.encoder_key.clone(),
+                        names::ANGLE_BATCH,
+                        proto::AngleBatch::from(b).encode_to_vec(),
+                    ),
+                    SensorEvent::Pulses(b) => (
+                        self.tacho_key.clone(),
+                        names::PULSE_BATCH,
+                        proto::PulseBatch::from(b).encode_to_vec(),
+                    ),
+                    SensorEvent::Torque(b) => (
+                        self.torque_key.clone(),
+                        names::SAMPLE_BATCH,
+                        proto::SampleBatch::from_domain(b, Quantity::TorqueNm).encode_to_vec(),
+                    ),
+                    SensorEvent::Gap { .. } => return None,
+                };
+                Some(Outgoing {
+                    key,
+                    schema,
+                    payload,
+                })
+            })
+            .collect()
     }
 }
 
@@ -710,7 +434,8 @@ pub async fn wait_subscribed(session: &Session, key: &str, wait: Duration) -> bo
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::io::recording::AccelChannel;
+    use crate::io::recording::{AccelChannel, Recording};
+    use crate::service::proto::{PulseBatch, SampleBatch};
 
     struct VecSink {
         start: Instant,
@@ -788,7 +513,7 @@ mod tests {
     fn empty_or_ragged_recordings_are_refused() {
         assert!(matches!(
             RecordingSource::new(recording(0), false),
-            Err(SourceError::Recording(_))
+            Err(FeedError::Recording(_))
         ));
         let mut r = recording(10);
         r.angle_rad = Some(vec![0.0; 9]);

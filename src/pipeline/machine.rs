@@ -3,9 +3,10 @@
 //! transitions, block reports and calibration jobs.
 //!
 //! Synchronous and free of I/O, clocks and Zenoh: the daemon runs one
-//! [`MachinePipeline`] per machine on a worker thread ([`super::daemon`]), feeds it
-//! [`IngestEvent`]s in arrival order plus a [`MachinePipeline::tick`] now and then,
-//! and publishes what lands in the [`Outbox`]. Tests drive it the same way with no
+//! [`MachinePipeline`] per machine on a worker thread, feeds it [`SensorEvent`]s in
+//! arrival order plus a [`MachinePipeline::tick`] now and then, and publishes what lands
+//! in the [`Outbox`]; `cyclomon analyze` feeds it the batches of a recording
+//! ([`super::feed`]) and prints the same blocks. Tests drive it the same way with no
 //! network.
 //!
 //! * **Alignment by timestamps.** Every batch carries the time of its first sample
@@ -45,28 +46,21 @@
 use std::collections::VecDeque;
 use std::sync::Arc;
 
-use super::config::{
-    AmplitudeScaleChoice, AngleSource, MachineSettings, Settings, TorqueSource, Window,
+use super::event::{AngleBatch, PulseBatch, SampleBatch, SensorEvent};
+use super::record::{
+    AlarmRecord, BlockRecord, IndicatorRecord, IndicatorStatusRecord, ScaleState, StatusRecord,
 };
-use super::ingest::IngestEvent;
-use super::proto::{self, AngleBatch, PulseBatch, SampleBatch};
-use crate::drive::orders::{CharacteristicOrder, OrderOptions};
-use crate::dsp::analysis::{BlockReport, ChainSettings, OrderAnalysis, floor_half_width_bins};
+use super::settings::{AngleSource, PipelineSettings, TorqueSource};
+use crate::dsp::analysis::{BlockReport, OrderAnalysis, floor_half_width_bins};
 use crate::dsp::angle::AngleUnwrapper;
-use crate::dsp::spectrum::Averaging;
 use crate::dsp::tacho::TachoAngle;
-use crate::dsp::tracker::TrackerSettings;
-use crate::dsp::window::WindowKind;
-use crate::model::simulator::SimConfig;
-use crate::monitor::alarm::{AlarmConfig, BlockInput, Hysteresis, MachineStatus, SpeedWindow};
-use crate::monitor::calibration::{
-    CacheConfig, CalibrationJob, CalibrationOutcome, ScaleMode, drive_slug,
-};
-use crate::monitor::diagnosis::{DEFAULT_TOLERANCE, SUSPECTS};
-use crate::monitor::quality::{NotOkReason, QualityConfig, QualityVerdict, check_samples};
+use crate::monitor::alarm::{BlockInput, MachineStatus, UnknownIndicator};
+use crate::monitor::calibration::{CalibrationJob, CalibrationOutcome};
+use crate::monitor::diagnosis::SUSPECTS;
+use crate::monitor::quality::{NotOkReason, QualityVerdict, check_samples};
 use crate::monitor::{
-    BinSpec, CalibrationError, Factor, Level, MachineMonitor, ModelBaseline, OperatingPoint,
-    SettingsError, ThresholdFactors, Transition,
+    CalibrationError, Level, MachineMonitor, ModelBaseline, OperatingPoint, SettingsError,
+    Transition,
 };
 
 /// Longest accelerometer backlog kept per channel while waiting for the angle [s].
@@ -82,37 +76,12 @@ struct ChannelBlock {
     report: BlockReport,
 }
 
-/// A finished machine block, as published (`IndicatorSet`, `OrderSpectrum`, metrics).
-#[derive(Debug, Clone)]
-pub struct BlockOutput {
-    /// Machine blocks since start.
-    pub sequence: u64,
-    pub block_start_ns: i64,
-    pub block_end_ns: i64,
-    /// Revolutions in the block (R).
-    pub revolutions: f64,
-    /// Signed mean speed [Hz].
-    pub speed_hz: f64,
-    pub torque_nm: f64,
-    pub order_resolution: f64,
-    /// Operating-point bin label, empty when not judged.
-    pub operating_point: String,
-    pub calibration_id: String,
-    /// The indicators as judged: value of the worst channel, limits in force, level.
-    pub indicators: Vec<proto::Indicator>,
-    /// Averaged RMS order spectrum of every channel in the block: (channel name, spectrum).
-    pub spectra: Vec<(String, Vec<f64>)>,
-    /// Data-quality problem of the block, if any.
-    pub quality: Option<NotOkReason>,
-    /// Duration of the block [s].
-    pub duration_s: f64,
-}
-
 /// What a pipeline call produced; the caller drains it.
 #[derive(Debug, Default)]
 pub struct Outbox {
-    pub transitions: Vec<Transition>,
-    pub blocks: Vec<BlockOutput>,
+    /// Level transitions, complete, in the order they happened.
+    pub alarms: Vec<AlarmRecord>,
+    pub blocks: Vec<BlockRecord>,
     /// Calibration jobs to run off this thread, each with the source to run it on;
     /// give the outcome back with [`MachinePipeline::complete`].
     pub jobs: Vec<(CalibrationJob, Arc<ModelBaseline>)>,
@@ -122,146 +91,10 @@ pub struct Outbox {
 
 impl Outbox {
     pub fn is_empty(&self) -> bool {
-        self.transitions.is_empty()
+        self.alarms.is_empty()
             && self.blocks.is_empty()
             && self.jobs.is_empty()
             && self.notes.is_empty()
-    }
-}
-
-/// The settings of one machine's pipeline, derived from the daemon's [`Settings`].
-#[derive(Debug, Clone)]
-pub struct PipelineSettings {
-    pub machine: MachineSettings,
-    pub orders: Vec<CharacteristicOrder>,
-    pub samples_per_rev: usize,
-    pub revs_per_block: usize,
-    pub overlap: f64,
-    pub window: WindowKind,
-    pub averaging: Averaging,
-    pub band_bins: usize,
-    pub alarm: AlarmConfig,
-    pub cache: CacheConfig,
-    pub quality: QualityConfig,
-    /// The model the calibration runs (its sample rate is set from the stream).
-    pub model: SimConfig,
-    pub no_data_timeout_ns: i64,
-    /// Copy each channel's averaged spectrum into the block output.
-    pub keep_spectra: bool,
-}
-
-impl PipelineSettings {
-    /// The pipeline of `machine` under the daemon's settings.
-    pub fn from_settings(s: &Settings, machine: &MachineSettings) -> Result<Self, SettingsError> {
-        let orders = machine.drive.characteristic_orders(&OrderOptions {
-            pin_fault_discs: machine.pin_fault_discs as u32,
-            ..OrderOptions::default()
-        });
-        let a = &s.analysis;
-        let window = match a.window {
-            Window::Hann => WindowKind::Hann,
-            Window::FlatTop => WindowKind::FlatTop,
-            Window::Rectangular => WindowKind::Rectangular,
-        };
-        let averaging = if a.average_alpha >= 1.0 {
-            Averaging::Exponential { alpha: 1.0 }
-        } else {
-            Averaging::Exponential {
-                alpha: a.average_alpha,
-            }
-        };
-        let al = &s.alarms;
-        let alarm = AlarmConfig {
-            on_delay: al.on_delay_blocks,
-            off_delay: al.off_delay_blocks,
-            hysteresis: Hysteresis::Fraction(al.hysteresis),
-            latching: al.latching,
-            window: SpeedWindow {
-                min_hz: machine.speed_min_hz,
-                max_hz: machine.speed_max_hz,
-                hysteresis_hz: (0.1f64).min(machine.speed_min_hz),
-            },
-            ..AlarmConfig::default()
-        };
-        alarm.validate()?;
-        let t = &s.thresholds;
-        let factors = ThresholdFactors::new(
-            Factor::Ratio(t.alert_factor),
-            Factor::Ratio(t.danger_factor),
-        )?;
-        let cache = CacheConfig {
-            bins: BinSpec {
-                speed_band_hz: t.speed_bin_hz,
-                torque_band_nm: t.torque_bin_nm,
-                ..BinSpec::default()
-            },
-            factors,
-            scale: match machine.amplitude_scale {
-                AmplitudeScaleChoice::ModelUnits => ScaleMode::ModelUnits,
-                AmplitudeScaleChoice::Learned { blocks } => ScaleMode::Learned { blocks },
-            },
-            ..CacheConfig::new(
-                drive_slug(&machine.drive.name),
-                orders.iter().map(|o| o.name.clone()).collect(),
-            )
-        };
-        cache.validate()?;
-        Ok(Self {
-            machine: machine.clone(),
-            orders,
-            samples_per_rev: a.samples_per_rev,
-            revs_per_block: a.revs_per_block,
-            overlap: a.overlap,
-            window,
-            averaging,
-            band_bins: a.band_bins,
-            alarm,
-            cache,
-            quality: QualityConfig {
-                // The daemon reports a missing encoder from its timeout, not per block.
-                encoder_required: false,
-                ..QualityConfig::default()
-            },
-            model: SimConfig {
-                snr_db: None,
-                ..SimConfig::table2()
-            },
-            no_data_timeout_ns: (al.no_data_timeout_s * 1e9) as i64,
-            keep_spectra: true,
-        })
-    }
-
-    fn chain(&self, fs: f64, start_time_s: f64) -> ChainSettings {
-        ChainSettings {
-            tracker: TrackerSettings {
-                min_speed_hz: self.machine.speed_min_hz,
-                start_time_s,
-                ..TrackerSettings::new(fs, self.samples_per_rev, self.revs_per_block)
-                    .with_overlap(self.overlap)
-            },
-            window: self.window,
-            averaging: self.averaging,
-            band_bins: self.band_bins,
-        }
-    }
-
-    /// The model baseline of this machine for a stream sampled at `fs`: the healthy model
-    /// analysed by the same chain as the data (what the calibration runs).
-    pub fn baseline(&self, fs: f64) -> ModelBaseline {
-        ModelBaseline::new(
-            self.machine.drive.clone(),
-            SimConfig {
-                fs_hz: fs,
-                ..self.model.clone()
-            },
-            self.chain(fs, 0.0),
-            self.orders.clone(),
-        )
-    }
-
-    /// Shared-order tolerance of the diagnosis: half a bin, at least 0.01 orders.
-    pub fn tolerance(&self) -> f64 {
-        DEFAULT_TOLERANCE.max(0.5 / self.revs_per_block.max(1) as f64)
     }
 }
 
@@ -406,6 +239,10 @@ pub struct MachinePipeline {
     stalled: bool,
     suspects: Vec<Vec<String>>,
     block_revs: f64,
+    /// Transitions of the call in hand, made into [`AlarmRecord`]s by [`Self::finish`].
+    transitions: Vec<Transition>,
+    /// Alarms handed out since start.
+    alarm_sequence: u64,
 }
 
 impl MachinePipeline {
@@ -458,6 +295,8 @@ impl MachinePipeline {
             running_rms: f64::NAN,
             stalled: false,
             suspects,
+            transitions: Vec::new(),
+            alarm_sequence: 0,
         })
     }
 
@@ -494,15 +333,16 @@ impl MachinePipeline {
     }
 
     /// Handles one event; `now_ns` is the caller's clock (for timeouts and transition times).
-    pub fn handle(&mut self, ev: IngestEvent, now_ns: i64, out: &mut Outbox) {
+    pub fn handle(&mut self, ev: SensorEvent, now_ns: i64, out: &mut Outbox) {
         self.start_clock(now_ns);
         match ev {
-            IngestEvent::Accel { channel, batch } => self.on_accel(channel, batch, now_ns, out),
-            IngestEvent::Angle(b) => self.on_angle(b, now_ns, out),
-            IngestEvent::Pulses(b) => self.on_pulses(b, now_ns, out),
-            IngestEvent::Torque(b) => self.on_torque(&b),
-            IngestEvent::Gap { .. } => self.reset_streams(),
+            SensorEvent::Accel { channel, batch } => self.on_accel(channel, batch, now_ns, out),
+            SensorEvent::Angle(b) => self.on_angle(b, now_ns, out),
+            SensorEvent::Pulses(b) => self.on_pulses(b, now_ns, out),
+            SensorEvent::Torque(b) => self.on_torque(&b),
+            SensorEvent::Gap { .. } => self.reset_streams(),
         }
+        self.finish(out);
     }
 
     /// Checks the timeouts: no data → `no_data`; accelerometer without angle →
@@ -522,8 +362,9 @@ impl MachinePipeline {
             && self.reported != Some(r)
         {
             self.reported = Some(r);
-            self.monitor.report_fault(r, now_ns, &mut out.transitions);
+            self.monitor.report_fault(r, now_ns, &mut self.transitions);
         }
+        self.finish(out);
     }
 
     /// Starts the no-data clock (the daemon calls it once at start; the first event
@@ -537,15 +378,111 @@ impl MachinePipeline {
         self.monitor.complete(outcome).map(|_| ())
     }
 
-    /// See [`MachineMonitor::acknowledge`].
+    /// Clears latched levels (one indicator, or all with `None`; see
+    /// [`MachineMonitor::acknowledge`]); returns the indicators cleared, whose
+    /// transitions land in `out`.
     pub fn acknowledge(
         &mut self,
         indicator: Option<&str>,
         now_ns: i64,
         out: &mut Outbox,
-    ) -> Result<usize, crate::monitor::alarm::UnknownIndicator> {
-        self.monitor
-            .acknowledge(indicator, now_ns, &mut out.transitions)
+    ) -> Result<Vec<String>, UnknownIndicator> {
+        let r = self
+            .monitor
+            .acknowledge(indicator, now_ns, &mut self.transitions);
+        let cleared = self
+            .transitions
+            .iter()
+            .map(|t| t.indicator.clone())
+            .collect();
+        self.finish(out);
+        r.map(|_| cleared)
+    }
+
+    /// Makes the transitions of the call in hand into complete alarm records.
+    fn finish(&mut self, out: &mut Outbox) {
+        if self.transitions.is_empty() {
+            return;
+        }
+        let operating_point = self.operating_point();
+        let scale = self.scale();
+        let latching = self.settings.alarm.latching;
+        for t in std::mem::take(&mut self.transitions) {
+            self.alarm_sequence += 1;
+            out.alarms.push(AlarmRecord {
+                suspects: self.suspects_of(&t.indicator).to_vec(),
+                latched: latching && t.level.is_raised(),
+                operating_point: operating_point.clone(),
+                scale,
+                alarm_sequence: self.alarm_sequence,
+                machine: t.machine,
+                indicator: t.indicator,
+                order: t.order,
+                level: t.level,
+                previous_level: t.previous_level,
+                value: t.value,
+                alert: t.alert,
+                danger: t.danger,
+                speed_hz: t.speed_hz,
+                torque_nm: t.torque_nm,
+                block_start_ns: t.block_start_ns,
+                block_end_ns: t.block_end_ns,
+                calibration_id: t.calibration_id,
+                time_ns: t.time_ns,
+                reason: t.reason,
+            });
+        }
+    }
+
+    /// The scale amplitudes and limits are in now.
+    pub fn scale(&self) -> ScaleState {
+        ScaleState::of(
+            &self.settings.cache.scale,
+            self.monitor.status().calibration_state,
+        )
+    }
+
+    /// The machine's state, complete (what the status queryable answers).
+    pub fn status_record(&self) -> StatusRecord {
+        let st = self.monitor.status();
+        // The machine's level: not_ok / inactive as the machine, else the worst indicator.
+        let level = if st.level == Level::Ok {
+            st.indicators
+                .iter()
+                .map(|i| i.level)
+                .filter(|l| l.is_condition())
+                .max()
+                .unwrap_or(Level::Ok)
+        } else {
+            st.level
+        };
+        StatusRecord {
+            machine: st.machine.clone(),
+            level,
+            reason: st.reason,
+            speed_hz: st.speed_hz,
+            torque_nm: st.torque_nm,
+            operating_point: self.operating_point(),
+            last_block_end_ns: st.block_end_ns,
+            blocks_processed: self.blocks,
+            calibration_id: st.calibration_id.clone().unwrap_or_default(),
+            scale: ScaleState::of(&self.settings.cache.scale, st.calibration_state),
+            indicators: st
+                .indicators
+                .iter()
+                .map(|i| IndicatorStatusRecord {
+                    indicator: i.indicator.clone(),
+                    order: i.order,
+                    suspects: self.suspects_of(&i.indicator).to_vec(),
+                    level: i.level,
+                    value: i.value,
+                    alert: i.alert,
+                    danger: i.danger,
+                    since_ns: i.since_ns,
+                    latched: i.latched,
+                })
+                .collect(),
+        }
     }
 
     /// New thresholds and alarm settings, in place: alarm states are kept; every
@@ -611,7 +548,7 @@ impl MachinePipeline {
         if self.reported == Some(NotOkReason::NoData) {
             self.reported = None;
         }
-        let rate = b.sample_rate_hz;
+        let rate = b.header.sample_rate_hz;
         if old_rate.is_finite() && old_rate != rate {
             out.notes.push(format!(
                 "machine {}: channel {} changed its sample rate from {old_rate} Hz to {rate} Hz: \
@@ -622,13 +559,13 @@ impl MachinePipeline {
             self.baseline = None;
             let _ = self.monitor.reload(None);
         }
-        self.origin(b.first_sample_ns);
+        self.origin(b.header.first_sample_ns);
         let v = check_samples(&b.values, &self.settings.quality);
         self.quality = self.quality.and(v);
         let ch = &mut self.channels[channel];
         if !ch.rate.is_finite() {
             ch.rate = rate;
-            ch.start_ns = b.first_sample_ns;
+            ch.start_ns = b.header.first_sample_ns;
             ch.next = 0;
         }
         let n = b.values.len().max(1) as f64;
@@ -667,11 +604,11 @@ impl MachinePipeline {
         if !matches!(self.settings.machine.angle_source, AngleSource::Encoder) {
             return;
         }
-        let rate = b.sample_rate_hz;
-        self.angle_arrived(b.first_sample_ns, rate, now_ns);
+        let rate = b.header.sample_rate_hz;
+        self.angle_arrived(b.header.first_sample_ns, rate, now_ns);
         let a = self
             .angle
-            .get_or_insert_with(|| AngleSeries::new(b.first_sample_ns, rate));
+            .get_or_insert_with(|| AngleSeries::new(b.header.first_sample_ns, rate));
         let first_value = a.values.back().copied();
         // Wrapped or continuous radians: the shaft turns less than half a turn per sample.
         for &raw in &b.angle_rad {
@@ -683,7 +620,7 @@ impl MachinePipeline {
             _ => 0.0,
         };
         let span_s = b.angle_rad.len() as f64 / rate;
-        self.check_stall(advance, span_s, now_ns, out);
+        self.check_stall(advance, span_s, now_ns);
         self.drain(now_ns, out);
     }
 
@@ -691,10 +628,10 @@ impl MachinePipeline {
         let AngleSource::Tacho { pulses_per_rev } = self.settings.machine.angle_source else {
             return;
         };
-        let rate = b.sample_rate_hz;
-        self.angle_arrived(b.first_sample_ns, rate, now_ns);
+        let rate = b.header.sample_rate_hz;
+        self.angle_arrived(b.header.first_sample_ns, rate, now_ns);
         let a = self.angle.get_or_insert_with(|| {
-            let mut s = AngleSeries::new(b.first_sample_ns, rate);
+            let mut s = AngleSeries::new(b.header.first_sample_ns, rate);
             s.tacho = TachoAngle::new(pulses_per_rev, rate, 0.0).ok();
             s
         });
@@ -725,16 +662,16 @@ impl MachinePipeline {
             _ => 0.0,
         };
         if b.pulse_sample_index.is_empty() && span_s * self.settings.machine.speed_min_hz >= 1.0 {
-            self.check_stall(0.0, span_s, now_ns, out);
+            self.check_stall(0.0, span_s, now_ns);
         } else if advance > 0.0 {
-            self.check_stall(advance.max(1.0), span_s, now_ns, out);
+            self.check_stall(advance.max(1.0), span_s, now_ns);
         }
         self.drain(now_ns, out);
     }
 
     /// An angle batch that did not advance: a stalled encoder if the drive still
     /// vibrates, a stopped drive if it does not.
-    fn check_stall(&mut self, advance_rad: f64, span_s: f64, now_ns: i64, out: &mut Outbox) {
+    fn check_stall(&mut self, advance_rad: f64, span_s: f64, now_ns: i64) {
         let min_adv = self.settings.quality.stall_min_advance_rad;
         if advance_rad >= min_adv || span_s <= 0.0 {
             if self.stalled {
@@ -761,7 +698,7 @@ impl MachinePipeline {
                 self.monitor.report_fault(
                     NotOkReason::EncoderStalled,
                     now_ns,
-                    &mut out.transitions,
+                    &mut self.transitions,
                 );
             }
         } else {
@@ -777,7 +714,7 @@ impl MachinePipeline {
                 noise_floor: &[],
             };
             if self.monitor.status().level != Level::Inactive {
-                let _ = self.monitor.process_block(&block, &mut out.transitions);
+                let _ = self.monitor.process_block(&block, &mut self.transitions);
             }
         }
     }
@@ -842,7 +779,13 @@ impl MachinePipeline {
             }
             ch.chain_next = Some(first_idx + ch.scratch_x.len() as u64);
             if let Some(c) = ch.chain.as_mut() {
-                c.push_reports(&ch.scratch_x, &ch.scratch_a, floor_hw, &mut ch.reports);
+                c.push_reports(
+                    &ch.scratch_x,
+                    &ch.scratch_a,
+                    floor_hw,
+                    self.settings.keep_block_spectra,
+                    &mut ch.reports,
+                );
             }
         }
         if let Some(a) = self.angle.as_mut() {
@@ -930,7 +873,7 @@ impl MachinePipeline {
             values: &values,
             noise_floor: &floors,
         };
-        if let Some(job) = self.monitor.process_block(&block, &mut out.transitions)
+        if let Some(job) = self.monitor.process_block(&block, &mut self.transitions)
             && let Some((_, src)) = &self.baseline
         {
             out.jobs.push((job, Arc::clone(src)));
@@ -944,6 +887,8 @@ impl MachinePipeline {
                 .fold(f64::NAN, f64::max);
         }
         let st = self.monitor.status();
+        // Limits of this block: none when it was judged without a calibration.
+        let judged = self.monitor.last_block_judged();
         let indicators = self
             .settings
             .orders
@@ -951,33 +896,38 @@ impl MachinePipeline {
             .enumerate()
             .map(|(k, o)| {
                 let s = st.indicators.get(k);
-                proto::Indicator {
+                let limit = |v: f64| if judged { v } else { f64::NAN };
+                IndicatorRecord {
                     name: o.name.clone(),
                     family: o.family.to_owned(),
                     order: o.order,
                     channel: self.channels[from[k]].name.clone(),
                     value: values[k],
-                    alert: s.map_or(f64::NAN, |s| s.alert),
-                    danger: s.map_or(f64::NAN, |s| s.danger),
-                    level: proto_level(s.map_or(Level::NotOk, |s| s.level)) as i32,
+                    alert: s.map_or(f64::NAN, |s| limit(s.alert)),
+                    danger: s.map_or(f64::NAN, |s| limit(s.danger)),
+                    level: s.map_or(Level::NotOk, |s| s.level),
                 }
             })
             .collect();
-        let spectra = if self.settings.keep_spectra {
+        let per_channel = |f: fn(&BlockReport) -> &Vec<f64>| -> Vec<(String, Vec<f64>)> {
             g.parts
                 .iter()
-                .map(|p| {
-                    (
-                        self.channels[p.channel].name.clone(),
-                        p.report.averaged_rms.clone(),
-                    )
-                })
+                .map(|p| (self.channels[p.channel].name.clone(), f(&p.report).clone()))
                 .collect()
+        };
+        let spectra = if self.settings.keep_spectra {
+            per_channel(|r| &r.averaged_rms)
         } else {
             Vec::new()
         };
-        out.blocks.push(BlockOutput {
+        let block_spectra = if self.settings.keep_block_spectra {
+            per_channel(|r| &r.block_rms)
+        } else {
+            Vec::new()
+        };
+        out.blocks.push(BlockRecord {
             sequence: self.blocks,
+            origin_ns: origin,
             block_start_ns,
             block_end_ns,
             revolutions: self.block_revs,
@@ -988,34 +938,11 @@ impl MachinePipeline {
             calibration_id: st.calibration_id.clone().unwrap_or_default(),
             indicators,
             spectra,
+            block_spectra,
+            speed_min_hz: r.speed.min_hz,
+            speed_max_hz: r.speed.max_hz,
             quality: quality.reason(),
             duration_s: r.end_time_s - r.start_time_s,
         });
-    }
-}
-
-/// The `scale` of alarms and status: model units, learned, or still learning.
-pub fn proto_scale(
-    scale: &ScaleMode,
-    state: Option<crate::monitor::CalibrationState>,
-) -> proto::AmplitudeScale {
-    match (scale, state) {
-        (ScaleMode::ModelUnits, _) => proto::AmplitudeScale::ModelUnits,
-        (ScaleMode::File { .. }, _) => proto::AmplitudeScale::CalibrationFile,
-        (ScaleMode::Learned { .. }, Some(crate::monitor::CalibrationState::Ready)) => {
-            proto::AmplitudeScale::Learned
-        }
-        (ScaleMode::Learned { .. }, _) => proto::AmplitudeScale::Learning,
-    }
-}
-
-/// The protobuf level of a monitor level.
-pub fn proto_level(l: Level) -> proto::Level {
-    match l {
-        Level::Ok => proto::Level::Ok,
-        Level::Alert => proto::Level::Alert,
-        Level::Danger => proto::Level::Danger,
-        Level::NotOk => proto::Level::NotOk,
-        Level::Inactive => proto::Level::Inactive,
     }
 }

@@ -1,0 +1,230 @@
+//! The one place where the core's domain types meet the protobuf messages of
+//! `proto/cyclomon/v1/`: sensor batches in (decoded at the edge, then made domain
+//! batches for the pipeline), records out (alarm, status, indicator set, spectra).
+//!
+//! Conversions are field for field; what a message has beyond the record (the daemon's
+//! instance and version, the reply time) is given by the caller.
+
+use super::proto;
+use crate::monitor::Level;
+use crate::pipeline::{
+    AlarmRecord, AngleBatch, BatchHeader, BlockRecord, PulseBatch, SampleBatch, ScaleState,
+    StatusRecord,
+};
+
+fn header(sensor_id: String, sequence: u64, first_sample_ns: i64, rate: f64) -> BatchHeader {
+    BatchHeader {
+        sensor_id,
+        sequence,
+        first_sample_ns,
+        sample_rate_hz: rate,
+    }
+}
+
+impl From<proto::SampleBatch> for SampleBatch {
+    fn from(b: proto::SampleBatch) -> Self {
+        Self {
+            header: header(b.sensor_id, b.sequence, b.first_sample_ns, b.sample_rate_hz),
+            values: b.values,
+        }
+    }
+}
+
+impl From<proto::AngleBatch> for AngleBatch {
+    fn from(b: proto::AngleBatch) -> Self {
+        Self {
+            header: header(b.sensor_id, b.sequence, b.first_sample_ns, b.sample_rate_hz),
+            angle_rad: b.angle_rad,
+        }
+    }
+}
+
+impl From<proto::PulseBatch> for PulseBatch {
+    fn from(b: proto::PulseBatch) -> Self {
+        Self {
+            header: header(b.sensor_id, b.sequence, b.first_sample_ns, b.sample_rate_hz),
+            sample_count: b.sample_count,
+            pulses_per_rev: b.pulses_per_rev,
+            pulse_sample_index: b.pulse_sample_index,
+        }
+    }
+}
+
+impl proto::SampleBatch {
+    /// The message of a domain batch, tagged with the quantity its key carries.
+    pub fn from_domain(b: SampleBatch, quantity: proto::Quantity) -> Self {
+        let h = b.header;
+        Self {
+            sensor_id: h.sensor_id,
+            sequence: h.sequence,
+            first_sample_ns: h.first_sample_ns,
+            sample_rate_hz: h.sample_rate_hz,
+            quantity: quantity as i32,
+            values: b.values,
+        }
+    }
+}
+
+impl From<AngleBatch> for proto::AngleBatch {
+    fn from(b: AngleBatch) -> Self {
+        let h = b.header;
+        Self {
+            sensor_id: h.sensor_id,
+            sequence: h.sequence,
+            first_sample_ns: h.first_sample_ns,
+            sample_rate_hz: h.sample_rate_hz,
+            angle_rad: b.angle_rad,
+        }
+    }
+}
+
+impl From<PulseBatch> for proto::PulseBatch {
+    fn from(b: PulseBatch) -> Self {
+        let h = b.header;
+        Self {
+            sensor_id: h.sensor_id,
+            sequence: h.sequence,
+            first_sample_ns: h.first_sample_ns,
+            sample_rate_hz: h.sample_rate_hz,
+            sample_count: b.sample_count,
+            pulses_per_rev: b.pulses_per_rev,
+            pulse_sample_index: b.pulse_sample_index,
+        }
+    }
+}
+
+impl From<Level> for proto::Level {
+    fn from(l: Level) -> Self {
+        match l {
+            Level::Ok => Self::Ok,
+            Level::Alert => Self::Alert,
+            Level::Danger => Self::Danger,
+            Level::NotOk => Self::NotOk,
+            Level::Inactive => Self::Inactive,
+        }
+    }
+}
+
+impl From<ScaleState> for proto::AmplitudeScale {
+    fn from(s: ScaleState) -> Self {
+        match s {
+            ScaleState::ModelUnits => Self::ModelUnits,
+            ScaleState::CalibrationFile => Self::CalibrationFile,
+            ScaleState::Learning => Self::Learning,
+            ScaleState::Learned => Self::Learned,
+        }
+    }
+}
+
+fn level(l: Level) -> i32 {
+    proto::Level::from(l) as i32
+}
+
+impl From<&AlarmRecord> for proto::Alarm {
+    fn from(a: &AlarmRecord) -> Self {
+        Self {
+            machine: a.machine.clone(),
+            indicator: a.indicator.clone(),
+            order: a.order,
+            suspects: a.suspects.clone(),
+            level: level(a.level),
+            previous_level: level(a.previous_level),
+            value: a.value,
+            alert: a.alert,
+            danger: a.danger,
+            speed_hz: a.speed_hz,
+            torque_nm: a.torque_nm,
+            operating_point: a.operating_point.clone(),
+            block_start_ns: a.block_start_ns,
+            block_end_ns: a.block_end_ns,
+            calibration_id: a.calibration_id.clone(),
+            scale: proto::AmplitudeScale::from(a.scale) as i32,
+            time_ns: a.time_ns,
+            reason: a.reason.map(|r| r.as_str().to_string()).unwrap_or_default(),
+            alarm_sequence: a.alarm_sequence,
+            latched: a.latched,
+        }
+    }
+}
+
+/// The `Status` message of a machine's state, as `instance` answers it at `time_ns`.
+pub fn status_message(s: &StatusRecord, instance: &str, time_ns: i64) -> proto::Status {
+    proto::Status {
+        machine: s.machine.clone(),
+        instance: instance.to_string(),
+        version: crate::VERSION.to_string(),
+        time_ns,
+        level: level(s.level),
+        reason: s.reason.map(|r| r.as_str().to_string()).unwrap_or_default(),
+        speed_hz: s.speed_hz,
+        torque_nm: s.torque_nm,
+        operating_point: s.operating_point.clone(),
+        last_block_end_ns: s.last_block_end_ns,
+        blocks_processed: s.blocks_processed,
+        calibration_id: s.calibration_id.clone(),
+        scale: proto::AmplitudeScale::from(s.scale) as i32,
+        indicators: s
+            .indicators
+            .iter()
+            .map(|i| proto::IndicatorStatus {
+                indicator: i.indicator.clone(),
+                order: i.order,
+                suspects: i.suspects.clone(),
+                level: level(i.level),
+                value: i.value,
+                alert: i.alert,
+                danger: i.danger,
+                since_ns: i.since_ns.unwrap_or(0),
+                latched: i.latched,
+            })
+            .collect(),
+    }
+}
+
+/// The `IndicatorSet` of one block of `machine`.
+pub fn indicator_set(machine: &str, b: &BlockRecord) -> proto::IndicatorSet {
+    proto::IndicatorSet {
+        machine: machine.to_string(),
+        block_sequence: b.sequence,
+        block_start_ns: b.block_start_ns,
+        block_end_ns: b.block_end_ns,
+        speed_hz: b.speed_hz,
+        torque_nm: b.torque_nm,
+        operating_point: b.operating_point.clone(),
+        calibration_id: b.calibration_id.clone(),
+        indicators: b
+            .indicators
+            .iter()
+            .map(|i| proto::Indicator {
+                name: i.name.clone(),
+                family: i.family.clone(),
+                order: i.order,
+                channel: i.channel.clone(),
+                value: i.value,
+                alert: i.alert,
+                danger: i.danger,
+                level: level(i.level),
+            })
+            .collect(),
+        stream_origin_ns: b.origin_ns,
+    }
+}
+
+/// The `OrderSpectrum` of every channel of one block of `machine`.
+pub fn order_spectra(machine: &str, b: &BlockRecord) -> Vec<proto::OrderSpectrum> {
+    b.spectra
+        .iter()
+        .map(|(channel, amp)| proto::OrderSpectrum {
+            machine: machine.to_string(),
+            channel: channel.clone(),
+            block_sequence: b.sequence,
+            block_start_ns: b.block_start_ns,
+            block_end_ns: b.block_end_ns,
+            revolutions: b.revolutions,
+            speed_hz: b.speed_hz,
+            torque_nm: b.torque_nm,
+            order_resolution: b.order_resolution,
+            amplitude_rms: amp.iter().map(|&v| v as f32).collect(),
+        })
+        .collect()
+}
