@@ -9,7 +9,7 @@
     python3 cyclomon_alarms.py --zenoh-config observer.json5   # TLS, other settings
     python3 cyclomon_alarms.py --decode < alarm.bin  # one protobuf Alarm, no network
 
-It subscribes to `{prefix}/{machine}/alarm` (DESIGN.md §5; by default
+It subscribes to `{prefix}/{machine}/alarm` (docs/reference.md §5; by default
 `cyclomon/*/alarm`, every machine) and prints one line per alarm, i.e. per
 state transition of one indicator on one machine.
 
@@ -23,7 +23,7 @@ Payloads, told apart by the sample's Zenoh encoding:
   on stderr in one line and skipped.
 * `application/json` (`alarm_encoding = "json"`): one JSON object.
 Either way the line printed is the same JSON object, the form `cyclomon watch
---json` prints: the keys of DESIGN.md §6 (machine, indicator, order, suspect,
+--json` prints: the keys of docs/reference.md §6 (machine, indicator, order, suspect,
 level, previous_level, value, alert, danger, speed_hz, torque_nm,
 block_start_ns, block_end_ns, calibration_id, time_ns) and suspects,
 operating_point, scale, reason, alarm_sequence, latched. Levels are ok, alert,

@@ -1,4 +1,4 @@
-# Alerting rules for cyclomon (metric names: DESIGN.md §8).
+# Alerting rules for cyclomon (metric names: docs/reference.md §8).
 #
 # The daemon already applies on-delay, off-delay and hysteresis to its alarm
 # levels, so the condition alerts fire on the first evaluation that sees a
@@ -66,7 +66,7 @@ groups:
             look at the daemon's log and at cyclomon_processing_load_ratio.
 
       - alert: CyclomonProcessingOverload
-        # Time spent per block ÷ block duration: above 1 the daemon falls behind.
+        # Time spent per block ÷ machine time between block ends: above 1 the daemon falls behind.
         expr: cyclomon_processing_load_ratio > 0.8
         for: 5m
         labels:

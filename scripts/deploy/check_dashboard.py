@@ -7,7 +7,7 @@ Usage: check_dashboard.py DASHBOARD.json RULES.yml [--promtool PATH]
   title, schemaVersion, panels with unique ids and a grid position inside the
   24-column grid, a `machine` template variable);
 * every panel query and every rule uses only metric names of the contract
-  (DESIGN.md §8 plus the two the issues add), and the panels that the
+  (docs/reference.md §8), and the panels that the
   operations issue asks for are there;
 * every panel query that can be filtered by machine uses `$machine`;
 * with --promtool, every panel query is valid PromQL: the queries (Grafana
@@ -25,10 +25,10 @@ import subprocess
 import sys
 import tempfile
 
-# DESIGN.md §8, plus cyclomon_processing_load_ratio (issue 5: processing load
-# per machine), cyclomon_calibration_failures_total (the alert on failed
-# calibrations) and the daemon's batches received, time jumps and alarms
-# published. Histograms expose _bucket, _sum and _count.
+# docs/reference.md §8 (with cyclomon_processing_load_ratio, issue 5: processing
+# load per machine, cyclomon_calibration_failures_total, the alert on failed
+# calibrations, and the daemon's batches received, time jumps and alarms
+# published). Histograms expose _bucket, _sum and _count.
 METRICS = {
     "cyclomon_build_info": set(),
     "cyclomon_samples_received_total": {"machine"},
@@ -140,7 +140,7 @@ def check_dashboard(path, problems):
         for name in METRIC_RE.findall(expr):
             base = base_metric(name)
             if base is None:
-                problems.append(f"{where}: unknown metric {name} (not in DESIGN.md §8)")
+                problems.append(f"{where}: unknown metric {name} (not in docs/reference.md §8)")
                 continue
             used.add(base)
             if "machine" in METRICS[base] and "$machine" not in expr:
@@ -164,7 +164,7 @@ def check_rules(path, problems):
         for name in METRIC_RE.findall(code):
             base = base_metric(name)
             if base is None:
-                problems.append(f"{path}:{lineno}: unknown metric {name} (not in DESIGN.md §8)")
+                problems.append(f"{path}:{lineno}: unknown metric {name} (not in docs/reference.md §8)")
             else:
                 used.add(base)
     for name in REQUIRED_IN_RULES:

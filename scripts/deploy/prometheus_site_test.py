@@ -4,7 +4,7 @@
 Usage: prometheus_site_test.py --prometheus PATH --config prometheus.yml
 
 A small HTTP server on a free loopback port serves /metrics in the text
-format with cyclomon's metric names (DESIGN.md §8): machine m1 at danger on
+format with cyclomon's metric names (docs/reference.md §8): machine m1 at danger on
 indicator housing_pin, machine m2 ok. Prometheus runs with a copy of the
 shipped config (same rule files, same job; only the target port, the
 intervals and the storage path changed for the test) and is queried over its
@@ -52,7 +52,7 @@ cyclomon_machine_state{machine="m2",state="not_ok"} 0
 # TYPE cyclomon_blocks_processed_total counter
 cyclomon_blocks_processed_total{machine="m1"} {blocks}
 cyclomon_blocks_processed_total{machine="m2"} {blocks}
-# HELP cyclomon_processing_load_ratio Time spent per block divided by block duration.
+# HELP cyclomon_processing_load_ratio Time spent per block divided by the machine time between block ends.
 # TYPE cyclomon_processing_load_ratio gauge
 cyclomon_processing_load_ratio{machine="m1"} 0.1
 cyclomon_processing_load_ratio{machine="m2"} 0.1

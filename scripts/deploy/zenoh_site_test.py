@@ -17,7 +17,7 @@ package with the same file), with a throw-away user/password file, and checks:
    status replies and liveliness token reach the observer;
 3. a client with a wrong password gets nothing;
 4. the alarm client (run as a separate process, observer credentials) prints
-   the daemon's JSON alarms as JSON lines with the keys of DESIGN.md §6, skips
+   the daemon's JSON alarms as JSON lines with the keys of docs/reference.md §6, skips
    a malformed protobuf payload with a note on stderr, and never prints the
    forged alarm. (Real protobuf alarms, encoded by cyclomon itself, are checked
    by the Rust test tests/client_python.rs.)
