@@ -3,7 +3,7 @@
 //! Every seam (drive files, scenarios, recordings, …) has its own `thiserror`
 //! enum carrying the context a user needs (file, key, line, allowed range). The
 //! command line only needs to know which *kind* of failure it was, to pick the
-//! exit code of DESIGN.md §2.
+//! exit code of docs/reference.md §2.
 
 use std::fmt;
 

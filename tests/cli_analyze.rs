@@ -1,4 +1,4 @@
-//! `cyclomon analyze` end to end: JSON contract (DESIGN.md §4), amplitudes, plots,
+//! `cyclomon analyze` end to end: JSON contract (docs/reference.md §4), amplitudes, plots,
 //! and one clear message with exit code 65 (64 for bad flags) for bad input.
 
 use std::f64::consts::TAU;

@@ -1,5 +1,5 @@
 //! `cyclomon analyze --torque`: model-calibrated thresholds and levels (issue 4 item 5,
-//! DESIGN.md §4, §7) on simulated records (Table 2 drive at 4 Hz, 9 N·m, SNR 20 dB),
+//! docs/reference.md §4, §7) on simulated records (Table 2 drive at 4 Hz, 9 N·m, SNR 20 dB),
 //! and the determinism of the model baseline.
 
 use std::path::Path;

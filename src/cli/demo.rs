@@ -51,7 +51,7 @@ pub struct Args {
     /// Noise seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Print alarms as JSON lines (the keys of DESIGN.md §6).
+    /// Print alarms as JSON lines (the keys of docs/reference.md §6).
     #[arg(long)]
     json: bool,
     /// Also log the daemon's info messages (calibrations, blocks) on stderr.

@@ -1,7 +1,7 @@
 //! Command-line interface: raw arguments (clap) → a subcommand of the library.
 //!
 //! Each subcommand lives in its own file and returns `Result<(), CliError>`;
-//! `main` prints the error once and exits with its code (DESIGN.md §2:
+//! `main` prints the error once and exits with its code (docs/reference.md §2:
 //! 0 ok, 1 runtime failure, 64 usage or config error, 65 bad input data).
 
 use clap::{Parser, Subcommand};

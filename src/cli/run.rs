@@ -1,4 +1,4 @@
-//! `cyclomon run --config FILE`: the daemon (DESIGN.md §2). Loads and checks the
+//! `cyclomon run --config FILE`: the daemon (docs/reference.md §2). Loads and checks the
 //! configuration (exit 64 with every problem), starts [`cyclomon::service::daemon::Daemon`],
 //! then waits for signals: SIGINT / SIGTERM stop it within `--grace-s`, SIGHUP re-reads the
 //! configuration file and applies thresholds and alarm settings in place (a bad new file is

@@ -1,6 +1,6 @@
 //! `cyclomon watch [--machine ID] [--json] [--connect EP]`: subscribes to
 //! `{prefix}/{machine|*}/alarm` and prints each alarm as it comes: one readable line, or one
-//! JSON object per line with `--json` (the keys of DESIGN.md §6). Undecodable payloads are
+//! JSON object per line with `--json` (the keys of docs/reference.md §6). Undecodable payloads are
 //! reported on stderr and skipped.
 
 use std::time::Duration;

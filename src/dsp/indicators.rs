@@ -11,7 +11,7 @@ use serde::Serialize;
 
 use crate::drive::orders::CharacteristicOrder;
 
-/// One indicator value (DESIGN.md §4 `indicators`).
+/// One indicator value (docs/reference.md §4 `indicators`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct IndicatorValue {
     pub name: String,

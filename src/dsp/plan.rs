@@ -1,4 +1,4 @@
-//! Default analysis parameters derived from the drive (DESIGN.md §7).
+//! Default analysis parameters derived from the drive (docs/reference.md §7).
 //!
 //! * **Revolutions per block R.** Two characteristic orders o₁ ≠ o₂ are resolved
 //!   when their main lobes stay out of each other's indicator band: the lines are

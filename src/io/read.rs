@@ -1,4 +1,4 @@
-//! Readers for recordings: the CSV of DESIGN.md §3 and WAV with a channel map,
+//! Readers for recordings: the CSV of docs/reference.md §3 and WAV with a channel map,
 //! into [`Recording`].
 //!
 //! * **CSV**: one header row (`time_s`, `accel_m_s2` or `accel_<ch>_m_s2`…,

@@ -1,7 +1,7 @@
 //! A recording in memory: uniformly sampled channels of one machine.
 //!
 //! This is what `cyclomon simulate` writes and `cyclomon analyze` reads, as the
-//! CSV of DESIGN.md §3 (`time_s, accel_m_s2 | accel_<ch>_m_s2…, angle_rad, tacho_v,
+//! CSV of docs/reference.md §3 (`time_s, accel_m_s2 | accel_<ch>_m_s2…, angle_rad, tacho_v,
 //! torque_nm`) or as WAV with a channel map.
 
 /// One acceleration channel.

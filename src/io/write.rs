@@ -1,4 +1,4 @@
-//! Writing a [`Recording`] as CSV or WAV (DESIGN.md §3).
+//! Writing a [`Recording`] as CSV or WAV (docs/reference.md §3).
 //!
 //! **CSV**: UTF-8, one header row, one row per sample, columns in this order and only
 //! those the recording has: `time_s`, the acceleration column(s) (`accel_m_s2`, or

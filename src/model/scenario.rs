@@ -1,4 +1,4 @@
-//! Scenario files: a simulation written down (`configs/scenarios/*.toml`, DESIGN.md §9).
+//! Scenario files: a simulation written down (`configs/scenarios/*.toml`, docs/reference.md §9).
 //!
 //! A scenario is read in two steps (STYLE.md §5): [`RawScenario`] mirrors the file
 //! (serde, unknown keys are errors), [`Scenario::from_toml_str`] validates it into a

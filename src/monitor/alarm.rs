@@ -1,4 +1,4 @@
-//! The alarm state machine of one machine (DESIGN.md §6).
+//! The alarm state machine of one machine (docs/reference.md §6).
 //!
 //! ## Condition levels, per indicator
 //!
@@ -238,7 +238,7 @@ pub struct BlockInput<'a> {
     pub noise_floor: &'a [f64],
 }
 
-/// A change of an announced level: the fields of the `Alarm` message (DESIGN.md §6).
+/// A change of an announced level: the fields of the `Alarm` message (docs/reference.md §6).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Transition {
     pub machine: String,
@@ -675,7 +675,7 @@ impl MachineAlarms {
         }
     }
 
-    /// The machine's diagnosis from the announced levels (DESIGN.md §4).
+    /// The machine's diagnosis from the announced levels (docs/reference.md §4).
     pub fn diagnosis(&self, tolerance: f64) -> Diagnosis {
         if self.level != Level::Ok {
             return Diagnosis::unjudged(self.level);

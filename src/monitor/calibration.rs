@@ -1,5 +1,5 @@
 //! Model-calibrated baselines and thresholds, cached per operating-point bin
-//! (DESIGN.md §7).
+//! (docs/reference.md §7).
 //!
 //! For each bin of [`BinSpec`], a [`BaselineSource`] (the caller's: the simulator
 //! plus the same analysis as the daemon) gives the healthy drive's amplitude of every

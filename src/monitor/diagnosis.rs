@@ -1,5 +1,5 @@
 //! Diagnosis: the worst level of a machine and the components it points to
-//! (DESIGN.md §4 `diagnosis`, §7 on shared orders).
+//! (docs/reference.md §4 `diagnosis`, §7 on shared orders).
 //!
 //! Every raised indicator (`alert` or `danger`) names its suspect (`eccentric` for
 //! the rotation lines, `mesh` for the mesh lines, the fault kind for a fault order).
@@ -27,7 +27,7 @@ use serde::Serialize;
 use super::level::Level;
 use crate::drive::orders::CharacteristicOrder;
 
-/// The suspects DESIGN.md §4 names, in the order a diagnosis lists them.
+/// The suspects docs/reference.md §4 names, in the order a diagnosis lists them.
 pub const SUSPECTS: [&str; 5] = [
     "housing_pin",
     "disc_lobe",

@@ -1,4 +1,4 @@
-//! Alarm levels (DESIGN.md §4, §6).
+//! Alarm levels (docs/reference.md §4, §6).
 //!
 //! Three *condition* levels, `ok` → `alert` → `danger`, judged from an indicator's
 //! amplitude against its thresholds, and two *machine* levels that say the
@@ -14,7 +14,7 @@
 //! `not_ok` is greatest because it means the condition levels beside it cannot be
 //! vouched for, and it is what an operator must act on first (fix the sensor).
 //!
-//! The metric value of `cyclomon_alarm_level` (DESIGN.md §8) is 0/1/2 for the
+//! The metric value of `cyclomon_alarm_level` (docs/reference.md §8) is 0/1/2 for the
 //! condition levels; the machine levels have none (they go to
 //! `cyclomon_machine_state`).
 

@@ -1,4 +1,4 @@
-//! The monitor: from indicator values to alarms (DESIGN.md §4, §6, §7).
+//! The monitor: from indicator values to alarms (docs/reference.md §4, §6, §7).
 //!
 //! Pure, synchronous decision logic between the order spectrum and the alarm
 //! publisher; no I/O, no clock, no async. The service wires it up per machine:

@@ -1,5 +1,5 @@
 //! The model baseline: [`BaselineSource`] from the paper's signal model run through
-//! the same analysis as the measured data (DESIGN.md §7, issue 4 items 3 and 5).
+//! the same analysis as the measured data (docs/reference.md §7, issue 4 items 3 and 5).
 //!
 //! For a bin centre (speed, torque) [`ModelBaseline`] streams the simulator
 //! ([`crate::model::Simulator`]) for a *healthy* drive — the configured healthy

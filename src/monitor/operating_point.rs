@@ -1,4 +1,4 @@
-//! Operating points and their bins (DESIGN.md §7).
+//! Operating points and their bins (docs/reference.md §7).
 //!
 //! An [`OperatingPoint`] is the input-shaft speed [Hz = rev/s, signed: negative is
 //! reversal] and the input torque [N·m, signed] of one analysis block. Thresholds

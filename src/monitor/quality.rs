@@ -1,4 +1,4 @@
-//! Data-quality checks on a block of raw samples (DESIGN.md §6: `not_ok`).
+//! Data-quality checks on a block of raw samples (docs/reference.md §6: `not_ok`).
 //!
 //! Pure functions over one block of accelerometer samples (any type that widens
 //! to `f64`: `f32` from the wire, `f64` from recordings) and, optionally, the

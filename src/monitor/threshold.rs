@@ -1,4 +1,4 @@
-//! Thresholds from a baseline and two factors (DESIGN.md §7).
+//! Thresholds from a baseline and two factors (docs/reference.md §7).
 //!
 //! `alert = baseline × alert_factor`, `danger = baseline × danger_factor`. The
 //! indicators are RMS *amplitudes* (not powers), so a factor given in decibels is an

@@ -1,5 +1,5 @@
 //! Payload codecs at the Zenoh edge: protobuf (and JSON for alarms/status) ↔ messages,
-//! with the Zenoh `Encoding` that every put carries (DESIGN.md §5).
+//! with the Zenoh `Encoding` that every put carries (docs/reference.md §5).
 //!
 //! Protobuf payloads are tagged `application/protobuf;<full message name>`; a receiver
 //! accepts `application/protobuf` with that schema or with none, and refuses anything

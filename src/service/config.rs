@@ -1,6 +1,6 @@
 //! Daemon configuration: raw TOML layers → one validated [`Settings`].
 //!
-//! Layers, later ones win (DESIGN.md §9):
+//! Layers, later ones win (docs/reference.md §9):
 //!
 //! 1. `configs/cyclomon.toml`, embedded in the binary: the documented defaults, with one
 //!    example machine `drive1` (what `cyclomon demo` and a bare `cyclomon run` monitor);

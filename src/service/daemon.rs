@@ -1,7 +1,7 @@
 //! The daemon: one Zenoh session, the ingest subscribers, one worker thread per
 //! machine running its [`MachinePipeline`], a calibration thread, the alarm and
 //! spectrum publishers, the status / history / acknowledgement queryables, the
-//! liveliness token and the metrics server (DESIGN.md §1, §5–§8).
+//! liveliness token and the metrics server (docs/reference.md §1, §5–§8).
 //!
 //! ```text
 //! Zenoh callback ── Ingest (decode, check, count) ──▶ bounded queue per machine

@@ -1,4 +1,4 @@
-//! Zenoh key expressions of DESIGN.md §5, built from the configured prefix.
+//! Zenoh key expressions of docs/reference.md §5, built from the configured prefix.
 //!
 //! Machine ids and channel names are validated by the config ([a-z0-9_-] and
 //! [A-Za-z0-9_-]), so a formatted key is always a valid key expression. Chunks starting

@@ -1,4 +1,4 @@
-//! Prometheus metrics of the daemon (DESIGN.md §8) and the readiness flags of `/readyz`.
+//! Prometheus metrics of the daemon (docs/reference.md §8) and the readiness flags of `/readyz`.
 //!
 //! One [`Metrics`] owns its own `prometheus::Registry` (no global state, so tests can run
 //! several daemons in one process). Conventions: base units (`_seconds`, `_hertz`,

@@ -1,6 +1,6 @@
 //! The daemon's edges: the only async part of cyclomon (tokio multi-thread runtime, Zenoh).
 //!
-//! Data flow (DESIGN.md §1): Zenoh subscriber → [`ingest`] (decode at the edge, check,
+//! Data flow (docs/reference.md §1): Zenoh subscriber → [`ingest`] (decode at the edge, check,
 //! count) → one bounded queue per machine → the per-machine pipeline on a worker thread
 //! ([`crate::pipeline`], not here) → alarm / spectrum publishers ([`session`]) and [`metrics`].
 //!
@@ -12,10 +12,10 @@
 //! | [`clock`]   | the wall clock (`now_ns`) |
 //! | [`daemon`] | the running daemon: session, subscribers, workers, publishers, queryables, shutdown |
 //! | [`config`]  | `configs/cyclomon.toml` ← `--config FILE` ← `CYCLOMON__*` → validated [`config::Settings`] |
-//! | [`keys`]    | the key expressions of DESIGN.md §5 |
+//! | [`keys`]    | the key expressions of docs/reference.md §5 |
 //! | [`session`] | Zenoh session from the settings (peer, no multicast, loopback) and put helpers |
 //! | [`ingest`]  | sensor subscribers → checked [`ingest::IngestEvent`]s in bounded queues |
-//! | [`metrics`] | the Prometheus families of DESIGN.md §8 and the readiness flags |
+//! | [`metrics`] | the Prometheus families of docs/reference.md §8 and the readiness flags |
 //! | [`http`]    | `/metrics`, `/healthz`, `/readyz` |
 //! | [`source`]  | simulator or recording → paced sensor batches on Zenoh (`simulate --publish`, `replay`) |
 //! | [`logging`] | `tracing` subscriber set-up (text or JSON lines) |

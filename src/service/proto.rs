@@ -2,7 +2,7 @@
 //! the JSON forms of [`Alarm`] and [`Status`].
 //!
 //! The JSON forms are views built from the same generated types, so the wire messages and
-//! the JSON cannot drift apart: [`AlarmJson`] has at least the keys of DESIGN.md §6
+//! the JSON cannot drift apart: [`AlarmJson`] has at least the keys of docs/reference.md §6
 //! (`machine`, `indicator`, `order`, `suspect`, `level`, `previous_level`, `value`, `alert`,
 //! `danger`, `speed_hz`, `torque_nm`, `block_start_ns`, `block_end_ns`, `calibration_id`,
 //! `time_ns`) plus `suspects`, `operating_point`, `scale`, `reason`, `alarm_sequence`,
@@ -56,7 +56,7 @@ impl Level {
         })
     }
 
-    /// The value of the `cyclomon_alarm_level` gauge: 0 ok, 1 alert, 2 danger (DESIGN.md §8);
+    /// The value of the `cyclomon_alarm_level` gauge: 0 ok, 1 alert, 2 danger (docs/reference.md §8);
     /// `None` for not_ok / inactive / unspecified, which show in `cyclomon_machine_state`.
     pub fn gauge_value(self) -> Option<f64> {
         match self {

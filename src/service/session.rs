@@ -1,7 +1,7 @@
 //! The Zenoh session: configuration from [`ZenohSettings`] (or a Zenoh JSON5 file), opening,
 //! and the few put helpers every sender shares.
 //!
-//! Defaults (DESIGN.md §5): peer mode, multicast scouting off, loopback endpoints only — the
+//! Defaults (docs/reference.md §5): peer mode, multicast scouting off, loopback endpoints only — the
 //! daemon (`run`, `demo`) listens on `tcp/127.0.0.1:7447`; the clients (`watch`, `status`,
 //! `simulate --publish`, `replay`) listen nowhere and connect to `tcp/127.0.0.1:7447` unless
 //! given `--connect ENDPOINT`. A deployment sets `zenoh.zenoh_config` to a Zenoh JSON5 file
