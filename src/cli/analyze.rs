@@ -47,6 +47,8 @@ use cyclomon::pipeline::{
     TorqueSource,
 };
 use cyclomon::service::config::{self, Settings};
+use cyclomon::service::convert::indicator_set;
+use cyclomon::service::proto::BlockJson;
 use serde_json::json;
 
 #[derive(Debug, clap::Args)]
@@ -233,7 +235,12 @@ struct Feed {
     source: &'static str,
 }
 
-fn prepare(args: &Args, rec: &Recording, accel: &AccelChannel) -> Result<Feed, CliError> {
+fn prepare(
+    args: &Args,
+    rec: &Recording,
+    accel: &AccelChannel,
+    torque_stream: bool,
+) -> Result<Feed, CliError> {
     let fs = rec.sample_rate_hz;
     let input = args.input.display();
     let use_tacho = args.tacho_ppr.is_some() || rec.angle_rad.is_none();
@@ -274,7 +281,6 @@ fn prepare(args: &Args, rec: &Recording, accel: &AccelChannel) -> Result<Feed, C
     // Channels of one recording are equally long; guard anyway (a truncated WAV frame).
     let usable = accel.values.len().saturating_sub(first).min(angle.len());
     let cut = |v: &[f64]| v[first..first + usable].to_vec();
-    let torque_stream = args.torque.is_none() && rec.torque_nm.is_some();
     let recording = Recording {
         sample_rate_hz: fs,
         start_s: rec.start_s + first as f64 / fs,
@@ -388,28 +394,12 @@ fn judge_summary(
     }
 }
 
-/// `blocks[]` of docs/reference.md §4: times from the record's first sample.
+/// `blocks[]` of docs/reference.md §4: the same JSON as `watch --indicators --json`
+/// prints for the daemon's indicator sets, times from the record's first sample.
 fn blocks_json(blocks: &[BlockRecord]) -> serde_json::Value {
-    let finite = |v: f64| v.is_finite().then_some(v);
     blocks
         .iter()
-        .map(|b| {
-            let s = |ns: i64| (ns - b.origin_ns) as f64 * 1e-9;
-            json!({
-                "start_s": s(b.block_start_ns),
-                "end_s": s(b.block_end_ns),
-                "speed_hz": b.speed_hz,
-                "torque_nm": finite(b.torque_nm),
-                "calibration_id": b.calibration_id,
-                "indicators": b.indicators.iter().map(|i| json!({
-                    "name": i.name,
-                    "value": finite(i.value),
-                    "alert": finite(i.alert),
-                    "danger": finite(i.danger),
-                    "level": i.level,
-                })).collect::<Vec<_>>(),
-            })
-        })
+        .map(|b| json!(BlockJson::of(&indicator_set("", b), false)))
         .collect()
 }
 
@@ -503,8 +493,14 @@ pub fn run(args: Args) -> Result<(), CliError> {
             ))
         })?,
     };
-    let feed = prepare(&args, &rec, accel)?;
+    // The torque column is the machine's torque stream, unless a torque is given or the
+    // configured machine takes a fixed one.
+    let torque_stream = args.torque.is_none()
+        && rec.torque_nm.is_some()
+        && (args.config.is_none() || matches!(template.torque, TorqueSource::Stream { .. }));
+    let feed = prepare(&args, &rec, accel, torque_stream)?;
     let samples = feed.angle.len();
+    let feed_torque = feed.torque_stream;
     let (mean_hz, chunk_min, chunk_max) = speed_profile(&feed.angle, fs);
     if !(mean_hz.is_finite() && mean_hz * samples as f64 / fs >= 1.0) {
         return Err(CliError::data(format!(
@@ -536,7 +532,9 @@ pub fn run(args: Args) -> Result<(), CliError> {
     // slowest stretch (at least an eighth of its mean speed) sets the minimum.
     let torque = match (args.torque, rec.torque_nm.as_deref()) {
         (Some(t), _) => Some(t),
-        (None, Some(col)) if !col.is_empty() => Some(col.iter().sum::<f64>() / col.len() as f64),
+        (None, Some(col)) if feed_torque && !col.is_empty() => {
+            Some(col.iter().sum::<f64>() / col.len() as f64)
+        }
         _ => None,
     };
     let mut machine = template.clone();
@@ -556,7 +554,14 @@ pub fn run(args: Args) -> Result<(), CliError> {
         (None, true) => TorqueSource::Stream {
             initial_nm: torque.unwrap_or(f64::NAN),
         },
+        // A configured machine keeps its own torque; the embedded default's example
+        // torque is not the record's.
+        (None, false) if args.config.is_some() => template.torque,
         (None, false) => TorqueSource::Fixed { nm: f64::NAN },
+    };
+    let torque = match machine.torque {
+        TorqueSource::Fixed { nm } if nm.is_finite() => Some(nm),
+        _ => torque,
     };
     if args.config.is_none() {
         machine.speed_min_hz = chunk_min.max(mean_hz / 8.0);

@@ -1,14 +1,18 @@
-//! `cyclomon watch [--machine ID] [--json] [--connect EP]`: subscribes to
+//! `cyclomon watch [--machine ID] [--json] [--indicators] [--connect EP]`: subscribes to
 //! `{prefix}/{machine|*}/alarm` and prints each alarm as it comes: one readable line, or one
-//! JSON object per line with `--json` (the keys of docs/reference.md §6). Undecodable payloads are
+//! JSON object per line with `--json` (the keys of docs/reference.md §6). With
+//! `--indicators` it follows `{prefix}/{machine|*}/indicators` instead: the daemon's
+//! `IndicatorSet` of every block, as a line, or with `--json` the block object of
+//! `analyze --json`'s `blocks` plus `"machine"` (docs/reference.md §4), times in seconds
+//! from the first sample the daemon received for that machine. Undecodable payloads are
 //! reported on stderr and skipped.
 
 use std::time::Duration;
 
 use cyclomon::error::CliError;
-use cyclomon::service::codec::decode_alarm;
+use cyclomon::service::codec::{decode_alarm, decode_protobuf};
 use cyclomon::service::keys::Topics;
-use cyclomon::service::proto::AlarmJson;
+use cyclomon::service::proto::{AlarmJson, BlockJson, IndicatorSet, names};
 use cyclomon::service::{logging, session};
 
 #[derive(Debug, clap::Args)]
@@ -19,9 +23,12 @@ pub struct Args {
     /// Print JSON lines instead of readable lines.
     #[arg(long)]
     json: bool,
+    /// Print the indicator set of every block instead of the alarms.
+    #[arg(long)]
+    indicators: bool,
     #[command(flatten)]
     zenoh: super::ZenohArgs,
-    /// Exit after this many alarms (default: run until interrupted).
+    /// Exit after this many alarms (or indicator sets) (default: run until interrupted).
     #[arg(long, value_name = "N")]
     count: Option<u64>,
     /// Log as JSON lines.
@@ -33,7 +40,12 @@ pub fn run(args: Args) -> Result<(), CliError> {
     // Zenoh warns about its own start-up conditions; a client only needs errors from it.
     logging::init("warn,zenoh=error", args.log_json);
     let machine = super::machine_selector(args.machine.as_deref())?;
-    let key = Topics::new(args.zenoh.prefix.clone()).alarm(machine);
+    let topics = Topics::new(args.zenoh.prefix.clone());
+    let key = if args.indicators {
+        topics.indicators(machine)
+    } else {
+        topics.alarm(machine)
+    };
     let config = args.zenoh.client_config()?;
     let rt = session::runtime()?;
     rt.block_on(async move {
@@ -42,22 +54,32 @@ pub fn run(args: Args) -> Result<(), CliError> {
             .declare_subscriber(key.as_str())
             .await
             .map_err(|e| CliError::runtime(format!("cannot subscribe to {key}: {e}")))?;
-        eprintln!("cyclomon watch: subscribed to {key} via {}", args.zenoh.connect);
+        eprintln!(
+            "cyclomon watch: subscribed to {key} via {}",
+            args.zenoh.connect
+        );
         let mut seen = 0u64;
         loop {
             tokio::select! {
                 sample = sub.recv_async() => {
                     let Ok(sample) = sample else { break };
                     let encoding = sample.encoding().to_string();
-                    match decode_alarm(&encoding, &sample.payload().to_bytes()) {
-                        Ok(alarm) => {
+                    let bytes = sample.payload().to_bytes();
+                    let line = if args.indicators {
+                        decode_protobuf::<IndicatorSet>(&encoding, names::INDICATOR_SET, &bytes)
+                            .map(|set| indicator_line(&set, args.json))
+                    } else {
+                        decode_alarm(&encoding, &bytes).map(|alarm| {
                             if args.json {
-                                let line = serde_json::to_string(&AlarmJson::from(&alarm))
-                                    .map_err(|e| CliError::runtime(format!("cannot write JSON: {e}")))?;
-                                println!("{line}");
+                                serde_json::to_string(&AlarmJson::from(&alarm)).unwrap_or_default()
                             } else {
-                                println!("{}", alarm.display_line());
+                                alarm.display_line()
                             }
+                        })
+                    };
+                    match line {
+                        Ok(line) => {
+                            super::emit(&format!("{line}\n"))?;
                             seen += 1;
                             if args.count.is_some_and(|n| seen >= n) {
                                 break;
@@ -76,4 +98,37 @@ pub fn run(args: Args) -> Result<(), CliError> {
         let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
         Ok::<(), CliError>(())
     })
+}
+
+/// One indicator set as a line: JSON (the block of `analyze --json`, with the machine) or
+/// readable (time, speed, then each indicator's value, limit and level).
+fn indicator_line(set: &IndicatorSet, json: bool) -> String {
+    let block = BlockJson::of(set, true);
+    if json {
+        return serde_json::to_string(&block).unwrap_or_default();
+    }
+    let mut line = format!(
+        "{} block {} {:.2}-{:.2} s speed={:.3}Hz cal={}",
+        set.machine,
+        set.block_sequence,
+        block.start_s,
+        block.end_s,
+        set.speed_hz,
+        if set.calibration_id.is_empty() {
+            "-"
+        } else {
+            &set.calibration_id
+        }
+    );
+    for i in &block.indicators {
+        let num = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4e}"));
+        line.push_str(&format!(
+            " {}={}/{}:{}",
+            i.name,
+            num(i.value),
+            num(i.alert),
+            i.level.as_deref().unwrap_or("-")
+        ));
+    }
+    line
 }

@@ -375,6 +375,63 @@ impl Alarm {
     }
 }
 
+/// One indicator of a [`BlockJson`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BlockIndicatorJson {
+    pub name: String,
+    pub value: Option<f64>,
+    /// `null` for a block judged without a calibration (or without a torque).
+    pub alert: Option<f64>,
+    pub danger: Option<f64>,
+    pub level: Option<String>,
+}
+
+/// The JSON form of one judged block: an element of `analyze --json`'s `blocks`, and
+/// (with `machine`) a line of `cyclomon watch --indicators --json`. Times are seconds
+/// from the stream's first sample ([`IndicatorSet::stream_origin_ns`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BlockJson {
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub machine: Option<String>,
+    pub start_s: f64,
+    pub end_s: f64,
+    pub speed_hz: Option<f64>,
+    pub torque_nm: Option<f64>,
+    pub operating_point: String,
+    pub calibration_id: String,
+    pub indicators: Vec<BlockIndicatorJson>,
+}
+
+impl BlockJson {
+    /// The block of `set`; `machine` says whether to name the machine.
+    pub fn of(set: &IndicatorSet, with_machine: bool) -> Self {
+        let s = |ns: i64| ns.saturating_sub(set.stream_origin_ns) as f64 * 1e-9;
+        Self {
+            machine: with_machine.then(|| set.machine.clone()),
+            start_s: s(set.block_start_ns),
+            end_s: s(set.block_end_ns),
+            speed_hz: finite(set.speed_hz),
+            torque_nm: finite(set.torque_nm),
+            operating_point: set.operating_point.clone(),
+            calibration_id: set.calibration_id.clone(),
+            indicators: set
+                .indicators
+                .iter()
+                .map(|i| BlockIndicatorJson {
+                    name: i.name.clone(),
+                    value: finite(i.value),
+                    alert: finite(i.alert),
+                    danger: finite(i.danger),
+                    level: {
+                        let l = level_of(i.level);
+                        (l != Level::Unspecified).then(|| l.name().to_string())
+                    },
+                })
+                .collect(),
+        }
+    }
+}
+
 /// `2026-01-02T03:04:05.678Z` for ns since the Unix epoch (UTC; no time-zone data needed).
 pub fn format_time_ns(ns: i64) -> String {
     let secs = ns.div_euclid(1_000_000_000);
