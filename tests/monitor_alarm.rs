@@ -199,23 +199,7 @@ fn a_transition_carries_the_alarm_fields() {
     assert_eq!(t.calibration_id, "fca25g29-s4.0-t10.0-v1");
     assert_eq!(t.reason, None);
     let json = serde_json::to_value(t).unwrap();
-    for key in [
-        "machine",
-        "indicator",
-        "order",
-        "suspect",
-        "level",
-        "previous_level",
-        "value",
-        "alert",
-        "danger",
-        "speed_hz",
-        "torque_nm",
-        "block_start_ns",
-        "block_end_ns",
-        "calibration_id",
-        "time_ns",
-    ] {
+    for key in cyclomon::service::codec::ALARM_JSON_KEYS {
         assert!(json.get(key).is_some(), "{key}");
     }
     assert_eq!(json["level"], "alert");

@@ -55,6 +55,28 @@ pub fn decode_protobuf<M: Message + Default>(
     })
 }
 
+/// The keys of DESIGN.md §6 that every alarm JSON object has: what [`encode_alarm`] writes
+/// in the JSON form and `cyclomon watch --json` prints (both [`AlarmJson`], which adds
+/// `suspects`, `operating_point`, `scale`, `reason`, `alarm_sequence` and `latched`). The
+/// one list the tests check the JSON forms against.
+pub const ALARM_JSON_KEYS: &[&str] = &[
+    "machine",
+    "indicator",
+    "order",
+    "suspect",
+    "level",
+    "previous_level",
+    "value",
+    "alert",
+    "danger",
+    "speed_hz",
+    "torque_nm",
+    "block_start_ns",
+    "block_end_ns",
+    "calibration_id",
+    "time_ns",
+];
+
 /// Encodes an alarm in the configured form, with its encoding.
 pub fn encode_alarm(alarm: &Alarm, form: AlarmEncoding) -> (Vec<u8>, Encoding) {
     match form {

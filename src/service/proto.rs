@@ -432,23 +432,7 @@ mod tests {
     #[test]
     fn alarm_json_has_the_design_keys_and_level_strings() {
         let j = serde_json::to_value(AlarmJson::from(&sample_alarm())).expect("json");
-        for key in [
-            "machine",
-            "indicator",
-            "order",
-            "suspect",
-            "level",
-            "previous_level",
-            "value",
-            "alert",
-            "danger",
-            "speed_hz",
-            "torque_nm",
-            "block_start_ns",
-            "block_end_ns",
-            "calibration_id",
-            "time_ns",
-        ] {
+        for key in crate::service::codec::ALARM_JSON_KEYS {
             assert!(j.get(key).is_some(), "missing key {key}");
         }
         assert_eq!(j["level"], "alert");
