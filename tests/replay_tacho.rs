@@ -4,76 +4,21 @@
 //! encoder batch is sent, and the pulse indices put back on the recording's sample axis are
 //! exactly the square wave's rising edges. Multicast off, free ports, every wait bounded.
 
+mod common;
+
 use std::fmt::Write as _;
-use std::process::{Command, Stdio};
-use std::sync::Arc;
 use std::time::Duration;
 
-use cyclomon::service::config::{AngleSource, Settings};
-use cyclomon::service::ingest::{Ingest, IngestEvent, MachineQueue};
-use cyclomon::service::metrics::Metrics;
-use cyclomon::service::session;
-use tokio::time::timeout;
+use common::IngestPeer;
+use cyclomon::service::config::AngleSource;
+use cyclomon::service::ingest::IngestEvent;
 
-const WAIT: Duration = Duration::from_secs(30);
 const FS: f64 = 10_000.0;
 const N: usize = 5_500;
 
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind 0");
-    l.local_addr().expect("addr").port()
-}
-
-struct TestPeer {
-    session: zenoh::Session,
-    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
-    queue: MachineQueue,
-    metrics: Arc<Metrics>,
-    endpoint: String,
-}
-
-async fn tacho_peer(pulses_per_rev: u32) -> TestPeer {
-    let port = free_port();
-    let mut s = Settings::defaults().expect("defaults");
-    s.zenoh.listen = vec![format!("tcp/127.0.0.1:{port}")];
-    s.queues.ingest = 100_000;
-    s.machines[0].angle_source = AngleSource::Tacho { pulses_per_rev };
-    let metrics = Arc::new(Metrics::new().expect("metrics"));
-    let (ingest, mut queues) = Ingest::new(&s, Arc::clone(&metrics));
-    let session = session::open(session::daemon_config(&s.zenoh).expect("cfg"))
+async fn tacho_peer(pulses_per_rev: u32) -> IngestPeer {
+    common::ingest_peer(|s| s.machines[0].angle_source = AngleSource::Tacho { pulses_per_rev })
         .await
-        .expect("open");
-    let subs = ingest.declare_subscribers(&session).await.expect("subs");
-    TestPeer {
-        session,
-        _subs: subs,
-        queue: queues.remove(0),
-        metrics,
-        endpoint: format!("tcp/127.0.0.1:{port}"),
-    }
-}
-
-fn rejected_total(m: &Metrics) -> f64 {
-    m.render()
-        .lines()
-        .filter(|l| l.starts_with("cyclomon_batches_rejected_total"))
-        .filter_map(|l| l.rsplit(' ').next()?.parse::<f64>().ok())
-        .sum()
-}
-
-async fn collect(q: &MachineQueue, n: usize) -> Vec<IngestEvent> {
-    let mut got = Vec::new();
-    timeout(WAIT, async {
-        while got.len() < n {
-            match q.events.try_recv() {
-                Ok(e) => got.push(e),
-                Err(_) => tokio::time::sleep(Duration::from_millis(5)).await,
-            }
-        }
-    })
-    .await
-    .unwrap_or_else(|_| panic!("{n} events within the timeout, got {}", got.len()));
-    got
 }
 
 /// A 0/5 V square wave: high for 40 samples from `first + k·period`. The detector's level is
@@ -104,21 +49,7 @@ fn write_csv(path: &std::path::Path, high: &[usize], with_angle: bool) {
 }
 
 async fn replay(args: &[&str]) -> std::process::Output {
-    let child = Command::new(env!("CARGO_BIN_EXE_cyclomon"))
-        .arg("replay")
-        .args(args)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn cyclomon");
-    timeout(
-        WAIT,
-        tokio::task::spawn_blocking(move || child.wait_with_output()),
-    )
-    .await
-    .expect("the process ends in time")
-    .expect("join")
-    .expect("output")
+    common::cyclomon_output(&[&["replay"], args].concat()).await
 }
 
 /// Checks the events of one replay of `N` samples in 0.1 s rounds: accel and pulse batches in
@@ -194,12 +125,12 @@ async fn replay_publishes_tacho_pulses_the_ingest_accepts() {
         "{err}"
     );
     // 0.55 s at 10 kHz: five full rounds and a half one; accel + tacho each.
-    let events = collect(&peer.queue, 12).await;
+    let events = common::collect(&peer.queue, 12).await;
     check_events(&events, 2, &want);
-    assert_eq!(rejected_total(&peer.metrics), 0.0);
+    assert_eq!(common::rejected_total(&peer.metrics), 0.0);
     tokio::time::sleep(Duration::from_millis(100)).await;
     assert!(peer.queue.events.try_recv().is_err(), "no encoder batch");
-    let _ = timeout(Duration::from_secs(2), peer.session.close()).await;
+    common::close(&peer.session).await;
 
     // tacho_v and no angle_rad: the tacho is used without asking, 1 pulse per revolution;
     // an edge on the last sample of a round (999) stays in that round.
@@ -224,10 +155,10 @@ async fn replay_publishes_tacho_pulses_the_ingest_accepts() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let events = collect(&peer.queue, 12).await;
+    let events = common::collect(&peer.queue, 12).await;
     check_events(&events, 1, &want);
-    assert_eq!(rejected_total(&peer.metrics), 0.0);
-    let _ = timeout(Duration::from_secs(2), peer.session.close()).await;
+    assert_eq!(common::rejected_total(&peer.metrics), 0.0);
+    common::close(&peer.session).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -2,6 +2,8 @@
 //! bounded: ingest across two sessions, bad input rejected and counted, the metrics server,
 //! and the `watch` and `status` clients against test sessions.
 
+mod common;
+
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::TcpStream;
@@ -9,7 +11,8 @@ use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::time::Duration;
 
-use cyclomon::service::config::{AlarmEncoding, Settings, ZenohSettings};
+use common::{ChildGuard, WAIT};
+use cyclomon::service::config::{AlarmEncoding, Settings};
 use cyclomon::service::ingest::{Ingest, IngestEvent, MachineQueue, RejectReason};
 use cyclomon::service::keys::Topics;
 use cyclomon::service::metrics::{Metrics, Readiness};
@@ -21,28 +24,10 @@ use prost::Message;
 use tokio::time::timeout;
 use zenoh::Wait;
 
-const WAIT: Duration = Duration::from_secs(20);
-
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind 0");
-    l.local_addr().expect("addr").port()
-}
-
-fn daemon_zenoh(port: u16) -> ZenohSettings {
-    let mut z = Settings::defaults().expect("defaults").zenoh;
-    z.listen = vec![format!("tcp/127.0.0.1:{port}")];
-    z
-}
-
+/// A daemon-side peer and a client connected to it.
 async fn open_pair() -> (zenoh::Session, zenoh::Session, String) {
-    let port = free_port();
-    let ep = format!("tcp/127.0.0.1:{port}");
-    let a = session::open(session::daemon_config(&daemon_zenoh(port)).expect("cfg"))
-        .await
-        .expect("open daemon side");
-    let b = session::open(session::client_config(Some(&ep), None).expect("cfg"))
-        .await
-        .expect("open client side");
+    let (a, ep) = common::open_peer().await;
+    let b = common::open_client(&ep).await;
     (a, b, ep)
 }
 
@@ -59,16 +44,7 @@ fn accel(seq: u64, t0: i64, values: Vec<f32>) -> SampleBatch {
 
 /// Waits (bounded) for the next event of the queue.
 async fn next_event(q: &MachineQueue) -> IngestEvent {
-    timeout(WAIT, async {
-        loop {
-            if let Ok(e) = q.events.try_recv() {
-                return e;
-            }
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-    })
-    .await
-    .expect("an event within the timeout")
+    common::collect(q, 1).await.remove(0)
 }
 
 /// Puts `first` until the queue receives something (subscriptions propagate after open).
@@ -78,16 +54,12 @@ async fn put_until_received(
     msg: &SampleBatch,
     q: &MachineQueue,
 ) -> IngestEvent {
-    timeout(WAIT, async {
-        loop {
-            session::put_protobuf(b, key, names::SAMPLE_BATCH, msg)
-                .await
-                .expect("put");
-            tokio::time::sleep(Duration::from_millis(100)).await;
-            if let Ok(e) = q.events.try_recv() {
-                return e;
-            }
-        }
+    common::wait_until_async(WAIT, Duration::ZERO, async || {
+        session::put_protobuf(b, key, names::SAMPLE_BATCH, msg)
+            .await
+            .expect("put");
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        q.events.try_recv().ok()
     })
     .await
     .expect("the first batch arrives")
@@ -280,13 +252,11 @@ async fn each_bad_input_is_rejected_counted_and_the_next_good_batch_passes() {
             .encoding(enc)
             .await
             .expect("put bad");
-        timeout(WAIT, async {
-            while rejected(&metrics, machine, stream, reason) == before {
-                tokio::time::sleep(Duration::from_millis(10)).await;
-            }
+        common::wait_until_async(WAIT, Duration::from_millis(10), async || {
+            (rejected(&metrics, machine, stream, reason) != before).then_some(())
         })
         .await
-        .unwrap_or_else(|_| panic!("{reason:?} on {k} was not counted"));
+        .unwrap_or_else(|| panic!("{reason:?} on {k} was not counted"));
         assert!(
             queues[0].events.try_recv().is_err(),
             "{reason:?} reached the queue"
@@ -343,8 +313,7 @@ fn a_full_queue_drops_and_counts() {
 
 fn http_get(addr: std::net::SocketAddr, path: &str) -> (u16, String) {
     let mut s = TcpStream::connect(addr).expect("connect");
-    s.set_read_timeout(Some(Duration::from_secs(10)))
-        .expect("timeout");
+    s.set_read_timeout(Some(WAIT)).expect("timeout");
     write!(
         s,
         "GET {path} HTTP/1.1\r\nHost: localhost\r\nConnection: close\r\n\r\n"
@@ -479,24 +448,11 @@ fn test_alarm(seq: u64) -> cyclomon::service::proto::Alarm {
     }
 }
 
-/// Kills the child when the test ends, whatever happens.
-struct Child(std::process::Child);
-impl Drop for Child {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn watch_json_prints_an_alarm_put_by_a_test_session() {
     for form in [AlarmEncoding::Protobuf, AlarmEncoding::Json] {
-        let port = free_port();
-        let ep = format!("tcp/127.0.0.1:{port}");
-        let daemon = session::open(session::daemon_config(&daemon_zenoh(port)).expect("cfg"))
-            .await
-            .expect("open");
-        let mut child = Child(
+        let (daemon, ep) = common::open_peer().await;
+        let mut child = ChildGuard(
             Command::new(env!("CARGO_BIN_EXE_cyclomon"))
                 .args(["watch", "--json", "--count", "1", "--connect", &ep])
                 .stdout(Stdio::piped())
@@ -535,23 +491,23 @@ async fn watch_json_prints_an_alarm_put_by_a_test_session() {
         assert_eq!(v["previous_level"], "ok");
         assert_eq!(v["suspect"], "housing_pin");
         assert_eq!(v["calibration_id"], "cal-test");
-        let status = timeout(WAIT, tokio::task::spawn_blocking(move || child.0.wait()))
+        let out = child
+            .output_within_async(WAIT)
             .await
-            .expect("watch exits after --count 1")
-            .expect("join")
-            .expect("wait");
-        assert!(status.success());
+            .expect("watch exits after --count 1");
+        assert!(out.status.success());
         daemon.close().await.expect("close");
     }
 }
 
+/// `cyclomon status ARGS` run to its end (bounded), its output captured.
+async fn status_output(args: &[&str]) -> std::process::Output {
+    common::cyclomon_output(&[&["status"], args].concat()).await
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn status_answers_from_a_test_queryable_and_times_out_without_one() {
-    let port = free_port();
-    let ep = format!("tcp/127.0.0.1:{port}");
-    let daemon = session::open(session::daemon_config(&daemon_zenoh(port)).expect("cfg"))
-        .await
-        .expect("open");
+    let (daemon, ep) = common::open_peer().await;
     let topics = Topics::new("cyclomon");
     let status = Status {
         machine: "drive1".into(),
@@ -578,19 +534,7 @@ async fn status_answers_from_a_test_queryable_and_times_out_without_one() {
         .await
         .expect("queryable");
 
-    let ep2 = ep.clone();
-    let out = timeout(
-        WAIT,
-        tokio::task::spawn_blocking(move || {
-            Command::new(env!("CARGO_BIN_EXE_cyclomon"))
-                .args(["status", "--json", "--timeout-s", "10", "--connect", &ep2])
-                .output()
-        }),
-    )
-    .await
-    .expect("status returns")
-    .expect("join")
-    .expect("run");
+    let out = status_output(&["--json", "--timeout-s", "10", "--connect", &ep]).await;
     assert_eq!(
         out.status.code(),
         Some(0),
@@ -606,26 +550,7 @@ async fn status_answers_from_a_test_queryable_and_times_out_without_one() {
     drop(queryable);
 
     // Another machine has no queryable: a clear message and exit 1, within the timeout.
-    let out = timeout(
-        WAIT,
-        tokio::task::spawn_blocking(move || {
-            Command::new(env!("CARGO_BIN_EXE_cyclomon"))
-                .args([
-                    "status",
-                    "--machine",
-                    "nosuch",
-                    "--timeout-s",
-                    "1",
-                    "--connect",
-                    &ep,
-                ])
-                .output()
-        }),
-    )
-    .await
-    .expect("status returns")
-    .expect("join")
-    .expect("run");
+    let out = status_output(&["--machine", "nosuch", "--timeout-s", "1", "--connect", &ep]).await;
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
@@ -641,7 +566,7 @@ async fn a_listen_port_in_use_fails_at_open() {
     let port = holder.local_addr().expect("addr").port();
     let r = timeout(
         WAIT,
-        session::open(session::daemon_config(&daemon_zenoh(port)).expect("cfg")),
+        session::open(session::daemon_config(&common::peer_settings(port)).expect("cfg")),
     )
     .await
     .expect("open returns");
