@@ -11,40 +11,22 @@
 //! eclipse-zenoh: it fails if `CYCLOMON_TEST_PYTHON` is set and lacks it, and is left out
 //! with a note only when no such Python exists at all. Every wait is bounded.
 
+mod common;
+
 use std::io::{BufRead, BufReader, Write};
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::sync::mpsc;
-use std::time::Duration;
 
+use common::{ChildGuard, WAIT, python_client, zenoh_python};
 use cyclomon::service::codec;
-use cyclomon::service::config::{AlarmEncoding, Settings};
+use cyclomon::service::config::AlarmEncoding;
 use cyclomon::service::keys::Topics;
 use cyclomon::service::proto::{Alarm, AlarmHistory, AlarmJson, AmplitudeScale, Level};
 use cyclomon::service::{session, source};
 use serde_json::Value;
-use tokio::time::timeout;
 use zenoh::Wait;
 use zenoh::qos::{CongestionControl, Priority};
-
-const WAIT: Duration = Duration::from_secs(30);
-
-fn client_path() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("deploy/clients/cyclomon_alarms.py")
-}
-
-/// The virtualenv python of `scripts/test` (given or cached), if any.
-fn zenoh_python() -> Option<PathBuf> {
-    if let Some(p) = std::env::var_os("CYCLOMON_TEST_PYTHON").filter(|p| !p.is_empty()) {
-        return Some(PathBuf::from(p));
-    }
-    let cache = std::env::var_os("XDG_CACHE_HOME")
-        .filter(|p| !p.is_empty())
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))?;
-    let venv = cache.join("cyclomon/venv/bin/python");
-    venv.is_file().then_some(venv)
-}
 
 fn any_python() -> PathBuf {
     zenoh_python().unwrap_or_else(|| PathBuf::from("python3"))
@@ -52,29 +34,26 @@ fn any_python() -> PathBuf {
 
 /// Runs `cyclomon_alarms.py --decode [extra]` on `bytes`; returns (exit code, stdout, stderr).
 fn decode(bytes: &[u8], extra: &[&str]) -> (Option<i32>, String, String) {
-    let mut child = Command::new(any_python())
-        .arg(client_path())
-        .arg("--decode")
-        .args(extra)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("python3 runs (set CYCLOMON_TEST_PYTHON or run scripts/test)");
+    let mut child = ChildGuard(
+        Command::new(any_python())
+            .arg(python_client())
+            .arg("--decode")
+            .args(extra)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("python3 runs (set CYCLOMON_TEST_PYTHON or run scripts/test)"),
+    );
+    // Written and closed: the decoder reads to the end of its input.
     child
+        .0
         .stdin
         .take()
         .expect("stdin")
         .write_all(bytes)
         .expect("write stdin");
-    let (tx, rx) = mpsc::channel();
-    std::thread::spawn(move || {
-        let _ = tx.send(child.wait_with_output());
-    });
-    let out = rx
-        .recv_timeout(WAIT)
-        .expect("the decoder ends in time")
-        .expect("output");
+    let out = child.output_within(WAIT).expect("the decoder ends in time");
     (
         out.status.code(),
         String::from_utf8_lossy(&out.stdout).into_owned(),
@@ -258,16 +237,7 @@ async fn the_python_client_prints_protobuf_json_and_history_alarms_from_zenoh() 
         );
         return;
     };
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("free port")
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let mut z = Settings::defaults().expect("defaults").zenoh;
-    z.listen = vec![endpoint.clone()];
-    let daemon = session::open(session::daemon_config(&z).expect("cfg"))
-        .await
-        .expect("open the daemon side");
+    let (daemon, endpoint) = common::open_peer().await;
     let topics = Topics::new("cyclomon");
 
     // The history queryable answers with alarms 1 and 2, as protobuf.
@@ -287,22 +257,24 @@ async fn the_python_client_prints_protobuf_json_and_history_alarms_from_zenoh() 
         .await
         .expect("queryable");
 
-    let mut child = Command::new(&python)
-        .arg(client_path())
-        .args(["--connect", &endpoint, "--machine", "drive1", "--history"])
-        .args(["--count", "4", "--timeout", "25"])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn the Python client");
-    let (listening, errors) = read_stderr(child.stderr.take().expect("stderr"));
+    let mut child = ChildGuard(
+        Command::new(&python)
+            .arg(python_client())
+            .args(["--connect", &endpoint, "--machine", "drive1", "--history"])
+            .args(["--count", "4", "--timeout", "25"])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("spawn the Python client"),
+    );
+    let (listening, errors) = read_stderr(child.0.stderr.take().expect("stderr"));
     let listening = tokio::task::spawn_blocking(move || listening.recv_timeout(WAIT).is_ok())
         .await
         .expect("join");
     assert!(listening, "the client subscribes: {}", drain(&errors));
     let alarm_key = topics.alarm("drive1");
     assert!(
-        source::wait_subscribed(&daemon, &alarm_key, Duration::from_secs(10)).await,
+        source::wait_subscribed(&daemon, &alarm_key, WAIT).await,
         "the client's subscription reaches the daemon side"
     );
 
@@ -333,14 +305,10 @@ async fn the_python_client_prints_protobuf_json_and_history_alarms_from_zenoh() 
             .expect("put alarm");
     }
 
-    let out = timeout(
-        WAIT,
-        tokio::task::spawn_blocking(move || child.wait_with_output()),
-    )
-    .await
-    .expect("the client exits in time")
-    .expect("join")
-    .expect("output");
+    let out = child
+        .output_within_async(WAIT)
+        .await
+        .expect("the client exits in time");
     let err = drain(&errors);
     assert_eq!(out.status.code(), Some(0), "{err}");
     let got = lines_as_json(&String::from_utf8_lossy(&out.stdout));
@@ -362,5 +330,5 @@ async fn the_python_client_prints_protobuf_json_and_history_alarms_from_zenoh() 
         "{err}"
     );
     drop(queryable);
-    let _ = timeout(Duration::from_secs(2), daemon.close()).await;
+    common::close(&daemon).await;
 }

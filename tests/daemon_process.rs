@@ -11,72 +11,23 @@
 //! port is a free loopback port. Signals are sent with `kill(1)`. Times are wall-clock
 //! unless called machine time (the publishers run at 50 × real time).
 
+mod common;
+
 use std::io::{BufRead, BufReader};
 use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use common::{ChildGuard, DAEMON_WAIT, WAIT, free_port};
 use cyclomon::service::codec;
 use cyclomon::service::keys::Topics;
 use cyclomon::service::proto::Status;
-use cyclomon::service::session;
 use serde_json::Value;
 
 const BIN: &str = env!("CARGO_BIN_EXE_cyclomon");
-/// Longest wait for a start-up, a reload or a calibration (the machine may be busy).
-const WAIT: Duration = Duration::from_secs(60);
-
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind 0");
-    l.local_addr().expect("addr").port()
-}
-
-/// A child that is killed (by its pid) when the test ends without stopping it.
-struct Guard(Child);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        if matches!(self.0.try_wait(), Ok(None)) {
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
-}
-
-impl Guard {
-    fn pid(&self) -> String {
-        self.0.id().to_string()
-    }
-
-    fn signal(&self, sig: &str) {
-        let st = Command::new("kill")
-            .args([format!("-{sig}"), self.pid()])
-            .status()
-            .expect("kill(1) runs");
-        assert!(st.success(), "kill -{sig} {}", self.pid());
-    }
-
-    /// The exit status, if the child ends within `wait`.
-    fn wait_for(&mut self, wait: Duration) -> Option<ExitStatus> {
-        let deadline = Instant::now() + wait;
-        loop {
-            if let Ok(Some(st)) = self.0.try_wait() {
-                return Some(st);
-            }
-            if Instant::now() >= deadline {
-                return None;
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-    }
-
-    fn is_running(&mut self) -> bool {
-        matches!(self.0.try_wait(), Ok(None))
-    }
-}
 
 /// Collects a child's stderr lines on a thread.
 #[derive(Clone, Default)]
@@ -96,6 +47,14 @@ impl Lines {
 
     fn text(&self) -> String {
         self.0.lock().unwrap_or_else(|e| e.into_inner()).join("\n")
+    }
+
+    /// Whether `needle` shows within [`WAIT`].
+    fn show(&self, needle: &str) -> bool {
+        common::wait_until(WAIT, Duration::from_millis(50), || {
+            self.text().contains(needle).then_some(())
+        })
+        .is_some()
     }
 }
 
@@ -123,29 +82,22 @@ impl NotifySocket {
     /// Waits (at most `wait`) for a message with the assignment line `line` (e.g.
     /// `READY=1`) or, when `line` ends in `=`, one starting so; returns the message.
     fn expect(&mut self, line: &str, wait: Duration) -> String {
-        let deadline = Instant::now() + wait;
         let mut buf = [0u8; 4096];
-        loop {
-            if let Ok(n) = self.sock.recv(&mut buf) {
-                let msg = String::from_utf8_lossy(&buf[..n]).into_owned();
-                self.seen.push(msg.clone());
-                let hit = msg.lines().any(|l| {
-                    if line.ends_with('=') {
-                        l.starts_with(line)
-                    } else {
-                        l == line
-                    }
-                });
-                if hit {
-                    return msg;
+        // The socket's read timeout paces the polls.
+        let got = common::wait_until(wait, Duration::ZERO, || {
+            let n = self.sock.recv(&mut buf).ok()?;
+            let msg = String::from_utf8_lossy(&buf[..n]).into_owned();
+            self.seen.push(msg.clone());
+            let hit = msg.lines().any(|l| {
+                if line.ends_with('=') {
+                    l.starts_with(line)
+                } else {
+                    l == line
                 }
-            }
-            assert!(
-                Instant::now() < deadline,
-                "no {line} within {wait:?}; received {:#?}",
-                self.seen
-            );
-        }
+            });
+            hit.then_some(msg)
+        });
+        got.unwrap_or_else(|| panic!("no {line} within {wait:?}; received {:#?}", self.seen))
     }
 }
 
@@ -160,7 +112,7 @@ fn write_config(path: &Path, zenoh_port: u16, extra: &str) {
     std::fs::write(path, text).expect("write config");
 }
 
-fn run_daemon(config: &Path, notify: Option<&Path>) -> (Guard, Lines) {
+fn run_daemon(config: &Path, notify: Option<&Path>) -> (ChildGuard, Lines) {
     let mut cmd = Command::new(BIN);
     cmd.args(["run", "--config"])
         .arg(config)
@@ -185,7 +137,7 @@ fn run_daemon(config: &Path, notify: Option<&Path>) -> (Guard, Lines) {
     }
     let mut child = cmd.spawn().expect("spawn cyclomon run");
     let lines = Lines::follow(child.stderr.take().expect("stderr"));
-    (Guard(child), lines)
+    (ChildGuard(child), lines)
 }
 
 #[test]
@@ -196,11 +148,11 @@ fn run_under_systemd_reports_ready_status_watchdog_and_stops_on_sigterm() {
     let mut sd = NotifySocket::bind(dir.path());
     let (mut child, stderr) = run_daemon(&config, Some(&sd.path));
 
-    let ready = sd.expect("READY=1", WAIT);
+    let ready = sd.expect("READY=1", DAEMON_WAIT);
     let status = if ready.contains("STATUS=") {
         ready
     } else {
-        sd.expect("STATUS=", Duration::from_secs(5))
+        sd.expect("STATUS=", WAIT)
     };
     assert!(status.contains("drive1"), "{status}");
     // WatchdogSec = 2 s: a ping every second while the workers beat.
@@ -256,34 +208,31 @@ fn ratios_are(l: &[(String, f64)], alert_db: f64, danger_db: f64) -> bool {
     l.iter().all(|(_, r)| (r - want).abs() < 1e-6 * want)
 }
 
-/// Polls the status until `pred` holds for its limits (bounded).
+/// Polls the status until `pred` holds for its limits (bounded by [`DAEMON_WAIT`]: the
+/// limits come from a calibration on the streamed data).
 async fn limits_where(
     s: &zenoh::Session,
     topics: &Topics,
     what: &str,
     pred: impl Fn(&(String, Vec<(String, f64)>)) -> bool,
 ) -> (String, Vec<(String, f64)>) {
-    let deadline = Instant::now() + WAIT;
     let mut last = None;
-    loop {
-        if let Some(st) = status(s, topics).await {
-            if let Some(l) = limits(&st)
-                && pred(&l)
-            {
-                return l;
-            }
-            last = Some(st);
+    let found = common::wait_until_async(DAEMON_WAIT, Duration::from_millis(200), async || {
+        let st = status(s, topics).await?;
+        if let Some(l) = limits(&st)
+            && pred(&l)
+        {
+            return Some(l);
         }
-        assert!(
-            Instant::now() < deadline,
-            "status never showed {what}; last {last:#?}"
-        );
-        tokio::time::sleep(Duration::from_millis(200)).await;
-    }
+        last = Some(st);
+        None
+    })
+    .await;
+    found.unwrap_or_else(|| panic!("status never showed {what}; last {last:#?}"))
 }
 
 /// `cyclomon simulate --publish` into `endpoint` for `seconds` of machine time at rate 50.
-fn simulate(endpoint: &str, seconds: u32, fault: Option<&str>) -> Guard {
+fn simulate(endpoint: &str, seconds: u32, fault: Option<&str>) -> ChildGuard {
     let mut cmd = Command::new(BIN);
     cmd.args(["simulate", "--publish", "--machine", "drive1"])
         .args(["--speed", "4", "--torque", "20", "--snr-db", "20"])
@@ -296,7 +245,7 @@ fn simulate(endpoint: &str, seconds: u32, fault: Option<&str>) -> Guard {
     if let Some(f) = fault {
         cmd.args(["--fault", f]);
     }
-    Guard(cmd.spawn().expect("spawn cyclomon simulate"))
+    ChildGuard(cmd.spawn().expect("spawn cyclomon simulate"))
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -304,16 +253,14 @@ async fn sighup_applies_new_thresholds_in_place_and_refuses_a_broken_file() {
     let dir = tempfile::tempdir().expect("tempdir");
     let config = dir.path().join("cyclomon.toml");
     let port = free_port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let endpoint = common::loopback(port);
     write_config(&config, port, "[thresholds]\nalert = \"3 dB\"\n");
     let mut sd = NotifySocket::bind(dir.path());
     let (mut child, stderr) = run_daemon(&config, Some(&sd.path));
-    sd.expect("READY=1", WAIT);
+    sd.expect("READY=1", DAEMON_WAIT);
 
     let topics = Topics::new("cyclomon");
-    let client = session::open(session::client_config(Some(&endpoint), None).expect("cfg"))
-        .await
-        .expect("open");
+    let client = common::open_client(&endpoint).await;
     let feed = simulate(&endpoint, 1800, None);
 
     let (id1, before) = limits_where(&client, &topics, "a first calibration", |(id, l)| {
@@ -324,8 +271,8 @@ async fn sighup_applies_new_thresholds_in_place_and_refuses_a_broken_file() {
     // A new alert factor: 3 dB → 6 dB (danger stays 12 dB).
     write_config(&config, port, "[thresholds]\nalert = \"6 dB\"\n");
     child.signal("HUP");
-    sd.expect("RELOADING=1", Duration::from_secs(10));
-    sd.expect("READY=1", Duration::from_secs(10));
+    sd.expect("RELOADING=1", WAIT);
+    sd.expect("READY=1", WAIT);
     let stem = id1.trim_end_matches("-v1").to_string();
     let want = format!("{stem}-v2");
     let (id2, after) = limits_where(&client, &topics, "the new limits", |(id, l)| {
@@ -344,17 +291,13 @@ async fn sighup_applies_new_thresholds_in_place_and_refuses_a_broken_file() {
     )
     .expect("rewrite");
     child.signal("HUP");
-    sd.expect("RELOADING=1", Duration::from_secs(10));
-    sd.expect("READY=1", Duration::from_secs(10));
-    let deadline = Instant::now() + Duration::from_secs(10);
-    while !stderr.text().contains("thresholds.alert") {
-        assert!(
-            Instant::now() < deadline,
-            "stderr names the bad key:\n{}",
-            stderr.text()
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    sd.expect("RELOADING=1", WAIT);
+    sd.expect("READY=1", WAIT);
+    assert!(
+        stderr.show("thresholds.alert"),
+        "stderr names the bad key:\n{}",
+        stderr.text()
+    );
     assert!(stderr.text().contains("refused"), "{}", stderr.text());
     // Let a few blocks pass (a block every ~0.2 s at rate 50): nothing changes.
     tokio::time::sleep(Duration::from_secs(2)).await;
@@ -364,7 +307,7 @@ async fn sighup_applies_new_thresholds_in_place_and_refuses_a_broken_file() {
     assert!(ratios_are(&kept, 6.0, 12.0), "{kept:?}");
 
     drop(feed);
-    let _ = client.close().await;
+    common::close(&client).await;
     child.signal("TERM");
     let st = child.wait_for(Duration::from_secs(8)).expect("stops");
     assert_eq!(st.code(), Some(0), "{}", stderr.text());
@@ -390,7 +333,7 @@ fn demo_prints_the_housing_pin_alarm_after_the_fault_onset_and_exits_0() {
     let mut child = cmd.spawn().expect("spawn demo");
     let stdout = Lines::follow(child.stdout.take().expect("stdout"));
     let stderr = Lines::follow(child.stderr.take().expect("stderr"));
-    let mut child = Guard(child);
+    let mut child = ChildGuard(child);
     let st = child
         .wait_for(Duration::from_secs(90))
         .unwrap_or_else(|| panic!("demo ends; stderr:\n{}", stderr.text()));
@@ -429,23 +372,9 @@ fn demo_prints_the_housing_pin_alarm_after_the_fault_onset_and_exits_0() {
     assert!(machine_s <= 300.0, "{first}");
 }
 
-/// The Python with eclipse-zenoh (`scripts/test` sets CYCLOMON_TEST_PYTHON), else the
-/// virtualenv `scripts/test` keeps in the user's cache.
-fn zenoh_python() -> Option<PathBuf> {
-    if let Some(p) = std::env::var_os("CYCLOMON_TEST_PYTHON").filter(|p| !p.is_empty()) {
-        return Some(PathBuf::from(p));
-    }
-    let cache = std::env::var_os("XDG_CACHE_HOME")
-        .filter(|p| !p.is_empty())
-        .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache")))?;
-    let venv = cache.join("cyclomon/venv/bin/python");
-    venv.is_file().then_some(venv)
-}
-
 #[test]
 fn the_python_client_prints_a_raised_alarm_of_a_running_daemon() {
-    let Some(python) = zenoh_python() else {
+    let Some(python) = common::zenoh_python() else {
         eprintln!(
             "NOTE: no Python with eclipse-zenoh (CYCLOMON_TEST_PYTHON unset, no cached \
              virtualenv): the Python client check is left out; scripts/test runs it"
@@ -455,16 +384,14 @@ fn the_python_client_prints_a_raised_alarm_of_a_running_daemon() {
     let dir = tempfile::tempdir().expect("tempdir");
     let config = dir.path().join("cyclomon.toml");
     let port = free_port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let endpoint = common::loopback(port);
     write_config(&config, port, "");
     let mut sd = NotifySocket::bind(dir.path());
     let (_daemon, daemon_err) = run_daemon(&config, Some(&sd.path));
-    sd.expect("READY=1", WAIT);
+    sd.expect("READY=1", DAEMON_WAIT);
 
-    let client =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("deploy/clients/cyclomon_alarms.py");
     let mut py = Command::new(&python)
-        .arg(client)
+        .arg(common::python_client())
         .args([
             "--connect",
             &endpoint,
@@ -488,19 +415,15 @@ fn the_python_client_prints_a_raised_alarm_of_a_running_daemon() {
         }
     });
     let py_err = Lines::follow(py.stderr.take().expect("stderr"));
-    let py = Guard(py);
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while !py_err.text().contains("listening on") {
-        assert!(
-            Instant::now() < deadline,
-            "the client subscribes: {}",
-            py_err.text()
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let py = ChildGuard(py);
+    assert!(
+        py_err.show("listening on"),
+        "the client subscribes: {}",
+        py_err.text()
+    );
 
     let _feed = simulate(&endpoint, 300, Some("housing_pin:severity=40:onset=60"));
-    let deadline = Instant::now() + Duration::from_secs(70);
+    let deadline = Instant::now() + DAEMON_WAIT;
     let mut seen = Vec::new();
     let alarm = loop {
         let left = deadline.saturating_duration_since(Instant::now());

@@ -10,9 +10,13 @@
 //! Every wait is bounded; the sessions use distinct free loopback ports, multicast scouting
 //! off. Times are machine time unless said otherwise (the publisher runs at 50 × real time).
 
+mod common;
+
 use std::collections::HashMap;
 use std::path::PathBuf;
 use std::time::Duration;
+
+use common::{DAEMON_WAIT, WAIT};
 
 use cyclomon::drive::DriveGeometry;
 use cyclomon::drive::orders::FaultKind;
@@ -27,24 +31,16 @@ use cyclomon::service::proto::{
     Acknowledgement, AcknowledgementResult, Alarm, AlarmHistory, Level, Quantity, SampleBatch,
     Status, names,
 };
-use cyclomon::service::session;
 use cyclomon::service::source::{
     self, Block, PublishStats, Rate, SampleSource, SimSource, StreamConfig, ZenohSink,
 };
 use prost::Message;
 use tokio::time::timeout;
 
-/// Longest wait for anything the daemon should do.
-const WAIT: Duration = Duration::from_secs(40);
 const FS: f64 = 25_600.0;
 const SPEED_HZ: f64 = 4.0;
 /// Machine seconds per wall-clock second.
 const RATE: f64 = 50.0;
-
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind 0");
-    l.local_addr().expect("addr").port()
-}
 
 /// A daemon on its own port and temp dir (kept alive with it).
 struct Running {
@@ -54,8 +50,7 @@ struct Running {
 }
 
 async fn start_daemon(instance: &str, extra_toml: &str) -> Running {
-    let port = free_port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let endpoint = common::loopback(common::free_port());
     let dir = tempfile::tempdir().expect("tempdir");
     let file: PathBuf = dir.path().join("cyclomon.toml");
     let text = format!(
@@ -68,7 +63,7 @@ async fn start_daemon(instance: &str, extra_toml: &str) -> Running {
         config_path: Some(file),
         metrics_bind: Some("127.0.0.1:0".parse().expect("addr")),
     };
-    let daemon = timeout(WAIT, Daemon::start(settings, opts))
+    let daemon = timeout(DAEMON_WAIT, Daemon::start(settings, opts))
         .await
         .expect("the daemon starts in time")
         .expect("the daemon starts");
@@ -82,14 +77,12 @@ async fn start_daemon(instance: &str, extra_toml: &str) -> Running {
 /// The sensor side: a peer session connected to the daemon, once the daemon's accel
 /// subscription has reached it.
 async fn sensor_session(endpoint: &str, topics: &Topics) -> zenoh::Session {
-    let s = session::open(session::client_config(Some(endpoint), None).expect("cfg"))
-        .await
-        .expect("open the sensor session");
-    source::wait_connected(&s, endpoint, Duration::from_secs(10))
+    let s = common::open_client(endpoint).await;
+    source::wait_connected(&s, endpoint, WAIT)
         .await
         .expect("connected to the daemon");
     assert!(
-        source::wait_subscribed(&s, &topics.accel("drive1", "a1"), Duration::from_secs(10)).await,
+        source::wait_subscribed(&s, &topics.accel("drive1", "a1"), WAIT).await,
         "the daemon's sensor subscription reaches the sensor session"
     );
     s
@@ -209,15 +202,16 @@ fn is_raised(v: i32) -> bool {
     matches!(level(v), Level::Alert | Level::Danger)
 }
 
-/// Waits (bounded) for the next alarm on the subscriber matching `pred`; returns it and
-/// every alarm seen before it.
+/// Waits (bounded by [`DAEMON_WAIT`]: a calibration and the analysis of the streamed data
+/// come first) for the next alarm on the subscriber matching `pred`; returns it and every
+/// alarm seen before it.
 async fn alarm_where(
     sub: &zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
     what: &str,
     pred: impl Fn(&Alarm) -> bool,
 ) -> (Alarm, Vec<Alarm>) {
     let mut seen = Vec::new();
-    let r = timeout(WAIT, async {
+    let r = timeout(DAEMON_WAIT, async {
         loop {
             let sample = sub.recv_async().await.expect("alarm subscriber open");
             let enc = sample.encoding().to_string();
@@ -232,7 +226,7 @@ async fn alarm_where(
     .await;
     match r {
         Ok(a) => (a, seen),
-        Err(_) => panic!("no alarm {what} within {WAIT:?}; seen: {seen:#?}"),
+        Err(_) => panic!("no alarm {what} within {DAEMON_WAIT:?}; seen: {seen:#?}"),
     }
 }
 
@@ -402,10 +396,8 @@ async fn a_fault_is_alarmed_with_its_suspect_in_status_and_history_despite_bad_i
     );
 
     // A client that joins late catches up from the history.
-    let late = session::open(session::client_config(Some(&endpoint), None).expect("cfg"))
-        .await
-        .expect("late session");
-    source::wait_connected(&late, &endpoint, Duration::from_secs(10))
+    let late = common::open_client(&endpoint).await;
+    source::wait_connected(&late, &endpoint, WAIT)
         .await
         .expect("late client connected");
     let h = history_of(&late, &topics).await;
@@ -433,8 +425,8 @@ async fn a_fault_is_alarmed_with_its_suspect_in_status_and_history_despite_bad_i
         0,
         "nothing dropped at rate {RATE}"
     );
-    let _ = late.close().await;
-    let _ = sensor.close().await;
+    common::close(&late).await;
+    common::close(&sensor).await;
     assert!(daemon.shutdown(Duration::from_secs(10)).await);
 }
 
@@ -470,22 +462,20 @@ async fn a_latched_alarm_stays_after_the_fault_until_acknowledged() {
     // The fault is gone: the value falls under the alert limit's clearing level and stays
     // there for more than the off delay (3 blocks), so the live level is `ok`; the
     // announced one stays (latched).
-    let st = timeout(WAIT, async {
-        let mut below_since: Option<u64> = None;
-        loop {
-            let st = status_of(&sensor, &topics).await;
-            let below = st
-                .indicators
-                .iter()
-                .any(|i| i.indicator == name && i.latched && i.value < 0.9 * i.alert);
-            match (below, below_since) {
-                (false, _) => below_since = None,
-                (true, None) => below_since = Some(st.blocks_processed),
-                (true, Some(b)) if st.blocks_processed >= b + 4 => return st,
-                (true, Some(_)) => {}
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
+    let mut below_since: Option<u64> = None;
+    let st = common::wait_until_async(DAEMON_WAIT, Duration::from_millis(50), async || {
+        let st = status_of(&sensor, &topics).await;
+        let below = st
+            .indicators
+            .iter()
+            .any(|i| i.indicator == name && i.latched && i.value < 0.9 * i.alert);
+        match (below, below_since) {
+            (false, _) => below_since = None,
+            (true, None) => below_since = Some(st.blocks_processed),
+            (true, Some(b)) if st.blocks_processed >= b + 4 => return Some(st),
+            (true, Some(_)) => {}
         }
+        None
     })
     .await
     .expect("the indicator's value falls after the fault, the level stays latched");
@@ -570,7 +560,7 @@ async fn a_latched_alarm_stays_after_the_fault_until_acknowledged() {
 
     let _ = stop.send(());
     let _ = timeout(WAIT, publisher).await.expect("publisher stops");
-    let _ = sensor.close().await;
+    common::close(&sensor).await;
     assert!(daemon.shutdown(Duration::from_secs(10)).await);
 }
 
@@ -597,24 +587,17 @@ async fn the_liveliness_token_lives_as_long_as_the_daemon_which_stops_in_its_gra
         daemon, endpoint, ..
     } = start_daemon("zlive", "").await;
     let topics = Topics::new("cyclomon");
-    let client = session::open(session::client_config(Some(&endpoint), None).expect("cfg"))
-        .await
-        .expect("open");
-    source::wait_connected(&client, &endpoint, Duration::from_secs(10))
+    let client = common::open_client(&endpoint).await;
+    source::wait_connected(&client, &endpoint, WAIT)
         .await
         .expect("connected");
     let key = topics.liveliness("zlive");
     assert_eq!(key, "cyclomon/@daemon/zlive");
-    let found = timeout(WAIT, async {
-        loop {
-            if alive(&client, &key).await == 1 {
-                return;
-            }
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
+    let found = common::wait_until_async(WAIT, Duration::from_millis(100), async || {
+        (alive(&client, &key).await == 1).then_some(())
     })
     .await;
-    assert!(found.is_ok(), "the daemon's token {key} is visible");
+    assert!(found.is_some(), "the daemon's token {key} is visible");
     assert_eq!(alive(&client, "cyclomon/@daemon/other").await, 0);
 
     let grace = Duration::from_secs(5);
@@ -628,15 +611,10 @@ async fn the_liveliness_token_lives_as_long_as_the_daemon_which_stops_in_its_gra
         "{:?}",
         t.elapsed()
     );
-    let gone = timeout(WAIT, async {
-        loop {
-            if alive(&client, &key).await == 0 {
-                return;
-            }
-            tokio::time::sleep(Duration::from_millis(100)).await;
-        }
+    let gone = common::wait_until_async(WAIT, Duration::from_millis(100), async || {
+        (alive(&client, &key).await == 0).then_some(())
     })
     .await;
-    assert!(gone.is_ok(), "the token {key} is gone after shutdown");
-    let _ = client.close().await;
+    assert!(gone.is_some(), "the token {key} is gone after shutdown");
+    common::close(&client).await;
 }

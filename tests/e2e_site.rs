@@ -20,13 +20,16 @@
 //! every wait is bounded and fails with the tail of the child's stderr. Ports are free
 //! loopback ports picked at run time; nothing listens beyond 127.0.0.1.
 
+mod common;
+
 use std::fs;
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
-use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
+use std::process::{Command, ExitStatus, Stdio};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
 
+use common::{ChildGuard, DAEMON_WAIT, WAIT, free_port};
 use serde_json::Value;
 
 const CYCLOMON: &str = env!("CARGO_BIN_EXE_cyclomon");
@@ -46,11 +49,6 @@ fn tool(var: &str, what: &str) -> PathBuf {
     }
 }
 
-fn free_port() -> u16 {
-    let l = TcpListener::bind("127.0.0.1:0").expect("bind a free loopback port");
-    l.local_addr().expect("local address").port()
-}
-
 fn now_s() -> f64 {
     SystemTime::now()
         .duration_since(UNIX_EPOCH)
@@ -65,10 +63,11 @@ fn tail(path: &Path, n: usize) -> String {
     String::from_utf8_lossy(&text[start..]).into_owned()
 }
 
-/// Every child process of a test, with its output files; all killed and reaped on drop.
+/// Every child process of a test, with its output files; all killed and reaped on drop,
+/// the last started first.
 struct Children {
     dir: PathBuf,
-    procs: Vec<(String, Child)>,
+    procs: Vec<(String, ChildGuard)>,
 }
 
 impl Children {
@@ -97,10 +96,10 @@ impl Children {
             .stderr(err)
             .spawn()
             .unwrap_or_else(|e| panic!("cannot start {name} ({cmd:?}): {e}"));
-        self.procs.push((name.to_string(), child));
+        self.procs.push((name.to_string(), ChildGuard(child)));
     }
 
-    fn child(&mut self, name: &str) -> &mut Child {
+    fn child(&mut self, name: &str) -> &mut ChildGuard {
         &mut self
             .procs
             .iter_mut()
@@ -129,24 +128,20 @@ impl Children {
 
     /// Panics if `name` has ended (with its status and stderr tail).
     fn check_running(&mut self, name: &str) {
-        if let Ok(Some(st)) = self.child(name).try_wait() {
+        if let Ok(Some(st)) = self.child(name).0.try_wait() {
             self.fail(name, &format!("{name} ended early with {st}"));
         }
     }
 
     /// Waits up to `limit` for `name` to exit.
     fn wait_exit(&mut self, name: &str, limit: Duration) -> ExitStatus {
-        let deadline = Instant::now() + limit;
-        loop {
-            match self.child(name).try_wait() {
-                Ok(Some(st)) => return st,
-                Ok(None) if Instant::now() < deadline => {
-                    std::thread::sleep(Duration::from_millis(50))
-                }
-                Ok(None) => self.fail(name, &format!("{name} did not exit within {limit:?}")),
+        let st = common::wait_until(limit, Duration::from_millis(50), || {
+            match self.child(name).0.try_wait() {
+                Ok(st) => st,
                 Err(e) => self.fail(name, &format!("cannot wait for {name}: {e}")),
             }
-        }
+        });
+        st.unwrap_or_else(|| self.fail(name, &format!("{name} did not exit within {limit:?}")))
     }
 
     /// Polls `probe` every 100 ms for up to `limit` while `name` runs.
@@ -157,26 +152,21 @@ impl Children {
         limit: Duration,
         mut probe: impl FnMut(&Self) -> Option<T>,
     ) -> T {
-        let deadline = Instant::now() + limit;
-        loop {
-            if let Some(v) = probe(self) {
-                return v;
+        let got = common::wait_until(limit, Duration::from_millis(100), || {
+            let v = probe(self);
+            if v.is_none() {
+                self.check_running(name);
             }
-            self.check_running(name);
-            if Instant::now() >= deadline {
-                self.fail(name, &format!("{what}: not within {limit:?}"));
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
+            v
+        });
+        got.unwrap_or_else(|| self.fail(name, &format!("{what}: not within {limit:?}")))
     }
 }
 
 impl Drop for Children {
     fn drop(&mut self) {
-        for (_, c) in self.procs.iter_mut().rev() {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
+        // Each guard kills its child: the clients before the router they use.
+        while self.procs.pop().is_some() {}
     }
 }
 
@@ -312,12 +302,9 @@ fn start_router(children: &mut Children, dir: &Path, port: u16) {
             .arg("--no-multicast-scouting")
             .env("RUST_LOG", "warn"),
     );
-    children.wait_for(
-        "zenohd",
-        "zenohd listens on its port",
-        Duration::from_secs(10),
-        |_| TcpStream::connect(("127.0.0.1", port)).ok(),
-    );
+    children.wait_for("zenohd", "zenohd listens on its port", WAIT, |_| {
+        TcpStream::connect(("127.0.0.1", port)).ok()
+    });
 }
 
 #[test]
@@ -347,7 +334,7 @@ fn a_fault_goes_from_the_simulator_through_a_router_to_both_clients_and_promethe
     ch.wait_for(
         "daemon",
         "the daemon's /readyz answers 200",
-        Duration::from_secs(30),
+        DAEMON_WAIT,
         |_| http_get(mport, "/readyz").filter(|(s, _)| *s == 200),
     );
 
@@ -377,14 +364,14 @@ fn a_fault_goes_from_the_simulator_through_a_router_to_both_clients_and_promethe
     ch.wait_for(
         "prometheus",
         "Prometheus /-/ready answers 200",
-        Duration::from_secs(20),
+        WAIT,
         |_| http_get(pport, "/-/ready").filter(|(s, _)| *s == 200),
     );
     // The daemon is up in Prometheus' eyes before the data starts.
     ch.wait_for(
         "prometheus",
         "Prometheus scrapes the daemon (up == 1)",
-        Duration::from_secs(15),
+        WAIT,
         |_| {
             prom_query(pport, "up{job=\"cyclomon\"} == 1", None)
                 .ok()
@@ -393,12 +380,10 @@ fn a_fault_goes_from_the_simulator_through_a_router_to_both_clients_and_promethe
     );
 
     // 4. Two alarm subscribers, clients of the router.
-    let client =
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("deploy/clients/cyclomon_alarms.py");
     ch.spawn(
         "python",
         Command::new(&python)
-            .arg(&client)
+            .arg(common::python_client())
             .args([
                 "--connect",
                 &endpoint,
@@ -420,26 +405,16 @@ fn a_fault_goes_from_the_simulator_through_a_router_to_both_clients_and_promethe
             &endpoint,
         ]),
     );
-    ch.wait_for(
-        "python",
-        "the Python client subscribes",
-        Duration::from_secs(15),
-        |c| {
-            c.stderr_tail("python")
-                .contains("listening on")
-                .then_some(())
-        },
-    );
-    ch.wait_for(
-        "watch",
-        "cyclomon watch subscribes",
-        Duration::from_secs(15),
-        |c| {
-            c.stderr_tail("watch")
-                .contains("subscribed to")
-                .then_some(())
-        },
-    );
+    ch.wait_for("python", "the Python client subscribes", WAIT, |c| {
+        c.stderr_tail("python")
+            .contains("listening on")
+            .then_some(())
+    });
+    ch.wait_for("watch", "cyclomon watch subscribes", WAIT, |c| {
+        c.stderr_tail("watch")
+            .contains("subscribed to")
+            .then_some(())
+    });
     // Subscriptions reach the router's routing table asynchronously.
     std::thread::sleep(Duration::from_millis(500));
 
@@ -474,15 +449,12 @@ fn a_fault_goes_from_the_simulator_through_a_router_to_both_clients_and_promethe
     let py = ch.wait_for(
         "python",
         "the Python client prints a raised alarm",
-        Duration::from_secs(20),
+        WAIT,
         |c| first_raised(&c.stdout("python")),
     );
-    let wa = ch.wait_for(
-        "watch",
-        "cyclomon watch prints a raised alarm",
-        Duration::from_secs(20),
-        |c| first_raised(&c.stdout("watch")),
-    );
+    let wa = ch.wait_for("watch", "cyclomon watch prints a raised alarm", WAIT, |c| {
+        first_raised(&c.stdout("watch"))
+    });
     for key in [
         "machine",
         "indicator",
@@ -507,7 +479,7 @@ fn a_fault_goes_from_the_simulator_through_a_router_to_both_clients_and_promethe
     let samples = ch.wait_for(
         "prometheus",
         "Prometheus has scraped the housing-pin alarm level ≥ 1",
-        Duration::from_secs(15),
+        WAIT,
         |_| {
             prom_range(pport, hp, sim_start - 5.0, now_s())
                 .ok()
@@ -560,12 +532,7 @@ fn a_fault_goes_from_the_simulator_through_a_router_to_both_clients_and_promethe
     assert!(max >= 1.0, "{q} = {max}, expected ≥ 1");
 
     // SIGTERM: the daemon stops with exit 0 within its grace time (10 s).
-    let pid = ch.child("daemon").id();
-    let rc = Command::new("kill")
-        .args(["-TERM", &pid.to_string()])
-        .status()
-        .expect("run kill");
-    assert!(rc.success(), "kill -TERM {pid} failed");
+    ch.child("daemon").signal("TERM");
     let st = ch.wait_exit("daemon", Duration::from_secs(12));
     if st.code() != Some(0) {
         ch.fail(
