@@ -14,7 +14,7 @@
 //! | [`config`]  | `configs/cyclomon.toml` ← `--config FILE` ← `CYCLOMON__*` → validated [`config::Settings`] |
 //! | [`keys`]    | the key expressions of docs/reference.md §5 |
 //! | [`session`] | Zenoh session from the settings (peer, no multicast, loopback) and put helpers |
-//! | [`ingest`]  | sensor subscribers → checked [`ingest::IngestEvent`]s in bounded queues |
+//! | [`ingest`]  | sensor subscribers → checked [`crate::pipeline::SensorEvent`]s in bounded queues |
 //! | [`metrics`] | the Prometheus families of docs/reference.md §8 and the readiness flags |
 //! | [`http`]    | `/metrics`, `/healthz`, `/readyz` |
 //! | [`source`]  | simulator or recording → paced sensor batches on Zenoh (`simulate --publish`, `replay`) |
