@@ -13,41 +13,12 @@
 
 mod common;
 
-use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Command, Stdio};
-use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use common::{ChildGuard, DAEMON_WAIT, WAIT, free_port, loopback, wait_until};
+use common::{ChildGuard, DAEMON_WAIT, Lines, free_port, loopback, wait_until};
 use serde_json::Value;
-
-/// Lines a child writes, collected on a thread.
-#[derive(Clone, Default)]
-struct Lines(Arc<Mutex<Vec<String>>>);
-
-impl Lines {
-    fn follow(stream: Option<impl std::io::Read + Send + 'static>) -> Self {
-        let lines = Self::default();
-        let l = lines.clone();
-        if let Some(stream) = stream {
-            std::thread::spawn(move || {
-                for line in BufReader::new(stream).lines().map_while(Result::ok) {
-                    l.0.lock().unwrap_or_else(|e| e.into_inner()).push(line);
-                }
-            });
-        }
-        lines
-    }
-
-    fn lines(&self) -> Vec<String> {
-        self.0.lock().unwrap_or_else(|e| e.into_inner()).clone()
-    }
-
-    fn text(&self) -> String {
-        self.lines().join("\n")
-    }
-}
 
 /// Waits (bounded) until `cond` holds.
 fn wait_for(limit: Duration, cond: impl Fn() -> bool) -> bool {
@@ -80,7 +51,11 @@ fn write_config(path: &Path, zenoh_port: u16) {
 }
 
 /// `(start_s, end_s, [(name, value, alert, danger, level)])` of one block object.
-type Block = (f64, f64, Vec<(String, f64, Option<f64>, Option<f64>, String)>);
+type Block = (
+    f64,
+    f64,
+    Vec<(String, f64, Option<f64>, Option<f64>, String)>,
+);
 
 fn block(v: &Value) -> Block {
     let num = |v: &Value| v.as_f64();
@@ -115,8 +90,21 @@ fn a_replayed_recording_gives_the_blocks_analyze_prints() {
     let rec = dir.path().join("run.csv");
     // 40 s at 8 Hz: 320 revolutions, six blocks of 87 with half overlap.
     let st = cyclomon()
-        .args(["simulate", "--speed", "8", "--seconds", "40", "--torque", "20"])
-        .args(["--snr-db", "10", "--fault", "housing_pin:severity=20:onset=20"])
+        .args([
+            "simulate",
+            "--speed",
+            "8",
+            "--seconds",
+            "40",
+            "--torque",
+            "20",
+        ])
+        .args([
+            "--snr-db",
+            "10",
+            "--fault",
+            "housing_pin:severity=20:onset=20",
+        ])
         .arg("--out")
         .arg(&rec)
         .stdout(Stdio::null())
@@ -137,7 +125,11 @@ fn a_replayed_recording_gives_the_blocks_analyze_prints() {
         .arg(&rec)
         .output()
         .expect("analyze runs");
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let json: Value = serde_json::from_slice(&out.stdout).expect("analyze JSON");
     let want: Vec<Block> = json["blocks"]
         .as_array()
@@ -155,9 +147,9 @@ fn a_replayed_recording_gives_the_blocks_analyze_prints() {
         .stdout(Stdio::null())
         .stderr(Stdio::piped());
     let mut daemon = ChildGuard(daemon.spawn().expect("spawn cyclomon run"));
-    let daemon_err = Lines::follow(daemon.0.stderr.take());
+    let daemon_err = Lines::follow(daemon.0.stderr.take().expect("stderr"));
     assert!(
-        wait_for(DAEMON_WAIT, || daemon_err.text().contains("cyclomon is ready")),
+        daemon_err.shows_within("cyclomon is ready", DAEMON_WAIT),
         "daemon not ready:\n{}",
         daemon_err.text()
     );
@@ -169,10 +161,10 @@ fn a_replayed_recording_gives_the_blocks_analyze_prints() {
         .stdout(Stdio::piped())
         .stderr(Stdio::piped());
     let mut watch = ChildGuard(watch.spawn().expect("spawn cyclomon watch"));
-    let watch_out = Lines::follow(watch.0.stdout.take());
-    let watch_err = Lines::follow(watch.0.stderr.take());
+    let watch_out = Lines::follow(watch.0.stdout.take().expect("stdout"));
+    let watch_err = Lines::follow(watch.0.stderr.take().expect("stderr"));
     assert!(
-        wait_for(WAIT, || watch_err.text().contains("subscribed to")),
+        watch_err.show("subscribed to"),
         "watch did not subscribe:\n{}",
         watch_err.text()
     );
@@ -211,10 +203,19 @@ fn a_replayed_recording_gives_the_blocks_analyze_prints() {
 
     let mut judged = 0;
     for (k, (g, w)) in got.iter().zip(&want).enumerate() {
-        assert!(close(g.0, w.0) && close(g.1, w.1), "block {k}: {g:?} vs {w:?}");
+        assert!(
+            close(g.0, w.0) && close(g.1, w.1),
+            "block {k}: {g:?} vs {w:?}"
+        );
         for (gi, wi) in g.2.iter().zip(&w.2) {
             assert_eq!(gi.0, wi.0);
-            assert!(close(gi.1, wi.1), "block {k} {}: value {} vs {}", gi.0, gi.1, wi.1);
+            assert!(
+                close(gi.1, wi.1),
+                "block {k} {}: value {} vs {}",
+                gi.0,
+                gi.1,
+                wi.1
+            );
         }
         // Limits wherever the daemon's calibration was done when it judged the block.
         if g.2.iter().all(|i| i.2.is_some()) {
@@ -222,12 +223,20 @@ fn a_replayed_recording_gives_the_blocks_analyze_prints() {
             for (gi, wi) in g.2.iter().zip(&w.2) {
                 let (ga, wa) = (gi.2.expect("alert"), wi.2.expect("analyze has limits"));
                 let (gd, wd) = (gi.3.expect("danger"), wi.3.expect("danger"));
-                assert!(close(ga, wa) && close(gd, wd), "block {k} {}: {gi:?} vs {wi:?}", gi.0);
+                assert!(
+                    close(ga, wa) && close(gd, wd),
+                    "block {k} {}: {gi:?} vs {wi:?}",
+                    gi.0
+                );
             }
         }
     }
     // The first block starts the calibration in both; the others are judged.
-    assert!(judged >= want.len() - 2, "judged {judged} of {}", want.len());
+    assert!(
+        judged >= want.len() - 2,
+        "judged {judged} of {}",
+        want.len()
+    );
     // And the fault from 20 s on is raised the same way where both judged every block.
     if judged == want.len() - 1 {
         for (g, w) in got.iter().zip(&want) {

@@ -18,45 +18,15 @@ use std::os::unix::net::UnixDatagram;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::mpsc;
-use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use common::{ChildGuard, DAEMON_WAIT, WAIT, free_port};
+use common::{ChildGuard, DAEMON_WAIT, Lines, WAIT, free_port};
 use cyclomon::service::codec;
 use cyclomon::service::keys::Topics;
 use cyclomon::service::proto::Status;
 use serde_json::Value;
 
 const BIN: &str = env!("CARGO_BIN_EXE_cyclomon");
-
-/// Collects a child's stderr lines on a thread.
-#[derive(Clone, Default)]
-struct Lines(Arc<Mutex<Vec<String>>>);
-
-impl Lines {
-    fn follow(stream: impl std::io::Read + Send + 'static) -> Self {
-        let lines = Self::default();
-        let l = lines.clone();
-        std::thread::spawn(move || {
-            for line in BufReader::new(stream).lines().map_while(Result::ok) {
-                l.0.lock().unwrap_or_else(|e| e.into_inner()).push(line);
-            }
-        });
-        lines
-    }
-
-    fn text(&self) -> String {
-        self.0.lock().unwrap_or_else(|e| e.into_inner()).join("\n")
-    }
-
-    /// Whether `needle` shows within [`WAIT`].
-    fn show(&self, needle: &str) -> bool {
-        common::wait_until(WAIT, Duration::from_millis(50), || {
-            self.text().contains(needle).then_some(())
-        })
-        .is_some()
-    }
-}
 
 /// A fake systemd notification socket.
 struct NotifySocket {

@@ -10,8 +10,8 @@ use std::fmt::Write as _;
 use std::time::Duration;
 
 use common::IngestPeer;
-use cyclomon::service::config::AngleSource;
 use cyclomon::pipeline::SensorEvent;
+use cyclomon::service::config::AngleSource;
 
 const FS: f64 = 10_000.0;
 const N: usize = 5_500;

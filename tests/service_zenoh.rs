@@ -12,8 +12,8 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use common::{ChildGuard, WAIT};
-use cyclomon::service::config::{AlarmEncoding, Settings};
 use cyclomon::pipeline::SensorEvent;
+use cyclomon::service::config::{AlarmEncoding, Settings};
 use cyclomon::service::ingest::{Ingest, MachineQueue, RejectReason};
 use cyclomon::service::keys::Topics;
 use cyclomon::service::metrics::{Metrics, Readiness};

@@ -13,8 +13,8 @@ use std::process::{Child, Command, ExitStatus, Output, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-use cyclomon::service::config::{Settings, ZenohSettings};
 use cyclomon::pipeline::SensorEvent;
+use cyclomon::service::config::{Settings, ZenohSettings};
 use cyclomon::service::ingest::{Ingest, MachineQueue};
 use cyclomon::service::metrics::Metrics;
 use cyclomon::service::session;
@@ -92,6 +92,49 @@ pub fn free_port() -> u16 {
 /// The Zenoh endpoint `tcp/127.0.0.1:{port}`.
 pub fn loopback(port: u16) -> String {
     format!("tcp/127.0.0.1:{port}")
+}
+
+/// The lines a child writes to a pipe, collected on a thread as they come.
+#[derive(Clone, Default)]
+pub struct Lines(Arc<std::sync::Mutex<Vec<String>>>);
+
+impl Lines {
+    pub fn follow(stream: impl Read + Send + 'static) -> Self {
+        use std::io::BufRead;
+        let lines = Self::default();
+        let l = lines.clone();
+        std::thread::spawn(move || {
+            for line in std::io::BufReader::new(stream)
+                .lines()
+                .map_while(Result::ok)
+            {
+                l.0.lock().unwrap_or_else(|e| e.into_inner()).push(line);
+            }
+        });
+        lines
+    }
+
+    /// Every line so far.
+    pub fn lines(&self) -> Vec<String> {
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+
+    pub fn text(&self) -> String {
+        self.lines().join("\n")
+    }
+
+    /// Whether `needle` shows within `limit`.
+    pub fn shows_within(&self, needle: &str, limit: Duration) -> bool {
+        wait_until(limit, Duration::from_millis(50), || {
+            self.text().contains(needle).then_some(())
+        })
+        .is_some()
+    }
+
+    /// Whether `needle` shows within [`WAIT`].
+    pub fn show(&self, needle: &str) -> bool {
+        self.shows_within(needle, WAIT)
+    }
 }
 
 /// A child process that is killed (and reaped) when the guard is dropped while it still
