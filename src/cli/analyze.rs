@@ -23,7 +23,6 @@ use std::f64::consts::TAU;
 use std::fmt::Write as _;
 use std::path::PathBuf;
 
-use cyclomon::drive::DriveGeometry;
 use cyclomon::drive::orders::{CharacteristicOrder, OrderOptions};
 use cyclomon::dsp::angle::{AngleUnit, unwrap_all};
 use cyclomon::dsp::frequency::frequency_spectrum;
@@ -433,7 +432,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let settings = config::load(args.config.as_deref())?;
     let template = machine_of(&settings, &args)?;
     let drive = match &args.drive {
-        Some(p) => DriveGeometry::from_file(p)?,
+        Some(p) => cyclomon::io::read_drive(p)?,
         None => template.drive.clone(),
     };
     let pin_fault_discs = args

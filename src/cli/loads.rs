@@ -61,7 +61,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
         )));
     }
     let mut drive = match &args.drive {
-        Some(p) => DriveGeometry::from_file(p)?,
+        Some(p) => cyclomon::io::read_drive(p)?,
         None => DriveGeometry::fca25g29(),
     };
     if let Some(psi) = args.psi {

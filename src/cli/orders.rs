@@ -33,7 +33,7 @@ pub struct Args {
 
 pub fn run(args: Args) -> Result<(), CliError> {
     let drive = match &args.drive {
-        Some(p) => DriveGeometry::from_file(p)?,
+        Some(p) => cyclomon::io::read_drive(p)?,
         None => DriveGeometry::fca25g29(),
     };
     if !(args.speed.is_finite() && args.speed != 0.0) {

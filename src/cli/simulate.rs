@@ -11,6 +11,7 @@ use std::time::Instant;
 
 use cyclomon::drive::{DriveGeometry, FaultKind, FaultKinematics, RollerDefect};
 use cyclomon::error::CliError;
+use cyclomon::io::recording::Recording;
 use cyclomon::io::write::{Format, wav_channel_map, write_recording};
 use cyclomon::model::profile::PiecewiseLinear;
 use cyclomon::model::scenario::parse_snr_db;
@@ -203,7 +204,7 @@ fn parse_fault(spec: &str, drive: &DriveGeometry) -> Result<FaultSpec, CliError>
 
 /// Resolves defaults ← scenario ← flags into a validated configuration.
 fn resolve(args: &Args) -> Result<(DriveGeometry, SimConfig, String), CliError> {
-    let load_drive = |p: &Path| DriveGeometry::from_file(p).map_err(CliError::from);
+    let load_drive = |p: &Path| cyclomon::io::read_drive(p).map_err(CliError::from);
     // The drive is needed to validate the scenario; a scenario's own `drive` key is
     // honoured when --drive is absent.
     let (drive, mut cfg, label) = match &args.scenario {
@@ -376,7 +377,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let engine = sim.engine;
     let (n, sigma) = (sim.accel.len(), sim.noise_sigma);
     let t_sim = t0.elapsed();
-    let rec = sim.into_recording();
+    let rec = Recording::from(sim);
     let map = wav_channel_map(&rec);
     write_recording(&rec, &out)?;
     if !args.quiet {

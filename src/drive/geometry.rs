@@ -102,15 +102,6 @@ impl DriveGeometry {
             .expect("the embedded drive file is valid")
     }
 
-    /// Reads and validates a drive file.
-    pub fn from_file(path: &Path) -> Result<Self, DriveError> {
-        let text = std::fs::read_to_string(path).map_err(|source| DriveError::Read {
-            path: path.to_owned(),
-            source,
-        })?;
-        Self::from_toml_str(&text, path)
-    }
-
     /// Parses and validates a drive description; `path` names it in errors.
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Self, DriveError> {
         let raw: RawDrive = toml::from_str(text).map_err(|e| DriveError::Parse {

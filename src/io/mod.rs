@@ -10,3 +10,14 @@ pub mod plot;
 pub mod read;
 pub mod recording;
 pub mod write;
+
+/// Reads and validates a drive file (the parsing is [`crate::drive::DriveGeometry::from_toml_str`]).
+pub fn read_drive(
+    path: &std::path::Path,
+) -> Result<crate::drive::DriveGeometry, crate::drive::DriveError> {
+    let text = std::fs::read_to_string(path).map_err(|source| crate::drive::DriveError::Read {
+        path: path.to_owned(),
+        source,
+    })?;
+    crate::drive::DriveGeometry::from_toml_str(&text, path)
+}

@@ -63,3 +63,21 @@ impl Recording {
         self.len() as f64 / self.sample_rate_hz
     }
 }
+
+impl From<crate::model::simulator::Simulation> for Recording {
+    /// A simulated record with one accel channel, the angle and the (constant) torque.
+    fn from(sim: crate::model::simulator::Simulation) -> Self {
+        let n = sim.accel.len();
+        Self {
+            sample_rate_hz: sim.fs_hz,
+            start_s: 0.0,
+            accel: vec![AccelChannel {
+                name: String::new(),
+                values: sim.accel,
+            }],
+            angle_rad: Some(sim.angle_rad),
+            tacho_v: None,
+            torque_nm: Some(vec![sim.torque_nm; n]),
+        }
+    }
+}

@@ -252,7 +252,7 @@ mod tests {
             },
         )
         .unwrap();
-        let rec = sim.into_recording();
+        let rec = Recording::from(sim);
         let dir = tempfile::tempdir().unwrap();
         let csv = dir.path().join("s.csv");
         write_recording(&rec, &csv).unwrap();

@@ -321,25 +321,6 @@ pub struct Simulation {
     pub engine: Engine,
 }
 
-impl Simulation {
-    /// As a [`Recording`](crate::io::recording::Recording) with one accel channel, the
-    /// angle and the torque.
-    pub fn into_recording(self) -> crate::io::recording::Recording {
-        let n = self.accel.len();
-        crate::io::recording::Recording {
-            sample_rate_hz: self.fs_hz,
-            start_s: 0.0,
-            accel: vec![crate::io::recording::AccelChannel {
-                name: String::new(),
-                values: self.accel,
-            }],
-            angle_rad: Some(self.angle_rad),
-            tacho_v: None,
-            torque_nm: Some(vec![self.torque_nm; n]),
-        }
-    }
-}
-
 /// How one train's events are weighted.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct Source {

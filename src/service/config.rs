@@ -1059,7 +1059,7 @@ pub fn validate(raw: &RawConfig) -> Result<Settings, Vec<Problem>> {
             } else {
                 raw.base_dir.join(p)
             };
-            match DriveGeometry::from_file(&p) {
+            match crate::io::read_drive(&p) {
                 Ok(d) => Some(d),
                 Err(e) => {
                     c.push(
