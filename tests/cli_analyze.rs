@@ -278,3 +278,27 @@ fn short_record_with_the_default_block_length() {
     assert!((40..87).contains(&r), "fallback block of {r} revolutions");
     assert_eq!(v["order_spectrum"]["blocks"], 1);
 }
+
+/// The defaults `analyze --help` states are the daemon's configuration defaults
+/// (configs/cyclomon.toml, embedded): one place for them (issue 9).
+#[test]
+fn help_states_the_configuration_defaults() {
+    let (code, help, err) = analyze(&["--help"]);
+    assert_eq!(code, 0, "{err}");
+    let help = help.split_whitespace().collect::<Vec<_>>().join(" ");
+    let s = cyclomon::service::config::Settings::defaults().expect("embedded defaults");
+    let a = &s.analysis;
+    let db = |ratio: f64| format!("({} dB)", (20.0 * ratio.log10()).round());
+    for want in [
+        format!("`analysis.samples_per_rev` ({})", a.samples_per_rev),
+        format!("`analysis.revs_per_block` ({}", a.revs_per_block),
+        format!("`analysis.window` ({})", a.window),
+        format!("`analysis.overlap` ({})", a.overlap),
+        format!("`analysis.average_alpha` ({})", a.average_alpha),
+        format!("`analysis.band_bins` ({})", a.band_bins),
+        format!("`thresholds.alert` {}", db(s.thresholds.alert_factor)),
+        format!("`thresholds.danger` {}", db(s.thresholds.danger_factor)),
+    ] {
+        assert!(help.contains(&want), "--help lacks {want:?}:\n{help}");
+    }
+}
