@@ -39,12 +39,16 @@ use zenoh::Wait;
 use zenoh::bytes::Encoding;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::Subscriber;
-use zenoh::qos::CongestionControl;
 use zenoh::query::{Query, Queryable};
+
+mod publishers;
+
+pub use publishers::{OutgoingAlarm, OutgoingPut};
+use publishers::{Outlets, Publishers};
 
 use super::clock::now_ns;
 use super::codec::{decode_protobuf, encode_history, encode_status, protobuf_encoding};
-use super::config::{AlarmEncoding, Settings};
+use super::config::Settings;
 use super::convert::{indicator_set, order_spectra, status_message};
 use super::http::{HttpError, MetricsServer};
 use super::ingest::{Ingest, MachineQueue};
@@ -99,23 +103,6 @@ impl Classify for DaemonError {
     }
 }
 
-/// An alarm on its way to the publisher.
-#[derive(Debug, Clone)]
-pub struct OutgoingAlarm {
-    pub key: String,
-    pub alarm: Alarm,
-    /// When the worker took the event that caused it.
-    pub caused_at: Instant,
-}
-
-/// A spectrum or an indicator set on its way to its publisher.
-#[derive(Debug, Clone)]
-pub struct OutgoingPut {
-    pub key: String,
-    pub payload: Vec<u8>,
-    pub encoding: Encoding,
-}
-
 /// Messages to a machine's worker besides the data.
 enum Control {
     Calibrated(CalibrationOutcome),
@@ -167,13 +154,7 @@ pub struct Daemon {
     token: Option<LivelinessToken>,
     machines: Vec<MachineHandle>,
     calibration: Option<(SyncSender<CalJob>, JoinHandle<()>)>,
-    alarm_task: Option<tokio::task::JoinHandle<()>>,
-    spectrum_task: Option<tokio::task::JoinHandle<()>>,
-    indicator_task: Option<tokio::task::JoinHandle<()>>,
-    indicator_tx: Option<tokio::sync::mpsc::Sender<OutgoingPut>>,
-    alarm_tx: Option<tokio::sync::mpsc::Sender<OutgoingAlarm>>,
-    spectrum_tx: Option<tokio::sync::mpsc::Sender<OutgoingPut>>,
-    local_alarms: tokio::sync::broadcast::Sender<Alarm>,
+    publishers: Publishers,
     feed: WatchdogFeed,
 }
 
@@ -244,21 +225,7 @@ impl Daemon {
             "Zenoh session open."
         );
 
-        // Publishers.
-        let (alarm_tx, alarm_rx) = tokio::sync::mpsc::channel(settings.queues.alarm);
-        let (local_alarms, _) = tokio::sync::broadcast::channel(1024);
-        let alarm_task = tokio::spawn(alarm_publisher(
-            session.clone(),
-            alarm_rx,
-            settings.zenoh.alarm_encoding,
-            Arc::clone(&metrics),
-            local_alarms.clone(),
-        ));
-        let (spectrum_tx, spectrum_rx) = tokio::sync::mpsc::channel(settings.queues.spectrum);
-        let spectrum_task = tokio::spawn(spectrum_publisher(session.clone(), spectrum_rx));
-        // Indicator sets (small, one per block) do not wait behind the spectra.
-        let (indicator_tx, indicator_rx) = tokio::sync::mpsc::channel(settings.queues.spectrum);
-        let indicator_task = tokio::spawn(spectrum_publisher(session.clone(), indicator_rx));
+        let (publishers, outlets) = Publishers::start(&session, &settings, &metrics);
 
         // Ingest and its queues.
         let (ingest, queues) = Ingest::new(&settings, Arc::clone(&metrics));
@@ -341,9 +308,7 @@ impl Daemon {
                 topics: topics.clone(),
                 instance: settings.zenoh.instance.clone(),
                 history_len: settings.alarms.history_len,
-                alarm_tx: alarm_tx.clone(),
-                spectrum_tx: spectrum_tx.clone(),
-                indicator_tx: indicator_tx.clone(),
+                outlets: outlets.clone(),
                 cal_tx: cal_tx.clone(),
                 busy: Duration::ZERO,
                 last_block_end_ns: None,
@@ -510,13 +475,7 @@ impl Daemon {
             token: Some(token),
             machines,
             calibration: Some((cal_tx, cal_thread)),
-            alarm_task: Some(alarm_task),
-            spectrum_task: Some(spectrum_task),
-            indicator_task: Some(indicator_task),
-            indicator_tx: Some(indicator_tx),
-            alarm_tx: Some(alarm_tx),
-            spectrum_tx: Some(spectrum_tx),
-            local_alarms,
+            publishers,
             feed,
         })
     }
@@ -544,7 +503,7 @@ impl Daemon {
 
     /// Every alarm as it is published (for `demo`; a slow reader loses the oldest).
     pub fn subscribe_alarms(&self) -> tokio::sync::broadcast::Receiver<Alarm> {
-        self.local_alarms.subscribe()
+        self.publishers.subscribe_alarms()
     }
 
     /// The machines' current status.
@@ -656,23 +615,9 @@ impl Daemon {
             let left = deadline.saturating_duration_since(tokio::time::Instant::now());
             let _ = tokio::time::timeout(left, tokio::task::spawn_blocking(move || t.join())).await;
         }
-        // 4. Flush the alarm queue, then the spectra.
-        self.alarm_tx = None;
-        self.spectrum_tx = None;
-        self.indicator_tx = None;
-        for task in [
-            self.alarm_task.take(),
-            self.indicator_task.take(),
-            self.spectrum_task.take(),
-        ]
-        .into_iter()
-        .flatten()
-        {
-            let left = deadline.saturating_duration_since(tokio::time::Instant::now());
-            if tokio::time::timeout(left, task).await.is_err() {
-                tracing::warn!("A publisher did not flush within the grace time.");
-                in_time = false;
-            }
+        // 4. Flush the alarm queue, then the indicator sets and the spectra.
+        if !self.publishers.flush(deadline).await {
+            in_time = false;
         }
         // 5. Queryables, token, session, metrics server.
         for q in self.queryables.drain(..) {
@@ -743,50 +688,6 @@ fn parse_ack(encoding: &str, payload: &[u8]) -> Result<(Option<String>, String),
     Ok((indicator, a.operator))
 }
 
-async fn alarm_publisher(
-    session: Session,
-    mut rx: tokio::sync::mpsc::Receiver<OutgoingAlarm>,
-    form: AlarmEncoding,
-    metrics: Arc<Metrics>,
-    local: tokio::sync::broadcast::Sender<Alarm>,
-) {
-    while let Some(a) = rx.recv().await {
-        match session::put_alarm(&session, &a.key, &a.alarm, form).await {
-            Ok(()) => {
-                metrics
-                    .alarm_publish_latency
-                    .observe(a.caused_at.elapsed().as_secs_f64());
-                let level = super::proto::Level::try_from(a.alarm.level)
-                    .map_or("unspecified", |l| l.name());
-                metrics
-                    .alarms_published
-                    .with_label_values(&[&a.alarm.machine, level])
-                    .inc();
-            }
-            Err(e) => tracing::error!(error = %e, "Alarm put failed."),
-        }
-        let _ = local.send(a.alarm);
-    }
-}
-
-async fn spectrum_publisher(session: Session, mut rx: tokio::sync::mpsc::Receiver<OutgoingPut>) {
-    while let Some(OutgoingPut {
-        key,
-        payload,
-        encoding,
-    }) = rx.recv().await
-    {
-        if let Err(e) = session
-            .put(key.as_str(), payload)
-            .encoding(encoding)
-            .congestion_control(CongestionControl::Drop)
-            .await
-        {
-            tracing::debug!(error = %e, key, "Spectrum put failed.");
-        }
-    }
-}
-
 fn calibration_thread(
     rx: Receiver<CalJob>,
     controls: Arc<Mutex<Vec<SyncSender<Control>>>>,
@@ -846,9 +747,7 @@ struct Worker {
     topics: Topics,
     instance: String,
     history_len: usize,
-    alarm_tx: tokio::sync::mpsc::Sender<OutgoingAlarm>,
-    spectrum_tx: tokio::sync::mpsc::Sender<OutgoingPut>,
-    indicator_tx: tokio::sync::mpsc::Sender<OutgoingPut>,
+    outlets: Outlets,
     cal_tx: SyncSender<CalJob>,
     /// Time spent in the pipeline since the last block.
     busy: Duration,
@@ -1010,14 +909,14 @@ impl Worker {
             }
         }
         self.put_spectrum(
-            &self.indicator_tx,
+            &self.outlets.indicator,
             self.topics.indicators(&id),
             indicator_set(&id, b).encode_to_vec(),
             names::INDICATOR_SET,
         );
         for s in order_spectra(&id, b) {
             self.put_spectrum(
-                &self.spectrum_tx,
+                &self.outlets.spectrum,
                 self.topics.spectrum(&id),
                 s.encode_to_vec(),
                 names::ORDER_SPECTRUM,
@@ -1071,7 +970,7 @@ impl Worker {
             alarm,
             caused_at,
         };
-        if let Err(e) = self.alarm_tx.try_send(o) {
+        if let Err(e) = self.outlets.alarm.try_send(o) {
             self.metrics
                 .queue_dropped
                 .with_label_values(&[&id, "alarm"])
