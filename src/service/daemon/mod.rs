@@ -25,10 +25,9 @@
 //! queue is flushed, the queryables and the liveliness token go, the session is
 //! closed — all within the grace time.
 
-use std::collections::VecDeque;
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -42,14 +41,15 @@ use zenoh::pubsub::Subscriber;
 use zenoh::query::{Query, Queryable};
 
 mod publishers;
+mod worker;
 
+use publishers::Publishers;
 pub use publishers::{OutgoingAlarm, OutgoingPut};
-use publishers::{Outlets, Publishers};
+use worker::{Control, Inlets, Shared, Worker, WorkerContext, lock};
 
 use super::clock::now_ns;
 use super::codec::{decode_protobuf, encode_history, encode_status, protobuf_encoding};
 use super::config::Settings;
-use super::convert::{indicator_set, order_spectra, status_message};
 use super::http::{HttpError, MetricsServer};
 use super::ingest::{Ingest, MachineQueue};
 use super::keys::Topics;
@@ -60,11 +60,9 @@ use super::session::{self, SessionError};
 use crate::drive::efficiency::efficiency;
 use crate::drive::loads::LoadForm;
 use crate::error::{Classify, ExitCode};
-use crate::monitor::calibration::{BaselineSource, CalibrationJob, CalibrationOutcome};
+use crate::monitor::calibration::{BaselineSource, CalibrationJob};
 use crate::monitor::{ModelBaseline, OperatingPoint, SettingsError};
-use crate::pipeline::{
-    AlarmRecord, BlockRecord, MachinePipeline, Outbox, PipelineSettings, SensorEvent,
-};
+use crate::pipeline::MachinePipeline;
 
 /// How often a worker wakes without data (timeouts, control messages, heartbeat).
 const TICK: Duration = Duration::from_millis(100);
@@ -101,24 +99,6 @@ impl Classify for DaemonError {
             Self::Metrics(_) | Self::Thread(_) => ExitCode::Runtime,
         }
     }
-}
-
-/// Messages to a machine's worker besides the data.
-enum Control {
-    Calibrated(CalibrationOutcome),
-    Ack {
-        indicator: Option<String>,
-        who: String,
-        reply: Option<tokio::sync::oneshot::Sender<AcknowledgementResult>>,
-    },
-    Reload(Box<PipelineSettings>),
-}
-
-/// What the queryables read: kept up to date by the machine's worker.
-#[derive(Debug, Default)]
-struct Shared {
-    status: Status,
-    history: VecDeque<Alarm>,
 }
 
 /// One machine as the daemon holds it.
@@ -279,6 +259,14 @@ impl Daemon {
         readiness.set_calibrated();
 
         // Workers.
+        let context = WorkerContext {
+            metrics: Arc::clone(&metrics),
+            topics: topics.clone(),
+            instance: settings.zenoh.instance.clone(),
+            history_len: settings.alarms.history_len,
+            outlets,
+            calibration: cal_tx.clone(),
+        };
         let mut machines = Vec::new();
         let mut queues: Vec<Option<MachineQueue>> = queues.into_iter().map(Some).collect();
         for p in pipelines {
@@ -297,27 +285,19 @@ impl Daemon {
             for q in ["spectrum", "alarm", "control"] {
                 metrics.queue_dropped.with_label_values(&[&id, q]);
             }
-            let mut worker = Worker {
-                pipeline: p,
-                index: machines.len(),
+            let inlets = Inlets {
                 events: queue.events,
                 control: ctl_rx,
-                shared: Arc::clone(&shared),
-                heartbeat,
-                metrics: Arc::clone(&metrics),
-                topics: topics.clone(),
-                instance: settings.zenoh.instance.clone(),
-                history_len: settings.alarms.history_len,
-                outlets: outlets.clone(),
-                cal_tx: cal_tx.clone(),
-                busy: Duration::ZERO,
-                last_block_end_ns: None,
             };
-            worker.publish_status(now_ns());
-            let thread = std::thread::Builder::new()
-                .name(format!("cyclomon-{id}"))
-                .spawn(move || worker.run())
-                .map_err(DaemonError::Thread)?;
+            let worker = Worker::new(
+                p,
+                machines.len(),
+                inlets,
+                Arc::clone(&shared),
+                heartbeat,
+                context.clone(),
+            );
+            let thread = worker.spawn().map_err(DaemonError::Thread)?;
             controls
                 .lock()
                 .unwrap_or_else(|e| e.into_inner())
@@ -644,10 +624,6 @@ impl Daemon {
     }
 }
 
-fn lock(m: &Mutex<Shared>) -> std::sync::MutexGuard<'_, Shared> {
-    m.lock().unwrap_or_else(|e| e.into_inner())
-}
-
 fn transport(what: &'static str, key: &str, e: impl std::fmt::Display) -> DaemonError {
     DaemonError::Session(SessionError::Transport {
         what,
@@ -733,256 +709,4 @@ fn calibration_thread(
         }
     }
     beat.retire();
-}
-
-/// One machine's worker thread.
-struct Worker {
-    pipeline: MachinePipeline,
-    index: usize,
-    events: Receiver<SensorEvent>,
-    control: Receiver<Control>,
-    shared: Arc<Mutex<Shared>>,
-    heartbeat: Heartbeat,
-    metrics: Arc<Metrics>,
-    topics: Topics,
-    instance: String,
-    history_len: usize,
-    outlets: Outlets,
-    cal_tx: SyncSender<CalJob>,
-    /// Time spent in the pipeline since the last block.
-    busy: Duration,
-    /// End of the previous block [ns, data time]: blocks overlap, so the work per block
-    /// is measured against the machine time between block ends.
-    last_block_end_ns: Option<i64>,
-}
-
-impl Worker {
-    fn run(mut self) {
-        let mut out = Outbox::default();
-        self.pipeline.start_clock(now_ns());
-        let mut last_tick = Instant::now();
-        loop {
-            self.heartbeat.beat();
-            while let Ok(c) = self.control.try_recv() {
-                self.on_control(c, &mut out);
-            }
-            match self.events.recv_timeout(TICK) {
-                Ok(ev) => {
-                    let caused_at = Instant::now();
-                    self.pipeline.handle(ev, now_ns(), &mut out);
-                    self.busy += caused_at.elapsed();
-                    self.flush(&mut out, caused_at);
-                }
-                Err(RecvTimeoutError::Timeout) => {}
-                Err(RecvTimeoutError::Disconnected) => break,
-            }
-            if last_tick.elapsed() >= TICK {
-                last_tick = Instant::now();
-                self.pipeline.tick(now_ns(), &mut out);
-                self.flush(&mut out, last_tick);
-            }
-        }
-        // Shutting down: the queue is drained (disconnected only once empty).
-        while let Ok(c) = self.control.try_recv() {
-            self.on_control(c, &mut out);
-        }
-        self.flush(&mut out, Instant::now());
-        self.publish_status(now_ns());
-        tracing::info!(machine = %self.pipeline.id(), blocks = self.pipeline.blocks(), "Worker finished.");
-        self.heartbeat.retire();
-    }
-
-    fn on_control(&mut self, c: Control, out: &mut Outbox) {
-        let id = self.pipeline.id().to_string();
-        match c {
-            Control::Calibrated(outcome) => {
-                let ok = outcome.result.is_ok();
-                match self.pipeline.complete(outcome) {
-                    Ok(()) if ok => self.metrics.calibrations.with_label_values(&[&id]).inc(),
-                    Ok(()) => {}
-                    Err(e) => tracing::warn!(machine = %id, error = %e, "Calibration not used."),
-                }
-                self.publish_status(now_ns());
-            }
-            Control::Ack {
-                indicator,
-                who,
-                reply,
-            } => {
-                let r = self
-                    .pipeline
-                    .acknowledge(indicator.as_deref(), now_ns(), out);
-                let result = match r {
-                    Ok(cleared) => AcknowledgementResult {
-                        cleared,
-                        error: String::new(),
-                    },
-                    Err(e) => AcknowledgementResult {
-                        cleared: vec![],
-                        error: e.to_string(),
-                    },
-                };
-                tracing::info!(machine = %id, operator = %who, indicator = ?indicator, cleared = ?result.cleared, error = %result.error, "Acknowledgement.");
-                self.flush(out, Instant::now());
-                if let Some(tx) = reply {
-                    let _ = tx.send(result);
-                }
-            }
-            Control::Reload(ps) => match self.pipeline.reload(&ps) {
-                Ok(()) => {
-                    tracing::info!(machine = %id, "Settings reloaded; alarm state kept.");
-                    self.publish_status(now_ns());
-                }
-                Err(e) => tracing::error!(machine = %id, error = %e, "Reload refused."),
-            },
-        }
-    }
-
-    /// Publishes and records what the pipeline produced.
-    fn flush(&mut self, out: &mut Outbox, caused_at: Instant) {
-        if out.is_empty() {
-            return;
-        }
-        let id = self.pipeline.id().to_string();
-        for n in out.notes.drain(..) {
-            tracing::warn!(machine = %id, "{n}");
-        }
-        for (job, source) in out.jobs.drain(..) {
-            let j = CalJob {
-                machine: self.index,
-                job,
-                source,
-            };
-            match self.cal_tx.try_send(j) {
-                Ok(()) => {}
-                Err(TrySendError::Full(j)) | Err(TrySendError::Disconnected(j)) => {
-                    // Never lose a job: run it here (this machine waits, the others go on).
-                    let outcome = j.job.run(j.source.as_ref());
-                    let ok = outcome.result.is_ok();
-                    if self.pipeline.complete(outcome).is_ok() && ok {
-                        self.metrics.calibrations.with_label_values(&[&id]).inc();
-                    }
-                }
-            }
-        }
-        // Alarms first: encoding the block's spectra must not delay them.
-        let alarms: Vec<AlarmRecord> = out.alarms.drain(..).collect();
-        for a in &alarms {
-            self.on_alarm(a, caused_at);
-        }
-        let blocks: Vec<BlockRecord> = out.blocks.drain(..).collect();
-        for b in &blocks {
-            self.on_block(b);
-        }
-        if !blocks.is_empty() || !alarms.is_empty() {
-            self.publish_status(now_ns());
-        }
-    }
-
-    fn on_block(&mut self, b: &BlockRecord) {
-        let id = self.pipeline.id().to_string();
-        let m = &self.metrics;
-        let span_s = match self.last_block_end_ns {
-            Some(prev) if b.block_end_ns > prev => (b.block_end_ns - prev) as f64 * 1e-9,
-            _ => b.duration_s,
-        };
-        self.last_block_end_ns = Some(b.block_end_ns);
-        m.observe_block(&id, self.busy.as_secs_f64(), span_s);
-        self.busy = Duration::ZERO;
-        m.shaft_speed.with_label_values(&[&id]).set(b.speed_hz);
-        for i in &b.indicators {
-            if i.value.is_finite() {
-                m.indicator_value
-                    .with_label_values(&[&id, &i.name])
-                    .set(i.value);
-            }
-            if i.alert.is_finite() && i.danger.is_finite() {
-                m.indicator_threshold
-                    .with_label_values(&[&id, &i.name, "alert"])
-                    .set(i.alert);
-                m.indicator_threshold
-                    .with_label_values(&[&id, &i.name, "danger"])
-                    .set(i.danger);
-            }
-            if let Some(v) = super::proto::Level::from(i.level).gauge_value() {
-                m.alarm_level.with_label_values(&[&id, &i.name]).set(v);
-            }
-        }
-        self.put_spectrum(
-            &self.outlets.indicator,
-            self.topics.indicators(&id),
-            indicator_set(&id, b).encode_to_vec(),
-            names::INDICATOR_SET,
-        );
-        for s in order_spectra(&id, b) {
-            self.put_spectrum(
-                &self.outlets.spectrum,
-                self.topics.spectrum(&id),
-                s.encode_to_vec(),
-                names::ORDER_SPECTRUM,
-            );
-        }
-    }
-
-    /// Queues a spectrum or an indicator set; a full queue drops it and counts the drop.
-    fn put_spectrum(
-        &self,
-        queue: &tokio::sync::mpsc::Sender<OutgoingPut>,
-        key: String,
-        bytes: Vec<u8>,
-        schema: &str,
-    ) {
-        let put = OutgoingPut {
-            key,
-            payload: bytes,
-            encoding: protobuf_encoding(schema),
-        };
-        if queue.try_send(put).is_err() {
-            self.metrics
-                .queue_dropped
-                .with_label_values(&[self.pipeline.id(), "spectrum"])
-                .inc();
-        }
-    }
-
-    fn on_alarm(&mut self, a: &AlarmRecord, caused_at: Instant) {
-        let alarm = Alarm::from(a);
-        tracing::info!(
-            machine = %a.machine,
-            indicator = %a.indicator,
-            level = a.level.as_str(),
-            previous = a.previous_level.as_str(),
-            value = a.value,
-            alert = a.alert,
-            reason = ?a.reason,
-            "Alarm."
-        );
-        {
-            let mut s = lock(&self.shared);
-            s.history.push_back(alarm.clone());
-            while s.history.len() > self.history_len {
-                s.history.pop_front();
-            }
-        }
-        let id = self.pipeline.id().to_string();
-        let o = OutgoingAlarm {
-            key: self.topics.alarm(&id),
-            alarm,
-            caused_at,
-        };
-        if let Err(e) = self.outlets.alarm.try_send(o) {
-            self.metrics
-                .queue_dropped
-                .with_label_values(&[&id, "alarm"])
-                .inc();
-            tracing::error!(machine = %id, error = %e, "Alarm queue full: alarm not published (it is in the history).");
-        }
-    }
-
-    fn publish_status(&mut self, now: i64) {
-        let st = self.pipeline.status_record();
-        self.metrics
-            .set_machine_state(&st.machine, st.level.as_str());
-        lock(&self.shared).status = status_message(&st, &self.instance, now);
-    }
 }

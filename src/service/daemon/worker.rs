@@ -1,0 +1,374 @@
+//! A machine's worker thread: takes the machine's sensor events from its ingest queue and
+//! its control messages (calibration outcomes, acknowledgements, reloads), runs them
+//! through the machine's [`MachinePipeline`] and hands on what comes out: alarms to the
+//! alarm queue and the history, spectra and indicator sets to their queues, calibration
+//! jobs to the calibration thread, values to the metrics, the status to the queryables.
+//! The conversions to protobuf are [`crate::service::convert`]'s; the worker only calls
+//! them and queues the result.
+
+use std::collections::VecDeque;
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use prost::Message;
+
+use super::CalJob;
+use super::TICK;
+use super::publishers::{OutgoingAlarm, OutgoingPut, Outlets};
+use crate::monitor::calibration::CalibrationOutcome;
+use crate::pipeline::PipelineSettings;
+use crate::pipeline::{AlarmRecord, BlockRecord, MachinePipeline, Outbox, SensorEvent};
+use crate::service::clock::now_ns;
+use crate::service::codec::protobuf_encoding;
+use crate::service::convert::{indicator_set, order_spectra, status_message};
+use crate::service::keys::Topics;
+use crate::service::metrics::Metrics;
+use crate::service::notify::Heartbeat;
+use crate::service::proto::{AcknowledgementResult, Alarm, Level, Status, names};
+
+/// Messages to a machine's worker besides the data.
+pub(super) enum Control {
+    Calibrated(CalibrationOutcome),
+    Ack {
+        indicator: Option<String>,
+        who: String,
+        reply: Option<tokio::sync::oneshot::Sender<AcknowledgementResult>>,
+    },
+    Reload(Box<PipelineSettings>),
+}
+
+/// What the queryables read: kept up to date by the machine's worker.
+#[derive(Debug, Default)]
+pub(super) struct Shared {
+    pub status: Status,
+    pub history: VecDeque<Alarm>,
+}
+
+/// Locks a machine's [`Shared`], poisoned or not (a reader must never take the daemon down).
+pub(super) fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// What every worker gets the same of.
+#[derive(Clone)]
+pub(super) struct WorkerContext {
+    pub metrics: Arc<Metrics>,
+    pub topics: Topics,
+    /// `zenoh.instance`, for the status.
+    pub instance: String,
+    /// `alarms.history_len`: how many alarms the history queryable keeps.
+    pub history_len: usize,
+    pub outlets: Outlets,
+    /// The calibration thread's job queue.
+    pub calibration: SyncSender<CalJob>,
+}
+
+/// What a worker reads: its machine's ingest queue and its control queue.
+pub(super) struct Inlets {
+    pub events: Receiver<SensorEvent>,
+    pub control: Receiver<Control>,
+}
+
+/// The pipeline's work against the machine time it covers (`observe_block`).
+#[derive(Default)]
+struct Load {
+    /// Time spent in the pipeline since the last block.
+    busy: Duration,
+    /// End of the previous block [ns, data time]: blocks overlap, so the work per block
+    /// is measured against the machine time between block ends.
+    last_block_end_ns: Option<i64>,
+}
+
+impl Load {
+    /// At the end of block `b`: the time spent on it and the machine time it stands for,
+    /// both in s; the count of busy time starts again.
+    fn block_done(&mut self, b: &BlockRecord) -> (f64, f64) {
+        let span_s = match self.last_block_end_ns {
+            Some(prev) if b.block_end_ns > prev => (b.block_end_ns - prev) as f64 * 1e-9,
+            _ => b.duration_s,
+        };
+        self.last_block_end_ns = Some(b.block_end_ns);
+        let busy_s = self.busy.as_secs_f64();
+        self.busy = Duration::ZERO;
+        (busy_s, span_s)
+    }
+}
+
+/// One machine's worker thread.
+pub(super) struct Worker {
+    pipeline: MachinePipeline,
+    /// The machine's place in the configuration (where the calibration thread sends back).
+    index: usize,
+    inlets: Inlets,
+    shared: Arc<Mutex<Shared>>,
+    heartbeat: Heartbeat,
+    ctx: WorkerContext,
+    load: Load,
+}
+
+impl Worker {
+    pub fn new(
+        pipeline: MachinePipeline,
+        index: usize,
+        inlets: Inlets,
+        shared: Arc<Mutex<Shared>>,
+        heartbeat: Heartbeat,
+        ctx: WorkerContext,
+    ) -> Self {
+        Self {
+            pipeline,
+            index,
+            inlets,
+            shared,
+            heartbeat,
+            ctx,
+            load: Load::default(),
+        }
+    }
+
+    /// Publishes the first status (so the queryables answer at once) and starts the thread.
+    pub fn spawn(mut self) -> std::io::Result<JoinHandle<()>> {
+        self.publish_status(now_ns());
+        std::thread::Builder::new()
+            .name(format!("cyclomon-{}", self.pipeline.id()))
+            .spawn(move || self.run())
+    }
+
+    fn run(mut self) {
+        let mut out = Outbox::default();
+        self.pipeline.start_clock(now_ns());
+        let mut last_tick = Instant::now();
+        loop {
+            self.heartbeat.beat();
+            while let Ok(c) = self.inlets.control.try_recv() {
+                self.on_control(c, &mut out);
+            }
+            match self.inlets.events.recv_timeout(TICK) {
+                Ok(ev) => {
+                    let caused_at = Instant::now();
+                    self.pipeline.handle(ev, now_ns(), &mut out);
+                    self.load.busy += caused_at.elapsed();
+                    self.flush(&mut out, caused_at);
+                }
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => break,
+            }
+            if last_tick.elapsed() >= TICK {
+                last_tick = Instant::now();
+                self.pipeline.tick(now_ns(), &mut out);
+                self.flush(&mut out, last_tick);
+            }
+        }
+        // Shutting down: the queue is drained (disconnected only once empty).
+        while let Ok(c) = self.inlets.control.try_recv() {
+            self.on_control(c, &mut out);
+        }
+        self.flush(&mut out, Instant::now());
+        self.publish_status(now_ns());
+        tracing::info!(machine = %self.pipeline.id(), blocks = self.pipeline.blocks(), "Worker finished.");
+        self.heartbeat.retire();
+    }
+
+    fn on_control(&mut self, c: Control, out: &mut Outbox) {
+        let id = self.pipeline.id().to_string();
+        match c {
+            Control::Calibrated(outcome) => {
+                let ok = outcome.result.is_ok();
+                match self.pipeline.complete(outcome) {
+                    Ok(()) if ok => self
+                        .ctx
+                        .metrics
+                        .calibrations
+                        .with_label_values(&[&id])
+                        .inc(),
+                    Ok(()) => {}
+                    Err(e) => tracing::warn!(machine = %id, error = %e, "Calibration not used."),
+                }
+                self.publish_status(now_ns());
+            }
+            Control::Ack {
+                indicator,
+                who,
+                reply,
+            } => {
+                let r = self
+                    .pipeline
+                    .acknowledge(indicator.as_deref(), now_ns(), out);
+                let result = match r {
+                    Ok(cleared) => AcknowledgementResult {
+                        cleared,
+                        error: String::new(),
+                    },
+                    Err(e) => AcknowledgementResult {
+                        cleared: vec![],
+                        error: e.to_string(),
+                    },
+                };
+                tracing::info!(machine = %id, operator = %who, indicator = ?indicator, cleared = ?result.cleared, error = %result.error, "Acknowledgement.");
+                self.flush(out, Instant::now());
+                if let Some(tx) = reply {
+                    let _ = tx.send(result);
+                }
+            }
+            Control::Reload(ps) => match self.pipeline.reload(&ps) {
+                Ok(()) => {
+                    tracing::info!(machine = %id, "Settings reloaded; alarm state kept.");
+                    self.publish_status(now_ns());
+                }
+                Err(e) => tracing::error!(machine = %id, error = %e, "Reload refused."),
+            },
+        }
+    }
+
+    /// Publishes and records what the pipeline produced.
+    fn flush(&mut self, out: &mut Outbox, caused_at: Instant) {
+        if out.is_empty() {
+            return;
+        }
+        let id = self.pipeline.id().to_string();
+        for n in out.notes.drain(..) {
+            tracing::warn!(machine = %id, "{n}");
+        }
+        for (job, source) in out.jobs.drain(..) {
+            let j = CalJob {
+                machine: self.index,
+                job,
+                source,
+            };
+            match self.ctx.calibration.try_send(j) {
+                Ok(()) => {}
+                Err(TrySendError::Full(j)) | Err(TrySendError::Disconnected(j)) => {
+                    // Never lose a job: run it here (this machine waits, the others go on).
+                    let outcome = j.job.run(j.source.as_ref());
+                    let ok = outcome.result.is_ok();
+                    if self.pipeline.complete(outcome).is_ok() && ok {
+                        self.ctx
+                            .metrics
+                            .calibrations
+                            .with_label_values(&[&id])
+                            .inc();
+                    }
+                }
+            }
+        }
+        // Alarms first: encoding the block's spectra must not delay them.
+        let alarms: Vec<AlarmRecord> = out.alarms.drain(..).collect();
+        for a in &alarms {
+            self.on_alarm(a, caused_at);
+        }
+        let blocks: Vec<BlockRecord> = out.blocks.drain(..).collect();
+        for b in &blocks {
+            self.on_block(b);
+        }
+        if !blocks.is_empty() || !alarms.is_empty() {
+            self.publish_status(now_ns());
+        }
+    }
+
+    fn on_block(&mut self, b: &BlockRecord) {
+        let id = self.pipeline.id().to_string();
+        let (busy_s, span_s) = self.load.block_done(b);
+        let m = &self.ctx.metrics;
+        m.observe_block(&id, busy_s, span_s);
+        m.shaft_speed.with_label_values(&[&id]).set(b.speed_hz);
+        for i in &b.indicators {
+            if i.value.is_finite() {
+                m.indicator_value
+                    .with_label_values(&[&id, &i.name])
+                    .set(i.value);
+            }
+            if i.alert.is_finite() && i.danger.is_finite() {
+                m.indicator_threshold
+                    .with_label_values(&[&id, &i.name, "alert"])
+                    .set(i.alert);
+                m.indicator_threshold
+                    .with_label_values(&[&id, &i.name, "danger"])
+                    .set(i.danger);
+            }
+            if let Some(v) = Level::from(i.level).gauge_value() {
+                m.alarm_level.with_label_values(&[&id, &i.name]).set(v);
+            }
+        }
+        self.put_spectrum(
+            &self.ctx.outlets.indicator,
+            self.ctx.topics.indicators(&id),
+            indicator_set(&id, b).encode_to_vec(),
+            names::INDICATOR_SET,
+        );
+        for s in order_spectra(&id, b) {
+            self.put_spectrum(
+                &self.ctx.outlets.spectrum,
+                self.ctx.topics.spectrum(&id),
+                s.encode_to_vec(),
+                names::ORDER_SPECTRUM,
+            );
+        }
+    }
+
+    /// Queues a spectrum or an indicator set; a full queue drops it and counts the drop.
+    fn put_spectrum(
+        &self,
+        queue: &tokio::sync::mpsc::Sender<OutgoingPut>,
+        key: String,
+        bytes: Vec<u8>,
+        schema: &str,
+    ) {
+        let put = OutgoingPut {
+            key,
+            payload: bytes,
+            encoding: protobuf_encoding(schema),
+        };
+        if queue.try_send(put).is_err() {
+            self.ctx
+                .metrics
+                .queue_dropped
+                .with_label_values(&[self.pipeline.id(), "spectrum"])
+                .inc();
+        }
+    }
+
+    fn on_alarm(&mut self, a: &AlarmRecord, caused_at: Instant) {
+        let alarm = Alarm::from(a);
+        tracing::info!(
+            machine = %a.machine,
+            indicator = %a.indicator,
+            level = a.level.as_str(),
+            previous = a.previous_level.as_str(),
+            value = a.value,
+            alert = a.alert,
+            reason = ?a.reason,
+            "Alarm."
+        );
+        {
+            let mut s = lock(&self.shared);
+            s.history.push_back(alarm.clone());
+            while s.history.len() > self.ctx.history_len {
+                s.history.pop_front();
+            }
+        }
+        let id = self.pipeline.id().to_string();
+        let o = OutgoingAlarm {
+            key: self.ctx.topics.alarm(&id),
+            alarm,
+            caused_at,
+        };
+        if let Err(e) = self.ctx.outlets.alarm.try_send(o) {
+            self.ctx
+                .metrics
+                .queue_dropped
+                .with_label_values(&[&id, "alarm"])
+                .inc();
+            tracing::error!(machine = %id, error = %e, "Alarm queue full: alarm not published (it is in the history).");
+        }
+    }
+
+    fn publish_status(&mut self, now: i64) {
+        let st = self.pipeline.status_record();
+        self.ctx
+            .metrics
+            .set_machine_state(&st.machine, st.level.as_str());
+        lock(&self.shared).status = status_message(&st, &self.ctx.instance, now);
+    }
+}
