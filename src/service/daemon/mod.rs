@@ -27,10 +27,10 @@
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, sync_channel};
+use std::sync::mpsc::{SyncSender, sync_channel};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use prost::Message;
 use zenoh::Session;
@@ -40,9 +40,11 @@ use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::Subscriber;
 use zenoh::query::{Query, Queryable};
 
+mod calibration;
 mod publishers;
 mod worker;
 
+use calibration::{CalibrationThread, startup_calibration};
 use publishers::Publishers;
 pub use publishers::{OutgoingAlarm, OutgoingPut};
 use worker::{Control, Inlets, Shared, Worker, WorkerContext, lock};
@@ -54,14 +56,11 @@ use super::http::{HttpError, MetricsServer};
 use super::ingest::{Ingest, MachineQueue};
 use super::keys::Topics;
 use super::metrics::{Metrics, MetricsError, Readiness};
-use super::notify::{Heartbeat, WatchdogFeed};
+use super::notify::WatchdogFeed;
 use super::proto::{Acknowledgement, AcknowledgementResult, Alarm, AlarmHistory, Status, names};
 use super::session::{self, SessionError};
-use crate::drive::efficiency::efficiency;
-use crate::drive::loads::LoadForm;
 use crate::error::{Classify, ExitCode};
-use crate::monitor::calibration::{BaselineSource, CalibrationJob};
-use crate::monitor::{ModelBaseline, OperatingPoint, SettingsError};
+use crate::monitor::SettingsError;
 use crate::pipeline::MachinePipeline;
 
 /// How often a worker wakes without data (timeouts, control messages, heartbeat).
@@ -133,16 +132,9 @@ pub struct Daemon {
     queryables: Vec<Queryable<()>>,
     token: Option<LivelinessToken>,
     machines: Vec<MachineHandle>,
-    calibration: Option<(SyncSender<CalJob>, JoinHandle<()>)>,
+    calibration: Option<CalibrationThread>,
     publishers: Publishers,
     feed: WatchdogFeed,
-}
-
-/// A job for the calibration thread.
-struct CalJob {
-    machine: usize,
-    job: CalibrationJob,
-    source: Arc<ModelBaseline>,
 }
 
 impl Daemon {
@@ -210,52 +202,9 @@ impl Daemon {
         // Ingest and its queues.
         let (ingest, queues) = Ingest::new(&settings, Arc::clone(&metrics));
 
-        // Calibration thread.
-        let (cal_tx, cal_rx) = sync_channel::<CalJob>(settings.machines.len().max(1) * 16);
-        let controls: Arc<Mutex<Vec<SyncSender<Control>>>> = Arc::new(Mutex::new(Vec::new()));
-        let cal_metrics = Arc::clone(&metrics);
-        let cal_controls = Arc::clone(&controls);
-        let machine_ids: Vec<String> = settings.machines.iter().map(|m| m.id.clone()).collect();
-        let cal_beat = feed.register("calibration");
-        let cal_thread = std::thread::Builder::new()
-            .name("cyclomon-calibration".into())
-            .spawn(move || {
-                calibration_thread(cal_rx, cal_controls, machine_ids, cal_metrics, cal_beat)
-            })
-            .map_err(DaemonError::Thread)?;
+        let (calibration, controls) = CalibrationThread::start(&settings, &metrics, &feed)?;
 
-        // Start-up calibration: the model runs for every machine at a nominal point
-        // (the geometric mean of its speed window, its initial torque, 25.6 kHz) before
-        // we call ourselves ready; a model that cannot run fails the start here.
-        let checks: Vec<_> = settings
-            .machines
-            .iter()
-            .zip(&pipelines)
-            .map(|(m, p)| {
-                let ps = p.settings().clone();
-                let id = m.id.clone();
-                let speed = (m.speed_min_hz * m.speed_max_hz).sqrt();
-                let torque = m.torque.initial_nm();
-                let drive = m.drive.clone();
-                tokio::task::spawn_blocking(move || {
-                    let src = ps.baseline(25_600.0);
-                    let r = src.baseline(&OperatingPoint::new(speed, torque));
-                    let eta = efficiency(&drive, &drive.efficiency, LoadForm::default(), 720);
-                    (id, r.map(|_| ()), eta.overall)
-                })
-            })
-            .collect();
-        for c in checks {
-            let (id, r, eta) = c.await.map_err(|e| DaemonError::Model {
-                machine: "?".into(),
-                message: e.to_string(),
-            })?;
-            r.map_err(|e| DaemonError::Model {
-                machine: id.clone(),
-                message: e.to_string(),
-            })?;
-            metrics.efficiency.with_label_values(&[&id]).set(eta);
-        }
+        startup_calibration(&settings, &pipelines, &metrics).await?;
         readiness.set_calibrated();
 
         // Workers.
@@ -265,7 +214,7 @@ impl Daemon {
             instance: settings.zenoh.instance.clone(),
             history_len: settings.alarms.history_len,
             outlets,
-            calibration: cal_tx.clone(),
+            calibration: calibration.jobs(),
         };
         let mut machines = Vec::new();
         let mut queues: Vec<Option<MachineQueue>> = queues.into_iter().map(Some).collect();
@@ -298,10 +247,7 @@ impl Daemon {
                 context.clone(),
             );
             let thread = worker.spawn().map_err(DaemonError::Thread)?;
-            controls
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .push(ctl_tx.clone());
+            controls.push(ctl_tx.clone());
             machines.push(MachineHandle {
                 id,
                 control: ctl_tx,
@@ -454,7 +400,7 @@ impl Daemon {
             queryables,
             token: Some(token),
             machines,
-            calibration: Some((cal_tx, cal_thread)),
+            calibration: Some(calibration),
             publishers,
             feed,
         })
@@ -590,10 +536,8 @@ impl Daemon {
             }
         }
         // 3. Calibration thread: its queue closes with the workers' senders.
-        if let Some((tx, t)) = self.calibration.take() {
-            drop(tx);
-            let left = deadline.saturating_duration_since(tokio::time::Instant::now());
-            let _ = tokio::time::timeout(left, tokio::task::spawn_blocking(move || t.join())).await;
+        if let Some(c) = self.calibration.take() {
+            c.stop(deadline).await;
         }
         // 4. Flush the alarm queue, then the indicator sets and the spectra.
         if !self.publishers.flush(deadline).await {
@@ -662,51 +606,4 @@ fn parse_ack(encoding: &str, payload: &[u8]) -> Result<(Option<String>, String),
         .map_err(|e| format!("acknowledgement: {e}"))?;
     let indicator = (!a.indicator.is_empty()).then_some(a.indicator);
     Ok((indicator, a.operator))
-}
-
-fn calibration_thread(
-    rx: Receiver<CalJob>,
-    controls: Arc<Mutex<Vec<SyncSender<Control>>>>,
-    machines: Vec<String>,
-    metrics: Arc<Metrics>,
-    beat: Heartbeat,
-) {
-    loop {
-        beat.beat();
-        let j = match rx.recv_timeout(TICK) {
-            Ok(j) => j,
-            Err(RecvTimeoutError::Timeout) => continue,
-            Err(RecvTimeoutError::Disconnected) => break,
-        };
-        let t = Instant::now();
-        let outcome = j.job.run(j.source.as_ref());
-        let machine = machines.get(j.machine).map_or("?", String::as_str);
-        match &outcome.result {
-            Ok(_) => tracing::info!(
-                machine,
-                calibration_id = %outcome.job.id,
-                speed_hz = outcome.job.centre.speed_hz,
-                torque_nm = outcome.job.centre.torque_nm,
-                seconds = t.elapsed().as_secs_f64(),
-                "Model calibration done."
-            ),
-            Err(e) => {
-                metrics
-                    .calibration_failures
-                    .with_label_values(&[machine])
-                    .inc();
-                tracing::error!(machine, calibration_id = %outcome.job.id, error = %e, "Model calibration failed.");
-            }
-        }
-        let ctl = controls
-            .lock()
-            .unwrap_or_else(|e| e.into_inner())
-            .get(j.machine)
-            .cloned();
-        if let Some(ctl) = ctl {
-            // Blocking: a calibration outcome must not be lost.
-            let _ = ctl.send(Control::Calibrated(outcome));
-        }
-    }
-    beat.retire();
 }

@@ -14,12 +14,13 @@ use std::time::{Duration, Instant};
 
 use prost::Message;
 
-use super::CalJob;
 use super::TICK;
+use super::calibration::CalJob;
 use super::publishers::{OutgoingAlarm, OutgoingPut, Outlets};
 use crate::monitor::calibration::CalibrationOutcome;
-use crate::pipeline::PipelineSettings;
-use crate::pipeline::{AlarmRecord, BlockRecord, MachinePipeline, Outbox, SensorEvent};
+use crate::pipeline::{
+    AlarmRecord, BlockRecord, MachinePipeline, Outbox, PipelineSettings, SensorEvent,
+};
 use crate::service::clock::now_ns;
 use crate::service::codec::protobuf_encoding;
 use crate::service::convert::{indicator_set, order_spectra, status_message};
