@@ -32,32 +32,29 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use prost::Message;
 use zenoh::Session;
-use zenoh::Wait;
-use zenoh::bytes::Encoding;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::Subscriber;
-use zenoh::query::{Query, Queryable};
+use zenoh::query::Queryable;
 
 mod calibration;
 mod publishers;
+mod queryables;
 mod worker;
 
 use calibration::{CalibrationThread, startup_calibration};
 use publishers::Publishers;
 pub use publishers::{OutgoingAlarm, OutgoingPut};
+use queryables::Answers;
 use worker::{Control, Inlets, Shared, Worker, WorkerContext, lock};
 
-use super::clock::now_ns;
-use super::codec::{decode_protobuf, encode_history, encode_status, protobuf_encoding};
 use super::config::Settings;
 use super::http::{HttpError, MetricsServer};
 use super::ingest::{Ingest, MachineQueue};
 use super::keys::Topics;
 use super::metrics::{Metrics, MetricsError, Readiness};
 use super::notify::WatchdogFeed;
-use super::proto::{Acknowledgement, AcknowledgementResult, Alarm, AlarmHistory, Status, names};
+use super::proto::{Alarm, Status};
 use super::session::{self, SessionError};
 use crate::error::{Classify, ExitCode};
 use crate::monitor::SettingsError;
@@ -256,121 +253,17 @@ impl Daemon {
             });
         }
 
-        // Queryables and the acknowledgement key.
-        let encoding = settings.zenoh.alarm_encoding;
-        let mut queryables = Vec::new();
-        let mut ack_subscribers = Vec::new();
-        let rt = tokio::runtime::Handle::current();
-        for m in &machines {
-            let shared = Arc::clone(&m.shared);
-            let q = session
-                .declare_queryable(topics.status(&m.id))
-                .callback(move |query| {
-                    let mut st = lock(&shared).status.clone();
-                    st.time_ns = now_ns();
-                    let (bytes, enc) = encode_status(&st, encoding);
-                    reply(&query, bytes, enc);
-                })
-                .await
-                .map_err(|e| transport("declare_queryable", &topics.status(&m.id), e))?;
-            queryables.push(q);
-            let shared = Arc::clone(&m.shared);
-            let id = m.id.clone();
-            let q = session
-                .declare_queryable(topics.alarm_history(&m.id))
-                .callback(move |query| {
-                    let h = AlarmHistory {
-                        machine: id.clone(),
-                        alarms: lock(&shared).history.iter().cloned().collect(),
-                    };
-                    let (bytes, enc) = encode_history(&h, encoding);
-                    reply(&query, bytes, enc);
-                })
-                .await
-                .map_err(|e| transport("declare_queryable", &topics.alarm_history(&m.id), e))?;
-            queryables.push(q);
-            // Acknowledgement: a put (fire and forget) or a query (answered with the result).
-            let ctl = m.control.clone();
-            let id = m.id.clone();
-            let ack_metrics = Arc::clone(&metrics);
-            let s = session
-                .declare_subscriber(topics.alarm_ack(&m.id))
-                .callback(move |sample| {
-                    let enc = sample.encoding().to_string();
-                    let payload = sample.payload().to_bytes();
-                    match parse_ack(&enc, &payload) {
-                        Ok((indicator, who)) => {
-                            let c = Control::Ack {
-                                indicator,
-                                who,
-                                reply: None,
-                            };
-                            if ctl.try_send(c).is_err() {
-                                ack_metrics
-                                    .queue_dropped
-                                    .with_label_values(&[&id, "control"])
-                                    .inc();
-                            }
-                        }
-                        Err(e) => {
-                            tracing::warn!(machine = %id, error = %e, "Acknowledgement refused.")
-                        }
-                    }
-                })
-                .await
-                .map_err(|e| transport("declare_subscriber", &topics.alarm_ack(&m.id), e))?;
-            ack_subscribers.push(s);
-            let ctl = m.control.clone();
-            let rt = rt.clone();
-            let q = session
-                .declare_queryable(topics.alarm_ack(&m.id))
-                .callback(move |query| {
-                    let enc = query.encoding().map(|e| e.to_string()).unwrap_or_default();
-                    let payload = query
-                        .payload()
-                        .map(|p| p.to_bytes().to_vec())
-                        .unwrap_or_default();
-                    let parsed = parse_ack(&enc, &payload);
-                    let ctl = ctl.clone();
-                    rt.spawn(async move {
-                        let result = match parsed {
-                            Err(e) => AcknowledgementResult {
-                                cleared: vec![],
-                                error: e,
-                            },
-                            Ok((indicator, who)) => {
-                                let (tx, rx) = tokio::sync::oneshot::channel();
-                                let c = Control::Ack {
-                                    indicator,
-                                    who,
-                                    reply: Some(tx),
-                                };
-                                if ctl.try_send(c).is_err() {
-                                    AcknowledgementResult {
-                                        cleared: vec![],
-                                        error: "the machine's worker is busy; try again".into(),
-                                    }
-                                } else {
-                                    match tokio::time::timeout(Duration::from_secs(5), rx).await {
-                                        Ok(Ok(r)) => r,
-                                        _ => AcknowledgementResult {
-                                            cleared: vec![],
-                                            error: "the machine's worker did not answer".into(),
-                                        },
-                                    }
-                                }
-                            }
-                        };
-                        let _ = query
-                            .reply(query.key_expr().clone(), result.encode_to_vec())
-                            .encoding(protobuf_encoding(names::ACKNOWLEDGEMENT_RESULT))
-                            .await;
-                    });
-                })
-                .await
-                .map_err(|e| transport("declare_queryable", &topics.alarm_ack(&m.id), e))?;
-            queryables.push(q);
-        }
+        let Answers {
+            queryables,
+            ack_subscribers,
+        } = queryables::declare(
+            &session,
+            &topics,
+            &machines,
+            &metrics,
+            settings.zenoh.alarm_encoding,
+        )
+        .await?;
 
         let subscribers = ingest.declare_subscribers(&session).await?;
         readiness.set_subscriptions_declared();
@@ -574,36 +467,4 @@ fn transport(what: &'static str, key: &str, e: impl std::fmt::Display) -> Daemon
         key: key.to_string(),
         detail: e.to_string(),
     })
-}
-
-fn reply(query: &Query, bytes: Vec<u8>, enc: Encoding) {
-    if let Err(e) = query
-        .reply(query.key_expr().clone(), bytes)
-        .encoding(enc)
-        .wait()
-    {
-        tracing::debug!(error = %e, key = %query.key_expr(), "Reply failed.");
-    }
-}
-
-/// An acknowledgement payload: protobuf `Acknowledgement`, JSON `{"indicator": …,
-/// "operator": …}`, or empty (every latched indicator). Returns (indicator, who).
-fn parse_ack(encoding: &str, payload: &[u8]) -> Result<(Option<String>, String), String> {
-    if payload.is_empty() {
-        return Ok((None, String::new()));
-    }
-    if encoding.starts_with("application/json") || encoding.starts_with("text/json") {
-        let v: serde_json::Value = serde_json::from_slice(payload)
-            .map_err(|e| format!("acknowledgement: not valid JSON: {e}"))?;
-        let indicator = v["indicator"]
-            .as_str()
-            .filter(|s| !s.is_empty())
-            .map(String::from);
-        let who = v["operator"].as_str().unwrap_or("").to_string();
-        return Ok((indicator, who));
-    }
-    let a: Acknowledgement = decode_protobuf(encoding, names::ACKNOWLEDGEMENT, payload)
-        .map_err(|e| format!("acknowledgement: {e}"))?;
-    let indicator = (!a.indicator.is_empty()).then_some(a.indicator);
-    Ok((indicator, a.operator))
 }
