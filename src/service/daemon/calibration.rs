@@ -15,7 +15,7 @@ use crate::monitor::calibration::{BaselineSource, CalibrationJob};
 use crate::monitor::{ModelBaseline, OperatingPoint};
 use crate::pipeline::MachinePipeline;
 use crate::service::config::Settings;
-use crate::service::metrics::Metrics;
+use crate::service::metrics::{Metrics, Readiness};
 use crate::service::notify::{Heartbeat, WatchdogFeed};
 
 /// A job for the calibration thread.
@@ -136,11 +136,12 @@ fn run(
 /// Start-up calibration: the model runs for every machine at a nominal point (the
 /// geometric mean of its speed window, its initial torque, 25.6 kHz) before the daemon
 /// calls itself ready; a model that cannot run fails the start here. Sets each machine's
-/// drive efficiency gauge.
+/// drive efficiency gauge, and the readiness flag once all passed.
 pub(super) async fn startup_calibration(
     settings: &Settings,
     pipelines: &[MachinePipeline],
     metrics: &Metrics,
+    readiness: &Readiness,
 ) -> Result<(), DaemonError> {
     let checks: Vec<_> = settings
         .machines
@@ -171,5 +172,6 @@ pub(super) async fn startup_calibration(
         })?;
         metrics.efficiency.with_label_values(&[&id]).set(eta);
     }
+    readiness.set_calibrated();
     Ok(())
 }

@@ -9,7 +9,7 @@
 //!   calibration thread ◀── jobs ── MachinePipeline ──────┤
 //!          └── outcomes ──▶ control queue (bounded) ─────┘
 //!   alarms ──▶ alarm queue (bounded) ──▶ publisher task: put, Block, InteractiveHigh
-//!   spectra, indicator sets ──▶ spectrum queue (bounded) ──▶ put, Drop
+//!   spectra, indicator sets ──▶ spectrum queues (bounded) ──▶ put, Drop
 //!   status / history ──▶ shared snapshot ◀── queryables
 //! ```
 //!
@@ -18,7 +18,22 @@
 //! Every queue is bounded and counts what it drops
 //! (`cyclomon_queue_dropped_total{machine, queue}` with `queue` = `ingest`,
 //! `spectrum`, `alarm`, `control`). An alarm that finds its queue full is still in the
-//! history queryable and the status; the drop is counted and logged.
+//! history queryable and the status; the drop is counted and logged. The daemon only
+//! converts (with [`crate::service::convert`]) and publishes: what a block or an alarm
+//! is, is the pipeline's ([`crate::pipeline`]).
+//!
+//! | file | what it holds |
+//! |------|---------------|
+//! | `mod.rs` | [`Daemon`]: start-up step by step, reload, shutdown |
+//! | `worker.rs` | a machine's worker thread and its handle: pipeline in; alarms, spectra, status, metrics out |
+//! | `calibration.rs` | the start-up model check and the calibration thread |
+//! | `publishers.rs` | the alarm, spectrum and indicator-set publisher tasks and their queues |
+//! | `queryables.rs` | status, alarm history and acknowledgement (put and query) |
+//!
+//! Start-up ([`Daemon::start`]): pipelines, metrics server, session, publishers, ingest
+//! queues, calibration thread, start-up calibration, workers, queryables, sensor
+//! subscribers, liveliness token; `/readyz` is ready once the session is open, the
+//! start-up calibration passed and the sensor subscribers are declared.
 //!
 //! Shutdown ([`Daemon::shutdown`]): the subscribers are undeclared, each worker
 //! handles what is already in its queue and publishes its final status, the alarm
@@ -27,9 +42,7 @@
 
 use std::net::SocketAddr;
 use std::path::PathBuf;
-use std::sync::mpsc::{SyncSender, sync_channel};
-use std::sync::{Arc, Mutex};
-use std::thread::JoinHandle;
+use std::sync::Arc;
 use std::time::Duration;
 
 use zenoh::Session;
@@ -42,11 +55,11 @@ mod publishers;
 mod queryables;
 mod worker;
 
-use calibration::{CalibrationThread, startup_calibration};
+use calibration::{CalibrationThread, Controls, startup_calibration};
 use publishers::Publishers;
 pub use publishers::{OutgoingAlarm, OutgoingPut};
-use queryables::Answers;
-use worker::{Control, Inlets, Shared, Worker, WorkerContext, lock};
+use queryables::{Answers, declare_queryables};
+use worker::{Control, MachineHandle, WorkerContext, lock};
 
 use super::config::Settings;
 use super::http::{HttpError, MetricsServer};
@@ -62,9 +75,6 @@ use crate::pipeline::MachinePipeline;
 
 /// How often a worker wakes without data (timeouts, control messages, heartbeat).
 const TICK: Duration = Duration::from_millis(100);
-
-/// Capacity of each worker's control queue.
-const CONTROL_QUEUE: usize = 256;
 
 /// Why the daemon could not start or run.
 #[derive(Debug, thiserror::Error)]
@@ -97,12 +107,25 @@ impl Classify for DaemonError {
     }
 }
 
-/// One machine as the daemon holds it.
-struct MachineHandle {
-    id: String,
-    control: SyncSender<Control>,
-    shared: Arc<Mutex<Shared>>,
-    thread: Option<JoinHandle<()>>,
+/// The metrics server task (none when `metrics.enabled` is false).
+#[derive(Default)]
+struct MetricsHttp {
+    /// The address actually bound.
+    addr: Option<SocketAddr>,
+    stop: Option<tokio::sync::watch::Sender<bool>>,
+    task: Option<tokio::task::JoinHandle<()>>,
+}
+
+impl MetricsHttp {
+    /// Tells the server to stop and gives it 2 s.
+    async fn stop(&mut self) {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(true);
+        }
+        if let Some(t) = self.task.take() {
+            let _ = tokio::time::timeout(Duration::from_secs(2), t).await;
+        }
+    }
 }
 
 /// Options of a daemon run besides the settings.
@@ -120,9 +143,7 @@ pub struct Daemon {
     session: Session,
     metrics: Arc<Metrics>,
     readiness: Arc<Readiness>,
-    metrics_addr: Option<SocketAddr>,
-    http_stop: Option<tokio::sync::watch::Sender<bool>>,
-    http_task: Option<tokio::task::JoinHandle<()>>,
+    http: MetricsHttp,
     ingest: Option<Arc<Ingest>>,
     subscribers: Vec<Subscriber<()>>,
     ack_subscribers: Vec<Subscriber<()>>,
@@ -144,138 +165,25 @@ impl Daemon {
         let readiness = Arc::new(Readiness::default());
         let topics = Topics::new(settings.zenoh.prefix.clone());
 
-        // Pipelines first: a machine whose settings do not work fails the start.
-        let mut pipelines = Vec::new();
-        for m in &settings.machines {
-            let ps = settings
-                .pipeline(m)
-                .map_err(|source| DaemonError::Settings {
-                    machine: m.id.clone(),
-                    source,
-                })?;
-            let p = MachinePipeline::new(ps).map_err(|source| DaemonError::Settings {
-                machine: m.id.clone(),
-                source,
-            })?;
-            pipelines.push(p);
-        }
-
-        // Metrics server: a port in use fails the start.
-        let (metrics_addr, http_stop, http_task) = if settings.metrics.enabled {
-            let addr = opts.metrics_bind.unwrap_or(settings.metrics.bind);
-            let server =
-                MetricsServer::bind(addr, Arc::clone(&metrics), Arc::clone(&readiness)).await?;
-            let local = server.local_addr();
-            let (tx, mut rx) = tokio::sync::watch::channel(false);
-            let task = tokio::spawn(async move {
-                let stop = async move {
-                    while !*rx.borrow() {
-                        if rx.changed().await.is_err() {
-                            break;
-                        }
-                    }
-                };
-                if let Err(e) = server.serve(stop).await {
-                    tracing::error!(error = %e, "Metrics server stopped.");
-                }
-            });
-            (local, Some(tx), Some(task))
-        } else {
-            (None, None, None)
-        };
-
-        let zcfg = session::daemon_config(&settings.zenoh)?;
-        let session = session::open(zcfg).await?;
-        readiness.set_session_open();
-        tracing::info!(
-            zid = %session.zid(),
-            prefix = %settings.zenoh.prefix,
-            machines = settings.machines.len(),
-            "Zenoh session open."
-        );
-
+        let pipelines = build_pipelines(&settings)?;
+        let http = start_metrics_server(&settings, &opts, &metrics, &readiness).await?;
+        let session = open_session(&settings, &readiness).await?;
         let (publishers, outlets) = Publishers::start(&session, &settings, &metrics);
-
-        // Ingest and its queues.
         let (ingest, queues) = Ingest::new(&settings, Arc::clone(&metrics));
-
         let (calibration, controls) = CalibrationThread::start(&settings, &metrics, &feed)?;
-
-        startup_calibration(&settings, &pipelines, &metrics).await?;
-        readiness.set_calibrated();
-
-        // Workers.
-        let context = WorkerContext {
-            metrics: Arc::clone(&metrics),
-            topics: topics.clone(),
-            instance: settings.zenoh.instance.clone(),
-            history_len: settings.alarms.history_len,
-            outlets,
-            calibration: calibration.jobs(),
-        };
-        let mut machines = Vec::new();
-        let mut queues: Vec<Option<MachineQueue>> = queues.into_iter().map(Some).collect();
-        for p in pipelines {
-            let id = p.id().to_string();
-            let queue = queues
-                .iter_mut()
-                .find(|q| q.as_ref().is_some_and(|q| q.machine == id))
-                .and_then(Option::take);
-            let Some(queue) = queue else {
-                continue;
-            };
-            let (ctl_tx, ctl_rx) = sync_channel(CONTROL_QUEUE);
-            let shared = Arc::new(Mutex::new(Shared::default()));
-            let heartbeat = feed.register(id.clone());
-            metrics.register_machine(&id, &["accel", "encoder", "tacho", "torque"]);
-            for q in ["spectrum", "alarm", "control"] {
-                metrics.queue_dropped.with_label_values(&[&id, q]);
-            }
-            let inlets = Inlets {
-                events: queue.events,
-                control: ctl_rx,
-            };
-            let worker = Worker::new(
-                p,
-                machines.len(),
-                inlets,
-                Arc::clone(&shared),
-                heartbeat,
-                context.clone(),
-            );
-            let thread = worker.spawn().map_err(DaemonError::Thread)?;
-            controls.push(ctl_tx.clone());
-            machines.push(MachineHandle {
-                id,
-                control: ctl_tx,
-                shared,
-                thread: Some(thread),
-            });
-        }
-
+        startup_calibration(&settings, &pipelines, &metrics, &readiness).await?;
+        let context = WorkerContext::new(&settings, &metrics, &topics, outlets, calibration.jobs());
+        let machines = start_workers(pipelines, queues, &context, &feed, &controls)?;
+        let encoding = settings.zenoh.alarm_encoding;
         let Answers {
             queryables,
             ack_subscribers,
-        } = queryables::declare(
-            &session,
-            &topics,
-            &machines,
-            &metrics,
-            settings.zenoh.alarm_encoding,
-        )
-        .await?;
-
-        let subscribers = ingest.declare_subscribers(&session).await?;
-        readiness.set_subscriptions_declared();
-        let token_key = topics.liveliness(&settings.zenoh.instance);
-        let token = session
-            .liveliness()
-            .declare_token(token_key.as_str())
-            .await
-            .map_err(|e| transport("declare_token", &token_key, e))?;
+        } = declare_queryables(&session, &topics, &machines, &metrics, encoding).await?;
+        let subscribers = declare_ingest(&ingest, &session, &readiness).await?;
+        let token = declare_liveliness(&session, &topics, &settings.zenoh.instance).await?;
         tracing::info!(
             instance = %settings.zenoh.instance,
-            metrics = ?metrics_addr,
+            metrics = ?http.addr,
             config = ?opts.config_path,
             "cyclomon is ready."
         );
@@ -284,9 +192,7 @@ impl Daemon {
             session,
             metrics,
             readiness,
-            metrics_addr,
-            http_stop,
-            http_task,
+            http,
             ingest: Some(ingest),
             subscribers,
             ack_subscribers,
@@ -317,7 +223,7 @@ impl Daemon {
 
     /// The metrics server's address, if it serves.
     pub fn metrics_addr(&self) -> Option<SocketAddr> {
-        self.metrics_addr
+        self.http.addr
     }
 
     /// Every alarm as it is published (for `demo`; a slow reader loses the oldest).
@@ -450,12 +356,7 @@ impl Daemon {
         {
             in_time = false;
         }
-        if let Some(tx) = self.http_stop.take() {
-            let _ = tx.send(true);
-        }
-        if let Some(t) = self.http_task.take() {
-            let _ = tokio::time::timeout(Duration::from_secs(2), t).await;
-        }
+        self.http.stop().await;
         tracing::info!(in_time, "Stopped.");
         in_time
     }
@@ -467,4 +368,125 @@ fn transport(what: &'static str, key: &str, e: impl std::fmt::Display) -> Daemon
         key: key.to_string(),
         detail: e.to_string(),
     })
+}
+
+/// The machines' pipelines, first of all: a machine whose settings do not work fails the
+/// start before anything runs.
+fn build_pipelines(settings: &Settings) -> Result<Vec<MachinePipeline>, DaemonError> {
+    let mut pipelines = Vec::new();
+    for m in &settings.machines {
+        let ps = settings
+            .pipeline(m)
+            .map_err(|source| DaemonError::Settings {
+                machine: m.id.clone(),
+                source,
+            })?;
+        let p = MachinePipeline::new(ps).map_err(|source| DaemonError::Settings {
+            machine: m.id.clone(),
+            source,
+        })?;
+        pipelines.push(p);
+    }
+    Ok(pipelines)
+}
+
+/// The metrics server, on `opts.metrics_bind` or `metrics.bind`: a port in use fails the
+/// start.
+async fn start_metrics_server(
+    settings: &Settings,
+    opts: &DaemonOptions,
+    metrics: &Arc<Metrics>,
+    readiness: &Arc<Readiness>,
+) -> Result<MetricsHttp, DaemonError> {
+    if !settings.metrics.enabled {
+        return Ok(MetricsHttp::default());
+    }
+    let addr = opts.metrics_bind.unwrap_or(settings.metrics.bind);
+    let server = MetricsServer::bind(addr, Arc::clone(metrics), Arc::clone(readiness)).await?;
+    let local = server.local_addr();
+    let (tx, mut rx) = tokio::sync::watch::channel(false);
+    let task = tokio::spawn(async move {
+        let stop = async move {
+            while !*rx.borrow() {
+                if rx.changed().await.is_err() {
+                    break;
+                }
+            }
+        };
+        if let Err(e) = server.serve(stop).await {
+            tracing::error!(error = %e, "Metrics server stopped.");
+        }
+    });
+    Ok(MetricsHttp {
+        addr: local,
+        stop: Some(tx),
+        task: Some(task),
+    })
+}
+
+/// The daemon's Zenoh session ([`session::daemon_config`]).
+async fn open_session(settings: &Settings, readiness: &Readiness) -> Result<Session, DaemonError> {
+    let zcfg = session::daemon_config(&settings.zenoh)?;
+    let session = session::open(zcfg).await?;
+    readiness.set_session_open();
+    tracing::info!(
+        zid = %session.zid(),
+        prefix = %settings.zenoh.prefix,
+        machines = settings.machines.len(),
+        "Zenoh session open."
+    );
+    Ok(session)
+}
+
+/// One worker thread per machine that has an ingest queue, in configuration order; each
+/// control queue goes to `controls` for the calibration thread.
+fn start_workers(
+    pipelines: Vec<MachinePipeline>,
+    queues: Vec<MachineQueue>,
+    context: &WorkerContext,
+    feed: &WatchdogFeed,
+    controls: &Controls,
+) -> Result<Vec<MachineHandle>, DaemonError> {
+    let mut machines = Vec::new();
+    let mut queues: Vec<Option<MachineQueue>> = queues.into_iter().map(Some).collect();
+    for p in pipelines {
+        let queue = queues
+            .iter_mut()
+            .find(|q| q.as_ref().is_some_and(|q| q.machine == p.id()))
+            .and_then(Option::take);
+        let Some(queue) = queue else {
+            continue;
+        };
+        let m = MachineHandle::start(p, machines.len(), queue.events, context, feed)
+            .map_err(DaemonError::Thread)?;
+        controls.push(m.control.clone());
+        machines.push(m);
+    }
+    Ok(machines)
+}
+
+/// The sensor subscribers ([`Ingest::declare_subscribers`]), declared last but for the
+/// token: data flows only once everything downstream is in place.
+async fn declare_ingest(
+    ingest: &Arc<Ingest>,
+    session: &Session,
+    readiness: &Readiness,
+) -> Result<Vec<Subscriber<()>>, DaemonError> {
+    let subscribers = ingest.declare_subscribers(session).await?;
+    readiness.set_subscriptions_declared();
+    Ok(subscribers)
+}
+
+/// The liveliness token of this instance: the daemon is there.
+async fn declare_liveliness(
+    session: &Session,
+    topics: &Topics,
+    instance: &str,
+) -> Result<LivelinessToken, DaemonError> {
+    let token_key = topics.liveliness(instance);
+    session
+        .liveliness()
+        .declare_token(token_key.as_str())
+        .await
+        .map_err(|e| transport("declare_token", &token_key, e))
 }

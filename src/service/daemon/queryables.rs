@@ -3,7 +3,7 @@
 //! acknowledgement key, both as a put (fire and forget) and as a query (answered with
 //! the `AcknowledgementResult`), handed to the worker through its control queue.
 
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use prost::Message;
@@ -13,8 +13,8 @@ use zenoh::bytes::Encoding;
 use zenoh::pubsub::Subscriber;
 use zenoh::query::{Query, Queryable};
 
-use super::worker::{Control, lock};
-use super::{DaemonError, MachineHandle, transport};
+use super::worker::{Control, MachineHandle, Shared, lock};
+use super::{DaemonError, transport};
 use crate::service::clock::now_ns;
 use crate::service::codec::{decode_protobuf, encode_history, encode_status, protobuf_encoding};
 use crate::service::config::AlarmEncoding;
@@ -32,7 +32,7 @@ pub(super) struct Answers {
 
 /// Declares, machine after machine, the status and history queryables and the
 /// acknowledgement subscriber and queryable; status and history answer in `encoding`.
-pub(super) async fn declare(
+pub(super) async fn declare_queryables(
     session: &Session,
     topics: &Topics,
     machines: &[MachineHandle],
@@ -43,8 +43,12 @@ pub(super) async fn declare(
     let mut ack_subscribers = Vec::new();
     let rt = tokio::runtime::Handle::current();
     for m in machines {
-        queryables.push(status(session, topics, m, encoding).await?);
-        queryables.push(history(session, topics, m, encoding).await?);
+        let status = move |s: &Mutex<Shared>| status_answer(s, encoding);
+        queryables.push(snapshot_queryable(session, topics.status(&m.id), m, status).await?);
+        let id = m.id.clone();
+        let history = move |s: &Mutex<Shared>| history_answer(&id, s, encoding);
+        let key = topics.alarm_history(&m.id);
+        queryables.push(snapshot_queryable(session, key, m, history).await?);
         ack_subscribers.push(ack_subscriber(session, topics, m, metrics).await?);
         queryables.push(ack_queryable(session, topics, m, rt.clone()).await?);
     }
@@ -54,47 +58,43 @@ pub(super) async fn declare(
     })
 }
 
-/// The machine's status, stamped with the time of the query.
-async fn status(
+/// A queryable on `key` that answers from the machine's snapshot with what `answer`
+/// makes of it (`answer` takes the lock as briefly as it can).
+async fn snapshot_queryable(
     session: &Session,
-    topics: &Topics,
+    key: String,
     m: &MachineHandle,
-    encoding: AlarmEncoding,
+    answer: impl Fn(&Mutex<Shared>) -> (Vec<u8>, Encoding) + Send + Sync + 'static,
 ) -> Result<Queryable<()>, DaemonError> {
     let shared = Arc::clone(&m.shared);
     session
-        .declare_queryable(topics.status(&m.id))
+        .declare_queryable(key.as_str())
         .callback(move |query| {
-            let mut st = lock(&shared).status.clone();
-            st.time_ns = now_ns();
-            let (bytes, enc) = encode_status(&st, encoding);
+            let (bytes, enc) = answer(&shared);
             reply(&query, bytes, enc);
         })
         .await
-        .map_err(|e| transport("declare_queryable", &topics.status(&m.id), e))
+        .map_err(|e| transport("declare_queryable", &key, e))
+}
+
+/// The machine's status, stamped with the time of the query.
+fn status_answer(shared: &Mutex<Shared>, encoding: AlarmEncoding) -> (Vec<u8>, Encoding) {
+    let mut st = lock(shared).status.clone();
+    st.time_ns = now_ns();
+    encode_status(&st, encoding)
 }
 
 /// The machine's last `alarms.history_len` alarms, oldest first.
-async fn history(
-    session: &Session,
-    topics: &Topics,
-    m: &MachineHandle,
+fn history_answer(
+    machine: &str,
+    shared: &Mutex<Shared>,
     encoding: AlarmEncoding,
-) -> Result<Queryable<()>, DaemonError> {
-    let shared = Arc::clone(&m.shared);
-    let id = m.id.clone();
-    session
-        .declare_queryable(topics.alarm_history(&m.id))
-        .callback(move |query| {
-            let h = AlarmHistory {
-                machine: id.clone(),
-                alarms: lock(&shared).history.iter().cloned().collect(),
-            };
-            let (bytes, enc) = encode_history(&h, encoding);
-            reply(&query, bytes, enc);
-        })
-        .await
-        .map_err(|e| transport("declare_queryable", &topics.alarm_history(&m.id), e))
+) -> (Vec<u8>, Encoding) {
+    let h = AlarmHistory {
+        machine: machine.to_string(),
+        alarms: lock(shared).history.iter().cloned().collect(),
+    };
+    encode_history(&h, encoding)
 }
 
 /// An acknowledgement put: handed to the worker if its control queue has room (a full

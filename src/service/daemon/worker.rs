@@ -7,7 +7,7 @@
 //! them and queues the result.
 
 use std::collections::VecDeque;
-use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -23,11 +23,15 @@ use crate::pipeline::{
 };
 use crate::service::clock::now_ns;
 use crate::service::codec::protobuf_encoding;
+use crate::service::config::Settings;
 use crate::service::convert::{indicator_set, order_spectra, status_message};
 use crate::service::keys::Topics;
 use crate::service::metrics::Metrics;
-use crate::service::notify::Heartbeat;
+use crate::service::notify::{Heartbeat, WatchdogFeed};
 use crate::service::proto::{AcknowledgementResult, Alarm, Level, Status, names};
+
+/// Capacity of each worker's control queue.
+const CONTROL_QUEUE: usize = 256;
 
 /// Messages to a machine's worker besides the data.
 pub(super) enum Control {
@@ -47,7 +51,7 @@ pub(super) struct Shared {
     pub history: VecDeque<Alarm>,
 }
 
-/// Locks a machine's [`Shared`], poisoned or not (a reader must never take the daemon down).
+/// Locks a machine's [`Shared`], poisoned or not.
 pub(super) fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
     m.lock().unwrap_or_else(|e| e.into_inner())
 }
@@ -55,21 +59,40 @@ pub(super) fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
 /// What every worker gets the same of.
 #[derive(Clone)]
 pub(super) struct WorkerContext {
-    pub metrics: Arc<Metrics>,
-    pub topics: Topics,
+    metrics: Arc<Metrics>,
+    topics: Topics,
     /// `zenoh.instance`, for the status.
-    pub instance: String,
+    instance: String,
     /// `alarms.history_len`: how many alarms the history queryable keeps.
-    pub history_len: usize,
-    pub outlets: Outlets,
+    history_len: usize,
+    outlets: Outlets,
     /// The calibration thread's job queue.
-    pub calibration: SyncSender<CalJob>,
+    calibration: SyncSender<CalJob>,
+}
+
+impl WorkerContext {
+    pub fn new(
+        settings: &Settings,
+        metrics: &Arc<Metrics>,
+        topics: &Topics,
+        outlets: Outlets,
+        calibration: SyncSender<CalJob>,
+    ) -> Self {
+        Self {
+            metrics: Arc::clone(metrics),
+            topics: topics.clone(),
+            instance: settings.zenoh.instance.clone(),
+            history_len: settings.alarms.history_len,
+            outlets,
+            calibration,
+        }
+    }
 }
 
 /// What a worker reads: its machine's ingest queue and its control queue.
-pub(super) struct Inlets {
-    pub events: Receiver<SensorEvent>,
-    pub control: Receiver<Control>,
+struct Inlets {
+    events: Receiver<SensorEvent>,
+    control: Receiver<Control>,
 }
 
 /// The pipeline's work against the machine time it covers (`observe_block`).
@@ -97,8 +120,61 @@ impl Load {
     }
 }
 
+/// One machine as the daemon holds it: its worker's control queue, snapshot and thread.
+pub(super) struct MachineHandle {
+    pub id: String,
+    pub control: SyncSender<Control>,
+    pub shared: Arc<Mutex<Shared>>,
+    pub thread: Option<JoinHandle<()>>,
+}
+
+impl MachineHandle {
+    /// Starts the worker of the machine at `index` in the configuration, on its `pipeline`
+    /// and its ingest queue `events`: its control queue, its snapshot, its heartbeat, its
+    /// metrics, its first status (so the queryables answer at once), its thread.
+    pub fn start(
+        pipeline: MachinePipeline,
+        index: usize,
+        events: Receiver<SensorEvent>,
+        ctx: &WorkerContext,
+        feed: &WatchdogFeed,
+    ) -> std::io::Result<Self> {
+        let id = pipeline.id().to_string();
+        let (ctl_tx, ctl_rx) = sync_channel(CONTROL_QUEUE);
+        let shared = Arc::new(Mutex::new(Shared::default()));
+        let heartbeat = feed.register(id.clone());
+        let metrics = &ctx.metrics;
+        metrics.register_machine(&id, &["accel", "encoder", "tacho", "torque"]);
+        for q in ["spectrum", "alarm", "control"] {
+            metrics.queue_dropped.with_label_values(&[&id, q]);
+        }
+        let mut worker = Worker {
+            pipeline,
+            index,
+            inlets: Inlets {
+                events,
+                control: ctl_rx,
+            },
+            shared: Arc::clone(&shared),
+            heartbeat,
+            ctx: ctx.clone(),
+            load: Load::default(),
+        };
+        worker.publish_status(now_ns());
+        let thread = std::thread::Builder::new()
+            .name(format!("cyclomon-{id}"))
+            .spawn(move || worker.run())?;
+        Ok(Self {
+            id,
+            control: ctl_tx,
+            shared,
+            thread: Some(thread),
+        })
+    }
+}
+
 /// One machine's worker thread.
-pub(super) struct Worker {
+struct Worker {
     pipeline: MachinePipeline,
     /// The machine's place in the configuration (where the calibration thread sends back).
     index: usize,
@@ -110,33 +186,6 @@ pub(super) struct Worker {
 }
 
 impl Worker {
-    pub fn new(
-        pipeline: MachinePipeline,
-        index: usize,
-        inlets: Inlets,
-        shared: Arc<Mutex<Shared>>,
-        heartbeat: Heartbeat,
-        ctx: WorkerContext,
-    ) -> Self {
-        Self {
-            pipeline,
-            index,
-            inlets,
-            shared,
-            heartbeat,
-            ctx,
-            load: Load::default(),
-        }
-    }
-
-    /// Publishes the first status (so the queryables answer at once) and starts the thread.
-    pub fn spawn(mut self) -> std::io::Result<JoinHandle<()>> {
-        self.publish_status(now_ns());
-        std::thread::Builder::new()
-            .name(format!("cyclomon-{}", self.pipeline.id()))
-            .spawn(move || self.run())
-    }
-
     fn run(mut self) {
         let mut out = Outbox::default();
         self.pipeline.start_clock(now_ns());
