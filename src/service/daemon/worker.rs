@@ -303,17 +303,19 @@ impl Worker {
                 }
             }
         }
-        // Alarms first: encoding the block's spectra must not delay them.
         let alarms: Vec<AlarmRecord> = out.alarms.drain(..).collect();
+        let blocks: Vec<BlockRecord> = out.blocks.drain(..).collect();
+        // The status first: a client that asks for it on receiving an alarm must see the
+        // state the alarm announced (the pipeline is already there).
+        if !blocks.is_empty() || !alarms.is_empty() {
+            self.publish_status(now_ns());
+        }
+        // Then the alarms: encoding the block's spectra must not delay them.
         for a in &alarms {
             self.on_alarm(a, caused_at);
         }
-        let blocks: Vec<BlockRecord> = out.blocks.drain(..).collect();
         for b in &blocks {
             self.on_block(b);
-        }
-        if !blocks.is_empty() || !alarms.is_empty() {
-            self.publish_status(now_ns());
         }
     }
 
