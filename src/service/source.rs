@@ -56,17 +56,7 @@ pub const MAX_BATCH_S: f64 = 10.0;
 /// Why a source could not be set up or stopped publishing.
 #[derive(Debug, thiserror::Error)]
 pub enum SourceError {
-    /// A setting out of range (exit 64).
-    #[error("{what} {value}: {allowed}")]
-    Config {
-        what: &'static str,
-        value: String,
-        allowed: String,
-    },
-    /// The recording cannot be published (exit 65).
-    #[error("the recording cannot be published: {0}")]
-    Recording(String),
-    /// The source refused its settings or its recording (exit 64 or 65).
+    /// A setting out of range (exit 64) or a recording that cannot be published (exit 65).
     #[error(transparent)]
     Feed(#[from] FeedError),
     /// Nobody answered on the endpoint within the wait (exit 1).
@@ -82,8 +72,6 @@ pub enum SourceError {
 impl Classify for SourceError {
     fn exit_code(&self) -> ExitCode {
         match self {
-            Self::Config { .. } => ExitCode::Usage,
-            Self::Recording(_) => ExitCode::DataErr,
             Self::Feed(e) => e.exit_code(),
             Self::Unreachable { .. } => ExitCode::Runtime,
             Self::Session(e) => e.exit_code(),
@@ -299,23 +287,23 @@ pub struct PublishStats {
 fn check_config(cfg: &StreamConfig, source: &dyn SampleSource) -> Result<usize, SourceError> {
     let fs = source.sample_rate_hz();
     if !(fs.is_finite() && fs > 0.0) {
-        return Err(SourceError::Recording(format!(
-            "sample rate {fs} Hz: must be > 0"
-        )));
+        return Err(FeedError::Recording(format!("sample rate {fs} Hz: must be > 0")).into());
     }
     if !(cfg.batch_s.is_finite() && cfg.batch_s > 0.0 && cfg.batch_s <= MAX_BATCH_S) {
-        return Err(SourceError::Config {
+        return Err(FeedError::Config {
             what: "--batch-s",
             value: cfg.batch_s.to_string(),
             allowed: format!("allowed 0 < S ≤ {MAX_BATCH_S}"),
-        });
+        }
+        .into());
     }
     if cfg.accel_channels.len() != source.accel_channels() {
-        return Err(SourceError::Config {
+        return Err(FeedError::Config {
             what: "accelerometer channels",
             value: cfg.accel_channels.join(","),
             allowed: format!("the source has {} channel(s)", source.accel_channels()),
-        });
+        }
+        .into());
     }
     if let Some(c) = cfg.accel_channels.iter().find(|c| {
         c.is_empty()
@@ -323,11 +311,12 @@ fn check_config(cfg: &StreamConfig, source: &dyn SampleSource) -> Result<usize, 
                 .chars()
                 .all(|ch| ch.is_ascii_alphanumeric() || "_-".contains(ch))
     }) {
-        return Err(SourceError::Config {
+        return Err(FeedError::Config {
             what: "channel",
             value: format!("\"{c}\""),
             allowed: "allowed a name of [A-Za-z0-9_-]".into(),
-        });
+        }
+        .into());
     }
     Ok(((cfg.batch_s * fs).round() as usize).max(1))
 }
