@@ -1,0 +1,105 @@
+//! The validated service-side settings: the `[zenoh]`, `[ingest]`, `[queues]`, `[metrics]`
+//! and `[logging]` sections, and [`Settings`], the whole configuration the daemon runs on.
+//! The sections the per-machine pipeline runs on (`[analysis]`, `[thresholds]`, `[alarms]`,
+//! `[machines.ID]`) are the core's types of [`crate::pipeline::settings`].
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+use crate::monitor::SettingsError;
+use crate::pipeline::PipelineSettings;
+use crate::pipeline::settings::{
+    AlarmSettings, AnalysisSettings, MachineSettings, ThresholdSettings,
+};
+
+/// Zenoh session mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ZenohMode {
+    Peer,
+    Client,
+}
+
+impl ZenohMode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Peer => "peer",
+            Self::Client => "client",
+        }
+    }
+}
+
+/// Encoding of alarms and status replies.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AlarmEncoding {
+    Protobuf,
+    Json,
+}
+
+/// `[zenoh]`, validated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ZenohSettings {
+    pub prefix: String,
+    pub mode: ZenohMode,
+    pub listen: Vec<String>,
+    pub connect: Vec<String>,
+    /// A Zenoh JSON5 file that replaces mode/listen/connect (absolute or base-dir relative).
+    pub zenoh_config: Option<PathBuf>,
+    pub alarm_encoding: AlarmEncoding,
+    pub instance: String,
+}
+
+/// `[ingest]`, validated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct IngestSettings {
+    pub max_batch_samples: usize,
+    pub reject_log_interval_s: f64,
+}
+
+/// `[queues]`, validated capacities.
+#[derive(Debug, Clone, PartialEq)]
+pub struct QueueSettings {
+    pub ingest: usize,
+    pub spectrum: usize,
+    pub alarm: usize,
+}
+
+/// `[metrics]`, validated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MetricsSettings {
+    pub enabled: bool,
+    pub bind: SocketAddr,
+}
+
+/// `[logging]`, validated.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoggingSettings {
+    pub level: String,
+    pub json: bool,
+}
+
+/// The validated configuration the daemon runs on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Settings {
+    pub zenoh: ZenohSettings,
+    pub ingest: IngestSettings,
+    pub analysis: AnalysisSettings,
+    pub thresholds: ThresholdSettings,
+    pub alarms: AlarmSettings,
+    pub queues: QueueSettings,
+    pub metrics: MetricsSettings,
+    pub logging: LoggingSettings,
+    /// Sorted by id.
+    pub machines: Vec<MachineSettings>,
+}
+
+impl Settings {
+    /// The machine with this id.
+    pub fn machine(&self, id: &str) -> Option<&MachineSettings> {
+        self.machines.iter().find(|m| m.id == id)
+    }
+
+    /// The pipeline of `machine` under these settings.
+    pub fn pipeline(&self, machine: &MachineSettings) -> Result<PipelineSettings, SettingsError> {
+        PipelineSettings::new(&self.analysis, &self.thresholds, &self.alarms, machine)
+    }
+}
