@@ -106,16 +106,6 @@ pub enum ConfigError {
     },
 }
 
-impl ConfigError {
-    /// The problems (empty for a read error).
-    pub fn problems(&self) -> &[Problem] {
-        match self {
-            Self::Read { .. } => &[],
-            Self::Invalid { problems, .. } => problems,
-        }
-    }
-}
-
 impl Classify for ConfigError {
     fn exit_code(&self) -> ExitCode {
         ExitCode::Usage
