@@ -197,7 +197,7 @@ fn unknown_sections(merged: &config::Config, problems: &mut Vec<Problem>) {
     }
 }
 
-/// Deserialises every `[machines.ID]` table, each probed on top of the example machine when
+/// Deserialises every `[machines.ID]` table, in id order, each probed on top of the example machine when
 /// it fails. Also says whether any machine table failed (its problems then stand for the
 /// "at least one machine" check).
 fn machines(
@@ -209,7 +209,8 @@ fn machines(
     let mut machine_problems = false;
     match merged.get::<Table>("machines") {
         Ok(table) => {
-            for (id, value) in table {
+            // By id, like every other list of problems (the table is a HashMap).
+            for (id, value) in table.into_iter().collect::<BTreeMap<_, _>>() {
                 let path = format!("machines.{id}");
                 match value.clone().try_deserialize::<RawMachine>() {
                     Ok(m) => {
@@ -338,5 +339,38 @@ fn clean_config_message(s: &str) -> String {
     match s.rfind(" for key `") {
         Some(i) => s[..i].to_string(),
         None => s,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn broken_machines_are_reported_in_id_order() {
+        let dir = tempfile::tempdir().expect("tmp");
+        let p = dir.path().join("m.toml");
+        let mut text = String::new();
+        for id in ["zz", "mm", "aa", "qq", "bb"] {
+            text.push_str(&format!(
+                "[machines.{id}]\ndrive = \"fca25g29\"\naccel_channels = [\"a\"]\ntorque_nm = 1\ncolour = 1\n"
+            ));
+        }
+        std::fs::write(&p, text).expect("write");
+        let err = load_with_env(Some(&p), &HashMap::new()).expect_err("unknown keys");
+        let ConfigError::Invalid { problems, .. } = err else {
+            panic!("{err}");
+        };
+        let keys: Vec<&str> = problems.iter().map(|p| p.key.as_str()).collect();
+        assert_eq!(
+            keys,
+            [
+                "machines.aa.colour",
+                "machines.bb.colour",
+                "machines.mm.colour",
+                "machines.qq.colour",
+                "machines.zz.colour"
+            ]
+        );
     }
 }
