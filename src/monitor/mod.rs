@@ -58,4 +58,4 @@ pub use machine::MachineMonitor;
 pub use model_baseline::ModelBaseline;
 pub use operating_point::{BinKey, BinSpec, BinTracker, OperatingPoint};
 pub use quality::{NotOkReason, QualityConfig, QualityVerdict};
-pub use threshold::{Factor, ThresholdFactors, ThresholdSet, Thresholds};
+pub use threshold::{Factor, FactorRepr, ThresholdFactors, ThresholdSet, Thresholds};

@@ -7,7 +7,7 @@
 //! fire on a healthy drive.
 //!
 //! In a settings file a factor is a plain number (`2.0`) or a string with a `dB`
-//! suffix (`"6 dB"`, `"6dB"`, `"-3 dB"` parses but fails validation).
+//! suffix in any case (`"6 dB"`, `"6dB"`, `"6 db"`; `"-3 dB"` parses but fails validation).
 
 use super::level::Level;
 use serde::{Deserialize, Serialize};
@@ -68,12 +68,13 @@ impl FromStr for Factor {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         let t = s.trim();
-        let (num, db) = match t
-            .strip_suffix("dB")
-            .or_else(|| t.strip_suffix("db"))
-            .or_else(|| t.strip_suffix("DB"))
-        {
-            Some(n) => (n.trim(), true),
+        // The `dB` suffix in any case (`dB`, `db`, `DB`, `Db`).
+        let split = t.len().checked_sub(2).filter(|&i| {
+            t.get(i..)
+                .is_some_and(|suffix| suffix.eq_ignore_ascii_case("db"))
+        });
+        let (num, db) = match split {
+            Some(i) => (t[..i].trim(), true),
             None => (t, false),
         };
         let v: f64 = num.parse().map_err(|_| {
@@ -85,10 +86,15 @@ impl FromStr for Factor {
     }
 }
 
-/// How a factor is written in settings: a number or a string.
-#[derive(Serialize, Deserialize)]
-#[serde(untagged)]
-enum FactorRepr {
+/// How a factor is written in settings: a number or a string (parsed by [`Factor`]'s
+/// `FromStr`). Public so that a settings reader can take the text as written and report a
+/// bad factor with its own key.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(
+    untagged,
+    expecting = "expected a factor such as 2.0 or decibels such as \"6 dB\""
+)]
+pub enum FactorRepr {
     Number(f64),
     Text(String),
 }
@@ -290,6 +296,11 @@ mod tests {
         assert_eq!("6 dB".parse::<Factor>().unwrap(), Factor::Db(6.0));
         assert_eq!(" 12dB ".parse::<Factor>().unwrap(), Factor::Db(12.0));
         assert!("six".parse::<Factor>().unwrap_err().contains("dB"));
+        for text in ["6dB", "6 db", "6 DB", "6 Db"] {
+            assert_eq!(text.parse::<Factor>().unwrap(), Factor::Db(6.0), "{text}");
+        }
+        assert!("6 d".parse::<Factor>().is_err());
+        assert!("dB".parse::<Factor>().is_err());
         #[derive(Deserialize)]
         struct T {
             a: Factor,
@@ -299,6 +310,8 @@ mod tests {
         assert_eq!(t.a, Factor::Ratio(2.0));
         assert_eq!(t.b, Factor::Db(12.0));
         assert!(toml::from_str::<T>("a = 2.0\nb = \"lots\"").is_err());
+        let e = toml::from_str::<T>("a = 2.0\nb = true").err().unwrap();
+        assert!(e.to_string().contains("decibels such as"), "{e}");
         // An integer is a ratio too; a string number (an environment override) as well.
         let t: T = toml::from_str("a = 2\nb = \"4.5\"").unwrap();
         assert_eq!((t.a, t.b), (Factor::Ratio(2.0), Factor::Ratio(4.5)));

@@ -44,8 +44,8 @@ pub use crate::pipeline::settings::{
 };
 pub use load::{load, load_raw, load_with_env};
 pub use raw::{
-    RawAlarms, RawAnalysis, RawConfig, RawFactor, RawIngest, RawLogging, RawMachine, RawMetrics,
-    RawQueues, RawThresholds, RawZenoh,
+    RawAlarms, RawAnalysis, RawConfig, RawIngest, RawLogging, RawMachine, RawMetrics, RawQueues,
+    RawThresholds, RawZenoh,
 };
 pub use settings::{
     AlarmEncoding, IngestSettings, LoggingSettings, MetricsSettings, QueueSettings, Settings,

@@ -7,6 +7,8 @@ use std::path::PathBuf;
 
 use serde::Deserialize;
 
+use crate::monitor::FactorRepr;
+
 /// Sections of the top level.
 pub(super) const SECTIONS: [&str; 9] = [
     "zenoh",
@@ -53,20 +55,13 @@ pub struct RawAnalysis {
     pub average_alpha: f64,
 }
 
-/// A factor written as a number (`2.0`) or as amplitude decibels (`"6 dB"`).
-#[derive(Debug, Clone, Deserialize)]
-#[serde(untagged)]
-pub enum RawFactor {
-    Number(f64),
-    Text(String),
-}
-
 /// `[thresholds]` as written.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawThresholds {
-    pub alert: RawFactor,
-    pub danger: RawFactor,
+    /// A number (`2.0`) or amplitude decibels (`"6 dB"`), parsed by validation.
+    pub alert: FactorRepr,
+    pub danger: FactorRepr,
     pub speed_bin_hz: f64,
     pub torque_bin_nm: f64,
 }

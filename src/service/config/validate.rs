@@ -8,15 +8,15 @@ use std::path::{Path, PathBuf};
 use crate::drive::DriveGeometry;
 use crate::drive::orders::OrderOptions;
 use crate::dsp::window::WindowKind;
-use crate::monitor::ScaleMode;
+use crate::monitor::{Factor, FactorRepr, ScaleMode};
 use crate::pipeline::settings::{
     AlarmSettings, AnalysisSettings, AngleSource, MachineSettings, ThresholdSettings, TorqueSource,
 };
 
 use super::Problem;
 use super::raw::{
-    RawAlarms, RawAnalysis, RawConfig, RawFactor, RawIngest, RawLogging, RawMachine, RawMetrics,
-    RawQueues, RawThresholds, RawZenoh,
+    RawAlarms, RawAnalysis, RawConfig, RawIngest, RawLogging, RawMachine, RawMetrics, RawQueues,
+    RawThresholds, RawZenoh,
 };
 use super::settings::{
     AlarmEncoding, IngestSettings, LoggingSettings, MetricsSettings, QueueSettings, Settings,
@@ -258,7 +258,7 @@ fn validate_thresholds(t: &RawThresholds, c: &mut Checker) -> ThresholdSettings 
 }
 
 /// A threshold factor: parsed, and 1 < factor ≤ 1000.
-fn check_factor(c: &mut Checker, key: &str, f: &RawFactor) -> Option<f64> {
+fn check_factor(c: &mut Checker, key: &str, f: &FactorRepr) -> Option<f64> {
     match parse_factor(f) {
         Ok(v) if v.is_finite() && v > 1.0 && v <= 1000.0 => Some(v),
         Ok(v) => {
@@ -557,21 +557,14 @@ pub fn endpoint_is_loopback(ep: &str) -> bool {
             .is_ok_and(|ip| ip.is_loopback())
 }
 
-/// Parses `"6 dB"`, `"6dB"` (amplitude decibels) or a number into a factor.
-pub fn parse_factor(raw: &RawFactor) -> Result<f64, String> {
+/// The ratio of a factor as written: a number, or text that [`Factor`] parses (`"2.5"`,
+/// `"6 dB"`, `"6dB"`: amplitude decibels, ratio 10^(dB/20)).
+pub fn parse_factor(raw: &FactorRepr) -> Result<f64, String> {
     match raw {
-        RawFactor::Number(f) => Ok(*f),
-        RawFactor::Text(t) => {
-            let s = t.trim();
-            let lower = s.to_ascii_lowercase();
-            let parsed = match lower.strip_suffix("db") {
-                Some(num) => num.trim().parse::<f64>().map(|db| 10f64.powf(db / 20.0)),
-                None => s.parse::<f64>(),
-            };
-            parsed.map_err(|_| {
-                format!("\"{t}\": expected a factor such as 2.0 or decibels such as \"6 dB\"")
-            })
-        }
+        FactorRepr::Number(f) => Ok(*f),
+        FactorRepr::Text(t) => t.parse::<Factor>().map(Factor::ratio).map_err(|_| {
+            format!("\"{t}\": expected a factor such as 2.0 or decibels such as \"6 dB\"")
+        }),
     }
 }
 
@@ -581,12 +574,12 @@ mod tests {
 
     #[test]
     fn factors_parse_as_numbers_or_decibels() {
-        assert_eq!(parse_factor(&RawFactor::Number(2.0)), Ok(2.0));
-        let f = parse_factor(&RawFactor::Text("20 dB".into())).expect("dB");
+        assert_eq!(parse_factor(&FactorRepr::Number(2.0)), Ok(2.0));
+        let f = parse_factor(&FactorRepr::Text("20 dB".into())).expect("dB");
         assert!((f - 10.0).abs() < 1e-12);
-        let f = parse_factor(&RawFactor::Text("6dB".into())).expect("dB");
+        let f = parse_factor(&FactorRepr::Text("6dB".into())).expect("dB");
         assert!((f - 1.9952623149688795).abs() < 1e-12);
-        assert!(parse_factor(&RawFactor::Text("loud".into())).is_err());
+        assert!(parse_factor(&FactorRepr::Text("loud".into())).is_err());
     }
 
     #[test]
