@@ -155,24 +155,31 @@ fn defaults_under(user_text: Option<&str>) -> Result<String, Problem> {
 }
 
 /// The `CYCLOMON__SECTION__KEY` layer: names lower-cased, `__` between levels, the values of
-/// [`LIST_KEYS`] split at commas.
+/// [`LIST_KEYS`] split at commas. The `config` crate splits *every* text value once a list
+/// separator is set and no list key is named, so the separator is set only with the list
+/// keys present.
 fn environment(env: &HashMap<String, String>) -> Environment {
     let mut environment = Environment::with_prefix(ENV_PREFIX)
         .prefix_separator("__")
         .separator("__")
-        .try_parsing(true)
-        .list_separator(",");
-    for key in env.keys() {
-        let lower = key.to_lowercase();
-        let Some(path) = lower.strip_prefix("cyclomon__") else {
-            continue;
-        };
-        let path = path.replace("__", ".");
-        if LIST_KEYS
-            .iter()
-            .any(|k| path == *k || path.ends_with(&format!(".{k}")))
-        {
-            environment = environment.with_list_parse_key(&path);
+        .try_parsing(true);
+    let list_paths: Vec<String> = env
+        .keys()
+        .filter_map(|key| {
+            let path = key
+                .to_lowercase()
+                .strip_prefix("cyclomon__")?
+                .replace("__", ".");
+            LIST_KEYS
+                .iter()
+                .any(|k| path == *k || path.ends_with(&format!(".{k}")))
+                .then_some(path)
+        })
+        .collect();
+    if !list_paths.is_empty() {
+        environment = environment.list_separator(",");
+        for path in &list_paths {
+            environment = environment.with_list_parse_key(path);
         }
     }
     environment.source(Some(env.clone().into_iter().collect()))
@@ -372,5 +379,32 @@ mod tests {
                 "machines.zz.colour"
             ]
         );
+    }
+
+    #[test]
+    fn text_overrides_from_the_environment_stay_text_without_a_list_key() {
+        let env: HashMap<String, String> = [
+            ("CYCLOMON__ZENOH__PREFIX", "plant9"),
+            ("CYCLOMON__LOGGING__LEVEL", "debug"),
+            ("CYCLOMON__THRESHOLDS__ALERT", "3 dB"),
+            ("CYCLOMON__THRESHOLDS__DANGER", "9 dB"),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+        let s = load_with_env(None, &env).expect("valid");
+        assert_eq!(s.zenoh.prefix, "plant9");
+        assert_eq!(s.logging.level, "debug");
+        assert!((s.thresholds.alert_factor - 10f64.powf(3.0 / 20.0)).abs() < 1e-12);
+
+        // With a list key as well, both kinds still work.
+        let mut env = env;
+        env.insert(
+            "CYCLOMON__ZENOH__LISTEN".into(),
+            "tcp/127.0.0.1:7001,tcp/127.0.0.1:7002".into(),
+        );
+        let s = load_with_env(None, &env).expect("valid");
+        assert_eq!(s.zenoh.prefix, "plant9");
+        assert_eq!(s.zenoh.listen.len(), 2);
     }
 }
