@@ -618,3 +618,151 @@ async fn the_liveliness_token_lives_as_long_as_the_daemon_which_stops_in_its_gra
     assert!(gone.is_some(), "the token {key} is gone after shutdown");
     common::close(&client).await;
 }
+
+const TWO_MACHINES: &str = "[machines.drive1]\ndrive = \"fca25g29\"\naccel_channels = [\"a1\"]\n\
+     torque_nm = 20.0\n[machines.drive2]\ndrive = \"fca25g29\"\naccel_channels = [\"a1\"]\n\
+     torque_nm = 20.0\n";
+
+/// The forged pair of issue 12: an accelerometer batch at 1e-13 Hz, then an encoder batch
+/// (the pipeline's `drain` indexed out of bounds on it).
+async fn put_poison(sensor: &zenoh::Session, topics: &Topics, round: u64) {
+    let now = cyclomon::service::clock::now_ns();
+    let accel = SampleBatch {
+        sensor_id: "forged-accel".into(),
+        sequence: round,
+        first_sample_ns: now,
+        sample_rate_hz: 1e-13,
+        quantity: Quantity::AccelerationMS2 as i32,
+        values: vec![0.5; 2560],
+    };
+    let angle = cyclomon::service::proto::AngleBatch {
+        sensor_id: "forged-encoder".into(),
+        sequence: round,
+        first_sample_ns: now,
+        sample_rate_hz: FS,
+        angle_rad: (0..2560).map(|i| f64::from(i) * 1e-3).collect(),
+    };
+    for (key, bytes, schema) in [
+        (
+            topics.accel("drive1", "a1"),
+            accel.encode_to_vec(),
+            names::SAMPLE_BATCH,
+        ),
+        (
+            topics.encoder("drive1"),
+            angle.encode_to_vec(),
+            names::ANGLE_BATCH,
+        ),
+    ] {
+        sensor
+            .put(key, bytes)
+            .encoding(codec::protobuf_encoding(schema))
+            .await
+            .expect("put forged batch");
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// Issue 12, item 1: a forged batch pair that made drive1's pipeline panic neither takes
+/// the machine down silently nor stops drive2: drive1 either rejects the batches or goes
+/// `not_ok` with reason `internal_error` (counted in `cyclomon_worker_failures_total`, its
+/// pipeline rebuilt), while drive2 keeps producing blocks.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_panicking_machine_is_contained_and_the_other_goes_on() {
+    let Running {
+        daemon, endpoint, ..
+    } = start_daemon("zpanic", TWO_MACHINES).await;
+    let topics = Topics::new(daemon.settings().zenoh.prefix.clone());
+    let sensor = sensor_session(&endpoint, &topics).await;
+    let m = daemon.metrics();
+    let failures = || m.worker_failures.with_label_values(&["drive1"]).get();
+    let blocks2 = || m.blocks_processed.with_label_values(&["drive2"]).get();
+    assert_eq!(failures(), 0);
+    assert!(
+        m.render()
+            .contains("cyclomon_worker_failures_total{machine=\"drive1\"} 0"),
+        "the failure counter is exported at 0 from the start"
+    );
+
+    let mut cfg = stream(&topics);
+    cfg.machine = "drive2".into();
+    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
+    let s2 = sensor.clone();
+    let publisher = tokio::spawn(async move {
+        let mut sink = ZenohSink { session: &s2 };
+        let stop = async move {
+            let _ = stop_rx.await;
+        };
+        source::publish(
+            &mut sink,
+            &cfg,
+            Box::new(SimSource::new(simulator(None), Some((120.0 * FS) as u64))),
+            stop,
+        )
+        .await
+    });
+
+    put_poison(&sensor, &topics, 1).await;
+    let drive1_rejected = || {
+        RejectReason::ALL
+            .iter()
+            .map(|r| {
+                ["accel", "encoder"]
+                    .iter()
+                    .map(|s| {
+                        m.batches_rejected
+                            .with_label_values(&["drive1", s, r.as_str()])
+                            .get()
+                    })
+                    .sum::<u64>()
+            })
+            .sum::<u64>()
+    };
+    let contained = timeout(WAIT, async {
+        loop {
+            if drive1_rejected() > 0 {
+                return false;
+            }
+            if failures() >= 1 {
+                let st = status_of(&sensor, &topics).await;
+                if level(st.level) == Level::NotOk && st.reason == "internal_error" {
+                    return true;
+                }
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    })
+    .await
+    .unwrap_or_else(|_| {
+        panic!(
+            "drive1 neither rejected the forged batches nor went not_ok/internal_error; metrics:\n{}",
+            m.render()
+        )
+    });
+    if contained {
+        // Restarted from its settings, not given up: still ready (the give-up after
+        // repeated failures is the worker's unit test; no network input reaches it twice).
+        assert!(
+            daemon.readiness().is_ready(),
+            "{:?}",
+            daemon.readiness().missing()
+        );
+    }
+
+    // drive2 goes on: blocks keep coming after drive1's trouble.
+    let before = blocks2();
+    let more = common::wait_until_async(DAEMON_WAIT, Duration::from_millis(100), async || {
+        (blocks2() >= before + 2).then_some(())
+    })
+    .await;
+    assert!(
+        more.is_some(),
+        "drive2 keeps producing blocks ({before} then {})",
+        blocks2()
+    );
+
+    let _ = stop_tx.send(());
+    let _ = timeout(WAIT, publisher).await;
+    common::close(&sensor).await;
+    assert!(daemon.shutdown(Duration::from_secs(10)).await);
+}

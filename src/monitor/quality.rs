@@ -51,10 +51,13 @@ pub enum NotOkReason {
     EncoderStalled,
     /// No encoder stream.
     EncoderMissing,
+    /// The machine's analysis failed (a panic in its pipeline): the daemon restarted it,
+    /// or gave up on it after repeated failures.
+    InternalError,
 }
 
 impl NotOkReason {
-    pub const ALL: [NotOkReason; 7] = [
+    pub const ALL: [NotOkReason; 8] = [
         NotOkReason::NoData,
         NotOkReason::Gap,
         NotOkReason::Nan,
@@ -62,6 +65,7 @@ impl NotOkReason {
         NotOkReason::FlatLine,
         NotOkReason::EncoderStalled,
         NotOkReason::EncoderMissing,
+        NotOkReason::InternalError,
     ];
 
     /// The name used in JSON, logs and the `reason` metric label.
@@ -74,6 +78,7 @@ impl NotOkReason {
             NotOkReason::FlatLine => "flat_line",
             NotOkReason::EncoderStalled => "encoder_stalled",
             NotOkReason::EncoderMissing => "encoder_missing",
+            NotOkReason::InternalError => "internal_error",
         }
     }
 }
@@ -664,7 +669,8 @@ mod tests {
                 "clipping",
                 "flat_line",
                 "encoder_stalled",
-                "encoder_missing"
+                "encoder_missing",
+                "internal_error"
             ]
         );
         for r in NotOkReason::ALL {

@@ -367,6 +367,15 @@ impl MachinePipeline {
         self.finish(out);
     }
 
+    /// Makes the machine `not_ok` for `reason` at once (the daemon: `internal_error`
+    /// after its pipeline failed); the data that ends the fault clears it as usual.
+    pub fn report_fault(&mut self, reason: NotOkReason, now_ns: i64, out: &mut Outbox) {
+        self.reported = Some(reason);
+        self.monitor
+            .report_fault(reason, now_ns, &mut self.transitions);
+        self.finish(out);
+    }
+
     /// Starts the no-data clock (the daemon calls it once at start; the first event
     /// starts it otherwise).
     pub fn start_clock(&mut self, now_ns: i64) {

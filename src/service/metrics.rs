@@ -9,6 +9,7 @@
 //! or a sequence number. Counted per batch or per block, never per sample (except the one
 //! `samples_received_total` increment per batch by its length).
 
+use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use prometheus::{
@@ -40,6 +41,7 @@ pub struct Metrics {
     pub alarms_published: IntCounterVec,
     pub calibrations: IntCounterVec,
     pub calibration_failures: IntCounterVec,
+    pub worker_failures: IntCounterVec,
     pub efficiency: GaugeVec,
     pub processing_load: GaugeVec,
 }
@@ -206,6 +208,12 @@ impl Metrics {
                 "Threshold calibrations that failed.",
                 &["machine"],
             )?,
+            worker_failures: counter(
+                r,
+                "cyclomon_worker_failures_total",
+                "Failures (panics) of a machine's pipeline; each restarts it, until repeated failures stop the machine.",
+                &["machine"],
+            )?,
             efficiency: gauge(
                 r,
                 "cyclomon_efficiency_ratio",
@@ -234,6 +242,7 @@ impl Metrics {
         self.blocks_processed.with_label_values(&[machine]);
         self.calibrations.with_label_values(&[machine]);
         self.calibration_failures.with_label_values(&[machine]);
+        self.worker_failures.with_label_values(&[machine]);
         self.set_machine_state(machine, "starting");
     }
 
@@ -279,12 +288,15 @@ impl Metrics {
 }
 
 /// What `/readyz` waits for: the Zenoh session is open, the subscriptions are declared and
-/// the first calibration is done (issue 5). `/healthz` only says the process serves HTTP.
+/// the first calibration is done (issue 5), and no machine's worker has stopped after
+/// repeated failures (issue 12). `/healthz` only says the process serves HTTP.
 #[derive(Debug, Default)]
 pub struct Readiness {
     session_open: AtomicBool,
     subscriptions_declared: AtomicBool,
     calibrated: AtomicBool,
+    /// Machines whose pipeline failed too often and is no longer run.
+    failed: Mutex<Vec<String>>,
 }
 
 impl Readiness {
@@ -297,12 +309,19 @@ impl Readiness {
     pub fn set_calibrated(&self) {
         self.calibrated.store(true, Ordering::Release);
     }
-    /// All three conditions hold.
+    /// Machine `id`'s worker has given up on its pipeline: not ready until restarted.
+    pub fn set_machine_failed(&self, id: &str) {
+        let mut f = self.failed.lock().unwrap_or_else(|e| e.into_inner());
+        if !f.iter().any(|m| m == id) {
+            f.push(id.to_string());
+        }
+    }
+    /// Every condition holds.
     pub fn is_ready(&self) -> bool {
         self.missing().is_empty()
     }
     /// The conditions that do not hold yet (for the `/readyz` body).
-    pub fn missing(&self) -> Vec<&'static str> {
+    pub fn missing(&self) -> Vec<String> {
         let mut m = Vec::new();
         if !self.session_open.load(Ordering::Acquire) {
             m.push("zenoh session not open");
@@ -313,7 +332,15 @@ impl Readiness {
         if !self.calibrated.load(Ordering::Acquire) {
             m.push("first calibration not done");
         }
-        m
+        let m: Vec<String> = m.into_iter().map(String::from).collect();
+        let failed = self.failed.lock().unwrap_or_else(|e| e.into_inner());
+        m.into_iter()
+            .chain(
+                failed.iter().map(|id| {
+                    format!("machine {id} failed (pipeline stopped after repeated panics)")
+                }),
+            )
+            .collect()
     }
 }
 
@@ -357,6 +384,7 @@ mod tests {
             "cyclomon_block_processing_seconds",
             "cyclomon_alarm_publish_latency_seconds",
             "cyclomon_calibrations_total",
+            "cyclomon_worker_failures_total",
             "cyclomon_efficiency_ratio",
             "cyclomon_processing_load_ratio",
         ] {
@@ -371,6 +399,7 @@ mod tests {
         }
         assert!(text.contains("cyclomon_processing_load_ratio{machine=\"drive1\"} 0.01"));
         assert!(text.contains("cyclomon_machine_state{machine=\"drive1\",state=\"starting\"} 1"));
+        assert!(text.contains("cyclomon_worker_failures_total{machine=\"drive1\"} 0"));
     }
 
     #[test]
@@ -382,5 +411,8 @@ mod tests {
         assert_eq!(r.missing(), vec!["first calibration not done"]);
         r.set_calibrated();
         assert!(r.is_ready());
+        r.set_machine_failed("drive2");
+        assert!(!r.is_ready());
+        assert!(r.missing()[0].contains("drive2"), "{:?}", r.missing());
     }
 }

@@ -172,7 +172,14 @@ impl Daemon {
         let (ingest, queues) = Ingest::new(&settings, Arc::clone(&metrics));
         let (calibration, controls) = CalibrationThread::start(&settings, &metrics, &feed)?;
         startup_calibration(&settings, &pipelines, &metrics, &readiness).await?;
-        let context = WorkerContext::new(&settings, &metrics, &topics, outlets, calibration.jobs());
+        let context = WorkerContext::new(
+            &settings,
+            &metrics,
+            &readiness,
+            &topics,
+            outlets,
+            calibration.jobs(),
+        );
         let machines = start_workers(pipelines, queues, &context, &feed, &controls)?;
         let encoding = settings.zenoh.alarm_encoding;
         let Answers {

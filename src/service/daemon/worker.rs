@@ -5,8 +5,17 @@
 //! jobs to the calibration thread, values to the metrics, the status to the queryables.
 //! The conversions to protobuf are [`crate::service::convert`]'s; the worker only calls
 //! them and queues the result.
+//!
+//! **Failure containment.** Every call into the pipeline runs under `catch_unwind`: a
+//! panic (a bug reached by some input) is logged with its cause, counted in
+//! `cyclomon_worker_failures_total{machine}`, and the pipeline is built again from its
+//! settings (it starts clean; the alarm history is kept) and made `not_ok` with reason
+//! `internal_error` until its data are judged again. After [`MAX_FAILURES`] failures
+//! within [`FAILURE_WINDOW`] the machine is given up: it stays `not_ok`/`internal_error`,
+//! its data are discarded, `/readyz` reports it, and the other machines go on.
 
 use std::collections::VecDeque;
+use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
@@ -17,6 +26,7 @@ use prost::Message;
 use super::TICK;
 use super::calibration::CalJob;
 use super::publishers::{OutgoingAlarm, OutgoingPut, Outlets};
+use crate::monitor::NotOkReason;
 use crate::monitor::calibration::CalibrationOutcome;
 use crate::pipeline::{
     AlarmRecord, BlockRecord, MachinePipeline, Outbox, PipelineSettings, SensorEvent,
@@ -26,12 +36,18 @@ use crate::service::codec::protobuf_encoding;
 use crate::service::config::Settings;
 use crate::service::convert::{indicator_set, order_spectra, status_message};
 use crate::service::keys::Topics;
-use crate::service::metrics::Metrics;
+use crate::service::metrics::{Metrics, Readiness};
 use crate::service::notify::{Heartbeat, WatchdogFeed};
 use crate::service::proto::{AcknowledgementResult, Alarm, Level, Status, names};
 
 /// Capacity of each worker's control queue.
 const CONTROL_QUEUE: usize = 256;
+
+/// Pipeline failures within [`FAILURE_WINDOW`] after which a machine is given up.
+pub(super) const MAX_FAILURES: usize = 3;
+
+/// The window in which [`MAX_FAILURES`] failures give a machine up.
+pub(super) const FAILURE_WINDOW: Duration = Duration::from_secs(60);
 
 /// Messages to a machine's worker besides the data.
 pub(super) enum Control {
@@ -60,6 +76,8 @@ pub(super) fn lock(m: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
 #[derive(Clone)]
 pub(super) struct WorkerContext {
     metrics: Arc<Metrics>,
+    /// Where a machine given up after repeated failures is reported.
+    readiness: Arc<Readiness>,
     topics: Topics,
     /// `zenoh.instance`, for the status.
     instance: String,
@@ -74,12 +92,14 @@ impl WorkerContext {
     pub fn new(
         settings: &Settings,
         metrics: &Arc<Metrics>,
+        readiness: &Arc<Readiness>,
         topics: &Topics,
         outlets: Outlets,
         calibration: SyncSender<CalJob>,
     ) -> Self {
         Self {
             metrics: Arc::clone(metrics),
+            readiness: Arc::clone(readiness),
             topics: topics.clone(),
             instance: settings.zenoh.instance.clone(),
             history_len: settings.alarms.history_len,
@@ -159,6 +179,8 @@ impl MachineHandle {
             heartbeat,
             ctx: ctx.clone(),
             load: Load::default(),
+            failures: Failures::default(),
+            failed: false,
         };
         worker.publish_status(now_ns());
         let thread = std::thread::Builder::new()
@@ -183,9 +205,101 @@ struct Worker {
     heartbeat: Heartbeat,
     ctx: WorkerContext,
     load: Load,
+    failures: Failures,
+    /// Given up after repeated failures: data are discarded.
+    failed: bool,
+}
+
+/// When the pipeline failed, within the last [`FAILURE_WINDOW`].
+#[derive(Debug, Default)]
+struct Failures(VecDeque<Instant>);
+
+impl Failures {
+    /// Records a failure at `now`; whether it is the [`MAX_FAILURES`]th within the window.
+    fn record(&mut self, now: Instant) -> bool {
+        self.0.push_back(now);
+        while self
+            .0
+            .front()
+            .is_some_and(|t| now.duration_since(*t) > FAILURE_WINDOW)
+        {
+            self.0.pop_front();
+        }
+        self.0.len() >= MAX_FAILURES
+    }
+}
+
+/// The text of a panic's payload.
+fn panic_cause(p: &(dyn std::any::Any + Send)) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| (*s).to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "unknown cause".to_string())
 }
 
 impl Worker {
+    /// Runs `f` on the pipeline, containing a panic (see the module docs); `None` if it
+    /// panicked or the machine has been given up.
+    fn guarded<R>(
+        &mut self,
+        out: &mut Outbox,
+        f: impl FnOnce(&mut MachinePipeline, &mut Outbox) -> R,
+    ) -> Option<R> {
+        if self.failed {
+            return None;
+        }
+        match catch_unwind(AssertUnwindSafe(|| f(&mut self.pipeline, &mut *out))) {
+            Ok(r) => Some(r),
+            Err(p) => {
+                // What the failed call produced is not trusted.
+                *out = Outbox::default();
+                self.on_failure(&panic_cause(p.as_ref()), out);
+                None
+            }
+        }
+    }
+
+    /// The pipeline panicked with `cause`: count, rebuild (or give up), report `not_ok`.
+    fn on_failure(&mut self, cause: &str, out: &mut Outbox) {
+        let id = self.pipeline.id().to_string();
+        self.ctx
+            .metrics
+            .worker_failures
+            .with_label_values(&[&id])
+            .inc();
+        let give_up = self.failures.record(Instant::now());
+        let settings = self.pipeline.settings().clone();
+        match MachinePipeline::new(settings) {
+            Ok(mut p) => {
+                p.start_clock(now_ns());
+                self.pipeline = p;
+            }
+            Err(e) => {
+                tracing::error!(machine = %id, error = %e, "The pipeline cannot be built again.");
+            }
+        }
+        self.load = Load::default();
+        // The fresh pipeline reports the fault (a panic here too is the end of it).
+        let reported = catch_unwind(AssertUnwindSafe(|| {
+            self.pipeline
+                .report_fault(NotOkReason::InternalError, now_ns(), out)
+        }));
+        if give_up || reported.is_err() {
+            self.failed = true;
+            self.ctx.readiness.set_machine_failed(&id);
+            tracing::error!(
+                machine = %id,
+                cause,
+                failures = self.failures.0.len(),
+                "Machine pipeline failed again: given up, the machine stays not_ok (internal_error) and its data are discarded until the daemon is restarted."
+            );
+        } else {
+            tracing::error!(machine = %id, cause, "Machine pipeline failed: restarted from its settings (alarm history kept).");
+        }
+        // The status now; the not_ok transition in `out` goes out with the flush.
+        self.publish_status(now_ns());
+    }
+
     fn run(mut self) {
         let mut out = Outbox::default();
         self.pipeline.start_clock(now_ns());
@@ -198,7 +312,7 @@ impl Worker {
             match self.inlets.events.recv_timeout(TICK) {
                 Ok(ev) => {
                     let caused_at = Instant::now();
-                    self.pipeline.handle(ev, now_ns(), &mut out);
+                    self.guarded(&mut out, |p, out| p.handle(ev, now_ns(), out));
                     self.load.busy += caused_at.elapsed();
                     self.flush(&mut out, caused_at);
                 }
@@ -207,7 +321,7 @@ impl Worker {
             }
             if last_tick.elapsed() >= TICK {
                 last_tick = Instant::now();
-                self.pipeline.tick(now_ns(), &mut out);
+                self.guarded(&mut out, |p, out| p.tick(now_ns(), out));
                 self.flush(&mut out, last_tick);
             }
         }
@@ -422,5 +536,29 @@ impl Worker {
             .metrics
             .set_machine_state(&st.machine, st.level.as_str());
         lock(&self.shared).status = status_message(&st, &self.ctx.instance, now);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn three_failures_within_a_minute_give_a_machine_up_spread_ones_do_not() {
+        let t0 = Instant::now();
+        let mut f = Failures::default();
+        assert!(!f.record(t0));
+        assert!(!f.record(t0 + Duration::from_secs(50)));
+        // The first is out of the window by now: two within the minute.
+        assert!(!f.record(t0 + Duration::from_secs(70)));
+        assert!(f.record(t0 + Duration::from_secs(80)));
+    }
+
+    #[test]
+    fn the_cause_of_a_panic_is_its_message() {
+        let p = std::panic::catch_unwind(|| panic!("index {} out of range", 7)).unwrap_err();
+        assert_eq!(panic_cause(p.as_ref()), "index 7 out of range");
+        let p = std::panic::catch_unwind(|| panic!("plain")).unwrap_err();
+        assert_eq!(panic_cause(p.as_ref()), "plain");
     }
 }
