@@ -9,7 +9,8 @@
 //! logged once per burst (at most once per `ingest.reject_log_interval_s` per machine, stream
 //! and reason, with the number suppressed), and otherwise without effect — when it
 //! ([`RejectReason`]): does not decode; carries another encoding; holds NaN/Inf values; has a
-//! sample rate that is not finite and > 0 (or above 10 MHz); is empty or longer than
+//! sample rate that is not finite, below 1 Hz or above 10 MHz, or off the stream's first-seen
+//! rate by more than 1 % (`bad_rate`); is empty or longer than
 //! `ingest.max_batch_samples`; goes back in sequence (see below); names an unknown machine or
 //! channel, or a stream the machine is not configured for; says it holds another quantity
 //! than the key; or (tacho) has pulse indices that are not increasing within the batch or a
@@ -24,6 +25,18 @@
 //! (and at least two sample periods) while its number follows is a time jump
 //! (`cyclomon_time_jumps_total`), also signalled as a `Gap`. A batch dropped because the
 //! queue was full leaves a hole too: the next batch of that stream is preceded by a `Gap`.
+//!
+//! **Resync.** One forged or stray batch must not lock the real sensor out (issue 12): a
+//! batch with a number far ahead, or a first batch at another rate, would otherwise make
+//! every real batch `sequence_back` or `bad_rate`. Each batch the stream's state refuses
+//! for those reasons is also checked against the run of refused batches before it: if it
+//! follows the previous one (number + 1, time within the time-jump tolerance of its end,
+//! same rate within 1 %), the run grows, else it starts again at this batch. The
+//! [`RESYNC_BATCHES`]th batch of a run (the 4 before it stay rejected) is accepted as a
+//! sensor restart: a `Gap` goes into the queue, it is counted in
+//! `cyclomon_sequence_gaps_total`, and the stream's number, time and rate are taken from the
+//! run. Any batch the state accepts ends the run (so duplicates of a live stream never
+//! resync it).
 //!
 //! Times are ns since the Unix epoch; sample rates in Hz; accelerations in m/s² (model units
 //! for simulated streams), torques in N·m, angles in rad.
@@ -46,6 +59,17 @@ use crate::pipeline::{GapCause, SensorEvent, StreamId};
 
 /// Highest sample rate accepted [Hz].
 pub const MAX_SAMPLE_RATE_HZ: f64 = 10.0e6;
+
+/// Lowest sample rate accepted [Hz]: below it a batch's span overflows any sane time
+/// arithmetic (issue 12: a batch at 1e-13 Hz crashed the pipeline).
+pub const MIN_SAMPLE_RATE_HZ: f64 = 1.0;
+
+/// Relative tolerance of a stream's sample rate against its first-seen rate.
+pub const RATE_TOLERANCE: f64 = 0.01;
+
+/// Consecutive consistent batches, each refused by the stream's state (`sequence_back`,
+/// `bad_rate`), after which the stream is taken up again from them (a resync).
+pub const RESYNC_BATCHES: u32 = 5;
 
 /// Machine label used for batches naming no configured machine (keeps labels bounded).
 pub const UNKNOWN_MACHINE: &str = "unknown";
@@ -204,12 +228,100 @@ pub enum Outcome {
 #[derive(Debug, Default)]
 struct SequenceState {
     last: Option<u64>,
+    /// Sample rate of the stream's first accepted batch (or of its last resync) [Hz].
+    rate: Option<f64>,
+    /// The run of consecutive consistent batches the state refused (see Resync).
+    run: Option<Run>,
     /// Expected first-sample time of the next batch [ns].
     next_start_ns: i64,
     /// Duration of the last batch [ns].
     last_duration_ns: i64,
     /// Batches of this stream dropped on a full queue since the last queued one.
     dropped: u64,
+}
+
+/// The last batch of a run of refused but mutually consistent batches.
+#[derive(Debug, Clone, Copy)]
+struct Run {
+    last: u64,
+    next_start_ns: i64,
+    last_duration_ns: i64,
+    rate: f64,
+    count: u32,
+}
+
+/// How far a batch may start off the previous one's end before it is a time jump [ns].
+fn time_tolerance(last_duration_ns: i64, duration_ns: i64, len: usize) -> i64 {
+    let period_ns = if len > 0 { duration_ns / len as i64 } else { 0 };
+    (last_duration_ns / 2).max(period_ns.saturating_mul(2))
+}
+
+impl SequenceState {
+    /// What the state says of a batch: the gap it marks, or why it is refused.
+    fn judge(
+        &self,
+        seq: u64,
+        first_ns: i64,
+        duration_ns: i64,
+        len: usize,
+        rate: f64,
+    ) -> Result<Option<GapCause>, Rejection> {
+        if let Some(r0) = self.rate
+            && (rate - r0).abs() > RATE_TOLERANCE * r0
+        {
+            return Err(reject(
+                RejectReason::BadRate,
+                format!("sample_rate_hz {rate} but the stream runs at {r0} Hz (±1 %)"),
+            ));
+        }
+        let Some(last) = self.last else {
+            return Ok(None);
+        };
+        if seq <= last {
+            if first_ns > self.next_start_ns {
+                Ok(Some(GapCause::Restart))
+            } else {
+                Err(reject(
+                    RejectReason::SequenceBack,
+                    format!("sequence {seq} after {last}"),
+                ))
+            }
+        } else if seq > last.saturating_add(1) {
+            Ok(Some(GapCause::Sequence {
+                lost: seq - last - 1,
+            }))
+        } else {
+            let offset = first_ns.saturating_sub(self.next_start_ns);
+            if offset.saturating_abs() > time_tolerance(self.last_duration_ns, duration_ns, len) {
+                Ok(Some(GapCause::TimeJump { offset_ns: offset }))
+            } else {
+                Ok(None)
+            }
+        }
+    }
+
+    /// A refused batch: extends the run it follows or starts one; the run's length.
+    fn follow(&mut self, seq: u64, first_ns: i64, duration_ns: i64, len: usize, rate: f64) -> u32 {
+        let fits = self.run.is_some_and(|r| {
+            r.last.checked_add(1) == Some(seq)
+                && (rate - r.rate).abs() <= RATE_TOLERANCE * r.rate
+                && first_ns.saturating_sub(r.next_start_ns).saturating_abs()
+                    <= time_tolerance(r.last_duration_ns, duration_ns, len)
+        });
+        let count = if fits {
+            self.run.map_or(1, |r| r.count + 1)
+        } else {
+            1
+        };
+        self.run = Some(Run {
+            last: seq,
+            next_start_ns: first_ns.saturating_add(duration_ns),
+            last_duration_ns: duration_ns,
+            rate,
+            count,
+        });
+        count
+    }
 }
 
 struct MachineIngest {
@@ -289,6 +401,14 @@ impl Ingest {
                 streams.push("torque");
             }
             metrics.register_machine(&m.id, &streams);
+            // Every reason of every stream at 0, so that a rate() alert has a series.
+            for st in &streams {
+                for r in RejectReason::ALL {
+                    metrics
+                        .batches_rejected
+                        .with_label_values(&[m.id.as_str(), st, r.as_str()]);
+                }
+            }
             machines.insert(
                 m.id.clone(),
                 MachineIngest {
@@ -501,7 +621,7 @@ impl Ingest {
         let stream = event.stream();
         let len = event.len();
         let kind = StreamKind::of(stream).as_str();
-        let Some(seq) = event.header().map(|h| h.sequence) else {
+        let Some((seq, rate)) = event.header().map(|h| (h.sequence, h.sample_rate_hz)) else {
             return Outcome::Rejected(RejectReason::UnexpectedStream);
         };
         // The lock covers sequence state and the send so that events of one stream are
@@ -510,32 +630,25 @@ impl Ingest {
             return Outcome::Dropped;
         };
         let st = streams.entry(stream).or_default();
-        let mut cause = None;
-        if let Some(last) = st.last {
-            if seq <= last {
-                if first_ns > st.next_start_ns {
-                    cause = Some(GapCause::Restart);
-                } else {
+        let mut cause = match st.judge(seq, first_ns, duration_ns, len, rate) {
+            Ok(c) => {
+                st.run = None;
+                c
+            }
+            Err(r) => {
+                if st.follow(seq, first_ns, duration_ns, len, rate) < RESYNC_BATCHES {
                     drop(streams);
-                    let r = reject(
-                        RejectReason::SequenceBack,
-                        format!("sequence {seq} after {last}"),
-                    );
                     return self.rejected(&m.id, StreamKind::of(stream), r, key);
                 }
-            } else if seq > last + 1 {
-                cause = Some(GapCause::Sequence {
-                    lost: seq - last - 1,
-                });
-            } else {
-                let offset = first_ns.saturating_sub(st.next_start_ns);
-                let period_ns = if len > 0 { duration_ns / len as i64 } else { 0 };
-                let tolerance = (st.last_duration_ns / 2).max(2 * period_ns);
-                if offset.abs() > tolerance {
-                    cause = Some(GapCause::TimeJump { offset_ns: offset });
-                }
+                tracing::warn!(machine = %m.id, stream = kind, key, sequence = seq, rate,
+                    "Stream resynchronised: {RESYNC_BATCHES} consistent batches were refused ({}); taken as a sensor restart.",
+                    r.reason.as_str());
+                st.run = None;
+                st.rate = Some(rate);
+                Some(GapCause::Restart)
             }
-        }
+        };
+        st.rate.get_or_insert(rate);
         if st.dropped > 0 && cause.is_none() {
             cause = Some(GapCause::QueueFull {
                 dropped: st.dropped,
@@ -637,12 +750,14 @@ impl Ingest {
 }
 
 fn check_rate(rate: f64) -> Result<(), Rejection> {
-    if rate.is_finite() && rate > 0.0 && rate <= MAX_SAMPLE_RATE_HZ {
+    if rate.is_finite() && (MIN_SAMPLE_RATE_HZ..=MAX_SAMPLE_RATE_HZ).contains(&rate) {
         Ok(())
     } else {
         Err(reject(
             RejectReason::BadRate,
-            format!("sample_rate_hz {rate}: allowed 0 < rate ≤ {MAX_SAMPLE_RATE_HZ}"),
+            format!(
+                "sample_rate_hz {rate}: allowed {MIN_SAMPLE_RATE_HZ} ≤ rate ≤ {MAX_SAMPLE_RATE_HZ}"
+            ),
         ))
     }
 }
@@ -844,6 +959,148 @@ mod tests {
             Outcome::Accepted { gap: None }
         );
         assert_eq!(q[0].events.try_iter().count(), 2);
+    }
+
+    fn accel_at(seq: u64, n: usize, t0: i64, rate: f64) -> Vec<u8> {
+        SampleBatch {
+            sensor_id: "s".into(),
+            sequence: seq,
+            first_sample_ns: t0,
+            sample_rate_hz: rate,
+            quantity: Quantity::AccelerationMS2 as i32,
+            values: vec![0.5; n],
+        }
+        .encode_to_vec()
+    }
+
+    #[test]
+    fn a_forged_batch_far_ahead_locks_the_stream_out_only_for_a_few_batches() {
+        let (ing, q, m) = setup(64);
+        // The real sensor: 100 samples at 1 kHz, 100 ms per batch.
+        for k in 0..3u64 {
+            ing.handle(KEY, ENC, &accel(k, 100, k as i64 * 100_000_000));
+        }
+        // Forged: number far ahead, time 2 h ahead (accepted as a gap, it poisons the state).
+        let forged = accel(u64::MAX, 100, 7_200_000_000_000);
+        assert!(matches!(
+            ing.handle(KEY, ENC, &forged),
+            Outcome::Accepted { .. }
+        ));
+        let gaps_before = m
+            .sequence_gaps
+            .with_label_values(&["drive1", "accel"])
+            .get();
+        let mut outcomes = Vec::new();
+        for k in 3..10u64 {
+            outcomes.push(ing.handle(KEY, ENC, &accel(k, 100, k as i64 * 100_000_000)));
+        }
+        let back = Outcome::Rejected(RejectReason::SequenceBack);
+        assert_eq!(
+            outcomes[..4],
+            [back.clone(), back.clone(), back.clone(), back]
+        );
+        assert_eq!(
+            outcomes[4],
+            Outcome::Accepted {
+                gap: Some(GapCause::Restart)
+            }
+        );
+        assert_eq!(
+            outcomes[5..],
+            [
+                Outcome::Accepted { gap: None },
+                Outcome::Accepted { gap: None }
+            ]
+        );
+        assert_eq!(
+            m.sequence_gaps
+                .with_label_values(&["drive1", "accel"])
+                .get(),
+            gaps_before + 1,
+            "the resync is counted as a restart"
+        );
+        assert!(q[0].events.try_iter().count() >= 7);
+    }
+
+    #[test]
+    fn a_refused_batch_that_does_not_follow_the_run_starts_it_again() {
+        let (ing, _q, _m) = setup(64);
+        ing.handle(KEY, ENC, &accel(1000, 100, 10_000_000_000));
+        // Old numbers whose times jump about: never a consistent run.
+        for k in 0..12u64 {
+            let t = if k % 2 == 0 { 0 } else { 5_000_000_000 };
+            assert_eq!(
+                ing.handle(KEY, ENC, &accel(k, 100, t + k as i64 * 100_000_000)),
+                Outcome::Rejected(RejectReason::SequenceBack),
+                "batch {k}"
+            );
+        }
+    }
+
+    #[test]
+    fn rates_are_held_to_the_first_seen_rate_and_above_1_hz() {
+        let (ing, _q, m) = setup(64);
+        assert_eq!(
+            ing.handle(KEY, ENC, &accel_at(0, 100, 0, 1e-13)),
+            Outcome::Rejected(RejectReason::BadRate)
+        );
+        assert_eq!(
+            ing.handle(KEY, ENC, &accel_at(0, 100, 0, 0.5)),
+            Outcome::Rejected(RejectReason::BadRate)
+        );
+        assert_eq!(
+            ing.handle(KEY, ENC, &accel_at(0, 100, 0, 1000.0)),
+            Outcome::Accepted { gap: None }
+        );
+        // Within 1 %: the same stream.
+        assert_eq!(
+            ing.handle(KEY, ENC, &accel_at(1, 100, 100_000_000, 1005.0)),
+            Outcome::Accepted { gap: None }
+        );
+        // 2 % off: refused, until a consistent run at the new rate resyncs the stream.
+        let mut t = 200_000_000i64;
+        let mut outs = Vec::new();
+        for k in 2..7u64 {
+            outs.push(ing.handle(KEY, ENC, &accel_at(k, 102, t, 1020.0)));
+            t += 100_000_000;
+        }
+        assert!(
+            outs[..4]
+                .iter()
+                .all(|o| *o == Outcome::Rejected(RejectReason::BadRate)),
+            "{outs:?}"
+        );
+        assert_eq!(
+            outs[4],
+            Outcome::Accepted {
+                gap: Some(GapCause::Restart)
+            }
+        );
+        assert_eq!(
+            ing.handle(KEY, ENC, &accel_at(7, 102, t, 1020.0)),
+            Outcome::Accepted { gap: None }
+        );
+        assert_eq!(
+            m.batches_rejected
+                .with_label_values(&["drive1", "accel", "bad_rate"])
+                .get(),
+            6
+        );
+    }
+
+    #[test]
+    fn every_reject_reason_of_every_configured_stream_is_exported_at_zero() {
+        let (_ing, _q, m) = setup(4);
+        let text = m.render();
+        for stream in ["accel", "encoder"] {
+            for r in RejectReason::ALL {
+                let series = format!(
+                    "cyclomon_batches_rejected_total{{machine=\"drive1\",reason=\"{}\",stream=\"{stream}\"}} 0",
+                    r.as_str()
+                );
+                assert!(text.contains(&series), "{series} missing:\n{text}");
+            }
+        }
     }
 
     #[test]
