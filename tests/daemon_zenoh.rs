@@ -766,3 +766,42 @@ async fn a_panicking_machine_is_contained_and_the_other_goes_on() {
     common::close(&sensor).await;
     assert!(daemon.shutdown(Duration::from_secs(10)).await);
 }
+
+/// Issue 12: `cyclomon status` with two machines printed only the first: every reply to
+/// the wildcard query carried the query's key, and the getter's consolidation kept one.
+/// Each machine now replies on its own key.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_wildcard_status_query_is_answered_by_every_machine() {
+    let Running {
+        daemon, endpoint, ..
+    } = start_daemon("zstatus", TWO_MACHINES).await;
+    let topics = Topics::new(daemon.settings().zenoh.prefix.clone());
+    let client = common::open_client(&endpoint).await;
+    source::wait_connected(&client, &endpoint, WAIT)
+        .await
+        .expect("connected to the daemon");
+    let key = topics.status("*");
+    let machines = timeout(WAIT, async {
+        let replies = client
+            .get(key.as_str())
+            .timeout(Duration::from_secs(5))
+            .await
+            .expect("get");
+        let mut machines = Vec::new();
+        while let Ok(reply) = replies.recv_async().await {
+            let sample = reply.result().expect("an ok reply");
+            let st =
+                codec::decode_status(&sample.encoding().to_string(), &sample.payload().to_bytes())
+                    .expect("status decodes");
+            assert_eq!(sample.key_expr().as_str(), topics.status(&st.machine));
+            machines.push(st.machine);
+        }
+        machines.sort();
+        machines
+    })
+    .await
+    .expect("the replies end within the query timeout");
+    assert_eq!(machines, ["drive1", "drive2"]);
+    common::close(&client).await;
+    assert!(daemon.shutdown(Duration::from_secs(10)).await);
+}

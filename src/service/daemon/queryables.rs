@@ -67,11 +67,12 @@ async fn snapshot_queryable(
     answer: impl Fn(&Mutex<Shared>) -> (Vec<u8>, Encoding) + Send + Sync + 'static,
 ) -> Result<Queryable<()>, DaemonError> {
     let shared = Arc::clone(&m.shared);
+    let key_of_reply = key.clone();
     session
         .declare_queryable(key.as_str())
         .callback(move |query| {
             let (bytes, enc) = answer(&shared);
-            reply(&query, bytes, enc);
+            reply(&query, &key_of_reply, bytes, enc);
         })
         .await
         .map_err(|e| transport("declare_queryable", &key, e))
@@ -194,12 +195,11 @@ async fn ack_queryable(
         .map_err(|e| transport("declare_queryable", &topics.alarm_ack(&m.id), e))
 }
 
-fn reply(query: &Query, bytes: Vec<u8>, enc: Encoding) {
-    if let Err(e) = query
-        .reply(query.key_expr().clone(), bytes)
-        .encoding(enc)
-        .wait()
-    {
+/// Replies on the queryable's own `key`, not the query's: replies to a wildcard query
+/// (`cyclomon/*/status`) from several machines must have distinct keys, or the getter's
+/// consolidation keeps only one of them (issue 12).
+fn reply(query: &Query, key: &str, bytes: Vec<u8>, enc: Encoding) {
+    if let Err(e) = query.reply(key, bytes).encoding(enc).wait() {
         tracing::debug!(error = %e, key = %query.key_expr(), "Reply failed.");
     }
 }
