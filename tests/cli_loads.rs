@@ -215,3 +215,23 @@ fn drive_file_errors() {
     assert_eq!(code(&out), 1);
     assert!(String::from_utf8_lossy(&out.stderr).contains("x.png"));
 }
+
+/// Issue 12: `cyclomon orders | true` and `cyclomon validate | head` panicked on the closed
+/// pipe (exit 101). The reading end is closed before the command writes, so every write
+/// meets a broken pipe; the command must end quietly with 0.
+#[test]
+fn text_output_into_a_closed_pipe_ends_quietly() {
+    for args in [&["orders"][..], &["validate"][..]] {
+        let (reader, writer) = std::io::pipe().expect("pipe");
+        drop(reader);
+        let out = Command::new(env!("CARGO_BIN_EXE_cyclomon"))
+            .args(args)
+            .stdout(writer)
+            .stderr(std::process::Stdio::piped())
+            .output()
+            .expect("the cyclomon binary runs");
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(code(&out), 0, "{args:?}: {stderr}");
+        assert!(!stderr.contains("panicked"), "{args:?}: {stderr}");
+    }
+}

@@ -81,19 +81,24 @@ pub fn run(args: Args) -> Result<(), CliError> {
         });
         super::emit(&format!("{out:#}\n"))?;
     } else {
-        println!(
+        use std::fmt::Write as _;
+        let mut text = String::new();
+        let _ = writeln!(
+            text,
             "{}: reduction ratio i = {} (output/input = {:.6}), at {} Hz input",
             drive.name,
             drive.reduction_ratio(),
             drive.speed_ratio(),
             args.speed
         );
-        println!(
+        let _ = writeln!(
+            text,
             "{:<14} {:<14} {:>12} {:>12}",
             "indicator", "family", "order", "Hz"
         );
         for o in &orders {
-            println!(
+            let _ = writeln!(
+                text,
                 "{:<14} {:<14} {:>12.6} {:>12.4}",
                 o.name,
                 o.family,
@@ -101,6 +106,8 @@ pub fn run(args: Args) -> Result<(), CliError> {
                 o.order * args.speed.abs()
             );
         }
+        // Through emit: a closed pipe (`| head`, `| true`) ends quietly.
+        super::emit(&text)?;
     }
     Ok(())
 }

@@ -98,29 +98,35 @@ pub fn run(args: Args) -> Result<(), CliError> {
         )));
     }
     statuses.sort_by(|a, b| a.machine.cmp(&b.machine));
+    let mut text = String::new();
     for s in &statuses {
         if args.json {
             let line = serde_json::to_string(&StatusJson::from(s))
                 .map_err(|e| CliError::runtime(format!("cannot write JSON: {e}")))?;
-            println!("{line}");
+            text.push_str(&line);
+            text.push('\n');
         } else {
-            print_status(s);
+            print_status(&mut text, s);
         }
     }
-    Ok(())
+    // Through emit: a closed pipe (`| head -3`) ends quietly.
+    super::emit(&text)
 }
 
 fn level_name(v: i32) -> &'static str {
     Level::try_from(v).unwrap_or(Level::Unspecified).name()
 }
 
-fn print_status(s: &Status) {
+/// Appends the lines of one machine's status to `text`.
+fn print_status(text: &mut String, s: &Status) {
+    use std::fmt::Write as _;
     let reason = if s.reason.is_empty() {
         String::new()
     } else {
         format!(" ({})", s.reason)
     };
-    println!(
+    let _ = writeln!(
+        text,
         "{} [{} {}] level {}{reason}; speed {:.3} Hz, torque {:.1} N·m, point {}, {} blocks, last block {}, calibration {}",
         s.machine,
         s.instance,
@@ -134,7 +140,8 @@ fn print_status(s: &Status) {
         s.calibration_id,
     );
     for i in &s.indicators {
-        println!(
+        let _ = writeln!(
+            text,
             "  {:<16} order {:>9.4}  {:<8} value {:.4e}  alert {:.4e}  danger {:.4e}{}",
             i.indicator,
             i.order,

@@ -25,12 +25,11 @@ pub fn run(args: Args) -> Result<(), CliError> {
         .iter()
         .map(|m| format!("{} ({} accel channel(s))", m.id, m.accel_channels.len()))
         .collect();
-    println!(
-        "{origin}: ok; prefix {}, {} machine(s): {}; metrics on {}",
+    super::emit(&format!(
+        "{origin}: ok; prefix {}, {} machine(s): {}; metrics on {}\n",
         settings.zenoh.prefix,
         settings.machines.len(),
         machines.join(", "),
         settings.metrics.bind
-    );
-    Ok(())
+    ))
 }
