@@ -135,13 +135,15 @@ impl AngleSeries {
     /// The angle at `t_rel_ns` after `start_ns`, if covered.
     fn at(&self, t_rel_ns: f64) -> Option<f64> {
         let u = t_rel_ns * self.rate * 1e-9 - self.first as f64;
-        if u < 0.0 || self.values.is_empty() {
+        let last = self.values.len().checked_sub(1)?;
+        // Beyond the series (or not a number: a forged rate or time): not covered. The
+        // last sample itself is covered exactly.
+        if !(0.0..=last as f64).contains(&u) {
             return None;
         }
         let i = u.floor() as usize;
-        if i + 1 >= self.values.len() {
-            // The last sample itself is covered exactly.
-            return (i + 1 == self.values.len() && u == i as f64).then(|| self.values[i]);
+        if i == last {
+            return (u == i as f64).then(|| self.values[i]);
         }
         let f = u - i as f64;
         Some(self.values[i] + f * (self.values[i + 1] - self.values[i]))
@@ -441,6 +443,17 @@ impl MachinePipeline {
                 reason: t.reason,
             });
         }
+    }
+
+    /// Alarms handed out so far (the last `alarm_sequence`).
+    pub fn alarm_sequence(&self) -> u64 {
+        self.alarm_sequence
+    }
+
+    /// Continues the alarm numbering of a pipeline this one replaces (after a restart), so
+    /// that subscribers never see a sequence number again.
+    pub fn continue_alarm_sequence(&mut self, last: u64) {
+        self.alarm_sequence = self.alarm_sequence.max(last);
     }
 
     /// The scale amplitudes and limits are in now.
@@ -953,5 +966,39 @@ impl MachinePipeline {
             quality: quality.reason(),
             duration_s: r.end_time_s - r.start_time_s,
         });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn series(n: usize) -> AngleSeries {
+        let mut a = AngleSeries::new(0, 1000.0);
+        a.values.extend((0..n).map(|k| k as f64 * 0.1));
+        a
+    }
+
+    #[test]
+    fn the_angle_is_linear_between_samples_and_exact_at_the_last() {
+        let a = series(4);
+        let at = |ms: f64| a.at(ms * 1e6);
+        assert_eq!(at(0.0), Some(0.0));
+        assert!((at(1.5).expect("covered") - 0.15).abs() < 1e-12);
+        assert_eq!(at(3.0), Some(0.30000000000000004));
+        assert_eq!(at(3.5), None);
+        assert_eq!(at(-1.0), None);
+    }
+
+    /// A forged rate or time (1e-13 Hz against 25.6 kHz, or a time 2^63 ns away) puts the
+    /// sample far outside the series or makes it NaN: not covered, never an index out of
+    /// bounds (issue 12: this panicked a machine's worker).
+    #[test]
+    fn times_far_outside_the_series_are_not_covered() {
+        let a = series(4);
+        for t in [1e300, f64::MAX, f64::INFINITY, f64::NAN, -1e300] {
+            assert_eq!(a.at(t), None, "{t}");
+        }
+        assert_eq!(AngleSeries::new(0, 1000.0).at(0.0), None);
     }
 }

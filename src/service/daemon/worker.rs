@@ -272,6 +272,7 @@ impl Worker {
         match MachinePipeline::new(settings) {
             Ok(mut p) => {
                 p.start_clock(now_ns());
+                p.continue_alarm_sequence(self.pipeline.alarm_sequence());
                 self.pipeline = p;
             }
             Err(e) => {
