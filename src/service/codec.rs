@@ -55,7 +55,7 @@ pub fn decode_protobuf<M: Message + Default>(
     })
 }
 
-/// The keys of DESIGN.md §6 that every alarm JSON object has: what [`encode_alarm`] writes
+/// The keys of docs/reference.md §6 that every alarm JSON object has: what [`encode_alarm`] writes
 /// in the JSON form and `cyclomon watch --json` prints (both [`AlarmJson`], which adds
 /// `suspects`, `operating_point`, `scale`, `reason`, `alarm_sequence` and `latched`). The
 /// one list the tests check the JSON forms against.
