@@ -228,9 +228,10 @@ struct Feed {
     recording: Recording,
     tacho_ppr: Option<u32>,
     torque_stream: bool,
-    /// What the summary reads the speed from: the angle [rad] (from the tacho's pulses
-    /// for a tacho record) and the source's name.
-    angle: Vec<f64>,
+    /// Samples fed, and the speed profile of the angle (from the tacho's pulses for a
+    /// tacho record): mean, min and max [Hz] ([`speed_profile`]).
+    samples: usize,
+    speed: (f64, f64, f64),
     source: &'static str,
 }
 
@@ -243,7 +244,7 @@ fn prepare(
     let fs = rec.sample_rate_hz;
     let input = args.input.display();
     let use_tacho = args.tacho_ppr.is_some() || rec.angle_rad.is_none();
-    let (first, angle, angle_rad, source) = if use_tacho {
+    let (first, angle, is_encoder, source) = if use_tacho {
         let tacho = rec.tacho_v.as_deref().ok_or_else(|| {
             CliError::data(format!(
                 "{input}: no shaft angle: the recording has neither `angle_rad` nor `tacho_v`"
@@ -256,7 +257,7 @@ fn prepare(
         let pulses = pulse_times(tacho, fs, 0.0, None, None);
         let (first, angle) = angle_from_pulses(&pulses, ppr, fs, 0.0, rec.len())
             .map_err(|e| CliError::data(format!("{input}: column `tacho_v`: {e}")))?;
-        (first, angle, None, "tacho")
+        (first, angle, false, "tacho")
     } else {
         let raw = rec.angle_rad.as_deref().unwrap_or(&[]);
         let unit = match args.counts_per_rev {
@@ -272,13 +273,16 @@ fn prepare(
             let (first, smooth) = smooth_count_angle(&angle, fs, 0.0).map_err(|e| {
                 CliError::data(format!("{input}: column `angle_rad` (counts): {e}"))
             })?;
-            (first, smooth.clone(), Some(smooth), "encoder")
+            (first, smooth, true, "encoder")
         } else {
-            (0, angle.clone(), Some(angle), "encoder")
+            (0, angle, true, "encoder")
         }
     };
     // Channels of one recording are equally long; guard anyway (a truncated WAV frame).
     let usable = accel.values.len().saturating_sub(first).min(angle.len());
+    let mut angle = angle;
+    angle.truncate(usable);
+    let speed = speed_profile(&angle, fs);
     let cut = |v: &[f64]| v[first..first + usable].to_vec();
     let recording = Recording {
         sample_rate_hz: fs,
@@ -287,7 +291,7 @@ fn prepare(
             name: accel.name.clone(),
             values: cut(&accel.values),
         }],
-        angle_rad: angle_rad.map(|a| a[..usable].to_vec()),
+        angle_rad: is_encoder.then_some(angle),
         tacho_v: if use_tacho {
             rec.tacho_v.as_deref().map(cut)
         } else {
@@ -303,7 +307,8 @@ fn prepare(
         recording,
         tacho_ppr: use_tacho.then(|| args.tacho_ppr.unwrap_or(1)),
         torque_stream,
-        angle: angle[..usable].to_vec(),
+        samples: usable,
+        speed,
         source,
     })
 }
@@ -498,9 +503,9 @@ pub fn run(args: Args) -> Result<(), CliError> {
         && rec.torque_nm.is_some()
         && (args.config.is_none() || matches!(template.torque, TorqueSource::Stream { .. }));
     let feed = prepare(&args, &rec, accel, torque_stream)?;
-    let samples = feed.angle.len();
+    let samples = feed.samples;
     let feed_torque = feed.torque_stream;
-    let (mean_hz, chunk_min, chunk_max) = speed_profile(&feed.angle, fs);
+    let (mean_hz, chunk_min, chunk_max) = feed.speed;
     if !(mean_hz.is_finite() && mean_hz * samples as f64 / fs >= 1.0) {
         return Err(CliError::data(format!(
             "{input}: the shaft angle never advances (less than one revolution in {:.3} s)",
