@@ -1,5 +1,12 @@
 //! Loading: the embedded defaults, the `--config` file and the `CYCLOMON__SECTION__KEY`
-//! environment merged into one tree, deserialised section by section into a [`RawConfig`].
+//! environment merged into one TOML tree, deserialised section by section into a
+//! [`RawConfig`].
+//!
+//! Types are strict: the tree keeps the TOML type of every value as written, so a string
+//! is not a number, a number is not a boolean and `4096.5` is not an integer (an integer
+//! is accepted where a number with a fraction is expected). Environment values are text by
+//! nature: each is parsed as the TOML type the key has in the embedded defaults, and an
+//! error names the variable.
 //!
 //! A section that serde refuses is probed key by key on top of its documented defaults
 //! ([`probe`]) so that every unknown key and every wrongly typed value is reported with its
@@ -9,8 +16,8 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
-use config::{Environment, File, FileFormat};
 use serde::de::DeserializeOwned;
+use toml::{Table, Value};
 
 use super::raw::{
     RawAlarms, RawAnalysis, RawConfig, RawIngest, RawLogging, RawMachine, RawMetrics, RawQueues,
@@ -19,11 +26,9 @@ use super::raw::{
 use super::validate::validate;
 use super::{ConfigError, DEFAULT_CONFIG_TOML, ENV_PREFIX, Problem, Settings};
 
-/// Keys whose environment values are comma-separated lists.
-const LIST_KEYS: [&str; 3] = ["zenoh.listen", "zenoh.connect", "accel_channels"];
-
-/// A table of the merged tree, by key.
-type Table = HashMap<String, config::Value>;
+/// The id of the example machine of the embedded defaults: its keys give the TOML types of
+/// every `[machines.ID]` key.
+const EXAMPLE_MACHINE: &str = "drive1";
 
 /// Loads the defaults, `file` (if any) and the `CYCLOMON__*` variables of this process.
 pub fn load(file: Option<&Path>) -> Result<Settings, ConfigError> {
@@ -59,35 +64,40 @@ pub fn load_raw(
         origin: origin(file),
         problems,
     };
-    let user_text = match file {
-        Some(p) => Some(
-            std::fs::read_to_string(p).map_err(|source| ConfigError::Read {
-                path: p.to_path_buf(),
-                source,
-            })?,
-        ),
-        None => None,
-    };
-    let defaults_text = defaults_under(user_text.as_deref()).map_err(|p| invalid(vec![p]))?;
-    let mut builder =
-        config::Config::builder().add_source(File::from_str(&defaults_text, FileFormat::Toml));
-    if let Some(text) = &user_text {
-        builder = builder.add_source(File::from_str(text, FileFormat::Toml));
-    }
-    let merged = builder
-        .add_source(environment(env))
-        .build()
-        .map_err(|e| invalid(vec![Problem::new("<file>", e.to_string())]))?;
+    let defaults: Table = toml::from_str(DEFAULT_CONFIG_TOML)
+        .map_err(|e| invalid(vec![Problem::new("<defaults>", e.to_string())]))?;
+    let example_machine = defaults
+        .get("machines")
+        .and_then(|m| m.get(EXAMPLE_MACHINE))
+        .and_then(Value::as_table)
+        .cloned()
+        .unwrap_or_default();
 
     let mut problems = Vec::new();
+    let mut merged = defaults.clone();
+    if let Some(p) = file {
+        let text = std::fs::read_to_string(p).map_err(|source| ConfigError::Read {
+            path: p.to_path_buf(),
+            source,
+        })?;
+        let user: Table = toml::from_str(&text)
+            .map_err(|e| invalid(vec![Problem::new("<file>", e.to_string().trim_end())]))?;
+        // A file with its own machines replaces the example machine instead of adding to it.
+        if user.contains_key("machines") {
+            merged.remove("machines");
+        }
+        merge(&mut merged, user);
+    }
+    apply_environment(&mut merged, env, &defaults, &example_machine, &mut problems);
     unknown_sections(&merged, &mut problems);
 
-    // The defaults as a tree: the base for probing which key of a failed table is wrong.
-    let defaults_tree = config::Config::builder()
-        .add_source(File::from_str(DEFAULT_CONFIG_TOML, FileFormat::Toml))
-        .build()
-        .map_err(|e| invalid(vec![Problem::new("<defaults>", e.to_string())]))?;
-    let default_table = |path: &str| defaults_tree.get::<Table>(path).unwrap_or_default();
+    let default_table = |name: &str| {
+        defaults
+            .get(name)
+            .and_then(Value::as_table)
+            .cloned()
+            .unwrap_or_default()
+    };
     let p = &mut problems;
     let zenoh = section::<RawZenoh>(&merged, "zenoh", &default_table("zenoh"), p);
     let ingest = section::<RawIngest>(&merged, "ingest", &default_table("ingest"), p);
@@ -98,24 +108,23 @@ pub fn load_raw(
     let queues = section::<RawQueues>(&merged, "queues", &default_table("queues"), p);
     let metrics = section::<RawMetrics>(&merged, "metrics", &default_table("metrics"), p);
     let logging = section::<RawLogging>(&merged, "logging", &default_table("logging"), p);
-    let (machines, machine_problems) = machines(&merged, &default_table("machines.drive1"), p);
+    let (machines, machine_problems) = machines(&merged, &example_machine, p);
 
     let base_dir = file
         .and_then(Path::parent)
         .map(Path::to_path_buf)
         .unwrap_or_else(|| PathBuf::from("."));
     let structural = !problems.is_empty();
-    let d = &defaults_tree;
     let built = (|| -> Result<RawConfig, Problem> {
         Ok(RawConfig {
-            zenoh: or_default(zenoh, "zenoh", d)?,
-            ingest: or_default(ingest, "ingest", d)?,
-            analysis: or_default(analysis, "analysis", d)?,
-            thresholds: or_default(thresholds, "thresholds", d)?,
-            alarms: or_default(alarms, "alarms", d)?,
-            queues: or_default(queues, "queues", d)?,
-            metrics: or_default(metrics, "metrics", d)?,
-            logging: or_default(logging, "logging", d)?,
+            zenoh: or_default(zenoh, "zenoh", &defaults)?,
+            ingest: or_default(ingest, "ingest", &defaults)?,
+            analysis: or_default(analysis, "analysis", &defaults)?,
+            thresholds: or_default(thresholds, "thresholds", &defaults)?,
+            alarms: or_default(alarms, "alarms", &defaults)?,
+            queues: or_default(queues, "queues", &defaults)?,
+            metrics: or_default(metrics, "metrics", &defaults)?,
+            logging: or_default(logging, "logging", &defaults)?,
             machines,
             base_dir,
         })
@@ -139,108 +148,240 @@ pub fn load_raw(
     Err(invalid(problems))
 }
 
-/// The embedded defaults as the base layer under `user_text`: a user file with its own
-/// machines replaces the example machine of the defaults instead of adding to it.
-fn defaults_under(user_text: Option<&str>) -> Result<String, Problem> {
-    let mut defaults: toml::Table = toml::from_str(DEFAULT_CONFIG_TOML)
-        .map_err(|e| Problem::new("<defaults>", e.to_string()))?;
-    if let Some(text) = user_text {
-        let user: toml::Table =
-            toml::from_str(text).map_err(|e| Problem::new("<file>", e.to_string().trim_end()))?;
-        if user.contains_key("machines") {
-            defaults.remove("machines");
+/// Merges `over` into `base`: tables key by key (recursively), any other value replaces
+/// the one below it (also a table by a scalar or a scalar by a table: the type check of the
+/// section then names the key).
+fn merge(base: &mut Table, over: Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(Value::Table(b)), Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
         }
     }
-    toml::to_string(&defaults).map_err(|e| Problem::new("<defaults>", e.to_string()))
 }
 
-/// The `CYCLOMON__SECTION__KEY` layer: names lower-cased, `__` between levels, the values of
-/// [`LIST_KEYS`] split at commas. The `config` crate splits *every* text value once a list
-/// separator is set and no list key is named, so the separator is set only with the list
-/// keys present.
-fn environment(env: &HashMap<String, String>) -> Environment {
-    let mut environment = Environment::with_prefix(ENV_PREFIX)
-        .prefix_separator("__")
-        .separator("__")
-        .try_parsing(true);
-    let list_paths: Vec<String> = env
-        .keys()
-        .filter_map(|key| {
-            let path = key
-                .to_lowercase()
-                .strip_prefix("cyclomon__")?
-                .replace("__", ".");
-            LIST_KEYS
-                .iter()
-                .any(|k| path == *k || path.ends_with(&format!(".{k}")))
-                .then_some(path)
-        })
+/// The TOML type of a value, as a message names it ("a string \"512\"").
+fn describe(v: &Value) -> String {
+    match v {
+        Value::String(s) => format!("the string {s:?}"),
+        Value::Integer(i) => format!("the integer {i}"),
+        Value::Float(f) => format!("the number {f:?}"),
+        Value::Boolean(b) => format!("the boolean {b}"),
+        Value::Datetime(d) => format!("the date-time {d}"),
+        Value::Array(_) => "a list".to_string(),
+        Value::Table(_) => "a table".to_string(),
+    }
+}
+
+/// What a key whose default is `template` takes, for messages.
+fn expected(template: &Value) -> &'static str {
+    match template {
+        Value::String(_) => "a string in quotes",
+        Value::Integer(_) => "an integer (no fraction, no quotes)",
+        Value::Float(_) => "a number (no quotes)",
+        Value::Boolean(_) => "true or false (no quotes)",
+        Value::Datetime(_) => "a date-time",
+        Value::Array(_) => "a list of strings",
+        Value::Table(_) => "a table",
+    }
+}
+
+/// The `CYCLOMON__SECTION__KEY` layer: names lower-cased, `__` between the levels. Each
+/// value is parsed as the TOML type the key has in the embedded defaults (`[machines.ID]`
+/// keys: as in the example machine); lists are comma-separated. A variable that names no
+/// key, or whose value is not of the key's type, is a problem naming the variable.
+fn apply_environment(
+    merged: &mut Table,
+    env: &HashMap<String, String>,
+    defaults: &Table,
+    example_machine: &Table,
+    problems: &mut Vec<Problem>,
+) {
+    let prefix = format!("{ENV_PREFIX}__");
+    let mut vars: Vec<(&String, &String)> = env
+        .iter()
+        .filter(|(k, _)| k.to_ascii_uppercase().starts_with(&prefix))
         .collect();
-    if !list_paths.is_empty() {
-        environment = environment.list_separator(",");
-        for path in &list_paths {
-            environment = environment.with_list_parse_key(path);
+    vars.sort();
+    for (var, text) in vars {
+        let path: Vec<String> = var[prefix.len()..]
+            .to_lowercase()
+            .split("__")
+            .map(str::to_string)
+            .collect();
+        let key = path.join(".");
+        let bad = |message: String| Problem::new(key.clone(), format!("{var}={text:?}: {message}"));
+        if path.iter().any(String::is_empty) {
+            problems.push(bad(format!(
+                "expected {prefix}SECTION__KEY or {prefix}MACHINES__ID__KEY, levels separated by `__`"
+            )));
+            continue;
+        }
+        // The defaults' value of this key: its TOML type; the keys allowed beside it.
+        let (template, siblings): (Option<&Value>, Option<&Table>) = match path.as_slice() {
+            [_] => {
+                problems.push(bad(format!(
+                    "names a section, not a key: set one key with {var}__KEY"
+                )));
+                continue;
+            }
+            [machines, _id, k] if machines == "machines" => {
+                (example_machine.get(k), Some(example_machine))
+            }
+            [machines, _id] if machines == "machines" => {
+                problems.push(bad(format!(
+                    "names a machine, not a key: set one key with {var}__KEY"
+                )));
+                continue;
+            }
+            [section, k] => {
+                let table = defaults.get(section.as_str()).and_then(Value::as_table);
+                (table.and_then(|t| t.get(k)), table)
+            }
+            _ => (None, None),
+        };
+        let Some(template) = template else {
+            let message = match siblings {
+                Some(t) => format!(
+                    "unknown key; allowed keys: {}",
+                    t.keys().map(String::as_str).collect::<Vec<_>>().join(", ")
+                ),
+                None if SECTIONS.contains(&path[0].as_str()) => "unknown key".to_string(),
+                None => format!("unknown key; allowed sections: {}", SECTIONS.join(", ")),
+            };
+            problems.push(bad(message));
+            continue;
+        };
+        let value = match parse_env_value(text, template) {
+            Ok(v) => v,
+            Err(()) => {
+                problems.push(bad(format!("expected {}", env_expected(template))));
+                continue;
+            }
+        };
+        if let Err(at) = insert_path(merged, &path, value) {
+            problems.push(bad(format!(
+                "{at} is not a table in the configuration file, so it has no keys"
+            )));
         }
     }
-    environment.source(Some(env.clone().into_iter().collect()))
+}
+
+/// What an environment value of a key whose default is `template` must look like.
+fn env_expected(template: &Value) -> &'static str {
+    match template {
+        Value::Integer(_) => "an integer, e.g. 512",
+        Value::Float(_) => "a number, e.g. 0.5",
+        Value::Boolean(_) => "true or false",
+        _ => "a value of the key's type",
+    }
+}
+
+/// An environment value as the TOML type of `template`.
+fn parse_env_value(text: &str, template: &Value) -> Result<Value, ()> {
+    let t = text.trim();
+    match template {
+        Value::Integer(_) => t.parse::<i64>().map(Value::Integer).map_err(|_| ()),
+        Value::Float(_) => t
+            .parse::<f64>()
+            .ok()
+            .filter(|f| f.is_finite())
+            .map(Value::Float)
+            .ok_or(()),
+        Value::Boolean(_) => match t {
+            "true" => Ok(Value::Boolean(true)),
+            "false" => Ok(Value::Boolean(false)),
+            _ => Err(()),
+        },
+        Value::Array(_) => Ok(Value::Array(
+            t.split(',')
+                .map(str::trim)
+                .filter(|s| !s.is_empty())
+                .map(|s| Value::String(s.to_string()))
+                .collect(),
+        )),
+        _ => Ok(Value::String(text.to_string())),
+    }
+}
+
+/// Sets `path` in `tree`, creating the tables on the way; `Err` names the first level
+/// that is there but not a table.
+fn insert_path(tree: &mut Table, path: &[String], value: Value) -> Result<(), String> {
+    let (last, tables) = path.split_last().ok_or_else(String::new)?;
+    let mut here = tree;
+    for (i, k) in tables.iter().enumerate() {
+        let next = here
+            .entry(k.clone())
+            .or_insert_with(|| Value::Table(Table::new()));
+        here = next.as_table_mut().ok_or_else(|| path[..=i].join("."))?;
+    }
+    here.insert(last.clone(), value);
+    Ok(())
 }
 
 /// Reports each top-level key that is not one of [`SECTIONS`], sorted.
-fn unknown_sections(merged: &config::Config, problems: &mut Vec<Problem>) {
-    match merged.clone().try_deserialize::<Table>() {
-        Ok(top) => {
-            let mut keys: Vec<&String> = top.keys().collect();
-            keys.sort();
-            for k in keys {
-                if !SECTIONS.contains(&k.as_str()) {
-                    problems.push(Problem::new(
-                        k.clone(),
-                        format!("unknown key; allowed sections: {}", SECTIONS.join(", ")),
-                    ));
-                }
-            }
+fn unknown_sections(merged: &Table, problems: &mut Vec<Problem>) {
+    for k in merged.keys() {
+        if !SECTIONS.contains(&k.as_str()) {
+            problems.push(Problem::new(
+                k.clone(),
+                format!("unknown key; allowed sections: {}", SECTIONS.join(", ")),
+            ));
         }
-        Err(e) => problems.push(Problem::new("<file>", e.to_string())),
     }
 }
 
-/// Deserialises every `[machines.ID]` table, in id order, each probed on top of the example machine when
-/// it fails. Also says whether any machine table failed (its problems then stand for the
-/// "at least one machine" check).
+/// Deserialises every `[machines.ID]` table, in id order, each probed on top of the example
+/// machine when it fails. Also says whether any machine table failed (its problems then
+/// stand for the "at least one machine" check).
 fn machines(
-    merged: &config::Config,
+    merged: &Table,
     example_machine: &Table,
     problems: &mut Vec<Problem>,
 ) -> (BTreeMap<String, RawMachine>, bool) {
     let mut machines = BTreeMap::new();
     let mut machine_problems = false;
-    match merged.get::<Table>("machines") {
-        Ok(table) => {
-            // By id, like every other list of problems (the table is a HashMap).
-            for (id, value) in table.into_iter().collect::<BTreeMap<_, _>>() {
+    match merged.get("machines") {
+        Some(Value::Table(table)) => {
+            for (id, value) in table {
                 let path = format!("machines.{id}");
-                match value.clone().try_deserialize::<RawMachine>() {
+                let Value::Table(user) = value else {
+                    machine_problems = true;
+                    problems.push(Problem::new(
+                        path,
+                        format!(
+                            "{}: expected a table [machines.{id}] with the machine's keys",
+                            describe(value)
+                        ),
+                    ));
+                    continue;
+                };
+                match value.clone().try_into::<RawMachine>() {
                     Ok(m) => {
-                        machines.insert(id, m);
+                        machines.insert(id.clone(), m);
                     }
                     Err(e) => {
                         machine_problems = true;
-                        let user = value.try_deserialize::<Table>().unwrap_or_default();
-                        let bad = probe::<RawMachine>(&path, &user, example_machine, &e, problems);
-                        if let Some(m) = repaired(&user, example_machine, &bad) {
-                            machines.insert(id, m);
+                        let bad = probe::<RawMachine>(&path, user, example_machine, &e, problems);
+                        if let Some(m) = repaired(user, example_machine, &bad) {
+                            machines.insert(id.clone(), m);
                         }
                     }
                 }
             }
         }
-        Err(config::ConfigError::NotFound(_)) => problems.push(Problem::new(
+        None => problems.push(Problem::new(
             "machines",
             "at least one [machines.ID] table is required",
         )),
-        Err(e) => problems.push(Problem::new(
+        Some(other) => problems.push(Problem::new(
             "machines",
-            clean_config_message(&e.to_string()),
+            format!(
+                "{}: expected tables [machines.ID], one per machine",
+                describe(other)
+            ),
         )),
     }
     (machines, machine_problems)
@@ -251,29 +392,42 @@ fn machines(
 fn or_default<T: DeserializeOwned>(
     v: Option<T>,
     name: &str,
-    defaults: &config::Config,
+    defaults: &Table,
 ) -> Result<T, Problem> {
     match v {
         Some(v) => Ok(v),
         None => defaults
             .get(name)
-            .map_err(|e| Problem::new("<defaults>", e.to_string())),
+            .cloned()
+            .ok_or_else(|| Problem::new("<defaults>", format!("no [{name}]")))?
+            .try_into()
+            .map_err(|e: toml::de::Error| Problem::new("<defaults>", e.message().to_string())),
     }
 }
 
 /// Deserialises one table; on failure, finds the offending keys (see [`probe`]).
 fn section<T: DeserializeOwned>(
-    merged: &config::Config,
+    merged: &Table,
     name: &str,
     defaults: &Table,
     problems: &mut Vec<Problem>,
 ) -> Option<T> {
-    match merged.get::<T>(name) {
+    let value = merged.get(name)?;
+    let Value::Table(user) = value else {
+        problems.push(Problem::new(
+            name,
+            format!(
+                "{}: expected a table [{name}] with the section's keys",
+                describe(value)
+            ),
+        ));
+        return None;
+    };
+    match value.clone().try_into::<T>() {
         Ok(v) => Some(v),
         Err(e) => {
-            let user = merged.get::<Table>(name).unwrap_or_default();
-            let bad = probe::<T>(name, &user, defaults, &e, problems);
-            repaired(&user, defaults, &bad)
+            let bad = probe::<T>(name, user, defaults, &e, problems);
+            repaired(user, defaults, &bad)
         }
     }
 }
@@ -286,41 +440,66 @@ fn probe<T: DeserializeOwned>(
     path: &str,
     user: &Table,
     defaults: &Table,
-    whole: &config::ConfigError,
+    whole: &toml::de::Error,
     problems: &mut Vec<Problem>,
 ) -> Vec<String> {
     let before = problems.len();
     let mut bad = Vec::new();
-    let mut keys: Vec<&String> = user.keys().collect();
-    keys.sort();
-    let allowed = {
-        let mut k: Vec<&str> = defaults.keys().map(String::as_str).collect();
-        k.sort_unstable();
-        k.join(", ")
-    };
-    for k in keys {
-        if !defaults.contains_key(k) {
+    let allowed = defaults
+        .keys()
+        .map(String::as_str)
+        .collect::<Vec<_>>()
+        .join(", ");
+    for (k, v) in user {
+        let Some(template) = defaults.get(k) else {
             problems.push(Problem::new(
                 format!("{path}.{k}"),
                 format!("unknown key; allowed keys: {allowed}"),
             ));
             bad.push(k.clone());
             continue;
-        }
+        };
         let mut candidate = defaults.clone();
-        candidate.insert(k.clone(), user[k].clone());
-        if let Err(e) = table_value(candidate).try_deserialize::<T>() {
+        candidate.insert(k.clone(), v.clone());
+        if let Err(e) = Value::Table(candidate).try_into::<T>() {
             problems.push(Problem::new(
                 format!("{path}.{k}"),
-                clean_config_message(&e.to_string()),
+                type_message(v, template, &e),
             ));
             bad.push(k.clone());
         }
     }
     if problems.len() == before {
-        problems.push(Problem::new(path, clean_config_message(&whole.to_string())));
+        problems.push(Problem::new(path, one_line(whole.message())));
     }
     bad
+}
+
+/// Why `value` does not fit a key whose default is `template`: the two TOML types when
+/// they differ, else serde's message (a negative count, a list of numbers, …).
+fn type_message(value: &Value, template: &Value, e: &toml::de::Error) -> String {
+    if e.message().contains("expected a factor") {
+        // `thresholds.alert`/`danger`: a number or decibels in quotes.
+        return format!("{}: {}", describe(value), one_line(e.message()));
+    }
+    if std::mem::discriminant(value) == std::mem::discriminant(template) {
+        return one_line(e.message());
+    }
+    let hint = match (value, template) {
+        (Value::String(s), Value::Integer(_) | Value::Float(_))
+            if s.trim().parse::<f64>().is_ok() =>
+        {
+            format!("; write {} without quotes", s.trim())
+        }
+        (Value::String(s), Value::Boolean(_)) if matches!(s.as_str(), "true" | "false") => {
+            format!("; write {s} without quotes")
+        }
+        (Value::Float(_), Value::Integer(_)) => {
+            "; a number with a fraction or exponent is not an integer".to_string()
+        }
+        _ => String::new(),
+    };
+    format!("{}: expected {}{hint}", describe(value), expected(template))
 }
 
 /// The user's table with its bad keys replaced by the defaults (unknown keys dropped), so
@@ -332,26 +511,43 @@ fn repaired<T: DeserializeOwned>(user: &Table, defaults: &Table, bad: &[String])
             table.insert(k.clone(), v.clone());
         }
     }
-    table_value(table).try_deserialize::<T>().ok()
+    Value::Table(table).try_into::<T>().ok()
 }
 
-/// A table as a value of the `config` crate, to deserialise.
-fn table_value(table: Table) -> config::Value {
-    config::Value::new(None, config::ValueKind::Table(table.into_iter().collect()))
-}
-
-/// The `config` crate appends " for key `x`" and wraps; keep the message readable.
-fn clean_config_message(s: &str) -> String {
-    let s = s.replace('\n', " ");
-    match s.rfind(" for key `") {
-        Some(i) => s[..i].to_string(),
-        None => s,
-    }
+/// A serde message on one line.
+fn one_line(s: &str) -> String {
+    s.trim_end().replace('\n', " ")
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn env_of(pairs: &[(&str, &str)]) -> HashMap<String, String> {
+        pairs
+            .iter()
+            .map(|(k, v)| (k.to_string(), v.to_string()))
+            .collect()
+    }
+
+    /// The problems of loading `text` (a config file) under `env`, or the settings.
+    fn load_text(text: &str, env: &[(&str, &str)]) -> Result<Settings, Vec<Problem>> {
+        let dir = tempfile::tempdir().expect("tmp");
+        let p = dir.path().join("c.toml");
+        std::fs::write(&p, text).expect("write");
+        match load_with_env(Some(&p), &env_of(env)) {
+            Ok(s) => Ok(s),
+            Err(ConfigError::Invalid { problems, .. }) => Err(problems),
+            Err(e) => panic!("{e}"),
+        }
+    }
+
+    /// The one problem reported for `key`, asserting there is exactly one.
+    fn problem_of<'a>(problems: &'a [Problem], key: &str) -> &'a str {
+        let found: Vec<&Problem> = problems.iter().filter(|p| p.key == key).collect();
+        assert_eq!(found.len(), 1, "one problem for {key} in {problems:?}");
+        &found[0].message
+    }
 
     #[test]
     fn broken_machines_are_reported_in_id_order() {
@@ -382,29 +578,220 @@ mod tests {
     }
 
     #[test]
-    fn text_overrides_from_the_environment_stay_text_without_a_list_key() {
-        let env: HashMap<String, String> = [
+    fn a_string_is_not_a_number() {
+        let problems = load_text(
+            "[analysis]\nsamples_per_rev = \"512\"\noverlap = \"0.5\"\n",
+            &[],
+        )
+        .expect_err("strings for numbers");
+        let m = problem_of(&problems, "analysis.samples_per_rev");
+        assert!(m.contains("the string \"512\""), "{m}");
+        assert!(m.contains("expected an integer"), "{m}");
+        assert!(m.contains("write 512 without quotes"), "{m}");
+        let m = problem_of(&problems, "analysis.overlap");
+        assert!(m.contains("expected a number"), "{m}");
+        assert_eq!(problems.len(), 2, "{problems:?}");
+    }
+
+    #[test]
+    fn a_number_or_a_string_is_not_a_boolean() {
+        let problems = load_text(
+            "[alarms]\nlatching = \"yes\"\n[metrics]\nenabled = 1\n[logging]\njson = \"true\"\n",
+            &[],
+        )
+        .expect_err("not booleans");
+        let m = problem_of(&problems, "alarms.latching");
+        assert!(
+            m.contains("the string \"yes\"") && m.contains("true or false"),
+            "{m}"
+        );
+        let m = problem_of(&problems, "metrics.enabled");
+        assert!(
+            m.contains("the integer 1") && m.contains("true or false"),
+            "{m}"
+        );
+        let m = problem_of(&problems, "logging.json");
+        assert!(m.contains("write true without quotes"), "{m}");
+    }
+
+    #[test]
+    fn a_float_is_not_an_integer_but_an_integer_is_a_number() {
+        let problems = load_text(
+            "[queues]\ningest = 4096.5\nalarm = 1e3\n[analysis]\noverlap = 0\n",
+            &[],
+        )
+        .expect_err("floats for integers");
+        let m = problem_of(&problems, "queues.ingest");
+        assert!(
+            m.contains("the number 4096.5") && m.contains("expected an integer"),
+            "{m}"
+        );
+        let m = problem_of(&problems, "queues.alarm");
+        assert!(m.contains("not an integer"), "{m}");
+        // `overlap = 0` is fine: an integer where a number is expected.
+        assert!(
+            problems.iter().all(|p| p.key.starts_with("queues.")),
+            "{problems:?}"
+        );
+        let s = load_text("[analysis]\noverlap = 0\n", &[]).expect("an integer number");
+        assert_eq!(s.analysis.overlap, 0.0);
+    }
+
+    #[test]
+    fn a_table_is_not_a_scalar_nor_a_scalar_a_section() {
+        let problems = load_text(
+            "analysis = 5\n[alarms.hysteresis]\nvalue = 0.1\n[machines]\nm1 = \"fca25g29\"\n",
+            &[],
+        )
+        .expect_err("tables and scalars swapped");
+        let m = problem_of(&problems, "analysis");
+        assert!(
+            m.contains("the integer 5") && m.contains("expected a table [analysis]"),
+            "{m}"
+        );
+        let m = problem_of(&problems, "alarms.hysteresis");
+        assert!(m.contains("a table: expected a number"), "{m}");
+        let m = problem_of(&problems, "machines.m1");
+        assert!(m.contains("expected a table [machines.m1]"), "{m}");
+    }
+
+    #[test]
+    fn wrong_types_in_a_machine_are_named_with_the_machine() {
+        let problems = load_text(
+            "[machines.m1]\ndrive = \"fca25g29\"\naccel_channels = [\"a1\", 2]\ntorque_nm = \"20\"\ntorque_stream = 0\nlearn_blocks = 8.0\n",
+            &[],
+        )
+        .expect_err("wrong types");
+        assert!(problem_of(&problems, "machines.m1.torque_nm").contains("write 20 without quotes"));
+        assert!(problem_of(&problems, "machines.m1.torque_stream").contains("true or false"));
+        assert!(problem_of(&problems, "machines.m1.learn_blocks").contains("expected an integer"));
+        // Same type (a list), wrong element: serde's message.
+        let m = problem_of(&problems, "machines.m1.accel_channels");
+        assert!(m.contains("integer") && m.contains("string"), "{m}");
+    }
+
+    #[test]
+    fn a_threshold_takes_a_number_or_decibels_only() {
+        let s = load_text("[thresholds]\nalert = 2\ndanger = \"12 dB\"\n", &[]).expect("valid");
+        assert_eq!(s.thresholds.alert_factor, 2.0);
+        let problems = load_text("[thresholds]\nalert = true\n", &[]).expect_err("a boolean");
+        let m = problem_of(&problems, "thresholds.alert");
+        assert!(m.contains("the boolean true") && m.contains("6 dB"), "{m}");
+    }
+
+    #[test]
+    fn environment_values_are_parsed_as_the_keys_type() {
+        let s = load_text(
+            "",
+            &[
+                ("CYCLOMON__ALARMS__LATCHING", "true"),
+                ("CYCLOMON__ANALYSIS__OVERLAP", "0"),
+                ("CYCLOMON__QUEUES__INGEST", " 100 "),
+                ("CYCLOMON__ZENOH__PREFIX", "512"),
+                ("CYCLOMON__MACHINES__DRIVE1__TORQUE_NM", "45"),
+            ],
+        )
+        .expect("valid");
+        assert!(s.alarms.latching);
+        assert_eq!(s.analysis.overlap, 0.0);
+        assert_eq!(s.queues.ingest, 100);
+        // A string key keeps digits as text.
+        assert_eq!(s.zenoh.prefix, "512");
+        assert_eq!(s.machines[0].torque.initial_nm(), 45.0);
+    }
+
+    #[test]
+    fn environment_values_of_the_wrong_form_name_the_variable() {
+        let problems = load_text(
+            "",
+            &[
+                ("CYCLOMON__ANALYSIS__SAMPLES_PER_REV", "512.0"),
+                ("CYCLOMON__ALARMS__LATCHING", "yes"),
+                ("CYCLOMON__QUEUES__INGEST", "4096.5"),
+                ("CYCLOMON__ANALYSIS__OVERLAP", "half"),
+                ("CYCLOMON__ALARMS__HYSTERESIS", "NaN"),
+                ("CYCLOMON__MACHINES__DRIVE1__TACHO_PPR", "-"),
+            ],
+        )
+        .expect_err("wrong forms");
+        for (key, var, wants) in [
+            (
+                "analysis.samples_per_rev",
+                "CYCLOMON__ANALYSIS__SAMPLES_PER_REV=\"512.0\"",
+                "an integer",
+            ),
+            (
+                "alarms.latching",
+                "CYCLOMON__ALARMS__LATCHING=\"yes\"",
+                "true or false",
+            ),
+            (
+                "queues.ingest",
+                "CYCLOMON__QUEUES__INGEST=\"4096.5\"",
+                "an integer",
+            ),
+            (
+                "analysis.overlap",
+                "CYCLOMON__ANALYSIS__OVERLAP=\"half\"",
+                "a number",
+            ),
+            (
+                "alarms.hysteresis",
+                "CYCLOMON__ALARMS__HYSTERESIS=\"NaN\"",
+                "a number",
+            ),
+            (
+                "machines.drive1.tacho_ppr",
+                "CYCLOMON__MACHINES__DRIVE1__TACHO_PPR=\"-\"",
+                "an integer",
+            ),
+        ] {
+            let m = problem_of(&problems, key);
+            assert!(m.contains(var) && m.contains(wants), "{key}: {m}");
+        }
+        assert_eq!(problems.len(), 6, "{problems:?}");
+    }
+
+    #[test]
+    fn environment_variables_that_name_no_key_are_errors() {
+        let problems = load_text(
+            "",
+            &[
+                ("CYCLOMON__ANALYSIS__OVERLAPP", "0.5"),
+                ("CYCLOMON__ANALYSIS", "1"),
+                ("CYCLOMON__COLOUR__RED", "1"),
+                ("CYCLOMON__MACHINES__DRIVE1__COLOUR", "red"),
+                ("CYCLOMON__ZENOH____PREFIX", "x"),
+            ],
+        )
+        .expect_err("no such keys");
+        let m = problem_of(&problems, "analysis.overlapp");
+        assert!(
+            m.contains("CYCLOMON__ANALYSIS__OVERLAPP") && m.contains("allowed keys"),
+            "{m}"
+        );
+        assert!(problem_of(&problems, "analysis").contains("names a section"));
+        assert!(problem_of(&problems, "colour.red").contains("allowed sections"));
+        assert!(problem_of(&problems, "machines.drive1.colour").contains("allowed keys"));
+        assert!(problem_of(&problems, "zenoh..prefix").contains("levels separated by `__`"));
+    }
+
+    #[test]
+    fn text_overrides_from_the_environment_stay_text_and_lists_split() {
+        let env = [
             ("CYCLOMON__ZENOH__PREFIX", "plant9"),
             ("CYCLOMON__LOGGING__LEVEL", "debug"),
             ("CYCLOMON__THRESHOLDS__ALERT", "3 dB"),
             ("CYCLOMON__THRESHOLDS__DANGER", "9 dB"),
-        ]
-        .into_iter()
-        .map(|(k, v)| (k.to_string(), v.to_string()))
-        .collect();
-        let s = load_with_env(None, &env).expect("valid");
+            (
+                "CYCLOMON__ZENOH__LISTEN",
+                "tcp/127.0.0.1:7001, tcp/127.0.0.1:7002",
+            ),
+        ];
+        let s = load_with_env(None, &env_of(&env)).expect("valid");
         assert_eq!(s.zenoh.prefix, "plant9");
         assert_eq!(s.logging.level, "debug");
         assert!((s.thresholds.alert_factor - 10f64.powf(3.0 / 20.0)).abs() < 1e-12);
-
-        // With a list key as well, both kinds still work.
-        let mut env = env;
-        env.insert(
-            "CYCLOMON__ZENOH__LISTEN".into(),
-            "tcp/127.0.0.1:7001,tcp/127.0.0.1:7002".into(),
-        );
-        let s = load_with_env(None, &env).expect("valid");
-        assert_eq!(s.zenoh.prefix, "plant9");
-        assert_eq!(s.zenoh.listen.len(), 2);
+        assert_eq!(s.zenoh.listen, ["tcp/127.0.0.1:7001", "tcp/127.0.0.1:7002"]);
     }
 }

@@ -7,16 +7,21 @@
 //! 2. the file given by `--config FILE` (if it has a `[machines]` section, that section
 //!    replaces the example machine instead of adding to it);
 //! 3. environment variables `CYCLOMON__SECTION__KEY` (`__` separates the levels, names are
-//!    lower-cased, lists are comma-separated), e.g. `CYCLOMON__MACHINES__DRIVE1__TORQUE_NM=45`.
+//!    lower-cased), e.g. `CYCLOMON__MACHINES__DRIVE1__TORQUE_NM=45`. A value is text by
+//!    nature and is parsed as the TOML type of its key in the embedded defaults (an integer,
+//!    a number, `true`/`false`, a string, or a comma-separated list); a value of the wrong
+//!    form, or a variable that names no key, is an error naming the variable.
 //!
+//! Types are strict: a string is not a number, a number is not a boolean, `4096.5` is not
+//! an integer, a table is not a value (an integer is a number where a number is expected).
 //! The merged tree is deserialised section by section into the `Raw*` types (serde,
 //! `deny_unknown_fields`), then every value is checked. Every problem found is collected
 //! with its key path and the allowed values, so `cyclomon validate` can list all of them at
 //! once ([`ConfigError::Invalid`], exit code 64). Serde stops at the first structural error
 //! of a table and does not name the key, so a table that fails is probed key by key on top
 //! of its documented defaults: each unknown key and each wrongly typed value is reported with
-//! its full path (`zenoh.prefx`, `machines.m1.speed_min_hz`), and the table's good keys still
-//! get their value checks.
+//! its full path (`zenoh.prefx`, `machines.m1.speed_min_hz`) and both TOML types, and the
+//! table's good keys still get their value checks.
 //!
 //! Units are in the names: `_hz` (Hz), `_s` (seconds), `_nm` (N·m); thresholds are factors on
 //! the model-calibrated healthy baseline (amplitude ratios; `"6 dB"` = ×10^(6/20)).
@@ -25,7 +30,7 @@
 //! |------|---------------|
 //! | `raw.rs` | the `Raw*` serde types, as written, with the serde defaults of the optional machine keys |
 //! | `settings.rs` | the validated service-side types and [`Settings`] (the pipeline's sections are the core's, re-exported here) |
-//! | `load.rs` | merging the layers, section-by-section deserialisation, probing and repair of failed tables |
+//! | `load.rs` | merging the layers (TOML trees; environment values typed by the defaults), section-by-section deserialisation, probing and repair of failed tables |
 //! | `validate.rs` | the value checks: one validator per section and [`validate`] |
 
 use std::collections::HashMap;
