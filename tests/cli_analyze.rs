@@ -197,14 +197,6 @@ fn bad_input_gives_one_message_and_exit_65() {
             vec![good.to_owned(), "--revs-per-block".into(), "87".into()],
             "fewer samples than one block",
         ),
-        (
-            vec![good.to_owned(), "--samples-per-rev".into(), "7".into()],
-            "--samples-per-rev 7",
-        ),
-        (
-            vec![good.to_owned(), "--revs-per-block".into(), "0".into()],
-            "--revs-per-block 0",
-        ),
     ];
     for (args, needle) in cases {
         let mut a = vec!["--input".to_owned()];
@@ -216,11 +208,17 @@ fn bad_input_gives_one_message_and_exit_65() {
         assert_eq!(err.lines().count(), 1, "{err}");
         assert!(out.is_empty());
     }
-    // Bad flags: 64.
-    let (code, _, _) = analyze(&["--input", good, "--window", "kaiser"]);
-    assert_eq!(code, 64);
-    let (code, _, _) = analyze(&["--input", good, "--fs", "-3"]);
-    assert_eq!(code, 64);
+    // Bad flags: 64, K and R out of range included (issue 12: they were 65).
+    for (flag, value) in [
+        ("--window", "kaiser"),
+        ("--fs", "-3"),
+        ("--samples-per-rev", "7"),
+        ("--revs-per-block", "0"),
+    ] {
+        let (code, _, err) = analyze(&["--input", good, flag, value]);
+        assert_eq!(code, 64, "{flag} {value}: {err}");
+        assert!(err.contains(flag) && err.contains(value), "{err}");
+    }
 }
 
 #[test]

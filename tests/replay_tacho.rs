@@ -175,10 +175,15 @@ async fn tacho_flags_that_do_not_fit_the_recording_are_usage_errors() {
     }
     std::fs::write(&csv, text).expect("write");
     let path = csv.to_str().expect("utf-8");
-    for (ppr, needle) in [("2", "no tacho_v column"), ("0", "allowed 1 to 10000")] {
+    // A count that does not fit the recording names the file; one out of range is refused
+    // as the flag is parsed.
+    for (ppr, needles) in [
+        ("2", ["no tacho_v column", "enc.csv"]),
+        ("0", ["allowed an integer from 1 to 10000", "--tacho-ppr"]),
+    ] {
         let out = replay(&["--input", path, "--machine", "drive1", "--tacho-ppr", ppr]).await;
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(64), "--tacho-ppr {ppr}: {err}");
-        assert!(err.contains(needle) && err.contains("enc.csv"), "{err}");
+        assert!(needles.iter().all(|n| err.contains(n)), "{err}");
     }
 }

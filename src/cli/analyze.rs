@@ -21,6 +21,7 @@
 
 use std::f64::consts::TAU;
 use std::fmt::Write as _;
+use std::ops::Bound::{Excluded, Included, Unbounded};
 use std::path::PathBuf;
 
 use cyclomon::drive::orders::{CharacteristicOrder, OrderOptions};
@@ -40,7 +41,9 @@ use cyclomon::io::read::read_recording;
 use cyclomon::io::recording::{AccelChannel, Recording};
 use cyclomon::monitor::diagnosis::diagnose_orders;
 use cyclomon::monitor::{Calibration, Diagnosis, Level, OperatingPoint, Thresholds};
-use cyclomon::pipeline::feed::{self, DEFAULT_BATCH_S, RecordingSource, SampleSource};
+use cyclomon::pipeline::feed::{
+    self, DEFAULT_BATCH_S, MAX_TACHO_PPR, RecordingSource, SampleSource,
+};
 use cyclomon::pipeline::{
     AngleSource, BlockRecord, MachinePipeline, MachineSettings, Outbox, PipelineSettings,
     TorqueSource,
@@ -49,6 +52,8 @@ use cyclomon::service::config::{self, Settings};
 use cyclomon::service::convert::indicator_set;
 use cyclomon::service::proto::BlockJson;
 use serde_json::json;
+
+use super::flags;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -67,21 +72,46 @@ pub struct Args {
     #[arg(long, value_name = "FILE")]
     drive: Option<PathBuf>,
     /// Sample rate [Hz]; default: derived from `time_s` (CSV) or the WAV header.
-    #[arg(long, value_name = "HZ")]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "HZ",
+        value_parser = flags::real(Excluded(0.0), Unbounded)
+    )]
     fs: Option<f64>,
     /// K, samples per revolution (even, 8–65536); default: the configuration's
     /// `analysis.samples_per_rev` (512).
-    #[arg(long, value_name = "K")]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "K",
+        value_parser = flags::even(8, 65_536)
+    )]
     samples_per_rev: Option<usize>,
     /// R, revolutions per block (1–100000); default: the configuration's
     /// `analysis.revs_per_block` (87, which resolves the drive's closest orders).
-    #[arg(long, value_name = "R")]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "R",
+        value_parser = flags::int::<usize>(1, 100_000)
+    )]
     revs_per_block: Option<usize>,
     /// Use the `tacho_v` channel with N pulses per revolution (default when there is no `angle_rad`).
-    #[arg(long, value_name = "N")]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "N",
+        value_parser = flags::int::<u32>(1, MAX_TACHO_PPR as u64)
+    )]
     tacho_ppr: Option<u32>,
     /// The angle column holds encoder counts, N per revolution (wrapping every N counts).
-    #[arg(long, value_name = "N")]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "N",
+        value_parser = flags::real(Included(1.0), Unbounded)
+    )]
     counts_per_rev: Option<f64>,
     /// WAV channel map, e.g. `accel,angle` (names: accel, accel_<ch>, angle, tacho, torque, -).
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
@@ -93,36 +123,71 @@ pub struct Args {
     #[arg(long)]
     window: Option<WindowKind>,
     /// Block overlap, 0 to 0.95; default: the configuration's `analysis.overlap` (0.5).
-    #[arg(long)]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_parser = flags::real(Included(0.0), Included(0.95))
+    )]
     overlap: Option<f64>,
     /// Weight of the newest block in the exponential average each block is judged on
     /// (0 < α ≤ 1, 1: none); default: the configuration's `analysis.average_alpha` (0.5).
     /// The record's summary spectrum is always the linear average of all blocks.
-    #[arg(long, value_name = "ALPHA")]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "ALPHA",
+        value_parser = flags::real(Excluded(0.0), Included(1.0))
+    )]
     exp_average: Option<f64>,
     /// Indicator band: ± this many bins around each characteristic order; default: the
-    /// configuration's `analysis.band_bins` (1).
-    #[arg(long, value_name = "BINS")]
+    /// configuration's `analysis.band_bins` (1); 0 to 16.
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "BINS",
+        value_parser = flags::int::<usize>(0, 16)
+    )]
     band_bins: Option<usize>,
     /// Number of peaks to report.
-    #[arg(long, value_name = "N", default_value_t = 10)]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "N",
+        default_value_t = 10,
+        value_parser = flags::int::<usize>(0, 10_000)
+    )]
     peaks: usize,
     /// Discs a housing-pin fault is assumed to span: its indicator sits at this order
     /// (1: on the rotation line; 3 on the FCA25: on `rotation_3`); default: the
     /// machine's `pin_fault_discs` (1).
-    #[arg(long, value_name = "N")]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "N",
+        value_parser = flags::int::<u32>(1, 1_000)
+    )]
     pin_fault_discs: Option<u32>,
     /// Input torque [N·m] for the model-calibrated thresholds; default: the `torque_nm`
     /// column, fed as the machine's torque stream (without either, no thresholds).
-    #[arg(long, value_name = "NM", allow_negative_numbers = true)]
+    #[arg(long, value_name = "NM", allow_negative_numbers = true, value_parser = flags::finite())]
     torque: Option<f64>,
     /// Alert limit = healthy baseline + this many amplitude dB; default: the
-    /// configuration's `thresholds.alert` (3 dB).
-    #[arg(long, value_name = "DB")]
+    /// configuration's `thresholds.alert` (3 dB); 0 < DB ≤ 60.
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "DB",
+        value_parser = flags::real(Excluded(0.0), Included(60.0))
+    )]
     alert_db: Option<f64>,
     /// Danger limit = healthy baseline + this many amplitude dB; default: the
-    /// configuration's `thresholds.danger` (12 dB).
-    #[arg(long, value_name = "DB")]
+    /// configuration's `thresholds.danger` (12 dB); 0 < DB ≤ 60.
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "DB",
+        value_parser = flags::real(Excluded(0.0), Included(60.0))
+    )]
     danger_db: Option<f64>,
     /// Print JSON (docs/reference.md §4) instead of a summary.
     #[arg(long)]
@@ -251,9 +316,6 @@ fn prepare(
             ))
         })?;
         let ppr = args.tacho_ppr.unwrap_or(1);
-        if ppr == 0 {
-            return Err(CliError::usage("--tacho-ppr 0: allowed 1 or more"));
-        }
         let pulses = pulse_times(tacho, fs, 0.0, None, None);
         let (first, angle) = angle_from_pulses(&pulses, ppr, fs, 0.0, rec.len())
             .map_err(|e| CliError::data(format!("{input}: column `tacho_v`: {e}")))?;
@@ -408,32 +470,8 @@ fn blocks_json(blocks: &[BlockRecord]) -> serde_json::Value {
 }
 
 pub fn run(args: Args) -> Result<(), CliError> {
-    if let Some(f) = args.fs
-        && !(f.is_finite() && f > 0.0)
-    {
-        return Err(CliError::usage(format!(
-            "--fs {f}: must be a finite sample rate > 0 Hz"
-        )));
-    }
-    if let Some(o) = args.overlap
-        && !(0.0..=0.95).contains(&o)
-    {
-        return Err(CliError::usage(format!("--overlap {o}: allowed 0 to 0.95")));
-    }
-    if let Some(a) = args.exp_average
-        && !(a > 0.0 && a <= 1.0)
-    {
-        return Err(CliError::usage(format!(
-            "--exp-average {a}: allowed 0 < α ≤ 1"
-        )));
-    }
-    if let Some(t) = args.torque
-        && !t.is_finite()
-    {
-        return Err(CliError::usage(format!(
-            "--torque {t}: allowed a finite torque in N·m"
-        )));
-    }
+    // The flags' ranges are checked as they are parsed (`flags`); K and R from the
+    // configuration are within them (`analysis.samples_per_rev`, `revs_per_block`).
     let settings = config::load(args.config.as_deref())?;
     let template = machine_of(&settings, &args)?;
     let drive = match &args.drive {
@@ -456,16 +494,6 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let mut analysis = settings.analysis.clone();
     let k = args.samples_per_rev.unwrap_or(analysis.samples_per_rev);
     let r = args.revs_per_block.unwrap_or(analysis.revs_per_block);
-    if !(8..=65_536).contains(&k) || k % 2 != 0 {
-        return Err(CliError::data(format!(
-            "--samples-per-rev {k}: allowed an even number from 8 to 65536"
-        )));
-    }
-    if !(1..=100_000).contains(&r) {
-        return Err(CliError::data(format!(
-            "--revs-per-block {r}: allowed 1 to 100000"
-        )));
-    }
     let window = args.window.unwrap_or(analysis.window);
     analysis.samples_per_rev = k;
     analysis.window = window;

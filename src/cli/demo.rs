@@ -11,6 +11,7 @@
 //! `--seconds S` is machine time: the simulator publishes S seconds of data (at `--rate X`
 //! that takes S/X seconds), then the daemon finishes what is queued and the demo exits.
 
+use std::ops::Bound::{Excluded, Included, Unbounded};
 use std::time::Duration;
 
 use cyclomon::drive::DriveGeometry;
@@ -27,26 +28,60 @@ use cyclomon::service::{config, logging, session};
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Machine time to simulate [s]; without it the demo runs until interrupted.
-    #[arg(long, value_name = "S")]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "S",
+        value_parser = super::flags::real(Excluded(0.0), Included(1e6))
+    )]
     seconds: Option<f64>,
     /// Machine time at which the fault appears [s].
-    #[arg(long, value_name = "S", default_value_t = 120.0)]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "S",
+        default_value_t = 120.0,
+        value_parser = super::flags::real(Included(0.0), Unbounded)
+    )]
     fault_after: f64,
     /// The fault: housing_pin, disc_lobe, output_roller, or none.
     #[arg(long, value_name = "KIND", default_value = "housing_pin")]
     fault: String,
     /// Impact force of the fault as a fraction of the reference force (see `simulate`).
-    #[arg(long, value_name = "X", default_value_t = 20.0)]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "X",
+        default_value_t = 20.0,
+        value_parser = super::flags::real(Included(0.0), Included(1e6))
+    )]
     severity: f64,
     /// Pace: machine seconds per wall-clock second (`max`: as fast as possible; the
     /// analysis may then fall behind and drop batches, which are counted).
-    #[arg(long, value_name = "X", default_value = "10")]
+    #[arg(
+        long,
+        value_name = "X",
+        default_value = "10",
+        allow_negative_numbers = true
+    )]
     rate: String,
     /// Input-shaft speed [Hz].
-    #[arg(long, value_name = "HZ", default_value_t = 4.0)]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "HZ",
+        default_value_t = 4.0,
+        value_parser = super::flags::finite()
+    )]
     speed_hz: f64,
     /// Signal-to-noise ratio of the accelerometer [dB].
-    #[arg(long, value_name = "DB", default_value_t = 20.0)]
+    #[arg(
+        long,
+        value_name = "DB",
+        default_value_t = 20.0,
+        allow_negative_numbers = true,
+        value_parser = super::flags::finite()
+    )]
     snr_db: f64,
     /// Noise seed.
     #[arg(long, default_value_t = 1)]
@@ -82,25 +117,6 @@ pub fn run(args: Args) -> Result<(), CliError> {
         .rate
         .parse()
         .map_err(|e| CliError::usage(format!("--rate {}: {e}", args.rate)))?;
-    if let Some(s) = args.seconds
-        && !(s.is_finite() && s > 0.0 && s <= 1e6)
-    {
-        return Err(CliError::usage(format!(
-            "--seconds {s}: allowed 0 < S ≤ 1e6"
-        )));
-    }
-    if !(args.fault_after.is_finite() && args.fault_after >= 0.0) {
-        return Err(CliError::usage(format!(
-            "--fault-after {}: allowed S ≥ 0",
-            args.fault_after
-        )));
-    }
-    if !(args.severity.is_finite() && args.severity >= 0.0) {
-        return Err(CliError::usage(format!(
-            "--severity {}: allowed X ≥ 0",
-            args.severity
-        )));
-    }
     let settings = config::load(None)?;
     let Some(machine) = settings.machines.first().cloned() else {
         return Err(CliError::usage("the configuration has no machine"));

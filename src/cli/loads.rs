@@ -18,7 +18,12 @@ use cyclomon::io::plot::{Chart, SeriesStyle, write_panels};
 #[derive(Debug, clap::Args)]
 pub struct Args {
     /// Input torque M_in [N·m] (negative: the drive is loaded the other way).
-    #[arg(long, value_name = "NM", allow_hyphen_values = true)]
+    #[arg(
+        long,
+        value_name = "NM",
+        allow_hyphen_values = true,
+        value_parser = super::flags::finite()
+    )]
     torque: f64,
     /// Drive description (TOML); default: the embedded FCA 25 G29 of the paper's Table 1.
     #[arg(long, value_name = "FILE")]
@@ -28,7 +33,8 @@ pub struct Args {
         long,
         value_name = "DEG",
         default_value_t = 0.0,
-        allow_hyphen_values = true
+        allow_hyphen_values = true,
+        value_parser = super::flags::finite()
     )]
     crank_deg: f64,
     /// Load equations: `corrected` (default) or `paper` (Eq. 29–32 as printed).
@@ -48,18 +54,6 @@ pub struct Args {
 }
 
 pub fn run(args: Args) -> Result<(), CliError> {
-    if !args.torque.is_finite() {
-        return Err(CliError::usage(format!(
-            "--torque {}: must be a finite input torque in N·m",
-            args.torque
-        )));
-    }
-    if !args.crank_deg.is_finite() {
-        return Err(CliError::usage(format!(
-            "--crank-deg {}: must be a finite crank angle in degrees",
-            args.crank_deg
-        )));
-    }
     let mut drive = match &args.drive {
         Some(p) => cyclomon::io::read_drive(p)?,
         None => DriveGeometry::fca25g29(),

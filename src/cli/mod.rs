@@ -10,6 +10,7 @@ use cyclomon::error::{CliError, ExitCode};
 mod analyze;
 mod daemon_loop;
 mod demo;
+mod flags;
 mod loads;
 mod orders;
 mod replay;

@@ -12,16 +12,34 @@ pub struct Args {
     #[arg(long, value_name = "FILE")]
     drive: Option<PathBuf>,
     /// Input-shaft speed [Hz] at which to give the frequencies.
-    #[arg(long, value_name = "HZ", default_value_t = 4.0)]
+    #[arg(
+        long,
+        value_name = "HZ",
+        default_value_t = 4.0,
+        allow_negative_numbers = true,
+        value_parser = super::flags::finite()
+    )]
     speed: f64,
     /// Fault kinematics: `kinematic` (corrected, default) or `paper` (Eq. 7, 8, 10 as printed).
     #[arg(long, default_value = "kinematic")]
     kinematics: FaultKinematics,
     /// Discs a housing-pin fault spans (1 to Z_D).
-    #[arg(long, value_name = "N", default_value_t = 1)]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "N",
+        default_value_t = 1,
+        value_parser = super::flags::int::<u32>(1, 1_000)
+    )]
     pin_discs: u32,
     /// Discs an output-roller fault spans (1 to Z_D).
-    #[arg(long, value_name = "N", default_value_t = 1)]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "N",
+        default_value_t = 1,
+        value_parser = super::flags::int::<u32>(1, 1_000)
+    )]
     roller_discs: u32,
     /// The output-roller defect sits on a free sleeve (order × (1 + e/r_r)).
     #[arg(long)]

@@ -12,6 +12,7 @@
 //! Exit codes: 64 for a bad flag, 65 for a recording that cannot be read or published, 1 when
 //! no peer answers on the endpoint within `--connect-timeout-s` (default 3 s) or a put fails.
 
+use std::ops::Bound::{Excluded, Included, Unbounded};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -19,7 +20,8 @@ use cyclomon::error::CliError;
 use cyclomon::io::read::read_recording;
 use cyclomon::service::keys::Topics;
 use cyclomon::service::source::{
-    self, DEFAULT_BATCH_S, Rate, RecordingSource, SampleSource, StreamConfig, ZenohSink,
+    self, DEFAULT_BATCH_S, MAX_BATCH_S, Rate, RecordingSource, SampleSource, StreamConfig,
+    ZenohSink,
 };
 use cyclomon::service::{logging, session};
 
@@ -40,7 +42,13 @@ pub struct PublishArgs {
     #[command(flatten)]
     pub zenoh: super::ZenohArgs,
     /// Batch length [s].
-    #[arg(long, value_name = "S", default_value_t = DEFAULT_BATCH_S, allow_negative_numbers = true)]
+    #[arg(
+        long,
+        value_name = "S",
+        default_value_t = DEFAULT_BATCH_S,
+        allow_negative_numbers = true,
+        value_parser = super::flags::real(Excluded(0.0), Included(MAX_BATCH_S))
+    )]
     pub batch_s: f64,
     /// Key chunk of an unnamed accelerometer channel (CSV column accel_m_s2, the simulator).
     #[arg(long, value_name = "NAME", default_value = "a1")]
@@ -49,7 +57,13 @@ pub struct PublishArgs {
     #[arg(long)]
     pub torque_stream: bool,
     /// How long to wait for a peer on the endpoint before giving up [s].
-    #[arg(long, value_name = "S", default_value_t = 3.0)]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "S",
+        default_value_t = 3.0,
+        value_parser = super::flags::real(Excluded(0.0), Included(600.0))
+    )]
     pub connect_timeout_s: f64,
 }
 
@@ -66,7 +80,12 @@ pub struct Args {
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
     channels: Option<Vec<String>>,
     /// Sample rate [Hz] overriding the file's.
-    #[arg(long, value_name = "HZ")]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "HZ",
+        value_parser = super::flags::real(Excluded(0.0), Unbounded)
+    )]
     fs: Option<f64>,
     /// Start over at the end (sequence numbers and time go on) until interrupted.
     #[arg(long = "loop")]
@@ -74,7 +93,12 @@ pub struct Args {
     /// Publish the tacho_v column's rising edges (PulseBatch on {prefix}/{machine}/tacho) with N
     /// pulses per revolution instead of the encoder angle [default: 1 when the recording has
     /// tacho_v and no angle_rad].
-    #[arg(long, value_name = "N")]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "N",
+        value_parser = super::flags::int::<u32>(1, cyclomon::pipeline::feed::MAX_TACHO_PPR as u64)
+    )]
     tacho_ppr: Option<u32>,
     #[command(flatten)]
     publish: PublishArgs,
@@ -86,12 +110,6 @@ pub struct Args {
 pub fn run(args: Args) -> Result<(), CliError> {
     let machine = args.publish.checked_machine()?;
     args.publish.checked_rate()?;
-    if args.fs.is_some_and(|f| !(f.is_finite() && f > 0.0)) {
-        return Err(CliError::usage(format!(
-            "--fs {}: allowed a rate > 0 Hz",
-            args.fs.unwrap_or(0.0)
-        )));
-    }
     let rec = read_recording(&args.input, args.fs, args.channels.as_deref())?;
     let tacho = args
         .tacho_ppr
@@ -164,15 +182,6 @@ pub(crate) fn run_publish(
 ) -> Result<(), CliError> {
     logging::init("warn,zenoh=error", false);
     let rate = p.checked_rate()?;
-    if !(p.connect_timeout_s.is_finite()
-        && p.connect_timeout_s > 0.0
-        && p.connect_timeout_s <= 600.0)
-    {
-        return Err(CliError::usage(format!(
-            "--connect-timeout-s {}: allowed 0 < S ≤ 600",
-            p.connect_timeout_s
-        )));
-    }
     let cfg = StreamConfig {
         topics: Topics::new(p.zenoh.prefix.clone()),
         machine: machine.to_string(),

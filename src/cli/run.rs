@@ -5,6 +5,7 @@
 //! refused, the old settings stay). Under systemd (`Type=notify`) it reports READY=1 once
 //! ready, STATUS= lines, WATCHDOG=1 while every worker makes progress, and STOPPING=1.
 
+use std::ops::Bound::{Excluded, Included};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -21,17 +22,17 @@ pub struct Args {
     #[arg(long)]
     log_json: bool,
     /// Longest time to stop after SIGINT/SIGTERM [s].
-    #[arg(long, value_name = "S", default_value_t = 10.0)]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "S",
+        default_value_t = 10.0,
+        value_parser = super::flags::real(Excluded(0.0), Included(600.0))
+    )]
     grace_s: f64,
 }
 
 pub fn run(args: Args) -> Result<(), CliError> {
-    if !(args.grace_s.is_finite() && args.grace_s > 0.0 && args.grace_s <= 600.0) {
-        return Err(CliError::usage(format!(
-            "--grace-s {}: allowed 0 < S ≤ 600",
-            args.grace_s
-        )));
-    }
     let settings = config::load(args.config.as_deref())?;
     logging::init(
         &settings.logging.level,

@@ -2,6 +2,7 @@
 //! and prints every reply (readable, or JSON lines with `--json`). When nobody answers
 //! within `--timeout-s`, it says so and exits 1.
 
+use std::ops::Bound::{Excluded, Included};
 use std::time::{Duration, Instant};
 
 use cyclomon::error::CliError;
@@ -22,7 +23,13 @@ pub struct Args {
     #[command(flatten)]
     zenoh: super::ZenohArgs,
     /// How long to wait for an answer [s].
-    #[arg(long, value_name = "S", default_value_t = 3.0)]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "S",
+        default_value_t = 3.0,
+        value_parser = super::flags::real(Excluded(0.0), Included(3600.0))
+    )]
     timeout_s: f64,
     /// Log as JSON lines.
     #[arg(long)]
@@ -32,12 +39,6 @@ pub struct Args {
 pub fn run(args: Args) -> Result<(), CliError> {
     // Zenoh warns about its own start-up conditions; a client only needs errors from it.
     logging::init("warn,zenoh=error", args.log_json);
-    if !(args.timeout_s.is_finite() && args.timeout_s > 0.0 && args.timeout_s <= 3600.0) {
-        return Err(CliError::usage(format!(
-            "--timeout-s {}: allowed 0 < S ≤ 3600",
-            args.timeout_s
-        )));
-    }
     let machine = super::machine_selector(args.machine.as_deref())?;
     let key = Topics::new(args.zenoh.prefix.clone()).status(machine);
     let config = args.zenoh.client_config()?;

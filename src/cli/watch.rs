@@ -29,7 +29,12 @@ pub struct Args {
     #[command(flatten)]
     zenoh: super::ZenohArgs,
     /// Exit after this many alarms (or indicator sets) (default: run until interrupted).
-    #[arg(long, value_name = "N")]
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "N",
+        value_parser = super::flags::int::<u64>(1, u64::MAX)
+    )]
     count: Option<u64>,
     /// Log as JSON lines.
     #[arg(long)]
