@@ -177,7 +177,7 @@ fn bad_flags_exit_64() {
 #[test]
 fn drive_file_errors() {
     let dir = tempfile::tempdir().unwrap();
-    // A bad coefficient in [efficiency]: a usage error naming the file and the key.
+    // A bad coefficient in [efficiency]: a data error naming the file and the key.
     let text = std::fs::read_to_string(
         Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/drives/fca25g29.toml"),
     )
@@ -185,7 +185,7 @@ fn drive_file_errors() {
     let bad = dir.path().join("bad.toml");
     std::fs::write(&bad, format!("{text}\n[efficiency]\nf_s1 = -1.0\n")).unwrap();
     let out = cyclomon(&["loads", "--torque", "9", "--drive", bad.to_str().unwrap()]);
-    assert_eq!(code(&out), 64);
+    assert_eq!(code(&out), 65);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains("bad.toml") && err.contains("efficiency.f_s1"),
@@ -207,10 +207,11 @@ fn drive_file_errors() {
         "--json",
     ]);
     close(&v["efficiency"]["overall"], 0.8055, 1e-3);
-    // A missing file is a runtime failure.
+    // A missing file is bad input too.
     let out = cyclomon(&["loads", "--torque", "9", "--drive", "no/such/drive.toml"]);
-    assert_eq!(code(&out), 1);
-    // An unwritable plot path too.
+    assert_eq!(code(&out), 65);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no/such/drive.toml"));
+    // An unwritable plot path is a runtime failure.
     let out = cyclomon(&["loads", "--torque", "9", "--plot", "no/such/dir/x.png"]);
     assert_eq!(code(&out), 1);
     assert!(String::from_utf8_lossy(&out.stderr).contains("x.png"));

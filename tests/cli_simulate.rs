@@ -154,7 +154,7 @@ fn bad_input_exits_64_with_a_message_naming_the_key_and_range() {
 }
 
 #[test]
-fn bad_scenario_profile_and_drive_files_exit_64_naming_file_and_key() {
+fn bad_scenario_profile_and_drive_files_exit_65_naming_file_and_key() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("x.csv");
     let out = out.to_str().unwrap();
@@ -177,7 +177,7 @@ fn bad_scenario_profile_and_drive_files_exit_64_naming_file_and_key() {
     for (name, text, key) in cases {
         let p = write(name, text);
         let o = run(&["simulate", "--scenario", &p, "--out", out]);
-        assert_eq!(o.status.code(), Some(64), "{name}: {}", stderr(&o));
+        assert_eq!(o.status.code(), Some(65), "{name}: {}", stderr(&o));
         let e = stderr(&o);
         assert!(e.contains(name) && e.contains(key), "{name}: {e}");
     }
@@ -185,12 +185,12 @@ fn bad_scenario_profile_and_drive_files_exit_64_naming_file_and_key() {
     let drive = cyclomon::drive::geometry::FCA25G29_TOML.replace("pins = 60", "pins = 58");
     let d = write("bad_drive.toml", &drive);
     let o = run(&["simulate", "--drive", &d, "--out", out]);
-    assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
+    assert_eq!(o.status.code(), Some(65), "{}", stderr(&o));
     assert!(stderr(&o).contains("bad_drive.toml") && stderr(&o).contains("pins"));
     // A profile CSV with a bad row.
     let prof = write("prof.csv", "time_s,speed_hz\n0,1\n1,fast\n");
     let o = run(&["simulate", "--profile", &prof, "--out", out]);
-    assert_eq!(o.status.code(), Some(64), "{}", stderr(&o));
+    assert_eq!(o.status.code(), Some(65), "{}", stderr(&o));
     assert!(
         stderr(&o).contains("prof.csv") && stderr(&o).contains("line 3"),
         "{}",

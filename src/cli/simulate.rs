@@ -210,7 +210,7 @@ fn resolve(args: &Args) -> Result<(DriveGeometry, SimConfig, String), CliError> 
     let (drive, mut cfg, label) = match &args.scenario {
         Some(path) => {
             let text = std::fs::read_to_string(path).map_err(|e| {
-                CliError::usage(format!("{}: cannot read the scenario: {e}", path.display()))
+                CliError::data(format!("{}: cannot read the scenario: {e}", path.display()))
             })?;
             let drive0 = match &args.drive {
                 Some(p) => load_drive(p)?,
@@ -297,10 +297,10 @@ fn resolve(args: &Args) -> Result<(DriveGeometry, SimConfig, String), CliError> 
     }
     if let Some(p) = &args.profile {
         let text = std::fs::read_to_string(p).map_err(|e| {
-            CliError::usage(format!("{}: cannot read the profile: {e}", p.display()))
+            CliError::data(format!("{}: cannot read the profile: {e}", p.display()))
         })?;
         let prof = PiecewiseLinear::from_csv_str(&text)
-            .map_err(|e| CliError::usage(format!("{}: {e}", p.display())))?;
+            .map_err(|e| CliError::data(format!("{}: {e}", p.display())))?;
         cfg.profile = MotionProfile::Piecewise(prof);
     }
     if let Some(v) = args.torque {

@@ -40,12 +40,12 @@ pub enum DriveError {
     },
 }
 
+/// A drive file given on the command line (`--drive`) is input data: unreadable or bad,
+/// exit 65. The drive of a configured machine is a configuration value instead: the
+/// configuration reports it under `machines.ID.drive` (exit 64).
 impl Classify for DriveError {
     fn exit_code(&self) -> ExitCode {
-        match self {
-            DriveError::Read { .. } => ExitCode::Runtime,
-            _ => ExitCode::Usage,
-        }
+        ExitCode::DataErr
     }
 }
 

@@ -47,10 +47,8 @@ pub enum ReadError {
 
 impl Classify for ReadError {
     fn exit_code(&self) -> ExitCode {
-        match self {
-            ReadError::Io { .. } => ExitCode::Runtime,
-            _ => ExitCode::DataErr,
-        }
+        // A recording that cannot be read is bad input like one whose contents are bad.
+        ExitCode::DataErr
     }
 }
 

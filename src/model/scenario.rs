@@ -3,7 +3,7 @@
 //! A scenario is read in two steps (STYLE.md §5): [`RawScenario`] mirrors the file
 //! (serde, unknown keys are errors), [`Scenario::from_toml_str`] validates it into a
 //! [`SimConfig`]. Every error names the file, the key and the allowed range, and is a
-//! usage error (exit code 64). Files the scenario refers to (a speed-profile CSV, a drive
+//! data error (exit code 65, like every bad file given on the command line). Files the scenario refers to (a speed-profile CSV, a drive
 //! file) are resolved relative to the scenario's folder; the profile is read through a
 //! callback, so this module does no I/O itself.
 //!
@@ -82,7 +82,7 @@ pub enum ScenarioError {
 
 impl Classify for ScenarioError {
     fn exit_code(&self) -> ExitCode {
-        ExitCode::Usage
+        ExitCode::DataErr
     }
 }
 
