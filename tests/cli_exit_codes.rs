@@ -135,6 +135,10 @@ fn every_bad_flag_value_exits_64_naming_the_flag_and_the_value() {
             vec!["simulate", "--out", "x.txt"],
             vec!["--out", ".csv or .wav"],
         ),
+        (
+            vec!["simulate", "--seed", "-1", "--out", "x.csv"],
+            vec!["--seed", "'-1'"],
+        ),
         // demo
         (vec!["demo", "--seconds", "0"], vec!["--seconds", "'0'"]),
         (
@@ -223,6 +227,16 @@ fn every_bad_flag_value_exits_64_naming_the_flag_and_the_value() {
         (vec!["status", "--machine", "A/B"], vec!["--machine", "A/B"]),
         (vec!["watch", "--count", "0"], vec!["--count", "'0'"]),
         (vec!["watch", "--machine", "A/B"], vec!["--machine", "A/B"]),
+        (vec!["demo", "--seed", "-1"], vec!["--seed", "'-1'"]),
+        // a Zenoh configuration file is configuration: 64 too
+        (
+            vec!["status", "--zenoh-config", "no-such.json5"],
+            vec!["no-such.json5"],
+        ),
+        (
+            vec!["watch", "--zenoh-config", "no-such.json5"],
+            vec!["no-such.json5"],
+        ),
         // validate
         (
             vec!["validate", "--config", "no-such.toml"],

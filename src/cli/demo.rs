@@ -84,7 +84,7 @@ pub struct Args {
     )]
     snr_db: f64,
     /// Noise seed.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = 1, allow_negative_numbers = true)]
     seed: u64,
     /// Print alarms as JSON lines (the keys of docs/reference.md §6).
     #[arg(long)]

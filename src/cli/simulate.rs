@@ -83,7 +83,7 @@ pub struct Args {
     #[arg(long, value_name = "DB", allow_negative_numbers = true)]
     snr_db: Option<String>,
     /// Seed of the noise generator (same seed, same file).
-    #[arg(long, value_name = "N")]
+    #[arg(long, value_name = "N", allow_negative_numbers = true)]
     seed: Option<u64>,
     /// Event timing between samples: first_after (paper), nearest, linear, exact.
     #[arg(long, value_name = "RULE")]
