@@ -265,7 +265,7 @@ mod tests {
             msg.contains("x.toml") && msg.contains("`pins`") && msg.contains("Z_HP > Z_L"),
             "{msg}"
         );
-        assert_eq!(err.exit_code(), ExitCode::Usage);
+        assert_eq!(err.exit_code(), ExitCode::DataErr);
     }
 
     #[test]
@@ -336,6 +336,6 @@ mod tests {
             msg.contains("r.toml") && msg.contains("efficiency.f_s1") && msg.contains("0 to 1"),
             "{msg}"
         );
-        assert_eq!(err.exit_code(), ExitCode::Usage);
+        assert_eq!(err.exit_code(), ExitCode::DataErr);
     }
 }

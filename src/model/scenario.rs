@@ -477,7 +477,7 @@ mod tests {
 
     fn msg(text: &str) -> String {
         let e = parse(text).unwrap_err();
-        assert_eq!(e.exit_code(), ExitCode::Usage);
+        assert_eq!(e.exit_code(), ExitCode::DataErr);
         e.to_string()
     }
 
