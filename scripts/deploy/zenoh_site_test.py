@@ -42,7 +42,7 @@ import time
 
 import zenoh
 
-USERS = {"sensor": "sensor-secret", "cyclomon": "daemon-secret", "observer": "observer-secret"}
+USERS = {"sensor-drive1": "sensor-secret", "cyclomon": "daemon-secret", "observer": "observer-secret"}
 WAIT = 5.0  # seconds for anything that should arrive
 QUIET = 1.0  # seconds during which something must not arrive
 
@@ -196,18 +196,18 @@ def test_acl(endpoint, r):
     try:
         daemon = zenoh.open(session_config(endpoint, "cyclomon", USERS["cyclomon"]))
         sessions.append(daemon)
-        sensor = zenoh.open(session_config(endpoint, "sensor", USERS["sensor"]))
+        sensor = zenoh.open(session_config(endpoint, "sensor-drive1", USERS["sensor-drive1"]))
         sessions.append(sensor)
         observer = zenoh.open(session_config(endpoint, "observer", USERS["observer"]))
         sessions.append(observer)
 
-        accel_q, _ = collector(daemon, "cyclomon/m1/accel/*")
-        got = put_until_received(sensor, "cyclomon/m1/accel/0", b"accel", accel_q)
-        r.check(got is not None and got[0] == "cyclomon/m1/accel/0",
-                "sensor put on cyclomon/m1/accel/0 reaches the daemon", repr(got))
-        enc_q, _ = collector(daemon, "cyclomon/m1/encoder")
-        got = put_until_received(sensor, "cyclomon/m1/encoder", b"enc", enc_q)
-        r.check(got is not None, "sensor put on cyclomon/m1/encoder reaches the daemon")
+        accel_q, _ = collector(daemon, "cyclomon/drive1/accel/*")
+        got = put_until_received(sensor, "cyclomon/drive1/accel/0", b"accel", accel_q)
+        r.check(got is not None and got[0] == "cyclomon/drive1/accel/0",
+                "sensor put on cyclomon/drive1/accel/0 reaches the daemon", repr(got))
+        enc_q, _ = collector(daemon, "cyclomon/drive1/encoder")
+        got = put_until_received(sensor, "cyclomon/drive1/encoder", b"enc", enc_q)
+        r.check(got is not None, "sensor put on cyclomon/drive1/encoder reaches the daemon")
 
         alarm_q, _ = collector(observer, "cyclomon/*/alarm")
         got = put_until_received(daemon, "cyclomon/m1/alarm", b"daemon-alarm", alarm_q)
@@ -217,14 +217,14 @@ def test_acl(endpoint, r):
         while receive(alarm_q, 0.3) is not None:
             pass
         sensor.put("cyclomon/m1/alarm", b"forged")
-        observer.put("cyclomon/m1/accel/0", b"forged")
+        observer.put("cyclomon/drive1/accel/0", b"forged")
         forged = receive(alarm_q, QUIET)
         r.check(forged is None, "sensor put on cyclomon/m1/alarm is dropped by the router", repr(forged))
         while True:
             item = receive(accel_q, QUIET)
             if item is None or item[1] == b"forged":
                 break
-        r.check(item is None, "observer put on cyclomon/m1/accel/0 is dropped by the router", repr(item))
+        r.check(item is None, "observer put on cyclomon/drive1/accel/0 is dropped by the router", repr(item))
 
         daemon.declare_queryable(
             "cyclomon/m1/status", lambda q: q.reply("cyclomon/m1/status", b'{"machine":"m1"}'))
@@ -286,7 +286,7 @@ def test_alarm_client(endpoint, client, r):
                 listening.set()
     threading.Thread(target=read_err, daemon=True).start()
     daemon = zenoh.open(session_config(endpoint, "cyclomon", USERS["cyclomon"]))
-    sensor = zenoh.open(session_config(endpoint, "sensor", USERS["sensor"]))
+    sensor = zenoh.open(session_config(endpoint, "sensor-drive1", USERS["sensor-drive1"]))
     sent, printed = {}, []
     try:
         r.check(listening.wait(WAIT * 2), "alarm client subscribes", "; ".join(errors))
