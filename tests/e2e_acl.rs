@@ -520,12 +520,15 @@ fn forged(by: &str) -> Vec<u8> {
     format!("forged by {by}").into_bytes()
 }
 
+/// The forged samples `got` holds, each (key, text) once.
 fn has_forged(got: &Got) -> Vec<(String, String)> {
     got.lock()
         .unwrap()
         .iter()
         .filter(|(_, p)| p.starts_with(b"forged"))
         .map(|(k, p)| (k.clone(), String::from_utf8_lossy(p).into_owned()))
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
         .collect()
 }
 
