@@ -196,6 +196,9 @@ impl SampleSource for LoopSource {
     fn accel_channels(&self) -> usize {
         self.channels
     }
+    fn remaining(&self) -> Option<u64> {
+        Some(self.left)
+    }
     fn next_block(&mut self, n: usize) -> Option<Block> {
         let n = n.min(usize::try_from(self.left).unwrap_or(usize::MAX));
         if n == 0 || self.angle.is_empty() {
@@ -693,6 +696,7 @@ fn run(a: &Args) -> Result<(), String> {
                 batch_s: BATCH_S,
                 rate: Rate::Factor(1.0),
                 start_ns,
+                behind_clock: false,
                 torque: false,
             };
             let mut sink = TimedSink {

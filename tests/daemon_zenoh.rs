@@ -133,6 +133,9 @@ impl SampleSource for FaultWindow {
     fn accel_channels(&self) -> usize {
         1
     }
+    fn remaining(&self) -> Option<u64> {
+        Some(self.left)
+    }
     fn next_block(&mut self, n: usize) -> Option<Block> {
         let n = n.min(usize::try_from(self.left).unwrap_or(usize::MAX));
         if n == 0 {
@@ -169,6 +172,7 @@ fn stream(topics: &Topics) -> StreamConfig {
         batch_s: 0.1,
         rate: Rate::Factor(RATE),
         start_ns: cyclomon::service::clock::now_ns(),
+        behind_clock: true,
         torque: false,
     }
 }

@@ -87,6 +87,7 @@ async fn simulated_stream_arrives_complete_and_bit_exact() {
         batch_s: 0.1,
         rate: Rate::Max,
         start_ns: 1_700_000_000_000_000_000,
+        behind_clock: false,
         torque: true,
     };
     let sim = Simulator::new(&drive, &cfg).expect("sim");

@@ -156,6 +156,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
         batch_s: 0.1,
         rate,
         start_ns: cyclomon::service::clock::now_ns(),
+        behind_clock: true,
         torque: false,
     };
     let json = args.json;

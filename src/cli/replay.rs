@@ -181,6 +181,7 @@ pub(crate) fn run_publish(
         batch_s: p.batch_s,
         rate,
         start_ns: cyclomon::service::clock::now_ns(),
+        behind_clock: true,
         torque: p.torque_stream,
     };
     let config = p.zenoh.client_config()?;

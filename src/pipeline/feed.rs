@@ -101,6 +101,8 @@ pub trait SampleSource: Send + 'static {
     fn accel_channels(&self) -> usize;
     /// The next at most `n` samples; `None` once the source has ended.
     fn next_block(&mut self, n: usize) -> Option<Block>;
+    /// Samples still to come (`None`: without end).
+    fn remaining(&self) -> Option<u64>;
 }
 
 /// The streaming simulator, one accelerometer channel, angle and (constant) torque.
@@ -144,6 +146,9 @@ impl SampleSource for SimSource {
             torque_nm: Some(vec![self.sim.torque_nm(); n]),
             pulses: None,
         })
+    }
+    fn remaining(&self) -> Option<u64> {
+        self.left
     }
 }
 
@@ -238,6 +243,9 @@ impl SampleSource for RecordingSource {
     fn accel_channels(&self) -> usize {
         self.rec.accel.len()
     }
+    fn remaining(&self) -> Option<u64> {
+        (!self.looping).then(|| self.rec.len().saturating_sub(self.pos) as u64)
+    }
     fn next_block(&mut self, n: usize) -> Option<Block> {
         let len = self.rec.len();
         if self.pos >= len {
@@ -312,6 +320,11 @@ impl Batcher {
             fs,
             start_ns,
         }
+    }
+
+    /// Moves every later stamp back by `ns` (a time jump, seen as such by the daemon).
+    pub fn shift_back(&mut self, ns: i64) {
+        self.start_ns = self.start_ns.saturating_sub(ns);
     }
 
     /// Time of sample `index` [ns].

@@ -14,7 +14,8 @@
 //! `ingest.max_batch_samples`; goes back in sequence (see below); names an unknown machine or
 //! channel, or a stream the machine is not configured for; says it holds another quantity
 //! than the key; or (tacho) has pulse indices that are not increasing within the batch or a
-//! pulses-per-rev other than configured.
+//! pulses-per-rev other than configured; or ends more than `ingest.max_future_s` ahead of
+//! the daemon's clock (`time_future`, checked before the stream's state sees it).
 //!
 //! **Sequence numbers**, per stream (machine × stream × channel): the first batch sets the
 //! origin; `n + 1` is the normal case; a jump forward is a gap (`cyclomon_sequence_gaps_total`)
@@ -49,6 +50,7 @@ use std::time::{Duration, Instant};
 use zenoh::Session;
 use zenoh::pubsub::Subscriber;
 
+use super::clock::now_ns;
 use super::codec::{CodecError, decode_protobuf};
 use super::config::{AngleSource, Settings, TorqueSource};
 use super::keys::Topics;
@@ -154,11 +156,12 @@ pub enum RejectReason {
     UnexpectedStream,
     WrongQuantity,
     BadPulses,
+    TimeFuture,
 }
 
 impl RejectReason {
     /// Every reason, for documentation and for creating the series up front.
-    pub const ALL: [RejectReason; 12] = [
+    pub const ALL: [RejectReason; 13] = [
         Self::Decode,
         Self::Encoding,
         Self::NonFinite,
@@ -171,6 +174,7 @@ impl RejectReason {
         Self::UnexpectedStream,
         Self::WrongQuantity,
         Self::BadPulses,
+        Self::TimeFuture,
     ];
 
     pub fn as_str(self) -> &'static str {
@@ -187,6 +191,7 @@ impl RejectReason {
             Self::UnexpectedStream => "unexpected_stream",
             Self::WrongQuantity => "wrong_quantity",
             Self::BadPulses => "bad_pulses",
+            Self::TimeFuture => "time_future",
         }
     }
 }
@@ -380,6 +385,8 @@ pub struct Ingest {
     topics: Topics,
     machines: HashMap<String, MachineIngest>,
     max_batch_samples: usize,
+    /// How far a batch's end may lie ahead of the daemon's clock [ns].
+    max_future_ns: i64,
     metrics: Arc<Metrics>,
     log: RejectLog,
 }
@@ -434,6 +441,7 @@ impl Ingest {
             topics: Topics::new(settings.zenoh.prefix.clone()),
             machines,
             max_batch_samples: settings.ingest.max_batch_samples,
+            max_future_ns: (settings.ingest.max_future_s * 1e9) as i64,
             metrics,
             log: RejectLog {
                 interval: Duration::from_secs_f64(settings.ingest.reject_log_interval_s),
@@ -460,7 +468,10 @@ impl Ingest {
             );
             return self.rejected(UNKNOWN_MACHINE, kind, r, key);
         };
-        match self.check(machine, kind, channel, encoding, payload) {
+        match self
+            .check(machine, kind, channel, encoding, payload)
+            .and_then(|b| self.check_time(b, now_ns()))
+        {
             Ok(batch) => self.enqueue(machine, batch, key),
             Err(r) => self.rejected(&machine.id, kind, r, key),
         }
@@ -571,6 +582,26 @@ impl Ingest {
                 Ok(CheckedBatch::new(SensorEvent::Pulses(b.into()), rate))
             }
         }
+    }
+
+    /// A batch that ends further ahead of `now` than `ingest.max_future_s` is refused
+    /// before it can touch the stream's state (issue 12: one batch stamped 2 h ahead made
+    /// every real batch after it `sequence_back`).
+    fn check_time(&self, b: CheckedBatch, now: i64) -> Result<CheckedBatch, Rejection> {
+        let end = b.first_ns.saturating_add(b.duration_ns);
+        let ahead = end.saturating_sub(now);
+        if ahead > self.max_future_ns {
+            return Err(reject(
+                RejectReason::TimeFuture,
+                format!(
+                    "the batch ends {:.3} s ahead of the daemon's clock (allowed {:.3} s, \
+                     ingest.max_future_s): check the sensor's clock",
+                    ahead as f64 / 1e9,
+                    self.max_future_ns as f64 / 1e9
+                ),
+            ));
+        }
+        Ok(b)
     }
 
     fn check_len(&self, n: usize) -> Result<(), Rejection> {
@@ -1020,6 +1051,39 @@ mod tests {
             "the resync is counted as a restart"
         );
         assert!(q[0].events.try_iter().count() >= 7);
+    }
+
+    #[test]
+    fn a_batch_stamped_ahead_of_the_clock_is_refused_and_the_stream_goes_on() {
+        let (ing, q, m) = setup(64);
+        let t0 = now_ns() - 10_000_000_000;
+        for k in 0..3u64 {
+            let got = ing.handle(KEY, ENC, &accel(k, 100, t0 + k as i64 * 100_000_000));
+            assert_eq!(got, Outcome::Accepted { gap: None });
+        }
+        // Two hours ahead, and the most extreme stamp there is: both refused.
+        let two_hours = 7_200_000_000_000;
+        for forged in [
+            accel(1003, 100, now_ns() + two_hours),
+            accel(u64::MAX, 100, i64::MAX),
+        ] {
+            assert_eq!(
+                ing.handle(KEY, ENC, &forged),
+                Outcome::Rejected(RejectReason::TimeFuture)
+            );
+        }
+        // The real sensor goes on as if nothing had come.
+        for k in 3..6u64 {
+            let got = ing.handle(KEY, ENC, &accel(k, 100, t0 + k as i64 * 100_000_000));
+            assert_eq!(got, Outcome::Accepted { gap: None }, "batch {k}");
+        }
+        assert_eq!(
+            m.batches_rejected
+                .with_label_values(&["drive1", "accel", "time_future"])
+                .get(),
+            2
+        );
+        assert_eq!(q[0].events.try_iter().count(), 6);
     }
 
     #[test]

@@ -14,6 +14,15 @@
 //! sample index k, so consecutive batches follow each other without a time jump. Values
 //! go out as f32 (`values`) or f64 (`angle_rad`) of exactly what the source produced.
 //!
+//! **Stamps never run ahead of the clock** (with [`StreamConfig::behind_clock`], which the
+//! commands set): the daemon refuses batches stamped more than `ingest.max_future_s`
+//! ahead of its clock (`time_future`), and a stream paced faster than real time gains on
+//! the clock by (1 − 1/rate) of its length. So sample 0 is stamped that much before
+//! `start_ns` (the whole length at `--rate max`), and the last batch ends about when it
+//! is put. An endless stream (`replay --loop`) at such a rate starts [`REBASE_S`] in the
+//! past and is moved back by as much whenever a batch would end after the clock: the
+//! daemon sees a time jump and starts a new block, nothing is refused.
+//!
 //! **Pacing** ([`Pacer`]): a round is put when its last sample is due, at
 //! `start + (end_index / fs) / rate` on the tokio clock, always against the start instant,
 //! so waiting errors do not accumulate (no drift). [`Rate::Max`] does not wait. The samples
@@ -52,6 +61,9 @@ pub const PREFETCH: usize = 4;
 
 /// Longest batch accepted [s].
 pub const MAX_BATCH_S: f64 = 10.0;
+
+/// How far an endless stream paced faster than real time is stamped back at a time [s].
+pub const REBASE_S: f64 = 600.0;
 
 /// Why a source could not be set up or stopped publishing.
 #[derive(Debug, thiserror::Error)]
@@ -116,8 +128,12 @@ pub struct StreamConfig {
     /// Batch length [s], 0 < batch_s ≤ [`MAX_BATCH_S`].
     pub batch_s: f64,
     pub rate: Rate,
-    /// Time of sample 0 [ns since the Unix epoch].
+    /// Time of sample 0 [ns since the Unix epoch] (at real-time pacing; see
+    /// `behind_clock`).
     pub start_ns: i64,
+    /// Keep every stamp at or behind the wall clock (see the module docs): what a live
+    /// daemon needs. Off, the stamps are `start_ns` + sample time whatever the pacing.
+    pub behind_clock: bool,
     /// Put the torque too (the machine must have `torque_stream = true`).
     pub torque: bool,
 }
@@ -143,13 +159,18 @@ pub struct Batcher {
 
 impl Batcher {
     pub fn new(cfg: &StreamConfig, fs: f64) -> Self {
+        Self::starting_at(cfg, fs, cfg.start_ns)
+    }
+
+    /// As [`Batcher::new`], sample 0 stamped at `start_ns`.
+    pub fn starting_at(cfg: &StreamConfig, fs: f64, start_ns: i64) -> Self {
         Self {
             batches: feed::Batcher::new(
                 &cfg.accel_channels,
                 &cfg.sensor_prefix,
                 cfg.torque,
                 fs,
-                cfg.start_ns,
+                start_ns,
             ),
             accel_keys: cfg
                 .accel_channels
@@ -165,6 +186,11 @@ impl Batcher {
     /// Time of sample `index` [ns since the epoch].
     pub fn sample_ns(&self, index: u64) -> i64 {
         self.batches.sample_ns(index)
+    }
+
+    /// Moves every later stamp back by `ns`.
+    pub fn shift_back(&mut self, ns: i64) {
+        self.batches.shift_back(ns);
     }
 
     /// The messages of round `sequence`, whose first sample has index `index`.
@@ -331,7 +357,13 @@ pub async fn publish<S: Sink>(
 ) -> Result<PublishStats, SourceError> {
     let n = check_config(cfg, source.as_ref())?;
     let fs = source.sample_rate_hz();
-    let batcher = Batcher::new(cfg, fs);
+    let lead = if cfg.behind_clock {
+        clock_lead_s(cfg.rate, source.remaining().map(|k| k as f64 / fs))
+    } else {
+        0.0
+    };
+    let mut batcher = Batcher::starting_at(cfg, fs, cfg.start_ns - (lead * 1e9) as i64);
+    let endless_ahead = cfg.behind_clock && lead > 0.0 && source.remaining().is_none();
     let (tx, mut rx) = tokio::sync::mpsc::channel::<Block>(PREFETCH);
     let producer = tokio::task::spawn_blocking(move || {
         while let Some(block) = source.next_block(n) {
@@ -353,6 +385,13 @@ pub async fn publish<S: Sink>(
             () = pacer.wait(end as f64 / fs) => {}
             () = &mut stop => { stats.stopped = true; break Ok(()) }
         }
+        if endless_ahead && batcher.sample_ns(end) > crate::service::clock::now_ns() {
+            batcher.shift_back((REBASE_S * 1e9) as i64);
+            tracing::debug!(
+                back_s = REBASE_S,
+                "Stamps moved back: the stream would run ahead of the clock."
+            );
+        }
         let mut failed = None;
         for msg in batcher.encode(stats.rounds, stats.samples, &block) {
             if let Err(e) = sink.put(msg).await {
@@ -372,6 +411,20 @@ pub async fn publish<S: Sink>(
     // The producer sees the closed channel at its next send and ends.
     let _ = producer.await;
     result.map(|()| stats)
+}
+
+/// How far before `start_ns` sample 0 is stamped so that a stream of `length_s` seconds
+/// (`None`: without end) paced at `rate` never runs ahead of the clock [s].
+pub fn clock_lead_s(rate: Rate, length_s: Option<f64>) -> f64 {
+    let gain = match rate {
+        Rate::Max => 1.0,
+        Rate::Factor(x) if x > 1.0 => 1.0 - 1.0 / x,
+        Rate::Factor(_) => return 0.0,
+    };
+    match length_s {
+        Some(s) => s * gain,
+        None => REBASE_S,
+    }
 }
 
 /// Waits (at most `wait`) until the session is connected to a peer or router; else
@@ -461,6 +514,7 @@ mod tests {
             batch_s: 0.1,
             rate,
             start_ns: 1_000_000_000_000,
+            behind_clock: false,
             torque: true,
         }
     }
@@ -560,6 +614,92 @@ mod tests {
             .await
             .expect("stops");
         assert!(stats.stopped);
+    }
+
+    use std::sync::Arc;
+    use std::sync::atomic::{AtomicU64, Ordering};
+
+    /// Checks the accelerometer stamps against the wall clock as they are put.
+    #[derive(Default)]
+    struct ClockSink {
+        first_ns: Option<i64>,
+        /// Largest (batch end − wall clock at the put) [ns].
+        max_ahead_ns: i64,
+        last_start_ns: i64,
+        jumps_back: u64,
+        batches: u64,
+        put: Arc<AtomicU64>,
+    }
+
+    impl Sink for ClockSink {
+        async fn put(&mut self, msg: Outgoing) -> Result<(), SourceError> {
+            if msg.key.contains("/accel/") {
+                let b = SampleBatch::decode(msg.payload.as_slice()).expect("decodes");
+                let end =
+                    b.first_sample_ns + (b.values.len() as f64 * 1e9 / b.sample_rate_hz) as i64;
+                let ahead = end - crate::service::clock::now_ns();
+                self.max_ahead_ns = if self.batches == 0 {
+                    ahead
+                } else {
+                    self.max_ahead_ns.max(ahead)
+                };
+                self.first_ns.get_or_insert(b.first_sample_ns);
+                if self.batches > 0 && b.first_sample_ns < self.last_start_ns {
+                    self.jumps_back += 1;
+                }
+                self.last_start_ns = b.first_sample_ns;
+                self.batches += 1;
+                self.put.fetch_add(1, Ordering::Relaxed);
+            }
+            Ok(())
+        }
+    }
+
+    #[tokio::test]
+    async fn stamps_never_run_ahead_of_the_clock() {
+        // 10 s of data at --rate max: sample 0 is stamped 10 s back, the last batch ends now.
+        let mut cfg = config(Rate::Max);
+        cfg.behind_clock = true;
+        cfg.start_ns = crate::service::clock::now_ns();
+        let mut sink = ClockSink::default();
+        let src = RecordingSource::new(recording(10_000), false).expect("ok");
+        publish(&mut sink, &cfg, Box::new(src), std::future::pending())
+            .await
+            .expect("publishes");
+        assert_eq!(sink.batches, 100);
+        assert!(sink.max_ahead_ns <= 0, "ahead by {} ns", sink.max_ahead_ns);
+        let back_s = (cfg.start_ns - sink.first_ns.expect("batches")) as f64 / 1e9;
+        assert!((back_s - 10.0).abs() < 1e-6, "sample 0 {back_s} s back");
+        assert_eq!(sink.jumps_back, 0);
+
+        // Without end, at --rate max: moved back whenever it would pass the clock.
+        let mut sink = ClockSink::default();
+        let src = RecordingSource::new(recording(1000), true).expect("ok");
+        let put = Arc::clone(&sink.put);
+        let stop = async move {
+            // 20 000 rounds of 0.1 s: 2000 s of stream, over three times REBASE_S.
+            while put.load(Ordering::Relaxed) < 20_000 {
+                tokio::time::sleep(Duration::from_millis(1)).await;
+            }
+        };
+        let stats = publish(&mut sink, &cfg, Box::new(src), stop)
+            .await
+            .expect("publishes");
+        assert!(stats.stopped);
+        assert!(sink.max_ahead_ns <= 0, "ahead by {} ns", sink.max_ahead_ns);
+        assert!(stats.stream_s >= 2000.0, "{} s", stats.stream_s);
+        assert!(
+            sink.jumps_back >= 3,
+            "{} s of stream, {} jumps back",
+            stats.stream_s,
+            sink.jumps_back
+        );
+
+        // Real time or slower: stamped from start_ns, as given.
+        assert_eq!(clock_lead_s(Rate::Factor(1.0), Some(10.0)), 0.0);
+        assert_eq!(clock_lead_s(Rate::Factor(0.5), None), 0.0);
+        assert!((clock_lead_s(Rate::Factor(4.0), Some(8.0)) - 6.0).abs() < 1e-12);
+        assert_eq!(clock_lead_s(Rate::Factor(4.0), None), REBASE_S);
     }
 
     /// A tacho of 0 V with trapezoid pulses of 5 V whose ramps take 10 samples, starting

@@ -41,6 +41,7 @@ pub struct RawZenoh {
 pub struct RawIngest {
     pub max_batch_samples: u64,
     pub reject_log_interval_s: f64,
+    pub max_future_s: f64,
 }
 
 /// `[analysis]` as written.

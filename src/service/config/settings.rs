@@ -53,6 +53,8 @@ pub struct ZenohSettings {
 pub struct IngestSettings {
     pub max_batch_samples: usize,
     pub reject_log_interval_s: f64,
+    /// How far a batch's last sample may lie ahead of the daemon's clock [s].
+    pub max_future_s: f64,
 }
 
 /// `[queues]`, validated capacities.

@@ -194,6 +194,7 @@ fn validate_ingest(i: &RawIngest, c: &mut Checker) -> IngestSettings {
             3600.0,
             true,
         ),
+        max_future_s: c.range_f64("ingest.max_future_s", i.max_future_s, 0.001, 86_400.0, true),
     }
 }
 
