@@ -2,14 +2,12 @@
 //! and prints every reply (readable, or JSON lines with `--json`). When nobody answers
 //! within `--timeout-s`, it says so and exits 1.
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use cyclomon::error::CliError;
-use cyclomon::service::codec::decode_status;
 use cyclomon::service::keys::Topics;
 use cyclomon::service::proto::{Level, Status, StatusJson, format_time_ns};
-use cyclomon::service::{logging, session};
-use zenoh::query::QueryTarget;
+use cyclomon::service::{logging, probe, session};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -43,58 +41,45 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let config = args.zenoh.client_config()?;
     let timeout = Duration::from_secs_f64(args.timeout_s);
     let rt = session::runtime()?;
-    let mut statuses = rt.block_on(async {
+    let topics = Topics::new(args.zenoh.prefix.clone());
+    let (mut statuses, instances) = rt.block_on(async {
         let session = session::open(config).await?;
-        // The connection and the queryables' declarations arrive shortly after `open`:
-        // ask again in short rounds until someone answers or the time is up.
-        let deadline = Instant::now() + timeout;
-        let mut statuses: Vec<Status> = Vec::new();
-        while statuses.is_empty() && Instant::now() < deadline {
-            let round = deadline
-                .saturating_duration_since(Instant::now())
-                .min(Duration::from_millis(500));
-            let started = Instant::now();
-            let replies = session
-                .get(key.as_str())
-                .target(QueryTarget::All)
-                .timeout(round)
-                .await
-                .map_err(|e| CliError::runtime(format!("cannot query {key}: {e}")))?;
-            while let Ok(reply) = replies.recv_async().await {
-                match reply.result() {
-                    Ok(sample) => {
-                        let enc = sample.encoding().to_string();
-                        match decode_status(&enc, &sample.payload().to_bytes()) {
-                            Ok(s) => statuses.push(s),
-                            Err(e) => eprintln!(
-                                "cyclomon status: skipped a reply from {}: {e}",
-                                sample.key_expr()
-                            ),
-                        }
-                    }
-                    Err(err) => eprintln!(
-                        "cyclomon status: error reply: {}",
-                        err.payload()
-                            .try_to_string()
-                            .unwrap_or_else(|e| e.to_string().into())
-                    ),
-                }
+        let statuses = probe::statuses(&session, &key, timeout, |what| {
+            eprintln!("cyclomon status: skipped {what}");
+        })
+        .await
+        .map_err(CliError::runtime);
+        // Nobody answered: is a daemon there at all (its liveliness token)?
+        let instances = match &statuses {
+            Ok(s) if s.is_empty() => {
+                probe::alive_instances(&session, &topics, Duration::from_millis(500)).await
             }
-            if statuses.is_empty() {
-                // Do not spin when the round ended early (no route yet).
-                let spent = started.elapsed();
-                if spent < round {
-                    tokio::time::sleep((round - spent).min(Duration::from_millis(100))).await;
-                }
-            }
-        }
+            _ => Vec::new(),
+        };
         let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
-        Ok::<_, CliError>(statuses)
+        Ok::<_, CliError>((statuses?, instances))
     })?;
     if statuses.is_empty() {
+        if let (Some(m), false) = (args.machine.as_deref(), instances.is_empty()) {
+            return Err(CliError::usage(format!(
+                "no daemon answers for machine \"{m}\": the daemon(s) alive ({}) do not know it; \
+                 `cyclomon status` without --machine lists the machines they answer for",
+                instances.join(", ")
+            )));
+        }
+        if !instances.is_empty() {
+            return Err(CliError::runtime(format!(
+                "daemon(s) {} are alive but none answered {key} within {} s (still starting, or overloaded?)",
+                instances.join(", "),
+                args.timeout_s
+            )));
+        }
         return Err(CliError::runtime(format!(
-            "no daemon answered {key} within {} s: is `cyclomon run` or `cyclomon demo` running and reachable at {}? (set --connect ENDPOINT)",
-            args.timeout_s, args.zenoh.connect
+            "no daemon is alive on this network (no liveliness token under {}) and none answered {key} within {} s: \
+             is `cyclomon run` or `cyclomon demo` running and reachable at {}? (set --connect ENDPOINT)",
+            topics.liveliness("*"),
+            args.timeout_s,
+            args.zenoh.connect
         )));
     }
     statuses.sort_by(|a, b| a.machine.cmp(&b.machine));

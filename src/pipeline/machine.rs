@@ -497,6 +497,7 @@ impl MachinePipeline {
                     order: i.order,
                     suspects: self.suspects_of(&i.indicator).to_vec(),
                     level: i.level,
+                    held: i.condition_level,
                     value: i.value,
                     alert: i.alert,
                     danger: i.danger,

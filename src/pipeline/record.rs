@@ -143,7 +143,11 @@ pub struct IndicatorStatusRecord {
     pub indicator: String,
     pub order: f64,
     pub suspects: Vec<String>,
+    /// The level shown: the machine's while it is `not_ok` or `inactive`.
     pub level: Level,
+    /// The indicator's own (announced, held) condition level, also while the machine is
+    /// `not_ok` or `inactive`.
+    pub held: Level,
     pub value: f64,
     pub alert: f64,
     pub danger: f64,

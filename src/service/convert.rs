@@ -176,8 +176,10 @@ pub fn status_message(s: &StatusRecord, instance: &str, time_ns: i64) -> proto::
                 danger: i.danger,
                 since_ns: i.since_ns.unwrap_or(0),
                 latched: i.latched,
+                held_level: level(i.held),
             })
             .collect(),
+        streams: Vec::new(),
     }
 }
 

@@ -329,8 +329,73 @@ impl SequenceState {
     }
 }
 
+/// What ingest did with one stream kind of a machine.
+#[derive(Debug, Default, Clone)]
+struct StreamTally {
+    accepted: u64,
+    rejected: u64,
+    dropped: u64,
+    last_reason: &'static str,
+    last_detail: String,
+    last_reject_ns: i64,
+    last_accept_ns: i64,
+}
+
+/// Ingest's tally of a machine's streams, shared with its status queryable (which must
+/// not hold the [`Ingest`] itself: the queues close when the last `Ingest` goes).
+#[derive(Debug, Default)]
+pub struct StreamTallies(Mutex<std::collections::BTreeMap<&'static str, StreamTally>>);
+
+impl StreamTallies {
+    fn note(&self, kind: StreamKind, f: impl FnOnce(&mut StreamTally)) {
+        if let Ok(mut map) = self.0.lock() {
+            f(map.entry(kind.as_str()).or_default());
+        }
+    }
+
+    fn accepted(&self, kind: StreamKind) {
+        self.note(kind, |t| {
+            t.accepted += 1;
+            t.last_accept_ns = now_ns();
+        });
+    }
+
+    fn rejected(&self, kind: StreamKind, r: &Rejection) {
+        self.note(kind, |t| {
+            t.rejected += 1;
+            t.last_reason = r.reason.as_str();
+            t.last_detail.clone_from(&r.detail);
+            t.last_reject_ns = now_ns();
+        });
+    }
+
+    fn dropped(&self, kind: StreamKind) {
+        self.note(kind, |t| t.dropped += 1);
+    }
+
+    /// The tally as the status carries it, streams in name order.
+    pub fn snapshot(&self) -> Vec<proto::StreamStatus> {
+        let Ok(map) = self.0.lock() else {
+            return Vec::new();
+        };
+        map.iter()
+            .map(|(stream, t)| proto::StreamStatus {
+                stream: (*stream).to_string(),
+                batches_accepted: t.accepted,
+                batches_rejected: t.rejected,
+                batches_dropped: t.dropped,
+                last_reject_reason: t.last_reason.to_string(),
+                last_reject_detail: t.last_detail.clone(),
+                last_reject_ns: t.last_reject_ns,
+                last_accept_ns: t.last_accept_ns,
+            })
+            .collect()
+    }
+}
+
 struct MachineIngest {
     id: String,
+    tallies: Arc<StreamTallies>,
     channels: HashMap<String, usize>,
     angle_source: AngleSource,
     torque_stream: bool,
@@ -420,6 +485,7 @@ impl Ingest {
                 m.id.clone(),
                 MachineIngest {
                     id: m.id.clone(),
+                    tallies: Arc::default(),
                     channels: m
                         .accel_channels
                         .iter()
@@ -473,8 +539,16 @@ impl Ingest {
             .and_then(|b| self.check_time(b, now_ns()))
         {
             Ok(batch) => self.enqueue(machine, batch, key),
-            Err(r) => self.rejected(&machine.id, kind, r, key),
+            Err(r) => {
+                machine.tallies.rejected(kind, &r);
+                self.rejected(&machine.id, kind, r, key)
+            }
         }
+    }
+
+    /// The tally of `machine`'s streams (for its status), if it is configured.
+    pub fn tallies(&self, machine: &str) -> Option<Arc<StreamTallies>> {
+        self.machines.get(machine).map(|m| Arc::clone(&m.tallies))
     }
 
     fn rejected(&self, machine: &str, kind: StreamKind, r: Rejection, key: &str) -> Outcome {
@@ -669,6 +743,7 @@ impl Ingest {
             Err(r) => {
                 if st.follow(seq, first_ns, duration_ns, len, rate) < RESYNC_BATCHES {
                     drop(streams);
+                    m.tallies.rejected(StreamKind::of(stream), &r);
                     return self.rejected(&m.id, StreamKind::of(stream), r, key);
                 }
                 tracing::warn!(machine = %m.id, stream = kind, key, sequence = seq, rate,
@@ -710,6 +785,7 @@ impl Ingest {
                 st.next_start_ns = first_ns.saturating_add(duration_ns);
                 st.last_duration_ns = duration_ns;
                 drop(streams);
+                m.tallies.dropped(StreamKind::of(stream));
                 self.count_drop(&m.id);
                 return Outcome::Dropped;
             }
@@ -721,6 +797,7 @@ impl Ingest {
             Ok(()) => {
                 st.dropped = 0;
                 drop(streams);
+                m.tallies.accepted(StreamKind::of(stream));
                 self.metrics
                     .batches_received
                     .with_label_values(&[&m.id, kind])
@@ -734,6 +811,7 @@ impl Ingest {
             Err(TrySendError::Full(_)) | Err(TrySendError::Disconnected(_)) => {
                 st.dropped += 1;
                 drop(streams);
+                m.tallies.dropped(StreamKind::of(stream));
                 self.count_drop(&m.id);
                 Outcome::Dropped
             }

@@ -17,6 +17,7 @@
 //! | [`ingest`]  | sensor subscribers → checked [`crate::pipeline::SensorEvent`]s in bounded queues |
 //! | [`metrics`] | the Prometheus families of docs/reference.md §8 and the readiness flags |
 //! | [`http`]    | `/metrics`, `/healthz`, `/readyz` |
+//! | [`probe`]   | what a client learns of the daemons: liveliness tokens, status replies, a machine's view |
 //! | [`source`]  | simulator or recording → paced sensor batches on Zenoh (`simulate --publish`, `replay`) |
 //! | [`logging`] | `tracing` subscriber set-up (text or JSON lines) |
 //! | [`notify`]  | systemd `sd_notify` (READY, RELOADING, STOPPING, STATUS) and the watchdog fed by worker heartbeats |
@@ -36,6 +37,7 @@ pub mod keys;
 pub mod logging;
 pub mod metrics;
 pub mod notify;
+pub mod probe;
 pub mod proto;
 pub mod session;
 pub mod source;

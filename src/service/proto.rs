@@ -237,6 +237,9 @@ pub struct IndicatorStatusJson {
     pub danger: Option<f64>,
     pub since_ns: i64,
     pub latched: bool,
+    /// The indicator's own held level (absent in replies of older daemons).
+    #[serde(default)]
+    pub held_level: Option<String>,
 }
 
 /// The JSON form of a [`Status`] reply.
@@ -256,6 +259,52 @@ pub struct StatusJson {
     pub calibration_id: String,
     pub scale: String,
     pub indicators: Vec<IndicatorStatusJson>,
+    /// Ingest's tally per stream (absent in replies of older daemons).
+    #[serde(default)]
+    pub streams: Vec<StreamStatusJson>,
+}
+
+/// The JSON form of a [`StreamStatus`] (the same keys).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StreamStatusJson {
+    pub stream: String,
+    pub batches_accepted: u64,
+    pub batches_rejected: u64,
+    pub batches_dropped: u64,
+    pub last_reject_reason: String,
+    pub last_reject_detail: String,
+    pub last_reject_ns: i64,
+    pub last_accept_ns: i64,
+}
+
+impl From<&StreamStatus> for StreamStatusJson {
+    fn from(s: &StreamStatus) -> Self {
+        Self {
+            stream: s.stream.clone(),
+            batches_accepted: s.batches_accepted,
+            batches_rejected: s.batches_rejected,
+            batches_dropped: s.batches_dropped,
+            last_reject_reason: s.last_reject_reason.clone(),
+            last_reject_detail: s.last_reject_detail.clone(),
+            last_reject_ns: s.last_reject_ns,
+            last_accept_ns: s.last_accept_ns,
+        }
+    }
+}
+
+impl From<&StreamStatusJson> for StreamStatus {
+    fn from(s: &StreamStatusJson) -> Self {
+        Self {
+            stream: s.stream.clone(),
+            batches_accepted: s.batches_accepted,
+            batches_rejected: s.batches_rejected,
+            batches_dropped: s.batches_dropped,
+            last_reject_reason: s.last_reject_reason.clone(),
+            last_reject_detail: s.last_reject_detail.clone(),
+            last_reject_ns: s.last_reject_ns,
+            last_accept_ns: s.last_accept_ns,
+        }
+    }
 }
 
 impl From<&Status> for StatusJson {
@@ -295,8 +344,10 @@ impl From<&Status> for StatusJson {
                     danger: finite(i.danger),
                     since_ns: i.since_ns,
                     latched: i.latched,
+                    held_level: lv(i.held_level),
                 })
                 .collect(),
+            streams: s.streams.iter().map(StreamStatusJson::from).collect(),
         }
     }
 }
@@ -323,6 +374,7 @@ impl TryFrom<&StatusJson> for Status {
                 danger: i.danger.unwrap_or(f64::NAN),
                 since_ns: i.since_ns,
                 latched: i.latched,
+                held_level: parse_level("indicators[].held_level", &i.held_level)? as i32,
             });
         }
         Ok(Self {
@@ -340,6 +392,7 @@ impl TryFrom<&StatusJson> for Status {
             calibration_id: j.calibration_id.clone(),
             scale: scale as i32,
             indicators,
+            streams: j.streams.iter().map(StreamStatus::from).collect(),
         })
     }
 }

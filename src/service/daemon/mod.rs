@@ -185,7 +185,7 @@ impl Daemon {
         let Answers {
             queryables,
             ack_subscribers,
-        } = declare_queryables(&session, &topics, &machines, &metrics, encoding).await?;
+        } = declare_queryables(&session, &topics, &machines, &metrics, encoding, &ingest).await?;
         let subscribers = declare_ingest(&ingest, &session, &readiness).await?;
         let token = declare_liveliness(&session, &topics, &settings.zenoh.instance).await?;
         tracing::info!(

@@ -18,6 +18,7 @@ use super::{DaemonError, transport};
 use crate::service::clock::now_ns;
 use crate::service::codec::{decode_protobuf, encode_history, encode_status, protobuf_encoding};
 use crate::service::config::AlarmEncoding;
+use crate::service::ingest::{Ingest, StreamTallies};
 use crate::service::keys::Topics;
 use crate::service::metrics::Metrics;
 use crate::service::proto::{Acknowledgement, AcknowledgementResult, AlarmHistory, names};
@@ -38,12 +39,14 @@ pub(super) async fn declare_queryables(
     machines: &[MachineHandle],
     metrics: &Arc<Metrics>,
     encoding: AlarmEncoding,
+    ingest: &Ingest,
 ) -> Result<Answers, DaemonError> {
     let mut queryables = Vec::new();
     let mut ack_subscribers = Vec::new();
     let rt = tokio::runtime::Handle::current();
     for m in machines {
-        let status = move |s: &Mutex<Shared>| status_answer(s, encoding);
+        let tallies = ingest.tallies(&m.id).unwrap_or_default();
+        let status = move |s: &Mutex<Shared>| status_answer(s, &tallies, encoding);
         queryables.push(snapshot_queryable(session, topics.status(&m.id), m, status).await?);
         let id = m.id.clone();
         let history = move |s: &Mutex<Shared>| history_answer(&id, s, encoding);
@@ -78,10 +81,16 @@ async fn snapshot_queryable(
         .map_err(|e| transport("declare_queryable", &key, e))
 }
 
-/// The machine's status, stamped with the time of the query.
-fn status_answer(shared: &Mutex<Shared>, encoding: AlarmEncoding) -> (Vec<u8>, Encoding) {
+/// The machine's status with ingest's tally of its streams, stamped with the time of the
+/// query.
+fn status_answer(
+    shared: &Mutex<Shared>,
+    tallies: &StreamTallies,
+    encoding: AlarmEncoding,
+) -> (Vec<u8>, Encoding) {
     let mut st = lock(shared).status.clone();
     st.time_ns = now_ns();
+    st.streams = tallies.snapshot();
     encode_status(&st, encoding)
 }
 
