@@ -40,12 +40,12 @@ pub enum DriveError {
     },
 }
 
+/// A drive file given on the command line (`--drive`) is input data: unreadable or bad,
+/// exit 65. The drive of a configured machine is a configuration value instead: the
+/// configuration reports it under `machines.ID.drive` (exit 64).
 impl Classify for DriveError {
     fn exit_code(&self) -> ExitCode {
-        match self {
-            DriveError::Read { .. } => ExitCode::Runtime,
-            _ => ExitCode::Usage,
-        }
+        ExitCode::DataErr
     }
 }
 
@@ -265,7 +265,7 @@ mod tests {
             msg.contains("x.toml") && msg.contains("`pins`") && msg.contains("Z_HP > Z_L"),
             "{msg}"
         );
-        assert_eq!(err.exit_code(), ExitCode::Usage);
+        assert_eq!(err.exit_code(), ExitCode::DataErr);
     }
 
     #[test]
@@ -336,6 +336,6 @@ mod tests {
             msg.contains("r.toml") && msg.contains("efficiency.f_s1") && msg.contains("0 to 1"),
             "{msg}"
         );
-        assert_eq!(err.exit_code(), ExitCode::Usage);
+        assert_eq!(err.exit_code(), ExitCode::DataErr);
     }
 }
