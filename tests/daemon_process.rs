@@ -218,6 +218,146 @@ fn simulate(endpoint: &str, seconds: u32, fault: Option<&str>) -> ChildGuard {
     ChildGuard(cmd.spawn().expect("spawn cyclomon simulate"))
 }
 
+/// Runs a client command to its end (bounded): exit code, stdout, stderr.
+fn client(args: &[&str]) -> (Option<i32>, String, String) {
+    let mut child = Command::new(BIN);
+    child
+        .args(args)
+        .env_remove("RUST_LOG")
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let mut child = child.spawn().expect("spawn a client");
+    let out = Lines::follow(child.stdout.take().expect("stdout"));
+    let err = Lines::follow(child.stderr.take().expect("stderr"));
+    let mut child = ChildGuard(child);
+    let st = child
+        .wait_for(DAEMON_WAIT)
+        .unwrap_or_else(|| panic!("{args:?} ends; stderr:\n{}", err.text()));
+    std::thread::sleep(Duration::from_millis(100));
+    (st.code(), out.text(), err.text())
+}
+
+/// Issue 12: a publisher to a machine no daemon knows, or whose batches the daemon
+/// refuses, no longer exits 0; `status` tells an unknown machine and an absent daemon from
+/// each other, and shows what ingest did with each stream.
+#[test]
+fn publishers_and_status_say_what_the_daemon_made_of_them() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("cyclomon.toml");
+    let port = free_port();
+    write_config(&config, port, "");
+    let (mut daemon, stderr) = run_daemon(&config, None);
+    assert!(
+        stderr.shows_within("cyclomon is ready.", DAEMON_WAIT),
+        "{}",
+        stderr.text()
+    );
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let publish = |machine: &str, extra: &[&str]| {
+        let mut args = vec![
+            "simulate",
+            "--publish",
+            "--machine",
+            machine,
+            "--seconds",
+            "2",
+        ];
+        args.extend([
+            "--rate",
+            "max",
+            "--connect",
+            &ep,
+            "--connect-timeout-s",
+            "20",
+        ]);
+        args.extend(extra);
+        client(&args)
+    };
+
+    let (code, _, err) = publish("nosuch", &[]);
+    assert_eq!(code, Some(64), "{err}");
+    assert!(
+        err.contains("no daemon knows machine \"nosuch\"") && err.contains("drive1"),
+        "{err}"
+    );
+
+    // drive1 has no torque stream: every torque batch is refused, and the publisher says so.
+    let (code, _, err) = publish("drive1", &["--torque-stream"]);
+    assert_eq!(code, Some(65), "{err}");
+    assert!(
+        err.contains("torque stream") && err.contains("unexpected_stream"),
+        "{err}"
+    );
+
+    let (code, _, err) = publish("drive1", &[]);
+    assert_eq!(code, Some(0), "{err}");
+
+    let (code, out, err) = client(&["status", "--machine", "drive1", "--connect", &ep]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(out.contains("stream accel"), "{out}");
+    assert!(
+        out.contains("stream torque") && out.contains("unexpected_stream"),
+        "{out}"
+    );
+    let (code, _, err) = client(&["status", "--machine", "nosuch", "--connect", &ep]);
+    assert_eq!(code, Some(64), "{err}");
+    assert!(err.contains("do not know it"), "{err}");
+
+    daemon.signal("TERM");
+    assert!(
+        daemon.wait_for(Duration::from_secs(8)).is_some(),
+        "{}",
+        stderr.text()
+    );
+    let (code, _, err) = client(&["status", "--connect", &ep, "--timeout-s", "1"]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("no daemon is alive"), "{err}");
+}
+
+/// Issue 12: `watch` with no daemon says so instead of waiting without a word, and says
+/// when the daemon comes and goes (its liveliness token).
+#[test]
+fn watch_says_when_no_daemon_is_alive_and_when_one_comes_and_goes() {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let config = dir.path().join("cyclomon.toml");
+    let port = free_port();
+    write_config(&config, port, "");
+    // watch is up first and keeps trying the daemon's endpoint.
+    let mut cmd = Command::new(BIN);
+    cmd.args(["watch", "--connect", &format!("tcp/127.0.0.1:{port}")])
+        .env_remove("RUST_LOG")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    let mut child = cmd.spawn().expect("spawn watch");
+    let watch = Lines::follow(child.stderr.take().expect("stderr"));
+    let _watch = ChildGuard(child);
+    assert!(
+        watch.shows_within("no cyclomon daemon is alive", WAIT),
+        "{}",
+        watch.text()
+    );
+    let (mut daemon, stderr) = run_daemon(&config, None);
+    assert!(
+        watch.shows_within("daemon default is alive", DAEMON_WAIT),
+        "watch:\n{}\ndaemon:\n{}",
+        watch.text(),
+        stderr.text()
+    );
+    daemon.signal("TERM");
+    assert!(
+        daemon.wait_for(Duration::from_secs(8)).is_some(),
+        "{}",
+        stderr.text()
+    );
+    assert!(
+        watch.shows_within("daemon default has gone", WAIT),
+        "{}",
+        watch.text()
+    );
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sighup_applies_new_thresholds_in_place_and_refuses_a_broken_file() {
     let dir = tempfile::tempdir().expect("tempdir");
@@ -330,11 +470,13 @@ fn demo_prints_the_housing_pin_alarm_after_the_fault_onset_and_exits_0() {
         })
         .unwrap_or_else(|| panic!("a raised alarm naming housing_pin; stdout:\n{out}"));
     assert_eq!(pin["machine"], "drive1");
-    // Machine time of the first raised alarm's block end: the stream starts just after t0
-    // (the demo takes its start time before the daemon starts), so this over-estimates by
-    // at most the process start; the fault begins at 120 s.
+    // Machine time of the first raised alarm's block end. The stream's stamps never run
+    // ahead of the clock: 300 s at rate 50 start 300 × (1 − 1/50) = 294 s before the demo's
+    // start, which is just after t0, so this over-estimates by at most the process start;
+    // the fault begins at 120 s.
+    let lead_ns = (300.0 * (1.0 - 1.0 / 50.0) * 1e9) as i64;
     let end = first["block_end_ns"].as_i64().expect("block_end_ns");
-    let machine_s = (end - t0) as f64 / 1e9;
+    let machine_s = (end - (t0 - lead_ns)) as f64 / 1e9;
     assert!(
         machine_s >= 120.0,
         "first raised alarm at {machine_s:.1} s of machine time: {first}"

@@ -19,6 +19,7 @@ use std::time::Duration;
 use cyclomon::error::CliError;
 use cyclomon::io::read::read_recording;
 use cyclomon::service::keys::Topics;
+use cyclomon::service::probe::{self, MachineView, StreamDelta};
 use cyclomon::service::source::{
     self, DEFAULT_BATCH_S, MAX_BATCH_S, Rate, RecordingSource, SampleSource, StreamConfig,
     ZenohSink,
@@ -170,6 +171,43 @@ impl PublishArgs {
     }
 }
 
+/// What the daemon refused of this run, said on stderr; an error (exit 65) when a stream's
+/// batches ended refused, so that a publisher whose data go nowhere does not exit 0.
+fn report_refusals(what: &str, machine: &str, deltas: &[StreamDelta]) -> Result<(), CliError> {
+    let mut failed = Vec::new();
+    for d in deltas.iter().filter(|d| d.rejected > 0) {
+        let line = format!(
+            "the daemon rejected {} of {} batches on {machine}'s {} stream (last: {}: {})",
+            d.rejected,
+            d.seen(),
+            d.stream,
+            d.last_reason,
+            d.last_detail
+        );
+        if d.ends_refused {
+            failed.push(line);
+        } else {
+            eprintln!("cyclomon {what}: {line}; it took the stream up again after that");
+        }
+    }
+    for d in deltas.iter().filter(|d| d.dropped > 0) {
+        eprintln!(
+            "cyclomon {what}: the daemon's ingest queue dropped {} of {} batches on {machine}'s {} stream \
+             (publishing faster than it analyses: lower --rate)",
+            d.dropped,
+            d.seen(),
+            d.stream
+        );
+    }
+    if failed.is_empty() {
+        return Ok(());
+    }
+    Err(CliError::data(format!(
+        "{}; see `cyclomon status --machine {machine}` and docs/operations.md (What happens to bad data)",
+        failed.join("; ")
+    )))
+}
+
 /// Opens the session, waits for a peer, publishes until the source ends or Ctrl-C, closes.
 pub(crate) fn run_publish(
     p: &PublishArgs,
@@ -200,6 +238,25 @@ pub(crate) fn run_publish(
         let session = session::open(config).await?;
         let result = async {
             source::wait_connected(&session, &p.zenoh.connect, wait).await?;
+            // Is a daemon there, and does it know the machine? (Its liveliness token
+            // comes with the connection.)
+            let view = probe::machine_view(
+                &session,
+                &cfg.topics,
+                machine,
+                wait.min(Duration::from_secs(1)),
+            )
+            .await;
+            if let Some(msg) = view.unknown_message(machine) {
+                return Err(CliError::usage(msg));
+            }
+            if view == MachineView::NoDaemon && !quiet {
+                eprintln!(
+                    "cyclomon {what}: no cyclomon daemon is alive on this network (no liveliness \
+                     token under {}); publishing anyway",
+                    cfg.topics.liveliness("*")
+                );
+            }
             let first = cfg.topics.accel(machine, &cfg.accel_channels[0]);
             if !source::wait_subscribed(&session, &first, wait).await && !quiet {
                 eprintln!("cyclomon {what}: nobody subscribes to {first} yet; publishing anyway");
@@ -208,11 +265,26 @@ pub(crate) fn run_publish(
                 let _ = tokio::signal::ctrl_c().await;
             };
             let mut sink = ZenohSink { session: &session };
-            source::publish(&mut sink, &cfg, src, stop).await
+            let stats = source::publish(&mut sink, &cfg, src, stop).await?;
+            let deltas = match &view {
+                MachineView::Known(before) => {
+                    probe::settle(
+                        &session,
+                        &cfg.topics,
+                        machine,
+                        before,
+                        stats.messages,
+                        Duration::from_secs(3),
+                    )
+                    .await
+                }
+                _ => Vec::new(),
+            };
+            Ok::<_, CliError>((stats, deltas))
         }
         .await;
         let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
-        let stats = result?;
+        let (stats, deltas) = result?;
         if !quiet {
             eprintln!(
                 "cyclomon {what}: {label}: {} batches per stream ({} messages, {:.3} s of data) \
@@ -224,6 +296,7 @@ pub(crate) fn run_publish(
                 if stats.stopped { ", interrupted" } else { "" }
             );
         }
+        report_refusals(what, machine, &deltas)?;
         Ok::<(), CliError>(())
     })
 }

@@ -104,7 +104,27 @@ fn level_name(v: i32) -> &'static str {
     Level::try_from(v).unwrap_or(Level::Unspecified).name()
 }
 
-/// Appends the lines of one machine's status to `text`.
+/// A number for the readable status, `-` where there is none (NaN before the first block,
+/// a limit of 0 where nothing was calibrated).
+fn num(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.4e}")
+    } else {
+        "-".into()
+    }
+}
+
+fn limit(v: f64) -> String {
+    if v.is_finite() && v > 0.0 {
+        format!("{v:.4e}")
+    } else {
+        "-".into()
+    }
+}
+
+/// Appends the lines of one machine's status to `text`: the machine, its last block (or
+/// that there is none yet), each indicator with the level it holds (also while the machine
+/// is `not_ok`), and what ingest did with each stream.
 fn print_status(text: &mut String, s: &Status) {
     use std::fmt::Write as _;
     let reason = if s.reason.is_empty() {
@@ -112,31 +132,137 @@ fn print_status(text: &mut String, s: &Status) {
     } else {
         format!(" ({})", s.reason)
     };
+    let calibration = if s.calibration_id.is_empty() {
+        "none yet"
+    } else {
+        &s.calibration_id
+    };
+    let block = if s.blocks_processed == 0 {
+        "no block analysed yet".to_string()
+    } else {
+        let torque = if s.torque_nm.is_finite() {
+            format!("{:.1} N·m", s.torque_nm)
+        } else {
+            "-".into()
+        };
+        format!(
+            "speed {:.3} Hz, torque {torque}, point {}, {} blocks, last block {}",
+            s.speed_hz,
+            s.operating_point,
+            s.blocks_processed,
+            format_time_ns(s.last_block_end_ns)
+        )
+    };
     let _ = writeln!(
         text,
-        "{} [{} {}] level {}{reason}; speed {:.3} Hz, torque {:.1} N·m, point {}, {} blocks, last block {}, calibration {}",
+        "{} [{} {}] level {}{reason}; {block}; calibration {calibration}",
         s.machine,
         s.instance,
         s.version,
         level_name(s.level),
-        s.speed_hz,
-        s.torque_nm,
-        s.operating_point,
-        s.blocks_processed,
-        format_time_ns(s.last_block_end_ns),
-        s.calibration_id,
     );
     for i in &s.indicators {
+        let shown = level_name(i.level);
+        let held = level_name(i.held_level);
+        let level = if i.held_level != Level::Unspecified as i32 && i.held_level != i.level {
+            format!("{shown} (holds {held})")
+        } else {
+            shown.to_string()
+        };
         let _ = writeln!(
             text,
-            "  {:<16} order {:>9.4}  {:<8} value {:.4e}  alert {:.4e}  danger {:.4e}{}",
+            "  {:<16} order {:>9.4}  {:<8} value {}  alert {}  danger {}{}",
             i.indicator,
             i.order,
-            level_name(i.level),
-            i.value,
-            i.alert,
-            i.danger,
+            level,
+            num(i.value),
+            limit(i.alert),
+            limit(i.danger),
             if i.latched { "  latched" } else { "" }
         );
+    }
+    for st in &s.streams {
+        let last = if st.batches_rejected > 0 {
+            format!(
+                "; last rejected {} ({}): {}",
+                format_time_ns(st.last_reject_ns),
+                st.last_reject_reason,
+                st.last_reject_detail
+            )
+        } else {
+            String::new()
+        };
+        let _ = writeln!(
+            text,
+            "  stream {:<8} {} accepted, {} rejected, {} dropped{last}",
+            st.stream, st.batches_accepted, st.batches_rejected, st.batches_dropped
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cyclomon::service::proto::{IndicatorStatus, StreamStatus};
+
+    fn status() -> Status {
+        Status {
+            machine: "drive1".into(),
+            instance: "default".into(),
+            version: "0.1.0".into(),
+            level: Level::Ok as i32,
+            speed_hz: f64::NAN,
+            torque_nm: f64::NAN,
+            indicators: vec![IndicatorStatus {
+                indicator: "mesh_1".into(),
+                order: 30.0,
+                level: Level::Ok as i32,
+                held_level: Level::Ok as i32,
+                value: f64::NAN,
+                ..Default::default()
+            }],
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn before_the_first_block_it_says_so_without_nan_or_1970() {
+        let mut text = String::new();
+        print_status(&mut text, &status());
+        assert!(text.contains("no block analysed yet"), "{text}");
+        assert!(text.contains("calibration none yet"), "{text}");
+        for absent in ["NaN", "1970", "0.0000e0"] {
+            assert!(!text.contains(absent), "{absent} in {text}");
+        }
+    }
+
+    #[test]
+    fn a_not_ok_machine_still_shows_the_levels_its_indicators_hold() {
+        let mut s = status();
+        s.level = Level::NotOk as i32;
+        s.reason = "encoder_stalled".into();
+        s.blocks_processed = 12;
+        s.speed_hz = 4.0;
+        s.indicators[0].level = Level::NotOk as i32;
+        s.indicators[0].held_level = Level::Alert as i32;
+        s.indicators[0].latched = true;
+        s.streams = vec![StreamStatus {
+            stream: "accel".into(),
+            batches_accepted: 10,
+            batches_rejected: 2,
+            last_reject_reason: "sequence_back".into(),
+            last_reject_detail: "sequence 3 after 9".into(),
+            ..Default::default()
+        }];
+        let mut text = String::new();
+        print_status(&mut text, &s);
+        assert!(text.contains("level not_ok (encoder_stalled)"), "{text}");
+        assert!(text.contains("not_ok (holds alert)"), "{text}");
+        assert!(text.contains("latched"), "{text}");
+        assert!(
+            text.contains("stream accel    10 accepted, 2 rejected, 0 dropped; last rejected"),
+            "{text}"
+        );
+        assert!(text.contains("sequence_back"), "{text}");
     }
 }

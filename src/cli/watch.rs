@@ -5,7 +5,8 @@
 //! `IndicatorSet` of every block, as a line, or with `--json` the block object of
 //! `analyze --json`'s `blocks` plus `"machine"` (docs/reference.md §4), times in seconds
 //! from the first sample the daemon received for that machine. Undecodable payloads are
-//! reported on stderr and skipped.
+//! reported on stderr and skipped. It follows the daemons' liveliness tokens too and says
+//! on stderr when none is alive (after a second) and when one comes or goes.
 
 use std::time::Duration;
 
@@ -14,6 +15,9 @@ use cyclomon::service::codec::{decode_alarm, decode_protobuf};
 use cyclomon::service::keys::Topics;
 use cyclomon::service::proto::{AlarmJson, BlockJson, IndicatorSet, names};
 use cyclomon::service::{logging, session};
+
+/// How long `watch` waits for a daemon's liveliness token before it says none is alive.
+const NO_DAEMON_AFTER: Duration = Duration::from_secs(1);
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -63,9 +67,56 @@ pub fn run(args: Args) -> Result<(), CliError> {
             "cyclomon watch: subscribed to {key} via {}",
             args.zenoh.connect
         );
+        // The daemons' liveliness tokens (with the ones already there): say when none is
+        // alive, and when one comes or goes, so that silence is never mistaken for health.
+        let token_key = topics.liveliness("*");
+        let daemons = session
+            .liveliness()
+            .declare_subscriber(token_key.as_str())
+            .history(true)
+            .await
+            .map_err(|e| CliError::runtime(format!("cannot follow {token_key}: {e}")))?;
+        let mut alive: std::collections::BTreeSet<String> = std::collections::BTreeSet::new();
+        let first_look = tokio::time::sleep(NO_DAEMON_AFTER);
+        tokio::pin!(first_look);
+        let mut looked = false;
         let mut seen = 0u64;
         loop {
             tokio::select! {
+                () = &mut first_look, if !looked => {
+                    looked = true;
+                    if alive.is_empty() {
+                        eprintln!(
+                            "cyclomon watch: no cyclomon daemon is alive on this network (no liveliness \
+                             token under {token_key}); waiting for one"
+                        );
+                    }
+                }
+                token = daemons.recv_async() => {
+                    let Ok(token) = token else { continue };
+                    let instance = token
+                        .key_expr()
+                        .as_str()
+                        .rsplit('/')
+                        .next()
+                        .unwrap_or_default()
+                        .to_string();
+                    match token.kind() {
+                        zenoh::sample::SampleKind::Put => {
+                            if alive.insert(instance.clone()) {
+                                eprintln!("cyclomon watch: daemon {instance} is alive");
+                            }
+                        }
+                        zenoh::sample::SampleKind::Delete => {
+                            alive.remove(&instance);
+                            eprintln!(
+                                "cyclomon watch: daemon {instance} has gone (its liveliness token was \
+                                 withdrawn); {} daemon(s) alive",
+                                alive.len()
+                            );
+                        }
+                    }
+                }
                 sample = sub.recv_async() => {
                     let Ok(sample) = sample else { break };
                     let encoding = sample.encoding().to_string();
@@ -100,6 +151,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
             }
         }
         drop(sub);
+        drop(daemons);
         let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
         Ok::<(), CliError>(())
     })

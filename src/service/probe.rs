@@ -25,7 +25,9 @@ pub async fn alive_instances(session: &Session, topics: &Topics, wait: Duration)
     let key = topics.liveliness("*");
     let deadline = Instant::now() + wait;
     loop {
-        let round = deadline.saturating_duration_since(Instant::now()).min(ROUND);
+        let round = deadline
+            .saturating_duration_since(Instant::now())
+            .min(ROUND);
         let mut found = Vec::new();
         if let Ok(replies) = session.liveliness().get(key.as_str()).timeout(round).await {
             while let Ok(reply) = replies.recv_async().await {
@@ -56,7 +58,9 @@ pub async fn statuses(
     let deadline = Instant::now() + wait;
     let mut out: Vec<Status> = Vec::new();
     while out.is_empty() && Instant::now() < deadline {
-        let round = deadline.saturating_duration_since(Instant::now()).min(ROUND);
+        let round = deadline
+            .saturating_duration_since(Instant::now())
+            .min(ROUND);
         let started = Instant::now();
         let replies = session
             .get(key)
@@ -158,5 +162,129 @@ pub async fn machine_view(
     MachineView::Unknown {
         instances,
         machines,
+    }
+}
+
+/// What the daemon did with a publisher's batches: the change of its stream tally between
+/// two status replies.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct StreamDelta {
+    pub stream: String,
+    pub accepted: u64,
+    pub rejected: u64,
+    pub dropped: u64,
+    pub last_reason: String,
+    pub last_detail: String,
+    /// The last batch seen on the stream was refused (no acceptance after the last refusal).
+    pub ends_refused: bool,
+}
+
+impl StreamDelta {
+    /// Batches the daemon saw.
+    pub fn seen(&self) -> u64 {
+        self.accepted + self.rejected + self.dropped
+    }
+}
+
+/// Per stream, what changed from `before` to `after` (streams absent before count from 0).
+pub fn stream_deltas(before: &Status, after: &Status) -> Vec<StreamDelta> {
+    after
+        .streams
+        .iter()
+        .map(|a| {
+            let b = before.streams.iter().find(|b| b.stream == a.stream);
+            let (acc, rej, drop) = b.map_or((0, 0, 0), |b| {
+                (b.batches_accepted, b.batches_rejected, b.batches_dropped)
+            });
+            let rejected = a.batches_rejected.saturating_sub(rej);
+            StreamDelta {
+                stream: a.stream.clone(),
+                accepted: a.batches_accepted.saturating_sub(acc),
+                rejected,
+                dropped: a.batches_dropped.saturating_sub(drop),
+                last_reason: a.last_reject_reason.clone(),
+                last_detail: a.last_reject_detail.clone(),
+                ends_refused: rejected > 0 && a.last_reject_ns >= a.last_accept_ns,
+            }
+        })
+        .filter(|d| d.seen() > 0)
+        .collect()
+}
+
+/// Asks for `machine`'s status until the daemon has seen `messages` more batches than in
+/// `before` (or `wait` is over); what it did with them.
+pub async fn settle(
+    session: &Session,
+    topics: &Topics,
+    machine: &str,
+    before: &Status,
+    messages: u64,
+    wait: Duration,
+) -> Vec<StreamDelta> {
+    let deadline = Instant::now() + wait;
+    let key = topics.status(machine);
+    let mut last = Vec::new();
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let got = statuses(session, &key, left.min(ROUND), |_| {})
+            .await
+            .unwrap_or_default();
+        if let Some(after) = got.iter().find(|s| s.machine == machine) {
+            last = stream_deltas(before, after);
+            if last.iter().map(StreamDelta::seen).sum::<u64>() >= messages {
+                return last;
+            }
+        }
+        if Instant::now() >= deadline {
+            return last;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::service::proto::StreamStatus;
+
+    fn with(streams: Vec<StreamStatus>) -> Status {
+        Status {
+            streams,
+            ..Default::default()
+        }
+    }
+
+    fn tally(stream: &str, acc: u64, rej: u64, reject_ns: i64, accept_ns: i64) -> StreamStatus {
+        StreamStatus {
+            stream: stream.into(),
+            batches_accepted: acc,
+            batches_rejected: rej,
+            last_reject_reason: "sequence_back".into(),
+            last_reject_ns: reject_ns,
+            last_accept_ns: accept_ns,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn deltas_count_this_run_and_tell_a_stream_that_ends_refused() {
+        let before = with(vec![tally("accel", 100, 0, 0, 5)]);
+        let after = with(vec![
+            tally("accel", 196, 4, 10, 20),
+            tally("encoder", 0, 100, 30, 0),
+        ]);
+        let d = stream_deltas(&before, &after);
+        assert_eq!(d.len(), 2);
+        assert_eq!(
+            (d[0].accepted, d[0].rejected, d[0].ends_refused),
+            (96, 4, false)
+        );
+        assert_eq!(
+            (d[1].accepted, d[1].rejected, d[1].ends_refused),
+            (0, 100, true)
+        );
+        assert_eq!(d[1].seen(), 100);
+        // Nothing new on a stream: not reported.
+        assert!(stream_deltas(&after, &after).is_empty());
     }
 }

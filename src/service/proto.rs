@@ -412,18 +412,44 @@ impl Alarm {
         } else {
             format!(" reason={}", self.reason)
         };
+        let cal = if self.calibration_id.is_empty() {
+            "-"
+        } else {
+            &self.calibration_id
+        };
+        let time = format_time_ns(self.time_ns);
+        let (machine, indicator) = (&self.machine, &self.indicator);
+        if self.indicator == crate::monitor::alarm::MACHINE {
+            // A machine-wide alarm (no data, stalled encoder, …): no order, value or limits.
+            let speed = if self.speed_hz.is_finite() {
+                format!(" last_speed={:.3}Hz", self.speed_hz)
+            } else {
+                String::new()
+            };
+            return format!("{time} {machine} {indicator} {prev} -> {lv}{reason}{speed}{suspects}");
+        }
+        let num = |v: f64| {
+            if v.is_finite() {
+                format!("{v:.4e}")
+            } else {
+                "-".to_string()
+            }
+        };
+        let fixed = |v: f64, digits: usize| {
+            if v.is_finite() {
+                format!("{v:.digits$}")
+            } else {
+                "-".to_string()
+            }
+        };
         format!(
-            "{time} {machine} {indicator} {prev} -> {lv} order={order:.4} value={value:.4e} alert={alert:.4e} danger={danger:.4e} speed={speed:.3}Hz torque={torque:.1}N·m cal={cal}{suspects}{reason}",
-            time = format_time_ns(self.time_ns),
-            machine = self.machine,
-            indicator = self.indicator,
+            "{time} {machine} {indicator} {prev} -> {lv} order={order:.4} value={value} alert={alert} danger={danger} speed={speed}Hz torque={torque}N·m cal={cal}{suspects}{reason}",
             order = self.order,
-            value = self.value,
-            alert = self.alert,
-            danger = self.danger,
-            speed = self.speed_hz,
-            torque = self.torque_nm,
-            cal = self.calibration_id,
+            value = num(self.value),
+            alert = num(self.alert),
+            danger = num(self.danger),
+            speed = fixed(self.speed_hz, 3),
+            torque = fixed(self.torque_nm, 1),
         )
     }
 }
@@ -572,6 +598,36 @@ mod tests {
         );
         assert!(line.contains("suspect=housing_pin"), "{line}");
         assert!(line.contains("cal=cal-1"), "{line}");
+    }
+
+    #[test]
+    fn a_machine_wide_alarm_line_has_no_order_value_or_limits() {
+        let mut a = sample_alarm();
+        a.indicator = crate::monitor::alarm::MACHINE.into();
+        a.level = Level::NotOk as i32;
+        a.reason = "encoder_stalled".into();
+        a.order = 0.0;
+        a.value = 0.0;
+        a.speed_hz = f64::NAN;
+        a.suspects.clear();
+        let line = a.display_line();
+        assert!(
+            line.contains("machine ok -> not_ok reason=encoder_stalled"),
+            "{line}"
+        );
+        for absent in ["order=", "value=", "NaN", "alert=", "last_speed"] {
+            assert!(!line.contains(absent), "{absent} in {line}");
+        }
+        // An indicator alarm without a torque or limits says "-", never NaN.
+        let mut b = sample_alarm();
+        b.torque_nm = f64::NAN;
+        b.alert = f64::NAN;
+        let line = b.display_line();
+        assert!(
+            line.contains("torque=-N·m") && line.contains("alert=-"),
+            "{line}"
+        );
+        assert!(!line.contains("NaN"), "{line}");
     }
 
     #[test]
