@@ -1,16 +1,15 @@
 //! `cyclomon status [--machine ID] [--connect EP]`: queries `{prefix}/{machine|*}/status`
 //! and prints every reply (readable, or JSON lines with `--json`). When nobody answers
-//! within `--timeout-s`, it says so and exits 1.
+//! within `--timeout-s`, it says whether any daemon is alive at all (its liveliness token)
+//! and exits 1; a `--machine` that no live daemon knows exits 64.
 
 use std::ops::Bound::{Excluded, Included};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use cyclomon::error::CliError;
-use cyclomon::service::codec::decode_status;
 use cyclomon::service::keys::Topics;
 use cyclomon::service::proto::{Level, Status, StatusJson, format_time_ns};
-use cyclomon::service::{logging, session};
-use zenoh::query::QueryTarget;
+use cyclomon::service::{logging, probe, session};
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -44,58 +43,45 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let config = args.zenoh.client_config()?;
     let timeout = Duration::from_secs_f64(args.timeout_s);
     let rt = session::runtime()?;
-    let mut statuses = rt.block_on(async {
+    let topics = Topics::new(args.zenoh.prefix.clone());
+    let (mut statuses, instances) = rt.block_on(async {
         let session = session::open(config).await?;
-        // The connection and the queryables' declarations arrive shortly after `open`:
-        // ask again in short rounds until someone answers or the time is up.
-        let deadline = Instant::now() + timeout;
-        let mut statuses: Vec<Status> = Vec::new();
-        while statuses.is_empty() && Instant::now() < deadline {
-            let round = deadline
-                .saturating_duration_since(Instant::now())
-                .min(Duration::from_millis(500));
-            let started = Instant::now();
-            let replies = session
-                .get(key.as_str())
-                .target(QueryTarget::All)
-                .timeout(round)
-                .await
-                .map_err(|e| CliError::runtime(format!("cannot query {key}: {e}")))?;
-            while let Ok(reply) = replies.recv_async().await {
-                match reply.result() {
-                    Ok(sample) => {
-                        let enc = sample.encoding().to_string();
-                        match decode_status(&enc, &sample.payload().to_bytes()) {
-                            Ok(s) => statuses.push(s),
-                            Err(e) => eprintln!(
-                                "cyclomon status: skipped a reply from {}: {e}",
-                                sample.key_expr()
-                            ),
-                        }
-                    }
-                    Err(err) => eprintln!(
-                        "cyclomon status: error reply: {}",
-                        err.payload()
-                            .try_to_string()
-                            .unwrap_or_else(|e| e.to_string().into())
-                    ),
-                }
+        let statuses = probe::statuses(&session, &key, timeout, |what| {
+            eprintln!("cyclomon status: skipped {what}");
+        })
+        .await
+        .map_err(CliError::runtime);
+        // Nobody answered: is a daemon there at all (its liveliness token)?
+        let instances = match &statuses {
+            Ok(s) if s.is_empty() => {
+                probe::alive_instances(&session, &topics, Duration::from_millis(500)).await
             }
-            if statuses.is_empty() {
-                // Do not spin when the round ended early (no route yet).
-                let spent = started.elapsed();
-                if spent < round {
-                    tokio::time::sleep((round - spent).min(Duration::from_millis(100))).await;
-                }
-            }
-        }
+            _ => Vec::new(),
+        };
         let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
-        Ok::<_, CliError>(statuses)
+        Ok::<_, CliError>((statuses?, instances))
     })?;
     if statuses.is_empty() {
+        if let (Some(m), false) = (args.machine.as_deref(), instances.is_empty()) {
+            return Err(CliError::usage(format!(
+                "no daemon answers for machine \"{m}\": the daemon(s) alive ({}) do not know it; \
+                 `cyclomon status` without --machine lists the machines they answer for",
+                instances.join(", ")
+            )));
+        }
+        if !instances.is_empty() {
+            return Err(CliError::runtime(format!(
+                "daemon(s) {} are alive but none answered {key} within {} s (still starting, or overloaded?)",
+                instances.join(", "),
+                args.timeout_s
+            )));
+        }
         return Err(CliError::runtime(format!(
-            "no daemon answered {key} within {} s: is `cyclomon run` or `cyclomon demo` running and reachable at {}? (set --connect ENDPOINT)",
-            args.timeout_s, args.zenoh.connect
+            "no daemon is alive on this network (no liveliness token under {}) and none answered {key} within {} s: \
+             is `cyclomon run` or `cyclomon demo` running and reachable at {}? (set --connect ENDPOINT)",
+            topics.liveliness("*"),
+            args.timeout_s,
+            args.zenoh.connect
         )));
     }
     statuses.sort_by(|a, b| a.machine.cmp(&b.machine));
@@ -118,7 +104,27 @@ fn level_name(v: i32) -> &'static str {
     Level::try_from(v).unwrap_or(Level::Unspecified).name()
 }
 
-/// Appends the lines of one machine's status to `text`.
+/// A number for the readable status, `-` where there is none (NaN before the first block,
+/// a limit of 0 where nothing was calibrated).
+fn num(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.4e}")
+    } else {
+        "-".into()
+    }
+}
+
+fn limit(v: f64) -> String {
+    if v.is_finite() && v > 0.0 {
+        format!("{v:.4e}")
+    } else {
+        "-".into()
+    }
+}
+
+/// Appends the lines of one machine's status to `text`: the machine, its last block (or
+/// that there is none yet), each indicator with the level it holds (also while the machine
+/// is `not_ok`), and what ingest did with each stream.
 fn print_status(text: &mut String, s: &Status) {
     use std::fmt::Write as _;
     let reason = if s.reason.is_empty() {
@@ -126,31 +132,137 @@ fn print_status(text: &mut String, s: &Status) {
     } else {
         format!(" ({})", s.reason)
     };
+    let calibration = if s.calibration_id.is_empty() {
+        "none yet"
+    } else {
+        &s.calibration_id
+    };
+    let block = if s.blocks_processed == 0 {
+        "no block analysed yet".to_string()
+    } else {
+        let torque = if s.torque_nm.is_finite() {
+            format!("{:.1} N·m", s.torque_nm)
+        } else {
+            "-".into()
+        };
+        format!(
+            "speed {:.3} Hz, torque {torque}, point {}, {} blocks, last block {}",
+            s.speed_hz,
+            s.operating_point,
+            s.blocks_processed,
+            format_time_ns(s.last_block_end_ns)
+        )
+    };
     let _ = writeln!(
         text,
-        "{} [{} {}] level {}{reason}; speed {:.3} Hz, torque {:.1} N·m, point {}, {} blocks, last block {}, calibration {}",
+        "{} [{} {}] level {}{reason}; {block}; calibration {calibration}",
         s.machine,
         s.instance,
         s.version,
         level_name(s.level),
-        s.speed_hz,
-        s.torque_nm,
-        s.operating_point,
-        s.blocks_processed,
-        format_time_ns(s.last_block_end_ns),
-        s.calibration_id,
     );
     for i in &s.indicators {
+        let shown = level_name(i.level);
+        let held = level_name(i.held_level);
+        let level = if i.held_level != Level::Unspecified as i32 && i.held_level != i.level {
+            format!("{shown} (holds {held})")
+        } else {
+            shown.to_string()
+        };
         let _ = writeln!(
             text,
-            "  {:<16} order {:>9.4}  {:<8} value {:.4e}  alert {:.4e}  danger {:.4e}{}",
+            "  {:<16} order {:>9.4}  {:<8} value {}  alert {}  danger {}{}",
             i.indicator,
             i.order,
-            level_name(i.level),
-            i.value,
-            i.alert,
-            i.danger,
+            level,
+            num(i.value),
+            limit(i.alert),
+            limit(i.danger),
             if i.latched { "  latched" } else { "" }
         );
+    }
+    for st in &s.streams {
+        let last = if st.batches_rejected > 0 {
+            format!(
+                "; last rejected {} ({}): {}",
+                format_time_ns(st.last_reject_ns),
+                st.last_reject_reason,
+                st.last_reject_detail
+            )
+        } else {
+            String::new()
+        };
+        let _ = writeln!(
+            text,
+            "  stream {:<8} {} accepted, {} rejected, {} dropped{last}",
+            st.stream, st.batches_accepted, st.batches_rejected, st.batches_dropped
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use cyclomon::service::proto::{IndicatorStatus, StreamStatus};
+
+    fn status() -> Status {
+        Status {
+            machine: "drive1".into(),
+            instance: "default".into(),
+            version: "0.1.0".into(),
+            level: Level::Ok as i32,
+            speed_hz: f64::NAN,
+            torque_nm: f64::NAN,
+            indicators: vec![IndicatorStatus {
+                indicator: "mesh_1".into(),
+                order: 30.0,
+                level: Level::Ok as i32,
+                held_level: Level::Ok as i32,
+                value: f64::NAN,
+                ..Default::default()
+            }],
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn before_the_first_block_it_says_so_without_nan_or_1970() {
+        let mut text = String::new();
+        print_status(&mut text, &status());
+        assert!(text.contains("no block analysed yet"), "{text}");
+        assert!(text.contains("calibration none yet"), "{text}");
+        for absent in ["NaN", "1970", "0.0000e0"] {
+            assert!(!text.contains(absent), "{absent} in {text}");
+        }
+    }
+
+    #[test]
+    fn a_not_ok_machine_still_shows_the_levels_its_indicators_hold() {
+        let mut s = status();
+        s.level = Level::NotOk as i32;
+        s.reason = "encoder_stalled".into();
+        s.blocks_processed = 12;
+        s.speed_hz = 4.0;
+        s.indicators[0].level = Level::NotOk as i32;
+        s.indicators[0].held_level = Level::Alert as i32;
+        s.indicators[0].latched = true;
+        s.streams = vec![StreamStatus {
+            stream: "accel".into(),
+            batches_accepted: 10,
+            batches_rejected: 2,
+            last_reject_reason: "sequence_back".into(),
+            last_reject_detail: "sequence 3 after 9".into(),
+            ..Default::default()
+        }];
+        let mut text = String::new();
+        print_status(&mut text, &s);
+        assert!(text.contains("level not_ok (encoder_stalled)"), "{text}");
+        assert!(text.contains("not_ok (holds alert)"), "{text}");
+        assert!(text.contains("latched"), "{text}");
+        assert!(
+            text.contains("stream accel    10 accepted, 2 rejected, 0 dropped; last rejected"),
+            "{text}"
+        );
+        assert!(text.contains("sequence_back"), "{text}");
     }
 }

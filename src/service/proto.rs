@@ -237,6 +237,9 @@ pub struct IndicatorStatusJson {
     pub danger: Option<f64>,
     pub since_ns: i64,
     pub latched: bool,
+    /// The indicator's own held level (absent in replies of older daemons).
+    #[serde(default)]
+    pub held_level: Option<String>,
 }
 
 /// The JSON form of a [`Status`] reply.
@@ -256,6 +259,52 @@ pub struct StatusJson {
     pub calibration_id: String,
     pub scale: String,
     pub indicators: Vec<IndicatorStatusJson>,
+    /// Ingest's tally per stream (absent in replies of older daemons).
+    #[serde(default)]
+    pub streams: Vec<StreamStatusJson>,
+}
+
+/// The JSON form of a [`StreamStatus`] (the same keys).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StreamStatusJson {
+    pub stream: String,
+    pub batches_accepted: u64,
+    pub batches_rejected: u64,
+    pub batches_dropped: u64,
+    pub last_reject_reason: String,
+    pub last_reject_detail: String,
+    pub last_reject_ns: i64,
+    pub last_accept_ns: i64,
+}
+
+impl From<&StreamStatus> for StreamStatusJson {
+    fn from(s: &StreamStatus) -> Self {
+        Self {
+            stream: s.stream.clone(),
+            batches_accepted: s.batches_accepted,
+            batches_rejected: s.batches_rejected,
+            batches_dropped: s.batches_dropped,
+            last_reject_reason: s.last_reject_reason.clone(),
+            last_reject_detail: s.last_reject_detail.clone(),
+            last_reject_ns: s.last_reject_ns,
+            last_accept_ns: s.last_accept_ns,
+        }
+    }
+}
+
+impl From<&StreamStatusJson> for StreamStatus {
+    fn from(s: &StreamStatusJson) -> Self {
+        Self {
+            stream: s.stream.clone(),
+            batches_accepted: s.batches_accepted,
+            batches_rejected: s.batches_rejected,
+            batches_dropped: s.batches_dropped,
+            last_reject_reason: s.last_reject_reason.clone(),
+            last_reject_detail: s.last_reject_detail.clone(),
+            last_reject_ns: s.last_reject_ns,
+            last_accept_ns: s.last_accept_ns,
+        }
+    }
 }
 
 impl From<&Status> for StatusJson {
@@ -295,8 +344,10 @@ impl From<&Status> for StatusJson {
                     danger: finite(i.danger),
                     since_ns: i.since_ns,
                     latched: i.latched,
+                    held_level: lv(i.held_level),
                 })
                 .collect(),
+            streams: s.streams.iter().map(StreamStatusJson::from).collect(),
         }
     }
 }
@@ -323,6 +374,7 @@ impl TryFrom<&StatusJson> for Status {
                 danger: i.danger.unwrap_or(f64::NAN),
                 since_ns: i.since_ns,
                 latched: i.latched,
+                held_level: parse_level("indicators[].held_level", &i.held_level)? as i32,
             });
         }
         Ok(Self {
@@ -340,6 +392,7 @@ impl TryFrom<&StatusJson> for Status {
             calibration_id: j.calibration_id.clone(),
             scale: scale as i32,
             indicators,
+            streams: j.streams.iter().map(StreamStatus::from).collect(),
         })
     }
 }
@@ -359,18 +412,44 @@ impl Alarm {
         } else {
             format!(" reason={}", self.reason)
         };
+        let cal = if self.calibration_id.is_empty() {
+            "-"
+        } else {
+            &self.calibration_id
+        };
+        let time = format_time_ns(self.time_ns);
+        let (machine, indicator) = (&self.machine, &self.indicator);
+        if self.indicator == crate::monitor::alarm::MACHINE {
+            // A machine-wide alarm (no data, stalled encoder, …): no order, value or limits.
+            let speed = if self.speed_hz.is_finite() {
+                format!(" last_speed={:.3}Hz", self.speed_hz)
+            } else {
+                String::new()
+            };
+            return format!("{time} {machine} {indicator} {prev} -> {lv}{reason}{speed}{suspects}");
+        }
+        let num = |v: f64| {
+            if v.is_finite() {
+                format!("{v:.4e}")
+            } else {
+                "-".to_string()
+            }
+        };
+        let fixed = |v: f64, digits: usize| {
+            if v.is_finite() {
+                format!("{v:.digits$}")
+            } else {
+                "-".to_string()
+            }
+        };
         format!(
-            "{time} {machine} {indicator} {prev} -> {lv} order={order:.4} value={value:.4e} alert={alert:.4e} danger={danger:.4e} speed={speed:.3}Hz torque={torque:.1}N·m cal={cal}{suspects}{reason}",
-            time = format_time_ns(self.time_ns),
-            machine = self.machine,
-            indicator = self.indicator,
+            "{time} {machine} {indicator} {prev} -> {lv} order={order:.4} value={value} alert={alert} danger={danger} speed={speed}Hz torque={torque}N·m cal={cal}{suspects}{reason}",
             order = self.order,
-            value = self.value,
-            alert = self.alert,
-            danger = self.danger,
-            speed = self.speed_hz,
-            torque = self.torque_nm,
-            cal = self.calibration_id,
+            value = num(self.value),
+            alert = num(self.alert),
+            danger = num(self.danger),
+            speed = fixed(self.speed_hz, 3),
+            torque = fixed(self.torque_nm, 1),
         )
     }
 }
@@ -519,6 +598,36 @@ mod tests {
         );
         assert!(line.contains("suspect=housing_pin"), "{line}");
         assert!(line.contains("cal=cal-1"), "{line}");
+    }
+
+    #[test]
+    fn a_machine_wide_alarm_line_has_no_order_value_or_limits() {
+        let mut a = sample_alarm();
+        a.indicator = crate::monitor::alarm::MACHINE.into();
+        a.level = Level::NotOk as i32;
+        a.reason = "encoder_stalled".into();
+        a.order = 0.0;
+        a.value = 0.0;
+        a.speed_hz = f64::NAN;
+        a.suspects.clear();
+        let line = a.display_line();
+        assert!(
+            line.contains("machine ok -> not_ok reason=encoder_stalled"),
+            "{line}"
+        );
+        for absent in ["order=", "value=", "NaN", "alert=", "last_speed"] {
+            assert!(!line.contains(absent), "{absent} in {line}");
+        }
+        // An indicator alarm without a torque or limits says "-", never NaN.
+        let mut b = sample_alarm();
+        b.torque_nm = f64::NAN;
+        b.alert = f64::NAN;
+        let line = b.display_line();
+        assert!(
+            line.contains("torque=-N·m") && line.contains("alert=-"),
+            "{line}"
+        );
+        assert!(!line.contains("NaN"), "{line}");
     }
 
     #[test]

@@ -1,0 +1,290 @@
+//! What a client can learn of the daemons on its Zenoh network: which instances are alive
+//! (their liveliness tokens, `{prefix}/@daemon/{instance}`) and what they say of their
+//! machines (the `status` queryables). `status`, `watch` and the publishers use it to tell
+//! "no daemon is there" from "the daemon does not know this machine" from "the daemon
+//! refused my batches" (issue 12).
+//!
+//! Queries go out in short rounds until an answer comes or the time is up: right after a
+//! session opens, the routes to the daemon's queryables and tokens are still arriving.
+
+use std::time::Duration;
+
+use tokio::time::Instant;
+use zenoh::Session;
+use zenoh::query::QueryTarget;
+
+use super::codec::decode_status;
+use super::keys::Topics;
+use super::proto::Status;
+
+/// Longest single query round.
+const ROUND: Duration = Duration::from_millis(500);
+
+/// The instances whose liveliness token is present, waiting at most `wait` for the first.
+pub async fn alive_instances(session: &Session, topics: &Topics, wait: Duration) -> Vec<String> {
+    let key = topics.liveliness("*");
+    let deadline = Instant::now() + wait;
+    loop {
+        let round = deadline
+            .saturating_duration_since(Instant::now())
+            .min(ROUND);
+        let mut found = Vec::new();
+        if let Ok(replies) = session.liveliness().get(key.as_str()).timeout(round).await {
+            while let Ok(reply) = replies.recv_async().await {
+                if let Ok(sample) = reply.result()
+                    && let Some(instance) = sample.key_expr().as_str().rsplit('/').next()
+                {
+                    found.push(instance.to_string());
+                }
+            }
+        }
+        if !found.is_empty() || Instant::now() >= deadline {
+            found.sort();
+            found.dedup();
+            return found;
+        }
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+}
+
+/// Status replies to `key` (a machine's status key or the wildcard), waiting at most
+/// `wait` for the first; replies that do not decode are reported through `skipped`.
+pub async fn statuses(
+    session: &Session,
+    key: &str,
+    wait: Duration,
+    mut skipped: impl FnMut(String),
+) -> Result<Vec<Status>, String> {
+    let deadline = Instant::now() + wait;
+    let mut out: Vec<Status> = Vec::new();
+    while out.is_empty() && Instant::now() < deadline {
+        let round = deadline
+            .saturating_duration_since(Instant::now())
+            .min(ROUND);
+        let started = Instant::now();
+        let replies = session
+            .get(key)
+            .target(QueryTarget::All)
+            .timeout(round)
+            .await
+            .map_err(|e| format!("cannot query {key}: {e}"))?;
+        while let Ok(reply) = replies.recv_async().await {
+            match reply.result() {
+                Ok(sample) => {
+                    let enc = sample.encoding().to_string();
+                    match decode_status(&enc, &sample.payload().to_bytes()) {
+                        Ok(s) => out.push(s),
+                        Err(e) => skipped(format!("a reply from {}: {e}", sample.key_expr())),
+                    }
+                }
+                Err(err) => skipped(format!(
+                    "an error reply: {}",
+                    err.payload()
+                        .try_to_string()
+                        .unwrap_or_else(|e| e.to_string().into())
+                )),
+            }
+        }
+        if out.is_empty() {
+            // Do not spin when the round ended early (no route yet).
+            let spent = started.elapsed();
+            if spent < round {
+                tokio::time::sleep((round - spent).min(Duration::from_millis(100))).await;
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// What the network says of one machine.
+#[derive(Debug, Clone, PartialEq)]
+pub enum MachineView {
+    /// No daemon's liveliness token is present.
+    NoDaemon,
+    /// Daemons are alive but none answers for the machine: their instances and machines.
+    Unknown {
+        instances: Vec<String>,
+        machines: Vec<String>,
+    },
+    /// A daemon answers for the machine.
+    Known(Box<Status>),
+}
+
+impl MachineView {
+    /// Why the machine is unknown, with the fix, for an error message.
+    pub fn unknown_message(&self, machine: &str) -> Option<String> {
+        match self {
+            Self::Unknown {
+                instances,
+                machines,
+            } => Some(format!(
+                "no daemon knows machine \"{machine}\": the daemon(s) alive ({}) answer for {}; \
+                 pass --machine one of them, or add machines.{machine} to the daemon's configuration",
+                instances.join(", "),
+                if machines.is_empty() {
+                    "no machine".to_string()
+                } else {
+                    machines.join(", ")
+                }
+            )),
+            _ => None,
+        }
+    }
+}
+
+/// Looks `machine` up: alive daemons (within `wait`), then its status.
+pub async fn machine_view(
+    session: &Session,
+    topics: &Topics,
+    machine: &str,
+    wait: Duration,
+) -> MachineView {
+    let instances = alive_instances(session, topics, wait).await;
+    if instances.is_empty() {
+        return MachineView::NoDaemon;
+    }
+    // A live daemon declares its queryables before its token: they answer at once.
+    let answer = Duration::from_secs(2).min(wait.max(Duration::from_millis(500)));
+    let mine = statuses(session, &topics.status(machine), answer, |_| {})
+        .await
+        .unwrap_or_default();
+    if let Some(s) = mine.into_iter().find(|s| s.machine == machine) {
+        return MachineView::Known(Box::new(s));
+    }
+    let mut machines: Vec<String> = statuses(session, &topics.status("*"), answer, |_| {})
+        .await
+        .unwrap_or_default()
+        .into_iter()
+        .map(|s| s.machine)
+        .collect();
+    machines.sort();
+    machines.dedup();
+    MachineView::Unknown {
+        instances,
+        machines,
+    }
+}
+
+/// What the daemon did with a publisher's batches: the change of its stream tally between
+/// two status replies.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct StreamDelta {
+    pub stream: String,
+    pub accepted: u64,
+    pub rejected: u64,
+    pub dropped: u64,
+    pub last_reason: String,
+    pub last_detail: String,
+    /// The last batch seen on the stream was refused (no acceptance after the last refusal).
+    pub ends_refused: bool,
+}
+
+impl StreamDelta {
+    /// Batches the daemon saw.
+    pub fn seen(&self) -> u64 {
+        self.accepted + self.rejected + self.dropped
+    }
+}
+
+/// Per stream, what changed from `before` to `after` (streams absent before count from 0).
+pub fn stream_deltas(before: &Status, after: &Status) -> Vec<StreamDelta> {
+    after
+        .streams
+        .iter()
+        .map(|a| {
+            let b = before.streams.iter().find(|b| b.stream == a.stream);
+            let (acc, rej, drop) = b.map_or((0, 0, 0), |b| {
+                (b.batches_accepted, b.batches_rejected, b.batches_dropped)
+            });
+            let rejected = a.batches_rejected.saturating_sub(rej);
+            StreamDelta {
+                stream: a.stream.clone(),
+                accepted: a.batches_accepted.saturating_sub(acc),
+                rejected,
+                dropped: a.batches_dropped.saturating_sub(drop),
+                last_reason: a.last_reject_reason.clone(),
+                last_detail: a.last_reject_detail.clone(),
+                ends_refused: rejected > 0 && a.last_reject_ns >= a.last_accept_ns,
+            }
+        })
+        .filter(|d| d.seen() > 0)
+        .collect()
+}
+
+/// Asks for `machine`'s status until the daemon has seen `messages` more batches than in
+/// `before` (or `wait` is over); what it did with them.
+pub async fn settle(
+    session: &Session,
+    topics: &Topics,
+    machine: &str,
+    before: &Status,
+    messages: u64,
+    wait: Duration,
+) -> Vec<StreamDelta> {
+    let deadline = Instant::now() + wait;
+    let key = topics.status(machine);
+    let mut last = Vec::new();
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let got = statuses(session, &key, left.min(ROUND), |_| {})
+            .await
+            .unwrap_or_default();
+        if let Some(after) = got.iter().find(|s| s.machine == machine) {
+            last = stream_deltas(before, after);
+            if last.iter().map(StreamDelta::seen).sum::<u64>() >= messages {
+                return last;
+            }
+        }
+        if Instant::now() >= deadline {
+            return last;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::service::proto::StreamStatus;
+
+    fn with(streams: Vec<StreamStatus>) -> Status {
+        Status {
+            streams,
+            ..Default::default()
+        }
+    }
+
+    fn tally(stream: &str, acc: u64, rej: u64, reject_ns: i64, accept_ns: i64) -> StreamStatus {
+        StreamStatus {
+            stream: stream.into(),
+            batches_accepted: acc,
+            batches_rejected: rej,
+            last_reject_reason: "sequence_back".into(),
+            last_reject_ns: reject_ns,
+            last_accept_ns: accept_ns,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn deltas_count_this_run_and_tell_a_stream_that_ends_refused() {
+        let before = with(vec![tally("accel", 100, 0, 0, 5)]);
+        let after = with(vec![
+            tally("accel", 196, 4, 10, 20),
+            tally("encoder", 0, 100, 30, 0),
+        ]);
+        let d = stream_deltas(&before, &after);
+        assert_eq!(d.len(), 2);
+        assert_eq!(
+            (d[0].accepted, d[0].rejected, d[0].ends_refused),
+            (96, 4, false)
+        );
+        assert_eq!(
+            (d[1].accepted, d[1].rejected, d[1].ends_refused),
+            (0, 100, true)
+        );
+        assert_eq!(d[1].seen(), 100);
+        // Nothing new on a stream: not reported.
+        assert!(stream_deltas(&after, &after).is_empty());
+    }
+}
