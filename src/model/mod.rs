@@ -14,7 +14,9 @@
 //! 5. [`convolve`] — Eq. 14 by FFT overlap-add; [`simulator`] — the one-shot simulation,
 //!    the exact streaming recursion, several faults with onset and severity, and seeded
 //!    white Gaussian noise at a given SNR.
-//! 6. [`scenario`] — scenario files (`configs/scenarios/*.toml`), validated into a
+//! 6. [`identify`] — the inverse: the SDOF parameters {f_n, ζ, k} fitted between the
+//!    skeleton of a measured angle and the measured vibration (model-spec §6).
+//! 7. [`scenario`] — scenario files (`configs/scenarios/*.toml`), validated into a
 //!    [`SimConfig`].
 //!
 //! Conventions: time in s, t_i = i/f_s (0-based); angles in rad of the input shaft
@@ -33,6 +35,7 @@
 //! No I/O here: files are read by the caller and handed in as text.
 
 pub mod convolve;
+pub mod identify;
 pub mod kernel;
 pub mod profile;
 pub mod scenario;
