@@ -10,6 +10,7 @@ use cyclomon::error::{CliError, ExitCode};
 mod analyze;
 mod daemon_loop;
 mod demo;
+mod identify;
 mod loads;
 mod orders;
 mod replay;
@@ -37,6 +38,8 @@ enum Command {
     Orders(orders::Args),
     /// Order analysis of a recording: order spectrum, peaks, indicators, plots.
     Analyze(Box<analyze::Args>),
+    /// Identify the SDOF resonance {f_n, ζ, k} of the model from a healthy recording.
+    Identify(Box<identify::Args>),
     /// Internal loads of every disc at a crank angle (§3.2) and the efficiency (§3.3).
     Loads(loads::Args),
     /// Ask a running daemon (Zenoh queryable) for the state of its machines.
@@ -106,6 +109,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Demo(args) => demo::run(args),
         Command::Orders(args) => orders::run(args),
         Command::Analyze(args) => analyze::run(*args),
+        Command::Identify(args) => identify::run(*args),
         Command::Loads(args) => loads::run(args),
         Command::Status(args) => status::run(args),
         Command::Validate(args) => validate::run(args),

@@ -25,8 +25,11 @@
 //!
 //! **Search** (fast, and safe from the spurious minima model-spec §6 warns of):
 //! 1. *Locate*: the band-averaged transfer ratio Σ|C|²/Σ|X|² over excited bins
-//!    (|X|² ≥ 10 % of the band's median), windows of ±0.05 % of the frequency; its peak
-//!    is f₀, its half-power width gives a rough ζ.
+//!    (|X|² ≥ 10 % of the band's median), windows of ±0.05 % of the frequency. Its
+//!    highest peaks, and those of the ratio over its own mean within ±10 % of the
+//!    frequency (sharp resonances above a steep background), taking turns, give
+//!    [`CANDIDATES`] f₀, each with its half-power width as a rough ζ. Steps 2 and 3 run
+//!    for each; the fit with the largest F statistic (below) is kept.
 //! 2. *Grid*: ζ log-spaced (4 per decade) from ζ₀/10 to 5ζ₀, f_n around f₀ in steps of
 //!    ζf₀/2, on a fixed window of bins (decimated for wide resonances).
 //! 3. *Levenberg–Marquardt* on (f_n, ln ζ) with the projected residual over all bins
@@ -78,6 +81,8 @@ pub const BAND_TOP_FRACTION: f64 = 0.45;
 pub const ZETA_RANGE: (f64, f64) = (1e-5, 0.5);
 /// Smallest F statistic of the fitted model over the noise for a resonance to count.
 pub const MIN_F_STATISTIC: f64 = 30.0;
+/// Peaks of the transfer ratio fitted before the most significant fit is kept.
+pub const CANDIDATES: usize = 6;
 /// Largest relative standard errors of f_n and ζ of an identified fit.
 pub const MAX_REL_STDERR: (f64, f64) = (1e-3, 0.1);
 
@@ -425,7 +430,19 @@ struct Solver<'a> {
     rm: Vec<f64>,
 }
 
-impl Solver<'_> {
+impl<'a> Solver<'a> {
+    fn new(w: &'a Window, fs_hz: f64, band: Band) -> Self {
+        Self {
+            w,
+            fs_hz,
+            band,
+            evaluations: 0,
+            r: Vec::new(),
+            rp: Vec::new(),
+            rm: Vec::new(),
+        }
+    }
+
     fn cost(&mut self, p: [f64; 2]) -> f64 {
         self.evaluations += 1;
         project(self.w, self.fs_hz, p[0], p[1].exp()).cost
@@ -658,31 +675,87 @@ impl Identifier {
                 }
             })
             .collect();
-        let (i0, &peak) = ratio
-            .iter()
-            .enumerate()
-            .max_by(|a, b| a.1.total_cmp(b.1))
-            .unwrap_or((0, &0.0));
-        if peak.is_nan() || peak <= 0.0 {
+        // Several peaks compete: a strong line of C over a weak bin of X can outrank the
+        // resonance, so the best few are fitted and the most significant fit wins.
+        // Two rankings take turns: the ratio itself (broad resonances), and the ratio
+        // over its mean within ±10 % of the frequency (sharp ones above a steep
+        // background, e.g. the low-frequency lines of the static gain).
+        let sr = prefix(&ratio);
+        let peaked: Vec<f64> = (0..m)
+            .map(|i| {
+                let h = (((k_lo + i) as f64 * 0.1) as usize).max(100);
+                let (a, b) = (i.saturating_sub(h), (i + h + 1).min(m));
+                let mean = (sr[b] - sr[a]) / (b - a) as f64;
+                if mean > 0.0 { ratio[i] / mean } else { 0.0 }
+            })
+            .collect();
+        let mut scores = [ratio.clone(), peaked];
+        let mut best: Option<(Fit, FitSpectrum, Window)> = None;
+        let mut evaluations = 0usize;
+        for round in 0..CANDIDATES {
+            let (i0, &top) = scores[round % 2]
+                .iter()
+                .enumerate()
+                .max_by(|a, b| a.1.total_cmp(b.1))
+                .unwrap_or((0, &0.0));
+            if top.is_nan() || top <= 0.0 {
+                continue;
+            }
+            let peak = ratio[i0];
+            let half = |dir: isize| {
+                let mut i = i0 as isize;
+                while i + dir >= 0
+                    && ((i + dir) as usize) < m
+                    && ratio[(i + dir) as usize] >= 0.5 * peak
+                {
+                    i += dir;
+                }
+                i
+            };
+            let (lo, hi) = (half(-1), half(1));
+            let width_hz = ((hi - lo) as f64 + 1.0) * df;
+            let f0 = (k_lo + i0) as f64 * df;
+            let (fit, spectrum, w) = self.fit_around(f0, width_hz, band);
+            eprintln!(
+                "DEBUG cand f0 {f0} width {width_hz} peak {peak:e} -> {} {} F {}",
+                fit.fn_hz, fit.zeta, fit.f_statistic
+            );
+            evaluations += fit.evaluations;
+            // Suppress this peak (and its skirts) for the next candidate.
+            let guard = ((hi - lo) as usize).max(20) + (f0 / df * 5e-3) as usize;
+            let (a, b) = (i0.saturating_sub(guard), (i0 + guard + 1).min(m));
+            for sc in &mut scores {
+                sc[a..b].fill(0.0);
+            }
+            if best
+                .as_ref()
+                .is_none_or(|(bf, _, _)| fit.f_statistic > bf.f_statistic)
+            {
+                best = Some((fit, spectrum, w));
+            }
+        }
+        let Some((fit, spectrum, w)) = best else {
             return Ok(Identification::not(
                 "the events excite nothing in the band: no bin of the skeleton rises to 10 % of \
                  its median"
                     .into(),
                 events,
             ));
-        }
-        let f0 = (k_lo + i0) as f64 * df;
-        let half = |dir: isize| {
-            let mut i = i0 as isize;
-            while i + dir >= 0
-                && ((i + dir) as usize) < m
-                && ratio[(i + dir) as usize] >= 0.5 * peak
-            {
-                i += dir;
-            }
-            i
         };
-        let width_hz = ((half(1) - half(-1)) as f64 + 1.0) * df;
+        let fit = Fit { evaluations, ..fit };
+        let verdict = self.judge(&fit, band, &w, excited_floor)?;
+        Ok(Identification {
+            identifiable: verdict.is_none(),
+            reason: verdict,
+            fit: Some(fit),
+            spectrum,
+            events,
+        })
+    }
+
+    /// Grid and LM around a located peak `f0` of half-power width `width_hz`.
+    fn fit_around(&self, f0: f64, width_hz: f64, band: Band) -> (Fit, FitSpectrum, Window) {
+        let (fs, df) = (self.fs_hz, self.fs_hz / self.n as f64);
         let zeta0 = (width_hz / (2.0 * f0)).clamp(ZETA_RANGE.0, ZETA_RANGE.1);
         let smooth_hz = ((f0 / df * 5e-4).round().max(1.0)) * df;
 
@@ -730,38 +803,14 @@ impl Identifier {
                 (p[0] + hw).min(band.hi_hz + 10.0 * df),
                 1,
             );
-            let mut solver = Solver {
-                w: &w,
-                fs_hz: fs,
-                band,
-                evaluations: 0,
-                r: Vec::new(),
-                rp: Vec::new(),
-                rm: Vec::new(),
-            };
+            let mut solver = Solver::new(&w, fs, band);
             p = solver.levenberg_marquardt(p);
             evaluations += solver.evaluations;
         }
-        let mut solver = Solver {
-            w: &w,
-            fs_hz: fs,
-            band,
-            evaluations: 0,
-            r: Vec::new(),
-            rp: Vec::new(),
-            rm: Vec::new(),
-        };
+        let mut solver = Solver::new(&w, fs, band);
         let (fit, spectrum) = self.statistics(&mut solver, p);
         evaluations += solver.evaluations;
-        let fit = Fit { evaluations, ..fit };
-        let verdict = self.judge(&fit, band, &w, excited_floor)?;
-        Ok(Identification {
-            identifiable: verdict.is_none(),
-            reason: verdict,
-            fit: Some(fit),
-            spectrum,
-            events,
-        })
+        (Fit { evaluations, ..fit }, spectrum, w)
     }
 
     /// Stderrs, residual and the fitted spectrum at the optimum `p`.
@@ -1099,6 +1148,26 @@ mod tests {
                     "f_n {f}, ζ {z}: {fit:?}"
                 );
             }
+        }
+    }
+
+    /// Periodic speeds put the skeleton's spectrum on lines: Table 2's constant 4 Hz
+    /// (f_n = 140 Hz sits on a rotation harmonic) and Table 3's pattern (f_n = 1000 Hz
+    /// falls between its 15 Hz lines), both 20 s at SNR 0 dB.
+    #[test]
+    fn periodic_speeds_at_snr_0_db() {
+        let t3 = SimConfig {
+            samples: 400_000,
+            snr_db: Some(0.0),
+            ..SimConfig::table3()
+        };
+        for (name, cfg) in [("table 2", SimConfig::table2()), ("table 3", t3)] {
+            let id = run(&cfg);
+            assert!(id.identifiable, "{name}: {:?} {:?}", id.reason, id.fit);
+            let fit = id.fit.unwrap();
+            let (f, z) = (cfg.sdof.natural_hz, cfg.sdof.damping_ratio);
+            assert!((fit.fn_hz / f - 1.0).abs() < 1e-3, "{name}: {fit:?}");
+            assert!((fit.zeta / z - 1.0).abs() < 0.1, "{name}: {fit:?}");
         }
     }
 
