@@ -11,7 +11,7 @@
 //! | module    | what it holds                                                             | paper |
 //! |-----------|---------------------------------------------------------------------------|-------|
 //! | [`drive`] | geometry, reduction ratio, characteristic orders, internal loads, efficiency | §1–3 |
-//! | [`model`] | motion profiles, event skeleton, SDOF kernel, simulator, scenarios          | §2, §4 |
+//! | [`model`] | motion profiles, event skeleton, SDOF kernel, simulator, scenarios, identification | §2, §4 |
 //! | [`dsp`]   | order tracking: angle, angular resampling, order spectra and maps, indicators | §4.2 |
 //! | [`io`]    | CSV / WAV recordings, PNG plots                                             |       |
 //! | [`monitor`] | thresholds, calibration cache, alarm state machine, data quality, diagnosis |       |
