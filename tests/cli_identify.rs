@@ -149,10 +149,28 @@ fn unidentifiable_records_say_why_and_exit_0() {
             "0.005",
         ],
     );
+    // 1 s at −5 dB of a broad resonance: found, but f_n's stderr exceeds 0.1 %.
+    let vague = dir.path().join("vague.csv");
+    simulate(
+        &vague,
+        &[
+            "--speed",
+            "4",
+            "--seconds",
+            "1",
+            "--snr-db",
+            "-5",
+            "--fn",
+            "800",
+            "--zeta",
+            "0.05",
+        ],
+    );
     for (path, want) in [
         (&noisy, "too noisy"),
         (&standing, "no events"),
         (&short, "too noisy"),
+        (&vague, "too uncertain"),
     ] {
         let (code, v, err) = identify(path, &[]);
         assert_eq!(code, Some(0), "{}: {err}", path.display());

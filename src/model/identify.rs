@@ -716,10 +716,6 @@ impl Identifier {
             let width_hz = ((hi - lo) as f64 + 1.0) * df;
             let f0 = (k_lo + i0) as f64 * df;
             let (fit, spectrum, w) = self.fit_around(f0, width_hz, band);
-            eprintln!(
-                "DEBUG cand f0 {f0} width {width_hz} peak {peak:e} -> {} {} F {}",
-                fit.fn_hz, fit.zeta, fit.f_statistic
-            );
             evaluations += fit.evaluations;
             // Suppress this peak (and its skirts) for the next candidate.
             let guard = ((hi - lo) as usize).max(20) + (f0 / df * 5e-3) as usize;
