@@ -143,7 +143,13 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let (torque, torque_label) = match (args.torque, rec.torque_nm.as_deref()) {
         (Some(t), _) => (Torque::Constant(t), format!("{t} N·m (--torque)")),
         (None, Some(col)) => {
-            let col = &col[first..first + usable];
+            let col = col.get(first..first + usable).ok_or_else(|| {
+                CliError::data(format!(
+                    "{input}: column `torque_nm` holds {} samples, the vibration {}",
+                    col.len(),
+                    accel.values.len()
+                ))
+            })?;
             let mean = col.iter().sum::<f64>() / col.len().max(1) as f64;
             (
                 Torque::PerSample(col),
