@@ -235,23 +235,27 @@ fn for_plot(
 }
 
 /// The speed of the record from its angle: mean |speed| over the record, and the
-/// min and max of the mean speeds of 0.1 s windows [Hz].
+/// min and max of the mean speeds of 0.1 s windows [Hz]. The windows share their end
+/// samples, so every sample step belongs to exactly one window and the mean is their
+/// length-weighted average: min ≤ mean ≤ max always (issue 12: a constant 10 Hz record
+/// once gave a mean of 9.98 below its min of 10.0, the steps between windows lost).
 fn speed_profile(angle: &[f64], fs: f64) -> (f64, f64, f64) {
-    let chunk = ((fs * 0.1) as usize).max(2);
+    let chunk = ((fs * 0.1) as usize).max(1);
+    let n = angle.len();
     let mut min = f64::INFINITY;
     let mut max = 0.0f64;
     let mut travelled = 0.0;
-    for c in angle.chunks(chunk) {
-        if c.len() < 2 {
-            continue;
-        }
-        let d = (c[c.len() - 1] - c[0]).abs();
+    let mut start = 0;
+    while start + 1 < n {
+        let end = (start + chunk).min(n - 1);
+        let d = (angle[end] - angle[start]).abs();
         travelled += d;
-        let s = d / TAU * fs / (c.len() - 1) as f64;
+        let s = d / TAU * fs / (end - start) as f64;
         min = min.min(s);
         max = max.max(s);
+        start = end;
     }
-    let mean = travelled / TAU / (angle.len().max(2) - 1) as f64 * fs;
+    let mean = travelled / TAU / (n.max(2) - 1) as f64 * fs;
     (mean, min, max)
 }
 
@@ -944,4 +948,34 @@ fn indicators_json(indicators: &[IndicatorValue], judged: Option<&Judged>) -> se
         })
         .collect();
     serde_json::Value::Array(list)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_constant_speed_has_its_mean_at_its_min_and_max() {
+        let fs = 1000.0;
+        let angle: Vec<f64> = (0..10_000).map(|i| TAU * 10.0 * i as f64 / fs).collect();
+        let (mean, min, max) = speed_profile(&angle, fs);
+        for v in [mean, min, max] {
+            assert!((v - 10.0).abs() < 1e-9, "{mean} {min} {max}");
+        }
+    }
+
+    #[test]
+    fn the_mean_lies_between_the_window_speeds_for_any_profile() {
+        // A sweep, a reversal and a dwell, at a rate whose windows do not divide the record.
+        let fs = 997.0;
+        let mut angle = vec![0.0];
+        for i in 1..7_777 {
+            let t = i as f64 / fs;
+            let speed = 5.0 * (0.9 * t).sin() + if t > 5.0 { 0.0 } else { 2.0 };
+            angle.push(angle[i - 1] + TAU * speed / fs);
+        }
+        let (mean, min, max) = speed_profile(&angle, fs);
+        assert!(min <= mean && mean <= max, "{min} ≤ {mean} ≤ {max}");
+        assert!(min >= 0.0);
+    }
 }

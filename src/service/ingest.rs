@@ -503,6 +503,14 @@ impl Ingest {
                 events: rx,
             });
         }
+        // Batches for machines nobody configured, under the one bounded label.
+        for st in ["accel", "encoder", "tacho", "torque"] {
+            metrics.batches_rejected.with_label_values(&[
+                UNKNOWN_MACHINE,
+                st,
+                RejectReason::UnknownMachine.as_str(),
+            ]);
+        }
         let ingest = Arc::new(Self {
             topics: Topics::new(settings.zenoh.prefix.clone()),
             machines,
@@ -1242,6 +1250,20 @@ mod tests {
                 );
                 assert!(text.contains(&series), "{series} missing:\n{text}");
             }
+        }
+        // The other labelled families a rate() alert would watch, at 0 as well.
+        let expected = [
+            "cyclomon_batches_rejected_total{machine=\"unknown\",reason=\"unknown_machine\",stream=\"accel\"} 0".to_string(),
+            "cyclomon_time_jumps_total{machine=\"drive1\",stream=\"encoder\"} 0".to_string(),
+            "cyclomon_sequence_gaps_total{machine=\"drive1\",stream=\"accel\"} 0".to_string(),
+            "cyclomon_queue_dropped_total{machine=\"drive1\",queue=\"ingest\"} 0".to_string(),
+        ]
+        .into_iter()
+        .chain(crate::service::metrics::ALARM_LEVELS.iter().map(|l| {
+            format!("cyclomon_alarms_published_total{{level=\"{l}\",machine=\"drive1\"}} 0")
+        }));
+        for series in expected {
+            assert!(text.contains(&series), "{series} missing:\n{text}");
         }
     }
 

@@ -18,6 +18,9 @@ use prometheus::{
 };
 
 /// Machine states of `cyclomon_machine_state` (one of them is 1 per machine).
+/// The `level` label values of `cyclomon_alarms_published_total`, exported at 0 per machine.
+pub const ALARM_LEVELS: [&str; 5] = ["ok", "alert", "danger", "not_ok", "inactive"];
+
 pub const MACHINE_STATES: [&str; 6] = ["starting", "ok", "alert", "danger", "not_ok", "inactive"];
 
 /// Every metric family of the daemon.
@@ -237,6 +240,10 @@ impl Metrics {
             self.samples_received.with_label_values(&[machine, s]);
             self.batches_received.with_label_values(&[machine, s]);
             self.sequence_gaps.with_label_values(&[machine, s]);
+            self.time_jumps.with_label_values(&[machine, s]);
+        }
+        for level in ALARM_LEVELS {
+            self.alarms_published.with_label_values(&[machine, level]);
         }
         self.queue_dropped.with_label_values(&[machine, "ingest"]);
         self.blocks_processed.with_label_values(&[machine]);
