@@ -7,6 +7,8 @@
 //! ```console
 //! cargo bench --bench daemon                                  # 16 machines × 4 channels, 40 s
 //! cargo bench --bench daemon -- --shape 64x1 --seconds 40     # 64 machines × 1 channel
+//! cargo bench --bench daemon -- --search 256,512,1024 --seconds 30   # capacity search
+//! cargo bench --bench daemon -- --shape 64x4 --flood 20       # then memory under a flood
 //! cargo bench --bench daemon -- --help
 //! ```
 //!
@@ -76,6 +78,12 @@ cargo bench --bench daemon -- [options]
   --severity X        fault severity (default 40)
   --snr-db D          accelerometer SNR (default 20)
   --sim-seconds S     length of the simulated buffers replayed in a loop (default 12)
+  --search N,N,...    capacity search: run one shape per total channel count N (machines =
+                      N / C of --shape's C channels each), each for --seconds, and print a
+                      table: drops, alarm p99, CPU, memory, whether the goal is met
+  --flood S           after the run, flood the daemon for S wall seconds with every machine's
+                      valid batches at --rate max plus invalid ones (garbage, NaN, unknown
+                      machine, unknown channel, oversized) and report the memory it holds
   --verbose           daemon logs at info level";
 
 #[derive(Debug, Clone)]
@@ -90,6 +98,8 @@ struct Args {
     snr_db: f64,
     sim_seconds: f64,
     verbose: bool,
+    search: Option<Vec<usize>>,
+    flood_s: f64,
 }
 
 fn parse_args() -> Result<Args, String> {
@@ -104,6 +114,8 @@ fn parse_args() -> Result<Args, String> {
         snr_db: 20.0,
         sim_seconds: 12.0,
         verbose: false,
+        search: None,
+        flood_s: 0.0,
     };
     let mut it = std::env::args().skip(1);
     fn num<T: std::str::FromStr>(flag: &str, v: Option<String>) -> Result<T, String> {
@@ -131,6 +143,17 @@ fn parse_args() -> Result<Args, String> {
             "--snr-db" => a.snr_db = num(&arg, it.next())?,
             "--sim-seconds" => a.sim_seconds = num(&arg, it.next())?,
             "--verbose" => a.verbose = true,
+            "--flood" => a.flood_s = num(&arg, it.next())?,
+            "--search" => {
+                let v = it
+                    .next()
+                    .ok_or("--search: a list such as 256,512,1024 is needed")?;
+                a.search = Some(
+                    v.split(',')
+                        .map(|n| num("--search", Some(n.to_string())))
+                        .collect::<Result<_, _>>()?,
+                );
+            }
             "-h" | "--help" => return Err(USAGE.to_string()),
             other => return Err(format!("unknown argument {other}\n{USAGE}")),
         }
@@ -547,13 +570,231 @@ fn main() {
             std::process::exit(64);
         }
     };
-    if let Err(e) = run(&args) {
-        eprintln!("daemon bench: {e}");
-        std::process::exit(1);
+    let Some(totals) = args.search.clone() else {
+        if let Err(e) = run(&args) {
+            eprintln!("daemon bench: {e}");
+            std::process::exit(1);
+        }
+        return;
+    };
+    let mut rows = Vec::new();
+    for total in totals {
+        let mut a = args.clone();
+        a.machines = (total / a.channels).max(1);
+        if a.machines > 256 {
+            eprintln!(
+                "daemon bench: --search {total}: more than 256 machines of {} channels",
+                a.channels
+            );
+            std::process::exit(64);
+        }
+        println!(
+            "\n===== {total} channels: {} machines × {} channels =====",
+            a.machines, a.channels
+        );
+        match run(&a) {
+            Ok(r) => rows.push(r),
+            Err(e) => {
+                eprintln!("daemon bench: {e}");
+                std::process::exit(1);
+            }
+        }
+    }
+    println!(
+        "\ncapacity search ({} stream s per shape, rate 1, 25.6 kHz):",
+        args.seconds
+    );
+    println!(
+        "| channels | shape | batches dropped / rejected / gaps | alarms p99 (n) | blocks p99 | CPU cores | peak RSS | goal |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
+    for r in &rows {
+        println!(
+            "| {} | {} × {} | {} / {} / {} | {:.1} ms ({}) | {:.1} ms | {:.2} | {:.0} MiB | {} |",
+            r.channels,
+            r.machines,
+            r.per_machine,
+            r.dropped,
+            r.rejected,
+            r.gaps,
+            r.alarm_p99_s * 1e3,
+            r.alarms,
+            r.block_p99_s * 1e3,
+            r.cores,
+            r.peak_rss_mib,
+            if r.met { "met" } else { "NOT met" }
+        );
+    }
+    let best = rows.iter().filter(|r| r.met).map(|r| r.channels).max();
+    match best {
+        Some(c) => println!("largest shape tried that meets the goal: {c} channels"),
+        None => println!("no shape tried meets the goal"),
     }
 }
 
-fn run(a: &Args) -> Result<(), String> {
+/// The replayed buffers of each speed class: (healthy, faulty) × (accel, angle).
+type Buffers = Vec<[Buffer; 2]>;
+
+/// Floods the running daemon for `--flood` wall seconds: every machine's valid batches at
+/// `--rate max` and, beside them, invalid ones as fast as one task can put them; reports
+/// the RSS it reached, what it holds a second after, and what the daemon counted.
+#[allow(clippy::too_many_arguments)]
+async fn flood(
+    a: &Args,
+    daemon: &Daemon,
+    sensors: &zenoh::Session,
+    sensor_handle: &tokio::runtime::Handle,
+    topics: &Topics,
+    ids: &[String],
+    buffers: &Buffers,
+    faulty: usize,
+) -> Result<(), String> {
+    let before = daemon.metrics().render();
+    let (rss0, _) = rss_mib();
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let rss = sample_rss(Arc::clone(&stop));
+    let wall = Duration::from_secs_f64(a.flood_s);
+    let t = Instant::now();
+    let mut tasks = Vec::new();
+    for (m, id) in ids.iter().enumerate() {
+        let (accel, angle) = &buffers[m % a.speeds.min(a.machines)][usize::from(m < faulty)];
+        // Up to 200 × real time per machine (more than one core can analyse); the
+        // stamps stay behind the clock.
+        let samples = (a.flood_s * 200.0 * FS).round() as u64;
+        let src = LoopSource::new(Arc::clone(accel), Arc::clone(angle), a.channels, samples);
+        let cfg = StreamConfig {
+            topics: topics.clone(),
+            machine: id.clone(),
+            accel_channels: (1..=a.channels).map(|c| format!("a{c}")).collect(),
+            sensor_prefix: format!("flood-{id}"),
+            batch_s: BATCH_S,
+            rate: Rate::Max,
+            start_ns: cyclomon::service::clock::now_ns(),
+            behind_clock: true,
+            torque: false,
+        };
+        let session = sensors.clone();
+        tasks.push(sensor_handle.spawn(async move {
+            let mut sink = ZenohSink { session: &session };
+            source::publish(&mut sink, &cfg, Box::new(src), tokio::time::sleep(wall)).await
+        }));
+    }
+    // The invalid ones: garbage, NaN, an unknown machine and channel, an oversized batch.
+    let bad = {
+        let session = sensors.clone();
+        let keys: Vec<String> = ids.iter().map(|id| topics.accel(id, "a1")).collect();
+        let (nosuch, badch) = (topics.accel("nosuch", "a1"), topics.accel(&ids[0], "zz"));
+        sensor_handle.spawn(async move {
+            let nan = cyclomon::service::proto::SampleBatch {
+                sequence: 1,
+                sample_rate_hz: FS,
+                values: vec![f32::NAN; 2560],
+                ..Default::default()
+            };
+            let big = cyclomon::service::proto::SampleBatch {
+                values: vec![0.0; 70_000],
+                ..nan.clone()
+            };
+            let payloads = [vec![0xffu8; 4096], nan.encode_to_vec(), big.encode_to_vec()];
+            let enc = cyclomon::service::codec::protobuf_encoding(
+                cyclomon::service::proto::names::SAMPLE_BATCH,
+            );
+            let t = Instant::now();
+            let mut n = 0u64;
+            while t.elapsed() < wall {
+                let key = match n % 5 {
+                    0 => &nosuch,
+                    1 => &badch,
+                    _ => &keys[(n as usize / 5) % keys.len()],
+                };
+                let p = payloads[(n % 3) as usize].clone();
+                let _ = session.put(key.as_str(), p).encoding(enc.clone()).await;
+                n += 1;
+                if n % 64 == 0 {
+                    tokio::task::yield_now().await;
+                }
+            }
+            n
+        })
+    };
+    let mut valid = 0u64;
+    for task in tasks {
+        if let Ok(Ok(st)) = task.await {
+            valid += st.messages;
+        }
+    }
+    let invalid = bad.await.unwrap_or(0);
+    let flood_s = t.elapsed().as_secs_f64();
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    stop.store(true, Ordering::Relaxed);
+    let peak = rss.join().unwrap_or(f64::NAN);
+    let (rss1, _) = rss_mib();
+    let after = daemon.metrics().render();
+    let delta = |name: &str, labels: &[(&str, &str)]| {
+        metric_sum(&after, name, labels) - metric_sum(&before, name, labels)
+    };
+    println!();
+    println!(
+        "flood: {flood_s:.1} s: {valid} valid batches put at rate max ({:.0}/s) and {invalid} invalid ({:.0}/s)",
+        valid as f64 / flood_s,
+        invalid as f64 / flood_s
+    );
+    println!(
+        "  daemon: received {:.0}, rejected {:.0}, dropped at the ingest queues {:.0}, blocks {:.0}",
+        delta("cyclomon_batches_received_total", &[]),
+        delta("cyclomon_batches_rejected_total", &[]),
+        delta("cyclomon_queue_dropped_total", &[("queue", "ingest")]),
+        delta("cyclomon_blocks_processed_total", &[]),
+    );
+    println!(
+        "  memory: RSS {rss0:.0} MiB before, peak {peak:.0} MiB during, {rss1:.0} MiB 1 s after \
+         (bound from the queues: {} machines × queues.ingest events of ≤ {} channels' batches)",
+        a.machines, a.channels
+    );
+    Ok(())
+}
+
+/// What one run measured (a row of the capacity search).
+struct RunSummary {
+    channels: usize,
+    machines: usize,
+    per_machine: usize,
+    dropped: f64,
+    rejected: f64,
+    gaps: f64,
+    alarm_p99_s: f64,
+    alarms: usize,
+    block_p99_s: f64,
+    cores: f64,
+    peak_rss_mib: f64,
+    met: bool,
+}
+
+/// (VmRSS, VmHWM) of this process [MiB]: the daemon, the sensor session and the buffers.
+fn rss_mib() -> (f64, f64) {
+    let text = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    let field = |name: &str| {
+        text.lines()
+            .find_map(|l| l.strip_prefix(name))
+            .and_then(|v| v.split_whitespace().next()?.parse::<f64>().ok())
+            .map_or(f64::NAN, |kib| kib / 1024.0)
+    };
+    (field("VmRSS:"), field("VmHWM:"))
+}
+
+/// Samples the RSS every 100 ms until `stop` is set; the largest [MiB].
+fn sample_rss(stop: Arc<std::sync::atomic::AtomicBool>) -> std::thread::JoinHandle<f64> {
+    std::thread::spawn(move || {
+        let mut peak = 0.0f64;
+        while !stop.load(Ordering::Relaxed) {
+            peak = peak.max(rss_mib().0);
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        peak.max(rss_mib().0)
+    })
+}
+
+fn run(a: &Args) -> Result<RunSummary, String> {
     let wall = Instant::now();
     cyclomon::service::logging::init(
         if a.verbose {
@@ -683,6 +924,8 @@ fn run(a: &Args) -> Result<(), String> {
 
         let samples = (a.seconds * FS).round() as u64;
         let (cpu0, groups0) = cpu_times();
+        let rss_stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let rss_run = sample_rss(Arc::clone(&rss_stop));
         let t_pub = Instant::now();
         let mut tasks = Vec::new();
         for (m, id) in ids.iter().enumerate() {
@@ -721,6 +964,8 @@ fn run(a: &Args) -> Result<(), String> {
         // Let the last blocks and alarms through (no new block can start: no new data).
         tokio::time::sleep(Duration::from_millis(500)).await;
         let (cpu1, groups1) = cpu_times();
+        rss_stop.store(true, Ordering::Relaxed);
+        let peak_rss_mib = rss_run.join().unwrap_or(f64::NAN);
         let text = daemon.metrics().render();
         let _ = sub_alarm.undeclare().await;
         let _ = sub_ind.undeclare().await;
@@ -803,14 +1048,34 @@ fn run(a: &Args) -> Result<(), String> {
         // The goal is on the alarm path (issue: "to its alarm put"); the indicator sets
         // (b) take the spectrum path and are reported beside it.
         let p99 = percentile(&l.alarms, 99.0);
+        let met = ok && p99 < 0.050;
         println!(
             "goal (no batch dropped, alarm p99 < 50 ms): {}",
-            if ok && p99 < 0.050 { "met" } else { "NOT met" }
+            if met { "met" } else { "NOT met" }
         );
+        println!("memory: peak RSS during the run {peak_rss_mib:.0} MiB (daemon, sensor session and the replayed buffers)");
+        l.blocks.sort_by(f64::total_cmp);
+        let summary = RunSummary {
+            channels,
+            machines: a.machines,
+            per_machine: a.channels,
+            dropped: dropped_ingest,
+            rejected,
+            gaps,
+            alarm_p99_s: p99,
+            alarms: l.alarms.len(),
+            block_p99_s: percentile(&l.blocks, 99.0),
+            cores: (cpu1 - cpu0) / pub_s,
+            peak_rss_mib,
+            met,
+        };
+        if a.flood_s > 0.0 {
+            flood(a, &daemon, &sensors, &sensor_handle, &topics, &ids, &buffers, faulty).await?;
+        }
         let _ = sensors.close().await;
         daemon.shutdown(Duration::from_secs(10)).await;
         println!("wall time {:.1} s", wall.elapsed().as_secs_f64());
-        Ok(())
+        Ok(summary)
     });
     sensor_rt.shutdown_background();
     result
