@@ -555,12 +555,13 @@ async fn status_answers_from_a_test_queryable_and_times_out_without_one() {
     assert_eq!(v["blocks_processed"], 12);
     drop(queryable);
 
-    // Another machine has no queryable: a clear message and exit 1, within the timeout.
+    // Another machine has no queryable, and no daemon's liveliness token is there: a clear
+    // message and exit 1, within the timeout.
     let out = status_output(&["--machine", "nosuch", "--timeout-s", "1", "--connect", &ep]).await;
     assert_eq!(out.status.code(), Some(1));
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        err.contains("no daemon answered cyclomon/nosuch/status"),
+        err.contains("no daemon is alive") && err.contains("none answered cyclomon/nosuch/status"),
         "{err}"
     );
     daemon.close().await.expect("close");
