@@ -93,6 +93,8 @@ fn full_alarm(seq: u64) -> Alarm {
         reason: String::new(),
         alarm_sequence: seq,
         latched: true,
+        operator: String::new(),
+        cleared: Vec::new(),
     }
 }
 

@@ -506,53 +506,183 @@ async fn a_latched_alarm_stays_after_the_fault_until_acknowledged() {
         }
     }
 
-    // An unknown indicator is refused with a reason.
-    let bad = Acknowledgement {
-        machine: "drive1".into(),
-        indicator: "no_such_indicator".into(),
-        operator: "test".into(),
-        ..Default::default()
-    };
+    // Refused, each with a reason in the reply and a count: an unknown indicator, no
+    // operator, an empty payload, a wildcard key (which reaches the machine's queryable).
     let enc = codec::protobuf_encoding(names::ACKNOWLEDGEMENT);
-    let (renc, rbytes) = query(
-        &sensor,
-        &topics.alarm_ack("drive1"),
-        Some((bad.encode_to_vec(), enc.clone())),
-    )
-    .await;
-    let r: AcknowledgementResult =
-        codec::decode_protobuf(&renc, names::ACKNOWLEDGEMENT_RESULT, &rbytes).expect("decode");
-    assert!(r.cleared.is_empty() && !r.error.is_empty(), "{r:?}");
-
-    // Acknowledge every latched indicator: ours is in the answer...
-    let ack = Acknowledgement {
+    let ack_of = |indicator: &str, operator: &str| Acknowledgement {
         machine: "drive1".into(),
-        indicator: String::new(),
-        operator: "test".into(),
+        indicator: indicator.into(),
+        operator: operator.into(),
         ..Default::default()
     };
-    let (renc, rbytes) = query(
-        &sensor,
-        &topics.alarm_ack("drive1"),
-        Some((ack.encode_to_vec(), enc)),
-    )
+    let refusals: [(&str, &str, Option<Acknowledgement>, &str); 4] = [
+        (
+            "unknown_indicator",
+            "cyclomon/drive1/alarm/ack",
+            Some(ack_of("no_such_indicator", "test")),
+            "no_such_indicator",
+        ),
+        (
+            "no_operator",
+            "cyclomon/drive1/alarm/ack",
+            Some(ack_of("", "")),
+            "operator",
+        ),
+        ("empty", "cyclomon/drive1/alarm/ack", None, "empty"),
+        (
+            "not_one_machine",
+            "cyclomon/drive$*/alarm/ack",
+            Some(ack_of("", "mallory")),
+            "exactly one machine",
+        ),
+    ];
+    for (outcome, key, ack, says) in refusals {
+        let payload = Some((
+            ack.map(|a| a.encode_to_vec()).unwrap_or_default(),
+            enc.clone(),
+        ));
+        let (renc, rbytes) = query(&sensor, key, payload).await;
+        let r: AcknowledgementResult =
+            codec::decode_protobuf(&renc, names::ACKNOWLEDGEMENT_RESULT, &rbytes).expect("decode");
+        assert!(r.cleared.is_empty(), "{outcome}: {r:?}");
+        assert!(
+            r.error.contains(says),
+            "{outcome}: the reply says why: {r:?}"
+        );
+        let counted = daemon
+            .metrics()
+            .acknowledgements
+            .with_label_values(&["drive1", outcome])
+            .get();
+        assert_eq!(counted, 1, "{outcome} is counted once");
+    }
+    // The issue's case: one empty put, no operator, on a wildcard: refused and counted.
+    sensor
+        .put("cyclomon/*/alarm/ack", Vec::<u8>::new())
+        .await
+        .expect("put");
+    let refused_put = common::wait_until_async(WAIT, Duration::from_millis(50), async || {
+        let n = daemon
+            .metrics()
+            .acknowledgements
+            .with_label_values(&["drive1", "not_one_machine"])
+            .get();
+        (n == 2).then_some(())
+    })
     .await;
-    let r: AcknowledgementResult =
-        codec::decode_protobuf(&renc, names::ACKNOWLEDGEMENT_RESULT, &rbytes).expect("decode");
-    assert!(r.error.is_empty(), "{r:?}");
     assert!(
-        r.cleared.contains(&name),
-        "cleared {:?} holds {name}",
-        r.cleared
+        refused_put.is_some(),
+        "the wildcard put is refused and counted"
+    );
+    let st = status_of(&sensor, &topics).await;
+    let ind = st
+        .indicators
+        .iter()
+        .find(|i| i.indicator == name)
+        .expect("indicator");
+    assert!(
+        ind.latched,
+        "no refused acknowledgement cleared the latch: {ind:?}"
+    );
+    assert_eq!(
+        daemon
+            .metrics()
+            .acknowledgements
+            .with_label_values(&["drive1", "accepted"])
+            .get(),
+        0
     );
 
-    // ...and the clearing transition is published.
+    // `cyclomon ack` as operator alice: the reply says what was cleared...
+    let out = common::cyclomon_output(&[
+        "ack",
+        "--machine",
+        "drive1",
+        "--operator",
+        "alice",
+        "--connect",
+        &endpoint,
+    ])
+    .await;
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "cyclomon ack: {stdout} {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("acknowledged by alice") && stdout.contains(&name),
+        "cyclomon ack says what it cleared: {stdout}"
+    );
+    assert_eq!(
+        daemon
+            .metrics()
+            .acknowledgements
+            .with_label_values(&["drive1", "accepted"])
+            .get(),
+        1,
+        "the accepted acknowledgement is counted"
+    );
+
+    // ...the clearing transition is published, marked with the operator...
     let (cleared, _) = alarm_where(&alarms, "clearing the latched indicator", |a| {
         a.indicator == name && level(a.level) == Level::Ok
     })
     .await;
     assert!(is_raised(cleared.previous_level), "{cleared:?}");
     assert!(!cleared.latched, "{cleared:?}");
+    assert_eq!(cleared.operator, "alice", "{cleared:?}");
+    assert_eq!(cleared.reason, "acknowledged", "{cleared:?}");
+    // ...then the acknowledgement event: who, when, what was cleared, the next sequence.
+    let (event, falls) = alarm_where(&alarms, "the acknowledgement event", |a| {
+        a.indicator == "machine" && a.reason == "acknowledged"
+    })
+    .await;
+    assert_eq!(event.operator, "alice", "{event:?}");
+    assert!(event.cleared.contains(&name), "{event:?}");
+    for f in &falls {
+        assert_eq!(f.operator, "alice", "every fall names the operator: {f:?}");
+        assert!(event.cleared.contains(&f.indicator), "{f:?} in {event:?}");
+    }
+    let last_fall = falls.last().unwrap_or(&cleared).alarm_sequence;
+    assert_eq!(event.alarm_sequence, last_fall + 1, "{event:?}");
+    assert!(event.time_ns > 0, "{event:?}");
+    // ...and kept in the history, which `cyclomon history --json` prints.
+    let h = history_of(&sensor, &topics).await;
+    assert!(
+        h.alarms
+            .iter()
+            .any(|a| a.alarm_sequence == event.alarm_sequence && a.operator == "alice"),
+        "the event is in the history"
+    );
+    let out = common::cyclomon_output(&[
+        "history",
+        "--machine",
+        "drive1",
+        "--json",
+        "--connect",
+        &endpoint,
+    ])
+    .await;
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect();
+    let last = lines.last().expect("history lines");
+    assert_eq!(last["reason"], "acknowledged", "{last}");
+    assert_eq!(last["operator"], "alice", "{last}");
+    assert_eq!(last["alarm_sequence"], event.alarm_sequence, "{last}");
+    assert!(
+        lines
+            .iter()
+            .any(|l| l["indicator"] == name.as_str() && l["latched"] == true),
+        "the raised, latched alarm is in the history too"
+    );
     let st = status_of(&sensor, &topics).await;
     let ind = st
         .indicators

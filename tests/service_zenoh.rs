@@ -451,6 +451,8 @@ fn test_alarm(seq: u64) -> cyclomon::service::proto::Alarm {
         reason: String::new(),
         alarm_sequence: seq,
         latched: false,
+        operator: String::new(),
+        cleared: Vec::new(),
     }
 }
 

@@ -7,6 +7,7 @@
 use clap::{Parser, Subcommand};
 use cyclomon::error::{CliError, ExitCode};
 
+mod ack;
 mod analyze;
 mod daemon_loop;
 mod demo;
@@ -46,6 +47,10 @@ enum Command {
     Validate(validate::Args),
     /// Print alarms as they are published (JSON lines with --json).
     Watch(watch::Args),
+    /// Acknowledge one machine's latched alarms as a named operator.
+    Ack(ack::AckArgs),
+    /// Print one machine's alarm history (acknowledgements included).
+    History(ack::HistoryArgs),
     /// Simulate the paper's signal model (§2.2) and write a recording (CSV or WAV).
     Simulate(Box<simulate::Args>),
     /// Publish a recording (CSV/WAV) as sensor batches over Zenoh, paced at real time × --rate.
@@ -111,6 +116,8 @@ pub fn main() -> std::process::ExitCode {
         Command::Status(args) => status::run(args),
         Command::Validate(args) => validate::run(args),
         Command::Watch(args) => watch::run(args),
+        Command::Ack(args) => ack::run_ack(args),
+        Command::History(args) => ack::run_history(args),
         Command::Simulate(args) => simulate::run(*args),
         Command::Replay(args) => replay::run(*args),
     };

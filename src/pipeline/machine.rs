@@ -48,7 +48,8 @@ use std::sync::Arc;
 
 use super::event::{AngleBatch, PulseBatch, SampleBatch, SensorEvent};
 use super::record::{
-    AlarmRecord, BlockRecord, IndicatorRecord, IndicatorStatusRecord, ScaleState, StatusRecord,
+    AckRecord, AlarmRecord, BlockRecord, IndicatorRecord, IndicatorStatusRecord, ScaleState,
+    StatusRecord,
 };
 use super::settings::{AngleSource, PipelineSettings, TorqueSource};
 use crate::dsp::analysis::{BlockReport, OrderAnalysis, floor_half_width_bins};
@@ -390,24 +391,64 @@ impl MachinePipeline {
     }
 
     /// Clears latched levels (one indicator, or all with `None`; see
-    /// [`MachineMonitor::acknowledge`]); returns the indicators cleared, whose
-    /// transitions land in `out`.
+    /// [`MachineMonitor::acknowledge`]) on behalf of `operator`; returns the indicators
+    /// cleared. `out` gets each fall (marked with the operator) and then the
+    /// acknowledgement event itself: indicator `machine`, the machine's level before and
+    /// after, the operator and what was cleared, with the next alarm sequence number (so
+    /// the history keeps every accepted acknowledgement, even one that cleared nothing).
+    /// An unknown indicator changes nothing and makes no record.
     pub fn acknowledge(
         &mut self,
         indicator: Option<&str>,
+        operator: &str,
         now_ns: i64,
         out: &mut Outbox,
     ) -> Result<Vec<String>, UnknownIndicator> {
-        let r = self
-            .monitor
-            .acknowledge(indicator, now_ns, &mut self.transitions);
-        let cleared = self
+        let before = self.status_record().level;
+        self.monitor
+            .acknowledge(indicator, now_ns, &mut self.transitions)?;
+        let cleared: Vec<String> = self
             .transitions
             .iter()
             .map(|t| t.indicator.clone())
             .collect();
+        let first = out.alarms.len();
         self.finish(out);
-        r.map(|_| cleared)
+        for a in &mut out.alarms[first..] {
+            a.acknowledgement = Some(AckRecord {
+                operator: operator.to_string(),
+                cleared: Vec::new(),
+            });
+        }
+        let after = self.status_record();
+        self.alarm_sequence += 1;
+        out.alarms.push(AlarmRecord {
+            machine: after.machine.clone(),
+            indicator: "machine".to_string(),
+            order: 0.0,
+            suspects: Vec::new(),
+            level: after.level,
+            previous_level: before,
+            value: f64::NAN,
+            alert: f64::NAN,
+            danger: f64::NAN,
+            speed_hz: after.speed_hz,
+            torque_nm: after.torque_nm,
+            operating_point: after.operating_point.clone(),
+            block_start_ns: 0,
+            block_end_ns: after.last_block_end_ns,
+            calibration_id: after.calibration_id.clone(),
+            scale: after.scale,
+            time_ns: now_ns,
+            reason: None,
+            alarm_sequence: self.alarm_sequence,
+            latched: false,
+            acknowledgement: Some(AckRecord {
+                operator: operator.to_string(),
+                cleared: cleared.clone(),
+            }),
+        });
+        Ok(cleared)
     }
 
     /// Makes the transitions of the call in hand into complete alarm records.
@@ -441,6 +482,7 @@ impl MachinePipeline {
                 calibration_id: t.calibration_id,
                 time_ns: t.time_ns,
                 reason: t.reason,
+                acknowledgement: None,
             });
         }
     }

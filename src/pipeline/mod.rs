@@ -32,7 +32,8 @@ pub use event::{
 };
 pub use machine::{MachinePipeline, Outbox};
 pub use record::{
-    AlarmRecord, BlockRecord, IndicatorRecord, IndicatorStatusRecord, ScaleState, StatusRecord,
+    AckRecord, AlarmRecord, BlockRecord, IndicatorRecord, IndicatorStatusRecord, ScaleState,
+    StatusRecord,
 };
 pub use settings::{
     AlarmSettings, AnalysisSettings, AngleSource, MachineSettings, PipelineSettings,

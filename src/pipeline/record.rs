@@ -83,6 +83,19 @@ pub struct AlarmRecord {
     pub alarm_sequence: u64,
     /// A raised level that stays until acknowledged.
     pub latched: bool,
+    /// Set when an acknowledgement made this record (see [`AckRecord`]).
+    pub acknowledgement: Option<AckRecord>,
+}
+
+/// What an acknowledgement did, on the records it made: the acknowledgement event itself
+/// (indicator `machine`, `cleared` the indicators whose latch fell) and each fall it caused
+/// (`cleared` empty).
+#[derive(Debug, Clone, PartialEq)]
+pub struct AckRecord {
+    /// Who acknowledged (free text, as the acknowledgement named it).
+    pub operator: String,
+    /// On the event: the indicators cleared; empty on the falls.
+    pub cleared: Vec<String>,
 }
 
 /// One indicator of a judged block.

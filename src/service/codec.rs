@@ -148,6 +148,34 @@ pub fn encode_history(history: &AlarmHistory, form: AlarmEncoding) -> (Vec<u8>, 
     }
 }
 
+/// Decodes an alarm history reply: protobuf `AlarmHistory`, or JSON (an array of alarm
+/// objects, `machine` taken from the first).
+pub fn decode_history(encoding: &str, bytes: &[u8]) -> Result<AlarmHistory, CodecError> {
+    if is_json(encoding) {
+        let js: Vec<AlarmJson> = serde_json::from_slice(bytes).map_err(|e| CodecError::Decode {
+            what: "AlarmHistory (JSON)",
+            detail: e.to_string(),
+        })?;
+        let alarms = js
+            .iter()
+            .map(Alarm::try_from)
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| CodecError::Decode {
+                what: "AlarmHistory (JSON)",
+                detail: e.to_string(),
+            })?;
+        Ok(AlarmHistory {
+            machine: alarms
+                .first()
+                .map(|a| a.machine.clone())
+                .unwrap_or_default(),
+            alarms,
+        })
+    } else {
+        decode_protobuf(encoding, names::ALARM_HISTORY, bytes)
+    }
+}
+
 fn is_json(encoding: &str) -> bool {
     encoding.split(';').next() == Some("application/json")
 }

@@ -140,12 +140,28 @@ impl From<&AlarmRecord> for proto::Alarm {
             calibration_id: a.calibration_id.clone(),
             scale: proto::AmplitudeScale::from(a.scale) as i32,
             time_ns: a.time_ns,
-            reason: a.reason.map(|r| r.as_str().to_string()).unwrap_or_default(),
+            reason: match (&a.acknowledgement, a.reason) {
+                (Some(_), _) => ACKNOWLEDGED.to_string(),
+                (None, r) => r.map(|r| r.as_str().to_string()).unwrap_or_default(),
+            },
             alarm_sequence: a.alarm_sequence,
             latched: a.latched,
+            operator: a
+                .acknowledgement
+                .as_ref()
+                .map(|k| k.operator.clone())
+                .unwrap_or_default(),
+            cleared: a
+                .acknowledgement
+                .as_ref()
+                .map(|k| k.cleared.clone())
+                .unwrap_or_default(),
         }
     }
 }
+
+/// The `reason` of the records an acknowledgement made (docs/reference.md §6).
+pub const ACKNOWLEDGED: &str = "acknowledged";
 
 /// The `Status` message of a machine's state, as `instance` answers it at `time_ns`.
 pub fn status_message(s: &StatusRecord, instance: &str, time_ns: i64) -> proto::Status {

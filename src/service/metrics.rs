@@ -42,6 +42,7 @@ pub struct Metrics {
     pub calibrations: IntCounterVec,
     pub calibration_failures: IntCounterVec,
     pub worker_failures: IntCounterVec,
+    pub acknowledgements: IntCounterVec,
     pub efficiency: GaugeVec,
     pub processing_load: GaugeVec,
 }
@@ -213,6 +214,12 @@ impl Metrics {
                 "cyclomon_worker_failures_total",
                 "Failures (panics) of a machine's pipeline; each restarts it, until repeated failures stop the machine.",
                 &["machine"],
+            )?,
+            acknowledgements: counter(
+                r,
+                "cyclomon_acknowledgements_total",
+                "Acknowledgements by outcome: accepted, or refused (no_operator, not_one_machine, empty, bad_payload, unknown_indicator, busy).",
+                &["machine", "outcome"],
             )?,
             efficiency: gauge(
                 r,

@@ -151,6 +151,12 @@ pub struct AlarmJson {
     pub reason: String,
     pub alarm_sequence: u64,
     pub latched: bool,
+    /// Who acknowledged (the acknowledgement event and the falls it caused; else empty).
+    #[serde(default)]
+    pub operator: String,
+    /// On the acknowledgement event: the indicators it cleared.
+    #[serde(default)]
+    pub cleared: Vec<String>,
 }
 
 impl From<&Alarm> for AlarmJson {
@@ -184,6 +190,8 @@ impl From<&Alarm> for AlarmJson {
             reason: a.reason.clone(),
             alarm_sequence: a.alarm_sequence,
             latched: a.latched,
+            operator: a.operator.clone(),
+            cleared: a.cleared.clone(),
         }
     }
 }
@@ -220,6 +228,8 @@ impl TryFrom<&AlarmJson> for Alarm {
             reason: j.reason.clone(),
             alarm_sequence: j.alarm_sequence,
             latched: j.latched,
+            operator: j.operator.clone(),
+            cleared: j.cleared.clone(),
         })
     }
 }
@@ -407,11 +417,22 @@ impl Alarm {
         } else {
             format!(" suspect={}", self.suspects.join("+"))
         };
-        let reason = if self.reason.is_empty() {
+        let mut reason = if self.reason.is_empty() {
             String::new()
         } else {
             format!(" reason={}", self.reason)
         };
+        if !self.operator.is_empty() {
+            reason.push_str(&format!(" operator={:?}", self.operator));
+        }
+        if self.indicator == crate::monitor::alarm::MACHINE && !self.operator.is_empty() {
+            let cleared = if self.cleared.is_empty() {
+                "-".to_string()
+            } else {
+                self.cleared.join(",")
+            };
+            reason.push_str(&format!(" cleared={cleared}"));
+        }
         let cal = if self.calibration_id.is_empty() {
             "-"
         } else {
@@ -562,6 +583,8 @@ mod tests {
             reason: String::new(),
             alarm_sequence: 7,
             latched: false,
+            operator: String::new(),
+            cleared: Vec::new(),
         }
     }
 

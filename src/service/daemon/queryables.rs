@@ -1,7 +1,9 @@
 //! What the daemon answers, per machine (docs/reference.md §5): the status and the alarm
 //! history queryables, read from the snapshot the machine's worker keeps, and the
 //! acknowledgement key, both as a put (fire and forget) and as a query (answered with
-//! the `AcknowledgementResult`), handed to the worker through its control queue.
+//! the `AcknowledgementResult`), checked (one machine's literal key, a payload naming its
+//! operator) and handed to the worker through its control queue; every refusal is logged
+//! and counted in `cyclomon_acknowledgements_total{machine,outcome}`.
 
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -53,7 +55,7 @@ pub(super) async fn declare_queryables(
         let key = topics.alarm_history(&m.id);
         queryables.push(snapshot_queryable(session, key, m, history).await?);
         ack_subscribers.push(ack_subscriber(session, topics, m, metrics).await?);
-        queryables.push(ack_queryable(session, topics, m, rt.clone()).await?);
+        queryables.push(ack_queryable(session, topics, m, metrics, rt.clone()).await?);
     }
     Ok(Answers {
         queryables,
@@ -107,8 +109,10 @@ fn history_answer(
     encode_history(&h, encoding)
 }
 
-/// An acknowledgement put: handed to the worker if its control queue has room (a full
-/// queue counts a `control` drop), a bad payload logged.
+/// An acknowledgement put: checked ([`check_ack`]; a refusal is logged and counted) and
+/// handed to the worker if its control queue has room (a full queue counts a `control`
+/// drop and a `busy` refusal). The put gets no answer: its audit trail is the daemon's log,
+/// the acknowledgement event on the alarm key and the history.
 async fn ack_subscriber(
     session: &Session,
     topics: &Topics,
@@ -117,13 +121,15 @@ async fn ack_subscriber(
 ) -> Result<Subscriber<()>, DaemonError> {
     let ctl = m.control.clone();
     let id = m.id.clone();
+    let own_key = topics.alarm_ack(&m.id);
     let ack_metrics = Arc::clone(metrics);
     session
         .declare_subscriber(topics.alarm_ack(&m.id))
         .callback(move |sample| {
             let enc = sample.encoding().to_string();
             let payload = sample.payload().to_bytes();
-            match parse_ack(&enc, &payload) {
+            let checked = check_ack(&id, &own_key, sample.key_expr().as_str(), &enc, &payload);
+            match checked {
                 Ok((indicator, who)) => {
                     let c = Control::Ack {
                         indicator,
@@ -135,26 +141,40 @@ async fn ack_subscriber(
                             .queue_dropped
                             .with_label_values(&[&id, "control"])
                             .inc();
+                        refused(&ack_metrics, &id, "busy", "the machine's worker is busy");
                     }
                 }
-                Err(e) => {
-                    tracing::warn!(machine = %id, error = %e, "Acknowledgement refused.")
-                }
+                Err(r) => refused(&ack_metrics, &id, r.outcome, &r.message),
             }
         })
         .await
         .map_err(|e| transport("declare_subscriber", &topics.alarm_ack(&m.id), e))
 }
 
-/// An acknowledgement query: answered, on the runtime `rt`, with what the worker cleared
-/// or why not (a bad payload, a full control queue, no answer within 5 s).
+/// Logs and counts a refused acknowledgement.
+fn refused(metrics: &Metrics, machine: &str, outcome: &str, message: &str) {
+    metrics
+        .acknowledgements
+        .with_label_values(&[machine, outcome])
+        .inc();
+    tracing::warn!(machine = %machine, outcome, error = %message, "Acknowledgement refused.");
+}
+
+/// An acknowledgement query: checked like the put, answered, on the runtime `rt`, on the
+/// machine's own key with what the worker cleared or why not (a refusal, a full control
+/// queue, no answer within 5 s).
 async fn ack_queryable(
     session: &Session,
     topics: &Topics,
     m: &MachineHandle,
+    metrics: &Arc<Metrics>,
     rt: tokio::runtime::Handle,
 ) -> Result<Queryable<()>, DaemonError> {
     let ctl = m.control.clone();
+    let id = m.id.clone();
+    let own_key = topics.alarm_ack(&m.id);
+    let key_of_reply = own_key.clone();
+    let metrics = Arc::clone(metrics);
     session
         .declare_queryable(topics.alarm_ack(&m.id))
         .callback(move |query| {
@@ -163,14 +183,19 @@ async fn ack_queryable(
                 .payload()
                 .map(|p| p.to_bytes().to_vec())
                 .unwrap_or_default();
-            let parsed = parse_ack(&enc, &payload);
+            let checked = check_ack(&id, &own_key, query.key_expr().as_str(), &enc, &payload);
             let ctl = ctl.clone();
+            let (id, metrics, key) = (id.clone(), Arc::clone(&metrics), key_of_reply.clone());
             rt.spawn(async move {
-                let result = match parsed {
-                    Err(e) => AcknowledgementResult {
+                let refusal = |outcome: &str, error: String| {
+                    refused(&metrics, &id, outcome, &error);
+                    AcknowledgementResult {
                         cleared: vec![],
-                        error: e,
-                    },
+                        error,
+                    }
+                };
+                let result = match checked {
+                    Err(r) => refusal(r.outcome, r.message),
                     Ok((indicator, who)) => {
                         let (tx, rx) = tokio::sync::oneshot::channel();
                         let c = Control::Ack {
@@ -179,10 +204,7 @@ async fn ack_queryable(
                             reply: Some(tx),
                         };
                         if ctl.try_send(c).is_err() {
-                            AcknowledgementResult {
-                                cleared: vec![],
-                                error: "the machine's worker is busy; try again".into(),
-                            }
+                            refusal("busy", "the machine's worker is busy; try again".into())
                         } else {
                             match tokio::time::timeout(Duration::from_secs(5), rx).await {
                                 Ok(Ok(r)) => r,
@@ -195,7 +217,7 @@ async fn ack_queryable(
                     }
                 };
                 let _ = query
-                    .reply(query.key_expr().clone(), result.encode_to_vec())
+                    .reply(key.as_str(), result.encode_to_vec())
                     .encoding(protobuf_encoding(names::ACKNOWLEDGEMENT_RESULT))
                     .await;
             });
@@ -213,12 +235,75 @@ fn reply(query: &Query, key: &str, bytes: Vec<u8>, enc: Encoding) {
     }
 }
 
-/// An acknowledgement payload: protobuf `Acknowledgement`, JSON `{"indicator": …,
-/// "operator": …}`, or empty (every latched indicator). Returns (indicator, who).
-fn parse_ack(encoding: &str, payload: &[u8]) -> Result<(Option<String>, String), String> {
-    if payload.is_empty() {
-        return Ok((None, String::new()));
+/// Why an acknowledgement was refused: the `outcome` label of
+/// `cyclomon_acknowledgements_total` and the message for the log and the reply.
+#[derive(Debug, PartialEq)]
+struct Refusal {
+    outcome: &'static str,
+    message: String,
+}
+
+fn refusal(outcome: &'static str, message: String) -> Refusal {
+    Refusal { outcome, message }
+}
+
+/// Checks an acknowledgement for `machine`, whose key is `own_key`, that arrived on `key`:
+/// the key must be the machine's own, literally (a wildcard put or query reaches every
+/// matching machine and is refused by each), the payload must not be empty, must decode
+/// ([`parse_ack`]), must name an operator and, if it names a machine, this one. Returns
+/// (indicator or `None` for every latched one, operator).
+fn check_ack(
+    machine: &str,
+    own_key: &str,
+    key: &str,
+    encoding: &str,
+    payload: &[u8],
+) -> Result<(Option<String>, String), Refusal> {
+    if key != own_key {
+        return Err(refusal(
+            "not_one_machine",
+            format!(
+                "acknowledgement on \"{key}\" refused: an acknowledgement names exactly one machine; \
+                 send it to \"{own_key}\" (no wildcards)"
+            ),
+        ));
     }
+    if payload.is_empty() {
+        return Err(refusal(
+            "empty",
+            format!(
+                "empty acknowledgement on \"{key}\" refused: send an Acknowledgement (protobuf, or JSON \
+                 {{\"operator\": …, \"indicator\": …}}) that names its operator"
+            ),
+        ));
+    }
+    let (named, indicator, who) =
+        parse_ack(encoding, payload).map_err(|e| refusal("bad_payload", e))?;
+    if !named.is_empty() && named != machine {
+        return Err(refusal(
+            "not_one_machine",
+            format!(
+                "acknowledgement for machine \"{named}\" sent to \"{key}\" refused: the machine field \
+                 must be \"{machine}\" or empty"
+            ),
+        ));
+    }
+    if who.trim().is_empty() {
+        return Err(refusal(
+            "no_operator",
+            format!(
+                "acknowledgement on \"{key}\" refused: it names no operator; set `operator` \
+                 (`cyclomon ack --operator NAME`)"
+            ),
+        ));
+    }
+    Ok((indicator, who))
+}
+
+/// An acknowledgement payload: protobuf `Acknowledgement` or JSON `{"machine": …,
+/// "indicator": …, "operator": …}`. Returns (machine, indicator or `None` for every latched
+/// one, operator), the machine and operator possibly empty.
+fn parse_ack(encoding: &str, payload: &[u8]) -> Result<(String, Option<String>, String), String> {
     if encoding.starts_with("application/json") || encoding.starts_with("text/json") {
         let v: serde_json::Value = serde_json::from_slice(payload)
             .map_err(|e| format!("acknowledgement: not valid JSON: {e}"))?;
@@ -227,10 +312,66 @@ fn parse_ack(encoding: &str, payload: &[u8]) -> Result<(Option<String>, String),
             .filter(|s| !s.is_empty())
             .map(String::from);
         let who = v["operator"].as_str().unwrap_or("").to_string();
-        return Ok((indicator, who));
+        let machine = v["machine"].as_str().unwrap_or("").to_string();
+        return Ok((machine, indicator, who));
     }
     let a: Acknowledgement = decode_protobuf(encoding, names::ACKNOWLEDGEMENT, payload)
         .map_err(|e| format!("acknowledgement: {e}"))?;
     let indicator = (!a.indicator.is_empty()).then_some(a.indicator);
-    Ok((indicator, a.operator))
+    Ok((a.machine, indicator, a.operator))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const KEY: &str = "cyclomon/m2/alarm/ack";
+
+    fn ack(machine: &str, indicator: &str, operator: &str) -> Vec<u8> {
+        Acknowledgement {
+            machine: machine.into(),
+            indicator: indicator.into(),
+            operator: operator.into(),
+            ..Default::default()
+        }
+        .encode_to_vec()
+    }
+
+    fn check(key: &str, payload: &[u8]) -> Result<(Option<String>, String), Refusal> {
+        let enc = protobuf_encoding(names::ACKNOWLEDGEMENT).to_string();
+        check_ack("m2", KEY, key, &enc, payload)
+    }
+
+    #[test]
+    fn an_acknowledgement_names_its_operator_and_one_machine() {
+        assert_eq!(
+            check(KEY, &ack("m2", "mesh_1", "alice")),
+            Ok((Some("mesh_1".into()), "alice".into()))
+        );
+        assert_eq!(check(KEY, &ack("", "", "bob")), Ok((None, "bob".into())));
+        let no_op = check(KEY, &ack("m2", "", " ")).unwrap_err();
+        assert_eq!(no_op.outcome, "no_operator");
+        assert!(no_op.message.contains("--operator"), "{}", no_op.message);
+        assert_eq!(check(KEY, &[]).unwrap_err().outcome, "empty");
+        let wild = check("cyclomon/m*/alarm/ack", &ack("", "", "mallory")).unwrap_err();
+        assert_eq!(wild.outcome, "not_one_machine");
+        assert!(wild.message.contains(KEY), "{}", wild.message);
+        let other = check(KEY, &ack("w1", "", "alice")).unwrap_err();
+        assert_eq!(other.outcome, "not_one_machine");
+        assert_eq!(check(KEY, b"\xff\xff").unwrap_err().outcome, "bad_payload");
+    }
+
+    #[test]
+    fn a_json_acknowledgement_is_checked_alike() {
+        let r = check_ack(
+            "m2",
+            KEY,
+            KEY,
+            "application/json",
+            br#"{"indicator": "mesh_1", "operator": "carol"}"#,
+        );
+        assert_eq!(r, Ok((Some("mesh_1".into()), "carol".into())));
+        let r = check_ack("m2", KEY, KEY, "application/json", br#"{"indicator": "x"}"#);
+        assert_eq!(r.unwrap_err().outcome, "no_operator");
+    }
 }

@@ -168,6 +168,9 @@ impl MachineHandle {
         for q in ["spectrum", "alarm", "control"] {
             metrics.queue_dropped.with_label_values(&[&id, q]);
         }
+        metrics
+            .acknowledgements
+            .with_label_values(&[&id, "accepted"]);
         let mut worker = Worker {
             pipeline,
             index,
@@ -360,18 +363,33 @@ impl Worker {
             } => {
                 let r = self
                     .pipeline
-                    .acknowledge(indicator.as_deref(), now_ns(), out);
-                let result = match r {
-                    Ok(cleared) => AcknowledgementResult {
-                        cleared,
-                        error: String::new(),
-                    },
-                    Err(e) => AcknowledgementResult {
-                        cleared: vec![],
-                        error: e.to_string(),
-                    },
+                    .acknowledge(indicator.as_deref(), &who, now_ns(), out);
+                let (result, outcome) = match r {
+                    Ok(cleared) => (
+                        AcknowledgementResult {
+                            cleared,
+                            error: String::new(),
+                        },
+                        "accepted",
+                    ),
+                    Err(e) => (
+                        AcknowledgementResult {
+                            cleared: vec![],
+                            error: e.to_string(),
+                        },
+                        "unknown_indicator",
+                    ),
                 };
-                tracing::info!(machine = %id, operator = %who, indicator = ?indicator, cleared = ?result.cleared, error = %result.error, "Acknowledgement.");
+                self.ctx
+                    .metrics
+                    .acknowledgements
+                    .with_label_values(&[&id, outcome])
+                    .inc();
+                if result.error.is_empty() {
+                    tracing::info!(machine = %id, operator = %who, indicator = ?indicator, cleared = ?result.cleared, "Acknowledgement accepted.");
+                } else {
+                    tracing::warn!(machine = %id, operator = %who, indicator = ?indicator, outcome, error = %result.error, "Acknowledgement refused.");
+                }
                 self.flush(out, Instant::now());
                 if let Some(tx) = reply {
                     let _ = tx.send(result);

@@ -1,0 +1,250 @@
+//! `cyclomon ack --machine ID [--indicator NAME] --operator NAME [--note TEXT]`: the
+//! operator's acknowledgement of one machine's latched alarms, as a query to
+//! `{prefix}/{machine}/alarm/ack`; prints what the daemon cleared (or why it refused).
+//! `cyclomon history --machine ID [--json]`: the machine's alarm history (the
+//! `alarm/history` queryable), oldest first, acknowledgements included.
+//!
+//! Exit codes: 0 done; 64 a bad flag; 65 the daemon refused the acknowledgement (its
+//! reason printed); 1 no daemon answered.
+
+use std::ops::Bound::{Excluded, Included};
+use std::time::Duration;
+
+use cyclomon::error::CliError;
+use cyclomon::service::codec::{decode_history, decode_protobuf, protobuf_encoding};
+use cyclomon::service::keys::Topics;
+use cyclomon::service::proto::{
+    Acknowledgement, AcknowledgementResult, AlarmHistory, AlarmJson, names,
+};
+use cyclomon::service::{clock, logging, session};
+use prost::Message;
+use zenoh::query::QueryTarget;
+
+#[derive(Debug, clap::Args)]
+pub struct AckArgs {
+    /// The machine whose latched alarms are acknowledged (exactly one).
+    #[arg(long, value_name = "ID")]
+    machine: String,
+    /// Only this indicator (default: every latched indicator of the machine).
+    #[arg(long, value_name = "NAME")]
+    indicator: Option<String>,
+    /// Who acknowledges (logged, published with the acknowledgement, kept in the history).
+    #[arg(long, value_name = "NAME")]
+    operator: String,
+    /// Free text, logged by the daemon.
+    #[arg(long, value_name = "TEXT", default_value = "")]
+    note: String,
+    #[command(flatten)]
+    zenoh: super::ZenohArgs,
+    /// How long to wait for the daemon's answer [s].
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "S",
+        default_value_t = 5.0,
+        value_parser = super::flags::real(Excluded(0.0), Included(3600.0))
+    )]
+    timeout_s: f64,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct HistoryArgs {
+    /// The machine whose alarm history is read.
+    #[arg(long, value_name = "ID")]
+    machine: String,
+    /// Print JSON lines (the alarm objects of `watch --json`) instead of readable lines.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    zenoh: super::ZenohArgs,
+    /// How long to wait for the daemon's answer [s].
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "S",
+        default_value_t = 3.0,
+        value_parser = super::flags::real(Excluded(0.0), Included(3600.0))
+    )]
+    timeout_s: f64,
+}
+
+/// One machine id, checked (no wildcard: `*` is refused like any other bad id).
+fn one_machine(m: &str) -> Result<&str, CliError> {
+    super::machine_selector(Some(m))
+}
+
+/// Queries `key` with `payload` until a reply comes or `wait` has passed (a route to a
+/// daemon that just started may take a moment); the replies' (encoding, bytes) or error
+/// texts.
+async fn ask(
+    session: &zenoh::Session,
+    key: &str,
+    payload: Option<(Vec<u8>, zenoh::bytes::Encoding)>,
+    wait: Duration,
+) -> Result<Vec<Result<(String, Vec<u8>), String>>, CliError> {
+    let deadline = std::time::Instant::now() + wait;
+    loop {
+        let left = deadline.saturating_duration_since(std::time::Instant::now());
+        let mut get = session
+            .get(key)
+            .target(QueryTarget::All)
+            .timeout(left.min(Duration::from_secs(2)));
+        if let Some((bytes, enc)) = &payload {
+            get = get.payload(bytes.clone()).encoding(enc.clone());
+        }
+        let replies = get
+            .await
+            .map_err(|e| CliError::runtime(format!("cannot query {key}: {e}")))?;
+        let mut out = Vec::new();
+        while let Ok(r) = replies.recv_async().await {
+            out.push(match r.result() {
+                Ok(s) => Ok((s.encoding().to_string(), s.payload().to_bytes().to_vec())),
+                Err(e) => Err(e
+                    .payload()
+                    .try_to_string()
+                    .map(|s| s.to_string())
+                    .unwrap_or_else(|e| e.to_string())),
+            });
+        }
+        // An acknowledgement is sent once: a second round could apply it twice.
+        if !out.is_empty() || payload.is_some() || std::time::Instant::now() >= deadline {
+            return Ok(out);
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+pub fn run_ack(args: AckArgs) -> Result<(), CliError> {
+    logging::init("warn,zenoh=error", false);
+    let machine = one_machine(&args.machine)?;
+    if args.operator.trim().is_empty() {
+        return Err(CliError::usage(
+            "--operator \"\": name who acknowledges (the daemon refuses an acknowledgement without one)",
+        ));
+    }
+    if let Some(i) = &args.indicator {
+        if i.is_empty() {
+            return Err(CliError::usage(
+                "--indicator \"\": name an indicator, or leave the flag out to acknowledge every latched one",
+            ));
+        }
+    }
+    let key = Topics::new(args.zenoh.prefix.clone()).alarm_ack(machine);
+    let ack = Acknowledgement {
+        machine: machine.to_string(),
+        indicator: args.indicator.clone().unwrap_or_default(),
+        operator: args.operator.clone(),
+        note: args.note.clone(),
+        time_ns: clock::now_ns(),
+    };
+    let config = args.zenoh.client_config()?;
+    let wait = Duration::from_secs_f64(args.timeout_s);
+    let rt = session::runtime()?;
+    let replies = rt.block_on(async {
+        let session = session::open(config).await?;
+        // Let the route to the daemon's queryable settle before the one query.
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let payload = (
+            ack.encode_to_vec(),
+            protobuf_encoding(names::ACKNOWLEDGEMENT),
+        );
+        let r = ask(&session, &key, Some(payload), wait).await;
+        let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
+        r
+    })?;
+    let mut results = Vec::new();
+    for r in replies {
+        match r {
+            Ok((enc, bytes)) => {
+                match decode_protobuf::<AcknowledgementResult>(
+                    &enc,
+                    names::ACKNOWLEDGEMENT_RESULT,
+                    &bytes,
+                ) {
+                    Ok(a) => results.push(a),
+                    Err(e) => eprintln!("cyclomon ack: skipped a reply: {e}"),
+                }
+            }
+            Err(e) => eprintln!("cyclomon ack: an error reply: {e}"),
+        }
+    }
+    let Some(first) = results.first() else {
+        return Err(CliError::runtime(format!(
+            "no daemon answered the acknowledgement on {key} within {} s: is the daemon running, \
+             does it know machine \"{machine}\", and may this session query the ack key? \
+             (`cyclomon status --machine {machine}`)",
+            args.timeout_s
+        )));
+    };
+    if results.len() > 1 {
+        eprintln!(
+            "cyclomon ack: {} replies to one acknowledgement (more than one daemon answers for \"{machine}\"?)",
+            results.len()
+        );
+    }
+    if !first.error.is_empty() {
+        return Err(CliError::data(format!(
+            "the daemon refused the acknowledgement: {}",
+            first.error
+        )));
+    }
+    let cleared = if first.cleared.is_empty() {
+        "nothing was latched".to_string()
+    } else {
+        format!("cleared {}", first.cleared.join(", "))
+    };
+    super::emit(&format!(
+        "{machine}: acknowledged by {}: {cleared}\n",
+        args.operator
+    ))
+}
+
+pub fn run_history(args: HistoryArgs) -> Result<(), CliError> {
+    logging::init("warn,zenoh=error", false);
+    let machine = one_machine(&args.machine)?;
+    let key = Topics::new(args.zenoh.prefix.clone()).alarm_history(machine);
+    let config = args.zenoh.client_config()?;
+    let wait = Duration::from_secs_f64(args.timeout_s);
+    let rt = session::runtime()?;
+    let replies = rt.block_on(async {
+        let session = session::open(config).await?;
+        let r = ask(&session, &key, None, wait).await;
+        let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
+        r
+    })?;
+    let mut histories: Vec<AlarmHistory> = Vec::new();
+    for r in replies {
+        match r {
+            Ok((enc, bytes)) => match decode_history(&enc, &bytes) {
+                Ok(h) => histories.push(h),
+                Err(e) => eprintln!("cyclomon history: skipped a reply: {e}"),
+            },
+            Err(e) => eprintln!("cyclomon history: an error reply: {e}"),
+        }
+    }
+    let Some(h) = histories.first() else {
+        return Err(CliError::runtime(format!(
+            "no daemon answered {key} within {} s: is the daemon running and does it know machine \"{machine}\"? \
+             (`cyclomon status`)",
+            args.timeout_s
+        )));
+    };
+    if histories.len() > 1 {
+        eprintln!(
+            "cyclomon history: {} daemons answered for \"{machine}\"; printing the first",
+            histories.len()
+        );
+    }
+    let mut text = String::new();
+    for a in &h.alarms {
+        if args.json {
+            let line = serde_json::to_string(&AlarmJson::from(a))
+                .map_err(|e| CliError::runtime(format!("cannot write JSON: {e}")))?;
+            text.push_str(&line);
+        } else {
+            text.push_str(&format!("#{} {}", a.alarm_sequence, a.display_line()));
+        }
+        text.push('\n');
+    }
+    super::emit(&text)
+}
