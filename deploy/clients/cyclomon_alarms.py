@@ -26,7 +26,8 @@ Either way the line printed is the same JSON object, the form `cyclomon watch
 --json` prints: the keys of docs/reference.md §6 (machine, indicator, order, suspect,
 level, previous_level, value, alert, danger, speed_hz, torque_nm,
 block_start_ns, block_end_ns, calibration_id, time_ns) and suspects,
-operating_point, scale, reason, alarm_sequence, latched. Levels are ok, alert,
+operating_point, scale, reason, alarm_sequence, latched, operator, cleared
+(who acknowledged, on the records an acknowledgement made). Levels are ok, alert,
 danger, not_ok, inactive (null if unset); a NaN value is null. A JSON alarm
 is printed as received; missing keys are reported on stderr, the line is
 still printed. `--format text` prints a short sentence instead.
@@ -195,7 +196,7 @@ def as_int32(value):
     return value - (1 << 32) if value >= 1 << 31 else value
 
 
-# Alarm: field number -> (JSON key, wire type, converter). Repeated: suspects only.
+# Alarm: field number -> (JSON key, wire type, converter). Repeated: suspects, cleared.
 ALARM_FIELDS = {
     1: ("machine", LEN, as_string),
     2: ("indicator", LEN, as_string),
@@ -217,6 +218,8 @@ ALARM_FIELDS = {
     18: ("reason", LEN, as_string),
     19: ("alarm_sequence", VARINT, lambda n, v: v),
     20: ("latched", VARINT, lambda n, v: v != 0),
+    21: ("operator", LEN, as_string),
+    22: ("cleared", LEN, as_string),
 }
 WIRE_NAMES = {VARINT: "varint", FIXED64: "64-bit", LEN: "length-delimited", FIXED32: "32-bit"}
 
@@ -228,7 +231,7 @@ def decode_alarm_message(buf):
         "previous_level": 0, "value": 0.0, "alert": 0.0, "danger": 0.0, "speed_hz": 0.0,
         "torque_nm": 0.0, "operating_point": "", "block_start_ns": 0, "block_end_ns": 0,
         "calibration_id": "", "scale": 0, "time_ns": 0, "reason": "", "alarm_sequence": 0,
-        "latched": False,
+        "latched": False, "operator": "", "cleared": [],
     }
     for number, wire, value in records(buf):
         spec = ALARM_FIELDS.get(number)
@@ -238,7 +241,7 @@ def decode_alarm_message(buf):
         if wire != want:
             raise DecodeError(f"field {number} ({key}): {WIRE_NAMES.get(wire, wire)} record, "
                               f"expected {WIRE_NAMES[want]}")
-        if key == "suspects":
+        if key in ("suspects", "cleared"):
             raw[key].append(convert(number, value))
         else:
             raw[key] = convert(number, value)
@@ -273,6 +276,8 @@ def alarm_json(raw):
         "reason": raw["reason"],
         "alarm_sequence": raw["alarm_sequence"],
         "latched": raw["latched"],
+        "operator": raw["operator"],
+        "cleared": list(raw["cleared"]),
     }
 
 
