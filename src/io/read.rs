@@ -10,9 +10,14 @@
 //! * Errors name the file, the line (1-based, the header is line 1) and the column.
 //!   NaN and infinite cells are errors; the time column must be uniform (within a
 //!   quarter of a sample period) unless `--fs` overrides it.
-//! * **WAV** (hound): float or integer PCM; integer samples are scaled to ±1 full
+//! * **WAV** ([`parse_wav`]): float or integer PCM; integer samples are scaled to ±1 full
 //!   scale. The channel map names each WAV channel: `accel` or `accel_<ch>`,
-//!   `angle` (float WAV only: radians), `tacho`, `torque`, or `-` to skip.
+//!   `angle` (float WAV only: radians), `tacho`, `torque`, or `-` to skip; it is given
+//!   with `--channels` or read from the file's own `cych` chunk (written by `simulate`).
+//! * Every reader is bounded by the bytes present, never by a header's claim. Data values
+//!   must be finite and at most [`MAX_ABS_VALUE`] in magnitude; the sample rate (derived
+//!   from `time_s`, read from the WAV header or given with `--fs`) must be 1 Hz to 10 MHz,
+//!   as for the daemon's ingest.
 
 use std::path::{Path, PathBuf};
 
@@ -43,12 +48,20 @@ pub enum ReadError {
     },
     #[error("{path}: {message}")]
     Format { path: PathBuf, message: String },
+    /// A command-line value the reader was given (`--fs`).
+    #[error("{flag} {value}: {message}")]
+    Flag {
+        flag: &'static str,
+        value: String,
+        message: String,
+    },
 }
 
 impl Classify for ReadError {
     fn exit_code(&self) -> ExitCode {
         match self {
             ReadError::Io { .. } => ExitCode::Runtime,
+            ReadError::Flag { .. } => ExitCode::Usage,
             _ => ExitCode::DataErr,
         }
     }
@@ -179,7 +192,11 @@ struct ChunkError {
 }
 
 /// Parses the rows in `data` (whole lines) into one vector per column.
-fn parse_chunk(data: &[u8], base: usize, ncols: usize) -> Result<Vec<Vec<f64>>, ChunkError> {
+/// `bounded[c]`: column `c` holds data, whose magnitude must not exceed [`MAX_ABS_VALUE`].
+fn parse_chunk(data: &[u8], base: usize, bounded: &[bool]) -> Result<Vec<Vec<f64>>, ChunkError> {
+    let ncols = bounded.len();
+    // A row takes at least two bytes a cell, so this is never more than the bytes present
+    // (8 bytes a value): `ncols * rows_guess * 8 <= data.len() + 8 * ncols`.
     let rows_guess = data.len() / (ncols * 8).max(1) + 1;
     let mut cols: Vec<Vec<f64>> = (0..ncols).map(|_| Vec::with_capacity(rows_guess)).collect();
     let mut pos = 0;
@@ -197,7 +214,18 @@ fn parse_chunk(data: &[u8], base: usize, ncols: usize) -> Result<Vec<Vec<f64>>, 
                     });
                 }
                 match parse_number(cell) {
-                    Some(v) if v.is_finite() => cols[c].push(v),
+                    Some(v) if v.is_finite() && !(bounded[c] && v.abs() > MAX_ABS_VALUE) => {
+                        cols[c].push(v)
+                    }
+                    Some(v) if v.is_finite() => {
+                        return Err(ChunkError {
+                            offset: base + pos,
+                            column: c + 1,
+                            message: format!(
+                                "{v:e} is larger than ±{MAX_ABS_VALUE:e}, the largest value accepted"
+                            ),
+                        });
+                    }
                     Some(v) => {
                         return Err(ChunkError {
                             offset: base + pos,
@@ -243,6 +271,7 @@ pub fn read_csv(path: &Path, fs: Option<f64>) -> Result<Recording, ReadError> {
 /// Parses CSV bytes (see [`read_csv`]); `path` only names the source in errors.
 pub fn parse_csv(data: &[u8], path: &Path, fs: Option<f64>) -> Result<Recording, ReadError> {
     let p = || path.to_owned();
+    check_fs_flag(fs)?;
     let data = data.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(data);
     let header_end = memchr::memchr(b'\n', data).unwrap_or(data.len());
     let header = std::str::from_utf8(&data[..header_end]).map_err(|_| ReadError::Line {
@@ -314,12 +343,14 @@ pub fn parse_csv(data: &[u8], path: &Path, fs: Option<f64>) -> Result<Recording,
     bounds.push(body.len());
     bounds.dedup();
     let ncols = names.len();
+    let bounded: Vec<bool> = roles.iter().map(|r| *r != Role::Ignore).collect();
+    let bounded = &bounded;
     let results: Vec<Result<Vec<Vec<f64>>, ChunkError>> = std::thread::scope(|s| {
         let handles: Vec<_> = bounds
             .windows(2)
             .map(|w| {
                 let (a, b) = (w[0], w[1]);
-                s.spawn(move || parse_chunk(&body[a..b], a, ncols))
+                s.spawn(move || parse_chunk(&body[a..b], a, bounded))
             })
             .collect();
         handles
@@ -397,6 +428,20 @@ pub fn parse_csv(data: &[u8], path: &Path, fs: Option<f64>) -> Result<Recording,
                 });
             }
             let fs = (n - 1) as f64 / span;
+            let time_col = col(Role::Time).map_or(0, |c| c + 1);
+            if !rate_ok(fs) {
+                return Err(ReadError::Format {
+                    path: p(),
+                    message: format!(
+                        "column {time_col} (`time_s`) goes from {} s to {} s in {n} rows: a \
+                         sample rate of {} Hz; allowed {MIN_SAMPLE_RATE_HZ} Hz to \
+                         {MAX_SAMPLE_RATE_HZ} Hz (or give the true rate with --fs)",
+                        num(t[0]),
+                        num(t[n - 1]),
+                        num(fs)
+                    ),
+                });
+            }
             let dt = 1.0 / fs;
             for (i, &ti) in t.iter().enumerate() {
                 let expect = t[0] + i as f64 * dt;
@@ -438,24 +483,235 @@ pub fn parse_csv(data: &[u8], path: &Path, fs: Option<f64>) -> Result<Recording,
     })
 }
 
-/// Reads a WAV recording; `channels` names each WAV channel (see the module docs).
-pub fn read_wav(path: &Path, channels: &[String]) -> Result<Recording, ReadError> {
+/// Reads a WAV recording; `channels` names each WAV channel (see the module docs), or
+/// `None` to take the names the file gives itself (its `cych` chunk, see [`parse_wav`]).
+pub fn read_wav(path: &Path, channels: Option<&[String]>) -> Result<Recording, ReadError> {
+    let data = std::fs::read(path).map_err(|source| ReadError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    parse_wav(&data, path, channels)
+}
+
+/// The id of the chunk in which a WAV names its channels: ASCII, the channel map
+/// (`accel,angle,torque`), padded with a NUL to an even length ([`crate::io::write`]).
+pub const CHANNELS_CHUNK_ID: &[u8; 4] = b"cych";
+
+/// Lowest sample rate a recording may have [Hz] (as the daemon's ingest).
+pub const MIN_SAMPLE_RATE_HZ: f64 = crate::service::ingest::MIN_SAMPLE_RATE_HZ;
+/// Highest sample rate a recording may have [Hz] (as the daemon's ingest).
+pub const MAX_SAMPLE_RATE_HZ: f64 = crate::service::ingest::MAX_SAMPLE_RATE_HZ;
+
+/// Largest magnitude a data value may have. Larger values are no measurement, and their
+/// squares overflow the spectra (a sample of 1e308 made every amplitude infinite).
+pub const MAX_ABS_VALUE: f64 = 1e12;
+
+/// A number for a message: plain in the usual range, else in scientific notation.
+fn num(v: f64) -> String {
+    if v == 0.0 || (1e-4..1e9).contains(&v.abs()) {
+        format!("{v}")
+    } else {
+        format!("{v:.3e}")
+    }
+}
+
+fn rate_ok(fs: f64) -> bool {
+    fs.is_finite() && (MIN_SAMPLE_RATE_HZ..=MAX_SAMPLE_RATE_HZ).contains(&fs)
+}
+
+/// The sample format of a WAV's data chunk.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum WavSample {
+    /// Integer PCM of this many bytes (8-bit is unsigned, the others signed).
+    Int(usize),
+    /// IEEE float of this many bytes (4 or 8).
+    Float(usize),
+}
+
+impl WavSample {
+    fn bytes(self) -> usize {
+        match self {
+            WavSample::Int(b) | WavSample::Float(b) => b,
+        }
+    }
+    fn decode(self, b: &[u8]) -> f64 {
+        match self {
+            WavSample::Int(1) => (f64::from(b[0]) - 128.0) / 128.0,
+            WavSample::Int(2) => f64::from(i16::from_le_bytes([b[0], b[1]])) / 32768.0,
+            WavSample::Int(3) => {
+                f64::from(i32::from_le_bytes([0, b[0], b[1], b[2]]) >> 8) / 8_388_608.0
+            }
+            WavSample::Int(_) => {
+                f64::from(i32::from_le_bytes([b[0], b[1], b[2], b[3]])) / 2_147_483_648.0
+            }
+            WavSample::Float(4) => f64::from(f32::from_le_bytes([b[0], b[1], b[2], b[3]])),
+            WavSample::Float(_) => {
+                f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]])
+            }
+        }
+    }
+}
+
+fn u16_at(b: &[u8], at: usize) -> u16 {
+    u16::from_le_bytes([b[at], b[at + 1]])
+}
+
+fn u32_at(b: &[u8], at: usize) -> u32 {
+    u32::from_le_bytes([b[at], b[at + 1], b[at + 2], b[at + 3]])
+}
+
+fn chunk_name(id: &[u8]) -> String {
+    id.iter()
+        .map(|&c| {
+            if c.is_ascii_graphic() || c == b' ' {
+                char::from(c)
+            } else {
+                '?'
+            }
+        })
+        .collect()
+}
+
+/// Parses WAV bytes (RIFF/WAVE; integer PCM of 8, 16, 24 or 32 bits, scaled to ±1 full
+/// scale, or IEEE float of 32 or 64 bits; `WAVE_FORMAT_EXTENSIBLE` too). `channels`
+/// names each channel; without it the names come from the file's `cych` chunk, which
+/// `cyclomon simulate` writes. `path` only names the source in errors.
+///
+/// Bounded by the bytes present: a chunk whose size says more than the file holds is an
+/// error (a truncated data chunk names both sizes), never an allocation of that size.
+/// The header's sample rate must be 1 Hz to 10 MHz.
+pub fn parse_wav(
+    data: &[u8],
+    path: &Path,
+    channels: Option<&[String]>,
+) -> Result<Recording, ReadError> {
     let fmt_err = |message: String| ReadError::Format {
         path: path.to_owned(),
         message,
     };
-    let mut reader = hound::WavReader::open(path).map_err(|e| match e {
-        hound::Error::IoError(source) => ReadError::Io {
-            path: path.to_owned(),
-            source,
-        },
-        other => fmt_err(format!("not a readable WAV file: {other}")),
-    })?;
-    let spec = reader.spec();
-    let nch = usize::from(spec.channels);
+    if data.len() < 12 || &data[0..4] != b"RIFF" || &data[8..12] != b"WAVE" {
+        let head = chunk_name(&data[..data.len().min(4)]);
+        return Err(fmt_err(format!(
+            "not a RIFF/WAVE file: it starts with `{head}` ({} bytes), a WAV file starts with \
+             `RIFF`, a size and `WAVE`",
+            data.len()
+        )));
+    }
+    let mut fmt: Option<&[u8]> = None;
+    let mut samples: Option<&[u8]> = None;
+    let mut names: Option<&[u8]> = None;
+    let mut pos = 12usize;
+    while data.len() - pos >= 8 {
+        let id = &data[pos..pos + 4];
+        let size = u32_at(data, pos + 4) as usize;
+        let body = pos + 8;
+        let avail = data.len() - body;
+        if size > avail {
+            let what = if id == b"data" {
+                "truncated data chunk".to_owned()
+            } else {
+                format!("truncated `{}` chunk", chunk_name(id))
+            };
+            return Err(fmt_err(format!(
+                "{what}: its header says {size} bytes, the file holds {avail} after it (at byte {pos})"
+            )));
+        }
+        let chunk = &data[body..body + size];
+        match id {
+            b"fmt " if fmt.is_none() => fmt = Some(chunk),
+            b"data" if samples.is_none() => samples = Some(chunk),
+            id if id == CHANNELS_CHUNK_ID && names.is_none() => names = Some(chunk),
+            _ => {}
+        }
+        // Chunks are padded to an even length.
+        pos = body + size + (size & 1);
+        if pos > data.len() {
+            break;
+        }
+    }
+    let fmt = fmt.ok_or_else(|| fmt_err("no `fmt ` chunk: not a usable WAV file".into()))?;
+    if fmt.len() < 16 {
+        return Err(fmt_err(format!(
+            "the `fmt ` chunk holds {} bytes, at least 16 are needed",
+            fmt.len()
+        )));
+    }
+    let mut tag = u16_at(fmt, 0);
+    let nch = usize::from(u16_at(fmt, 2));
+    let rate = u32_at(fmt, 4);
+    let block_align = usize::from(u16_at(fmt, 12));
+    let bits = u16_at(fmt, 14);
+    if tag == 0xFFFE {
+        // WAVE_FORMAT_EXTENSIBLE: the real format is the sub-format GUID's first two bytes.
+        if fmt.len() < 40 {
+            return Err(fmt_err(format!(
+                "the `fmt ` chunk says WAVE_FORMAT_EXTENSIBLE but holds {} bytes, not 40",
+                fmt.len()
+            )));
+        }
+        tag = u16_at(fmt, 24);
+    }
+    let kind = match (tag, bits) {
+        (1, 8 | 16 | 24 | 32) => WavSample::Int(usize::from(bits / 8)),
+        (3, 32 | 64) => WavSample::Float(usize::from(bits / 8)),
+        (1 | 3, _) => {
+            return Err(fmt_err(format!(
+                "{bits}-bit samples are not supported (integer PCM: 8, 16, 24 or 32 bits; \
+                 float: 32 or 64)"
+            )));
+        }
+        (other, _) => {
+            return Err(fmt_err(format!(
+                "WAV format tag {other:#06x} is not supported (integer PCM or IEEE float only)"
+            )));
+        }
+    };
+    if nch == 0 {
+        return Err(fmt_err("the WAV header says 0 channels".into()));
+    }
+    if block_align != nch * kind.bytes() {
+        return Err(fmt_err(format!(
+            "the WAV header's block size {block_align} is not {nch} channels × {} bytes",
+            kind.bytes()
+        )));
+    }
+    let fs = f64::from(rate);
+    if !rate_ok(fs) {
+        return Err(fmt_err(format!(
+            "the WAV header's sample rate is {rate} Hz; allowed {MIN_SAMPLE_RATE_HZ} Hz to \
+             {MAX_SAMPLE_RATE_HZ} Hz (give the true rate with --fs)"
+        )));
+    }
+    let by_flag = channels.is_some();
+    let own: Vec<String>;
+    let channels: &[String] = match channels {
+        Some(c) => c,
+        None => {
+            let Some(n) = names else {
+                return Err(fmt_err(
+                    "the file does not name its channels: give a channel map, e.g. \
+                     --channels accel,angle"
+                        .into(),
+                ));
+            };
+            let text = std::str::from_utf8(n)
+                .map_err(|_| fmt_err("its `cych` chunk (the channel names) is not UTF-8".into()))?;
+            own = text
+                .trim_end_matches('\0')
+                .split(',')
+                .map(|s| s.trim().to_owned())
+                .collect();
+            &own
+        }
+    };
+    let source = if by_flag {
+        "--channels"
+    } else {
+        "the file's `cych` chunk"
+    };
     if channels.len() != nch {
         return Err(fmt_err(format!(
-            "the file has {nch} channels but --channels names {} ({}); name each, `-` to skip",
+            "the file has {nch} channels but {source} names {} ({}); name each, `-` to skip",
             channels.len(),
             channels.join(",")
         )));
@@ -468,9 +724,9 @@ pub fn read_wav(path: &Path, channels: &[String]) -> Result<Recording, ReadError
             "tacho" => Role::Tacho,
             "torque" => Role::Torque,
             "time" => {
-                return Err(fmt_err(
-                    "a WAV file has no time channel: its header gives the sample rate".into(),
-                ));
+                return Err(fmt_err(format!(
+                    "{source}: a WAV file has no time channel: its header gives the sample rate"
+                )));
             }
             "-" => Role::Ignore,
             "accel" => {
@@ -483,50 +739,68 @@ pub fn read_wav(path: &Path, channels: &[String]) -> Result<Recording, ReadError
             }
             other => {
                 return Err(fmt_err(format!(
-                    "unknown channel name `{other}` (allowed: accel, accel_<ch>, angle, tacho, torque, -)"
+                    "{source}: unknown channel name `{other}` (allowed: accel, accel_<ch>, angle, \
+                     tacho, torque, -)"
                 )));
             }
         };
         if role != Role::Ignore && roles.contains(&role) {
-            return Err(fmt_err(format!("channel `{c}` is named twice")));
+            return Err(fmt_err(format!("{source}: channel `{c}` is named twice")));
         }
         roles.push(role);
     }
     if accel_names.is_empty() {
-        return Err(fmt_err("--channels names no `accel` channel".into()));
+        return Err(fmt_err(format!("{source} names no `accel` channel")));
     }
-    if spec.sample_format == hound::SampleFormat::Int && roles.contains(&Role::Angle) {
+    if matches!(kind, WavSample::Int(_)) && roles.contains(&Role::Angle) {
         return Err(fmt_err(
             "an angle channel needs a float WAV (radians); this one is integer PCM".into(),
         ));
     }
-    let frames = reader.duration() as usize;
-    let mut cols: Vec<Vec<f64>> = (0..nch).map(|_| Vec::with_capacity(frames)).collect();
-    let mut push = |i: usize, v: f64| -> Result<(), ReadError> {
-        if !v.is_finite() {
-            return Err(fmt_err(format!(
-                "sample {} of channel {} (`{}`) is {v}",
-                i / nch + 1,
-                i % nch + 1,
-                channels[i % nch]
-            )));
-        }
-        cols[i % nch].push(v);
-        Ok(())
-    };
-    match spec.sample_format {
-        hound::SampleFormat::Float => {
-            for (i, s) in reader.samples::<f32>().enumerate() {
-                let v = s.map_err(|e| fmt_err(format!("cannot read sample {i}: {e}")))?;
-                push(i, f64::from(v))?;
+    let samples =
+        samples.ok_or_else(|| fmt_err("no `data` chunk: the file holds no samples".into()))?;
+    if samples.len() % block_align != 0 {
+        return Err(fmt_err(format!(
+            "truncated data chunk: {} bytes are not a whole number of {block_align}-byte frames",
+            samples.len()
+        )));
+    }
+    // Bounded by the bytes present (the chunk's size was checked against the file).
+    let frames = samples.len() / block_align;
+    if frames == 0 {
+        return Err(fmt_err("the file holds no samples".into()));
+    }
+    let mut cols: Vec<Vec<f64>> = roles
+        .iter()
+        .map(|r| {
+            if *r == Role::Ignore {
+                Vec::new()
+            } else {
+                Vec::with_capacity(frames)
             }
-        }
-        hound::SampleFormat::Int => {
-            let scale = 1.0 / f64::from(1u32 << (spec.bits_per_sample.clamp(1, 32) - 1));
-            for (i, s) in reader.samples::<i32>().enumerate() {
-                let v = s.map_err(|e| fmt_err(format!("cannot read sample {i}: {e}")))?;
-                push(i, f64::from(v) * scale)?;
+        })
+        .collect();
+    let width = kind.bytes();
+    for (f, frame) in samples.chunks_exact(block_align).enumerate() {
+        for (c, (role, col)) in roles.iter().zip(cols.iter_mut()).enumerate() {
+            if *role == Role::Ignore {
+                continue;
             }
+            let v = kind.decode(&frame[c * width..(c + 1) * width]);
+            if !(v.is_finite() && v.abs() <= MAX_ABS_VALUE) {
+                return Err(fmt_err(format!(
+                    "sample {} of channel {} (`{}`) is {v}: {}",
+                    f + 1,
+                    c + 1,
+                    channels[c],
+                    if v.is_finite() {
+                        format!("larger than ±{MAX_ABS_VALUE:e}, the largest value accepted")
+                    } else {
+                        "not a finite number".to_owned()
+                    }
+                )));
+            }
+            col.push(v);
         }
     }
     let mut accel: Vec<AccelChannel> = accel_names
@@ -548,11 +822,8 @@ pub fn read_wav(path: &Path, channels: &[String]) -> Result<Recording, ReadError
             _ => {}
         }
     }
-    if accel[0].values.is_empty() {
-        return Err(fmt_err("the file holds no samples".into()));
-    }
     Ok(Recording {
-        sample_rate_hz: f64::from(spec.sample_rate),
+        sample_rate_hz: fs,
         start_s: 0.0,
         accel,
         angle_rad,
@@ -561,22 +832,34 @@ pub fn read_wav(path: &Path, channels: &[String]) -> Result<Recording, ReadError
     })
 }
 
-/// Reads a recording by extension: `.wav` (needs `channels`) or CSV otherwise.
+/// `--fs`, when given, must be a sample rate the readers accept (1 Hz to 10 MHz).
+fn check_fs_flag(fs: Option<f64>) -> Result<(), ReadError> {
+    match fs {
+        Some(f) if !rate_ok(f) => Err(ReadError::Flag {
+            flag: "--fs",
+            value: format!("{f}"),
+            message: format!(
+                "the sample rate must be {MIN_SAMPLE_RATE_HZ} Hz to {MAX_SAMPLE_RATE_HZ} Hz"
+            ),
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// Reads a recording by extension: `.wav` or CSV otherwise. `fs` overrides the sample
+/// rate; `channels` names the WAV channels (default: the names the file gives).
 pub fn read_recording(
     path: &Path,
     fs: Option<f64>,
     channels: Option<&[String]>,
 ) -> Result<Recording, ReadError> {
+    check_fs_flag(fs)?;
     let is_wav = path
         .extension()
         .and_then(|e| e.to_str())
         .is_some_and(|e| e.eq_ignore_ascii_case("wav"));
     if is_wav {
-        let ch = channels.ok_or_else(|| ReadError::Format {
-            path: path.to_owned(),
-            message: "a WAV recording needs a channel map, e.g. --channels accel,angle".into(),
-        })?;
-        let mut r = read_wav(path, ch)?;
+        let mut r = read_wav(path, channels)?;
         if let Some(f) = fs {
             r.sample_rate_hz = f;
         }
@@ -645,5 +928,234 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("line 3") && e.contains("missing cell"), "{e}");
+    }
+
+    /// A RIFF/WAVE file with a 16-byte `fmt ` chunk (or a 40-byte extensible one), the
+    /// chunks in `extra`, then `data`.
+    fn wav(tag: u16, nch: u16, rate: u32, bits: u16, extra: &[u8], body: &[u8]) -> Vec<u8> {
+        let align = nch * bits / 8;
+        let mut fmt = Vec::new();
+        fmt.extend_from_slice(&(if tag == 0xFFFE { 0xFFFE } else { tag }).to_le_bytes());
+        fmt.extend_from_slice(&nch.to_le_bytes());
+        fmt.extend_from_slice(&rate.to_le_bytes());
+        fmt.extend_from_slice(&(rate * u32::from(align)).to_le_bytes());
+        fmt.extend_from_slice(&align.to_le_bytes());
+        fmt.extend_from_slice(&bits.to_le_bytes());
+        if tag == 0xFFFE {
+            fmt.extend_from_slice(&22u16.to_le_bytes());
+            fmt.extend_from_slice(&bits.to_le_bytes());
+            fmt.extend_from_slice(&0u32.to_le_bytes());
+            fmt.extend_from_slice(&1u16.to_le_bytes()); // PCM sub-format
+            fmt.extend_from_slice(&[0; 14]);
+        }
+        let mut w = b"RIFF\0\0\0\0WAVEfmt ".to_vec();
+        w.extend_from_slice(&(fmt.len() as u32).to_le_bytes());
+        w.extend_from_slice(&fmt);
+        w.extend_from_slice(extra);
+        w.extend_from_slice(b"data");
+        w.extend_from_slice(&(body.len() as u32).to_le_bytes());
+        w.extend_from_slice(body);
+        let riff = (w.len() - 8) as u32;
+        w[4..8].copy_from_slice(&riff.to_le_bytes());
+        w
+    }
+
+    fn map(s: &str) -> Vec<String> {
+        s.split(',').map(str::to_owned).collect()
+    }
+
+    fn wav_err(bytes: &[u8], channels: Option<&str>) -> String {
+        let m = channels.map(map);
+        parse_wav(bytes, Path::new("w.wav"), m.as_deref())
+            .unwrap_err()
+            .to_string()
+    }
+
+    #[test]
+    fn wav_integer_formats_scale_to_full_scale() {
+        let one = |bits: u16, body: &[u8]| {
+            let r = parse_wav(
+                &wav(1, 1, 1000, bits, b"", body),
+                Path::new("w"),
+                Some(&map("accel")),
+            )
+            .unwrap();
+            r.accel[0].values.clone()
+        };
+        assert_eq!(one(8, &[0, 128, 255]), [-1.0, 0.0, 127.0 / 128.0]);
+        assert_eq!(one(16, &[0x00, 0x80, 0x00, 0x40]), [-1.0, 0.5]);
+        assert_eq!(one(24, &[0x00, 0x00, 0x80, 0x00, 0x00, 0xC0]), [-1.0, -0.5]);
+        assert_eq!(one(32, &[0, 0, 0, 0x80, 0, 0, 0, 0x40]), [-1.0, 0.5]);
+        let ext = wav(0xFFFE, 1, 1000, 16, b"", &[0x00, 0x40]);
+        let r = parse_wav(&ext, Path::new("w"), Some(&map("accel"))).unwrap();
+        assert_eq!(r.accel[0].values, [0.5]);
+        assert_eq!(r.sample_rate_hz, 1000.0);
+    }
+
+    #[test]
+    fn wav_names_its_channels_and_the_flag_overrides() {
+        let mut body = Vec::new();
+        for v in [0.25f32, 1.0, 9.0, -0.5, 2.0, 9.0] {
+            body.extend_from_slice(&v.to_le_bytes());
+        }
+        // "accel,angle,torque" is 18 bytes; an odd name is NUL-padded.
+        let mut chunk = b"cych".to_vec();
+        chunk.extend_from_slice(&18u32.to_le_bytes());
+        chunk.extend_from_slice(b"accel,angle,torque");
+        let w = wav(3, 3, 50, 32, &chunk, &body);
+        let r = parse_wav(&w, Path::new("w"), None).unwrap();
+        assert_eq!(r.accel[0].values, [0.25, -0.5]);
+        assert_eq!(r.angle_rad.as_deref(), Some(&[1.0, 2.0][..]));
+        assert_eq!(r.torque_nm.as_deref(), Some(&[9.0, 9.0][..]));
+        let r = parse_wav(&w, Path::new("w"), Some(&map("-,accel_x,tacho"))).unwrap();
+        assert_eq!(r.accel[0].name, "x");
+        assert_eq!(r.accel[0].values, [1.0, 2.0]);
+        assert!(r.torque_nm.is_none());
+        let mut odd = b"cych".to_vec();
+        odd.extend_from_slice(&5u32.to_le_bytes());
+        odd.extend_from_slice(b"accel\0");
+        let r = parse_wav(&wav(3, 1, 50, 32, &odd, &body[..4]), Path::new("w"), None).unwrap();
+        assert_eq!(r.accel[0].values, [0.25]);
+        let e = wav_err(&wav(3, 3, 50, 32, b"", &body), None);
+        assert!(
+            e.contains("does not name its channels") && e.contains("--channels"),
+            "{e}"
+        );
+        let e = wav_err(&w, Some("accel"));
+        assert!(e.contains("3 channels but --channels names 1"), "{e}");
+    }
+
+    #[test]
+    fn wav_errors_say_what_is_wrong() {
+        let body = [0u8; 8];
+        let good = wav(3, 1, 1000, 32, b"", &body);
+        // The header's claim is checked against the bytes present, before any allocation.
+        let mut huge = wav(1, 1, 8000, 8, b"", &[7; 4000]);
+        let at = huge.len() - 4004;
+        huge[at..at + 4].copy_from_slice(&0xFFFF_FFF0u32.to_le_bytes());
+        let e = wav_err(&huge, Some("accel"));
+        assert!(
+            e.starts_with(
+                "w.wav: truncated data chunk: its header says 4294967280 bytes, the file holds 4000"
+            ),
+            "{e}"
+        );
+        let e = wav_err(&good[..good.len() - 3], Some("accel"));
+        assert!(e.contains("truncated data chunk"), "{e}");
+        let e = wav_err(&good[..20], Some("accel"));
+        assert!(e.contains("truncated `fmt ` chunk"), "{e}");
+        let e = wav_err(b"", Some("accel"));
+        assert!(e.contains("not a RIFF/WAVE file"), "{e}");
+        let e = wav_err(b"OggS\0\0\0\0\0\0\0\0\0\0", Some("accel"));
+        assert!(
+            e.contains("not a RIFF/WAVE file: it starts with `OggS`"),
+            "{e}"
+        );
+        let e = wav_err(&good[..36], Some("accel"));
+        assert!(e.contains("no `data` chunk"), "{e}");
+        let e = wav_err(&wav(3, 1, 0, 32, b"", &body), Some("accel"));
+        assert!(
+            e.contains("the WAV header's sample rate is 0 Hz") && e.contains("--fs"),
+            "{e}"
+        );
+        let e = wav_err(&wav(3, 1, 20_000_000, 32, b"", &body), Some("accel"));
+        assert!(e.contains("20000000 Hz"), "{e}");
+        let e = wav_err(&wav(1, 1, 1000, 12, b"", &body), Some("accel"));
+        assert!(e.contains("12-bit samples are not supported"), "{e}");
+        let e = wav_err(&wav(2, 1, 1000, 16, b"", &body), Some("accel"));
+        assert!(e.contains("format tag 0x0002"), "{e}");
+        let e = wav_err(&wav(3, 1, 1000, 32, b"", &body[..6]), Some("accel"));
+        assert!(e.contains("not a whole number of 4-byte frames"), "{e}");
+        let e = wav_err(
+            &wav(3, 1, 1000, 32, b"", &1e30f32.to_le_bytes()),
+            Some("accel"),
+        );
+        assert!(
+            e.contains("sample 1 of channel 1 (`accel`)") && e.contains("largest"),
+            "{e}"
+        );
+        let e = wav_err(
+            &wav(3, 1, 1000, 32, b"", &f32::NAN.to_le_bytes()),
+            Some("accel"),
+        );
+        assert!(e.contains("not a finite number"), "{e}");
+        let e = wav_err(&wav(1, 1, 1000, 16, b"", &[0, 0]), Some("angle,accel"));
+        assert!(e.contains("1 channels but --channels names 2"), "{e}");
+        for e in [
+            parse_wav(&good[..5], Path::new("w"), None).unwrap_err(),
+            parse_wav(&huge, Path::new("w"), Some(&map("accel"))).unwrap_err(),
+        ] {
+            assert_eq!(e.exit_code(), ExitCode::DataErr);
+        }
+    }
+
+    #[test]
+    fn csv_values_and_rates_are_bounded() {
+        let e = parse("time_s,accel_m_s2\n0,1\n0.001,1e308\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("line 3, column 2 (`accel_m_s2`): 1e308 is larger than ±1e12"),
+            "{e}"
+        );
+        // An ignored column may hold anything finite.
+        assert!(parse("time_s,accel_m_s2,ns\n0,1,1e300\n0.001,1,1e300\n").is_ok());
+        let e = parse("time_s,accel_m_s2\n0,1\n1e-300,1\n2e-300,1\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("column 1 (`time_s`)")
+                && e.contains("from 0 s to 2.000e-300 s in 3 rows: a sample rate of 1.000e300 Hz")
+                && e.contains("--fs"),
+            "{e}"
+        );
+        let e = parse("time_s,accel_m_s2\n0,1\n10,1\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("`time_s`") && e.contains("a sample rate of 0.1 Hz"),
+            "{e}"
+        );
+        let e = parse("time_s,accel_m_s2\n-1e300,1\n1e300,1\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("column 1 (`time_s`)") && e.contains("larger than"),
+            "{e}"
+        );
+        for fs in [0.0, 0.5, 1e12, f64::NAN, f64::INFINITY] {
+            let e = parse_csv(b"accel_m_s2\n1\n", Path::new("r.csv"), Some(fs)).unwrap_err();
+            assert_eq!(e.exit_code(), ExitCode::Usage);
+            assert!(e.to_string().starts_with("--fs "), "{e}");
+            let e = read_recording(Path::new("absent.wav"), Some(fs), None).unwrap_err();
+            assert_eq!(e.exit_code(), ExitCode::Usage, "{e}");
+        }
+        let r = parse_csv(b"accel_m_s2\n1\n2\n", Path::new("r.csv"), Some(10e6)).unwrap();
+        assert_eq!(r.sample_rate_hz, 10e6);
+    }
+
+    #[test]
+    fn written_wav_reads_back_by_its_own_names() {
+        let rec = Recording {
+            sample_rate_hz: 1000.0,
+            start_s: 0.0,
+            accel: vec![
+                AccelChannel {
+                    name: "a".into(),
+                    values: vec![0.5, -0.25],
+                },
+                AccelChannel {
+                    name: "b".into(),
+                    values: vec![1.0, 2.0],
+                },
+            ],
+            angle_rad: None,
+            tacho_v: Some(vec![0.0, 5.0]),
+            torque_nm: None,
+        };
+        let mut bytes = Vec::new();
+        crate::io::write::write_wav_to(&rec, &mut bytes).unwrap();
+        let back = parse_wav(&bytes, Path::new("w"), None).unwrap();
+        assert_eq!(back, rec);
     }
 }

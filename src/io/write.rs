@@ -9,8 +9,9 @@
 //! **WAV**: 32-bit IEEE float PCM at the (integer) sample rate, one channel per signal in
 //! the order **accel channel(s), angle, tacho, torque** — the channel map to give
 //! `cyclomon analyze --channels`, e.g. `accel,angle,torque` for a simulated recording
-//! ([`wav_channel_map`] returns it). Because f32 keeps only 24 bits, the angle channel is
-//! written **wrapped to [0, 2π)** (resolution better than 5e-7 rad); readers unwrap it.
+//! ([`wav_channel_map`] returns it), which the file also names in a `cych` chunk (ASCII,
+//! NUL-padded to an even length) so that `analyze` needs no `--channels`. Because f32
+//! keeps only 24 bits, the angle channel is written **wrapped to [0, 2π)** (resolution better than 5e-7 rad); readers unwrap it.
 //! Acceleration and torque are written as they are (f32 rounding, ~6e-8 relative).
 
 use std::f64::consts::TAU;
@@ -156,36 +157,86 @@ pub fn wav_channel_map(rec: &Recording) -> String {
     names.join(",")
 }
 
-/// Writes a 32-bit float WAV with the channel order of [`wav_channel_map`].
+/// Writes a 32-bit float WAV with the channel order of [`wav_channel_map`], which it
+/// also names in a `cych` chunk (before the data) so that the readers need no
+/// `--channels` ([`crate::io::read::parse_wav`]).
 pub fn write_wav(rec: &Recording, path: &Path) -> Result<(), WriteError> {
-    let format_err = |message: String| WriteError::Format {
+    let io = |source| WriteError::Io {
         path: path.to_owned(),
-        message,
+        source,
     };
+    let file = std::fs::File::create(path).map_err(io)?;
+    write_wav_to(rec, std::io::BufWriter::with_capacity(1 << 20, file)).map_err(|e| match e {
+        WavWriteError::Io(source) => io(source),
+        WavWriteError::Format(message) => WriteError::Format {
+            path: path.to_owned(),
+            message,
+        },
+    })
+}
+
+/// Why [`write_wav_to`] failed: the writer's error, or a recording WAV cannot hold.
+#[derive(Debug)]
+pub enum WavWriteError {
+    Io(std::io::Error),
+    Format(String),
+}
+
+impl From<std::io::Error> for WavWriteError {
+    fn from(e: std::io::Error) -> Self {
+        Self::Io(e)
+    }
+}
+
+/// Writes the WAV form (see [`write_wav`]) to any writer.
+pub fn write_wav_to<W: Write>(rec: &Recording, mut out: W) -> Result<(), WavWriteError> {
     let fs = rec.sample_rate_hz;
     if !(fs.is_finite() && fs >= 1.0 && fs <= f64::from(u32::MAX) && fs.fract() == 0.0) {
-        return Err(format_err(format!(
+        return Err(WavWriteError::Format(format!(
             "sample rate {fs:?} Hz: WAV needs a whole number of Hz (1 to {}); write CSV instead",
             u32::MAX
         )));
     }
     let cols = columns(rec);
-    let channels = u16::try_from(cols.len())
-        .map_err(|_| format_err(format!("{} channels: WAV allows at most 65535", cols.len())))?;
-    let spec = hound::WavSpec {
-        channels,
-        sample_rate: fs as u32,
-        bits_per_sample: 32,
-        sample_format: hound::SampleFormat::Float,
-    };
-    let hound_err = |e: hound::Error| match e {
-        hound::Error::IoError(source) => WriteError::Io {
-            path: path.to_owned(),
-            source,
-        },
-        other => format_err(other.to_string()),
-    };
-    let mut w = hound::WavWriter::create(path, spec).map_err(hound_err)?;
+    // The frame size (4 bytes a channel) is a 16-bit field.
+    let block_align = u16::try_from(4 * cols.len()).map_err(|_| {
+        WavWriteError::Format(format!(
+            "{} channels: a 32-bit WAV holds at most 16383",
+            cols.len()
+        ))
+    })?;
+    let channels = block_align / 4;
+    let mut names = wav_channel_map(rec).into_bytes();
+    if names.len() % 2 == 1 {
+        names.push(0);
+    }
+    let block = 4 * u64::from(channels);
+    let data_len = block * rec.len() as u64;
+    // RIFF size: "WAVE" + fmt (8 + 16) + cych (8 + names) + data (8 + data).
+    let riff_len = 4 + 24 + 8 + names.len() as u64 + 8 + data_len;
+    let riff_len = u32::try_from(riff_len).map_err(|_| {
+        WavWriteError::Format(format!(
+            "{} samples × {channels} channels do not fit in a WAV file (4 GiB); write CSV instead",
+            rec.len()
+        ))
+    })?;
+    let rate = fs as u32;
+    out.write_all(b"RIFF")?;
+    out.write_all(&riff_len.to_le_bytes())?;
+    out.write_all(b"WAVEfmt ")?;
+    out.write_all(&16u32.to_le_bytes())?;
+    out.write_all(&3u16.to_le_bytes())?; // WAVE_FORMAT_IEEE_FLOAT
+    out.write_all(&channels.to_le_bytes())?;
+    out.write_all(&rate.to_le_bytes())?;
+    let byte_rate = u32::try_from(u64::from(rate) * block).unwrap_or(u32::MAX);
+    out.write_all(&byte_rate.to_le_bytes())?;
+    out.write_all(&block_align.to_le_bytes())?;
+    out.write_all(&32u16.to_le_bytes())?;
+    out.write_all(crate::io::read::CHANNELS_CHUNK_ID)?;
+    out.write_all(&(names.len() as u32).to_le_bytes())?;
+    out.write_all(&names)?;
+    out.write_all(b"data")?;
+    out.write_all(&(data_len as u32).to_le_bytes())?;
     let angle_col = rec.angle_rad.as_ref().map(|_| rec.accel.len());
     for k in 0..rec.len() {
         for (c, (_, v)) in cols.iter().enumerate() {
@@ -193,10 +244,11 @@ pub fn write_wav(rec: &Recording, path: &Path) -> Result<(), WriteError> {
             if Some(c) == angle_col {
                 x = x.rem_euclid(TAU);
             }
-            w.write_sample(x as f32).map_err(hound_err)?;
+            out.write_all(&(x as f32).to_le_bytes())?;
         }
     }
-    w.finalize().map_err(hound_err)
+    out.flush()?;
+    Ok(())
 }
 
 /// Writes CSV or WAV, chosen by the file name's extension.
