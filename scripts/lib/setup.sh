@@ -8,7 +8,9 @@
 #   * a Python virtualenv in $CYCLOMON_CACHE/venv with eclipse-zenoh;
 #   * zenohd with `cargo install zenohd --locked`, into
 #     $CYCLOMON_CACHE/zenohd, the same minor version as the zenoh crate in
-#     Cargo.lock (about 7.5 min cold on 2 cores; skipped once installed).
+#     Cargo.lock (about 7.5 min cold on 2 cores; skipped once installed);
+#   * cargo-fuzz with `cargo install --locked`, into $CYCLOMON_CACHE/cargo-fuzz
+#     (about 1.5 min cold; skipped once installed), put on PATH for scripts/fuzz.
 # and exports their paths for the tests:
 #   CYCLOMON_TEST_PYTHON, CYCLOMON_TEST_ZENOHD, CYCLOMON_TEST_PROMETHEUS,
 #   CYCLOMON_TEST_PROMTOOL, CYCLOMON_TEST_SYSTEMD_ANALYZE (empty if absent).
@@ -181,4 +183,21 @@ setup_zenohd() {
     CYCLOMON_TEST_ZENOHD="$root/bin/zenohd"
     export CYCLOMON_TEST_ZENOHD
     echo "setup: zenohd $(zenohd_version "$CYCLOMON_TEST_ZENOHD"): $CYCLOMON_TEST_ZENOHD"
+}
+
+setup_cargo_fuzz() {
+    # cargo-fuzz for scripts/fuzz: libFuzzer targets on the stable toolchain
+    # (--sanitizer none). Into $CYCLOMON_CACHE/cargo-fuzz, skipped when present.
+    local root="$CYCLOMON_CACHE/cargo-fuzz" log="$CYCLOMON_CACHE/cargo-fuzz-install.log"
+    if [[ ! -x "$root/bin/cargo-fuzz" ]]; then
+        mkdir -p "$CYCLOMON_CACHE"
+        echo "setup: installing cargo-fuzz with cargo into $root (about 1.5 min cold; log $log)"
+        if ! env -u CARGO_TARGET_DIR cargo install --locked --quiet --root "$root" \
+            --version "~0.13" cargo-fuzz >"$log" 2>&1; then
+            tail -n 40 "$log" >&2
+            return 1
+        fi
+    fi
+    export PATH="$root/bin:$PATH"
+    echo "setup: $(cargo-fuzz --version): $root/bin/cargo-fuzz"
 }

@@ -58,6 +58,7 @@ mod worker;
 use calibration::{CalibrationThread, Controls, startup_calibration};
 use publishers::Publishers;
 pub use publishers::{OutgoingAlarm, OutgoingPut};
+pub use queryables::parse_ack;
 use queryables::{Answers, declare_queryables};
 use worker::{Control, MachineHandle, WorkerContext, lock};
 

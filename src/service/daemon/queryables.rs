@@ -206,7 +206,7 @@ fn reply(query: &Query, key: &str, bytes: Vec<u8>, enc: Encoding) {
 
 /// An acknowledgement payload: protobuf `Acknowledgement`, JSON `{"indicator": …,
 /// "operator": …}`, or empty (every latched indicator). Returns (indicator, who).
-fn parse_ack(encoding: &str, payload: &[u8]) -> Result<(Option<String>, String), String> {
+pub fn parse_ack(encoding: &str, payload: &[u8]) -> Result<(Option<String>, String), String> {
     if payload.is_empty() {
         return Ok((None, String::new()));
     }

@@ -1,0 +1,115 @@
+#!/usr/bin/env python3
+"""Writes the seed corpora of fuzz/corpus/<target>/ from real inputs.
+
+Usage: fuzz/make_corpus.py CYCLOMON_BINARY   (run from the repository root)
+
+The recordings come from `cyclomon simulate`; the protobuf batches carry the
+simulated acceleration (encoded here by hand, per proto/cyclomon/v1/*.proto);
+configs, drive and scenarios are the repository's own files.
+"""
+import os
+import struct
+import subprocess
+import sys
+import tempfile
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CORPUS = os.path.join(ROOT, "fuzz", "corpus")
+
+
+def put(target, name, data):
+    d = os.path.join(CORPUS, target)
+    os.makedirs(d, exist_ok=True)
+    with open(os.path.join(d, name), "wb") as f:
+        f.write(data)
+
+
+def varint(v):
+    out = bytearray()
+    while True:
+        b = v & 0x7F
+        v >>= 7
+        if v:
+            out.append(b | 0x80)
+        else:
+            out.append(b)
+            return bytes(out)
+
+
+def field(num, wire, payload):
+    return varint(num << 3 | wire) + payload
+
+
+def string(num, s):
+    b = s.encode()
+    return field(num, 2, varint(len(b)) + b)
+
+
+def sample_batch(seq, rate, quantity, values):
+    packed = b"".join(struct.pack("<f", v) for v in values)
+    return (string(1, "s1") + field(2, 0, varint(seq)) + field(3, 0, varint(seq * 10**9))
+            + field(4, 1, struct.pack("<d", rate)) + field(5, 0, varint(quantity))
+            + field(6, 2, varint(len(packed)) + packed))
+
+
+def pulse_batch(seq, rate, count, ppr, idx):
+    packed = b"".join(varint(i) for i in idx)
+    return (string(1, "t1") + field(2, 0, varint(seq)) + field(3, 0, varint(seq * 10**9))
+            + field(4, 1, struct.pack("<d", rate)) + field(5, 0, varint(count))
+            + field(6, 0, varint(ppr)) + field(7, 2, varint(len(packed)) + packed))
+
+
+def main():
+    exe = sys.argv[1]
+    with tempfile.TemporaryDirectory() as tmp:
+        def sim(name, *args):
+            p = os.path.join(tmp, name)
+            subprocess.run([exe, "simulate", "--snr-db", "20", "--quiet", *args, "--out", p],
+                           check=True)
+            with open(p, "rb") as f:
+                return f.read()
+        put("wav", "simulated.wav", sim("s.wav", "--samples", "300"))
+        put("wav", "simulated-two-faults.wav",
+            sim("f.wav", "--samples", "200", "--fault", "housing_pin:discs=3:severity=0.5"))
+        csv = sim("s.csv", "--samples", "60")
+        put("csv", "simulated.csv", csv)
+        rows = [l.split(",") for l in sim("b.csv", "--samples", "256").decode().splitlines()[1:]]
+    accel = [float(r[1]) for r in rows]
+    angle = [float(r[2]) for r in rows]
+    # 16-bit PCM, two channels, no channel names (needs --channels: odd first byte).
+    pcm = b"".join(struct.pack("<hh", int(a * 3000), int(b * 5000)) for a, b in zip(accel, angle))
+    fmt = struct.pack("<HHIIHH", 1, 2, 20000, 80000, 4, 16)
+    wav16 = (b"RIFF" + struct.pack("<I", 36 + len(pcm)) + b"WAVEfmt " + struct.pack("<I", 16)
+             + fmt + b"data" + struct.pack("<I", len(pcm)) + pcm)
+    put("wav", "pcm16-two-channels.wav", b"\x01\x00" + wav16)
+    # The attacker's file: 8-bit mono PCM whose data chunk claims 0xFFFFFFF0 bytes.
+    body = bytes(i % 251 for i in range(3000))
+    fmt8 = struct.pack("<HHIIHH", 1, 1, 8000, 8000, 1, 8)
+    put("wav", "huge-data-chunk-8bit.wav",
+        b"\x01\x00RIFF" + struct.pack("<I", 0xFFFFFFF0) + b"WAVEfmt " + struct.pack("<I", 16)
+        + fmt8 + b"data" + struct.pack("<I", 0xFFFFFFF0) + body)
+
+    put("ingest", "accel-a1.pb", b"\x00" + sample_batch(1, 20000.0, 1, accel))
+    put("ingest", "angle.pb", b"\x02" + sample_batch(1, 20000.0, 0, angle))
+    put("ingest", "torque.pb", b"\x03" + sample_batch(1, 20000.0, 2, [9.0] * 64))
+    put("ingest", "tacho.pb", b"\x04" + pulse_batch(1, 20000.0, 256, 1, [3, 120, 250]))
+
+    ack = string(1, "drive1") + string(2, "housing_pin") + string(3, "operator") \
+        + string(4, "checked") + field(5, 0, varint(1_700_000_000 * 10**9))
+    put("ack", "protobuf.pb", b"\x00" + ack)
+    put("ack", "json.json", b"\x01" + b'{"indicator": "housing_pin", "operator": "op"}')
+    put("ack", "empty-json.json", b"\x02{}")
+
+    def repo(p):
+        with open(os.path.join(ROOT, p), "rb") as f:
+            return f.read()
+    put("config", "cyclomon.toml", repo("configs/cyclomon.toml")
+        + b"\x00ANALYSIS__OVERLAP=0.25\nZENOH__LISTEN=tcp/127.0.0.1:7447,tcp/[::1]:7447\n")
+    put("drive", "fca25g29.toml", repo("configs/drives/fca25g29.toml"))
+    put("scenario", "table2.toml", repo("configs/scenarios/table2.toml"))
+    put("scenario", "table3.toml", repo("configs/scenarios/table3.toml"))
+    put("scenario", "profile-csv.toml",
+        b'[profile]\nkind = "csv"\nfile = "speed.csv"\n\x00time_s,speed_hz\n0,4\n5,6\n10,4\n')
+
+
+main()
