@@ -345,27 +345,32 @@ pub fn parse_csv(data: &[u8], path: &Path, fs: Option<f64>) -> Result<Recording,
     let ncols = names.len();
     let bounded: Vec<bool> = roles.iter().map(|r| *r != Role::Ignore).collect();
     let bounded = &bounded;
-    let results: Vec<Result<Vec<Vec<f64>>, ChunkError>> = std::thread::scope(|s| {
-        let handles: Vec<_> = bounds
-            .windows(2)
-            .map(|w| {
-                let (a, b) = (w[0], w[1]);
-                s.spawn(move || parse_chunk(&body[a..b], a, bounded))
-            })
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| {
-                h.join().unwrap_or_else(|_| {
-                    Err(ChunkError {
-                        offset: 0,
-                        column: 0,
-                        message: "parser thread failed".into(),
+    let results: Vec<Result<Vec<Vec<f64>>, ChunkError>> = if threads == 1 {
+        // A small file: no thread to start.
+        vec![parse_chunk(body, 0, bounded)]
+    } else {
+        std::thread::scope(|s| {
+            let handles: Vec<_> = bounds
+                .windows(2)
+                .map(|w| {
+                    let (a, b) = (w[0], w[1]);
+                    s.spawn(move || parse_chunk(&body[a..b], a, bounded))
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join().unwrap_or_else(|_| {
+                        Err(ChunkError {
+                            offset: 0,
+                            column: 0,
+                            message: "parser thread failed".into(),
+                        })
                     })
                 })
-            })
-            .collect()
-    });
+                .collect()
+        })
+    };
     let mut cols: Vec<Vec<f64>> = vec![Vec::new(); ncols];
     for r in results {
         match r {
