@@ -303,7 +303,10 @@ fn check_ack(
 /// An acknowledgement payload: protobuf `Acknowledgement` or JSON `{"machine": …,
 /// "indicator": …, "operator": …}`. Returns (machine, indicator or `None` for every latched
 /// one, operator), the machine and operator possibly empty.
-fn parse_ack(encoding: &str, payload: &[u8]) -> Result<(String, Option<String>, String), String> {
+pub fn parse_ack(
+    encoding: &str,
+    payload: &[u8],
+) -> Result<(String, Option<String>, String), String> {
     if encoding.starts_with("application/json") || encoding.starts_with("text/json") {
         let v: serde_json::Value = serde_json::from_slice(payload)
             .map_err(|e| format!("acknowledgement: not valid JSON: {e}"))?;
