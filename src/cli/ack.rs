@@ -16,9 +16,8 @@ use cyclomon::service::keys::Topics;
 use cyclomon::service::proto::{
     Acknowledgement, AcknowledgementResult, AlarmHistory, AlarmJson, names,
 };
-use cyclomon::service::{clock, logging, session};
+use cyclomon::service::{clock, logging, probe, session};
 use prost::Message;
-use zenoh::query::QueryTarget;
 
 #[derive(Debug, clap::Args)]
 pub struct AckArgs {
@@ -68,50 +67,12 @@ pub struct HistoryArgs {
     timeout_s: f64,
 }
 
+/// Longest single query round of `ack` and `history`.
+const ASK_ROUND: Duration = Duration::from_secs(2);
+
 /// One machine id, checked (no wildcard: `*` is refused like any other bad id).
 fn one_machine(m: &str) -> Result<&str, CliError> {
     super::machine_selector(Some(m))
-}
-
-/// Queries `key` with `payload` until a reply comes or `wait` has passed (a route to a
-/// daemon that just started may take a moment); the replies' (encoding, bytes) or error
-/// texts.
-async fn ask(
-    session: &zenoh::Session,
-    key: &str,
-    payload: Option<(Vec<u8>, zenoh::bytes::Encoding)>,
-    wait: Duration,
-) -> Result<Vec<Result<(String, Vec<u8>), String>>, CliError> {
-    let deadline = std::time::Instant::now() + wait;
-    loop {
-        let left = deadline.saturating_duration_since(std::time::Instant::now());
-        let mut get = session
-            .get(key)
-            .target(QueryTarget::All)
-            .timeout(left.min(Duration::from_secs(2)));
-        if let Some((bytes, enc)) = &payload {
-            get = get.payload(bytes.clone()).encoding(enc.clone());
-        }
-        let replies = get
-            .await
-            .map_err(|e| CliError::runtime(format!("cannot query {key}: {e}")))?;
-        let mut out = Vec::new();
-        while let Ok(r) = replies.recv_async().await {
-            out.push(match r.result() {
-                Ok(s) => Ok((s.encoding().to_string(), s.payload().to_bytes().to_vec())),
-                Err(e) => Err(e
-                    .payload()
-                    .try_to_string()
-                    .map(|s| s.to_string())
-                    .unwrap_or_else(|e| e.to_string())),
-            });
-        }
-        // An acknowledgement is sent once: a second round could apply it twice.
-        if !out.is_empty() || payload.is_some() || std::time::Instant::now() >= deadline {
-            return Ok(out);
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
 }
 
 pub fn run_ack(args: AckArgs) -> Result<(), CliError> {
@@ -148,7 +109,9 @@ pub fn run_ack(args: AckArgs) -> Result<(), CliError> {
             ack.encode_to_vec(),
             protobuf_encoding(names::ACKNOWLEDGEMENT),
         );
-        let r = ask(&session, &key, Some(payload), wait).await;
+        let r = probe::query(&session, &key, Some(payload), wait, ASK_ROUND)
+            .await
+            .map_err(CliError::runtime);
         let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
         r
     })?;
@@ -208,7 +171,9 @@ pub fn run_history(args: HistoryArgs) -> Result<(), CliError> {
     let rt = session::runtime()?;
     let replies = rt.block_on(async {
         let session = session::open(config).await?;
-        let r = ask(&session, &key, None, wait).await;
+        let r = probe::query(&session, &key, None, wait, ASK_ROUND)
+            .await
+            .map_err(CliError::runtime);
         let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
         r
     })?;

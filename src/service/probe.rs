@@ -47,6 +47,55 @@ pub async fn alive_instances(session: &Session, topics: &Topics, wait: Duration)
     }
 }
 
+/// One reply as it came: (encoding, payload), or the text of an error reply.
+pub type RawReply = Result<(String, Vec<u8>), String>;
+
+/// Queries `key` (with `payload`, if any) in rounds of at most `round` until a reply comes
+/// or `wait` has passed: a route to a daemon that just started may take a moment. A query
+/// with a payload goes out once (an acknowledgement sent twice could apply twice).
+pub async fn query(
+    session: &Session,
+    key: &str,
+    payload: Option<(Vec<u8>, zenoh::bytes::Encoding)>,
+    wait: Duration,
+    round: Duration,
+) -> Result<Vec<RawReply>, String> {
+    let deadline = Instant::now() + wait;
+    loop {
+        let this_round = deadline
+            .saturating_duration_since(Instant::now())
+            .min(round);
+        let started = Instant::now();
+        let mut get = session
+            .get(key)
+            .target(QueryTarget::All)
+            .timeout(this_round);
+        if let Some((bytes, enc)) = &payload {
+            get = get.payload(bytes.clone()).encoding(enc.clone());
+        }
+        let replies = get.await.map_err(|e| format!("cannot query {key}: {e}"))?;
+        let mut out = Vec::new();
+        while let Ok(reply) = replies.recv_async().await {
+            out.push(match reply.result() {
+                Ok(s) => Ok((s.encoding().to_string(), s.payload().to_bytes().to_vec())),
+                Err(e) => Err(e
+                    .payload()
+                    .try_to_string()
+                    .map(|s| s.to_string())
+                    .unwrap_or_else(|e| e.to_string())),
+            });
+        }
+        if !out.is_empty() || payload.is_some() || Instant::now() >= deadline {
+            return Ok(out);
+        }
+        // Do not spin when the round ended early (no route yet).
+        let spent = started.elapsed();
+        if spent < this_round {
+            tokio::time::sleep((this_round - spent).min(Duration::from_millis(100))).await;
+        }
+    }
+}
+
 /// Status replies to `key` (a machine's status key or the wildcard), waiting at most
 /// `wait` for the first; replies that do not decode are reported through `skipped`.
 pub async fn statuses(
@@ -56,44 +105,22 @@ pub async fn statuses(
     mut skipped: impl FnMut(String),
 ) -> Result<Vec<Status>, String> {
     let deadline = Instant::now() + wait;
-    let mut out: Vec<Status> = Vec::new();
-    while out.is_empty() && Instant::now() < deadline {
-        let round = deadline
-            .saturating_duration_since(Instant::now())
-            .min(ROUND);
-        let started = Instant::now();
-        let replies = session
-            .get(key)
-            .target(QueryTarget::All)
-            .timeout(round)
-            .await
-            .map_err(|e| format!("cannot query {key}: {e}"))?;
-        while let Ok(reply) = replies.recv_async().await {
-            match reply.result() {
-                Ok(sample) => {
-                    let enc = sample.encoding().to_string();
-                    match decode_status(&enc, &sample.payload().to_bytes()) {
-                        Ok(s) => out.push(s),
-                        Err(e) => skipped(format!("a reply from {}: {e}", sample.key_expr())),
-                    }
-                }
-                Err(err) => skipped(format!(
-                    "an error reply: {}",
-                    err.payload()
-                        .try_to_string()
-                        .unwrap_or_else(|e| e.to_string().into())
-                )),
+    loop {
+        let left = deadline.saturating_duration_since(Instant::now());
+        let mut out = Vec::new();
+        for reply in query(session, key, None, left, ROUND).await? {
+            match reply {
+                Ok((enc, bytes)) => match decode_status(&enc, &bytes) {
+                    Ok(s) => out.push(s),
+                    Err(e) => skipped(format!("a reply on {key}: {e}")),
+                },
+                Err(e) => skipped(format!("an error reply: {e}")),
             }
         }
-        if out.is_empty() {
-            // Do not spin when the round ended early (no route yet).
-            let spent = started.elapsed();
-            if spent < round {
-                tokio::time::sleep((round - spent).min(Duration::from_millis(100))).await;
-            }
+        if !out.is_empty() || Instant::now() >= deadline {
+            return Ok(out);
         }
     }
-    Ok(out)
 }
 
 /// What the network says of one machine.
