@@ -103,8 +103,20 @@ def main():
     def repo(p):
         with open(os.path.join(ROOT, p), "rb") as f:
             return f.read()
-    put("config", "cyclomon.toml", repo("configs/cyclomon.toml")
+    # The configuration without its comments: every key and value, a fifth of the bytes
+    # (the loader's cost per input is its TOML parse; fuzzing comments finds nothing).
+    def keys_only(text):
+        return b"\n".join(l for l in text.splitlines()
+                           if l.strip() and not l.lstrip().startswith(b"#")) + b"\n"
+    put("config", "cyclomon.toml", keys_only(repo("configs/cyclomon.toml"))
         + b"\x00ANALYSIS__OVERLAP=0.25\nZENOH__LISTEN=tcp/127.0.0.1:7447,tcp/[::1]:7447\n")
+    put("config", "machine.toml",
+        b'[machines.m1]\ndrive = "fca25g29"\naccel_channels = ["a1", "a2"]\n'
+        b'torque_nm = 20\nspeed_min_hz = 1\nspeed_max_hz = 50\n'
+        b'\x00ALARMS__LATCHING=true\nMACHINES__M1__TORQUE_NM=x\n')
+    put("config", "types.toml",
+        b'[analysis]\nrevs_per_block = 87.5\nwindow = 3\n[thresholds]\nalert = "3 dB"\n'
+        b'danger = 2.0\n[zenoh]\nlisten = "tcp/0.0.0.0:7447"\n\x00INGEST__MAX_BATCH_SAMPLES=1e3\n')
     put("drive", "fca25g29.toml", repo("configs/drives/fca25g29.toml"))
     put("scenario", "table2.toml", repo("configs/scenarios/table2.toml"))
     put("scenario", "table3.toml", repo("configs/scenarios/table3.toml"))

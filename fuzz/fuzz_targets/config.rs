@@ -1,24 +1,17 @@
 //! The configuration loader (defaults + file + `CYCLOMON__*` variables) through its
-//! public entry point: the input is the file's TOML, then a NUL byte, then variables,
-//! one `KEY=VALUE` a line (`CYCLOMON__` is prefixed to keys that lack it).
+//! in-memory entry point `load_from_str`, the path `load` takes once it has read the
+//! file. The input is the file's TOML, then a NUL byte, then variables, one `KEY=VALUE`
+//! a line (`CYCLOMON__` is prefixed to keys that lack it).
 #![no_main]
 
 #[path = "bound.rs"]
 mod bound;
 
 use std::collections::HashMap;
-use std::path::PathBuf;
-use std::sync::OnceLock;
+use std::path::Path;
 
-use cyclomon::service::config::load_with_env;
+use cyclomon::service::config::load_from_str;
 use libfuzzer_sys::fuzz_target;
-
-fn file() -> &'static PathBuf {
-    static FILE: OnceLock<PathBuf> = OnceLock::new();
-    FILE.get_or_init(|| {
-        std::env::temp_dir().join(format!("cyclomon-fuzz-config-{}.toml", std::process::id()))
-    })
-}
 
 fuzz_target!(|data: &[u8]| {
     let (toml, vars) = match data.iter().position(|&b| b == 0) {
@@ -36,7 +29,9 @@ fuzz_target!(|data: &[u8]| {
             env.insert(k, v.to_owned());
         }
     }
-    if std::fs::write(file(), toml).is_ok() {
-        let _ = load_with_env(Some(file()), &env);
+    // The loader reads a file as UTF-8 text; bytes that are not are refused before it
+    // parses (a read error), so only text reaches it here too.
+    if let Ok(text) = std::str::from_utf8(toml) {
+        let _ = load_from_str(text, Path::new("fuzz.toml"), &env);
     }
 });

@@ -55,17 +55,59 @@ fn origin(file: Option<&Path>) -> String {
     file.map_or_else(|| "defaults".to_string(), |p| p.display().to_string())
 }
 
+/// Like [`load_with_env`], with the file's text given instead of read: `origin` is the
+/// path the text came from (errors name it, relative paths in it are relative to its
+/// directory). The fuzz target and tools that hold a configuration in memory use this.
+pub fn load_from_str(
+    text: &str,
+    origin_path: &Path,
+    env: &HashMap<String, String>,
+) -> Result<Settings, ConfigError> {
+    let raw = load_raw_from(Some((text, origin_path)), env)?;
+    validate(&raw).map_err(|problems| ConfigError::Invalid {
+        origin: origin(Some(origin_path)),
+        problems,
+    })
+}
+
+/// The embedded defaults as a TOML tree, parsed once per process (they never change, and
+/// parsing them is most of the cost of a load).
+fn default_tree() -> Result<&'static Table, String> {
+    static TREE: std::sync::OnceLock<Result<Table, String>> = std::sync::OnceLock::new();
+    TREE.get_or_init(|| toml::from_str(DEFAULT_CONFIG_TOML).map_err(|e| e.to_string()))
+        .as_ref()
+        .map_err(Clone::clone)
+}
+
 /// Merges the layers and deserialises every section, collecting structural problems.
 pub fn load_raw(
     file: Option<&Path>,
     env: &HashMap<String, String>,
 ) -> Result<RawConfig, ConfigError> {
+    match file {
+        Some(p) => {
+            let text = std::fs::read_to_string(p).map_err(|source| ConfigError::Read {
+                path: p.to_path_buf(),
+                source,
+            })?;
+            load_raw_from(Some((&text, p)), env)
+        }
+        None => load_raw_from(None, env),
+    }
+}
+
+/// [`load_raw`] on the file's text (and the path it came from), if any.
+fn load_raw_from(
+    file_text: Option<(&str, &Path)>,
+    env: &HashMap<String, String>,
+) -> Result<RawConfig, ConfigError> {
+    let file = file_text.map(|(_, p)| p);
     let invalid = |problems: Vec<Problem>| ConfigError::Invalid {
         origin: origin(file),
         problems,
     };
-    let defaults: Table = toml::from_str(DEFAULT_CONFIG_TOML)
-        .map_err(|e| invalid(vec![Problem::new("<defaults>", e.to_string())]))?;
+    let defaults: &Table =
+        default_tree().map_err(|e| invalid(vec![Problem::new("<defaults>", e)]))?;
     let example_machine = defaults
         .get("machines")
         .and_then(|m| m.get(EXAMPLE_MACHINE))
@@ -75,12 +117,8 @@ pub fn load_raw(
 
     let mut problems = Vec::new();
     let mut merged = defaults.clone();
-    if let Some(p) = file {
-        let text = std::fs::read_to_string(p).map_err(|source| ConfigError::Read {
-            path: p.to_path_buf(),
-            source,
-        })?;
-        let user: Table = toml::from_str(&text)
+    if let Some((text, _)) = file_text {
+        let user: Table = toml::from_str(text)
             .map_err(|e| invalid(vec![Problem::new("<file>", e.to_string().trim_end())]))?;
         // A file with its own machines replaces the example machine instead of adding to it.
         if user.contains_key("machines") {
@@ -88,7 +126,7 @@ pub fn load_raw(
         }
         merge(&mut merged, user);
     }
-    apply_environment(&mut merged, env, &defaults, &example_machine, &mut problems);
+    apply_environment(&mut merged, env, defaults, &example_machine, &mut problems);
     unknown_sections(&merged, &mut problems);
 
     let default_table = |name: &str| {
@@ -117,14 +155,14 @@ pub fn load_raw(
     let structural = !problems.is_empty();
     let built = (|| -> Result<RawConfig, Problem> {
         Ok(RawConfig {
-            zenoh: or_default(zenoh, "zenoh", &defaults)?,
-            ingest: or_default(ingest, "ingest", &defaults)?,
-            analysis: or_default(analysis, "analysis", &defaults)?,
-            thresholds: or_default(thresholds, "thresholds", &defaults)?,
-            alarms: or_default(alarms, "alarms", &defaults)?,
-            queues: or_default(queues, "queues", &defaults)?,
-            metrics: or_default(metrics, "metrics", &defaults)?,
-            logging: or_default(logging, "logging", &defaults)?,
+            zenoh: or_default(zenoh, "zenoh", defaults)?,
+            ingest: or_default(ingest, "ingest", defaults)?,
+            analysis: or_default(analysis, "analysis", defaults)?,
+            thresholds: or_default(thresholds, "thresholds", defaults)?,
+            alarms: or_default(alarms, "alarms", defaults)?,
+            queues: or_default(queues, "queues", defaults)?,
+            metrics: or_default(metrics, "metrics", defaults)?,
+            logging: or_default(logging, "logging", defaults)?,
             machines,
             base_dir,
         })
@@ -540,6 +578,22 @@ mod tests {
             Err(ConfigError::Invalid { problems, .. }) => Err(problems),
             Err(e) => panic!("{e}"),
         }
+    }
+
+    #[test]
+    fn text_in_memory_loads_as_the_same_file_does() {
+        let text = "[alarms]\nlatching = true\n";
+        let env = env_of(&[("CYCLOMON__ALARMS__HISTORY_LEN", "12")]);
+        let dir = tempfile::tempdir().expect("tmp");
+        let p = dir.path().join("c.toml");
+        std::fs::write(&p, text).expect("write");
+        let from_file = load_with_env(Some(&p), &env).expect("file loads");
+        let from_text = load_from_str(text, &p, &env).expect("text loads");
+        assert_eq!(format!("{from_file:?}"), format!("{from_text:?}"));
+        assert!(from_text.alarms.latching);
+        assert_eq!(from_text.alarms.history_len, 12);
+        let bad = load_from_str("[alarms]\nlatching = 3\n", &p, &env).unwrap_err();
+        assert!(bad.to_string().contains(&p.display().to_string()), "{bad}");
     }
 
     /// The one problem reported for `key`, asserting there is exactly one.

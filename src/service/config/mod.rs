@@ -47,7 +47,7 @@ mod validate;
 pub use crate::pipeline::settings::{
     AlarmSettings, AnalysisSettings, AngleSource, MachineSettings, ThresholdSettings, TorqueSource,
 };
-pub use load::{load, load_raw, load_with_env};
+pub use load::{load, load_from_str, load_raw, load_with_env};
 pub use raw::{
     RawAlarms, RawAnalysis, RawConfig, RawIngest, RawLogging, RawMachine, RawMetrics, RawQueues,
     RawThresholds, RawZenoh,
