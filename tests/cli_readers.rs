@@ -277,3 +277,125 @@ fn simulated_wav_reads_back_without_channels() {
     assert!(err.contains("3 channels but --channels names 2"), "{err}");
     assert!(Path::new(&wav).exists());
 }
+
+/// A simulated CSV rewritten as another tool would write it — semicolons, decimal commas,
+/// time in ms, acceleration in g, angle in degrees, names of its own — reads through
+/// `--column` to the same analysis as the original; `replay` and `identify` take the
+/// same flags, and wrong ones exit 64 naming the flag.
+#[test]
+fn a_foreign_csv_reads_through_the_column_map() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).to_str().unwrap().to_owned();
+    let (csv, de) = (p("x.csv"), p("de.csv"));
+    let (code, _, err) = cyclomon(&[
+        "simulate",
+        "--speed",
+        "10",
+        "--seconds",
+        "10",
+        "--snr-db",
+        "20",
+        "--quiet",
+        "--out",
+        &csv,
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next(),
+        Some("time_s,accel_m_s2,angle_rad,torque_nm"),
+        "the layout simulate writes"
+    );
+    let mut out = String::from("Zeit [ms];Beschl. [g];Winkel [deg];Moment\n");
+    for line in lines {
+        let v: Vec<f64> = line.split(',').map(|c| c.parse().unwrap()).collect();
+        let row = [v[0] * 1e3, v[1] / 9.806_65, v[2].to_degrees(), v[3]]
+            .map(|x| format!("{x:e}").replace('.', ","));
+        writeln!(out, "{}", row.join(";")).unwrap();
+    }
+    std::fs::write(&de, out).unwrap();
+    let map = [
+        "--column",
+        "time=Zeit [ms]:ms",
+        "--column",
+        "accel=Beschl. [g]:g",
+        "--column",
+        "angle=Winkel [deg]:deg",
+        "--column",
+        "torque=Moment",
+    ];
+    let json = |args: &[&str]| -> serde_json::Value {
+        let (code, out, err) = cyclomon(args);
+        assert_eq!(code, 0, "{args:?}: {err}");
+        serde_json::from_str(&out).unwrap()
+    };
+    let a = json(&["analyze", "--input", &csv, "--json"]);
+    let mut args = vec!["analyze", "--input", &de, "--json"];
+    args.extend(map);
+    let b = json(&args);
+    assert_eq!(a["input"]["samples"], b["input"]["samples"]);
+    assert_eq!(a["order_spectrum"]["blocks"], b["order_spectrum"]["blocks"]);
+    let close = |x: &serde_json::Value, y: &serde_json::Value, what: &str| {
+        let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+        assert!(
+            (x - y).abs() <= 1e-9 * x.abs().max(1e-12),
+            "{what}: {x} vs {y}"
+        );
+    };
+    close(
+        &a["input"]["sample_rate_hz"],
+        &b["input"]["sample_rate_hz"],
+        "rate",
+    );
+    close(&a["speed"]["mean_hz"], &b["speed"]["mean_hz"], "speed");
+    close(
+        &a["order_spectrum"]["overall_rms"],
+        &b["order_spectrum"]["overall_rms"],
+        "rms",
+    );
+    for (x, y) in a["peaks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(b["peaks"].as_array().unwrap())
+    {
+        assert_eq!(x["order"], y["order"]);
+        close(&x["amplitude_rms"], &y["amplitude_rms"], "peak");
+    }
+
+    // The same flags, wrong: a column the file lacks, a unit of another role, a bad role,
+    // mV without a sensitivity, CSV flags on a WAV.
+    for (flags, says) in [
+        (vec!["--column", "accel=Ch1:g"], "--column accel=Ch1: "),
+        (
+            vec!["--column", "angle=Winkel [deg]:g"],
+            "unit `g` is not one of angle's",
+        ),
+        (
+            vec!["--column", "speed=Winkel [deg]"],
+            "unknown role `speed`",
+        ),
+        (
+            vec!["--column", "accel=Beschl. [g]:mV"],
+            "needs the accelerometer's --sensitivity",
+        ),
+        (vec!["--delimiter", ":"], "allowed: , ; | tab"),
+    ] {
+        let mut args = vec!["analyze", "--input", &de];
+        args.extend(flags.iter().copied());
+        let (code, _, err) = cyclomon(&args);
+        assert_eq!(code, 64, "{flags:?}: {err}");
+        assert!(err.contains(says), "{flags:?}: {err}");
+    }
+    let (code, _, err) = cyclomon(&[
+        "identify",
+        "--input",
+        &de,
+        "--json",
+        "--column",
+        "accel=Ch1",
+    ]);
+    assert_eq!(code, 64, "{err}");
+    assert!(err.contains("has no column `Ch1`"), "{err}");
+}

@@ -37,7 +37,7 @@ use cyclomon::dsp::window::{Window, WindowKind};
 use cyclomon::error::CliError;
 use cyclomon::io::heatmap::write_order_map;
 use cyclomon::io::plot::{Chart, Marker, SeriesStyle, write_chart};
-use cyclomon::io::read::read_recording;
+use cyclomon::io::read::read_recording_with;
 use cyclomon::io::recording::{AccelChannel, Recording};
 use cyclomon::monitor::diagnosis::diagnose_orders;
 use cyclomon::monitor::{Calibration, Diagnosis, Level, OperatingPoint, Thresholds};
@@ -116,6 +116,8 @@ pub struct Args {
     /// WAV channel map, e.g. `accel,angle` (names: accel, accel_<ch>, angle, tacho, torque, -).
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
     channels: Option<Vec<String>>,
+    #[command(flatten)]
+    layout: flags::CsvLayoutArgs,
     /// Acceleration channel to analyse (the `<ch>` of `accel_<ch>_m_s2`); default: the first.
     #[arg(long, value_name = "NAME")]
     channel: Option<String>,
@@ -334,7 +336,9 @@ fn prepare(
             None => AngleUnit::Radians,
         };
         let angle = unwrap_all(raw, unit).map_err(|e| CliError::usage(e.to_string()))?;
-        if args.counts_per_rev.is_some() {
+        // A column mapped as `counts:N` was read as radians, but is a staircase too.
+        let counted = args.layout.layout().angle_counts_per_rev().is_some();
+        if args.counts_per_rev.is_some() || counted {
             // Counts are a staircase: interpolate through the instants they change.
             let (first, smooth) = smooth_count_angle(&angle, fs, 0.0).map_err(|e| {
                 CliError::data(format!("{input}: column `angle_rad` (counts): {e}"))
@@ -513,7 +517,12 @@ pub fn run(args: Args) -> Result<(), CliError> {
         thresholds.danger_factor = ratio(db);
     }
 
-    let rec = read_recording(&args.input, args.fs, args.channels.as_deref())?;
+    let rec = read_recording_with(
+        &args.input,
+        args.fs,
+        args.channels.as_deref(),
+        &args.layout.layout(),
+    )?;
     let fs = rec.sample_rate_hz;
     let input = args.input.display();
     let accel = match &args.channel {

@@ -148,3 +148,41 @@ mod tests {
         );
     }
 }
+
+/// The flags that describe a CSV recording that is not laid out as cyclomon's own
+/// (docs/reference.md §3, `io::layout`). Flattened into the commands that read recordings.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub(crate) struct CsvLayoutArgs {
+    /// CSV delimiter: `,` `;` `|` or `tab`; default: detected from the header.
+    #[arg(long, value_name = "CHAR", value_parser = cyclomon::io::layout::parse_delimiter)]
+    delimiter: Option<u8>,
+    /// CSV decimal mark: `.` or `,`; default: a comma when the delimiter is not one and
+    /// the first row holds a comma.
+    #[arg(long, value_name = "CHAR", value_parser = cyclomon::io::layout::parse_decimal)]
+    decimal: Option<u8>,
+    /// Column map, repeatable: ROLE=NAME[:UNIT] with ROLE time, accel, accel_<ch>, angle,
+    /// tacho or torque, e.g. `accel=Ch1:g`, `angle=Winkel:deg`, `angle=Enc:counts:4096`,
+    /// `time=t:ms`.
+    #[arg(long = "column", value_name = "ROLE=NAME[:UNIT]")]
+    columns: Vec<cyclomon::io::layout::ColumnMap>,
+    /// Accelerometer sensitivity [mV/g], for accel columns in mV or V.
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "MV_PER_G",
+        value_parser = real(Excluded(0.0), Included(1e6))
+    )]
+    sensitivity: Option<f64>,
+}
+
+impl CsvLayoutArgs {
+    /// The layout the flags give.
+    pub(crate) fn layout(&self) -> cyclomon::io::layout::CsvLayout {
+        cyclomon::io::layout::CsvLayout {
+            delimiter: self.delimiter,
+            decimal: self.decimal,
+            columns: self.columns.clone(),
+            sensitivity_mv_per_g: self.sensitivity,
+        }
+    }
+}

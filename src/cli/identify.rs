@@ -19,7 +19,7 @@ use cyclomon::dsp::angle::{AngleUnit, unwrap_all};
 use cyclomon::dsp::tacho::{angle_from_pulses, pulse_times};
 use cyclomon::error::CliError;
 use cyclomon::io::plot::{Chart, Marker, SeriesStyle, write_chart};
-use cyclomon::io::read::read_recording;
+use cyclomon::io::read::read_recording_with;
 use cyclomon::model::identify::{Fit, Identification, Identifier, Torque, healthy_skeleton};
 use serde_json::json;
 
@@ -44,6 +44,8 @@ pub struct Args {
     /// WAV channel map, e.g. `accel,angle,torque` (names: accel, accel_<ch>, angle, tacho, torque, -).
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
     channels: Option<Vec<String>>,
+    #[command(flatten)]
+    layout: super::flags::CsvLayoutArgs,
     /// Acceleration channel (the `<ch>` of `accel_<ch>_m_s2`); default: the first.
     #[arg(long, value_name = "NAME")]
     channel: Option<String>,
@@ -103,7 +105,12 @@ pub fn run(args: Args) -> Result<(), CliError> {
         Some(p) => cyclomon::io::read_drive(p)?,
         None => DriveGeometry::fca25g29(),
     };
-    let rec = read_recording(&args.input, args.fs, args.channels.as_deref())?;
+    let rec = read_recording_with(
+        &args.input,
+        args.fs,
+        args.channels.as_deref(),
+        &args.layout.layout(),
+    )?;
     let input = args.input.display();
     let fs = rec.sample_rate_hz;
     let accel = match &args.channel {

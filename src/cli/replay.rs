@@ -17,7 +17,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use cyclomon::error::CliError;
-use cyclomon::io::read::read_recording;
+use cyclomon::io::read::read_recording_with;
 use cyclomon::service::keys::Topics;
 use cyclomon::service::probe::{self, MachineView, StreamDelta};
 use cyclomon::service::source::{
@@ -80,6 +80,8 @@ pub struct Args {
     /// WAV channel map, e.g. accel,angle,torque.
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
     channels: Option<Vec<String>>,
+    #[command(flatten)]
+    layout: super::flags::CsvLayoutArgs,
     /// Sample rate [Hz] overriding the file's.
     #[arg(
         long,
@@ -111,7 +113,12 @@ pub struct Args {
 pub fn run(args: Args) -> Result<(), CliError> {
     let machine = args.publish.checked_machine()?;
     args.publish.checked_rate()?;
-    let rec = read_recording(&args.input, args.fs, args.channels.as_deref())?;
+    let rec = read_recording_with(
+        &args.input,
+        args.fs,
+        args.channels.as_deref(),
+        &args.layout.layout(),
+    )?;
     let tacho = args
         .tacho_ppr
         .or((rec.angle_rad.is_none() && rec.tacho_v.is_some()).then_some(1));

@@ -6,6 +6,7 @@
 //!   an embedded font (no system fonts needed).
 
 pub mod heatmap;
+pub mod layout;
 pub mod plot;
 pub mod read;
 pub mod recording;

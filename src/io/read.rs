@@ -21,6 +21,7 @@
 
 use std::path::{Path, PathBuf};
 
+use super::layout::{ColumnRole, CsvLayout, detect_decimal, detect_delimiter};
 use super::recording::{AccelChannel, Recording};
 use crate::error::{Classify, ExitCode};
 
@@ -49,7 +50,7 @@ pub enum ReadError {
     #[error("{path}: {message}")]
     Format { path: PathBuf, message: String },
     /// A command-line value the reader was given (`--fs`).
-    #[error("{flag} {value}: {message}")]
+    #[error("{flag}{}: {message}", if value.is_empty() { String::new() } else { format!(" {value}") })]
     Flag {
         flag: &'static str,
         value: String,
@@ -191,9 +192,28 @@ struct ChunkError {
     message: String,
 }
 
+/// A cell with a decimal comma, as the parser reads it (the comma made a point).
+fn with_point(cell: &[u8], buf: &mut Vec<u8>) {
+    buf.clear();
+    buf.extend(cell.iter().map(|&b| if b == b',' { b'.' } else { b }));
+}
+
+/// The delimiter and decimal mark of a file's rows.
+#[derive(Debug, Clone, Copy)]
+struct Marks {
+    delimiter: u8,
+    decimal: u8,
+}
+
 /// Parses the rows in `data` (whole lines) into one vector per column.
 /// `bounded[c]`: column `c` holds data, whose magnitude must not exceed [`MAX_ABS_VALUE`].
-fn parse_chunk(data: &[u8], base: usize, bounded: &[bool]) -> Result<Vec<Vec<f64>>, ChunkError> {
+fn parse_chunk(
+    data: &[u8],
+    base: usize,
+    bounded: &[bool],
+    marks: Marks,
+) -> Result<Vec<Vec<f64>>, ChunkError> {
+    let mut buf = Vec::new();
     let ncols = bounded.len();
     // A row takes at least two bytes a cell, so this is never more than the bytes present
     // (8 bytes a value): `ncols * rows_guess * 8 <= data.len() + 8 * ncols`.
@@ -205,7 +225,7 @@ fn parse_chunk(data: &[u8], base: usize, bounded: &[bool]) -> Result<Vec<Vec<f64
         let line = &data[pos..end];
         if !trim(line).is_empty() {
             let mut c = 0;
-            for cell in line.split(|&b| b == b',') {
+            for cell in line.split(|&b| b == marks.delimiter) {
                 if c >= ncols {
                     return Err(ChunkError {
                         offset: base + pos,
@@ -213,7 +233,13 @@ fn parse_chunk(data: &[u8], base: usize, bounded: &[bool]) -> Result<Vec<Vec<f64
                         message: format!("more cells than the {ncols} columns of the header"),
                     });
                 }
-                match parse_number(cell) {
+                let number = if marks.decimal == b',' {
+                    with_point(cell, &mut buf);
+                    parse_number(&buf)
+                } else {
+                    parse_number(cell)
+                };
+                match number {
                     Some(v) if v.is_finite() && !(bounded[c] && v.abs() > MAX_ABS_VALUE) => {
                         cols[c].push(v)
                     }
@@ -261,15 +287,69 @@ fn parse_chunk(data: &[u8], base: usize, bounded: &[bool]) -> Result<Vec<Vec<f64
 
 /// Reads a CSV recording. `fs` overrides the sample rate (then `time_s` may be absent).
 pub fn read_csv(path: &Path, fs: Option<f64>) -> Result<Recording, ReadError> {
+    read_csv_with(path, fs, &CsvLayout::default())
+}
+
+/// Reads a CSV recording of the given layout (delimiter, decimal mark, column map).
+pub fn read_csv_with(
+    path: &Path,
+    fs: Option<f64>,
+    layout: &CsvLayout,
+) -> Result<Recording, ReadError> {
+    layout.check().map_err(|message| ReadError::Flag {
+        flag: "--column",
+        value: String::new(),
+        message,
+    })?;
     let data = std::fs::read(path).map_err(|source| ReadError::Io {
         path: path.to_owned(),
         source,
     })?;
-    parse_csv(&data, path, fs)
+    parse_csv_with(&data, path, fs, layout)
 }
 
 /// Parses CSV bytes (see [`read_csv`]); `path` only names the source in errors.
 pub fn parse_csv(data: &[u8], path: &Path, fs: Option<f64>) -> Result<Recording, ReadError> {
+    parse_csv_with(data, path, fs, &CsvLayout::default())
+}
+
+/// The role a header name has under `layout`: a mapped name takes its role; a default
+/// name (`time_s`, `accel_<ch>_m_s2`, …) takes its own unless the map gives that role
+/// to another column.
+fn role_of(name: &str, layout: &CsvLayout) -> Option<ColumnRole> {
+    if let Some(m) = layout.columns.iter().find(|m| m.name == name) {
+        return Some(m.role.clone());
+    }
+    let role = match name {
+        "time_s" => ColumnRole::Time,
+        "angle_rad" => ColumnRole::Angle,
+        "tacho_v" => ColumnRole::Tacho,
+        "torque_nm" => ColumnRole::Torque,
+        "accel_m_s2" => ColumnRole::Accel(String::new()),
+        n if n.starts_with("accel_") && n.ends_with("_m_s2") && n.len() > 11 => {
+            ColumnRole::Accel(n[6..n.len() - 5].to_owned())
+        }
+        _ => return None,
+    };
+    layout.map_of(&role).is_none().then_some(role)
+}
+
+/// A header cell: trimmed, without surrounding double quotes.
+fn header_name(cell: &str) -> String {
+    let t = cell.trim();
+    t.strip_prefix('"')
+        .and_then(|t| t.strip_suffix('"'))
+        .unwrap_or(t)
+        .to_owned()
+}
+
+/// Parses CSV bytes of the given layout (see [`read_csv_with`]).
+pub fn parse_csv_with(
+    data: &[u8],
+    path: &Path,
+    fs: Option<f64>,
+    layout: &CsvLayout,
+) -> Result<Recording, ReadError> {
     let p = || path.to_owned();
     check_fs_flag(fs)?;
     let data = data.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(data);
@@ -279,25 +359,63 @@ pub fn parse_csv(data: &[u8], path: &Path, fs: Option<f64>) -> Result<Recording,
         line: 1,
         message: "the header is not UTF-8".into(),
     })?;
-    let names: Vec<String> = header.split(',').map(|s| s.trim().to_owned()).collect();
+    let delimiter = layout
+        .delimiter
+        .unwrap_or_else(|| detect_delimiter(header.as_bytes()));
+    let decimal = layout.decimal.unwrap_or_else(|| {
+        let rest = &data[(header_end + 1).min(data.len())..];
+        let row_end = memchr::memchr(b'\n', rest).unwrap_or(rest.len());
+        detect_decimal(delimiter, &rest[..row_end])
+    });
+    if delimiter == decimal {
+        return Err(ReadError::Flag {
+            flag: "--decimal",
+            value: (decimal as char).to_string(),
+            message: format!(
+                "{}: the delimiter is `{}` too; give another --delimiter",
+                path.display(),
+                delimiter as char
+            ),
+        });
+    }
+    let marks = Marks { delimiter, decimal };
+    let names: Vec<String> = header.split(delimiter as char).map(header_name).collect();
+    for m in &layout.columns {
+        if !names.contains(&m.name) {
+            return Err(ReadError::Flag {
+                flag: "--column",
+                value: format!("{}={}", m.role, m.name),
+                message: format!(
+                    "{} has no column `{}`; its header has: {}",
+                    path.display(),
+                    m.name,
+                    names.join(", ")
+                ),
+            });
+        }
+    }
     let mut accel_names = Vec::new();
     let mut roles = Vec::with_capacity(names.len());
+    let mut factors = Vec::with_capacity(names.len());
     for name in &names {
-        let role = match name.as_str() {
-            "time_s" => Role::Time,
-            "angle_rad" => Role::Angle,
-            "tacho_v" => Role::Tacho,
-            "torque_nm" => Role::Torque,
-            "accel_m_s2" => {
-                accel_names.push(String::new());
+        let role = match role_of(name, layout) {
+            Some(ColumnRole::Time) => Role::Time,
+            Some(ColumnRole::Angle) => Role::Angle,
+            Some(ColumnRole::Tacho) => Role::Tacho,
+            Some(ColumnRole::Torque) => Role::Torque,
+            Some(ColumnRole::Accel(ch)) => {
+                accel_names.push(ch);
                 Role::Accel(accel_names.len() - 1)
             }
-            n if n.starts_with("accel_") && n.ends_with("_m_s2") && n.len() > 11 => {
-                accel_names.push(n[6..n.len() - 5].to_owned());
-                Role::Accel(accel_names.len() - 1)
-            }
-            _ => Role::Ignore,
+            None => Role::Ignore,
         };
+        factors.push(
+            layout
+                .columns
+                .iter()
+                .find(|m| &m.name == name)
+                .map_or(1.0, |m| layout.factor_for(m)),
+        );
         if role != Role::Ignore && roles.contains(&role) {
             return Err(ReadError::Line {
                 path: p(),
@@ -312,7 +430,8 @@ pub fn parse_csv(data: &[u8], path: &Path, fs: Option<f64>) -> Result<Recording,
             path: p(),
             line: 1,
             message: format!(
-                "missing column `accel_m_s2` (or `accel_<channel>_m_s2`); the header has: {}",
+                "missing column `accel_m_s2` (or `accel_<channel>_m_s2`, or name it with \
+                 --column accel=NAME[:UNIT]); the header has: {}",
                 names.join(", ")
             ),
         });
@@ -321,7 +440,9 @@ pub fn parse_csv(data: &[u8], path: &Path, fs: Option<f64>) -> Result<Recording,
         return Err(ReadError::Line {
             path: p(),
             line: 1,
-            message: "missing column `time_s` (or give the sample rate with --fs)".into(),
+            message: "missing column `time_s` (name it with --column time=NAME[:UNIT], or \
+                      give the sample rate with --fs)"
+                .into(),
         });
     }
     let body_start = (header_end + 1).min(data.len());
@@ -347,14 +468,14 @@ pub fn parse_csv(data: &[u8], path: &Path, fs: Option<f64>) -> Result<Recording,
     let bounded = &bounded;
     let results: Vec<Result<Vec<Vec<f64>>, ChunkError>> = if threads == 1 {
         // A small file: no thread to start.
-        vec![parse_chunk(body, 0, bounded)]
+        vec![parse_chunk(body, 0, bounded, marks)]
     } else {
         std::thread::scope(|s| {
             let handles: Vec<_> = bounds
                 .windows(2)
                 .map(|w| {
                     let (a, b) = (w[0], w[1]);
-                    s.spawn(move || parse_chunk(&body[a..b], a, bounded))
+                    s.spawn(move || parse_chunk(&body[a..b], a, bounded, marks))
                 })
                 .collect();
             handles
@@ -402,6 +523,11 @@ pub fn parse_csv(data: &[u8], path: &Path, fs: Option<f64>) -> Result<Recording,
             }
         }
     }
+    for (c, &f) in cols.iter_mut().zip(&factors) {
+        if f != 1.0 {
+            c.iter_mut().for_each(|v| *v *= f);
+        }
+    }
     let n = cols.first().map_or(0, Vec::len);
     if n == 0 {
         return Err(ReadError::Format {
@@ -410,6 +536,7 @@ pub fn parse_csv(data: &[u8], path: &Path, fs: Option<f64>) -> Result<Recording,
         });
     }
     let col = |role: Role| roles.iter().position(|r| *r == role);
+    let time_name = col(Role::Time).map_or_else(|| "time_s".to_owned(), |i| names[i].clone());
     let time = col(Role::Time).map(|i| std::mem::take(&mut cols[i]));
     let start_s = time.as_ref().map_or(0.0, |t| t[0]);
     let sample_rate_hz = match fs {
@@ -428,7 +555,7 @@ pub fn parse_csv(data: &[u8], path: &Path, fs: Option<f64>) -> Result<Recording,
                     path: p(),
                     line: n + 1,
                     column: col(Role::Time).map_or(0, |c| c + 1),
-                    name: "time_s".into(),
+                    name: time_name.clone(),
                     message: format!("time does not increase ({} → {})", t[0], t[n - 1]),
                 });
             }
@@ -438,7 +565,7 @@ pub fn parse_csv(data: &[u8], path: &Path, fs: Option<f64>) -> Result<Recording,
                 return Err(ReadError::Format {
                     path: p(),
                     message: format!(
-                        "column {time_col} (`time_s`) goes from {} s to {} s in {n} rows: a \
+                        "column {time_col} (`{time_name}`) goes from {} s to {} s in {n} rows: a \
                          sample rate of {} Hz; allowed {MIN_SAMPLE_RATE_HZ} Hz to \
                          {MAX_SAMPLE_RATE_HZ} Hz (or give the true rate with --fs)",
                         num(t[0]),
@@ -455,7 +582,7 @@ pub fn parse_csv(data: &[u8], path: &Path, fs: Option<f64>) -> Result<Recording,
                         path: p(),
                         line: i + 2,
                         column: col(Role::Time).map_or(0, |c| c + 1),
-                        name: "time_s".into(),
+                        name: time_name.clone(),
                         message: format!(
                             "non-uniform time: {ti} s where uniform sampling at {fs:.6} Hz puts {expect} s"
                         ),
@@ -858,11 +985,34 @@ pub fn read_recording(
     fs: Option<f64>,
     channels: Option<&[String]>,
 ) -> Result<Recording, ReadError> {
+    read_recording_with(path, fs, channels, &CsvLayout::default())
+}
+
+/// Like [`read_recording`], a CSV of the given layout (`--delimiter`, `--decimal`,
+/// `--column`, `--sensitivity`). A layout other than the default is refused for a WAV
+/// (which names its channels with `--channels`).
+pub fn read_recording_with(
+    path: &Path,
+    fs: Option<f64>,
+    channels: Option<&[String]>,
+    layout: &CsvLayout,
+) -> Result<Recording, ReadError> {
     check_fs_flag(fs)?;
     let is_wav = path
         .extension()
         .and_then(|e| e.to_str())
         .is_some_and(|e| e.eq_ignore_ascii_case("wav"));
+    if is_wav && *layout != CsvLayout::default() {
+        return Err(ReadError::Flag {
+            flag: "--column",
+            value: String::new(),
+            message: format!(
+                "{}: --delimiter, --decimal, --column and --sensitivity are for CSV files; \
+                 a WAV names its channels with --channels",
+                path.display()
+            ),
+        });
+    }
     if is_wav {
         let mut r = read_wav(path, channels)?;
         if let Some(f) = fs {
@@ -870,7 +1020,7 @@ pub fn read_recording(
         }
         Ok(r)
     } else {
-        read_csv(path, fs)
+        read_csv_with(path, fs, layout)
     }
 }
 
@@ -1162,5 +1312,118 @@ mod tests {
         crate::io::write::write_wav_to(&rec, &mut bytes).unwrap();
         let back = parse_wav(&bytes, Path::new("w"), None).unwrap();
         assert_eq!(back, rec);
+    }
+
+    fn layout(columns: &[&str]) -> CsvLayout {
+        CsvLayout {
+            columns: columns.iter().map(|c| c.parse().unwrap()).collect(),
+            ..CsvLayout::default()
+        }
+    }
+
+    #[test]
+    fn a_german_csv_reads_through_its_column_map() {
+        // Semicolons, decimal commas, a time in ms, acceleration in g, an angle in degrees.
+        let csv = "Zeit;Kanal 1;Winkel;Notiz\n0;0,5;0;1\n0,5;-1,0;90;2\n1;0,25;180;3\n";
+        let l = layout(&["time=Zeit:ms", "accel=Kanal 1:g", "angle=Winkel:deg"]);
+        let r = parse_csv_with(csv.as_bytes(), Path::new("de.csv"), None, &l).unwrap();
+        assert!(
+            (r.sample_rate_hz - 2000.0).abs() < 1e-9,
+            "{}",
+            r.sample_rate_hz
+        );
+        let g = super::super::layout::STANDARD_GRAVITY;
+        assert_eq!(r.accel[0].values, vec![0.5 * g, -g, 0.25 * g]);
+        let a = r.angle_rad.unwrap();
+        assert!((a[1] - std::f64::consts::FRAC_PI_2).abs() < 1e-15);
+        assert!((a[2] - std::f64::consts::PI).abs() < 1e-15);
+    }
+
+    #[test]
+    fn tabs_and_counts_and_millivolts_convert() {
+        let csv = "t\tacc\tenc\n0\t100\t0\n0.001\t-50\t1024\n";
+        let mut l = layout(&["time=t", "accel=acc:mV", "angle=enc:counts:4096"]);
+        l.sensitivity_mv_per_g = Some(100.0);
+        let r = parse_csv_with(csv.as_bytes(), Path::new("t.csv"), None, &l).unwrap();
+        let g = super::super::layout::STANDARD_GRAVITY;
+        assert!((r.accel[0].values[0] - g).abs() < 1e-12);
+        assert!((r.accel[0].values[1] + 0.5 * g).abs() < 1e-12);
+        let a = r.angle_rad.unwrap();
+        assert!((a[1] - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        assert_eq!(l.angle_counts_per_rev(), Some(4096.0));
+    }
+
+    #[test]
+    fn a_map_replaces_the_default_name_of_its_role_only() {
+        // `accel_m_s2` is there but the map gives the role to `raw`; `angle_rad` keeps its role.
+        let csv = "time_s,accel_m_s2,raw,angle_rad\n0,1,2,0\n0.5,1,3,1\n";
+        let r = parse_csv_with(
+            csv.as_bytes(),
+            Path::new("m.csv"),
+            None,
+            &layout(&["accel=raw"]),
+        )
+        .unwrap();
+        assert_eq!(r.accel.len(), 1);
+        assert_eq!(r.accel[0].values, vec![2.0, 3.0]);
+        assert_eq!(r.angle_rad, Some(vec![0.0, 1.0]));
+    }
+
+    #[test]
+    fn layout_errors_name_the_flag_and_the_columns() {
+        let csv = "Zeit;Kanal 1\n0;1\n1;2\n";
+        let e = parse_csv_with(
+            csv.as_bytes(),
+            Path::new("de.csv"),
+            None,
+            &layout(&["accel=Ch1"]),
+        )
+        .unwrap_err();
+        let m = e.to_string();
+        assert!(
+            m.contains("--column accel=Ch1") && m.contains("Zeit, Kanal 1"),
+            "{m}"
+        );
+        assert_eq!(e.exit_code(), ExitCode::Usage);
+        // Without a map the file has no acceleration column: the message says how to name one.
+        let e = parse_csv_with(
+            csv.as_bytes(),
+            Path::new("de.csv"),
+            None,
+            &CsvLayout::default(),
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("--column accel=NAME"), "{e}");
+        // A comma for both marks.
+        let l = CsvLayout {
+            delimiter: Some(b';'),
+            decimal: Some(b';'),
+            ..CsvLayout::default()
+        };
+        let e = parse_csv_with(csv.as_bytes(), Path::new("de.csv"), None, &l).unwrap_err();
+        assert!(e.to_string().contains("--delimiter"), "{e}");
+        // A bad cell still names its line and column, under the file's own name.
+        let csv = "Zeit;Kanal 1\n0;1\n1;zwei\n";
+        let e = parse_csv_with(
+            csv.as_bytes(),
+            Path::new("de.csv"),
+            Some(10.0),
+            &layout(&["accel=Kanal 1"]),
+        )
+        .unwrap_err();
+        assert!(
+            e.to_string().contains("line 3, column 2 (`Kanal 1`)"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn a_wav_refuses_csv_layout_flags() {
+        let dir = tempfile::tempdir().unwrap();
+        let wav = dir.path().join("x.wav");
+        std::fs::write(&wav, b"RIFF").unwrap();
+        let e = read_recording_with(&wav, None, None, &layout(&["accel=a"])).unwrap_err();
+        assert!(e.to_string().contains("for CSV files"), "{e}");
+        assert_eq!(e.exit_code(), ExitCode::Usage);
     }
 }
