@@ -14,6 +14,8 @@ pub enum ExitCode {
     Ok = 0,
     /// A runtime failure (I/O error, network, …).
     Runtime = 1,
+    /// `status` got replies that are not a live daemon's, or that conflict (issue 13.3).
+    Conflict = 3,
     /// Bad command-line usage or configuration (EX_USAGE).
     Usage = 64,
     /// Bad input data (EX_DATAERR).

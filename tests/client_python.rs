@@ -3,7 +3,9 @@
 //! `codec::encode_history` make into exactly the JSON object `cyclomon watch --json` prints
 //! (`AlarmJson`), skip unknown fields, and refuse truncated or malformed bytes in one
 //! stderr line; and, over loopback Zenoh, print protobuf and JSON alarms and the
-//! `alarm/history` reply (`--history`) of a Rust peer.
+//! `alarm/history` reply (`--history`) of a Rust peer that holds a daemon's liveliness
+//! token, marked `"trust": "daemon"`, and drop the alarms a rival session forges
+//! (issue 13.3).
 //!
 //! The Python is `CYCLOMON_TEST_PYTHON` (set by `scripts/test`: a virtualenv with
 //! eclipse-zenoh), else the virtualenv `scripts/test` keeps in the user's cache, else
@@ -95,6 +97,8 @@ fn full_alarm(seq: u64) -> Alarm {
         latched: true,
         operator: String::new(),
         cleared: Vec::new(),
+        instance: "default".into(),
+        daemon_zid: "0123456789abcdef".into(),
     }
 }
 
@@ -241,11 +245,19 @@ async fn the_python_client_prints_protobuf_json_and_history_alarms_from_zenoh() 
     };
     let (daemon, endpoint) = common::open_peer().await;
     let topics = Topics::new("cyclomon");
+    // The test peer stands in for the daemon: its token, and alarms that name it.
+    let _token = common::declare_daemon_token(&daemon, "cyclomon", "default").await;
+    let mine = |a: Alarm| common::from_daemon(a, &daemon, "default");
+    let believed = |a: &Alarm| {
+        let mut v = json_of(&mine(a.clone()));
+        v["trust"] = "daemon".into();
+        v
+    };
 
     // The history queryable answers with alarms 1 and 2, as protobuf.
     let history = AlarmHistory {
         machine: "drive1".into(),
-        alarms: vec![full_alarm(1), full_alarm(2)],
+        alarms: vec![mine(full_alarm(1)), mine(full_alarm(2))],
     };
     let (hist_bytes, hist_enc) = codec::encode_history(&history, AlarmEncoding::Protobuf);
     let queryable = daemon
@@ -280,12 +292,48 @@ async fn the_python_client_prints_protobuf_json_and_history_alarms_from_zenoh() 
         "the client's subscription reaches the daemon side"
     );
 
+    // A rival session forges two alarms: one copying the daemon's instance and session id
+    // (its source info betrays it), one naming no daemon. Neither is printed; each is named
+    // on stderr before the daemon's own come.
+    let rival = common::open_client(&endpoint).await;
+    let mut forged = mine(full_alarm(90));
+    forged.indicator = "forged_copy".into();
+    let mut anonymous = full_alarm(91);
+    anonymous.indicator = "forged_anonymous".into();
+    anonymous.instance.clear();
+    anonymous.daemon_zid.clear();
+    let mut seen = Vec::new();
+    for a in [&forged, &anonymous] {
+        session::put_alarm(&rival, &alarm_key, a, AlarmEncoding::Protobuf)
+            .await
+            .expect("put the forged alarm");
+    }
+    for needle in ["forged_copy", "forged_anonymous"] {
+        let found = tokio::task::block_in_place(|| {
+            while let Ok(l) = errors.recv_timeout(WAIT) {
+                let hit = l.contains("dropped an alarm") && l.contains(needle);
+                seen.push(l);
+                if hit {
+                    return true;
+                }
+            }
+            false
+        });
+        assert!(found, "the client drops {needle}:\n{}", seen.join("\n"));
+    }
+    let dropped = seen.join("\n");
+    assert!(
+        dropped.contains(&format!("sent by session {}", rival.zid())),
+        "{dropped}"
+    );
+    assert!(dropped.contains("names no daemon session"), "{dropped}");
+
     // Live: a malformed protobuf (skipped with a note), alarm 2 again (already printed from
     // the history), alarm 3 as protobuf, alarm 4 as JSON, and another machine's alarm (not
     // subscribed).
-    let mut other = full_alarm(5);
+    let mut other = mine(full_alarm(5));
     other.machine = "drive9".into();
-    let mut json_alarm = machine_alarm();
+    let mut json_alarm = mine(machine_alarm());
     json_alarm.machine = "drive1".into();
     json_alarm.alarm_sequence = 4;
     // Same priority as `put_alarm`: samples of different priorities may overtake each other.
@@ -297,9 +345,9 @@ async fn the_python_client_prints_protobuf_json_and_history_alarms_from_zenoh() 
         .await
         .expect("put");
     for (key, a, form) in [
-        (&alarm_key, full_alarm(2), AlarmEncoding::Protobuf),
+        (&alarm_key, mine(full_alarm(2)), AlarmEncoding::Protobuf),
         (&topics.alarm("drive9"), other, AlarmEncoding::Protobuf),
-        (&alarm_key, full_alarm(3), AlarmEncoding::Protobuf),
+        (&alarm_key, mine(full_alarm(3)), AlarmEncoding::Protobuf),
         (&alarm_key, json_alarm.clone(), AlarmEncoding::Json),
     ] {
         session::put_alarm(&daemon, key, &a, form)
@@ -311,14 +359,14 @@ async fn the_python_client_prints_protobuf_json_and_history_alarms_from_zenoh() 
         .output_within_async(WAIT)
         .await
         .expect("the client exits in time");
-    let err = drain(&errors);
+    let err = format!("{dropped}\n{}", drain(&errors));
     assert_eq!(out.status.code(), Some(0), "{err}");
     let got = lines_as_json(&String::from_utf8_lossy(&out.stdout));
     let want = vec![
-        json_of(&full_alarm(1)),
-        json_of(&full_alarm(2)),
-        json_of(&full_alarm(3)),
-        json_of(&json_alarm),
+        believed(&full_alarm(1)),
+        believed(&full_alarm(2)),
+        believed(&full_alarm(3)),
+        believed(&json_alarm),
     ];
     assert_eq!(got, want, "stderr: {err}");
     assert!(
@@ -332,5 +380,6 @@ async fn the_python_client_prints_protobuf_json_and_history_alarms_from_zenoh() 
         "{err}"
     );
     drop(queryable);
+    common::close(&rival).await;
     common::close(&daemon).await;
 }

@@ -725,14 +725,19 @@ async fn the_liveliness_token_lives_as_long_as_the_daemon_which_stops_in_its_gra
     source::wait_connected(&client, &endpoint, WAIT)
         .await
         .expect("connected");
-    let key = topics.liveliness("zlive");
-    assert_eq!(key, "cyclomon/@daemon/zlive");
+    // The token names the daemon's session (issue 13.3): `{prefix}/@daemon/{instance}/{zid}`.
+    let key = topics.liveliness("zlive", &daemon.session().zid().to_string());
+    assert_eq!(
+        key,
+        format!("cyclomon/@daemon/zlive/{}", daemon.session().zid())
+    );
     let found = common::wait_until_async(WAIT, Duration::from_millis(100), async || {
         (alive(&client, &key).await == 1).then_some(())
     })
     .await;
     assert!(found.is_some(), "the daemon's token {key} is visible");
-    assert_eq!(alive(&client, "cyclomon/@daemon/other").await, 0);
+    assert_eq!(alive(&client, "cyclomon/@daemon/other/**").await, 0);
+    assert_eq!(alive(&client, &topics.liveliness_all()).await, 1);
 
     let grace = Duration::from_secs(5);
     let t = std::time::Instant::now();

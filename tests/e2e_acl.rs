@@ -751,9 +751,11 @@ async fn site_enforces_every_role(variant: Variant) {
     // --- liveliness: the daemon's token only ---------------------------------------------
     let mut tokens = Vec::new();
     for s in [&sensor1, &observer, &operator] {
+        // What a rival would declare: a daemon token of its own session.
+        let key = format!("cyclomon/@daemon/forged/{}", s.zid());
         tokens.push(
             s.liveliness()
-                .declare_token("cyclomon/@daemon/forged")
+                .declare_token(key.as_str())
                 .await
                 .expect("declare_token"),
         );
@@ -761,7 +763,7 @@ async fn site_enforces_every_role(variant: Variant) {
     tokio::time::sleep(Duration::from_millis(500)).await;
     let alive = watcher
         .liveliness()
-        .get("cyclomon/@daemon/*")
+        .get("cyclomon/@daemon/**")
         .timeout(QUIET)
         .await
         .expect("liveliness get");
@@ -771,10 +773,10 @@ async fn site_enforces_every_role(variant: Variant) {
             keys.push(s.key_expr().to_string());
         }
     }
-    assert_eq!(
-        keys,
-        ["cyclomon/@daemon/default"],
-        "liveliness tokens seen by an observer"
+    assert!(
+        keys.len() == 1 && keys[0].starts_with("cyclomon/@daemon/default/"),
+        "liveliness tokens seen by an observer: {keys:?} (only the daemon's, \
+         cyclomon/@daemon/default/{{zid}})"
     );
 
     // --- acknowledgements: operators only -------------------------------------------------

@@ -453,6 +453,8 @@ fn test_alarm(seq: u64) -> cyclomon::service::proto::Alarm {
         latched: false,
         operator: String::new(),
         cleared: Vec::new(),
+        instance: String::new(),
+        daemon_zid: String::new(),
     }
 }
 
@@ -460,6 +462,8 @@ fn test_alarm(seq: u64) -> cyclomon::service::proto::Alarm {
 async fn watch_json_prints_an_alarm_put_by_a_test_session() {
     for form in [AlarmEncoding::Protobuf, AlarmEncoding::Json] {
         let (daemon, ep) = common::open_peer().await;
+        // The test session stands in for the daemon: its token and its alarms name it.
+        let _token = common::declare_daemon_token(&daemon, "cyclomon", "test").await;
         let mut child = ChildGuard(
             Command::new(env!("CARGO_BIN_EXE_cyclomon"))
                 .args(["watch", "--json", "--count", "1", "--connect", &ep])
@@ -482,7 +486,8 @@ async fn watch_json_prints_an_alarm_put_by_a_test_session() {
             let mut seq = 0;
             loop {
                 seq += 1;
-                session::put_alarm(&daemon, &key, &test_alarm(seq), form)
+                let alarm = common::from_daemon(test_alarm(seq), &daemon, "test");
+                session::put_alarm(&daemon, &key, &alarm, form)
                     .await
                     .expect("put");
                 if let Ok(Some(l)) = timeout(Duration::from_millis(200), line_rx.recv()).await {
@@ -499,6 +504,9 @@ async fn watch_json_prints_an_alarm_put_by_a_test_session() {
         assert_eq!(v["previous_level"], "ok");
         assert_eq!(v["suspect"], "housing_pin");
         assert_eq!(v["calibration_id"], "cal-test");
+        assert_eq!(v["instance"], "test");
+        assert_eq!(v["daemon_zid"], daemon.zid().to_string());
+        assert_eq!(v["trust"], "daemon");
         let out = child
             .output_within_async(WAIT)
             .await
@@ -517,9 +525,11 @@ async fn status_output(args: &[&str]) -> std::process::Output {
 async fn status_answers_from_a_test_queryable_and_times_out_without_one() {
     let (daemon, ep) = common::open_peer().await;
     let topics = Topics::new("cyclomon");
+    let token = common::declare_daemon_token(&daemon, "cyclomon", "test").await;
     let status = Status {
         machine: "drive1".into(),
         instance: "test".into(),
+        daemon_zid: daemon.zid().to_string(),
         version: cyclomon::VERSION.into(),
         level: Level::Ok as i32,
         speed_hz: 4.0,
@@ -555,7 +565,10 @@ async fn status_answers_from_a_test_queryable_and_times_out_without_one() {
     assert_eq!(v["machine"], "drive1");
     assert_eq!(v["level"], "ok");
     assert_eq!(v["blocks_processed"], 12);
+    assert_eq!(v["trust"], "daemon");
+    assert_eq!(v["replier_zid"], daemon.zid().to_string());
     drop(queryable);
+    drop(token);
 
     // Another machine has no queryable, and no daemon's liveliness token is there: a clear
     // message and exit 1, within the timeout.

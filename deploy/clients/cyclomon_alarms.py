@@ -32,6 +32,16 @@ danger, not_ok, inactive (null if unset); a NaN value is null. A JSON alarm
 is printed as received; missing keys are reported on stderr, the line is
 still printed. `--format text` prints a short sentence instead.
 
+Whom it believes (docs/deploy.md, "Whom the clients trust"): it follows the
+daemons' liveliness tokens `{prefix}/@daemon/{instance}/{zid}` and prints an
+alarm only if the daemon it names (its `instance` and `daemon_zid`) holds a
+live token and the sample's source info (a history reply's replier id) says
+that session sent it; the line then has `"trust": "daemon"`. An alarm whose
+sender cannot be told (no source info, or a daemon older than the session id)
+is printed with `"trust": "cannot_tell"` and the reason on stderr. Any other
+alarm is not printed; stderr says which and why. This is a check, not
+authentication: only a router's access control makes the daemon's keys its own.
+
 `--history` first asks the queryable `{prefix}/{machine}/alarm/history` for
 the recent alarms (oldest first) so a client started late catches up; a live
 alarm already printed from the history (same machine and alarm_sequence) is
@@ -220,6 +230,8 @@ ALARM_FIELDS = {
     20: ("latched", VARINT, lambda n, v: v != 0),
     21: ("operator", LEN, as_string),
     22: ("cleared", LEN, as_string),
+    23: ("instance", LEN, as_string),
+    24: ("daemon_zid", LEN, as_string),
 }
 WIRE_NAMES = {VARINT: "varint", FIXED64: "64-bit", LEN: "length-delimited", FIXED32: "32-bit"}
 
@@ -231,7 +243,7 @@ def decode_alarm_message(buf):
         "previous_level": 0, "value": 0.0, "alert": 0.0, "danger": 0.0, "speed_hz": 0.0,
         "torque_nm": 0.0, "operating_point": "", "block_start_ns": 0, "block_end_ns": 0,
         "calibration_id": "", "scale": 0, "time_ns": 0, "reason": "", "alarm_sequence": 0,
-        "latched": False, "operator": "", "cleared": [],
+        "latched": False, "operator": "", "cleared": [], "instance": "", "daemon_zid": "",
     }
     for number, wire, value in records(buf):
         spec = ALARM_FIELDS.get(number)
@@ -278,6 +290,8 @@ def alarm_json(raw):
         "latched": raw["latched"],
         "operator": raw["operator"],
         "cleared": list(raw["cleared"]),
+        "instance": raw["instance"],
+        "daemon_zid": raw["daemon_zid"],
     }
 
 
@@ -301,6 +315,74 @@ def decode_history(buf):
             raise DecodeError(f"field {number}: {WIRE_NAMES.get(wire, wire)} record, "
                               "expected length-delimited")
     return machine, alarms
+
+
+# --- whom to believe ---------------------------------------------------------------------------
+
+
+class LiveDaemons:
+    """The daemons whose liveliness token is present, as (instance, zid or None).
+
+    Fed from the Zenoh callback thread and read from the printing thread.
+    """
+
+    def __init__(self, prefix):
+        self.prefix = prefix
+        self.lock = threading.Lock()
+        self.ids = set()
+
+    def parse(self, key):
+        """`{prefix}/@daemon/{instance}[/{zid}]` -> (instance, zid or None), else None."""
+        head = f"{self.prefix}/@daemon/"
+        if not key.startswith(head):
+            return None
+        parts = key[len(head):].split("/")
+        if not parts[0] or len(parts) > 2 or (len(parts) == 2 and not parts[1]):
+            return None
+        return parts[0], (parts[1] if len(parts) == 2 else None)
+
+    def update(self, key, alive):
+        """Adds or removes the token `key`; the daemon if that changed something."""
+        ident = self.parse(key)
+        if ident is None:
+            return None
+        with self.lock:
+            if alive and ident not in self.ids:
+                self.ids.add(ident)
+                return ident
+            if not alive and ident in self.ids:
+                self.ids.discard(ident)
+                return ident
+        return None
+
+    def holds(self, instance, zid):
+        with self.lock:
+            return (instance, zid) in self.ids
+
+    def judge(self, instance, zid, sender):
+        """("daemon" | "cannot_tell" | "not_daemon", why): the rules of src/service/trust.rs."""
+        with self.lock:
+            ids = set(self.ids)
+        alive = "; alive: " + ", ".join(
+            f"{i} (session {z})" if z else f"{i} (no session id)" for i, z in sorted(ids, key=str)
+        ) if ids else "; no daemon is alive"
+        if not zid:
+            old = [i for i, z in ids if z is None and (not instance or i == instance)]
+            if old:
+                return "cannot_tell", (f"it names no daemon session and the token of daemon {old[0]} "
+                                       "has none either (a daemon older than this client?), so its "
+                                       "sender cannot be checked")
+            return "not_daemon", (f"it names no daemon session (instance \"{instance}\"), and every "
+                                  f"live daemon names its own{alive}")
+        if sender is not None and sender != zid:
+            return "not_daemon", (f"it claims daemon {instance} (session {zid}) but was sent by "
+                                  f"session {sender}")
+        if (instance, zid) not in ids:
+            return "not_daemon", f"no live daemon is instance \"{instance}\" with session {zid}{alive}"
+        if sender is None:
+            return "cannot_tell", (f"it claims live daemon {instance} (session {zid}) but carries no "
+                                   "sender id, so whether that session sent it cannot be checked")
+        return "daemon", ""
 
 
 # --- output ------------------------------------------------------------------------------------
@@ -386,10 +468,12 @@ def text_line(alarm):
 class AlarmPrinter:
     """Turns received samples into output lines; reports what it cannot print."""
 
-    def __init__(self, fmt, out=sys.stdout, err=sys.stderr):
+    def __init__(self, fmt, out=sys.stdout, err=sys.stderr, judge=None):
         self.fmt = fmt
         self.out = out
         self.err = err
+        # judge(alarm, sender) -> (trust, why); None: no network, nothing to judge.
+        self.judge = judge
         self.skipped_encodings = set()
         # (machine, alarm_sequence) of the alarms printed from the history.
         self.from_history = set()
@@ -440,7 +524,23 @@ class AlarmPrinter:
             line = text_line(alarm)
         print(line, file=self.out, flush=True)
 
-    def handle(self, key, encoding, payload):
+    def believed(self, key, alarm, sender):
+        """Whether to print `alarm` (sent by session `sender`); marks it with its trust."""
+        if self.judge is None:
+            return True
+        trust, why = self.judge(alarm, sender)
+        if trust == "not_daemon":
+            print(f"{key}: dropped an alarm (machine {alarm.get('machine')!r}, indicator "
+                  f"{alarm.get('indicator')!r}, level {alarm.get('level')!r}) that is not a live "
+                  f"daemon's: {why}", file=self.err, flush=True)
+            return False
+        if trust == "cannot_tell":
+            print(f"{key}: cannot tell whether this alarm is the daemon's: {why}", file=self.err,
+                  flush=True)
+        alarm["trust"] = trust
+        return True
+
+    def handle(self, key, encoding, payload, sender=None):
         """Print the alarm of one sample; return the number printed (0 or 1)."""
         alarms = self.decode(key, encoding, payload)
         if not alarms:
@@ -448,18 +548,24 @@ class AlarmPrinter:
         alarm = alarms[0]
         if history_id(alarm) in self.from_history:
             return 0
+        if not self.believed(key, alarm, sender):
+            return 0
         self.emit(alarm)
         return 1
 
-    def handle_history(self, key, encoding, payload):
+    def handle_history(self, key, encoding, payload, sender=None):
         """Print the alarms of one history reply; return how many were printed."""
         alarms = self.decode(key, encoding, payload, schema_wanted=HISTORY_SCHEMA) or []
+        printed = 0
         for alarm in alarms:
+            if not self.believed(key, alarm, sender):
+                continue
             ident = history_id(alarm)
             if ident is not None:
                 self.from_history.add(ident)
             self.emit(alarm)
-        return len(alarms)
+            printed += 1
+        return printed
 
 
 def history_id(alarm):
@@ -491,7 +597,10 @@ def query_history(session, args, printer, limit):
                 print(f"{key}: error reply: {reply.err.payload.to_bytes()!r}", file=sys.stderr)
                 continue
             s = reply.ok
-            printed += printer.handle_history(str(s.key_expr), str(s.encoding), s.payload.to_bytes())
+            replier = reply.replier_id
+            sender = str(replier.zid) if replier is not None else None
+            printed += printer.handle_history(str(s.key_expr), str(s.encoding), s.payload.to_bytes(),
+                                              sender)
     except Exception as e:  # zenoh raises ZError for a failed query
         print(f"{key}: query failed: {e}", file=sys.stderr)
     print(f"history: {printed} alarm(s) from {key}", file=sys.stderr, flush=True)
@@ -524,10 +633,39 @@ def main(argv):
     dropped = [0]
 
     def on_sample(sample):
+        info = sample.source_info
+        sender = str(info.source_id.zid) if info is not None else None
         try:
-            samples.put_nowait((str(sample.key_expr), str(sample.encoding), sample.payload.to_bytes()))
+            samples.put_nowait((str(sample.key_expr), str(sample.encoding), sample.payload.to_bytes(),
+                                sender))
         except queue.Full:
             dropped[0] += 1
+
+    live = LiveDaemons(args.prefix)
+
+    def on_token(sample):
+        alive = sample.kind == zenoh.SampleKind.PUT
+        ident = live.update(str(sample.key_expr), alive)
+        if ident is not None:
+            name = f"{ident[0]} (session {ident[1]})" if ident[1] else f"{ident[0]} (no session id)"
+            print(f"daemon {name} {'is alive' if alive else 'has gone'}", file=sys.stderr, flush=True)
+
+    checked = {}
+
+    def judge(alarm, sender):
+        instance, zid = alarm.get("instance") or "", alarm.get("daemon_zid") or ""
+        token = f"{args.prefix}/@daemon/{instance}/{zid}"
+        # A token not seen yet may still be on its way: ask for it (bounded, rarely).
+        if instance and zid and not live.holds(instance, zid) and \
+                time.monotonic() - checked.get(token, -1e9) > 2.0:
+            checked[token] = time.monotonic()
+            try:
+                for reply in session.liveliness().get(token, timeout=0.3):
+                    if reply.ok is not None:
+                        on_token(reply.ok)
+            except Exception as e:  # zenoh raises ZError for a failed query
+                print(f"{token}: liveliness query failed: {e}", file=sys.stderr)
+        return live.judge(instance, zid, sender)
 
     try:
         session = zenoh.open(config)
@@ -535,10 +673,14 @@ def main(argv):
         where = args.connect or args.zenoh_config
         print(f"cannot open a Zenoh session to {where}: {e}", file=sys.stderr)
         return 1
-    printer = AlarmPrinter(args.format)
+    printer = AlarmPrinter(args.format, judge=judge)
     printed = 0
     deadline = time.monotonic() + args.timeout if args.timeout else None
     try:
+        # Follow the daemons' tokens first: whom to believe.
+        # Kept in a name: a subscriber that is dropped is undeclared.
+        tokens = session.liveliness().declare_subscriber(f"{args.prefix}/@daemon/**", on_token,
+                                                         history=True)
         # Subscribe before asking for the history, so no alarm falls between the two.
         session.declare_subscriber(key, on_sample)
         print(f"listening on {key}", file=sys.stderr, flush=True)

@@ -241,13 +241,14 @@ def test_acl(endpoint, r):
                     if rep.ok is not None]
         r.check(impostor == [], "a sensor's queryable on cyclomon/m2/status is never asked", repr(impostor))
 
-        token = daemon.liveliness().declare_token("cyclomon/@daemon/test")
+        own = f"cyclomon/@daemon/test/{daemon.zid()}"
+        token = daemon.liveliness().declare_token(own)
         alive = []
         deadline = time.monotonic() + WAIT
         while not alive and time.monotonic() < deadline:
-            alive = [str(rep.ok.key_expr) for rep in observer.liveliness().get("cyclomon/@daemon/*", timeout=1.0)
+            alive = [str(rep.ok.key_expr) for rep in observer.liveliness().get("cyclomon/@daemon/**", timeout=1.0)
                      if rep.ok is not None]
-        r.check(alive == ["cyclomon/@daemon/test"], "observer sees the daemon's liveliness token", repr(alive))
+        r.check(alive == [own], "observer sees the daemon's liveliness token", repr(alive))
         token.undeclare()
     finally:
         for s in sessions:
@@ -287,6 +288,9 @@ def test_alarm_client(endpoint, client, r):
     threading.Thread(target=read_err, daemon=True).start()
     daemon = zenoh.open(session_config(endpoint, "cyclomon", USERS["cyclomon"]))
     sensor = zenoh.open(session_config(endpoint, "sensor-drive1", USERS["sensor-drive1"]))
+    # The stand-in daemon does what cyclomon does: a token naming its session, alarms naming
+    # it, and its session id as the source info of each put (the client checks all three).
+    token = daemon.liveliness().declare_token(f"cyclomon/@daemon/test/{daemon.zid()}")
     sent, printed = {}, []
     try:
         r.check(listening.wait(WAIT * 2), "alarm client subscribes", "; ".join(errors))
@@ -298,8 +302,10 @@ def test_alarm_client(endpoint, client, r):
             sensor.put("cyclomon/m1/alarm", json.dumps(alarm("m1", "forged", "danger", "ok", seq)),
                        encoding=zenoh.Encoding.APPLICATION_JSON)
             a = alarm(f"m{seq % 2 + 1}", "housing_pin", "alert", "ok", seq)
-            sent[a["calibration_id"]] = a
-            daemon.put(f"cyclomon/{a['machine']}/alarm", json.dumps(a), encoding=zenoh.Encoding.APPLICATION_JSON)
+            a.update(instance="test", daemon_zid=str(daemon.zid()))
+            sent[a["calibration_id"]] = dict(a, trust="daemon")
+            daemon.put(f"cyclomon/{a['machine']}/alarm", json.dumps(a), encoding=zenoh.Encoding.APPLICATION_JSON,
+                       source_info=zenoh.SourceInfo(daemon.id, seq))
             line = receive(lines, 0.2)
             if line is not None:
                 printed.append(line)
@@ -310,6 +316,7 @@ def test_alarm_client(endpoint, client, r):
         while (line := receive(lines, 0.2)) is not None:
             printed.append(line)
     finally:
+        token.undeclare()
         daemon.close()
         sensor.close()
         stop(proc)

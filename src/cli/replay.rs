@@ -254,7 +254,7 @@ pub(crate) fn run_publish(
                 eprintln!(
                     "cyclomon {what}: no cyclomon daemon is alive on this network (no liveliness \
                      token under {}); publishing anyway",
-                    cfg.topics.liveliness("*")
+                    cfg.topics.liveliness_all()
                 );
             }
             let first = cfg.topics.accel(machine, &cfg.accel_channels[0]);

@@ -1,15 +1,27 @@
 //! `cyclomon status [--machine ID] [--connect EP]`: queries `{prefix}/{machine|*}/status`
-//! and prints every reply (readable, or JSON lines with `--json`). When nobody answers
-//! within `--timeout-s`, it says whether any daemon is alive at all (its liveliness token)
-//! and exits 1; a `--machine` that no live daemon knows exits 64.
+//! and prints every reply a live daemon gave (readable, or JSON lines with `--json`). When
+//! nobody answers within `--timeout-s`, it says whether any daemon is alive at all (its
+//! liveliness token) and exits 1; a `--machine` that no live daemon knows exits 64.
+//!
+//! Each reply is judged by [`trust`]: its replier's session id against the daemon it names
+//! and the live tokens. A reply that is not a live daemon's is not printed but named on
+//! stderr; two different origins answering for one machine (two instances, or a rival
+//! queryable beside the daemon) are a conflict, named on stderr with both origins and in
+//! the JSON line's `conflict`. Either makes the exit code [`EXIT_CONFLICT`] (3), after the
+//! daemon's own replies are printed.
 
+use std::collections::BTreeMap;
 use std::ops::Bound::{Excluded, Included};
 use std::time::Duration;
 
-use cyclomon::error::CliError;
+use cyclomon::error::{CliError, ExitCode};
 use cyclomon::service::keys::Topics;
 use cyclomon::service::proto::{Level, Status, StatusJson, format_time_ns};
+use cyclomon::service::trust::{self, LiveDaemons, ReplyOrigin, Verdict};
 use cyclomon::service::{logging, probe, session};
+
+/// The exit code of replies that are not a live daemon's, or that conflict.
+pub const EXIT_CONFLICT: ExitCode = ExitCode::Conflict;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -44,24 +56,26 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let timeout = Duration::from_secs_f64(args.timeout_s);
     let rt = session::runtime()?;
     let topics = Topics::new(args.zenoh.prefix.clone());
-    let (mut statuses, instances) = rt.block_on(async {
+    let (answers, live) = rt.block_on(async {
         let session = session::open(config).await?;
-        let statuses = probe::statuses(&session, &key, timeout, |what| {
+        let statuses = probe::statuses_sourced(&session, &key, timeout, |what| {
             eprintln!("cyclomon status: skipped {what}");
         })
         .await
         .map_err(CliError::runtime);
-        // Nobody answered: is a daemon there at all (its liveliness token)?
-        let instances = match &statuses {
-            Ok(s) if s.is_empty() => {
-                probe::alive_instances(&session, &topics, Duration::from_millis(500)).await
-            }
-            _ => Vec::new(),
-        };
+        // Who is alive (their liveliness tokens): whom to believe, or, when nobody
+        // answered, whether a daemon is there at all. The tokens come with the connection.
+        let live = probe::live_daemons(&session, &topics, Duration::from_millis(1000)).await;
         let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
-        Ok::<_, CliError>((statuses?, instances))
+        Ok::<_, CliError>((statuses?, live))
     })?;
-    if statuses.is_empty() {
+    let instances = live.instances();
+    let judged = judge_replies(&live, answers);
+    for w in &judged.warnings {
+        eprintln!("cyclomon status: {w}");
+    }
+    let mut statuses: Vec<&JudgedReply> = judged.shown.iter().collect();
+    if statuses.is_empty() && judged.conflicts.is_empty() {
         if let (Some(m), false) = (args.machine.as_deref(), instances.is_empty()) {
             return Err(CliError::usage(format!(
                 "no daemon answers for machine \"{m}\": the daemon(s) alive ({}) do not know it; \
@@ -79,25 +93,157 @@ pub fn run(args: Args) -> Result<(), CliError> {
         return Err(CliError::runtime(format!(
             "no daemon is alive on this network (no liveliness token under {}) and none answered {key} within {} s: \
              is `cyclomon run` or `cyclomon demo` running and reachable at {}? (set --connect ENDPOINT)",
-            topics.liveliness("*"),
+            topics.liveliness_all(),
             args.timeout_s,
             args.zenoh.connect
         )));
     }
-    statuses.sort_by(|a, b| a.machine.cmp(&b.machine));
+    statuses.sort_by(|a, b| a.status.machine.cmp(&b.status.machine));
     let mut text = String::new();
+    let json_line = |text: &mut String, line: &StatusLine<'_>| {
+        serde_json::to_string(line)
+            .map(|l| {
+                text.push_str(&l);
+                text.push('\n');
+            })
+            .map_err(|e| CliError::runtime(format!("cannot write JSON: {e}")))
+    };
     for s in &statuses {
+        let conflict = judged.conflicts.get(&s.status.machine);
         if args.json {
-            let line = serde_json::to_string(&StatusJson::from(s))
-                .map_err(|e| CliError::runtime(format!("cannot write JSON: {e}")))?;
-            text.push_str(&line);
-            text.push('\n');
+            let line = StatusLine {
+                status: Some(StatusJson::from(&s.status)),
+                machine: None,
+                trust: s.origin.trust,
+                replier_zid: s.origin.replier_zid.as_deref(),
+                conflict,
+            };
+            json_line(&mut text, &line)?;
         } else {
-            print_status(&mut text, s);
+            print_status(&mut text, &s.status);
+            if s.origin.trust != "daemon" {
+                text.push_str(&format!("  (cannot tell: {})\n", s.origin.why));
+            }
+            if conflict.is_some() {
+                text.push_str("  CONFLICT: other replies answer for this machine (see stderr)\n");
+            }
+        }
+    }
+    // A machine that only replies not from a live daemon answered: the JSON still says so.
+    if args.json {
+        for (machine, origins) in &judged.conflicts {
+            if !statuses.iter().any(|s| &s.status.machine == machine) {
+                let line = StatusLine {
+                    status: None,
+                    machine: Some(machine),
+                    trust: "not_daemon",
+                    replier_zid: None,
+                    conflict: Some(origins),
+                };
+                json_line(&mut text, &line)?;
+            }
         }
     }
     // Through emit: a closed pipe (`| head -3`) ends quietly.
-    super::emit(&text)
+    super::emit(&text)?;
+    if judged.conflicts.is_empty() {
+        Ok(())
+    } else {
+        let machines: Vec<&str> = judged.conflicts.keys().map(String::as_str).collect();
+        Err(CliError {
+            code: EXIT_CONFLICT,
+            message: format!(
+                "replies not from a live daemon, or conflicting replies, for machine(s) {}: \
+                 do not trust this answer until the other answering session is found \
+                 (docs/deploy.md, \"Whom the clients trust\")",
+                machines.join(", ")
+            ),
+        })
+    }
+}
+
+/// One line of `status --json`: the status (the keys of docs/reference.md §6) with who
+/// answered it and what `status` made of that, and the conflict of its machine, if any.
+#[derive(serde::Serialize)]
+struct StatusLine<'a> {
+    #[serde(flatten, skip_serializing_if = "Option::is_none")]
+    status: Option<StatusJson>,
+    /// Only on a line without a status: the machine the conflict is about.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    machine: Option<&'a String>,
+    /// `daemon` or `cannot_tell` (`not_daemon` on a line without a status).
+    trust: &'static str,
+    replier_zid: Option<&'a str>,
+    /// Every origin that answered for the machine, when more than one did or one was not a
+    /// live daemon.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    conflict: Option<&'a Vec<ReplyOrigin>>,
+}
+
+/// A status reply shown, and where it came from.
+#[derive(Debug)]
+struct JudgedReply {
+    status: Status,
+    origin: ReplyOrigin,
+}
+
+/// What `status` makes of the replies.
+#[derive(Debug, Default)]
+struct Judged {
+    /// The replies of live daemons (or that cannot be told), one per origin and machine.
+    shown: Vec<JudgedReply>,
+    /// Per machine with a conflict: every origin that answered for it.
+    conflicts: BTreeMap<String, Vec<ReplyOrigin>>,
+    /// For stderr: replies ignored, origins that cannot be told, conflicts.
+    warnings: Vec<String>,
+}
+
+/// Judges every reply against the live tokens: shows the believable ones, names the rest,
+/// and finds the machines answered by more than one origin or by a session that is not a
+/// live daemon.
+fn judge_replies(live: &LiveDaemons, answers: Vec<(Status, Option<String>)>) -> Judged {
+    let mut by_machine: BTreeMap<String, Vec<(Status, ReplyOrigin, Verdict)>> = BTreeMap::new();
+    for (s, replier) in answers {
+        let v = live.judge(&s.instance, &s.daemon_zid, replier.as_deref());
+        let origin = ReplyOrigin::new(&s.instance, &s.daemon_zid, replier.as_deref(), &v);
+        let seen = by_machine.entry(s.machine.clone()).or_default();
+        // The same origin answering twice (two routes to one daemon) is one answer.
+        if !seen.iter().any(|(_, o, _)| trust::same_origin(o, &origin)) {
+            seen.push((s, origin, v));
+        }
+    }
+    let mut out = Judged::default();
+    for (machine, replies) in by_machine {
+        let untrusted = replies
+            .iter()
+            .any(|(_, _, v)| matches!(v, Verdict::NotDaemon(_)));
+        if replies.len() > 1 || untrusted {
+            let origins: Vec<ReplyOrigin> = replies.iter().map(|(_, o, _)| o.clone()).collect();
+            let named: Vec<String> = origins.iter().map(ReplyOrigin::describe).collect();
+            out.warnings.push(format!(
+                "CONFLICT for machine \"{machine}\": {} repl{} from {} origin(s): {}",
+                replies.len(),
+                if replies.len() == 1 { "y" } else { "ies" },
+                origins.len(),
+                named.join("; ")
+            ));
+            out.conflicts.insert(machine.clone(), origins);
+        }
+        for (status, origin, v) in replies {
+            match v {
+                Verdict::Daemon(_) => out.shown.push(JudgedReply { status, origin }),
+                Verdict::CannotTell(why) => {
+                    out.warnings
+                        .push(format!("cannot tell who answered for \"{machine}\": {why}"));
+                    out.shown.push(JudgedReply { status, origin });
+                }
+                Verdict::NotDaemon(why) => out.warnings.push(format!(
+                    "ignored a reply for \"{machine}\" that is not a live daemon's: {why}"
+                )),
+            }
+        }
+    }
+    out
 }
 
 fn level_name(v: i32) -> &'static str {
@@ -223,6 +369,114 @@ mod tests {
             }],
             ..Default::default()
         }
+    }
+
+    fn live(keys: &[&str]) -> LiveDaemons {
+        let topics = Topics::new("cyclomon");
+        let mut l = LiveDaemons::default();
+        for k in keys {
+            l.insert(&topics, k);
+        }
+        l
+    }
+
+    fn from(machine: &str, instance: &str, zid: &str) -> Status {
+        Status {
+            machine: machine.into(),
+            instance: instance.into(),
+            daemon_zid: zid.into(),
+            ..status()
+        }
+    }
+
+    #[test]
+    fn the_daemons_replies_are_shown_and_a_second_route_is_no_conflict() {
+        let l = live(&["cyclomon/@daemon/default/a1"]);
+        let j = judge_replies(
+            &l,
+            vec![
+                (from("m1", "default", "a1"), Some("a1".into())),
+                (from("m1", "default", "a1"), Some("a1".into())),
+                (from("m2", "default", "a1"), Some("a1".into())),
+            ],
+        );
+        assert_eq!(j.shown.len(), 2);
+        assert!(j.conflicts.is_empty(), "{:?}", j.conflicts);
+        assert!(j.warnings.is_empty(), "{:?}", j.warnings);
+    }
+
+    #[test]
+    fn a_rival_reply_beside_the_daemons_is_a_conflict_naming_both_and_is_not_shown() {
+        let l = live(&["cyclomon/@daemon/default/a1"]);
+        // The rival copies the daemon's instance and session id; its replier id betrays it.
+        let j = judge_replies(
+            &l,
+            vec![
+                (from("m2", "default", "a1"), Some("ff".into())),
+                (from("m2", "default", "a1"), Some("a1".into())),
+            ],
+        );
+        assert_eq!(j.shown.len(), 1);
+        assert_eq!(j.shown[0].origin.replier_zid.as_deref(), Some("a1"));
+        let c = &j.conflicts["m2"];
+        assert_eq!(c.len(), 2);
+        let w = j.warnings.join("\n");
+        assert!(w.contains("CONFLICT for machine \"m2\""), "{w}");
+        assert!(
+            w.contains("answered by ff") && w.contains("answered by a1"),
+            "{w}"
+        );
+    }
+
+    #[test]
+    fn two_live_instances_answering_for_one_machine_conflict_and_both_show() {
+        let l = live(&["cyclomon/@daemon/a/z1", "cyclomon/@daemon/b/z2"]);
+        let j = judge_replies(
+            &l,
+            vec![
+                (from("m1", "a", "z1"), Some("z1".into())),
+                (from("m1", "b", "z2"), Some("z2".into())),
+            ],
+        );
+        assert_eq!(j.shown.len(), 2);
+        assert_eq!(j.conflicts["m1"].len(), 2);
+    }
+
+    #[test]
+    fn a_lone_reply_not_from_a_live_daemon_is_flagged() {
+        let j = judge_replies(
+            &live(&[]),
+            vec![(from("m1", "default", "a1"), Some("a1".into()))],
+        );
+        assert!(j.shown.is_empty());
+        assert_eq!(j.conflicts["m1"][0].trust, "not_daemon");
+    }
+
+    #[test]
+    fn the_json_line_carries_trust_replier_and_conflict() {
+        let l = live(&["cyclomon/@daemon/default/a1"]);
+        let j = judge_replies(
+            &l,
+            vec![
+                (from("m2", "default", "a1"), Some("a1".into())),
+                (from("m2", "default", "a1"), Some("ff".into())),
+            ],
+        );
+        let s = &j.shown[0];
+        let line = StatusLine {
+            status: Some(StatusJson::from(&s.status)),
+            machine: None,
+            trust: s.origin.trust,
+            replier_zid: s.origin.replier_zid.as_deref(),
+            conflict: j.conflicts.get("m2"),
+        };
+        let v: serde_json::Value = serde_json::to_value(&line).expect("json");
+        assert_eq!(v["machine"], "m2");
+        assert_eq!(v["daemon_zid"], "a1");
+        assert_eq!(v["trust"], "daemon");
+        assert_eq!(v["replier_zid"], "a1");
+        assert_eq!(v["conflict"][1]["replier_zid"], "ff");
+        assert_eq!(v["conflict"][1]["trust"], "not_daemon");
     }
 
     #[test]

@@ -156,6 +156,9 @@ impl From<&AlarmRecord> for proto::Alarm {
                 .as_ref()
                 .map(|k| k.cleared.clone())
                 .unwrap_or_default(),
+            // Named by the publisher and the history queryable, which know the session.
+            instance: String::new(),
+            daemon_zid: String::new(),
         }
     }
 }
@@ -196,6 +199,8 @@ pub fn status_message(s: &StatusRecord, instance: &str, time_ns: i64) -> proto::
             })
             .collect(),
         streams: Vec::new(),
+        // Named by the status queryable, which knows the session.
+        daemon_zid: String::new(),
     }
 }
 

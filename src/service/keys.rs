@@ -3,7 +3,9 @@
 //! Machine ids and channel names are validated by the config ([a-z0-9_-] and
 //! [A-Za-z0-9_-]), so a formatted key is always a valid key expression. Chunks starting
 //! with `@` are matched only verbatim by Zenoh, which is why the liveliness token lives
-//! under `{prefix}/@daemon/` and is not caught by `{prefix}/**` subscribers.
+//! under `{prefix}/@daemon/` and is not caught by `{prefix}/**` subscribers. The token's
+//! last chunk is the daemon's Zenoh session id, which is what lets a client match an
+//! alarm's sender or a status replier to a live daemon (`service::trust`).
 
 /// Whether `id` is a valid machine id: 1 to 64 characters of `[a-z0-9_-]`, so it is one
 /// plain key chunk (no `/`, wildcard or `@`) and survives the config crate's
@@ -71,9 +73,32 @@ impl Topics {
     pub fn status(&self, machine: &str) -> String {
         format!("{}/{machine}/status", self.prefix)
     }
-    /// `{prefix}/@daemon/{instance}` (liveliness token).
-    pub fn liveliness(&self, instance: &str) -> String {
-        format!("{}/@daemon/{instance}", self.prefix)
+    /// `{prefix}/@daemon/{instance}/{zid}`: the liveliness token of the daemon `instance`
+    /// whose Zenoh session id is `zid`, so that a client can tell which session holds it
+    /// (a token says nothing of its holder otherwise).
+    pub fn liveliness(&self, instance: &str, zid: &str) -> String {
+        format!("{}/@daemon/{instance}/{zid}", self.prefix)
+    }
+
+    /// `{prefix}/@daemon/**`: every daemon's token, also the `{prefix}/@daemon/{instance}`
+    /// of daemons older than the zid chunk.
+    pub fn liveliness_all(&self) -> String {
+        format!("{}/@daemon/**", self.prefix)
+    }
+
+    /// The (instance, zid) of a liveliness token key; the zid is `None` in the token of an
+    /// older daemon (`{prefix}/@daemon/{instance}`).
+    pub fn parse_liveliness<'k>(&self, key: &'k str) -> Option<(&'k str, Option<&'k str>)> {
+        let rest = key
+            .strip_prefix(self.prefix.as_str())?
+            .strip_prefix("/@daemon/")?;
+        let mut parts = rest.split('/');
+        let instance = parts.next().filter(|i| !i.is_empty())?;
+        let zid = parts.next();
+        if parts.next().is_some() || zid.is_some_and(str::is_empty) {
+            return None;
+        }
+        Some((instance, zid))
     }
 
     /// Wildcard subscriptions covering every sensor stream of every machine, so that a batch
@@ -117,7 +142,21 @@ mod tests {
         let t = Topics::new("cyclomon");
         assert_eq!(t.accel("m1", "a1"), "cyclomon/m1/accel/a1");
         assert_eq!(t.alarm("*"), "cyclomon/*/alarm");
-        assert_eq!(t.liveliness("default"), "cyclomon/@daemon/default");
+        assert_eq!(
+            t.liveliness("default", "a1b2"),
+            "cyclomon/@daemon/default/a1b2"
+        );
+        assert_eq!(t.liveliness_all(), "cyclomon/@daemon/**");
+        assert_eq!(
+            t.parse_liveliness("cyclomon/@daemon/default/a1b2"),
+            Some(("default", Some("a1b2")))
+        );
+        assert_eq!(
+            t.parse_liveliness("cyclomon/@daemon/default"),
+            Some(("default", None))
+        );
+        assert_eq!(t.parse_liveliness("cyclomon/@daemon/a/b/c"), None);
+        assert_eq!(t.parse_liveliness("other/@daemon/default/a1b2"), None);
         assert_eq!(
             t.parse_sensor_key("cyclomon/m1/accel/a1"),
             Some(("m1", "accel", Some("a1")))

@@ -18,6 +18,7 @@
 //! | [`metrics`] | the Prometheus families of docs/reference.md §8 and the readiness flags |
 //! | [`http`]    | `/metrics`, `/healthz`, `/readyz` |
 //! | [`probe`]   | what a client learns of the daemons: liveliness tokens, status replies, a machine's view |
+//! | [`trust`]   | whom a client believes: live daemon tokens, and a verdict on each alarm or status reply |
 //! | [`source`]  | simulator or recording → paced sensor batches on Zenoh (`simulate --publish`, `replay`) |
 //! | [`logging`] | `tracing` subscriber set-up (text or JSON lines) |
 //! | [`notify`]  | systemd `sd_notify` (READY, RELOADING, STOPPING, STATUS) and the watchdog fed by worker heartbeats |
@@ -41,3 +42,4 @@ pub mod probe;
 pub mod proto;
 pub mod session;
 pub mod source;
+pub mod trust;

@@ -1,6 +1,7 @@
 //! What a client can learn of the daemons on its Zenoh network: which instances are alive
-//! (their liveliness tokens, `{prefix}/@daemon/{instance}`) and what they say of their
-//! machines (the `status` queryables). `status`, `watch` and the publishers use it to tell
+//! (their liveliness tokens, `{prefix}/@daemon/{instance}/{zid}`) and what they say of their
+//! machines (the `status` queryables), each reply with the session that gave it (for
+//! [`super::trust`]). `status`, `watch` and the publishers use it to tell
 //! "no daemon is there" from "the daemon does not know this machine" from "the daemon
 //! refused my batches" (issue 12).
 //!
@@ -11,44 +12,65 @@ use std::time::Duration;
 
 use tokio::time::Instant;
 use zenoh::Session;
-use zenoh::query::QueryTarget;
+use zenoh::query::{ConsolidationMode, QueryTarget};
 
 use super::codec::decode_status;
 use super::keys::Topics;
 use super::proto::Status;
+use super::trust::LiveDaemons;
 
 /// Longest single query round.
 const ROUND: Duration = Duration::from_millis(500);
 
 /// The instances whose liveliness token is present, waiting at most `wait` for the first.
 pub async fn alive_instances(session: &Session, topics: &Topics, wait: Duration) -> Vec<String> {
-    let key = topics.liveliness("*");
+    live_daemons(session, topics, wait).await.instances()
+}
+
+/// The daemons whose liveliness token is present (any key under `{prefix}/@daemon/`),
+/// waiting at most `wait` for the first.
+pub async fn live_daemons(session: &Session, topics: &Topics, wait: Duration) -> LiveDaemons {
+    let key = topics.liveliness_all();
     let deadline = Instant::now() + wait;
     loop {
         let round = deadline
             .saturating_duration_since(Instant::now())
             .min(ROUND);
-        let mut found = Vec::new();
-        if let Ok(replies) = session.liveliness().get(key.as_str()).timeout(round).await {
-            while let Ok(reply) = replies.recv_async().await {
-                if let Ok(sample) = reply.result()
-                    && let Some(instance) = sample.key_expr().as_str().rsplit('/').next()
-                {
-                    found.push(instance.to_string());
-                }
-            }
-        }
+        let found = tokens_at(session, topics, &key, round).await;
         if !found.is_empty() || Instant::now() >= deadline {
-            found.sort();
-            found.dedup();
             return found;
         }
         tokio::time::sleep(Duration::from_millis(50)).await;
     }
 }
 
+/// One liveliness query of `key` (a token key or a wildcard), bounded by `round`.
+pub async fn tokens_at(
+    session: &Session,
+    topics: &Topics,
+    key: &str,
+    round: Duration,
+) -> LiveDaemons {
+    let mut found = LiveDaemons::default();
+    if let Ok(replies) = session.liveliness().get(key).timeout(round).await {
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(sample) = reply.result() {
+                found.insert(topics, sample.key_expr().as_str());
+            }
+        }
+    }
+    found
+}
+
 /// One reply as it came: (encoding, payload), or the text of an error reply.
 pub type RawReply = Result<(String, Vec<u8>), String>;
+
+/// One reply with the session id (hex) of who gave it, when the transport says.
+#[derive(Debug, Clone)]
+pub struct SourcedReply {
+    pub replier: Option<String>,
+    pub reply: RawReply,
+}
 
 /// Queries `key` (with `payload`, if any) in rounds of at most `round` until a reply comes
 /// or `wait` has passed: a route to a daemon that just started may take a moment. A query
@@ -60,6 +82,23 @@ pub async fn query(
     wait: Duration,
     round: Duration,
 ) -> Result<Vec<RawReply>, String> {
+    Ok(query_sourced(session, key, payload, wait, round)
+        .await?
+        .into_iter()
+        .map(|r| r.reply)
+        .collect())
+}
+
+/// [`query`], each reply with its replier. Every reply is kept (no consolidation): two
+/// replies on one key, the daemon's and a rival's, must both reach the client, which
+/// otherwise would see whichever Zenoh kept.
+pub async fn query_sourced(
+    session: &Session,
+    key: &str,
+    payload: Option<(Vec<u8>, zenoh::bytes::Encoding)>,
+    wait: Duration,
+    round: Duration,
+) -> Result<Vec<SourcedReply>, String> {
     let deadline = Instant::now() + wait;
     loop {
         let this_round = deadline
@@ -69,6 +108,7 @@ pub async fn query(
         let mut get = session
             .get(key)
             .target(QueryTarget::All)
+            .consolidation(ConsolidationMode::None)
             .timeout(this_round);
         if let Some((bytes, enc)) = &payload {
             get = get.payload(bytes.clone()).encoding(enc.clone());
@@ -76,13 +116,18 @@ pub async fn query(
         let replies = get.await.map_err(|e| format!("cannot query {key}: {e}"))?;
         let mut out = Vec::new();
         while let Ok(reply) = replies.recv_async().await {
-            out.push(match reply.result() {
+            let replier = reply.replier_id().map(|id| id.zid().to_string());
+            let raw = match reply.result() {
                 Ok(s) => Ok((s.encoding().to_string(), s.payload().to_bytes().to_vec())),
                 Err(e) => Err(e
                     .payload()
                     .try_to_string()
                     .map(|s| s.to_string())
                     .unwrap_or_else(|e| e.to_string())),
+            };
+            out.push(SourcedReply {
+                replier,
+                reply: raw,
             });
         }
         if !out.is_empty() || payload.is_some() || Instant::now() >= deadline {
@@ -102,16 +147,30 @@ pub async fn statuses(
     session: &Session,
     key: &str,
     wait: Duration,
-    mut skipped: impl FnMut(String),
+    skipped: impl FnMut(String),
 ) -> Result<Vec<Status>, String> {
+    Ok(statuses_sourced(session, key, wait, skipped)
+        .await?
+        .into_iter()
+        .map(|(s, _)| s)
+        .collect())
+}
+
+/// [`statuses`], each with the session id of its replier (if the transport says).
+pub async fn statuses_sourced(
+    session: &Session,
+    key: &str,
+    wait: Duration,
+    mut skipped: impl FnMut(String),
+) -> Result<Vec<(Status, Option<String>)>, String> {
     let deadline = Instant::now() + wait;
     loop {
         let left = deadline.saturating_duration_since(Instant::now());
         let mut out = Vec::new();
-        for reply in query(session, key, None, left, ROUND).await? {
-            match reply {
+        for r in query_sourced(session, key, None, left, ROUND).await? {
+            match r.reply {
                 Ok((enc, bytes)) => match decode_status(&enc, &bytes) {
-                    Ok(s) => out.push(s),
+                    Ok(s) => out.push((s, r.replier)),
                     Err(e) => skipped(format!("a reply on {key}: {e}")),
                 },
                 Err(e) => skipped(format!("an error reply: {e}")),

@@ -6,8 +6,9 @@
 //! (`machine`, `indicator`, `order`, `suspect`, `level`, `previous_level`, `value`, `alert`,
 //! `danger`, `speed_hz`, `torque_nm`, `block_start_ns`, `block_end_ns`, `calibration_id`,
 //! `time_ns`) plus `suspects`, `operating_point`, `scale`, `reason`, `alarm_sequence`,
-//! `latched`. Levels are the strings `ok`, `alert`, `danger`, `not_ok`, `inactive`; a NaN
-//! value (e.g. the torque when unknown) is `null`. Times are ns since the Unix epoch (UTC),
+//! `latched`, `operator`, `cleared`, `instance`, `daemon_zid`. Levels are the strings `ok`,
+//! `alert`, `danger`, `not_ok`, `inactive`; a NaN value (e.g. the torque when unknown) is
+//! `null`. Times are ns since the Unix epoch (UTC),
 //! amplitudes RMS in the accelerometer stream's unit, orders per input revolution.
 
 #![allow(clippy::doc_markdown, missing_docs)]
@@ -157,6 +158,12 @@ pub struct AlarmJson {
     /// On the acknowledgement event: the indicators it cleared.
     #[serde(default)]
     pub cleared: Vec<String>,
+    /// The daemon that decided it: its instance and Zenoh session id (empty from older
+    /// daemons).
+    #[serde(default)]
+    pub instance: String,
+    #[serde(default)]
+    pub daemon_zid: String,
 }
 
 impl From<&Alarm> for AlarmJson {
@@ -192,6 +199,8 @@ impl From<&Alarm> for AlarmJson {
             latched: a.latched,
             operator: a.operator.clone(),
             cleared: a.cleared.clone(),
+            instance: a.instance.clone(),
+            daemon_zid: a.daemon_zid.clone(),
         }
     }
 }
@@ -230,6 +239,8 @@ impl TryFrom<&AlarmJson> for Alarm {
             latched: j.latched,
             operator: j.operator.clone(),
             cleared: j.cleared.clone(),
+            instance: j.instance.clone(),
+            daemon_zid: j.daemon_zid.clone(),
         })
     }
 }
@@ -272,6 +283,9 @@ pub struct StatusJson {
     /// Ingest's tally per stream (absent in replies of older daemons).
     #[serde(default)]
     pub streams: Vec<StreamStatusJson>,
+    /// The answering daemon's Zenoh session id (absent in replies of older daemons).
+    #[serde(default)]
+    pub daemon_zid: String,
 }
 
 /// The JSON form of a [`StreamStatus`] (the same keys).
@@ -358,6 +372,7 @@ impl From<&Status> for StatusJson {
                 })
                 .collect(),
             streams: s.streams.iter().map(StreamStatusJson::from).collect(),
+            daemon_zid: s.daemon_zid.clone(),
         }
     }
 }
@@ -403,6 +418,7 @@ impl TryFrom<&StatusJson> for Status {
             scale: scale as i32,
             indicators,
             streams: j.streams.iter().map(StreamStatus::from).collect(),
+            daemon_zid: j.daemon_zid.clone(),
         })
     }
 }
@@ -585,6 +601,8 @@ mod tests {
             latched: false,
             operator: String::new(),
             cleared: Vec::new(),
+            instance: "default".into(),
+            daemon_zid: "a1b2c3".into(),
         }
     }
 

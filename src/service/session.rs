@@ -21,6 +21,7 @@ use std::path::Path;
 use prost::Message;
 use zenoh::Session;
 use zenoh::qos::{CongestionControl, Priority};
+use zenoh::sample::SourceInfo;
 
 use super::codec::{encode_alarm, protobuf_encoding};
 use super::config::{AlarmEncoding, ZenohMode, ZenohSettings, endpoint_is_loopback};
@@ -173,8 +174,9 @@ pub async fn put_protobuf<M: Message>(
 }
 
 /// Puts an alarm reliably: congestion control `Block`, priority `InteractiveHigh`, in the
-/// configured encoding. Call it from a task of its own: a stalled subscriber can block it
-/// for seconds.
+/// configured encoding, with the session's id as the sample's source info (what a client
+/// matches against the daemon's liveliness token, [`super::trust`]). Call it from a task of
+/// its own: a stalled subscriber can block it for seconds.
 pub async fn put_alarm(
     session: &Session,
     key: &str,
@@ -185,6 +187,8 @@ pub async fn put_alarm(
     session
         .put(key, bytes)
         .encoding(encoding)
+        // The source sequence number is the alarm counter's low 32 bits (it is informative).
+        .source_info(SourceInfo::new(session.id(), alarm.alarm_sequence as u32))
         .congestion_control(CongestionControl::Block)
         .priority(Priority::InteractiveHigh)
         .await

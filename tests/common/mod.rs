@@ -340,3 +340,33 @@ pub async fn collect(q: &MachineQueue, n: usize) -> Vec<SensorEvent> {
     );
     got
 }
+
+// ---------------------------------------------------------------------------------------
+// A test session standing in for the daemon (issue 13.3: clients believe only the daemon)
+
+/// Declares the daemon's liveliness token `{prefix}/@daemon/{instance}/{zid}` for `session`,
+/// so that clients take what it sends for a daemon's.
+pub async fn declare_daemon_token(
+    session: &zenoh::Session,
+    prefix: &str,
+    instance: &str,
+) -> zenoh::liveliness::LivelinessToken {
+    let key = cyclomon::service::keys::Topics::new(prefix)
+        .liveliness(instance, &session.zid().to_string());
+    session
+        .liveliness()
+        .declare_token(key.as_str())
+        .await
+        .expect("declare the daemon's token")
+}
+
+/// `alarm` as the daemon on `session` sends it: naming `instance` and the session's id.
+pub fn from_daemon(
+    mut alarm: cyclomon::service::proto::Alarm,
+    session: &zenoh::Session,
+    instance: &str,
+) -> cyclomon::service::proto::Alarm {
+    alarm.instance = instance.to_string();
+    alarm.daemon_zid = session.zid().to_string();
+    alarm
+}

@@ -485,13 +485,14 @@ async fn declare_ingest(
     Ok(subscribers)
 }
 
-/// The liveliness token of this instance: the daemon is there.
+/// The liveliness token of this instance, `{prefix}/@daemon/{instance}/{zid}`: the daemon
+/// is there, and this session is it (clients match senders against the zid, issue 13.3).
 async fn declare_liveliness(
     session: &Session,
     topics: &Topics,
     instance: &str,
 ) -> Result<LivelinessToken, DaemonError> {
-    let token_key = topics.liveliness(instance);
+    let token_key = topics.liveliness(instance, &session.zid().to_string());
     session
         .liveliness()
         .declare_token(token_key.as_str())

@@ -65,6 +65,7 @@ impl Publishers {
         let (local_alarms, _) = broadcast::channel(1024);
         let alarm_task = tokio::spawn(alarm_publisher(
             session.clone(),
+            settings.zenoh.instance.clone(),
             alarm_rx,
             settings.zenoh.alarm_encoding,
             Arc::clone(metrics),
@@ -120,12 +121,17 @@ impl Publishers {
 
 async fn alarm_publisher(
     session: Session,
+    instance: String,
     mut rx: mpsc::Receiver<OutgoingAlarm>,
     form: AlarmEncoding,
     metrics: Arc<Metrics>,
     local: broadcast::Sender<Alarm>,
 ) {
-    while let Some(a) = rx.recv().await {
+    let zid = session.zid().to_string();
+    while let Some(mut a) = rx.recv().await {
+        // Who decided it: what a client checks against the liveliness token (issue 13.3).
+        a.alarm.instance.clone_from(&instance);
+        a.alarm.daemon_zid.clone_from(&zid);
         match session::put_alarm(&session, &a.key, &a.alarm, form).await {
             Ok(()) => {
                 metrics

@@ -46,12 +46,16 @@ pub(super) async fn declare_queryables(
     let mut queryables = Vec::new();
     let mut ack_subscribers = Vec::new();
     let rt = tokio::runtime::Handle::current();
+    // Every status and history names the answering session (issue 13.3).
+    let zid = session.zid().to_string();
     for m in machines {
         let tallies = ingest.tallies(&m.id).unwrap_or_default();
-        let status = move |s: &Mutex<Shared>| status_answer(s, &tallies, encoding);
+        let z = zid.clone();
+        let status = move |s: &Mutex<Shared>| status_answer(s, &tallies, &z, encoding);
         queryables.push(snapshot_queryable(session, topics.status(&m.id), m, status).await?);
         let id = m.id.clone();
-        let history = move |s: &Mutex<Shared>| history_answer(&id, s, encoding);
+        let z = zid.clone();
+        let history = move |s: &Mutex<Shared>| history_answer(&id, s, &z, encoding);
         let key = topics.alarm_history(&m.id);
         queryables.push(snapshot_queryable(session, key, m, history).await?);
         ack_subscribers.push(ack_subscriber(session, topics, m, metrics).await?);
@@ -84,27 +88,42 @@ async fn snapshot_queryable(
 }
 
 /// The machine's status with ingest's tally of its streams, stamped with the time of the
-/// query.
+/// query and the daemon's session id `zid`.
 fn status_answer(
     shared: &Mutex<Shared>,
     tallies: &StreamTallies,
+    zid: &str,
     encoding: AlarmEncoding,
 ) -> (Vec<u8>, Encoding) {
     let mut st = lock(shared).status.clone();
     st.time_ns = now_ns();
+    st.daemon_zid = zid.to_string();
     st.streams = tallies.snapshot();
     encode_status(&st, encoding)
 }
 
-/// The machine's last `alarms.history_len` alarms, oldest first.
+/// The machine's last `alarms.history_len` alarms, oldest first, each naming the daemon
+/// (its instance, as the status has it, and its session id `zid`) as the published ones do.
 fn history_answer(
     machine: &str,
     shared: &Mutex<Shared>,
+    zid: &str,
     encoding: AlarmEncoding,
 ) -> (Vec<u8>, Encoding) {
+    let (instance, mut alarms) = {
+        let g = lock(shared);
+        (
+            g.status.instance.clone(),
+            g.history.iter().cloned().collect::<Vec<_>>(),
+        )
+    };
+    for a in &mut alarms {
+        a.instance.clone_from(&instance);
+        a.daemon_zid = zid.to_string();
+    }
     let h = AlarmHistory {
         machine: machine.to_string(),
-        alarms: lock(shared).history.iter().cloned().collect(),
+        alarms,
     };
     encode_history(&h, encoding)
 }
