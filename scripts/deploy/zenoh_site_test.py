@@ -382,6 +382,8 @@ def test_client_against_peer(client, r):
     config.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
     config.insert_json5("scouting/multicast/enabled", "false")
     peer = zenoh.open(config)
+    # As the daemon does: a token naming its session, alarms naming it, its id as source info.
+    token = peer.liveliness().declare_token(f"cyclomon/@daemon/default/{peer.zid()}")
     cmd = [sys.executable, client, "--connect", f"tcp/127.0.0.1:{port}", "--machine", "m7",
            "--format", "text", "--count", "1", "--timeout", "20"]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -390,14 +392,15 @@ def test_client_against_peer(client, r):
         seq = 0
         while proc.poll() is None and time.monotonic() < deadline:
             seq += 1
-            peer.put("cyclomon/m8/alarm", json.dumps(alarm("m8", "mesh_1", "alert", "ok", seq)),
-                     encoding=zenoh.Encoding.APPLICATION_JSON)
-            peer.put("cyclomon/m7/alarm", json.dumps(alarm("m7", "housing_pin", "alert", "ok", seq)),
-                     encoding=zenoh.Encoding.APPLICATION_JSON)
+            for m, ind in (("m8", "mesh_1"), ("m7", "housing_pin")):
+                a = dict(alarm(m, ind, "alert", "ok", seq), instance="default", daemon_zid=str(peer.zid()))
+                peer.put(f"cyclomon/{m}/alarm", json.dumps(a), encoding=zenoh.Encoding.APPLICATION_JSON,
+                         source_info=zenoh.SourceInfo(peer.id, seq))
             time.sleep(0.2)
         out, err = proc.communicate(timeout=WAIT)
     finally:
         stop(proc)
+        token.undeclare()
         peer.close()
     lines = out.splitlines()
     r.check(proc.returncode == 0 and len(lines) == 1 and lines[0].startswith("m7 housing_pin"),
