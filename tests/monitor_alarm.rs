@@ -554,3 +554,97 @@ fn status_snapshot_of_every_indicator() {
     let json = serde_json::to_value(&st).unwrap();
     assert_eq!(json["indicators"][7]["level"], "alert");
 }
+
+/// Issue 13.4: a latched alert saved before a restart is restored latched, stays latched
+/// through healthy blocks with no transition, and falls only when acknowledged.
+#[test]
+fn a_saved_latch_survives_a_restart_until_acknowledged() {
+    let mut r = Rig::new(cfg(2, 2, Hysteresis::Fraction(0.1), true));
+    r.run(&[1.5, 1.5, 0.5, 0.5]);
+    assert_eq!(r.level(), Level::Alert);
+    let st = r.alarms.status();
+    assert!(st.indicators[0].latched, "{st:?}");
+    let saved = r.alarms.saved();
+    let text = serde_json::to_string(&saved).expect("json");
+    let back: cyclomon::monitor::alarm::SavedAlarms = serde_json::from_str(&text).expect("parse");
+    assert_eq!(back, saved);
+
+    // The restarted process: a new machine, the saved state.
+    let mut n = Rig::new(cfg(2, 2, Hysteresis::Fraction(0.1), true));
+    let restored = n.alarms.restore(&back);
+    assert_eq!((restored.indicators, restored.latched), (1, 1));
+    assert!(restored.unknown.is_empty());
+    let st = n.alarms.status();
+    assert_eq!(st.indicators[0].level, Level::Alert);
+    assert!(st.indicators[0].latched);
+    assert_eq!(st.indicators[0].since_ns, saved.indicators[0].since_ns);
+    assert_eq!(st.indicators[0].alert, 1.0);
+    assert!(n.run(&[0.5; 6]).iter().all(|l| *l == Level::Alert));
+    assert!(n.all.is_empty(), "{:?}", n.all);
+    let mut out = Vec::new();
+    assert_eq!(n.alarms.acknowledge(None, 99_000, &mut out).unwrap(), 1);
+    assert_eq!(out.len(), 1);
+    assert_eq!(
+        (out[0].previous_level, out[0].level),
+        (Level::Alert, Level::Ok)
+    );
+}
+
+/// Without latching a restored raised level is not announced again; it clears as usual
+/// (after `off_delay` healthy blocks), and a saved indicator the machine no longer has is
+/// left out; a condition level saved as machine level is taken as `ok`.
+#[test]
+fn a_restored_level_clears_as_usual_and_odd_saved_entries_are_left_out() {
+    let mut r = Rig::new(cfg(2, 2, Hysteresis::Fraction(0.1), false));
+    r.run(&[2.5, 2.5]);
+    assert_eq!(r.level(), Level::Danger);
+    let mut saved = r.alarms.saved();
+    saved
+        .indicators
+        .push(cyclomon::monitor::alarm::SavedIndicator {
+            name: "gone_7".into(),
+            live: Level::Alert,
+            announced: Level::Alert,
+            since_ns: None,
+            value: None,
+            alert: None,
+            danger: None,
+        });
+    let mut n = Rig::new(cfg(2, 2, Hysteresis::Fraction(0.1), false));
+    let restored = n.alarms.restore(&saved);
+    assert_eq!(restored.unknown, vec!["gone_7".to_string()]);
+    assert_eq!(restored.latched, 0);
+    assert_eq!(n.level(), Level::Danger);
+    assert!(n.value(2.5).is_empty(), "still danger: nothing to announce");
+    n.value(0.5);
+    let t = n.value(0.5);
+    assert_eq!(t.len(), 1, "{t:?}");
+    assert_eq!(
+        (t[0].previous_level, t[0].level),
+        (Level::Danger, Level::Ok)
+    );
+
+    saved.level = Level::Alert;
+    let mut m = Rig::new(cfg(2, 2, Hysteresis::Fraction(0.1), false));
+    m.alarms.restore(&saved);
+    assert_eq!(m.alarms.machine_level(), Level::Ok);
+}
+
+/// A machine saved `not_ok` comes back `not_ok` (with its reason) and announces `ok` once
+/// good data return: the stream of transitions goes on where it stopped.
+#[test]
+fn a_restored_not_ok_machine_announces_its_recovery() {
+    let mut r = Rig::new(cfg(2, 2, Hysteresis::Fraction(0.1), false));
+    r.value(0.5);
+    r.block(&[0.5], 4.0, QualityVerdict::not_ok(NotOkReason::Clipping));
+    let saved = r.alarms.saved();
+    assert_eq!(saved.level, Level::NotOk);
+    let mut n = Rig::new(cfg(2, 2, Hysteresis::Fraction(0.1), false));
+    n.alarms.restore(&saved);
+    assert_eq!(n.alarms.status().reason, Some(NotOkReason::Clipping));
+    assert!(n.value(0.5).is_empty());
+    let t = n.value(0.5);
+    assert_eq!(t.len(), 1, "{t:?}");
+    assert_eq!(t[0].indicator, MACHINE);
+    assert_eq!((t[0].previous_level, t[0].level), (Level::NotOk, Level::Ok));
+}

@@ -318,6 +318,47 @@ impl crate::error::Classify for UnknownIndicator {
     }
 }
 
+/// One indicator's part of a [`SavedAlarms`]: its levels (a latch is `announced` above
+/// `live`), when the announced level last changed, and the last value and limits (for the
+/// status until the next judged block).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SavedIndicator {
+    pub name: String,
+    pub live: Level,
+    pub announced: Level,
+    #[serde(default)]
+    pub since_ns: Option<i64>,
+    #[serde(default)]
+    pub value: Option<f64>,
+    #[serde(default)]
+    pub alert: Option<f64>,
+    #[serde(default)]
+    pub danger: Option<f64>,
+}
+
+/// What of a machine's alarm state outlives the process (the daemon's state file): the
+/// machine level and every indicator's levels. Runs (the on/off delays counted so far)
+/// are not kept: after a restart they start again, as after a gap in the data.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SavedAlarms {
+    /// `ok` (active), `not_ok` or `inactive`.
+    pub level: Level,
+    #[serde(default)]
+    pub reason: Option<NotOkReason>,
+    pub indicators: Vec<SavedIndicator>,
+}
+
+/// What [`MachineAlarms::restore`] took and left out.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Restored {
+    /// Indicators whose levels were taken.
+    pub indicators: usize,
+    /// Of those, how many are latched (announced above live).
+    pub latched: usize,
+    /// Names in the saved state that this machine no longer has (left out).
+    pub unknown: Vec<String>,
+}
+
 #[derive(Debug, Clone, Copy, Default)]
 struct Runs {
     over_alert: u32,
@@ -633,6 +674,70 @@ impl MachineAlarms {
             n += 1;
         }
         Ok(n)
+    }
+
+    /// The state to keep across a restart ([`SavedAlarms`]).
+    pub fn saved(&self) -> SavedAlarms {
+        let finite = |v: f64| v.is_finite().then_some(v);
+        SavedAlarms {
+            level: self.level,
+            reason: self.reason,
+            indicators: self
+                .indicators
+                .iter()
+                .map(|i| SavedIndicator {
+                    name: i.name.clone(),
+                    live: i.live,
+                    announced: i.announced,
+                    since_ns: i.since_ns,
+                    value: finite(i.value),
+                    alert: i.limits.map(|t| t.alert),
+                    danger: i.limits.map(|t| t.danger),
+                })
+                .collect(),
+        }
+    }
+
+    /// Takes the levels and latches of a saved state (a restart), without a transition:
+    /// they were announced before. Indicators are matched by name; a saved indicator the
+    /// machine no longer has is left out (and named in the result), one the saved state
+    /// lacks stays `ok`. A condition level on an indicator (`not_ok`, `inactive`) or a
+    /// machine level that is a condition (`alert`, `danger`) is not a state this machine
+    /// can be in and is taken as `ok`. The runs start again.
+    pub fn restore(&mut self, saved: &SavedAlarms) -> Restored {
+        let condition = |l: Level| if l.is_condition() { l } else { Level::Ok };
+        self.level = match saved.level {
+            l @ (Level::NotOk | Level::Inactive) => l,
+            _ => Level::Ok,
+        };
+        self.reason = if self.level == Level::NotOk {
+            saved.reason
+        } else {
+            None
+        };
+        self.bad_run = 0;
+        self.good_run = 0;
+        let mut r = Restored::default();
+        for s in &saved.indicators {
+            let Some(ind) = self.indicators.iter_mut().find(|i| i.name == s.name) else {
+                r.unknown.push(s.name.clone());
+                continue;
+            };
+            ind.live = condition(s.live);
+            ind.announced = condition(s.announced).max(ind.live);
+            ind.since_ns = s.since_ns;
+            ind.value = s.value.unwrap_or(f64::NAN);
+            ind.limits = match (s.alert, s.danger) {
+                (Some(alert), Some(danger)) => Some(Thresholds { alert, danger }),
+                _ => None,
+            };
+            ind.runs = Runs::default();
+            r.indicators += 1;
+            if ind.announced != ind.live {
+                r.latched += 1;
+            }
+        }
+        r
     }
 
     /// A snapshot of every indicator's state.

@@ -19,7 +19,8 @@
 //! completed (or the cache is reloaded).
 
 use super::alarm::{
-    AlarmConfig, BlockInput, MachineAlarms, MachineStatus, Transition, UnknownIndicator,
+    AlarmConfig, BlockInput, MachineAlarms, MachineStatus, Restored, SavedAlarms, Transition,
+    UnknownIndicator,
 };
 use super::calibration::{
     CacheConfig, CalibrationCache, CalibrationJob, CalibrationOutcome, CalibrationState, Lookup,
@@ -138,6 +139,11 @@ impl MachineMonitor {
         out: &mut Vec<Transition>,
     ) -> Result<usize, UnknownIndicator> {
         self.alarms.acknowledge(indicator, time_ns, out)
+    }
+
+    /// See [`MachineAlarms::restore`].
+    pub fn restore_alarms(&mut self, saved: &SavedAlarms) -> Restored {
+        self.alarms.restore(saved)
     }
 
     /// The alarm status, with the calibration state of the current bin as it is

@@ -55,7 +55,7 @@ use super::settings::{AngleSource, PipelineSettings, TorqueSource};
 use crate::dsp::analysis::{BlockReport, OrderAnalysis, floor_half_width_bins};
 use crate::dsp::angle::AngleUnwrapper;
 use crate::dsp::tacho::TachoAngle;
-use crate::monitor::alarm::{BlockInput, MachineStatus, UnknownIndicator};
+use crate::monitor::alarm::{BlockInput, MachineStatus, Restored, SavedAlarms, UnknownIndicator};
 use crate::monitor::calibration::{CalibrationJob, CalibrationOutcome};
 use crate::monitor::diagnosis::SUSPECTS;
 use crate::monitor::quality::{NotOkReason, QualityVerdict, check_samples};
@@ -496,6 +496,19 @@ impl MachinePipeline {
     /// that subscribers never see a sequence number again.
     pub fn continue_alarm_sequence(&mut self, last: u64) {
         self.alarm_sequence = self.alarm_sequence.max(last);
+    }
+
+    /// The alarm state to keep across a restart (the daemon's state file).
+    pub fn saved_alarms(&self) -> SavedAlarms {
+        self.monitor.alarms().saved()
+    }
+
+    /// Takes the alarm state and the alarm numbering of a previous run of this machine
+    /// (a restart): levels and latches as saved, without transitions (see
+    /// [`crate::monitor::MachineAlarms::restore`]); the next alarm is numbered `sequence + 1`.
+    pub fn restore_alarms(&mut self, saved: &SavedAlarms, sequence: u64) -> Restored {
+        self.continue_alarm_sequence(sequence);
+        self.monitor.restore_alarms(saved)
     }
 
     /// The scale amplitudes and limits are in now.

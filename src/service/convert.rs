@@ -196,6 +196,7 @@ pub fn status_message(s: &StatusRecord, instance: &str, time_ns: i64) -> proto::
             })
             .collect(),
         streams: Vec::new(),
+        state: None,
     }
 }
 

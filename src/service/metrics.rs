@@ -48,6 +48,9 @@ pub struct Metrics {
     pub acknowledgements: IntCounterVec,
     pub efficiency: GaugeVec,
     pub processing_load: GaugeVec,
+    pub state_restored_alarms: GaugeVec,
+    pub state_set_aside: IntCounterVec,
+    pub state_writes: IntCounterVec,
 }
 
 /// Building a family failed (a name clash: a programming error, reported, not panicked on).
@@ -236,6 +239,24 @@ impl Metrics {
                 "Pipeline time per block divided by the machine time between the last two block ends (1 = just keeping up).",
                 &["machine"],
             )?,
+            state_restored_alarms: gauge(
+                r,
+                "cyclomon_state_restored_alarms",
+                "Alarms of the history restored from the machine's state file at start (0: none, a first start, or not persisted).",
+                &["machine"],
+            )?,
+            state_set_aside: counter(
+                r,
+                "cyclomon_state_set_aside_total",
+                "State files that could not be used (truncated, corrupt, unknown version, another machine's or drive's), renamed aside at start.",
+                &["machine"],
+            )?,
+            state_writes: counter(
+                r,
+                "cyclomon_state_writes_total",
+                "Writes of the machine's state file by outcome: ok or failed.",
+                &["machine", "outcome"],
+            )?,
             registry,
         })
     }
@@ -257,6 +278,11 @@ impl Metrics {
         self.calibrations.with_label_values(&[machine]);
         self.calibration_failures.with_label_values(&[machine]);
         self.worker_failures.with_label_values(&[machine]);
+        self.state_restored_alarms.with_label_values(&[machine]);
+        self.state_set_aside.with_label_values(&[machine]);
+        for outcome in ["ok", "failed"] {
+            self.state_writes.with_label_values(&[machine, outcome]);
+        }
         self.set_machine_state(machine, "starting");
     }
 
@@ -401,6 +427,9 @@ mod tests {
             "cyclomon_worker_failures_total",
             "cyclomon_efficiency_ratio",
             "cyclomon_processing_load_ratio",
+            "cyclomon_state_restored_alarms",
+            "cyclomon_state_set_aside_total",
+            "cyclomon_state_writes_total",
         ] {
             assert!(
                 text.contains(&format!("# HELP {family} ")),

@@ -41,3 +41,4 @@ pub mod probe;
 pub mod proto;
 pub mod session;
 pub mod source;
+pub mod state;

@@ -272,6 +272,59 @@ pub struct StatusJson {
     /// Ingest's tally per stream (absent in replies of older daemons).
     #[serde(default)]
     pub streams: Vec<StreamStatusJson>,
+    /// The machine's state file and what was restored at start (absent in replies of
+    /// older daemons).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state: Option<StateInfoJson>,
+}
+
+/// The JSON form of a [`StateInfo`] (the same keys).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StateInfoJson {
+    pub file: String,
+    pub start: String,
+    pub restored_alarms: u64,
+    pub restored_latched: u64,
+    pub restored_sequence: u64,
+    pub republished: u64,
+    pub set_aside_reason: String,
+    pub set_aside_to: String,
+    pub last_write_ns: i64,
+    pub last_write_error: String,
+}
+
+impl From<&StateInfo> for StateInfoJson {
+    fn from(s: &StateInfo) -> Self {
+        Self {
+            file: s.file.clone(),
+            start: s.start.clone(),
+            restored_alarms: s.restored_alarms,
+            restored_latched: s.restored_latched,
+            restored_sequence: s.restored_sequence,
+            republished: s.republished,
+            set_aside_reason: s.set_aside_reason.clone(),
+            set_aside_to: s.set_aside_to.clone(),
+            last_write_ns: s.last_write_ns,
+            last_write_error: s.last_write_error.clone(),
+        }
+    }
+}
+
+impl From<&StateInfoJson> for StateInfo {
+    fn from(s: &StateInfoJson) -> Self {
+        Self {
+            file: s.file.clone(),
+            start: s.start.clone(),
+            restored_alarms: s.restored_alarms,
+            restored_latched: s.restored_latched,
+            restored_sequence: s.restored_sequence,
+            republished: s.republished,
+            set_aside_reason: s.set_aside_reason.clone(),
+            set_aside_to: s.set_aside_to.clone(),
+            last_write_ns: s.last_write_ns,
+            last_write_error: s.last_write_error.clone(),
+        }
+    }
 }
 
 /// The JSON form of a [`StreamStatus`] (the same keys).
@@ -358,6 +411,7 @@ impl From<&Status> for StatusJson {
                 })
                 .collect(),
             streams: s.streams.iter().map(StreamStatusJson::from).collect(),
+            state: s.state.as_ref().map(StateInfoJson::from),
         }
     }
 }
@@ -403,6 +457,7 @@ impl TryFrom<&StatusJson> for Status {
             scale: scale as i32,
             indicators,
             streams: j.streams.iter().map(StreamStatus::from).collect(),
+            state: j.state.as_ref().map(StateInfo::from),
         })
     }
 }

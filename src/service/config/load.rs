@@ -21,7 +21,7 @@ use toml::{Table, Value};
 
 use super::raw::{
     RawAlarms, RawAnalysis, RawConfig, RawIngest, RawLogging, RawMachine, RawMetrics, RawQueues,
-    RawThresholds, RawZenoh, SECTIONS,
+    RawState, RawThresholds, RawZenoh, SECTIONS,
 };
 use super::validate::validate;
 use super::{ConfigError, DEFAULT_CONFIG_TOML, ENV_PREFIX, Problem, Settings};
@@ -108,6 +108,7 @@ pub fn load_raw(
     let queues = section::<RawQueues>(&merged, "queues", &default_table("queues"), p);
     let metrics = section::<RawMetrics>(&merged, "metrics", &default_table("metrics"), p);
     let logging = section::<RawLogging>(&merged, "logging", &default_table("logging"), p);
+    let state = section::<RawState>(&merged, "state", &default_table("state"), p);
     let (machines, machine_problems) = machines(&merged, &example_machine, p);
 
     let base_dir = file
@@ -125,6 +126,7 @@ pub fn load_raw(
             queues: or_default(queues, "queues", &defaults)?,
             metrics: or_default(metrics, "metrics", &defaults)?,
             logging: or_default(logging, "logging", &defaults)?,
+            state: or_default(state, "state", &defaults)?,
             machines,
             base_dir,
         })

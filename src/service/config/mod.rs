@@ -50,11 +50,11 @@ pub use crate::pipeline::settings::{
 pub use load::{load, load_raw, load_with_env};
 pub use raw::{
     RawAlarms, RawAnalysis, RawConfig, RawIngest, RawLogging, RawMachine, RawMetrics, RawQueues,
-    RawThresholds, RawZenoh,
+    RawState, RawThresholds, RawZenoh,
 };
 pub use settings::{
     AlarmEncoding, IngestSettings, LoggingSettings, MetricsSettings, QueueSettings, Settings,
-    ZenohMode, ZenohSettings,
+    StateDir, StateSettings, ZenohMode, ZenohSettings,
 };
 pub use validate::{endpoint_is_loopback, parse_factor, validate};
 

@@ -10,7 +10,7 @@ use serde::Deserialize;
 use crate::monitor::FactorRepr;
 
 /// Sections of the top level.
-pub(super) const SECTIONS: [&str; 9] = [
+pub(super) const SECTIONS: [&str; 10] = [
     "zenoh",
     "ingest",
     "analysis",
@@ -19,6 +19,7 @@ pub(super) const SECTIONS: [&str; 9] = [
     "queues",
     "metrics",
     "logging",
+    "state",
     "machines",
 ];
 
@@ -96,6 +97,14 @@ pub struct RawMetrics {
     pub bind: String,
 }
 
+/// `[state]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawState {
+    /// A directory, `""` (the service manager's `$STATE_DIRECTORY`, else none) or `"none"`.
+    pub dir: String,
+}
+
 /// `[logging]` as written.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -164,6 +173,7 @@ pub struct RawConfig {
     pub queues: RawQueues,
     pub metrics: RawMetrics,
     pub logging: RawLogging,
+    pub state: RawState,
     /// By machine id, sorted.
     pub machines: BTreeMap<String, RawMachine>,
     /// Directory relative paths are taken from (the config file's, or `.`).

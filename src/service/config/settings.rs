@@ -79,6 +79,39 @@ pub struct LoggingSettings {
     pub json: bool,
 }
 
+/// `[state]`, validated: where each machine's state file is kept.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum StateDir {
+    /// `""`: the service manager's `$STATE_DIRECTORY` (systemd's `StateDirectory=`) if
+    /// set when the daemon starts, else not persisted.
+    FromServiceManager,
+    /// `"none"`: not persisted.
+    Off,
+    /// A directory (absolute, or relative to the config file's directory).
+    Dir(PathBuf),
+}
+
+/// `[state]`, validated.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StateSettings {
+    pub dir: StateDir,
+}
+
+impl StateSettings {
+    /// The directory to keep the state in, given the process's `$STATE_DIRECTORY`
+    /// (systemd may list several, separated by `:`; the first is taken).
+    pub fn resolve(&self, state_directory: Option<&std::ffi::OsStr>) -> Option<PathBuf> {
+        match &self.dir {
+            StateDir::Dir(p) => Some(p.clone()),
+            StateDir::Off => None,
+            StateDir::FromServiceManager => state_directory
+                .and_then(|v| v.to_str())
+                .and_then(|v| v.split(':').find(|p| !p.is_empty()))
+                .map(PathBuf::from),
+        }
+    }
+}
+
 /// The validated configuration the daemon runs on.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Settings {
@@ -90,6 +123,7 @@ pub struct Settings {
     pub queues: QueueSettings,
     pub metrics: MetricsSettings,
     pub logging: LoggingSettings,
+    pub state: StateSettings,
     /// Sorted by id.
     pub machines: Vec<MachineSettings>,
 }

@@ -16,11 +16,11 @@ use crate::pipeline::settings::{
 use super::Problem;
 use super::raw::{
     RawAlarms, RawAnalysis, RawConfig, RawIngest, RawLogging, RawMachine, RawMetrics, RawQueues,
-    RawThresholds, RawZenoh,
+    RawState, RawThresholds, RawZenoh,
 };
 use super::settings::{
     AlarmEncoding, IngestSettings, LoggingSettings, MetricsSettings, QueueSettings, Settings,
-    ZenohMode, ZenohSettings,
+    StateDir, StateSettings, ZenohMode, ZenohSettings,
 };
 
 /// Checks every value of a raw configuration; all problems, or the settings.
@@ -34,6 +34,7 @@ pub fn validate(raw: &RawConfig) -> Result<Settings, Vec<Problem>> {
     let queues = validate_queues(&raw.queues, &mut c);
     let metrics = validate_metrics(&raw.metrics, &mut c);
     let logging = validate_logging(&raw.logging, &mut c);
+    let state = validate_state(&raw.state, &raw.base_dir, &mut c);
     if raw.machines.is_empty() {
         c.push("machines", "at least one [machines.ID] table is required");
     }
@@ -55,6 +56,7 @@ pub fn validate(raw: &RawConfig) -> Result<Settings, Vec<Problem>> {
         queues,
         metrics,
         logging,
+        state,
         machines,
     })
 }
@@ -346,6 +348,25 @@ fn validate_logging(l: &RawLogging, c: &mut Checker) -> LoggingSettings {
         level,
         json: l.json,
     }
+}
+
+fn validate_state(st: &RawState, base_dir: &Path, c: &mut Checker) -> StateSettings {
+    let text = st.dir.trim();
+    let dir = match text {
+        "" => StateDir::FromServiceManager,
+        "none" => StateDir::Off,
+        _ if text.chars().any(char::is_control) => {
+            c.push(
+                "state.dir",
+                format!(
+                    "{text:?}: a directory path without control characters, \"\" (the service manager's STATE_DIRECTORY) or \"none\""
+                ),
+            );
+            StateDir::Off
+        }
+        _ => StateDir::Dir(base_dir.join(text)),
+    };
+    StateSettings { dir }
 }
 
 /// `[machines.ID]`, with the drive file read relative to `base_dir` and the analysis'

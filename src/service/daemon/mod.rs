@@ -51,6 +51,7 @@ use zenoh::pubsub::Subscriber;
 use zenoh::query::Queryable;
 
 mod calibration;
+mod persist;
 mod publishers;
 mod queryables;
 mod worker;
@@ -95,6 +96,15 @@ pub enum DaemonError {
     Model { machine: String, message: String },
     #[error("cannot start a thread: {0}")]
     Thread(std::io::Error),
+    #[error(
+        "state.dir = {}: cannot keep the state of machine {machine} there: {source}; give a directory the daemon may create and write (or \"none\" to keep no state)",
+        dir.display()
+    )]
+    State {
+        machine: String,
+        dir: PathBuf,
+        source: std::io::Error,
+    },
 }
 
 impl Classify for DaemonError {
@@ -102,7 +112,7 @@ impl Classify for DaemonError {
         match self {
             Self::Session(e) => e.exit_code(),
             Self::Http(e) => e.exit_code(),
-            Self::Settings { .. } | Self::Model { .. } => ExitCode::Usage,
+            Self::Settings { .. } | Self::Model { .. } | Self::State { .. } => ExitCode::Usage,
             Self::Metrics(_) | Self::Thread(_) => ExitCode::Runtime,
         }
     }
@@ -180,6 +190,7 @@ impl Daemon {
             &topics,
             outlets,
             calibration.jobs(),
+            state_dir(&settings),
         );
         let machines = start_workers(pipelines, queues, &context, &feed, &controls)?;
         let encoding = settings.zenoh.alarm_encoding;
@@ -378,6 +389,22 @@ fn transport(what: &'static str, key: &str, e: impl std::fmt::Display) -> Daemon
     })
 }
 
+/// Where the machines' state is kept: `state.dir`, or the service manager's
+/// `$STATE_DIRECTORY`; `None` (said in the log) when neither.
+fn state_dir(settings: &Settings) -> Option<PathBuf> {
+    let from_env = std::env::var_os("STATE_DIRECTORY");
+    let dir = settings.state.resolve(from_env.as_deref());
+    match &dir {
+        Some(d) => {
+            tracing::info!(dir = %d.display(), "Alarm state is kept in the state directory (history, latches, acknowledgements, sequence).")
+        }
+        None => tracing::warn!(
+            "Alarm state is not persisted (state.dir is \"none\", or \"\" without STATE_DIRECTORY): a restart loses the alarm history, the latches and the alarm sequence."
+        ),
+    }
+    dir
+}
+
 /// The machines' pipelines, first of all: a machine whose settings do not work fails the
 /// start before anything runs.
 fn build_pipelines(settings: &Settings) -> Result<Vec<MachinePipeline>, DaemonError> {
@@ -465,8 +492,7 @@ fn start_workers(
         let Some(queue) = queue else {
             continue;
         };
-        let m = MachineHandle::start(p, machines.len(), queue.events, context, feed)
-            .map_err(DaemonError::Thread)?;
+        let m = MachineHandle::start(p, machines.len(), queue.events, context, feed)?;
         controls.push(m.control.clone());
         machines.push(m);
     }

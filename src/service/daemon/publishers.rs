@@ -5,6 +5,7 @@
 //! not wait behind the spectra.
 
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
 
 use tokio::sync::{broadcast, mpsc};
@@ -25,6 +26,8 @@ pub struct OutgoingAlarm {
     pub alarm: Alarm,
     /// When the worker took the event that caused it.
     pub caused_at: Instant,
+    /// Raised to the alarm's sequence once it is put (the machine's state file records it).
+    pub confirmed: Option<Arc<AtomicU64>>,
 }
 
 /// A spectrum or an indicator set on its way to its publisher.
@@ -128,6 +131,9 @@ async fn alarm_publisher(
     while let Some(a) = rx.recv().await {
         match session::put_alarm(&session, &a.key, &a.alarm, form).await {
             Ok(()) => {
+                if let Some(c) = &a.confirmed {
+                    c.fetch_max(a.alarm.alarm_sequence, Ordering::Relaxed);
+                }
                 metrics
                     .alarm_publish_latency
                     .observe(a.caused_at.elapsed().as_secs_f64());

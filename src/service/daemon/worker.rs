@@ -23,9 +23,10 @@ use std::time::{Duration, Instant};
 
 use prost::Message;
 
-use super::TICK;
 use super::calibration::CalJob;
+use super::persist::Persist;
 use super::publishers::{OutgoingAlarm, OutgoingPut, Outlets};
+use super::{DaemonError, TICK};
 use crate::monitor::NotOkReason;
 use crate::monitor::calibration::CalibrationOutcome;
 use crate::pipeline::{
@@ -39,6 +40,10 @@ use crate::service::keys::Topics;
 use crate::service::metrics::{Metrics, Readiness};
 use crate::service::notify::{Heartbeat, WatchdogFeed};
 use crate::service::proto::{AcknowledgementResult, Alarm, Level, Status, names};
+
+/// How long a stopping worker waits for the publisher to confirm its last alarms before
+/// the last write of its state file.
+const STATE_FINISH_WAIT: Duration = Duration::from_secs(2);
 
 /// Capacity of each worker's control queue.
 const CONTROL_QUEUE: usize = 256;
@@ -86,6 +91,8 @@ pub(super) struct WorkerContext {
     outlets: Outlets,
     /// The calibration thread's job queue.
     calibration: SyncSender<CalJob>,
+    /// Where the machines' state files are kept (`None`: not persisted).
+    state_dir: Option<std::path::PathBuf>,
 }
 
 impl WorkerContext {
@@ -96,6 +103,7 @@ impl WorkerContext {
         topics: &Topics,
         outlets: Outlets,
         calibration: SyncSender<CalJob>,
+        state_dir: Option<std::path::PathBuf>,
     ) -> Self {
         Self {
             metrics: Arc::clone(metrics),
@@ -105,6 +113,7 @@ impl WorkerContext {
             history_len: settings.alarms.history_len,
             outlets,
             calibration,
+            state_dir,
         }
     }
 }
@@ -151,20 +160,36 @@ pub(super) struct MachineHandle {
 impl MachineHandle {
     /// Starts the worker of the machine at `index` in the configuration, on its `pipeline`
     /// and its ingest queue `events`: its control queue, its snapshot, its heartbeat, its
-    /// metrics, its first status (so the queryables answer at once), its thread.
+    /// metrics, its state restored from its state file (alarms of the file not yet
+    /// confirmed published are queued again), its first status (so the queryables answer
+    /// at once), its thread.
     pub fn start(
-        pipeline: MachinePipeline,
+        mut pipeline: MachinePipeline,
         index: usize,
         events: Receiver<SensorEvent>,
         ctx: &WorkerContext,
         feed: &WatchdogFeed,
-    ) -> std::io::Result<Self> {
+    ) -> Result<Self, DaemonError> {
         let id = pipeline.id().to_string();
         let (ctl_tx, ctl_rx) = sync_channel(CONTROL_QUEUE);
-        let shared = Arc::new(Mutex::new(Shared::default()));
-        let heartbeat = feed.register(id.clone());
         let metrics = &ctx.metrics;
         metrics.register_machine(&id, &["accel", "encoder", "tacho", "torque"]);
+        let state_error = |source: std::io::Error| DaemonError::State {
+            machine: id.clone(),
+            dir: ctx.state_dir.clone().unwrap_or_default(),
+            source,
+        };
+        let drive = pipeline.settings().machine.drive_name.clone();
+        let mut persist = Persist::open(ctx.state_dir.as_deref(), &id, &drive, ctx.history_len)
+            .map_err(state_error)?;
+        let restore = persist
+            .restore(&mut pipeline, metrics)
+            .map_err(state_error)?;
+        let shared = Arc::new(Mutex::new(Shared {
+            status: Status::default(),
+            history: restore.history,
+        }));
+        let heartbeat = feed.register(id.clone());
         for q in ["spectrum", "alarm", "control"] {
             metrics.queue_dropped.with_label_values(&[&id, q]);
         }
@@ -184,11 +209,16 @@ impl MachineHandle {
             load: Load::default(),
             failures: Failures::default(),
             failed: false,
+            persist,
         };
+        for a in restore.republish {
+            worker.queue_alarm(a, Instant::now());
+        }
         worker.publish_status(now_ns());
         let thread = std::thread::Builder::new()
             .name(format!("cyclomon-{id}"))
-            .spawn(move || worker.run())?;
+            .spawn(move || worker.run())
+            .map_err(DaemonError::Thread)?;
         Ok(Self {
             id,
             control: ctl_tx,
@@ -211,6 +241,8 @@ struct Worker {
     failures: Failures,
     /// Given up after repeated failures: data are discarded.
     failed: bool,
+    /// The machine's state file.
+    persist: Persist,
 }
 
 /// When the pipeline failed, within the last [`FAILURE_WINDOW`].
@@ -327,6 +359,7 @@ impl Worker {
                 last_tick = Instant::now();
                 self.guarded(&mut out, |p, out| p.tick(now_ns(), out));
                 self.flush(&mut out, last_tick);
+                self.persist.on_tick(&self.pipeline, &self.ctx.metrics);
             }
         }
         // Shutting down: the queue is drained (disconnected only once empty).
@@ -334,8 +367,10 @@ impl Worker {
             self.on_control(c, &mut out);
         }
         self.flush(&mut out, Instant::now());
+        self.persist
+            .finish(&self.pipeline, &self.ctx.metrics, STATE_FINISH_WAIT);
         self.publish_status(now_ns());
-        tracing::info!(machine = %self.pipeline.id(), blocks = self.pipeline.blocks(), "Worker finished.");
+        tracing::info!(machine = %self.pipeline.id(), blocks = self.pipeline.blocks(), state = ?self.persist.path(), "Worker finished.");
         self.heartbeat.retire();
     }
 
@@ -438,14 +473,21 @@ impl Worker {
         }
         let alarms: Vec<AlarmRecord> = out.alarms.drain(..).collect();
         let blocks: Vec<BlockRecord> = out.blocks.drain(..).collect();
-        // The status first: a client that asks for it on receiving an alarm must see the
+        // The state file first: nothing of these alarms is shown or published before it
+        // holds them (persist.rs: no sequence number lost or given twice after a crash).
+        let protos: Vec<Alarm> = alarms.iter().map(Alarm::from).collect();
+        if !protos.is_empty() {
+            self.persist
+                .record(&protos, &self.pipeline, &self.ctx.metrics);
+        }
+        // The status next: a client that asks for it on receiving an alarm must see the
         // state the alarm announced (the pipeline is already there).
         if !blocks.is_empty() || !alarms.is_empty() {
             self.publish_status(now_ns());
         }
         // Then the alarms: encoding the block's spectra must not delay them.
-        for a in &alarms {
-            self.on_alarm(a, caused_at);
+        for (a, proto) in alarms.iter().zip(protos) {
+            self.on_alarm(a, proto, caused_at);
         }
         for b in &blocks {
             self.on_block(b);
@@ -514,8 +556,7 @@ impl Worker {
         }
     }
 
-    fn on_alarm(&mut self, a: &AlarmRecord, caused_at: Instant) {
-        let alarm = Alarm::from(a);
+    fn on_alarm(&mut self, a: &AlarmRecord, alarm: Alarm, caused_at: Instant) {
         tracing::info!(
             machine = %a.machine,
             indicator = %a.indicator,
@@ -533,11 +574,18 @@ impl Worker {
                 s.history.pop_front();
             }
         }
+        self.queue_alarm(alarm, caused_at);
+    }
+
+    /// Hands an alarm to the publisher; a full queue is counted and logged.
+    fn queue_alarm(&mut self, alarm: Alarm, caused_at: Instant) {
         let id = self.pipeline.id().to_string();
+        self.persist.queued(alarm.alarm_sequence);
         let o = OutgoingAlarm {
             key: self.ctx.topics.alarm(&id),
             alarm,
             caused_at,
+            confirmed: Some(self.persist.confirmed()),
         };
         if let Err(e) = self.ctx.outlets.alarm.try_send(o) {
             self.ctx
@@ -554,7 +602,9 @@ impl Worker {
         self.ctx
             .metrics
             .set_machine_state(&st.machine, st.level.as_str());
-        lock(&self.shared).status = status_message(&st, &self.ctx.instance, now);
+        let mut status = status_message(&st, &self.ctx.instance, now);
+        status.state = Some(self.persist.info.clone());
+        lock(&self.shared).status = status;
     }
 }
 
