@@ -122,6 +122,35 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_state_directory_is_the_configured_one_or_the_service_managers_first() {
+        use std::ffi::OsStr;
+        use std::path::PathBuf;
+        let s = Settings::defaults().expect("defaults valid");
+        assert_eq!(s.state.dir, StateDir::FromServiceManager);
+        assert_eq!(s.state.resolve(None), None);
+        assert_eq!(
+            s.state.resolve(Some(OsStr::new("/srv/a:/srv/b"))),
+            Some(PathBuf::from("/srv/a"))
+        );
+        let env = |v: &str| HashMap::from([("CYCLOMON__STATE__DIR".to_string(), v.to_string())]);
+        let off = load_with_env(None, &env("none")).expect("valid");
+        assert_eq!(off.state.resolve(Some(OsStr::new("/srv/a"))), None);
+        let mine = load_with_env(None, &env("kept")).expect("valid");
+        assert_eq!(
+            mine.state.resolve(Some(OsStr::new("/srv/a"))),
+            Some(PathBuf::from("./kept"))
+        );
+        let Err(ConfigError::Invalid { problems, .. }) = load_with_env(None, &env("a\u{7}b"))
+        else {
+            panic!("a control character is refused")
+        };
+        assert!(
+            problems.iter().any(|p| p.key == "state.dir"),
+            "{problems:?}"
+        );
+    }
+
+    #[test]
     fn embedded_defaults_are_valid() {
         let s = Settings::defaults().expect("defaults valid");
         assert_eq!(s.zenoh.prefix, "cyclomon");

@@ -27,6 +27,7 @@
 //! | `mod.rs` | [`Daemon`]: start-up step by step, reload, shutdown |
 //! | `worker.rs` | a machine's worker thread and its handle: pipeline in; alarms, spectra, status, metrics out |
 //! | `calibration.rs` | the start-up model check and the calibration thread |
+//! | `persist.rs` | a machine's state file from the worker's side: restore at start, write before an alarm is shown or published |
 //! | `publishers.rs` | the alarm, spectrum and indicator-set publisher tasks and their queues |
 //! | `queryables.rs` | status, alarm history and acknowledgement (put and query) |
 //!
