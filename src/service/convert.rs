@@ -201,6 +201,7 @@ pub fn status_message(s: &StatusRecord, instance: &str, time_ns: i64) -> proto::
         streams: Vec::new(),
         // Named by the status queryable, which knows the session.
         daemon_zid: String::new(),
+        state: None,
     }
 }
 

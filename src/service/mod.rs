@@ -43,3 +43,4 @@ pub mod proto;
 pub mod session;
 pub mod source;
 pub mod trust;
+pub mod state;

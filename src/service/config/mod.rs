@@ -50,11 +50,11 @@ pub use crate::pipeline::settings::{
 pub use load::{load, load_from_str, load_raw, load_with_env};
 pub use raw::{
     RawAlarms, RawAnalysis, RawConfig, RawIngest, RawLogging, RawMachine, RawMetrics, RawQueues,
-    RawThresholds, RawZenoh,
+    RawState, RawThresholds, RawZenoh,
 };
 pub use settings::{
     AlarmEncoding, IngestSettings, LoggingSettings, MetricsSettings, QueueSettings, Settings,
-    ZenohMode, ZenohSettings,
+    StateDir, StateSettings, ZenohMode, ZenohSettings,
 };
 pub use validate::{endpoint_is_loopback, parse_factor, validate};
 
@@ -120,6 +120,35 @@ impl Classify for ConfigError {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_state_directory_is_the_configured_one_or_the_service_managers_first() {
+        use std::ffi::OsStr;
+        use std::path::PathBuf;
+        let s = Settings::defaults().expect("defaults valid");
+        assert_eq!(s.state.dir, StateDir::FromServiceManager);
+        assert_eq!(s.state.resolve(None), None);
+        assert_eq!(
+            s.state.resolve(Some(OsStr::new("/srv/a:/srv/b"))),
+            Some(PathBuf::from("/srv/a"))
+        );
+        let env = |v: &str| HashMap::from([("CYCLOMON__STATE__DIR".to_string(), v.to_string())]);
+        let off = load_with_env(None, &env("none")).expect("valid");
+        assert_eq!(off.state.resolve(Some(OsStr::new("/srv/a"))), None);
+        let mine = load_with_env(None, &env("kept")).expect("valid");
+        assert_eq!(
+            mine.state.resolve(Some(OsStr::new("/srv/a"))),
+            Some(PathBuf::from("./kept"))
+        );
+        let Err(ConfigError::Invalid { problems, .. }) = load_with_env(None, &env("a\u{7}b"))
+        else {
+            panic!("a control character is refused")
+        };
+        assert!(
+            problems.iter().any(|p| p.key == "state.dir"),
+            "{problems:?}"
+        );
+    }
 
     #[test]
     fn embedded_defaults_are_valid() {
