@@ -22,7 +22,7 @@
 use std::f64::consts::TAU;
 use std::fmt::Write as _;
 use std::ops::Bound::{Excluded, Included, Unbounded};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use cyclomon::drive::orders::{CharacteristicOrder, OrderOptions};
 use cyclomon::dsp::angle::{AngleUnit, unwrap_all};
@@ -40,13 +40,13 @@ use cyclomon::io::plot::{Chart, Marker, SeriesStyle, write_chart};
 use cyclomon::io::read::read_recording;
 use cyclomon::io::recording::{AccelChannel, Recording};
 use cyclomon::monitor::diagnosis::diagnose_orders;
-use cyclomon::monitor::{Calibration, Diagnosis, Level, OperatingPoint, Thresholds};
-use cyclomon::pipeline::feed::{
-    self, DEFAULT_BATCH_S, MAX_TACHO_PPR, RecordingSource, SampleSource,
+use cyclomon::monitor::{
+    Calibration, CalibrationFile, Diagnosis, Level, LimitSource, OperatingPoint, ScaleMode,
+    Thresholds,
 };
+use cyclomon::pipeline::feed::MAX_TACHO_PPR;
 use cyclomon::pipeline::{
-    AngleSource, BlockRecord, MachinePipeline, MachineSettings, Outbox, PipelineSettings,
-    TorqueSource,
+    AngleSource, BlockRecord, MachinePipeline, MachineSettings, PipelineSettings, TorqueSource,
 };
 use cyclomon::service::config::{self, Settings};
 use cyclomon::service::convert::indicator_set;
@@ -189,6 +189,10 @@ pub struct Args {
         value_parser = flags::real(Excluded(0.0), Included(60.0))
     )]
     danger_db: Option<f64>,
+    /// Judge against a calibration file made by `cyclomon calibrate` (its analysis
+    /// settings apply; a bin it does not cover is not judged).
+    #[arg(long, value_name = "FILE")]
+    calibration: Option<PathBuf>,
     /// Print JSON (docs/reference.md §4) instead of a summary.
     #[arg(long)]
     json: bool,
@@ -293,40 +297,44 @@ fn machine_of<'a>(settings: &'a Settings, args: &Args) -> Result<&'a MachineSett
 
 /// The record as the pipeline is fed it: one accelerometer channel, the shaft angle in
 /// radians (or the tacho), the torque stream if any.
-struct Feed {
-    recording: Recording,
-    tacho_ppr: Option<u32>,
-    torque_stream: bool,
+pub(crate) struct Feed {
+    pub(crate) recording: Recording,
+    pub(crate) tacho_ppr: Option<u32>,
+    pub(crate) torque_stream: bool,
+    /// The shaft angle fed [rad] (also for a tacho record: from its pulses).
+    pub(crate) angle: Vec<f64>,
     /// Samples fed, and the speed profile of the angle (from the tacho's pulses for a
     /// tacho record): mean, min and max [Hz] ([`speed_profile`]).
-    samples: usize,
-    speed: (f64, f64, f64),
-    source: &'static str,
+    pub(crate) samples: usize,
+    pub(crate) speed: (f64, f64, f64),
+    pub(crate) source: &'static str,
 }
 
-fn prepare(
-    args: &Args,
+pub(crate) fn prepare(
+    input_path: &Path,
+    tacho_ppr: Option<u32>,
+    counts_per_rev: Option<f64>,
     rec: &Recording,
     accel: &AccelChannel,
     torque_stream: bool,
 ) -> Result<Feed, CliError> {
     let fs = rec.sample_rate_hz;
-    let input = args.input.display();
-    let use_tacho = args.tacho_ppr.is_some() || rec.angle_rad.is_none();
+    let input = input_path.display();
+    let use_tacho = tacho_ppr.is_some() || rec.angle_rad.is_none();
     let (first, angle, is_encoder, source) = if use_tacho {
         let tacho = rec.tacho_v.as_deref().ok_or_else(|| {
             CliError::data(format!(
                 "{input}: no shaft angle: the recording has neither `angle_rad` nor `tacho_v`"
             ))
         })?;
-        let ppr = args.tacho_ppr.unwrap_or(1);
+        let ppr = tacho_ppr.unwrap_or(1);
         let pulses = pulse_times(tacho, fs, 0.0, None, None);
         let (first, angle) = angle_from_pulses(&pulses, ppr, fs, 0.0, rec.len())
             .map_err(|e| CliError::data(format!("{input}: column `tacho_v`: {e}")))?;
         (first, angle, false, "tacho")
     } else {
         let raw = rec.angle_rad.as_deref().unwrap_or(&[]);
-        let unit = match args.counts_per_rev {
+        let unit = match counts_per_rev {
             Some(c) => AngleUnit::Counts {
                 per_rev: c,
                 modulus: c,
@@ -334,7 +342,7 @@ fn prepare(
             None => AngleUnit::Radians,
         };
         let angle = unwrap_all(raw, unit).map_err(|e| CliError::usage(e.to_string()))?;
-        if args.counts_per_rev.is_some() {
+        if counts_per_rev.is_some() {
             // Counts are a staircase: interpolate through the instants they change.
             let (first, smooth) = smooth_count_angle(&angle, fs, 0.0).map_err(|e| {
                 CliError::data(format!("{input}: column `angle_rad` (counts): {e}"))
@@ -357,7 +365,7 @@ fn prepare(
             name: accel.name.clone(),
             values: cut(&accel.values),
         }],
-        angle_rad: is_encoder.then_some(angle),
+        angle_rad: is_encoder.then(|| angle.clone()),
         tacho_v: if use_tacho {
             rec.tacho_v.as_deref().map(cut)
         } else {
@@ -371,8 +379,9 @@ fn prepare(
     };
     Ok(Feed {
         recording,
-        tacho_ppr: use_tacho.then(|| args.tacho_ppr.unwrap_or(1)),
+        tacho_ppr: use_tacho.then(|| tacho_ppr.unwrap_or(1)),
         torque_stream,
+        angle,
         samples: usable,
         speed,
         source,
@@ -380,45 +389,22 @@ fn prepare(
 }
 
 /// Runs the pipeline over the record's batches; calibrations run as soon as a block asks.
-fn run_pipeline(
+pub(crate) fn run_pipeline(
     pipeline: &mut MachinePipeline,
     feed: Feed,
     channel: &str,
+    run_jobs: bool,
+    who: &str,
 ) -> Result<Vec<BlockRecord>, CliError> {
-    let fs = feed.recording.sample_rate_hz;
-    let mut source = RecordingSource::new(feed.recording, false)?;
-    if let Some(ppr) = feed.tacho_ppr {
-        source = source.with_tacho(ppr)?;
-    }
-    let batcher = feed::Batcher::new(&[channel.to_string()], "analyze", feed.torque_stream, fs, 0);
-    let n = ((DEFAULT_BATCH_S * fs).round() as usize).max(1);
-    let mut out = Outbox::default();
-    let mut blocks = Vec::new();
-    let (mut sequence, mut index) = (0u64, 0u64);
-    while let Some(block) = source.next_block(n) {
-        let end = index + block.len() as u64;
-        let now = batcher.sample_ns(end);
-        for ev in batcher.batches(sequence, index, &block) {
-            pipeline.handle(ev, now, &mut out);
-            for (job, src) in out.jobs.drain(..) {
-                let outcome = job.run(src.as_ref());
-                if let Err(e) = &outcome.result {
-                    eprintln!("cyclomon analyze: calibration failed: {e}");
-                }
-                if let Err(e) = pipeline.complete(outcome) {
-                    eprintln!("cyclomon analyze: calibration not used: {e}");
-                }
-            }
-            for note in out.notes.drain(..) {
-                eprintln!("cyclomon analyze: note: {note}");
-            }
-            blocks.append(&mut out.blocks);
-            out.alarms.clear();
-        }
-        sequence += 1;
-        index = end;
-    }
-    Ok(blocks)
+    Ok(cyclomon::pipeline::offline::run_recording(
+        pipeline,
+        feed.recording,
+        feed.tacho_ppr,
+        feed.torque_stream,
+        channel,
+        run_jobs,
+        &mut |n| eprintln!("cyclomon {who}: note: {n}"),
+    )?)
 }
 
 /// The record's summary judged against one calibration.
@@ -496,6 +482,28 @@ pub fn run(args: Args) -> Result<(), CliError> {
         ..OrderOptions::default()
     });
     let mut analysis = settings.analysis.clone();
+    // A calibration file: its drive must be this one, its analysis settings apply.
+    let cal_file = match &args.calibration {
+        Some(p) => {
+            let f = CalibrationFile::read(p)?;
+            f.check_drive(&p.display().to_string(), &drive)?;
+            let a = &f.analysis;
+            analysis.samples_per_rev = a.samples_per_rev;
+            analysis.revs_per_block = a.revs_per_block;
+            analysis.overlap = a.overlap;
+            analysis.band_bins = a.band_bins;
+            analysis.average_alpha = a.average_alpha;
+            analysis.window = a.window.parse().map_err(|_| {
+                CliError::usage(format!(
+                    "{}: analysis.window = \"{}\" is not a window",
+                    p.display(),
+                    a.window
+                ))
+            })?;
+            Some((p.display().to_string(), std::sync::Arc::new(f)))
+        }
+        None => None,
+    };
     let k = args.samples_per_rev.unwrap_or(analysis.samples_per_rev);
     let r = args.revs_per_block.unwrap_or(analysis.revs_per_block);
     let window = args.window.unwrap_or(analysis.window);
@@ -534,7 +542,14 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let torque_stream = args.torque.is_none()
         && rec.torque_nm.is_some()
         && (args.config.is_none() || matches!(template.torque, TorqueSource::Stream { .. }));
-    let feed = prepare(&args, &rec, accel, torque_stream)?;
+    let feed = prepare(
+        &args.input,
+        args.tacho_ppr,
+        args.counts_per_rev,
+        &rec,
+        accel,
+        torque_stream,
+    )?;
     let samples = feed.samples;
     let feed_torque = feed.torque_stream;
     let (mean_hz, chunk_min, chunk_max) = feed.speed;
@@ -549,7 +564,10 @@ pub fn run(args: Args) -> Result<(), CliError> {
     // (the paper's 20 s Table 2 record at 4 Hz holds 80 revolutions, R = 87) is still
     // analysed, in one block as long as it allows, with a note. An explicit R is kept.
     analysis.revs_per_block = match args.revs_per_block {
-        None if revs_total < (r + 1) as f64 && revs_total >= (MIN_FALLBACK_REVS + 1) as f64 => {
+        None if cal_file.is_none()
+            && revs_total < (r + 1) as f64
+            && revs_total >= (MIN_FALLBACK_REVS + 1) as f64 =>
+        {
             let fit = revs_total.floor() as usize - 1;
             eprintln!(
                 "cyclomon analyze: note: {input} holds {revs_total:.1} revolutions, fewer than \
@@ -609,11 +627,26 @@ pub fn run(args: Args) -> Result<(), CliError> {
         })?;
     ps.keep_spectra = false;
     ps.keep_block_spectra = true;
+    if let Some((path, f)) = &cal_file {
+        f.check_analysis(path, &super::calibrate::analysis_info(&ps))?;
+        if !f.speed_only() && torque.is_none() {
+            return Err(CliError::data(format!(
+                "{input}: no torque, but the calibration {path} spans speed × torque: give \
+                 --torque NM or record a torque_nm column"
+            )));
+        }
+        ps.cache.bins = f.bins;
+        ps.cache.scale = ScaleMode::File {
+            path: path.clone(),
+            scale: f.model.scale,
+        };
+        ps.cache.file = Some(std::sync::Arc::clone(f));
+    }
     let mut pipeline = MachinePipeline::new(ps.clone())
         .map_err(|e| CliError::usage(format!("the analysis settings: {e}")))?;
     let channel = machine.accel_channels[0].clone();
     let source = feed.source;
-    let blocks = run_pipeline(&mut pipeline, feed, &channel)?;
+    let blocks = run_pipeline(&mut pipeline, feed, &channel, true, "analyze")?;
     if blocks.is_empty() {
         return Err(CliError::data(format!(
             "{input}: fewer samples than one block: the record holds {revs_total:.1} revolutions \
@@ -660,8 +693,27 @@ pub fn run(args: Args) -> Result<(), CliError> {
     // The record's own noise at each order, over ± half an order (at least 8 bins).
     let floor_half_width = cyclomon::dsp::analysis::floor_half_width_bins(resolution);
     let noise_floor = bank.noise_floor(&amp, floor_half_width);
-    let judged = match torque {
-        Some(t) => {
+    let judged = match (&cal_file, torque) {
+        (Some((path, f)), t) => {
+            let point = OperatingPoint::new(mean_hz, t.unwrap_or(0.0));
+            let bin = f.bin_of(&point).ok_or_else(|| {
+                CliError::data(format!(
+                    "operating point {mean_hz} Hz, {} N·m is outside every bin",
+                    point.torque_nm
+                ))
+            })?;
+            let calibration = f
+                .calibration(&bin, path)
+                .map_err(|e| CliError::data(format!("{input}: {e}")))?;
+            Some(judge_summary(
+                calibration,
+                &orders,
+                &indicators,
+                &noise_floor,
+                ps.tolerance(),
+            ))
+        }
+        (None, Some(t)) => {
             let point = OperatingPoint::new(mean_hz, t);
             let bin = ps.cache.bins.bin_of(&point).ok_or_else(|| {
                 CliError::data(format!(
@@ -683,7 +735,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
                 ps.tolerance(),
             ))
         }
-        None => None,
+        (None, None) => None,
     };
     let peaks = largest_peaks(&amp, resolution, 0.5 * resolution, args.peaks);
     let fspec = frequency_spectrum(&accel.values, fs, 1 << 18, window);
@@ -736,6 +788,13 @@ pub fn run(args: Args) -> Result<(), CliError> {
                 "scale": j.calibration.scale.as_str(),
                 "speed_hz": j.calibration.centre.speed_hz,
                 "torque_nm": j.calibration.centre.torque_nm,
+                "bin": cal_file.as_ref().map_or_else(
+                    || ps.cache.bins.label(&j.calibration.bin),
+                    |(_, f)| f.label(&j.calibration.bin),
+                ),
+                "file": cal_file.as_ref().map(|(p, _)| p.clone()),
+                "file_id": cal_file.as_ref().map(|(_, f)| f.id.clone()),
+                "speed_only": cal_file.as_ref().is_some_and(|(_, f)| f.speed_only()),
             });
         }
         text.push_str(&format!("{out}\n"));
@@ -795,11 +854,33 @@ pub fn run(args: Args) -> Result<(), CliError> {
                         format!(" (suspects: {})", j.diagnosis.suspects.join(", "))
                     }
                 );
-                let _ = writeln!(
-                    text,
-                    "calibration {}: healthy model at {} Hz, {} N·m, amplitudes taken in model units",
-                    j.calibration.id, j.calibration.centre.speed_hz, j.calibration.centre.torque_nm
-                );
+                match &cal_file {
+                    Some((path, f)) => {
+                        let data = j
+                            .calibration
+                            .limit_sources
+                            .iter()
+                            .filter(|(_, s)| *s == LimitSource::Data)
+                            .count();
+                        let _ = writeln!(
+                            text,
+                            "calibration {} from {path} (bin {}{}): {data} of {} indicators' limits from healthy data, the rest from the identified model",
+                            j.calibration.id,
+                            f.label(&j.calibration.bin),
+                            if f.speed_only() { ", speed alone" } else { "" },
+                            j.calibration.limit_sources.len()
+                        );
+                    }
+                    None => {
+                        let _ = writeln!(
+                            text,
+                            "calibration {}: healthy model at {} Hz, {} N·m, amplitudes taken in model units",
+                            j.calibration.id,
+                            j.calibration.centre.speed_hz,
+                            j.calibration.centre.torque_nm
+                        );
+                    }
+                }
                 let worst = blocks
                     .iter()
                     .flat_map(|b| b.indicators.iter().map(|i| i.level))
@@ -939,6 +1020,7 @@ fn indicators_json(indicators: &[IndicatorValue], judged: Option<&Judged>) -> se
                     v["danger"] = json!(t.danger);
                     v["level"] = json!(level);
                 }
+                v["limit_source"] = json!(j.calibration.limit_source(&i.name).as_str());
                 if let Some(&(model, floor)) = j.baselines.get(n) {
                     v["model_baseline"] = json!(model);
                     v["noise_floor"] = json!(floor);

@@ -9,6 +9,7 @@ use cyclomon::error::{CliError, ExitCode};
 
 mod ack;
 mod analyze;
+mod calibrate;
 mod daemon_loop;
 mod demo;
 mod flags;
@@ -40,6 +41,8 @@ enum Command {
     Orders(orders::Args),
     /// Order analysis of a recording: order spectrum, peaks, indicators, plots.
     Analyze(Box<analyze::Args>),
+    /// Build a calibration file (limits per operating point) from healthy recordings.
+    Calibrate(Box<calibrate::Args>),
     /// Identify the SDOF resonance {f_n, ζ, k} of the model from a healthy recording.
     Identify(Box<identify::Args>),
     /// Internal loads of every disc at a crank angle (§3.2) and the efficiency (§3.3).
@@ -116,6 +119,7 @@ pub fn main() -> std::process::ExitCode {
         Command::Orders(args) => orders::run(args),
         Command::Analyze(args) => analyze::run(*args),
         Command::Identify(args) => identify::run(*args),
+        Command::Calibrate(args) => calibrate::run(*args),
         Command::Loads(args) => loads::run(args),
         Command::Status(args) => status::run(args),
         Command::Validate(args) => validate::run(args),

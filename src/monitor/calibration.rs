@@ -36,6 +36,9 @@
 
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
+use std::sync::Arc;
+
+use super::calibration_file::CalibrationFile;
 
 use super::error::{CalibrationError, SettingsError};
 use super::operating_point::{BinKey, BinSpec, OperatingPoint};
@@ -96,6 +99,26 @@ pub enum ScaleMode {
     File { path: String, scale: f64 },
 }
 
+/// Where an indicator's limits come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LimitSource {
+    /// The model baseline × the configured factors (on the power sum with the noise floor).
+    Model,
+    /// The healthy blocks of a calibration file at its false-alarm probability (the
+    /// measured noise floor is already in them).
+    Data,
+}
+
+impl LimitSource {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            LimitSource::Model => "model",
+            LimitSource::Data => "data",
+        }
+    }
+}
+
 /// Whether a calibration can be judged against.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case", tag = "state")]
@@ -126,6 +149,8 @@ pub struct Calibration {
     pub state: CalibrationState,
     /// Empty while learning.
     pub thresholds: ThresholdSet,
+    /// Indicators whose limits come from data (a calibration file); any other is `model`.
+    pub limit_sources: Vec<(String, LimitSource)>,
 }
 
 impl Calibration {
@@ -139,6 +164,14 @@ impl Calibration {
 
     pub fn is_ready(&self) -> bool {
         self.state == CalibrationState::Ready
+    }
+
+    /// Where an indicator's limits come from.
+    pub fn limit_source(&self, indicator: &str) -> LimitSource {
+        self.limit_sources
+            .iter()
+            .find(|(n, _)| n == indicator)
+            .map_or(LimitSource::Model, |(_, s)| *s)
     }
 
     /// The baseline of an indicator (scaled).
@@ -157,6 +190,9 @@ impl Calibration {
     /// or for an unknown indicator.
     pub fn limits_with_floor(&self, indicator: &str, floor: f64) -> Option<Thresholds> {
         let t = self.thresholds_for(indicator)?;
+        if self.limit_source(indicator) == LimitSource::Data {
+            return Some(t);
+        }
         match self.baseline(indicator) {
             Some(b) if floor.is_finite() && floor > 0.0 && b > 0.0 => {
                 let s = b.hypot(floor) / b;
@@ -182,6 +218,10 @@ pub struct CacheConfig {
     pub baseline_floor_ratio: f64,
     /// The indicators every calibration must cover (empty: whatever the source gives).
     pub indicators: Vec<String>,
+    /// A calibration file (`cyclomon calibrate`): its bins give the calibrations, no
+    /// model runs; a bin it does not cover fails with the reason. Its path is in
+    /// `scale` (`ScaleMode::File`).
+    pub file: Option<Arc<CalibrationFile>>,
 }
 
 impl CacheConfig {
@@ -194,6 +234,7 @@ impl CacheConfig {
             scale: ScaleMode::ModelUnits,
             baseline_floor_ratio: 1e-3,
             indicators,
+            file: None,
         }
     }
 
@@ -321,8 +362,27 @@ impl CalibrationCache {
         )
     }
 
-    /// Answers at once; the first request for a bin returns the job to run.
+    /// The bins span speed alone (a calibration file made without torque).
+    pub fn speed_only(&self) -> bool {
+        self.cfg.file.as_ref().is_some_and(|f| f.speed_only())
+    }
+
+    /// Answers at once; the first request for a bin returns the job to run (with a
+    /// calibration file: the file's calibration, or why the file does not cover the bin).
     pub fn request(&mut self, bin: BinKey) -> Lookup<'_> {
+        if let Some(file) = &self.cfg.file
+            && !self.entries.contains_key(&bin)
+        {
+            let path = match &self.cfg.scale {
+                ScaleMode::File { path, .. } => path.as_str(),
+                _ => "",
+            };
+            let entry = match file.calibration(&bin, path) {
+                Ok(cal) => Entry::Found(cal, Learner::default()),
+                Err(e) => Entry::Failed(e),
+            };
+            self.entries.insert(bin, entry);
+        }
         if let std::collections::hash_map::Entry::Vacant(slot) = self.entries.entry(bin) {
             slot.insert(Entry::Pending);
             return Lookup::Start(CalibrationJob {
@@ -453,6 +513,7 @@ impl CalibrationCache {
             scale_factor,
             state,
             thresholds: ThresholdSet::new(),
+            limit_sources: Vec::new(),
         };
         if state == CalibrationState::Ready {
             apply_scale(&mut cal, scale_factor, &self.cfg.factors)?;

@@ -69,6 +69,15 @@ pub enum CalibrationError {
         indicator: String,
         value: f64,
     },
+    /// A calibration file has no limits for the block's operating-point bin.
+    #[error(
+        "calibration file {file} does not cover the operating point {bin} (it covers {covered}): record the machine there and calibrate again"
+    )]
+    NotCovered {
+        file: String,
+        bin: String,
+        covered: String,
+    },
     /// The thresholds could not be made from the baseline.
     #[error("calibration `{id}`: {source}")]
     Settings {
@@ -82,6 +91,7 @@ impl Classify for CalibrationError {
     fn exit_code(&self) -> ExitCode {
         match self {
             CalibrationError::Settings { .. } => ExitCode::Usage,
+            CalibrationError::NotCovered { .. } => ExitCode::DataErr,
             _ => ExitCode::Runtime,
         }
     }

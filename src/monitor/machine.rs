@@ -69,11 +69,17 @@ impl MachineMonitor {
         // No calibration for a point that cannot be judged: a stopped drive must not
         // start a model run at standstill.
         let w = self.alarms.config().window;
+        // A calibration file made without torque bins by speed alone.
+        let point = if self.cache.speed_only() {
+            super::OperatingPoint::new(block.point.speed_hz, 0.0)
+        } else {
+            block.point
+        };
         let judgeable = block.quality.is_good()
-            && block.point.is_finite()
-            && w.contains(block.point.speed_hz, w.hysteresis_hz);
+            && point.is_finite()
+            && w.contains(point.speed_hz, w.hysteresis_hz);
         let key = if judgeable {
-            self.tracker.update(&block.point).map(|u| u.key)
+            self.tracker.update(&point).map(|u| u.key)
         } else {
             None
         };

@@ -16,6 +16,8 @@
 //! | [`threshold`] | factors (ratio or amplitude dB), validated `danger > alert > 1`, `Thresholds` per indicator |
 //! | [`operating_point`] | speed × torque bins centred on band multiples, reversal apart, a tracker with hysteresis |
 //! | [`calibration`] | the per-bin cache of model baselines; jobs run off the ingestion path; learned scale |
+//! | [`calibration_file`] | limits per bin from healthy recordings (`cyclomon calibrate`), the file format |
+//! | [`healthy_stats`] | log-normal fit of healthy block values, effective n, t and Clopper–Pearson |
 //! | [`alarm`] | the state machine: on/off delays, hysteresis, latching, `not_ok`, `inactive`, transitions, status |
 //! | [`quality`] | NaN/Inf, clipping, flat line, stalled or missing encoder |
 //! | [`diagnosis`] | worst level and suspects, naming every family on a shared order |
@@ -35,8 +37,10 @@
 
 pub mod alarm;
 pub mod calibration;
+pub mod calibration_file;
 pub mod diagnosis;
 pub mod error;
+pub mod healthy_stats;
 pub mod level;
 pub mod machine;
 pub mod model_baseline;
@@ -49,8 +53,9 @@ pub use alarm::{
 };
 pub use calibration::{
     BaselineSource, CacheConfig, Calibration, CalibrationCache, CalibrationJob, CalibrationOutcome,
-    CalibrationState, Lookup, ScaleMode, ScaleSource,
+    CalibrationState, LimitSource, Lookup, ScaleMode, ScaleSource,
 };
+pub use calibration_file::{CalibrationFile, CalibrationFileError};
 pub use diagnosis::{Diagnosis, diagnose};
 pub use error::{CalibrationError, SettingsError};
 pub use level::Level;

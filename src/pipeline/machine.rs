@@ -576,7 +576,11 @@ impl MachinePipeline {
     pub fn operating_point(&self) -> String {
         self.monitor
             .bin()
-            .map(|b| self.settings.cache.bins.label(&b))
+            .map(|b| match &self.settings.cache.file {
+                // A calibration file names its bins (speed alone: `s4.0`).
+                Some(f) => f.label(&b),
+                None => self.settings.cache.bins.label(&b),
+            })
             .unwrap_or_default()
     }
 

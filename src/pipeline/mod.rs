@@ -16,6 +16,7 @@
 //! | [`machine`] | [`MachinePipeline`]: one machine, synchronous |
 //! | [`record`] | what comes out: [`AlarmRecord`], [`BlockRecord`], [`StatusRecord`] |
 //! | [`feed`] | the simulator or a recording cut into the batches sensors would send |
+//! | [`offline`] | a whole recording through a pipeline (`analyze`, `calibrate`) |
 //!
 //! Plain synchronous Rust: no I/O, no clock (the caller passes `now_ns`), no async. The
 //! daemon (`service`) runs one pipeline per machine on a worker thread and converts what
@@ -24,6 +25,7 @@
 pub mod event;
 pub mod feed;
 pub mod machine;
+pub mod offline;
 pub mod record;
 pub mod settings;
 

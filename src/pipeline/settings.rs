@@ -103,6 +103,8 @@ pub struct MachineSettings {
     pub pin_fault_discs: usize,
     /// How the model's amplitudes are scaled to the sensor's.
     pub amplitude_scale: ScaleMode,
+    /// The calibration file judged against (`machines.ID.calibration`), if any.
+    pub calibration: Option<std::sync::Arc<crate::monitor::CalibrationFile>>,
 }
 
 /// The settings of one machine's pipeline: the machine, and the analysis, threshold and
@@ -174,11 +176,16 @@ impl PipelineSettings {
             },
             factors,
             scale: machine.amplitude_scale.clone(),
+            file: machine.calibration.clone(),
             ..CacheConfig::new(
                 drive_slug(&machine.drive.name),
                 orders.iter().map(|o| o.name.clone()).collect(),
             )
         };
+        let mut cache = cache;
+        if let Some(f) = &machine.calibration {
+            cache.bins = f.bins;
+        }
         cache.validate()?;
         Ok(Self {
             machine: machine.clone(),

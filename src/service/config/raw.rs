@@ -151,6 +151,9 @@ pub struct RawMachine {
     pub amplitude_scale: String,
     #[serde(default = "default_learn_blocks")]
     pub learn_blocks: u64,
+    /// A calibration file (`cyclomon calibrate`), relative to the config file.
+    #[serde(default)]
+    pub calibration: Option<String>,
 }
 
 /// The whole file as written (each section already deserialised).

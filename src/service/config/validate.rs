@@ -42,7 +42,8 @@ pub fn validate(raw: &RawConfig) -> Result<Settings, Vec<Problem>> {
         .machines
         .iter()
         .filter_map(|(id, m)| validate_machine(id, m, &raw.base_dir, spr, &mut c))
-        .collect();
+        .collect::<Vec<_>>();
+    check_calibrations(&machines, &analysis, &mut c);
     if !c.problems.is_empty() {
         return Err(c.problems);
     }
@@ -57,6 +58,29 @@ pub fn validate(raw: &RawConfig) -> Result<Settings, Vec<Problem>> {
         logging,
         machines,
     })
+}
+
+/// A machine's calibration file must have been made with the analysis settings in force.
+fn check_calibrations(
+    machines: &[MachineSettings],
+    a: &crate::pipeline::AnalysisSettings,
+    c: &mut Checker,
+) {
+    let now = crate::monitor::calibration_file::AnalysisInfo {
+        samples_per_rev: a.samples_per_rev,
+        revs_per_block: a.revs_per_block,
+        overlap: a.overlap,
+        window: a.window.as_str().to_string(),
+        band_bins: a.band_bins,
+        average_alpha: a.average_alpha.min(1.0),
+    };
+    for m in machines {
+        if let Some(f) = &m.calibration
+            && let Err(e) = f.check_analysis("the file", &now)
+        {
+            c.push(format!("machines.{}.calibration", m.id), e.to_string());
+        }
+    }
 }
 
 /// The problems found so far, and the checks that add to them.
@@ -426,7 +450,46 @@ fn validate_machine(
     }
     let discs = drive.as_ref().map_or(1, |d| d.discs as u64);
     let pin_fault_discs = c.range_u64(&key("pin_fault_discs"), m.pin_fault_discs, 1, discs);
+    let calibration = m.calibration.as_ref().and_then(|p| {
+        let path = resolve(base_dir, p);
+        let file = crate::monitor::CalibrationFile::read(&path).and_then(|f| match &drive {
+            Some(d) => f.check_drive(&path.display().to_string(), d).map(|()| f),
+            None => Ok(f),
+        });
+        match file {
+            Ok(f) => Some((path.display().to_string(), std::sync::Arc::new(f))),
+            Err(e) => {
+                c.push(key("calibration"), e.to_string());
+                None
+            }
+        }
+    });
     let amplitude_scale = match m.amplitude_scale.as_str() {
+        _ if calibration.is_some() => {
+            if !matches!(m.amplitude_scale.as_str(), "file" | "model_units") {
+                c.push(
+                    key("amplitude_scale"),
+                    format!(
+                        "\"{}\" with a calibration file: allowed \"file\" (the file's scale)",
+                        m.amplitude_scale
+                    ),
+                );
+            }
+            let (path, f) = calibration.as_ref()?;
+            ScaleMode::File {
+                path: path.clone(),
+                scale: f.model.scale,
+            }
+        }
+        "file" => {
+            if m.calibration.is_none() {
+                c.push(
+                    key("amplitude_scale"),
+                    "\"file\" needs machines.ID.calibration = \"FILE\" (made by `cyclomon calibrate`)",
+                );
+            }
+            ScaleMode::ModelUnits
+        }
         "model_units" => ScaleMode::ModelUnits,
         "learned" => {
             let n = c.range_u64(&key("learn_blocks"), m.learn_blocks, 1, 1000);
@@ -435,7 +498,7 @@ fn validate_machine(
         other => {
             c.push(
                 key("amplitude_scale"),
-                format!("\"{other}\": allowed values are \"model_units\", \"learned\""),
+                format!("\"{other}\": allowed values are \"model_units\", \"learned\", \"file\""),
             );
             ScaleMode::ModelUnits
         }
@@ -451,6 +514,7 @@ fn validate_machine(
         torque,
         speed_min_hz: smin,
         speed_max_hz: smax,
+        calibration: calibration.map(|(_, f)| f),
     })
 }
 
