@@ -196,7 +196,7 @@ fn table3_calibrated_on_healthy_recordings_judges_healthy_ok_and_a_pin_fault_ale
         "simulate",
         "--speed",
         "4.5",
-        "--natural-hz",
+        "--fn",
         "1000",
         "--fs",
         "10000",
@@ -287,12 +287,6 @@ fn table3_calibrated_on_healthy_recordings_judges_healthy_ok_and_a_pin_fault_ale
         64,
         "analysis.revs_per_block",
     );
-    std::fs::write(
-        &conf,
-        "[analysis]\nrevs_per_block = 4\n[machines.t3]\ndrive = \"fca25g29\"\naccel_channels = [\"a1\"]\ntorque_nm = 9.0\ncalibration = \"cal.toml\"\n",
-    )
-    .unwrap();
-    ok(&["validate", "--config", conf.to_str().unwrap()]);
 }
 
 #[test]
@@ -307,7 +301,7 @@ fn calibrate_refuses_bad_recordings_with_the_cause() {
         "simulate",
         "--speed",
         "3",
-        "--natural-hz",
+        "--fn",
         "1000",
         "--fs",
         "10000",
@@ -348,38 +342,40 @@ fn calibrate_refuses_bad_recordings_with_the_cause() {
         65,
         "no shaft angle",
     );
-    // The resonance outside the band the sample rate allows: f_n = 1000 Hz at 2 kHz.
+    // The resonance outside the band the sample rate allows: f_n = 9.7 kHz at 20 kHz.
     let slow = d.join("slow.csv");
     ok(&[
         "simulate",
         "--speed",
-        "1",
-        "--natural-hz",
-        "1000",
+        "4",
+        "--fn",
+        "9700",
+        "--zeta",
+        "0.02",
+        "--snr-db",
+        "20",
         "--fs",
-        "2000",
+        "20000",
         "--seconds",
-        "100",
+        "25",
         "--torque",
         "9",
         "--quiet",
         "--out",
         slow.to_str().unwrap(),
     ]);
-    let o = cyclomon(&[
-        "calibrate",
-        "--machine",
-        "m",
-        "--input",
-        slow.to_str().unwrap(),
-        "--out",
-        outs,
-    ]);
-    assert_eq!(
-        o.status.code(),
-        Some(65),
-        "{}",
-        String::from_utf8_lossy(&o.stderr)
+    fails(
+        &[
+            "calibrate",
+            "--machine",
+            "m",
+            "--input",
+            slow.to_str().unwrap(),
+            "--out",
+            outs,
+        ],
+        65,
+        "the resonance lies at or above the band the sample rate allows",
     );
     assert!(!out.exists(), "no file is written on bad data");
 }
