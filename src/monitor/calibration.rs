@@ -907,6 +907,47 @@ mod tests {
         );
     }
 
+    /// A calibration file gives the calibrations of the bins it covers at once (no model
+    /// job), refuses the others with the reason, and a speed-only file bins by speed alone.
+    #[test]
+    fn a_calibration_file_answers_without_a_model_run() {
+        use crate::monitor::calibration_file::{TorqueCoverage, build, tests_support};
+        let file = build(tests_support::input(TorqueCoverage::None), &|_| {
+            Ok(vec![1.0, 0.5])
+        })
+        .unwrap();
+        let mut cfg = CacheConfig::new("d", vec!["a".into(), "b".into()]);
+        cfg.scale = ScaleMode::File {
+            path: "cal.toml".into(),
+            scale: file.model.scale,
+        };
+        cfg.bins = file.bins;
+        cfg.file = Some(Arc::new(file.clone()));
+        let mut c = CalibrationCache::new(cfg).unwrap();
+        assert!(c.speed_only());
+        let at4 = file.bin_of(&OperatingPoint::new(4.0, f64::NAN)).unwrap();
+        let Lookup::Found(cal) = c.request(at4) else {
+            panic!("the file covers 4 Hz")
+        };
+        assert_eq!(cal.id, format!("{}-s4.0", file.id));
+        assert_eq!(
+            cal.scale,
+            ScaleSource::File {
+                path: "cal.toml".into()
+            }
+        );
+        assert_eq!(cal.limit_source("a"), LimitSource::Data);
+        let at8 = file.bin_of(&OperatingPoint::new(8.0, 3.0)).unwrap();
+        let Lookup::Failed(e) = c.request(at8) else {
+            panic!("the file does not cover 8 Hz")
+        };
+        assert!(
+            e.to_string()
+                .contains("does not cover the operating point s8.0"),
+            "{e}"
+        );
+    }
+
     #[test]
     fn median_of_odd_and_even() {
         assert_eq!(median(&mut [3.0, 1.0, 2.0]), 2.0);

@@ -642,6 +642,61 @@ pub fn rfc3339_utc(unix_s: i64) -> String {
     )
 }
 
+/// Inputs shared by the unit tests of the monitor.
+#[cfg(test)]
+pub(crate) mod tests_support {
+    use super::*;
+    use crate::drive::DriveGeometry;
+    use crate::monitor::threshold::Factor;
+
+    /// 40 blocks at 4 Hz of two indicators, `a` near 1 and `b` at 0.5.
+    pub(crate) fn input(torque: TorqueCoverage) -> BuildInput {
+        let blocks: Vec<HealthyBlock> = (0..40)
+            .map(|i| HealthyBlock {
+                point: OperatingPoint::new(4.0, f64::NAN),
+                values: vec![1.0 + 0.01 * (i % 5) as f64, 0.5],
+            })
+            .collect();
+        BuildInput {
+            machine: "m1".into(),
+            drive: DriveGeometry::fca25g29(),
+            created: "2026-12-18T03:00:00Z".into(),
+            torque,
+            bins: BinSpec::default(),
+            analysis: AnalysisInfo {
+                samples_per_rev: 512,
+                revs_per_block: 87,
+                overlap: 0.5,
+                window: "hann".into(),
+                band_bins: 1,
+                average_alpha: 0.5,
+            },
+            indicators: vec!["a".into(), "b".into()],
+            pfa: 1e-4,
+            factors: ThresholdFactors::new(Factor::Ratio(2.0), Factor::Ratio(4.0)).unwrap(),
+            baseline_floor_ratio: 1e-3,
+            model: ModelInfo {
+                fn_hz: 140.0,
+                zeta: 5e-4,
+                stiffness_n_per_m: 2e13,
+                scale: 1.0,
+                sdof_source: "identified".into(),
+                nominal_torque_nm: Some(9.0),
+            },
+            runs: vec![(
+                SourceInfo {
+                    name: "h".into(),
+                    samples: 1,
+                    duration_s: 1.0,
+                    sha256: sha256_hex(b"h"),
+                    blocks: 40,
+                },
+                blocks,
+            )],
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
