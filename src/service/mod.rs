@@ -42,5 +42,5 @@ pub mod probe;
 pub mod proto;
 pub mod session;
 pub mod source;
-pub mod trust;
 pub mod state;
+pub mod trust;
