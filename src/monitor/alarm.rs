@@ -339,6 +339,9 @@ struct IndicatorState {
     value: f64,
     limits: Option<Thresholds>,
     since_ns: Option<i64>,
+    /// Limits come with each value ([`MachineAlarms::judge_given`]), not from the
+    /// calibration (the efficiency indicator).
+    given: bool,
 }
 
 impl IndicatorState {
@@ -396,6 +399,11 @@ pub struct MachineAlarms {
     calibration_id: Option<String>,
     calibration_state: Option<CalibrationState>,
     last: LastBlock,
+    /// Whether the last block was of good quality on an active machine (what
+    /// [`MachineAlarms::judge_given`] needs).
+    active: bool,
+    /// `time_ns` of the last block.
+    last_time_ns: i64,
 }
 
 impl MachineAlarms {
@@ -421,8 +429,11 @@ impl MachineAlarms {
                     value: f64::NAN,
                     limits: None,
                     since_ns: None,
+                    given: false,
                 })
                 .collect(),
+            active: false,
+            last_time_ns: 0,
             level: Level::Ok,
             reason: None,
             bad_run: 0,
@@ -482,6 +493,8 @@ impl MachineAlarms {
     ) {
         self.blocks += 1;
         self.last_judged = false;
+        self.active = false;
+        self.last_time_ns = block.time_ns;
         self.last = LastBlock {
             point: block.point,
             start_ns: block.block_start_ns,
@@ -541,19 +554,20 @@ impl MachineAlarms {
             self.reset_runs();
             return;
         }
+        self.active = true;
 
-        // 3. The calibration in force.
+        // 3. The calibration in force (indicators with given limits do not depend on it).
         let Some(cal) = calibration else {
-            self.reset_runs();
+            self.reset_calibrated_runs();
             return;
         };
         if self.calibration_id.as_deref() != Some(cal.id.as_str()) {
             self.calibration_id = Some(cal.id.clone());
-            self.reset_runs();
+            self.reset_calibrated_runs();
         }
         self.calibration_state = Some(cal.state);
         if !cal.is_ready() {
-            self.reset_runs();
+            self.reset_calibrated_runs();
             return;
         }
 
@@ -562,6 +576,9 @@ impl MachineAlarms {
         for k in 0..self.indicators.len() {
             let value = block.values.get(k).copied().unwrap_or(f64::NAN);
             let ind = &mut self.indicators[k];
+            if ind.given {
+                continue;
+            }
             let floor = block.noise_floor.get(k).copied().unwrap_or(f64::NAN);
             let Some(t) = cal.limits_with_floor(&ind.name, floor) else {
                 ind.runs = Runs::default();
@@ -696,6 +713,76 @@ impl MachineAlarms {
         for i in &mut self.indicators {
             i.runs = Runs::default();
         }
+    }
+
+    fn reset_calibrated_runs(&mut self) {
+        for i in self.indicators.iter_mut().filter(|i| !i.given) {
+            i.runs = Runs::default();
+        }
+    }
+
+    /// Adds an indicator whose limits come with each value instead of from the
+    /// calibration (the efficiency indicator, `monitor::efficiency`): it is judged by
+    /// [`Self::judge_given`] after each block, with the same delays, hysteresis and
+    /// latching, shows in the status and the diagnosis (order 0: it shares no order)
+    /// and can be acknowledged. Its value is not read from [`BlockInput::values`].
+    pub fn add_given_indicator(&mut self, name: impl Into<String>, suspect: &'static str) {
+        self.indicators.push(IndicatorState {
+            name: name.into(),
+            order: 0.0,
+            suspect,
+            live: Level::Ok,
+            announced: Level::Ok,
+            runs: Runs::default(),
+            value: f64::NAN,
+            limits: None,
+            since_ns: None,
+            given: true,
+        });
+    }
+
+    /// Judges an indicator added by [`Self::add_given_indicator`] for the block just
+    /// processed, against `limits`; appends its transition, if any, to `out`. Nothing is
+    /// judged when that block was not (bad quality, machine `not_ok` or `inactive`), nor
+    /// for a non-finite value: both break the runs, like an unjudged block. Returns
+    /// false for a name that is not a given indicator.
+    pub fn judge_given(
+        &mut self,
+        indicator: &str,
+        value: f64,
+        limits: Thresholds,
+        out: &mut Vec<Transition>,
+    ) -> bool {
+        let Some(k) = self
+            .indicators
+            .iter()
+            .position(|i| i.given && i.name == indicator)
+        else {
+            return false;
+        };
+        let active = self.active;
+        let cfg = self.cfg;
+        let ind = &mut self.indicators[k];
+        ind.limits = Some(limits);
+        if !(active && value.is_finite()) {
+            ind.runs = Runs::default();
+            return true;
+        }
+        ind.value = value;
+        let live = ind.judge(value, limits, &cfg);
+        let next = if cfg.latching {
+            live.max(ind.announced)
+        } else {
+            live
+        };
+        if next != ind.announced {
+            let previous = ind.announced;
+            ind.announced = next;
+            let time_ns = self.last_time_ns;
+            ind.since_ns = Some(time_ns);
+            out.push(self.indicator_transition(k, previous, time_ns));
+        }
+        true
     }
 
     fn set_machine_level(&mut self, level: Level, time_ns: i64, out: &mut Vec<Transition>) {

@@ -17,7 +17,8 @@
 //! the rotation line, the lobe and the roller faults are then named together.
 //!
 //! `level` is the worst level in the ordering of [`Level`]; suspects are listed in
-//! the fixed order `housing_pin, disc_lobe, output_roller, eccentric, mesh`, each once.
+//! the fixed order `housing_pin, disc_lobe, output_roller, eccentric, mesh, friction`, each
+//! once (`friction`: the efficiency indicator, worn parts or a degraded lubricant).
 //! Any `not_ok` indicator makes the diagnosis `not_ok` with no suspects (the data
 //! cannot be trusted); `inactive` indicators are left out, and when all are, the
 //! diagnosis is `inactive` with no suspects.
@@ -28,12 +29,13 @@ use super::level::Level;
 use crate::drive::orders::CharacteristicOrder;
 
 /// The suspects docs/reference.md §4 names, in the order a diagnosis lists them.
-pub const SUSPECTS: [&str; 5] = [
+pub const SUSPECTS: [&str; 6] = [
     "housing_pin",
     "disc_lobe",
     "output_roller",
     "eccentric",
     "mesh",
+    "friction",
 ];
 
 /// Default shared-order tolerance [orders].

@@ -112,6 +112,22 @@ impl MachineMonitor {
         self.cache.observe(key, &named);
     }
 
+    /// See [`MachineAlarms::add_given_indicator`].
+    pub fn add_given_indicator(&mut self, name: impl Into<String>, suspect: &'static str) {
+        self.alarms.add_given_indicator(name, suspect);
+    }
+
+    /// See [`MachineAlarms::judge_given`]; call it after [`Self::process_block`].
+    pub fn judge_given(
+        &mut self,
+        indicator: &str,
+        value: f64,
+        limits: super::threshold::Thresholds,
+        out: &mut Vec<Transition>,
+    ) -> bool {
+        self.alarms.judge_given(indicator, value, limits, out)
+    }
+
     /// See [`MachineAlarms::report_fault`].
     pub fn report_fault(
         &mut self,

@@ -19,6 +19,7 @@
 //! | [`alarm`] | the state machine: on/off delays, hysteresis, latching, `not_ok`, `inactive`, transitions, status |
 //! | [`quality`] | NaN/Inf, clipping, flat line, stalled or missing encoder |
 //! | [`diagnosis`] | worst level and suspects, naming every family on a shared order |
+//! | [`efficiency`] | the running efficiency per block from the torques, against the model's η (the `efficiency` indicator) |
 //! | [`model_baseline`] | the healthy model at a bin centre, analysed by the shared dsp chain |
 //! | [`machine`] | the three wired together per machine, as the daemon and `analyze` use them |
 //!
@@ -36,6 +37,7 @@
 pub mod alarm;
 pub mod calibration;
 pub mod diagnosis;
+pub mod efficiency;
 pub mod error;
 pub mod level;
 pub mod machine;
