@@ -16,6 +16,7 @@ use cyclomon::io::write::{Format, wav_channel_map, write_recording};
 use cyclomon::model::profile::PiecewiseLinear;
 use cyclomon::model::scenario::parse_snr_db;
 use cyclomon::model::simulator::{MAX_SAMPLES, Simulator};
+use cyclomon::model::torque::{FrictionSpec, TorqueModel};
 use cyclomon::service::source::SimSource;
 
 use super::replay::PublishArgs;
@@ -49,6 +50,13 @@ pub struct Args {
     /// Input torque M_in [N·m].
     #[arg(long, value_name = "NM", allow_negative_numbers = true)]
     torque: Option<f64>,
+    /// Factor on every friction coefficient (worn parts, degraded lubricant; 1 healthy,
+    /// up to 5): the torque column becomes the input torque of a drive under a constant
+    /// output load at that friction (with 0.5 % noise), overriding the scenario's
+    /// `[friction] scale`. Without it and without a `[friction]` table the torque is the
+    /// constant --torque.
+    #[arg(long, value_name = "X", allow_negative_numbers = true)]
+    friction_scale: Option<f64>,
     /// A fault, repeatable: KIND[:discs=N][:severity=X][:onset=S], KIND one of
     /// housing_pin, disc_lobe, output_roller. Severity 1 = the largest contact force.
     #[arg(long, value_name = "SPEC")]
@@ -202,12 +210,16 @@ fn parse_fault(spec: &str, drive: &DriveGeometry) -> Result<FaultSpec, CliError>
     Ok(f)
 }
 
+/// What `resolve` gives: the drive, the model, a label and the friction of the torque
+/// streams (None: a constant input torque).
+type Resolved = (DriveGeometry, SimConfig, String, Option<FrictionSpec>);
+
 /// Resolves defaults ← scenario ← flags into a validated configuration.
-fn resolve(args: &Args) -> Result<(DriveGeometry, SimConfig, String), CliError> {
+fn resolve(args: &Args) -> Result<Resolved, CliError> {
     let load_drive = |p: &Path| cyclomon::io::read_drive(p).map_err(CliError::from);
     // The drive is needed to validate the scenario; a scenario's own `drive` key is
     // honoured when --drive is absent.
-    let (drive, mut cfg, label) = match &args.scenario {
+    let (drive, mut cfg, label, mut friction) = match &args.scenario {
         Some(path) => {
             let text = std::fs::read_to_string(path).map_err(|e| {
                 CliError::data(format!("{}: cannot read the scenario: {e}", path.display()))
@@ -231,7 +243,7 @@ fn resolve(args: &Args) -> Result<(DriveGeometry, SimConfig, String), CliError> 
             } else {
                 sc.description.clone()
             };
-            (drive, sc.config, label)
+            (drive, sc.config, label, sc.friction)
         }
         None => {
             let drive = match &args.drive {
@@ -242,9 +254,19 @@ fn resolve(args: &Args) -> Result<(DriveGeometry, SimConfig, String), CliError> 
                 snr_db: None,
                 ..SimConfig::table2()
             };
-            (drive, cfg, "Table 2 defaults".to_owned())
+            (drive, cfg, "Table 2 defaults".to_owned(), None)
         }
     };
+    if let Some(x) = args.friction_scale {
+        let spec = FrictionSpec {
+            scale: x,
+            ..friction.unwrap_or_default()
+        };
+        spec.validate().map_err(|e| {
+            CliError::usage(format!("--friction-scale {x:?}: {}", e.allowed))
+        })?;
+        friction = Some(spec);
+    }
     let usage = |flag: &str, value: String, allowed: &str| {
         CliError::usage(format!("{flag} {value}: {allowed}"))
     };
@@ -357,7 +379,23 @@ fn resolve(args: &Args) -> Result<(DriveGeometry, SimConfig, String), CliError> 
             e.allowed
         ))
     })?;
-    Ok((drive, cfg, label))
+    Ok((drive, cfg, label, friction))
+}
+
+/// The torque model of `friction` for the resolved configuration.
+fn torque_model(
+    drive: &DriveGeometry,
+    cfg: &SimConfig,
+    friction: FrictionSpec,
+) -> Result<TorqueModel, CliError> {
+    TorqueModel::new(drive, friction, cfg.torque_nm, cfg.fs_hz).map_err(|e| {
+        let key = if e.key == "friction.scale" {
+            "--friction-scale (or friction.scale)"
+        } else {
+            e.key
+        };
+        CliError::usage(format!("{key} = {}: {}", e.value, e.allowed))
+    })
 }
 
 pub fn run(args: Args) -> Result<(), CliError> {
@@ -371,13 +409,23 @@ pub fn run(args: Args) -> Result<(), CliError> {
             out.display()
         ))
     })?;
-    let (drive, cfg, label) = resolve(&args)?;
+    let (drive, cfg, label, friction) = resolve(&args)?;
+    let mut torque = friction
+        .map(|f| torque_model(&drive, &cfg, f))
+        .transpose()?;
     let t0 = Instant::now();
     let sim = simulate(&drive, &cfg).map_err(|e| CliError::usage(e.to_string()))?;
     let engine = sim.engine;
     let (n, sigma) = (sim.accel.len(), sim.noise_sigma);
     let t_sim = t0.elapsed();
-    let rec = Recording::from(sim);
+    let mut input_torque = Vec::new();
+    if let Some(m) = torque.as_mut() {
+        m.fill(&sim.angle_rad, &mut input_torque);
+    }
+    let mut rec = Recording::from(sim);
+    if torque.is_some() {
+        rec.torque_nm = Some(input_torque);
+    }
     let map = wav_channel_map(&rec);
     write_recording(&rec, &out)?;
     if !args.quiet {
@@ -398,6 +446,19 @@ pub fn run(args: Args) -> Result<(), CliError> {
             t_sim.as_secs_f64() * 1e3,
             out.display()
         );
+        if let Some(m) = &torque {
+            let end = n as f64 / cfg.fs_hz;
+            eprintln!(
+                "cyclomon simulate: torque: output load {:.3} N·m, friction ×{} from {} s                  (ramp {} s), model η {:.4} at the start and {:.4} at the end, noise {} %",
+                m.output_torque_nm(),
+                m.spec().scale,
+                m.spec().onset_s,
+                m.spec().ramp_s,
+                m.efficiency_at(0.0),
+                m.efficiency_at(end),
+                100.0 * m.spec().noise
+            );
+        }
     }
     Ok(())
 }
@@ -407,14 +468,21 @@ pub fn run(args: Args) -> Result<(), CliError> {
 fn run_publish(args: Args) -> Result<(), CliError> {
     let machine = args.publishing.checked_machine()?;
     args.publishing.checked_rate()?;
-    let (drive, cfg, label) = resolve(&args)?;
+    let (drive, cfg, label, friction) = resolve(&args)?;
+    let torque = friction
+        .map(|f| torque_model(&drive, &cfg, f))
+        .transpose()?;
     let sim = Simulator::new(&drive, &cfg)
         .map_err(|e| CliError::usage(format!("{} = {}: {}", flag_of(e.key), e.value, e.allowed)))?;
     let limit = (args.seconds.is_some() || args.samples.is_some()).then_some(cfg.samples);
+    let mut source = SimSource::new(sim, limit);
+    if let Some(m) = torque {
+        source = source.with_torque(m);
+    }
     super::replay::run_publish(
         &args.publishing,
         &machine,
-        Box::new(SimSource::new(sim, limit)),
+        Box::new(source),
         vec![args.publishing.channel.clone()],
         "simulate",
         &label,

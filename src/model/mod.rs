@@ -16,7 +16,9 @@
 //!    white Gaussian noise at a given SNR.
 //! 6. [`identify`] — the inverse: the SDOF parameters {f_n, ζ, k} fitted between the
 //!    skeleton of a measured angle and the measured vibration (model-spec §6).
-//! 7. [`scenario`] — scenario files (`configs/scenarios/*.toml`), validated into a
+//! 7. [`torque`] — the input torque of a drive under a constant output load, at its
+//!    instantaneous efficiency (Eq. 34), with friction that may rise over time.
+//! 8. [`scenario`] — scenario files (`configs/scenarios/*.toml`), validated into a
 //!    [`SimConfig`].
 //!
 //! Conventions: time in s, t_i = i/f_s (0-based); angles in rad of the input shaft
@@ -41,6 +43,7 @@ pub mod profile;
 pub mod scenario;
 pub mod simulator;
 pub mod skeleton;
+pub mod torque;
 pub mod weights;
 
 pub use kernel::{KernelSign, Sdof};

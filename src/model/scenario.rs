@@ -35,6 +35,13 @@
 //! enabled = true                     # the switch: false means no noise whatever snr_db says
 //! snr_db = 0.0
 //! seed = 1
+//! [friction]                         # optional: the torque streams (model::torque)
+//! scale = 2.0                        # factor on every friction coefficient (1 healthy)
+//! onset_s = 0.0                      # the rise starts here…
+//! ramp_s = 0.0                       # …and takes this long (0: a step)
+//! output_torque_nm = 228.3           # the load; default η_o·i·torque_nm
+//! noise = 0.005                      # relative σ of the torque noise
+//! seed = 1
 //! [[faults]]
 //! kind = "housing_pin"               # housing_pin | disc_lobe | output_roller
 //! discs = 1
@@ -170,6 +177,7 @@ pub struct RawScenario {
     pub noise: Option<RawNoise>,
     #[serde(default)]
     pub faults: Vec<RawFault>,
+    pub friction: Option<super::torque::RawFriction>,
 }
 
 /// A validated scenario.
@@ -179,6 +187,9 @@ pub struct Scenario {
     /// The drive file, resolved against the scenario's folder (None: the embedded FCA 25).
     pub drive: Option<PathBuf>,
     pub config: SimConfig,
+    /// The `[friction]` table: simulate the torque streams of a drive whose friction
+    /// may rise (None: a constant input torque, as before).
+    pub friction: Option<super::torque::FrictionSpec>,
 }
 
 /// Parses a `snr_db` value: a number or "inf" (no noise). `Err` holds the allowed range.
@@ -435,10 +446,18 @@ impl Scenario {
             };
             invalid(&key, e.value, e.allowed)
         })?;
+        let friction = match raw.friction {
+            Some(f) => Some(
+                f.resolve()
+                    .map_err(|e| invalid(e.key, e.value, e.allowed))?,
+            ),
+            None => None,
+        };
         Ok(Scenario {
             description: raw.description.unwrap_or_default(),
             drive: raw.drive.map(|d| dir.join(d)),
             config: cfg,
+            friction,
         })
     }
 }

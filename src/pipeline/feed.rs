@@ -29,6 +29,7 @@ use super::event::{AngleBatch, BatchHeader, PulseBatch, SampleBatch, SensorEvent
 use crate::dsp::tacho::pulse_times;
 use crate::io::recording::Recording;
 use crate::model::simulator::Simulator;
+use crate::model::torque::TorqueModel;
 
 /// Default length of a batch [s] (what a DAQ typically sends; `replay --batch-s`).
 pub const DEFAULT_BATCH_S: f64 = 0.1;
@@ -105,17 +106,29 @@ pub trait SampleSource: Send + 'static {
     fn remaining(&self) -> Option<u64>;
 }
 
-/// The streaming simulator, one accelerometer channel, angle and (constant) torque.
+/// The streaming simulator, one accelerometer channel, angle and torque: constant, or
+/// from a [`TorqueModel`] (rising friction).
 #[derive(Debug)]
 pub struct SimSource {
     sim: Simulator,
     left: Option<u64>,
+    torque: Option<TorqueModel>,
 }
 
 impl SimSource {
     /// `limit`: samples to produce (`None`: without end).
     pub fn new(sim: Simulator, limit: Option<u64>) -> Self {
-        Self { sim, left: limit }
+        Self {
+            sim,
+            left: limit,
+            torque: None,
+        }
+    }
+
+    /// The torque from `model` at each sample's shaft angle instead of the constant.
+    pub fn with_torque(mut self, model: TorqueModel) -> Self {
+        self.torque = Some(model);
+        self
     }
 }
 
@@ -140,10 +153,18 @@ impl SampleSource for SimSource {
         if let Some(left) = &mut self.left {
             *left -= n as u64;
         }
+        let torque = match self.torque.as_mut() {
+            Some(m) => {
+                let mut t = Vec::with_capacity(n);
+                m.fill(&angle, &mut t);
+                t
+            }
+            None => vec![self.sim.torque_nm(); n],
+        };
         Some(Block {
             accel: vec![accel],
             angle_rad: Some(angle),
-            torque_nm: Some(vec![self.sim.torque_nm(); n]),
+            torque_nm: Some(torque),
             pulses: None,
         })
     }

@@ -58,6 +58,8 @@ use crate::dsp::tacho::TachoAngle;
 use crate::monitor::alarm::{BlockInput, MachineStatus, UnknownIndicator};
 use crate::monitor::calibration::{CalibrationJob, CalibrationOutcome};
 use crate::monitor::diagnosis::SUSPECTS;
+use crate::monitor::efficiency::{self, EfficiencyMonitor};
+use crate::monitor::threshold::Thresholds;
 use crate::monitor::quality::{NotOkReason, QualityVerdict, check_samples};
 use crate::monitor::{
     CalibrationError, Level, MachineMonitor, ModelBaseline, OperatingPoint, SettingsError,
@@ -246,11 +248,14 @@ pub struct MachinePipeline {
     transitions: Vec<Transition>,
     /// Alarms handed out since start.
     alarm_sequence: u64,
+    /// Efficiency monitoring (`machines.ID.efficiency`), and the suspects it names.
+    efficiency: Option<EfficiencyMonitor>,
+    efficiency_suspects: Vec<String>,
 }
 
 impl MachinePipeline {
     pub fn new(settings: PipelineSettings) -> Result<Self, SettingsError> {
-        let monitor = MachineMonitor::new(
+        let mut monitor = MachineMonitor::new(
             settings.machine.id.clone(),
             &settings.orders,
             settings.alarm,
@@ -279,7 +284,18 @@ impl MachinePipeline {
             .iter()
             .map(|c| Channel::new(c.clone()))
             .collect();
+        let efficiency = match settings.machine.efficiency {
+            Some(e) => {
+                let m = EfficiencyMonitor::new(&settings.machine.drive, e)
+                    .map_err(|err| err.with_prefix(&format!("machines.{}", settings.machine.id)))?;
+                monitor.add_given_indicator(efficiency::INDICATOR, efficiency::SUSPECT);
+                Some(m)
+            }
+            None => None,
+        };
         Ok(Self {
+            efficiency,
+            efficiency_suspects: vec![efficiency::SUSPECT.to_owned()],
             torque_nm: settings.machine.torque.initial_nm(),
             block_revs: settings.revs_per_block as f64,
             settings,
@@ -318,6 +334,9 @@ impl MachinePipeline {
     /// The suspects an alarm on indicator `k` names: every component whose order
     /// coincides with it (within the diagnosis tolerance).
     pub fn suspects_of(&self, indicator: &str) -> &[String] {
+        if self.efficiency.is_some() && indicator == efficiency::INDICATOR {
+            return &self.efficiency_suspects;
+        }
         self.settings
             .orders
             .iter()
@@ -328,6 +347,11 @@ impl MachinePipeline {
     /// Machine blocks judged so far.
     pub fn blocks(&self) -> u64 {
         self.blocks
+    }
+
+    /// The efficiency monitoring, if configured.
+    pub fn efficiency(&self) -> Option<&EfficiencyMonitor> {
+        self.efficiency.as_ref()
     }
 
     /// The torque now assumed [N·m].
@@ -564,6 +588,12 @@ impl MachinePipeline {
         self.settings.machine.torque = new.machine.torque;
         self.settings.machine.speed_min_hz = new.machine.speed_min_hz;
         self.settings.machine.speed_max_hz = new.machine.speed_max_hz;
+        // Efficiency limits and load change in place; switching it on or off needs a
+        // restart (the indicator set is fixed at start).
+        if let (Some(m), Some(e)) = (self.efficiency.as_mut(), new.machine.efficiency) {
+            m.set_settings(e)?;
+            self.settings.machine.efficiency = Some(e);
+        }
         Ok(())
     }
 
@@ -591,6 +621,9 @@ impl MachinePipeline {
         }
         self.pending_blocks.clear();
         self.quality = QualityVerdict::Good;
+        if let Some(e) = self.efficiency.as_mut() {
+            e.reset();
+        }
     }
 
     fn on_torque(&mut self, b: &SampleBatch) {
@@ -602,6 +635,9 @@ impl MachinePipeline {
         let mean = b.values.iter().map(|&v| f64::from(v)).sum::<f64>() / b.values.len() as f64;
         if mean.is_finite() {
             self.torque_nm = mean;
+        }
+        if let Some(e) = self.efficiency.as_mut() {
+            e.push_torque(b.header.first_sample_ns, b.header.sample_rate_hz, &b.values);
         }
     }
 
@@ -943,6 +979,26 @@ impl MachinePipeline {
         {
             out.jobs.push((job, Arc::clone(src)));
         }
+        // The efficiency over the block, judged after the orders with its own limits.
+        let eff = self.efficiency.as_mut().map(|m| {
+            let e = m.judge(
+                block_start_ns,
+                block_end_ns,
+                speed_hz,
+                r.speed.min_hz,
+                r.speed.max_hz,
+            );
+            let s = m.settings();
+            (e, Thresholds::new(s.alert_drop_points, s.danger_drop_points))
+        });
+        if let Some((e, Some(limits))) = eff {
+            self.monitor.judge_given(
+                efficiency::INDICATOR,
+                e.drop_points,
+                limits,
+                &mut self.transitions,
+            );
+        }
         self.blocks += 1;
         if quality.is_good() {
             self.running_rms = g
@@ -973,7 +1029,21 @@ impl MachinePipeline {
                     level: s.map_or(Level::NotOk, |s| s.level),
                 }
             })
-            .collect();
+            .collect::<Vec<_>>();
+        let mut indicators = indicators;
+        if let Some((e, limits)) = eff {
+            let s = st.indicators.get(n);
+            indicators.push(IndicatorRecord {
+                name: efficiency::INDICATOR.to_owned(),
+                family: efficiency::INDICATOR.to_owned(),
+                order: 0.0,
+                channel: "torque".to_owned(),
+                value: e.drop_points,
+                alert: limits.map_or(f64::NAN, |t| t.alert),
+                danger: limits.map_or(f64::NAN, |t| t.danger),
+                level: s.map_or(Level::NotOk, |s| s.level),
+            });
+        }
         let per_channel = |f: fn(&BlockReport) -> &Vec<f64>| -> Vec<(String, Vec<f64>)> {
             g.parts
                 .iter()
@@ -1008,6 +1078,7 @@ impl MachinePipeline {
             speed_max_hz: r.speed.max_hz,
             quality: quality.reason(),
             duration_s: r.end_time_s - r.start_time_s,
+            efficiency: eff.map(|(e, _)| e),
         });
     }
 }

@@ -13,6 +13,7 @@
 //! RMS in the calibration's scale.
 
 use crate::monitor::calibration::{CalibrationState, ScaleMode};
+use crate::monitor::efficiency::EfficiencyEstimate;
 use crate::monitor::{Level, NotOkReason};
 
 /// The scale that amplitudes and limits are in.
@@ -148,6 +149,9 @@ pub struct BlockRecord {
     pub quality: Option<NotOkReason>,
     /// Duration of the block [s].
     pub duration_s: f64,
+    /// The block's efficiency, for a machine with efficiency monitoring (its indicator,
+    /// the drop in points, is also in `indicators`).
+    pub efficiency: Option<EfficiencyEstimate>,
 }
 
 /// One indicator in a [`StatusRecord`].

@@ -20,6 +20,7 @@ use crate::model::simulator::SimConfig;
 use crate::monitor::alarm::{AlarmConfig, Hysteresis, SpeedWindow};
 use crate::monitor::calibration::{CacheConfig, ScaleMode, drive_slug};
 use crate::monitor::diagnosis::DEFAULT_TOLERANCE;
+use crate::monitor::efficiency::EfficiencySettings;
 use crate::monitor::quality::QualityConfig;
 use crate::monitor::{
     BinSpec, Calibration, CalibrationCache, CalibrationError, Factor, Lookup, ModelBaseline,
@@ -103,6 +104,8 @@ pub struct MachineSettings {
     pub pin_fault_discs: usize,
     /// How the model's amplitudes are scaled to the sensor's.
     pub amplitude_scale: ScaleMode,
+    /// Efficiency monitoring (`machines.ID.efficiency`; needs the torque stream), or none.
+    pub efficiency: Option<EfficiencySettings>,
 }
 
 /// The settings of one machine's pipeline: the machine, and the analysis, threshold and

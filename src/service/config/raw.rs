@@ -151,6 +151,19 @@ pub struct RawMachine {
     pub amplitude_scale: String,
     #[serde(default = "default_learn_blocks")]
     pub learn_blocks: u64,
+    /// `[machines.ID.efficiency]`: efficiency monitoring (off when absent).
+    #[serde(default)]
+    pub efficiency: Option<RawEfficiencyMonitor>,
+}
+
+/// `[machines.ID.efficiency]` as written; defaults in `monitor::efficiency`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawEfficiencyMonitor {
+    pub output_torque_nm: Option<f64>,
+    pub alert_drop_points: Option<f64>,
+    pub danger_drop_points: Option<f64>,
+    pub steady_tolerance: Option<f64>,
 }
 
 /// The whole file as written (each section already deserialised).

@@ -9,6 +9,7 @@ use crate::drive::DriveGeometry;
 use crate::drive::orders::OrderOptions;
 use crate::dsp::window::WindowKind;
 use crate::monitor::{Factor, FactorRepr, ScaleMode};
+use crate::monitor::efficiency::EfficiencySettings;
 use crate::pipeline::settings::{
     AlarmSettings, AnalysisSettings, AngleSource, MachineSettings, ThresholdSettings, TorqueSource,
 };
@@ -413,6 +414,40 @@ fn validate_machine(
             TorqueSource::Fixed { nm: 0.0 }
         }
     };
+    let efficiency = m.efficiency.as_ref().map(|e| {
+        let s = EfficiencySettings {
+            output_torque_nm: e.output_torque_nm.unwrap_or(f64::NAN),
+            alert_drop_points: e
+                .alert_drop_points
+                .unwrap_or(EfficiencySettings::DEFAULT_ALERT_DROP_POINTS),
+            danger_drop_points: e
+                .danger_drop_points
+                .unwrap_or(EfficiencySettings::DEFAULT_DANGER_DROP_POINTS),
+            steady_tolerance: e
+                .steady_tolerance
+                .unwrap_or(EfficiencySettings::DEFAULT_STEADY_TOLERANCE),
+        };
+        if e.output_torque_nm.is_none() {
+            c.push(
+                key("efficiency.output_torque_nm"),
+                "missing: the known load on the output flange is required for efficiency \
+                 monitoring (allowed above 0, up to 1e7 N·m)",
+            );
+        } else if let Err(err) = s.validate() {
+            c.push(
+                key(&err.key),
+                format!("{} is not allowed (allowed: {})", err.value, err.allowed),
+            );
+        }
+        if !m.torque_stream {
+            c.push(
+                key("efficiency"),
+                "needs the input torque measured: set torque_stream = true (the torque \
+                 stream is the input torque; the output load is efficiency.output_torque_nm)",
+            );
+        }
+        s
+    });
     let smin = m.speed_min_hz;
     let smax = m.speed_max_hz;
     if !(smin.is_finite() && smax.is_finite() && smin > 0.0 && smin < smax && smax <= 1000.0) {
@@ -451,6 +486,7 @@ fn validate_machine(
         torque,
         speed_min_hz: smin,
         speed_max_hz: smax,
+        efficiency,
     })
 }
 
