@@ -40,6 +40,7 @@ use cyclomon::io::plot::{Chart, Marker, SeriesStyle, write_chart};
 use cyclomon::io::read::read_recording;
 use cyclomon::io::recording::{AccelChannel, Recording};
 use cyclomon::monitor::diagnosis::diagnose_orders;
+use cyclomon::monitor::efficiency::{EfficiencyEstimate, EfficiencySettings};
 use cyclomon::monitor::{Calibration, Diagnosis, Level, OperatingPoint, Thresholds};
 use cyclomon::pipeline::feed::{
     self, DEFAULT_BATCH_S, MAX_TACHO_PPR, RecordingSource, SampleSource,
@@ -171,6 +172,18 @@ pub struct Args {
     /// column, fed as the machine's torque stream (without either, no thresholds).
     #[arg(long, value_name = "NM", allow_negative_numbers = true, value_parser = flags::finite())]
     torque: Option<f64>,
+    /// Output load [N·m] of the drive: measure its efficiency per block from the
+    /// `torque_nm` column (the input torque) against the model's η, as the indicator
+    /// `efficiency` (its drop in points); the limits are the configured machine's
+    /// `efficiency` table, else 3 and 6 points. Default: the configured machine's
+    /// `efficiency.output_torque_nm`, else no efficiency.
+    #[arg(
+        long,
+        value_name = "NM",
+        allow_negative_numbers = true,
+        value_parser = flags::real(Excluded(0.0), Included(1e7))
+    )]
+    output_torque: Option<f64>,
     /// Alert limit = healthy baseline + this many amplitude dB; default: the
     /// configuration's `thresholds.alert` (3 dB); 0 < DB ≤ 60.
     #[arg(
@@ -469,8 +482,48 @@ fn judge_summary(
 fn blocks_json(blocks: &[BlockRecord]) -> serde_json::Value {
     blocks
         .iter()
-        .map(|b| json!(BlockJson::of(&indicator_set("", b), false)))
+        .map(|b| {
+            let mut v = json!(BlockJson::of(&indicator_set("", b), false));
+            if let Some(e) = &b.efficiency {
+                v["efficiency"] = efficiency_json(e);
+            }
+            v
+        })
         .collect()
+}
+
+/// A block's `efficiency` (docs/reference.md §4): NaN values as null.
+fn efficiency_json(e: &EfficiencyEstimate) -> serde_json::Value {
+    let num = |x: f64| if x.is_finite() { json!(x) } else { json!(null) };
+    json!({
+        "measured": num(e.measured),
+        "model": num(e.model),
+        "drop_points": num(e.drop_points),
+        "input_torque_nm": num(e.input_torque_nm),
+        "output_torque_nm": num(e.output_torque_nm),
+        "skipped": e.skipped.map(|s| s.as_str()),
+    })
+}
+
+/// The record's efficiency over its judged blocks: (mean measured η, model η, judged
+/// blocks, skipped blocks); `None` without efficiency monitoring.
+fn efficiency_summary(blocks: &[BlockRecord]) -> Option<(f64, f64, usize, usize)> {
+    let all: Vec<&EfficiencyEstimate> = blocks
+        .iter()
+        .filter_map(|b| b.efficiency.as_ref())
+        .collect();
+    let model = all.first()?.model;
+    let judged: Vec<f64> = all
+        .iter()
+        .map(|e| e.measured)
+        .filter(|m| m.is_finite())
+        .collect();
+    let mean = if judged.is_empty() {
+        f64::NAN
+    } else {
+        judged.iter().sum::<f64>() / judged.len() as f64
+    };
+    Some((mean, model, judged.len(), all.len() - judged.len()))
 }
 
 pub fn run(args: Args) -> Result<(), CliError> {
@@ -599,6 +652,26 @@ pub fn run(args: Args) -> Result<(), CliError> {
         TorqueSource::Fixed { nm } if nm.is_finite() => Some(nm),
         _ => torque,
     };
+    // Efficiency: the flag's load with the configured (or default) limits.
+    if let Some(load) = args.output_torque {
+        machine.efficiency = Some(EfficiencySettings {
+            output_torque_nm: load,
+            ..template
+                .efficiency
+                .unwrap_or_else(|| EfficiencySettings::new(load))
+        });
+    }
+    if machine.efficiency.is_some() && !feed.torque_stream {
+        return Err(CliError::usage(format!(
+            "--output-torque{}: the efficiency needs the input torque measured: a torque_nm \
+             column in {input} (and no --torque)",
+            if args.output_torque.is_none() {
+                " (from the configured machine's efficiency table)"
+            } else {
+                ""
+            }
+        )));
+    }
     if args.config.is_none() {
         machine.speed_min_hz = chunk_min.max(mean_hz / 8.0);
         machine.speed_max_hz = machine.speed_max_hz.max(2.0 * chunk_max);
@@ -728,6 +801,16 @@ pub fn run(args: Args) -> Result<(), CliError> {
             "indicators": indicators_json(&indicators, judged.as_ref()),
             "blocks": blocks_json(&blocks),
         });
+        if let Some((mean, model, judged, skipped)) = efficiency_summary(&blocks) {
+            let num = |x: f64| if x.is_finite() { json!(x) } else { json!(null) };
+            out["efficiency"] = json!({
+                "measured": num(mean),
+                "model": model,
+                "drop_points": num(100.0 * (model - mean)),
+                "blocks_judged": judged,
+                "blocks_skipped": skipped,
+            });
+        }
         if let Some(j) = &judged {
             out["diagnosis"] =
                 json!({"level": j.diagnosis.level, "suspects": j.diagnosis.suspects});
@@ -817,6 +900,35 @@ pub fn run(args: Args) -> Result<(), CliError> {
                     text,
                     "note: no torque (give --torque NM or a torque_nm column): no thresholds or levels"
                 );
+            }
+        }
+        if let Some((mean, model, judged, skipped)) = efficiency_summary(&blocks) {
+            let _ = writeln!(
+                text,
+                "efficiency: measured {mean:.4} (mean of {judged} steady blocks, {skipped} not \
+                 judged), model {model:.4}: drop {:.2} points",
+                100.0 * (model - mean)
+            );
+            for b in &blocks {
+                let Some(e) = &b.efficiency else { continue };
+                let t = (b.block_start_ns - b.origin_ns) as f64 * 1e-9;
+                let level = b
+                    .indicators
+                    .iter()
+                    .find(|i| i.name == cyclomon::monitor::efficiency::INDICATOR)
+                    .map_or(Level::NotOk, |i| i.level);
+                match e.skipped {
+                    None => {
+                        let _ = writeln!(
+                            text,
+                            "  block at {t:>9.3} s  η {:.4}  drop {:>6.2} points  input {:.4} N·m  {level}",
+                            e.measured, e.drop_points, e.input_torque_nm
+                        );
+                    }
+                    Some(s) => {
+                        let _ = writeln!(text, "  block at {t:>9.3} s  not judged: {}", s.as_str());
+                    }
+                }
             }
         }
         if let Some(f) = &fspec {

@@ -262,9 +262,8 @@ fn resolve(args: &Args) -> Result<Resolved, CliError> {
             scale: x,
             ..friction.unwrap_or_default()
         };
-        spec.validate().map_err(|e| {
-            CliError::usage(format!("--friction-scale {x:?}: {}", e.allowed))
-        })?;
+        spec.validate()
+            .map_err(|e| CliError::usage(format!("--friction-scale {x:?}: {}", e.allowed)))?;
         friction = Some(spec);
     }
     let usage = |flag: &str, value: String, allowed: &str| {
@@ -449,7 +448,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
         if let Some(m) = &torque {
             let end = n as f64 / cfg.fs_hz;
             eprintln!(
-                "cyclomon simulate: torque: output load {:.3} N·m, friction ×{} from {} s                  (ramp {} s), model η {:.4} at the start and {:.4} at the end, noise {} %",
+                "cyclomon simulate: torque: output load {:.3} N·m, friction ×{} from {} s (ramp {} s), model η {:.4} at the start and {:.4} at the end, noise {} %",
                 m.output_torque_nm(),
                 m.spec().scale,
                 m.spec().onset_s,

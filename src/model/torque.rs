@@ -286,7 +286,9 @@ mod tests {
         let mean = t.iter().sum::<f64>() / t.len() as f64;
         near(mean, 9.0, 1e-4);
         // The ripple follows 1/η_i: 0.8736–0.8769 → about ±0.2 %.
-        let (lo, hi) = t.iter().fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+        let (lo, hi) = t
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
         assert!(hi / lo > 1.002 && hi / lo < 1.006, "{lo} {hi}");
     }
 
@@ -311,7 +313,11 @@ mod tests {
         m.fill(&angles(5000, 1000.0, 2.0), &mut t);
         let late = &t[3000..5000];
         let mean = late.iter().sum::<f64>() / late.len() as f64;
-        near(m.output_torque_nm() / (29.0 * mean), m.efficiency_at(9.0), 2e-5);
+        near(
+            m.output_torque_nm() / (29.0 * mean),
+            m.efficiency_at(9.0),
+            2e-5,
+        );
     }
 
     #[test]
@@ -322,7 +328,13 @@ mod tests {
         assert_eq!(bad(FrictionSpec { scale: -1.0, ..d }), "friction.scale");
         assert_eq!(bad(FrictionSpec { scale: 4.9, ..d }), "friction.scale");
         assert_eq!(bad(FrictionSpec { noise: 0.6, ..d }), "friction.noise");
-        assert_eq!(bad(FrictionSpec { ramp_s: f64::NAN, ..d }), "friction.ramp_s");
+        assert_eq!(
+            bad(FrictionSpec {
+                ramp_s: f64::NAN,
+                ..d
+            }),
+            "friction.ramp_s"
+        );
         assert_eq!(
             bad(FrictionSpec {
                 output_torque_nm: Some(0.0),

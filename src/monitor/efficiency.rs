@@ -61,6 +61,9 @@ pub const INDICATOR: &str = "efficiency";
 /// The suspect an efficiency alarm names: friction (worn parts, degraded lubricant).
 pub const SUSPECT: &str = "friction";
 
+/// Smallest part of a block's torque samples its estimate is made of.
+pub const MIN_COVERAGE: f64 = 0.9;
+
 /// Longest input-torque history kept [samples] (about 80 s at 25.6 kHz).
 const MAX_SAMPLES: usize = 1 << 21;
 
@@ -241,7 +244,9 @@ impl TorqueSeries {
         (k(from_ns).ceil(), k(to_ns).floor())
     }
 
-    /// Mean of the samples at times in `[from_ns, to_ns]`, if the series holds them all.
+    /// Mean of the samples at times in `[from_ns, to_ns]` that the series holds, if they
+    /// are at least [`MIN_COVERAGE`] of the span's samples (the torque of a block's last
+    /// moments may arrive after the block is judged).
     pub fn mean(&self, from_ns: i64, to_ns: i64) -> Option<f64> {
         if self.values.is_empty() || to_ns < from_ns {
             return None;
@@ -249,10 +254,12 @@ impl TorqueSeries {
         let (lo, hi) = self.span(from_ns, to_ns);
         let first = self.first as f64;
         let last = first + self.values.len() as f64 - 1.0;
-        if !(lo >= first && hi <= last && hi >= lo) {
+        let (a, b) = (lo.max(first), hi.min(last));
+        let wanted = hi - lo + 1.0;
+        if !(b >= a && b - a + 1.0 >= MIN_COVERAGE * wanted) {
             return None;
         }
-        let (a, b) = ((lo - first) as usize, (hi - first) as usize);
+        let (a, b) = ((a - first) as usize, (b - first) as usize);
         let sum: f64 = self.values.range(a..=b).sum();
         Some(sum / (b - a + 1) as f64)
     }
@@ -469,11 +476,13 @@ mod tests {
             skip(&mut m, -10.0, 10.0, 10.0, 900_000_000),
             Some(Skip::NotMotoring)
         );
-        // The series holds 0…0.999 s: a block to 1.5 s is not covered.
+        // The series holds 0…0.999 s: a block to 1.5 s is not covered (2/3 of it), one
+        // to 1.05 s is (95 %).
         assert_eq!(
             skip(&mut m, 10.0, 10.0, 10.0, 1_500_000_000),
             Some(Skip::NoTorque)
         );
+        assert_eq!(skip(&mut m, 10.0, 10.0, 10.0, 1_050_000_000), None);
         let e = m.judge(0, 900_000_000, 10.0, 10.0, 10.0);
         assert_eq!(e.skipped, None);
         assert!(e.measured.is_finite());
@@ -498,6 +507,11 @@ mod tests {
         s.trim_before(1_000_000_000);
         assert_eq!(s.len(), 100);
         assert_eq!(s.mean(500_000_000, 1_490_000_000), None);
+        near(
+            s.mean(1_000_000_000, 2_050_000_000).expect("95 %"),
+            3.0,
+            1e-12,
+        );
         // A batch 0.5 s late starts again.
         s.push(2_500_000_000, 100.0, &[5.0; 10]);
         assert_eq!(s.len(), 10);

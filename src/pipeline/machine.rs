@@ -59,8 +59,8 @@ use crate::monitor::alarm::{BlockInput, MachineStatus, UnknownIndicator};
 use crate::monitor::calibration::{CalibrationJob, CalibrationOutcome};
 use crate::monitor::diagnosis::SUSPECTS;
 use crate::monitor::efficiency::{self, EfficiencyMonitor};
-use crate::monitor::threshold::Thresholds;
 use crate::monitor::quality::{NotOkReason, QualityVerdict, check_samples};
+use crate::monitor::threshold::Thresholds;
 use crate::monitor::{
     CalibrationError, Level, MachineMonitor, ModelBaseline, OperatingPoint, SettingsError,
     Transition,
@@ -989,7 +989,10 @@ impl MachinePipeline {
                 r.speed.max_hz,
             );
             let s = m.settings();
-            (e, Thresholds::new(s.alert_drop_points, s.danger_drop_points))
+            (
+                e,
+                Thresholds::new(s.alert_drop_points, s.danger_drop_points),
+            )
         });
         if let Some((e, Some(limits))) = eff {
             self.monitor.judge_given(

@@ -46,7 +46,10 @@ pub struct Metrics {
     pub calibration_failures: IntCounterVec,
     pub worker_failures: IntCounterVec,
     pub acknowledgements: IntCounterVec,
+    /// Measured efficiency (NaN until measured, and without efficiency monitoring).
     pub efficiency: GaugeVec,
+    /// The model's efficiency (the healthy reference).
+    pub efficiency_model: GaugeVec,
     pub processing_load: GaugeVec,
 }
 
@@ -227,7 +230,13 @@ impl Metrics {
             efficiency: gauge(
                 r,
                 "cyclomon_efficiency_ratio",
-                "Modelled efficiency of the drive at the current operating point (0 to 1).",
+                "Measured efficiency of the drive in the last block it was measured in (0 to 1; NaN until then and without machines.ID.efficiency).",
+                &["machine"],
+            )?,
+            efficiency_model: gauge(
+                r,
+                "cyclomon_efficiency_model_ratio",
+                "Modelled efficiency of the drive at the current operating point (0 to 1): the reference of the efficiency indicator.",
                 &["machine"],
             )?,
             processing_load: gauge(
@@ -380,6 +389,7 @@ mod tests {
             .with_label_values(&["drive1", "accel", "decode"])
             .inc();
         m.efficiency.with_label_values(&["drive1"]).set(0.9);
+        m.efficiency_model.with_label_values(&["drive1"]).set(0.9);
         m.observe_block("drive1", 0.01, 1.0);
         m.alarm_publish_latency.observe(0.002);
         let text = m.render();
@@ -400,6 +410,7 @@ mod tests {
             "cyclomon_calibrations_total",
             "cyclomon_worker_failures_total",
             "cyclomon_efficiency_ratio",
+            "cyclomon_efficiency_model_ratio",
             "cyclomon_processing_load_ratio",
         ] {
             assert!(

@@ -8,8 +8,8 @@ use std::path::{Path, PathBuf};
 use crate::drive::DriveGeometry;
 use crate::drive::orders::OrderOptions;
 use crate::dsp::window::WindowKind;
-use crate::monitor::{Factor, FactorRepr, ScaleMode};
 use crate::monitor::efficiency::EfficiencySettings;
+use crate::monitor::{Factor, FactorRepr, ScaleMode};
 use crate::pipeline::settings::{
     AlarmSettings, AnalysisSettings, AngleSource, MachineSettings, ThresholdSettings, TorqueSource,
 };

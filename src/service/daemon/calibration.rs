@@ -136,7 +136,7 @@ fn run(
 /// Start-up calibration: the model runs for every machine at a nominal point (the
 /// geometric mean of its speed window, its initial torque, 25.6 kHz) before the daemon
 /// calls itself ready; a model that cannot run fails the start here. Sets each machine's
-/// drive efficiency gauge, and the readiness flag once all passed.
+/// model efficiency gauge (the measured one starts NaN), and the readiness flag once all passed.
 pub(super) async fn startup_calibration(
     settings: &Settings,
     pipelines: &[MachinePipeline],
@@ -170,7 +170,9 @@ pub(super) async fn startup_calibration(
             machine: id.clone(),
             message: e.to_string(),
         })?;
-        metrics.efficiency.with_label_values(&[&id]).set(eta);
+        metrics.efficiency_model.with_label_values(&[&id]).set(eta);
+        // Measured per block by the worker (machines.ID.efficiency); NaN until then.
+        metrics.efficiency.with_label_values(&[&id]).set(f64::NAN);
     }
     readiness.set_calibrated();
     Ok(())

@@ -458,6 +458,9 @@ impl Worker {
         let m = &self.ctx.metrics;
         m.observe_block(&id, busy_s, span_s);
         m.shaft_speed.with_label_values(&[&id]).set(b.speed_hz);
+        if let Some(e) = b.efficiency.filter(|e| e.measured.is_finite()) {
+            m.efficiency.with_label_values(&[&id]).set(e.measured);
+        }
         for i in &b.indicators {
             if i.value.is_finite() {
                 m.indicator_value
