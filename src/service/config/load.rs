@@ -452,6 +452,22 @@ fn probe<T: DeserializeOwned>(
         .join(", ");
     for (k, v) in user {
         let Some(template) = defaults.get(k) else {
+            // An optional key the documented defaults leave out (the table
+            // machines.ID.efficiency): judged on its own, its own message names its keys.
+            let mut candidate = defaults.clone();
+            candidate.insert(k.clone(), v.clone());
+            match Value::Table(candidate).try_into::<T>() {
+                Ok(_) => continue,
+                Err(e) if !e.message().contains(&format!("unknown field `{k}`")) => {
+                    problems.push(Problem::new(
+                        format!("{path}.{k}"),
+                        e.message().trim_end().to_string(),
+                    ));
+                    bad.push(k.clone());
+                    continue;
+                }
+                Err(_) => {}
+            }
             problems.push(Problem::new(
                 format!("{path}.{k}"),
                 format!("unknown key; allowed keys: {allowed}"),
