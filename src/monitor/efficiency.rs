@@ -366,8 +366,9 @@ impl EfficiencyMonitor {
             e.skipped = Some(Skip::NotSteady);
             return e;
         }
-        // Forward power flow: the input torque drives the input shaft.
-        if !(t_in * speed_hz > 0.0) {
+        // Forward power flow: the input torque drives the input shaft (a NaN speed was
+        // already not steady).
+        if t_in * speed_hz <= 0.0 {
             e.skipped = Some(Skip::NotMotoring);
             return e;
         }

@@ -292,6 +292,11 @@ impl Daemon {
             }) {
                 ignored.push(format!("machines.{} (drive or streams)", m.id));
             }
+            // The indicator set is fixed at start: efficiency monitoring on or off needs a
+            // restart (its limits and load apply in place).
+            if old.is_some_and(|o| o.efficiency.is_some() != nm.efficiency.is_some()) {
+                ignored.push(format!("machines.{}.efficiency (added or removed)", m.id));
+            }
             let ps = new.pipeline(nm).map_err(|source| DaemonError::Settings {
                 machine: m.id.clone(),
                 source,
