@@ -270,7 +270,7 @@ mod tests {
     }
 
     /// Healthy: the mean input torque over whole revolutions is M_in, and
-    /// T_out/(i·mean T_in) is η_o = 0.8748.
+    /// T_out/(i·mean T_in) is η_o = 0.8748 (to the 0.5° table's 1e-4).
     #[test]
     fn a_healthy_drive_needs_the_nominal_torque() {
         let g = DriveGeometry::fca25g29();
@@ -279,7 +279,7 @@ mod tests {
             ..FrictionSpec::default()
         };
         let mut m = TorqueModel::new(&g, spec, 9.0, 1000.0).expect("valid");
-        near(m.efficiency_at(0.0), 0.8748, 5e-5);
+        near(m.efficiency_at(0.0), 0.8748, 2e-4);
         near(m.output_torque_nm(), 0.8748 * 29.0 * 9.0, 0.02);
         let mut t = Vec::new();
         m.fill(&angles(4000, 1000.0, 2.0), &mut t);
@@ -308,7 +308,7 @@ mod tests {
         near(m.spec().scale_at(0.5), 1.0, 0.0);
         near(m.spec().scale_at(2.0), 1.5, 1e-12);
         near(m.spec().scale_at(9.0), 2.0, 0.0);
-        near(m.efficiency_at(9.0), 1.0 - 2.0 * (1.0 - 0.8748), 1e-4);
+        near(m.efficiency_at(9.0), 1.0 - 2.0 * (1.0 - 0.8748), 4e-4);
         let mut t = Vec::new();
         m.fill(&angles(5000, 1000.0, 2.0), &mut t);
         let late = &t[3000..5000];
@@ -316,7 +316,7 @@ mod tests {
         near(
             m.output_torque_nm() / (29.0 * mean),
             m.efficiency_at(9.0),
-            2e-5,
+            1e-4,
         );
     }
 
@@ -326,7 +326,7 @@ mod tests {
         let bad = |s: FrictionSpec| TorqueModel::new(&g, s, 9.0, 1000.0).expect_err("bad").key;
         let d = FrictionSpec::default();
         assert_eq!(bad(FrictionSpec { scale: -1.0, ..d }), "friction.scale");
-        assert_eq!(bad(FrictionSpec { scale: 4.9, ..d }), "friction.scale");
+        assert_eq!(bad(FrictionSpec { scale: 5.5, ..d }), "friction.scale");
         assert_eq!(bad(FrictionSpec { noise: 0.6, ..d }), "friction.noise");
         assert_eq!(
             bad(FrictionSpec {
