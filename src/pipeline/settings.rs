@@ -20,6 +20,7 @@ use crate::model::simulator::SimConfig;
 use crate::monitor::alarm::{AlarmConfig, Hysteresis, SpeedWindow};
 use crate::monitor::calibration::{CacheConfig, ScaleMode, drive_slug};
 use crate::monitor::diagnosis::DEFAULT_TOLERANCE;
+use crate::monitor::efficiency::EfficiencySettings;
 use crate::monitor::quality::QualityConfig;
 use crate::monitor::{
     BinSpec, Calibration, CalibrationCache, CalibrationError, Factor, Lookup, ModelBaseline,
@@ -105,6 +106,8 @@ pub struct MachineSettings {
     pub amplitude_scale: ScaleMode,
     /// The calibration file judged against (`machines.ID.calibration`), if any.
     pub calibration: Option<std::sync::Arc<crate::monitor::CalibrationFile>>,
+    /// Efficiency monitoring (`machines.ID.efficiency`; needs the torque stream), or none.
+    pub efficiency: Option<EfficiencySettings>,
 }
 
 /// The settings of one machine's pipeline: the machine, and the analysis, threshold and
