@@ -345,6 +345,8 @@ mod tests {
     fn sample(seq: u64) -> MachineState {
         let alarm = AlarmJson {
             machine: "m1".into(),
+            instance: "default".into(),
+            daemon_zid: String::new(),
             indicator: "housing_pin_1".into(),
             order: 60.0,
             suspect: Some("housing_pin".into()),
