@@ -504,6 +504,19 @@ async fn get_all(
     out
 }
 
+/// [`get_all`] until a round brings a reply (at most three rounds of `QUIET`): a daemon
+/// busy under the load of a shared machine may miss one round's timeout, and a rival's reply
+/// would show in the round that is returned as in any other.
+async fn get_answered(session: &Session, key: &str) -> Vec<(String, Vec<u8>)> {
+    for _ in 0..2 {
+        let replies = get_all(session, key, None, QUIET).await;
+        if !replies.is_empty() {
+            return replies;
+        }
+    }
+    get_all(session, key, None, QUIET).await
+}
+
 /// An acknowledgement of `indicator` on drive1 by `operator`.
 fn ack(operator: &str, indicator: &str) -> Vec<u8> {
     Acknowledgement {
@@ -717,7 +730,7 @@ async fn site_enforces_every_role(variant: Variant) {
         }
     }
     tokio::time::sleep(Duration::from_millis(500)).await;
-    let replies = get_all(&watcher, "cyclomon/*/status", None, QUIET).await;
+    let replies = get_answered(&watcher, "cyclomon/*/status").await;
     let statuses: Vec<Status> = replies
         .iter()
         .filter_map(|(_, p)| Status::decode(p.as_slice()).ok())
@@ -731,7 +744,7 @@ async fn site_enforces_every_role(variant: Variant) {
             .map(|(k, p)| (k, String::from_utf8_lossy(p)))
             .collect::<Vec<_>>()
     );
-    let replies = get_all(&watcher, "cyclomon/drive1/alarm/history", None, QUIET).await;
+    let replies = get_answered(&watcher, "cyclomon/drive1/alarm/history").await;
     let history: Vec<AlarmHistory> = replies
         .iter()
         .filter_map(|(_, p)| AlarmHistory::decode(p.as_slice()).ok())
