@@ -115,6 +115,17 @@ class DecodeError(ValueError):
     """The bytes are not a valid encoding of the message (truncated or malformed)."""
 
 
+_STDERR = threading.Lock()
+
+
+def note(message):
+    """One line on stderr, whole: Zenoh's callback threads and the main thread write notes,
+    and print() writes a line's text and its newline apart, so two lines could mix."""
+    with _STDERR:
+        sys.stderr.write(message + "\n")
+        sys.stderr.flush()
+
+
 def read_varint(buf, pos, end):
     """Returns (value, new position) of the base-128 varint at `pos` (at most 10 bytes)."""
     value = 0
@@ -468,6 +479,12 @@ def text_line(alarm):
 class AlarmPrinter:
     """Turns received samples into output lines; reports what it cannot print."""
 
+    def _note(self, message):
+        if self.err is sys.stderr:
+            note(message)
+        else:
+            print(message, file=self.err, flush=True)
+
     def __init__(self, fmt, out=sys.stdout, err=sys.stderr, judge=None):
         self.fmt = fmt
         self.out = out
@@ -489,32 +506,32 @@ class AlarmPrinter:
                     return decode_history(payload)[1]
                 return [decode_alarm(payload)]
             except DecodeError as e:
-                print(f"{key}: protobuf {schema_wanted} of {len(payload)} bytes is malformed "
-                      f"({e}); skipped", file=self.err)
+                self._note(f"{key}: protobuf {schema_wanted} of {len(payload)} bytes is malformed "
+                           f"({e}); skipped")
                 return None
         if enc not in JSON_ENCODINGS:
             return self.skip_encoding(key, enc, payload, "expected application/protobuf or application/json")
         try:
             value = json.loads(payload.decode("utf-8"))
         except (UnicodeDecodeError, ValueError) as e:
-            print(f"{key}: not valid JSON ({e}); skipped", file=self.err)
+            self._note(f"{key}: not valid JSON ({e}); skipped")
             return None
         items = value if schema_wanted == HISTORY_SCHEMA and isinstance(value, list) else [value]
         alarms = []
         for alarm in items:
             if not isinstance(alarm, dict):
-                print(f"{key}: a JSON {type(alarm).__name__}, not an object; skipped", file=self.err)
+                self._note(f"{key}: a JSON {type(alarm).__name__}, not an object; skipped")
                 continue
             missing = [k for k in ALARM_KEYS if k not in alarm]
             if missing:
-                print(f"{key}: alarm without key(s) {', '.join(missing)}", file=self.err)
+                self._note(f"{key}: alarm without key(s) {', '.join(missing)}")
             alarms.append(alarm)
         return alarms or None
 
     def skip_encoding(self, key, enc, payload, expected):
         if enc not in self.skipped_encodings:
             self.skipped_encodings.add(enc)
-            print(f"{key}: {enc} payload of {len(payload)} bytes skipped: {expected}", file=self.err)
+            self._note(f"{key}: {enc} payload of {len(payload)} bytes skipped: {expected}")
         return None
 
     def emit(self, alarm):
@@ -530,13 +547,12 @@ class AlarmPrinter:
             return True
         trust, why = self.judge(alarm, sender)
         if trust == "not_daemon":
-            print(f"{key}: dropped an alarm (machine {alarm.get('machine')!r}, indicator "
-                  f"{alarm.get('indicator')!r}, level {alarm.get('level')!r}) that is not a live "
-                  f"daemon's: {why}", file=self.err, flush=True)
+            self._note(f"{key}: dropped an alarm (machine {alarm.get('machine')!r}, indicator "
+                       f"{alarm.get('indicator')!r}, level {alarm.get('level')!r}) that is not a "
+                       f"live daemon's: {why}")
             return False
         if trust == "cannot_tell":
-            print(f"{key}: cannot tell whether this alarm is the daemon's: {why}", file=self.err,
-                  flush=True)
+            self._note(f"{key}: cannot tell whether this alarm is the daemon's: {why}")
         alarm["trust"] = trust
         return True
 
@@ -594,7 +610,7 @@ def query_history(session, args, printer, limit):
         replies = session.get(key, timeout=limit)
         for reply in replies:
             if reply.ok is None:
-                print(f"{key}: error reply: {reply.err.payload.to_bytes()!r}", file=sys.stderr)
+                note(f"{key}: error reply: {reply.err.payload.to_bytes()!r}")
                 continue
             s = reply.ok
             replier = reply.replier_id
@@ -602,8 +618,8 @@ def query_history(session, args, printer, limit):
             printed += printer.handle_history(str(s.key_expr), str(s.encoding), s.payload.to_bytes(),
                                               sender)
     except Exception as e:  # zenoh raises ZError for a failed query
-        print(f"{key}: query failed: {e}", file=sys.stderr)
-    print(f"history: {printed} alarm(s) from {key}", file=sys.stderr, flush=True)
+        note(f"{key}: query failed: {e}")
+    note(f"history: {printed} alarm(s) from {key}")
     return printed
 
 
@@ -614,15 +630,14 @@ def main(argv):
     try:
         import zenoh
     except ImportError:
-        print("the Python package eclipse-zenoh is missing: pip install 'eclipse-zenoh~=1.10.0'",
-              file=sys.stderr)
+        note("the Python package eclipse-zenoh is missing: pip install 'eclipse-zenoh~=1.10.0'")
         return 1
     zenoh.init_log_from_env_or("error")
     key = f"{args.prefix}/{args.machine}/alarm"
     try:
         config = zenoh_config(zenoh, args)
     except Exception as e:  # zenoh raises ZError (an Exception) for a bad file or value
-        print(f"bad Zenoh configuration: {e}", file=sys.stderr)
+        note(f"bad Zenoh configuration: {e}")
         return EX_USAGE
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
@@ -648,7 +663,7 @@ def main(argv):
         ident = live.update(str(sample.key_expr), alive)
         if ident is not None:
             name = f"{ident[0]} (session {ident[1]})" if ident[1] else f"{ident[0]} (no session id)"
-            print(f"daemon {name} {'is alive' if alive else 'has gone'}", file=sys.stderr, flush=True)
+            note(f"daemon {name} {'is alive' if alive else 'has gone'}")
 
     checked = {}
 
@@ -664,14 +679,14 @@ def main(argv):
                     if reply.ok is not None:
                         on_token(reply.ok)
             except Exception as e:  # zenoh raises ZError for a failed query
-                print(f"{token}: liveliness query failed: {e}", file=sys.stderr)
+                note(f"{token}: liveliness query failed: {e}")
         return live.judge(instance, zid, sender)
 
     try:
         session = zenoh.open(config)
     except Exception as e:
         where = args.connect or args.zenoh_config
-        print(f"cannot open a Zenoh session to {where}: {e}", file=sys.stderr)
+        note(f"cannot open a Zenoh session to {where}: {e}")
         return 1
     printer = AlarmPrinter(args.format, judge=judge)
     printed = 0
@@ -683,7 +698,7 @@ def main(argv):
                                                          history=True)
         # Subscribe before asking for the history, so no alarm falls between the two.
         session.declare_subscriber(key, on_sample)
-        print(f"listening on {key}", file=sys.stderr, flush=True)
+        note(f"listening on {key}")
         if args.history:
             limit = 5.0 if deadline is None else max(0.1, min(5.0, deadline - time.monotonic()))
             printed += query_history(session, args, printer, limit)
@@ -704,9 +719,9 @@ def main(argv):
     finally:
         session.close()
     if dropped[0]:
-        print(f"{dropped[0]} alarms dropped: output too slow", file=sys.stderr)
+        note(f"{dropped[0]} alarms dropped: output too slow")
     if args.count is not None and printed < args.count:
-        print(f"only {printed} of {args.count} alarms before the timeout", file=sys.stderr)
+        note(f"only {printed} of {args.count} alarms before the timeout")
         return 1
     return 0
 
