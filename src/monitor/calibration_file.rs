@@ -657,6 +657,23 @@ pub(crate) mod tests_support {
                 values: vec![1.0 + 0.01 * (i % 5) as f64, 0.5],
             })
             .collect();
+        let source = SourceInfo {
+            name: "h".into(),
+            samples: 1,
+            duration_s: 1.0,
+            sha256: sha256_hex(b"h"),
+            blocks: 40,
+        };
+        input_of(vec![(source, blocks)], torque, Some(9.0))
+    }
+
+    /// The inputs of a build of indicators `a` and `b` from `runs`, with the model run at
+    /// `nominal_torque_nm`.
+    pub(crate) fn input_of(
+        runs: Vec<(SourceInfo, Vec<HealthyBlock>)>,
+        torque: TorqueCoverage,
+        nominal_torque_nm: Option<f64>,
+    ) -> BuildInput {
         BuildInput {
             machine: "m1".into(),
             drive: DriveGeometry::fca25g29(),
@@ -681,18 +698,9 @@ pub(crate) mod tests_support {
                 stiffness_n_per_m: 2e13,
                 scale: 1.0,
                 sdof_source: "identified".into(),
-                nominal_torque_nm: Some(9.0),
+                nominal_torque_nm,
             },
-            runs: vec![(
-                SourceInfo {
-                    name: "h".into(),
-                    samples: 1,
-                    duration_s: 1.0,
-                    sha256: sha256_hex(b"h"),
-                    blocks: 40,
-                },
-                blocks,
-            )],
+            runs,
         }
     }
 }
@@ -701,37 +709,9 @@ pub(crate) mod tests_support {
 mod tests {
     use super::*;
     use crate::drive::DriveGeometry;
-    use crate::monitor::threshold::Factor;
 
     fn input(runs: Vec<(SourceInfo, Vec<HealthyBlock>)>, torque: TorqueCoverage) -> BuildInput {
-        BuildInput {
-            machine: "m1".into(),
-            drive: DriveGeometry::fca25g29(),
-            created: "2026-12-18T03:00:00Z".into(),
-            torque,
-            bins: BinSpec::default(),
-            analysis: AnalysisInfo {
-                samples_per_rev: 512,
-                revs_per_block: 87,
-                overlap: 0.5,
-                window: "hann".into(),
-                band_bins: 1,
-                average_alpha: 0.5,
-            },
-            indicators: vec!["a".into(), "b".into()],
-            pfa: 1e-4,
-            factors: ThresholdFactors::new(Factor::Ratio(2.0), Factor::Ratio(4.0)).unwrap(),
-            baseline_floor_ratio: 1e-3,
-            model: ModelInfo {
-                fn_hz: 140.0,
-                zeta: 5e-4,
-                stiffness_n_per_m: 2e13,
-                scale: 1.0,
-                sdof_source: "identified".into(),
-                nominal_torque_nm: None,
-            },
-            runs,
-        }
+        super::tests_support::input_of(runs, torque, None)
     }
 
     fn source(name: &str, blocks: u64) -> SourceInfo {
