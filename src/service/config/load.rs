@@ -20,8 +20,8 @@ use serde::de::DeserializeOwned;
 use toml::{Table, Value};
 
 use super::raw::{
-    RawAlarms, RawAnalysis, RawConfig, RawIngest, RawLogging, RawMachine, RawMetrics, RawQueues,
-    RawState, RawThresholds, RawZenoh, SECTIONS,
+    RawAlarms, RawAnalysis, RawConfig, RawIngest, RawLogging, RawMachine, RawMetrics, RawPublish,
+    RawQueues, RawState, RawThresholds, RawZenoh, SECTIONS,
 };
 use super::validate::validate;
 use super::{ConfigError, DEFAULT_CONFIG_TOML, ENV_PREFIX, Problem, Settings};
@@ -144,6 +144,7 @@ fn load_raw_from(
         section::<RawThresholds>(&merged, "thresholds", &default_table("thresholds"), p);
     let alarms = section::<RawAlarms>(&merged, "alarms", &default_table("alarms"), p);
     let queues = section::<RawQueues>(&merged, "queues", &default_table("queues"), p);
+    let publish = section::<RawPublish>(&merged, "publish", &default_table("publish"), p);
     let metrics = section::<RawMetrics>(&merged, "metrics", &default_table("metrics"), p);
     let logging = section::<RawLogging>(&merged, "logging", &default_table("logging"), p);
     let state = section::<RawState>(&merged, "state", &default_table("state"), p);
@@ -162,6 +163,7 @@ fn load_raw_from(
             thresholds: or_default(thresholds, "thresholds", defaults)?,
             alarms: or_default(alarms, "alarms", defaults)?,
             queues: or_default(queues, "queues", defaults)?,
+            publish: or_default(publish, "publish", defaults)?,
             metrics: or_default(metrics, "metrics", defaults)?,
             logging: or_default(logging, "logging", defaults)?,
             state: or_default(state, "state", defaults)?,

@@ -49,12 +49,12 @@ pub use crate::pipeline::settings::{
 };
 pub use load::{load, load_from_str, load_raw, load_with_env};
 pub use raw::{
-    RawAlarms, RawAnalysis, RawConfig, RawIngest, RawLogging, RawMachine, RawMetrics, RawQueues,
-    RawState, RawThresholds, RawZenoh,
+    RawAlarms, RawAnalysis, RawConfig, RawIngest, RawLogging, RawMachine, RawMetrics, RawPublish,
+    RawQueues, RawState, RawThresholds, RawZenoh,
 };
 pub use settings::{
-    AlarmEncoding, IngestSettings, LoggingSettings, MetricsSettings, QueueSettings, Settings,
-    StateDir, StateSettings, ZenohMode, ZenohSettings,
+    AlarmEncoding, IngestSettings, LoggingSettings, MetricsSettings, PublishSettings,
+    QueueSettings, Settings, StateDir, StateSettings, ZenohMode, ZenohSettings,
 };
 pub use validate::{endpoint_is_loopback, parse_factor, validate};
 

@@ -10,13 +10,14 @@ use serde::Deserialize;
 use crate::monitor::FactorRepr;
 
 /// Sections of the top level.
-pub(super) const SECTIONS: [&str; 10] = [
+pub(super) const SECTIONS: [&str; 11] = [
     "zenoh",
     "ingest",
     "analysis",
     "thresholds",
     "alarms",
     "queues",
+    "publish",
     "metrics",
     "logging",
     "state",
@@ -87,6 +88,14 @@ pub struct RawQueues {
     pub ingest: u64,
     pub spectrum: u64,
     pub alarm: u64,
+}
+
+/// `[publish]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPublish {
+    pub alarm_cache: u64,
+    pub alarm_heartbeat_s: f64,
 }
 
 /// `[metrics]` as written.
@@ -187,6 +196,7 @@ pub struct RawConfig {
     pub thresholds: RawThresholds,
     pub alarms: RawAlarms,
     pub queues: RawQueues,
+    pub publish: RawPublish,
     pub metrics: RawMetrics,
     pub logging: RawLogging,
     pub state: RawState,

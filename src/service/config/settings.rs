@@ -65,6 +65,17 @@ pub struct QueueSettings {
     pub alarm: usize,
 }
 
+/// `[publish]`, validated: the alarm publisher's cache and heartbeat (docs/reference.md §5,
+/// "Router outages and late joiners").
+#[derive(Debug, Clone, PartialEq)]
+pub struct PublishSettings {
+    /// Alarms (acknowledgement events included) each machine's alarm publisher keeps for
+    /// subscribers that join late or missed some.
+    pub alarm_cache: usize,
+    /// Period of the publisher's heartbeat, which announces its last alarm [s].
+    pub alarm_heartbeat_s: f64,
+}
+
 /// `[metrics]`, validated.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MetricsSettings {
@@ -121,6 +132,7 @@ pub struct Settings {
     pub thresholds: ThresholdSettings,
     pub alarms: AlarmSettings,
     pub queues: QueueSettings,
+    pub publish: PublishSettings,
     pub metrics: MetricsSettings,
     pub logging: LoggingSettings,
     pub state: StateSettings,

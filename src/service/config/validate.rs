@@ -16,12 +16,12 @@ use crate::pipeline::settings::{
 
 use super::Problem;
 use super::raw::{
-    RawAlarms, RawAnalysis, RawConfig, RawIngest, RawLogging, RawMachine, RawMetrics, RawQueues,
-    RawState, RawThresholds, RawZenoh,
+    RawAlarms, RawAnalysis, RawConfig, RawIngest, RawLogging, RawMachine, RawMetrics, RawPublish,
+    RawQueues, RawState, RawThresholds, RawZenoh,
 };
 use super::settings::{
-    AlarmEncoding, IngestSettings, LoggingSettings, MetricsSettings, QueueSettings, Settings,
-    StateDir, StateSettings, ZenohMode, ZenohSettings,
+    AlarmEncoding, IngestSettings, LoggingSettings, MetricsSettings, PublishSettings,
+    QueueSettings, Settings, StateDir, StateSettings, ZenohMode, ZenohSettings,
 };
 
 /// Checks every value of a raw configuration; all problems, or the settings.
@@ -33,6 +33,7 @@ pub fn validate(raw: &RawConfig) -> Result<Settings, Vec<Problem>> {
     let thresholds = validate_thresholds(&raw.thresholds, &mut c);
     let alarms = validate_alarms(&raw.alarms, &mut c);
     let queues = validate_queues(&raw.queues, &mut c);
+    let publish = validate_publish(&raw.publish, &mut c);
     let metrics = validate_metrics(&raw.metrics, &mut c);
     let logging = validate_logging(&raw.logging, &mut c);
     let state = validate_state(&raw.state, &raw.base_dir, &mut c);
@@ -56,6 +57,7 @@ pub fn validate(raw: &RawConfig) -> Result<Settings, Vec<Problem>> {
         thresholds,
         alarms,
         queues,
+        publish,
         metrics,
         logging,
         state,
@@ -336,6 +338,19 @@ fn validate_queues(q: &RawQueues, c: &mut Checker) -> QueueSettings {
         ingest: c.range_u64("queues.ingest", q.ingest, 1, 1_000_000) as usize,
         spectrum: c.range_u64("queues.spectrum", q.spectrum, 1, 1_000_000) as usize,
         alarm: c.range_u64("queues.alarm", q.alarm, 1, 1_000_000) as usize,
+    }
+}
+
+fn validate_publish(p: &RawPublish, c: &mut Checker) -> PublishSettings {
+    PublishSettings {
+        alarm_cache: c.range_u64("publish.alarm_cache", p.alarm_cache, 1, 1_000_000) as usize,
+        alarm_heartbeat_s: c.range_f64(
+            "publish.alarm_heartbeat_s",
+            p.alarm_heartbeat_s,
+            0.1,
+            3600.0,
+            true,
+        ),
     }
 }
 

@@ -8,7 +8,7 @@
 //!                                                        │ (std mpsc, worker thread)
 //!   calibration thread ◀── jobs ── MachinePipeline ──────┤
 //!          └── outcomes ──▶ control queue (bounded) ─────┘
-//!   alarms ──▶ alarm queue (bounded) ──▶ publisher task: put, Block, InteractiveHigh
+//!   alarms ──▶ alarm queue (bounded) ──▶ publisher task: advanced put (cache, heartbeat), Block, InteractiveHigh
 //!   spectra, indicator sets ──▶ spectrum queues (bounded) ──▶ put, Drop
 //!   status / history ──▶ shared snapshot ◀── queryables
 //! ```
@@ -180,7 +180,7 @@ impl Daemon {
         let pipelines = build_pipelines(&settings)?;
         let http = start_metrics_server(&settings, &opts, &metrics, &readiness).await?;
         let session = open_session(&settings, &readiness).await?;
-        let (publishers, outlets) = Publishers::start(&session, &settings, &metrics);
+        let (publishers, outlets) = Publishers::start(&session, &settings, &metrics)?;
         let (ingest, queues) = Ingest::new(&settings, Arc::clone(&metrics));
         let (calibration, controls) = CalibrationThread::start(&settings, &metrics, &feed)?;
         startup_calibration(&settings, &pipelines, &metrics, &readiness).await?;
@@ -289,6 +289,9 @@ impl Daemon {
         if new.queues != self.settings.queues || new.ingest != self.settings.ingest {
             ignored.push("[queues]/[ingest]".to_string());
         }
+        if new.publish != self.settings.publish {
+            ignored.push("[publish]".to_string());
+        }
         let mut updates = Vec::new();
         for m in &self.machines {
             let Some(nm) = new.machine(&m.id) else {
@@ -329,6 +332,7 @@ impl Daemon {
         self.settings.metrics = old.metrics;
         self.settings.analysis = old.analysis;
         self.settings.queues = old.queues;
+        self.settings.publish = old.publish;
         self.settings.ingest = old.ingest;
         self.settings.machines = old.machines;
         Ok(ignored)
