@@ -16,6 +16,8 @@ pub enum ExitCode {
     Runtime = 1,
     /// `status` got replies that are not a live daemon's, or that conflict (issue 13.3).
     Conflict = 3,
+    /// `watch` missed alarms it could not get back (issue 13.5).
+    Missed = 4,
     /// Bad command-line usage or configuration (EX_USAGE).
     Usage = 64,
     /// Bad input data (EX_DATAERR).

@@ -19,6 +19,7 @@
 //! | [`http`]    | `/metrics`, `/healthz`, `/readyz` |
 //! | [`probe`]   | what a client learns of the daemons: liveliness tokens, status replies, a machine's view |
 //! | [`trust`]   | whom a client believes: live daemon tokens, and a verdict on each alarm or status reply |
+//! | [`alarm_order`] | what an alarm subscriber shows: each alarm once, in order, missed numbers named |
 //! | [`source`]  | simulator or recording → paced sensor batches on Zenoh (`simulate --publish`, `replay`) |
 //! | [`logging`] | `tracing` subscriber set-up (text or JSON lines) |
 //! | [`notify`]  | systemd `sd_notify` (READY, RELOADING, STOPPING, STATUS) and the watchdog fed by worker heartbeats |
@@ -27,6 +28,7 @@
 //! orders per input revolution. Backpressure is chosen at every edge and every drop is
 //! counted with a reason.
 
+pub mod alarm_order;
 pub mod clock;
 pub mod codec;
 pub mod config;
