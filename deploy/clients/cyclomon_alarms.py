@@ -42,10 +42,22 @@ is printed with `"trust": "cannot_tell"` and the reason on stderr. Any other
 alarm is not printed; stderr says which and why. This is a check, not
 authentication: only a router's access control makes the daemon's keys its own.
 
+Nothing lost across router outages (docs/deploy.md, "Router outages"): the
+alarm subscriber is a zenoh-ext advanced subscriber (`zenoh.ext`, eclipse-zenoh
+1.x). At start it asks the daemon's alarm publishers for their cache (the last
+`publish.alarm_cache` alarms of each machine: a client started late catches
+up), it follows the publishers' liveliness tokens (a publisher back after a
+router outage is asked again) and heartbeats (an alarm number it has not
+received is asked for), and it delivers each publisher's alarms once and in
+order. Each alarm is then printed once per (instance, machine,
+alarm_sequence), in order: a restarted daemon puts again the alarms it had not
+confirmed; a number that never arrives is named on stderr ("MISSED ..."), and
+so is a loss zenoh-ext reports; the exit status is then 4. The rules are those
+of src/service/alarm_order.rs (class AlarmOrder below).
+
 `--history` first asks the queryable `{prefix}/{machine}/alarm/history` for
-the recent alarms (oldest first) so a client started late catches up; a live
-alarm already printed from the history (same machine and alarm_sequence) is
-not printed twice.
+the recent alarms (oldest first, up to `alarms.history_len`, kept across
+daemon restarts); an alarm printed from the history is not printed again.
 
 Connection: client mode to the endpoint (default tcp/127.0.0.1:7447, where
 `cyclomon demo` and `cyclomon run` listen by default), multicast scouting off.
@@ -56,12 +68,13 @@ see). `--zenoh-config FILE` loads a complete Zenoh JSON5 config instead
 (`--connect`, if given, still replaces its endpoints).
 
 Exit status: 0 on Ctrl-C/SIGTERM, after --timeout, or once --count alarms were
-printed; 1 if the session cannot be opened or --count was not reached before
---timeout; 64 on a usage error. With --decode: 0 if the payload on stdin
-decodes, 65 if not.
+printed; 4 if alarms were missed (the MISSED lines on stderr); 1 if the session
+cannot be opened or --count was not reached before --timeout; 64 on a usage
+error. With --decode: 0 if the payload on stdin decodes, 65 if not.
 """
 
 import argparse
+import collections
 import json
 import math
 import os
@@ -95,6 +108,11 @@ ALARM_SCHEMA = "cyclomon.v1.Alarm"
 HISTORY_SCHEMA = "cyclomon.v1.AlarmHistory"
 EX_USAGE = 64
 EX_DATAERR = 65
+EX_MISSED = 4
+# How long an alarm whose daemon's token is not seen (yet) is held before it is dropped as
+# not a live daemon's, and how many at most.
+TOKEN_WAIT_S = 5.0
+HELD_MAX = 10000
 
 # enum Level and enum AmplitudeScale of alarm.proto, as JSON names.
 LEVEL_NAMES = {1: "ok", 2: "alert", 3: "danger", 4: "not_ok", 5: "inactive"}
@@ -396,6 +414,67 @@ class LiveDaemons:
         return "daemon", ""
 
 
+# --- once and in order -------------------------------------------------------------------------
+
+
+class AlarmOrder:
+    """Each alarm shown once, in order, per (instance, machine); missed numbers named.
+
+    The rules of src/service/alarm_order.rs: above the last number shown is new (numbers
+    skipped are missed, unless it is the first seen); the same number and time_ns again is
+    a duplicate; a number reported missed that arrives is late (shown); a lower number with
+    a later time means the daemon numbers again from 1 (shown, the count starts over); a
+    lower number with an earlier time is from before what this client followed (dropped);
+    number 0 is shown unchecked. Returns "new", "late", "restarted", "unnumbered" (shown)
+    or "duplicate", "before" (dropped), and the missed (first, last) of a new one.
+    """
+
+    REMEMBERED = 4096
+
+    def __init__(self):
+        self.tracks = {}
+        self.missed_total = 0
+
+    def observe(self, instance, machine, sequence, time_ns):
+        if not isinstance(sequence, int) or sequence <= 0:
+            return "unnumbered", None
+        t = self.tracks.setdefault((instance, machine),
+                                   {"last": 0, "last_time": 0, "shown": {}, "missed": set()})
+        if t["shown"].get(sequence) == time_ns:
+            return "duplicate", None
+        missed = None
+        if t["last"] == 0 or sequence > t["last"]:
+            if t["last"] > 0 and sequence > t["last"] + 1:
+                missed = (t["last"] + 1, sequence - 1)
+                self.missed_total += missed[1] - missed[0] + 1
+                t["missed"].update(range(max(missed[0], missed[1] - self.REMEMBERED + 1),
+                                         missed[1] + 1))
+                while len(t["missed"]) > self.REMEMBERED:
+                    t["missed"].discard(min(t["missed"]))
+            verdict = "new"
+        elif sequence in t["missed"]:
+            t["missed"].discard(sequence)
+            self.missed_total -= 1
+            self._remember(t, sequence, time_ns)
+            return "late", None
+        elif isinstance(time_ns, int) and time_ns > t["last_time"]:
+            verdict = ("restarted", t["last"])
+            t["shown"].clear()
+            t["missed"].clear()
+        else:
+            return "before", None
+        t["last"], t["last_time"] = sequence, time_ns if isinstance(time_ns, int) else 0
+        self._remember(t, sequence, time_ns)
+        if isinstance(verdict, tuple):
+            return verdict
+        return verdict, missed
+
+    def _remember(self, t, sequence, time_ns):
+        t["shown"][sequence] = time_ns
+        while len(t["shown"]) > self.REMEMBERED:
+            del t["shown"][min(t["shown"])]
+
+
 # --- output ------------------------------------------------------------------------------------
 
 
@@ -485,15 +564,18 @@ class AlarmPrinter:
         else:
             print(message, file=self.err, flush=True)
 
-    def __init__(self, fmt, out=sys.stdout, err=sys.stderr, judge=None):
+    def __init__(self, fmt, out=sys.stdout, err=sys.stderr, judge=None, awaits_token=None):
         self.fmt = fmt
         self.out = out
         self.err = err
         # judge(alarm, sender) -> (trust, why); None: no network, nothing to judge.
         self.judge = judge
+        # awaits_token(alarm, sender) -> whether it fails only for want of its daemon's
+        # token (not seen yet: after a router outage the recovered alarms may come first).
+        self.awaits_token = awaits_token
         self.skipped_encodings = set()
-        # (machine, alarm_sequence) of the alarms printed from the history.
-        self.from_history = set()
+        # Each alarm once and in order (the history's and the live ones alike).
+        self.order = AlarmOrder()
 
     def decode(self, key, encoding, payload, schema_wanted=ALARM_SCHEMA):
         """Payload -> list of alarm objects (dicts), or None after a note on stderr."""
@@ -541,11 +623,15 @@ class AlarmPrinter:
             line = text_line(alarm)
         print(line, file=self.out, flush=True)
 
-    def believed(self, key, alarm, sender):
-        """Whether to print `alarm` (sent by session `sender`); marks it with its trust."""
+    def believed(self, key, alarm, sender, may_wait=False):
+        """Whether to print `alarm` (sent by session `sender`); marks it with its trust.
+        None: wait (`may_wait`, and only its daemon's token is missing)."""
         if self.judge is None:
             return True
         trust, why = self.judge(alarm, sender)
+        if trust == "not_daemon" and may_wait and self.awaits_token is not None \
+                and self.awaits_token(alarm, sender):
+            return None
         if trust == "not_daemon":
             self._note(f"{key}: dropped an alarm (machine {alarm.get('machine')!r}, indicator "
                        f"{alarm.get('indicator')!r}, level {alarm.get('level')!r}) that is not a "
@@ -556,15 +642,37 @@ class AlarmPrinter:
         alarm["trust"] = trust
         return True
 
-    def handle(self, key, encoding, payload, sender=None):
-        """Print the alarm of one sample; return the number printed (0 or 1)."""
+    def in_order(self, alarm):
+        """Whether to print a believed alarm (AlarmOrder); says what is missed, late or
+        numbered again on stderr."""
+        machine, seq = alarm.get("machine"), alarm.get("alarm_sequence")
+        instance = alarm.get("instance") or ""
+        verdict, missed = self.order.observe(instance, machine, seq, alarm.get("time_ns"))
+        if missed is not None:
+            self._note(f"MISSED alarm(s) #{missed[0]}..#{missed[1]} of machine {machine} (daemon "
+                       f"{instance}): they never reached this client and the daemon no longer "
+                       f"offers them; `cyclomon history --machine {machine}` has the recent ones")
+        elif verdict == "late":
+            self._note(f"alarm #{seq} of machine {machine}, reported missed, arrived late: "
+                       "printed now")
+        elif verdict == "restarted":
+            self._note(f"daemon {instance} numbers the alarms of machine {machine} again from "
+                       f"#{seq} (it was at #{missed}): restarted without its state?")
+        return verdict not in ("duplicate", "before")
+
+    def handle(self, key, encoding, payload, sender=None, may_wait=False):
+        """Print the alarm of one sample; return the number printed (0 or 1), or None to
+        be asked again later (see `believed`)."""
         alarms = self.decode(key, encoding, payload)
         if not alarms:
             return 0
         alarm = alarms[0]
-        if history_id(alarm) in self.from_history:
+        believed = self.believed(key, alarm, sender, may_wait)
+        if believed is None:
+            return None
+        if not believed:
             return 0
-        if not self.believed(key, alarm, sender):
+        if not self.in_order(alarm):
             return 0
         self.emit(alarm)
         return 1
@@ -576,17 +684,11 @@ class AlarmPrinter:
         for alarm in alarms:
             if not self.believed(key, alarm, sender):
                 continue
-            ident = history_id(alarm)
-            if ident is not None:
-                self.from_history.add(ident)
+            if not self.in_order(alarm):
+                continue
             self.emit(alarm)
             printed += 1
         return printed
-
-
-def history_id(alarm):
-    seq = alarm.get("alarm_sequence")
-    return (alarm.get("machine"), seq) if isinstance(seq, int) and seq > 0 else None
 
 
 def decode_stdin(args):
@@ -623,6 +725,25 @@ def query_history(session, args, printer, limit):
     return printed
 
 
+def declare_alarm_subscriber(session, key, on_sample, on_miss):
+    """The alarm subscriber: zenoh-ext's advanced subscriber with history (late joiners,
+    publishers back after an outage) and heartbeat recovery, and its miss listener; a plain
+    subscriber, said on stderr, where this eclipse-zenoh has no zenoh.ext.
+
+    Returns what must be kept alive (the subscriber and its listener)."""
+    try:
+        import zenoh.ext as zext
+        sub = zext.declare_advanced_subscriber(
+            session, key, on_sample,
+            history=zext.HistoryConfig(detect_late_publishers=True),
+            recovery=zext.RecoveryConfig(heartbeat=True))
+    except (ImportError, AttributeError, TypeError) as e:
+        note(f"this eclipse-zenoh has no usable zenoh.ext advanced subscriber ({e}): alarms put "
+             "while the router was down are not recovered; install eclipse-zenoh~=1.10.0")
+        return (session.declare_subscriber(key, on_sample),)
+    return sub, sub.sample_miss_listener(on_miss)
+
+
 def main(argv):
     args = parse_args(argv)
     if args.decode:
@@ -657,6 +778,14 @@ def main(argv):
             dropped[0] += 1
 
     live = LiveDaemons(args.prefix)
+    zenoh_misses = [0]
+
+    def on_miss(miss):
+        # From a Zenoh thread: counted here, said at once.
+        zenoh_misses[0] += miss.nb
+        note(f"MISSED {miss.nb} alarm(s) of the alarm publisher {miss.source} (daemon session "
+             f"{miss.source.zid}): no longer in its cache when asked for (raise "
+             "publish.alarm_cache); `cyclomon history` still has them")
 
     def on_token(sample):
         alive = sample.kind == zenoh.SampleKind.PUT
@@ -688,7 +817,15 @@ def main(argv):
         where = args.connect or args.zenoh_config
         note(f"cannot open a Zenoh session to {where}: {e}")
         return 1
-    printer = AlarmPrinter(args.format, judge=judge)
+    def awaits_token(alarm, sender):
+        instance, zid = alarm.get("instance") or "", alarm.get("daemon_zid") or ""
+        return bool(instance and zid and (sender is None or sender == zid)
+                    and not live.holds(instance, zid))
+
+    printer = AlarmPrinter(args.format, judge=judge, awaits_token=awaits_token)
+    # Received, not yet printed or dropped: (until when it may wait for its daemon's token,
+    # the sample). Later alarms wait behind a held one, so the order is kept.
+    held = collections.deque()
     printed = 0
     deadline = time.monotonic() + args.timeout if args.timeout else None
     try:
@@ -697,7 +834,8 @@ def main(argv):
         tokens = session.liveliness().declare_subscriber(f"{args.prefix}/@daemon/**", on_token,
                                                          history=True)
         # Subscribe before asking for the history, so no alarm falls between the two.
-        session.declare_subscriber(key, on_sample)
+        # Kept in a name, like the token subscriber.
+        alarm_sub = declare_alarm_subscriber(session, key, on_sample, on_miss)
         note(f"listening on {key}")
         if args.history:
             limit = 5.0 if deadline is None else max(0.1, min(5.0, deadline - time.monotonic()))
@@ -712,14 +850,29 @@ def main(argv):
                     break
                 wait = min(wait, remaining)
             try:
-                item = samples.get(timeout=wait)
+                held.append((time.monotonic() + TOKEN_WAIT_S, samples.get(timeout=wait)))
             except queue.Empty:
-                continue
-            printed += printer.handle(*item)
+                pass
+            while held and not (args.count is not None and printed >= args.count):
+                until, item = held[0]
+                may_wait = time.monotonic() < until and len(held) <= HELD_MAX
+                got = printer.handle(*item, may_wait=may_wait)
+                if got is None:
+                    break
+                held.popleft()
+                printed += got
+        # Stopping: what is held is decided now, without waiting.
+        while held and not (args.count is not None and printed >= args.count):
+            printed += printer.handle(*held.popleft()[1]) or 0
     finally:
         session.close()
     if dropped[0]:
         note(f"{dropped[0]} alarms dropped: output too slow")
+    missed = printer.order.missed_total
+    if missed or zenoh_misses[0] or dropped[0]:
+        note(f"missed alarms: {missed} alarm number(s) never received, {zenoh_misses[0]} reported "
+             f"lost by the alarm publishers' caches, {dropped[0]} dropped here")
+        return EX_MISSED
     if args.count is not None and printed < args.count:
         note(f"only {printed} of {args.count} alarms before the timeout")
         return 1
