@@ -2,20 +2,26 @@
 //! operator's acknowledgement of one machine's latched alarms, as a query to
 //! `{prefix}/{machine}/alarm/ack`; prints what the daemon cleared (or why it refused).
 //! `cyclomon history --machine ID [--json]`: the machine's alarm history (the
-//! `alarm/history` queryable), oldest first, acknowledgements included.
+//! `alarm/history` queryable), oldest first, acknowledgements included. Each reply is judged
+//! as `status` judges its replies (issue 13.3, [`LiveDaemons::judge`]): the daemon it names
+//! (its alarms' `instance` and `daemon_zid`) must hold a live token and be the session that
+//! replied; a reply that is not a live daemon's is not printed and named on stderr, and so
+//! are two origins answering for the machine (the first believed one is printed; exit 3).
 //!
 //! Exit codes: 0 done; 64 a bad flag; 65 the daemon refused the acknowledgement (its
-//! reason printed); 1 no daemon answered.
+//! reason printed); 1 no daemon answered; 3 (history) a reply not from a live daemon, or
+//! replies from more than one.
 
 use std::ops::Bound::{Excluded, Included};
 use std::time::Duration;
 
-use cyclomon::error::CliError;
+use cyclomon::error::{CliError, ExitCode};
 use cyclomon::service::codec::{decode_history, decode_protobuf, protobuf_encoding};
 use cyclomon::service::keys::Topics;
 use cyclomon::service::proto::{
     Acknowledgement, AcknowledgementResult, AlarmHistory, AlarmJson, names,
 };
+use cyclomon::service::trust::{LiveDaemons, Verdict};
 use cyclomon::service::{clock, logging, probe, session};
 use prost::Message;
 
@@ -165,39 +171,55 @@ pub fn run_ack(args: AckArgs) -> Result<(), CliError> {
 pub fn run_history(args: HistoryArgs) -> Result<(), CliError> {
     logging::init("warn,zenoh=error", false);
     let machine = one_machine(&args.machine)?;
-    let key = Topics::new(args.zenoh.prefix.clone()).alarm_history(machine);
+    let topics = Topics::new(args.zenoh.prefix.clone());
+    let key = topics.alarm_history(machine);
     let config = args.zenoh.client_config()?;
     let wait = Duration::from_secs_f64(args.timeout_s);
     let rt = session::runtime()?;
-    let replies = rt.block_on(async {
+    let (replies, live) = rt.block_on(async {
         let session = session::open(config).await?;
-        let r = probe::query(&session, &key, None, wait, ASK_ROUND)
+        let r = probe::query_sourced(&session, &key, None, wait, ASK_ROUND)
             .await
             .map_err(CliError::runtime);
+        // Whom to believe: the live tokens (the daemon's is there by now if it answered).
+        let live = probe::live_daemons(&session, &topics, Duration::from_secs(1)).await;
         let _ = tokio::time::timeout(Duration::from_secs(2), session.close()).await;
-        r
+        r.map(|r| (r, live))
     })?;
-    let mut histories: Vec<AlarmHistory> = Vec::new();
+    let mut histories: Vec<(AlarmHistory, Option<String>)> = Vec::new();
     for r in replies {
-        match r {
+        match r.reply {
             Ok((enc, bytes)) => match decode_history(&enc, &bytes) {
-                Ok(h) => histories.push(h),
+                Ok(h) => histories.push((h, r.replier)),
                 Err(e) => eprintln!("cyclomon history: skipped a reply: {e}"),
             },
             Err(e) => eprintln!("cyclomon history: an error reply: {e}"),
         }
     }
-    let Some(h) = histories.first() else {
+    let answered = !histories.is_empty();
+    let (believed, conflict) = judge_histories(&live, histories);
+    let Some((h, _)) = believed.first() else {
+        if answered {
+            return Err(CliError {
+                code: ExitCode::Conflict,
+                message: format!("no reply to {key} came from a live daemon (each named above)"),
+            });
+        }
         return Err(CliError::runtime(format!(
             "no daemon answered {key} within {} s: is the daemon running and does it know machine \"{machine}\"? \
              (`cyclomon status`)",
             args.timeout_s
         )));
     };
-    if histories.len() > 1 {
+    if believed.len() > 1 {
         eprintln!(
-            "cyclomon history: {} daemons answered for \"{machine}\"; printing the first",
-            histories.len()
+            "cyclomon history: {} live daemons answered for \"{machine}\" ({}); printing the first",
+            believed.len(),
+            believed
+                .iter()
+                .map(|(_, who)| who.as_str())
+                .collect::<Vec<_>>()
+                .join("; ")
         );
     }
     let mut text = String::new();
@@ -211,5 +233,62 @@ pub fn run_history(args: HistoryArgs) -> Result<(), CliError> {
         }
         text.push('\n');
     }
-    super::emit(&text)
+    super::emit(&text)?;
+    if conflict || believed.len() > 1 {
+        return Err(CliError {
+            code: ExitCode::Conflict,
+            message: format!("conflicting answers for machine \"{machine}\": see the notes above"),
+        });
+    }
+    Ok(())
+}
+
+/// The history replies a live daemon gave (each with who answered, for a note), and whether
+/// any reply was not a live daemon's (named on stderr). A history names its daemon in its
+/// alarms (the daemon stamps each with its instance and session); an empty one names none
+/// and is taken from a live replier only.
+fn judge_histories(
+    live: &LiveDaemons,
+    histories: Vec<(AlarmHistory, Option<String>)>,
+) -> (Vec<(AlarmHistory, String)>, bool) {
+    let mut believed: Vec<(AlarmHistory, String)> = Vec::new();
+    let mut conflict = false;
+    for (h, replier) in histories {
+        let (instance, zid) = match h.alarms.first() {
+            Some(a) => (a.instance.clone(), a.daemon_zid.clone()),
+            None => {
+                // Nothing to print from it: believe it only as far as its replier is live.
+                let z = replier.clone().unwrap_or_default();
+                let inst = live
+                    .iter()
+                    .find(|d| d.zid.as_deref() == Some(z.as_str()))
+                    .map(|d| d.instance.clone())
+                    .unwrap_or_default();
+                (inst, z)
+            }
+        };
+        let verdict = live.judge(&instance, &zid, replier.as_deref());
+        let who = format!(
+            "instance \"{instance}\", session {zid}, answered by {}",
+            replier.as_deref().unwrap_or("an unknown session")
+        );
+        match verdict {
+            Verdict::NotDaemon(why) => {
+                conflict = true;
+                eprintln!(
+                    "cyclomon history: not printed: a reply ({who}) that is not a live daemon's: {why}"
+                );
+            }
+            Verdict::CannotTell(why) => {
+                eprintln!(
+                    "cyclomon history: cannot tell whether the reply ({who}) is the daemon's: {why}"
+                );
+                believed.push((h, who));
+            }
+            Verdict::Daemon(_) => believed.push((h, who)),
+        }
+    }
+    // The same daemon answering twice (two routes) is one answer.
+    believed.dedup_by(|a, b| a.1 == b.1);
+    (believed, conflict)
 }

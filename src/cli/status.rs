@@ -344,6 +344,43 @@ fn print_status(text: &mut String, s: &Status) {
             st.stream, st.batches_accepted, st.batches_rejected, st.batches_dropped
         );
     }
+    if let Some(line) = state_line(s.state.as_ref()) {
+        let _ = writeln!(text, "  {line}");
+    }
+}
+
+/// The machine's state file as the status says (`None` from a daemon that does not say):
+/// where it is, what the start found, the last write.
+fn state_line(st: Option<&cyclomon::service::proto::StateInfo>) -> Option<String> {
+    let st = st?;
+    if st.start == "not_persisted" || st.file.is_empty() {
+        return Some("state not persisted (a restart loses history, latches and sequence)".into());
+    }
+    let start = match st.start.as_str() {
+        "restored" => format!(
+            "restored at start: {} alarm(s), {} latched, sequence {}, {} published again",
+            st.restored_alarms, st.restored_latched, st.restored_sequence, st.republished
+        ),
+        "set_aside" => format!(
+            "set aside at start ({}), moved to {}: started clean",
+            st.set_aside_reason,
+            if st.set_aside_to.is_empty() {
+                "nowhere (the rename failed)"
+            } else {
+                &st.set_aside_to
+            }
+        ),
+        "new" => "new at start (no file yet)".to_string(),
+        other => format!("start {other}"),
+    };
+    let write = if !st.last_write_error.is_empty() {
+        format!("; LAST WRITE FAILED: {}", st.last_write_error)
+    } else if st.last_write_ns > 0 {
+        format!("; last written {}", format_time_ns(st.last_write_ns))
+    } else {
+        "; not written yet".to_string()
+    };
+    Some(format!("state {}: {start}{write}", st.file))
 }
 
 #[cfg(test)]
@@ -518,5 +555,47 @@ mod tests {
             "{text}"
         );
         assert!(text.contains("sequence_back"), "{text}");
+    }
+
+    #[test]
+    fn the_text_names_the_state_file_what_the_start_found_and_a_failed_write() {
+        use cyclomon::service::proto::StateInfo;
+        let mut s = status();
+        s.state = Some(StateInfo {
+            file: "/var/lib/cyclomon/drive1.state".into(),
+            start: "restored".into(),
+            restored_alarms: 12,
+            restored_latched: 5,
+            restored_sequence: 40,
+            republished: 1,
+            last_write_ns: 1_700_000_000_000_000_000,
+            ..Default::default()
+        });
+        let mut text = String::new();
+        print_status(&mut text, &s);
+        assert!(
+            text.contains(
+                "state /var/lib/cyclomon/drive1.state: restored at start: 12 alarm(s), 5 latched, sequence 40, 1 published again; last written"
+            ),
+            "{text}"
+        );
+        s.state.as_mut().unwrap().last_write_error = "No space left on device".into();
+        let mut text = String::new();
+        print_status(&mut text, &s);
+        assert!(
+            text.contains("LAST WRITE FAILED: No space left on device"),
+            "{text}"
+        );
+        s.state = Some(StateInfo {
+            start: "not_persisted".into(),
+            ..Default::default()
+        });
+        let mut text = String::new();
+        print_status(&mut text, &s);
+        assert!(text.contains("state not persisted"), "{text}");
+        s.state = None;
+        let mut text = String::new();
+        print_status(&mut text, &s);
+        assert!(!text.contains("state "), "{text}");
     }
 }

@@ -9,8 +9,9 @@
 //! **Failure containment.** Every call into the pipeline runs under `catch_unwind`: a
 //! panic (a bug reached by some input) is logged with its cause, counted in
 //! `cyclomon_worker_failures_total{machine}`, and the pipeline is built again from its
-//! settings (it starts clean; the alarm history is kept) and made `not_ok` with reason
-//! `internal_error` until its data are judged again. After [`MAX_FAILURES`] failures
+//! settings (its analysis starts clean; the alarm history, the alarm state — every
+//! indicator's levels and latches — and the alarm sequence are carried over, as across a
+//! restart) and made `not_ok` with reason `internal_error` until its data are judged again. After [`MAX_FAILURES`] failures
 //! within [`FAILURE_WINDOW`] the machine is given up: it stays `not_ok`/`internal_error`,
 //! its data are discarded, `/readyz` reports it, and the other machines go on.
 
@@ -304,10 +305,23 @@ impl Worker {
             .inc();
         let give_up = self.failures.record(Instant::now());
         let settings = self.pipeline.settings().clone();
+        // Levels and latches carry over (a latch waits for its operator, whatever happened
+        // to the analysis); should reading them panic too, the new pipeline starts clean.
+        let sequence = self.pipeline.alarm_sequence();
+        let saved = catch_unwind(AssertUnwindSafe(|| self.pipeline.saved_alarms())).ok();
         match MachinePipeline::new(settings) {
             Ok(mut p) => {
                 p.start_clock(now_ns());
-                p.continue_alarm_sequence(self.pipeline.alarm_sequence());
+                match &saved {
+                    Some(saved) => {
+                        let kept = p.restore_alarms(saved, sequence);
+                        tracing::info!(machine = %id, latched = kept.latched, "Alarm levels and latches carried over to the rebuilt pipeline.");
+                    }
+                    None => {
+                        tracing::error!(machine = %id, "The alarm state could not be read after the failure: the rebuilt pipeline starts with no latches.");
+                        p.continue_alarm_sequence(sequence);
+                    }
+                }
                 self.pipeline = p;
             }
             Err(e) => {
@@ -330,7 +344,7 @@ impl Worker {
                 "Machine pipeline failed again: given up, the machine stays not_ok (internal_error) and its data are discarded until the daemon is restarted."
             );
         } else {
-            tracing::error!(machine = %id, cause, "Machine pipeline failed: restarted from its settings (alarm history kept).");
+            tracing::error!(machine = %id, cause, "Machine pipeline failed: restarted from its settings (alarm history, levels and latches kept).");
         }
         // The status now; the not_ok transition in `out` goes out with the flush.
         self.publish_status(now_ns());
