@@ -20,6 +20,9 @@
 //!   sensor, an observer or an operator on the same keys (a rival status reply) is never
 //!   asked and never answers;
 //! * the daemon's liveliness token is seen; a token declared by anyone else is not;
+//! * the daemon's alarm cache (zenoh-ext advanced publisher) answers an observer's advanced
+//!   subscriber declared after the alarm (a late joiner gets it); a rival cache declared by
+//!   an observer (its queryable, token and heartbeat) is never asked and never heard;
 //! * an operator's acknowledgement (put and query) reaches the daemon and clears the
 //!   latched alarm; an observer's or a sensor's never reaches it.
 //!
@@ -47,6 +50,10 @@ use cyclomon::service::proto::{
 use prost::Message;
 use zenoh::Session;
 use zenoh::query::ConsolidationMode;
+use zenoh_ext::{
+    AdvancedPublisherBuilderExt, AdvancedSubscriberBuilderExt, CacheConfig, HistoryConfig,
+    MissDetectionConfig, RecoveryConfig,
+};
 
 const CYCLOMON: &str = env!("CARGO_BIN_EXE_cyclomon");
 
@@ -698,6 +705,59 @@ async fn site_enforces_every_role(variant: Variant) {
             "the daemon's {key} never reached the observer"
         );
     }
+
+    // --- the alarm cache: a late observer catches up from the daemon's, nobody else's -----
+    // An observer's rival cache on drive1's alarm key: a forged alarm in it, its queryable,
+    // token and heartbeat declared (all refused by the router).
+    let rival_cache = observer
+        .declare_publisher("cyclomon/drive1/alarm")
+        .cache(CacheConfig::default().max_samples(10))
+        .sample_miss_detection(MissDetectionConfig::default().heartbeat(Duration::from_millis(200)))
+        .publisher_detection()
+        .await
+        .expect("declare the rival cache");
+    rival_cache
+        .put(forged("observer-cache"))
+        .await
+        .expect("put into the rival cache");
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let late: Got = Arc::default();
+    let sink = Arc::clone(&late);
+    let late_sub = watcher
+        .declare_subscriber("cyclomon/drive1/alarm")
+        .history(HistoryConfig::default().detect_late_publishers())
+        .recovery(RecoveryConfig::default().heartbeat())
+        .callback(move |s| {
+            sink.lock()
+                .unwrap()
+                .push((s.key_expr().to_string(), s.payload().to_bytes().to_vec()));
+        })
+        .await
+        .expect("declare the late advanced subscriber");
+    let caught_up = wait_until(WAIT, Duration::from_millis(100), || {
+        late.lock()
+            .unwrap()
+            .iter()
+            .filter_map(|(_, p)| Alarm::decode(p.as_slice()).ok())
+            .any(|a| a.alarm_sequence == raised.alarm_sequence && a.machine == "drive1")
+            .then_some(())
+    });
+    assert!(
+        caught_up.is_some(),
+        "an observer's advanced subscriber declared after the alarm did not get it from the daemon's cache"
+    );
+    rival_cache
+        .put(forged("observer-cache"))
+        .await
+        .expect("put into the rival cache");
+    tokio::time::sleep(QUIET).await;
+    let forged_seen = has_forged(&late);
+    assert!(
+        forged_seen.is_empty(),
+        "the router let a rival alarm cache through to an observer: {forged_seen:?}"
+    );
+    drop(late_sub);
+    drop(rival_cache);
 
     // --- queries: only the daemon answers -----------------------------------------------
     // Rival queryables on the daemon's keys. The watcher asks: a session answers its own
