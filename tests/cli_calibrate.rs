@@ -251,6 +251,20 @@ fn table3_calibrated_on_healthy_recordings_judges_healthy_ok_and_a_pin_fault_ale
         64,
         "calibrate this drive",
     );
+    // The file of machine t3 judging as machine drive1: refused, 64, with the reason.
+    fails(
+        &[
+            "analyze",
+            "--input",
+            h9s,
+            "--machine",
+            "drive1",
+            "--calibration",
+            cal.to_str().unwrap(),
+        ],
+        64,
+        "made for machine `t3`, not `drive1`",
+    );
     let junk = d.join("junk.toml");
     std::fs::write(&junk, "version = 1\nid = 3\n").unwrap();
     fails(
@@ -287,6 +301,19 @@ fn table3_calibrated_on_healthy_recordings_judges_healthy_ok_and_a_pin_fault_ale
         64,
         "analysis.revs_per_block",
     );
+    // Machine t3's file given to machine t4: refused at validate, naming the key and both.
+    std::fs::write(
+        &conf,
+        "[machines.t4]\ndrive = \"fca25g29\"\naccel_channels = [\"a1\"]\ntorque_nm = 9.0\ncalibration = \"cal.toml\"\n",
+    )
+    .unwrap();
+    for needle in ["machines.t4.calibration", "made for machine `t3`, not `t4`"] {
+        fails(
+            &["validate", "--config", conf.to_str().unwrap()],
+            64,
+            needle,
+        );
+    }
 }
 
 #[test]

@@ -293,3 +293,32 @@ fn a_failed_calibration_is_visible_and_can_be_retried() {
     }
     assert_eq!(d.transitions.len(), 1);
 }
+
+/// Commissioning (`machines.ID.learn`): while a machine learns, its condition levels are
+/// not judged and no model calibration starts, but a stopped or out-of-window drive is
+/// still `inactive`; once judging resumes the first block starts its bin's calibration.
+#[test]
+fn a_learning_machine_judges_no_condition_but_still_its_speed_window() {
+    let mut d = Drive::new(ScaleMode::ModelUnits);
+    d.m.set_judging(false);
+    assert!(!d.m.is_judging());
+    for _ in 0..10 {
+        assert!(d.block(AT4, 1.0, 10.0).is_none(), "no job while learning");
+    }
+    assert!(d.transitions.is_empty(), "{:?}", d.transitions);
+    assert!(d.m.status().calibration_id.is_none());
+    let far = OperatingPoint {
+        speed_hz: 80.0,
+        torque_nm: 10.0,
+    };
+    d.block(far, 1.0, 1.0);
+    assert_eq!(d.m.status().level, Level::Inactive);
+    d.block(AT4, 1.0, 1.0);
+    assert_eq!(d.m.status().level, Level::Ok);
+    d.transitions.clear();
+    d.m.set_judging(true);
+    let job = d
+        .block(AT4, 1.0, 10.0)
+        .expect("judging again starts the bin's job");
+    assert_eq!(job.id, "fca25g29-s4.0-t10.0-v1");
+}

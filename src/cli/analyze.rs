@@ -544,6 +544,10 @@ pub fn run(args: Args) -> Result<(), CliError> {
         Some(p) => {
             let f = CalibrationFile::read(p)?;
             f.check_drive(&p.display().to_string(), &drive)?;
+            // With --machine the file must be that machine's (its statistics are).
+            if let Some(id) = &args.machine {
+                f.check_machine(&p.display().to_string(), id)?;
+            }
             let a = &f.analysis;
             analysis.samples_per_rev = a.samples_per_rev;
             analysis.revs_per_block = a.revs_per_block;
@@ -711,7 +715,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
     ps.keep_spectra = false;
     ps.keep_block_spectra = true;
     if let Some((path, f)) = &cal_file {
-        f.check_analysis(path, &super::calibrate::analysis_info(&ps))?;
+        f.check_analysis(path, &cyclomon::pipeline::calibrate::analysis_info(&ps))?;
         if !f.speed_only() && torque.is_none() {
             return Err(CliError::data(format!(
                 "{input}: no torque, but the calibration {path} spans speed × torque: give \

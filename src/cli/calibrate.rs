@@ -24,11 +24,11 @@ use cyclomon::error::CliError;
 use cyclomon::io::plot::{Chart, SeriesStyle, write_chart};
 use cyclomon::io::read::read_recording_with;
 use cyclomon::model::identify::{Identifier, Torque, healthy_skeleton};
+use cyclomon::monitor::OperatingPoint;
 use cyclomon::monitor::calibration_file::{
-    self, AnalysisInfo, BuildInput, CalibrationFile, HealthyBlock, ModelInfo, SourceInfo,
-    TorqueCoverage,
+    self, CalibrationFile, HealthyBlock, SourceInfo, TorqueCoverage,
 };
-use cyclomon::monitor::{BaselineSource, Factor, OperatingPoint, ThresholdFactors};
+use cyclomon::pipeline::calibrate::{CalibrationRequest, build_calibration};
 use cyclomon::pipeline::{AngleSource, MachinePipeline, PipelineSettings, TorqueSource};
 use cyclomon::service::config;
 
@@ -277,7 +277,6 @@ pub fn run(args: Args) -> Result<(), CliError> {
     };
 
     // Every recording's blocks.
-    let names: Vec<String> = ps.orders.iter().map(|o| o.name.clone()).collect();
     let mut runs = Vec::new();
     let r = ps.revs_per_block;
     for p in prepared {
@@ -318,43 +317,20 @@ pub fn run(args: Args) -> Result<(), CliError> {
         runs.push((source, healthy));
     }
 
-    let baseline = ps.baseline(fs);
-    let model = |c: &OperatingPoint| -> Result<Vec<f64>, cyclomon::monitor::CalibrationError> {
-        let at = OperatingPoint::new(c.speed_hz, nominal.unwrap_or(c.torque_nm));
-        let named = baseline.baseline(&at)?;
-        Ok(names
-            .iter()
-            .map(|n| named.iter().find(|(m, _)| m == n).map_or(0.0, |(_, v)| *v))
-            .collect())
-    };
     let now = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_secs() as i64);
-    let input = BuildInput {
+    let request = CalibrationRequest {
         machine: args.machine.clone(),
-        drive: machine.drive.clone(),
         created: calibration_file::rfc3339_utc(now),
         torque: coverage,
-        bins: ps.cache.bins,
-        analysis: analysis_info(&ps),
-        indicators: names.clone(),
         pfa: args.pfa,
-        factors: ThresholdFactors::new(
-            Factor::Ratio(settings.thresholds.alert_factor),
-            Factor::Ratio(settings.thresholds.danger_factor),
-        )?,
-        baseline_floor_ratio: ps.cache.baseline_floor_ratio,
-        model: ModelInfo {
-            fn_hz: ps.model.sdof.natural_hz,
-            zeta: ps.model.sdof.damping_ratio,
-            stiffness_n_per_m: ps.model.sdof.stiffness_n_per_m,
-            scale: 1.0,
-            sdof_source: sdof_source.into(),
-            nominal_torque_nm: nominal,
-        },
+        sdof_source: sdof_source.into(),
+        nominal_torque_nm: nominal,
+        sample_rate_hz: fs,
         runs,
     };
-    let file = calibration_file::build(input, &model)
+    let file = build_calibration(&ps, request)
         .map_err(|e| CliError::data(format!("the calibration: {e}")))?;
     if file.bin.is_empty() {
         return Err(CliError::data(
@@ -367,22 +343,6 @@ pub fn run(args: Args) -> Result<(), CliError> {
         plot(p, &file)?;
     }
     super::emit(&summary(&file, &args.out.display().to_string()))
-}
-
-/// The analysis settings a calibration holds for, as the file states them.
-pub(crate) fn analysis_info(ps: &PipelineSettings) -> AnalysisInfo {
-    let alpha = match ps.averaging {
-        cyclomon::dsp::spectrum::Averaging::Exponential { alpha } => alpha,
-        _ => 1.0,
-    };
-    AnalysisInfo {
-        samples_per_rev: ps.samples_per_rev,
-        revs_per_block: ps.revs_per_block,
-        overlap: ps.overlap,
-        window: ps.window.as_str().to_string(),
-        band_bins: ps.band_bins,
-        average_alpha: alpha,
-    }
 }
 
 fn summary(f: &CalibrationFile, out: &str) -> String {

@@ -94,9 +94,15 @@ pub async fn serve_until(
                             not_applied = ?ignored,
                             "SIGHUP: configuration reloaded; these parts need a restart and were not applied."
                         ),
-                        Err(e) => tracing::error!(error = %e, "SIGHUP: new configuration refused; the old one stays."),
+                        Err(e) => {
+                            tracing::error!(error = %e, "SIGHUP: new configuration refused; the old one stays.");
+                            daemon.reload_refused(&e.to_string());
+                        }
                     },
-                    Err(e) => tracing::error!(error = %e, "SIGHUP: new configuration refused; the old one stays."),
+                    Err(e) => {
+                        tracing::error!(error = %e, "SIGHUP: new configuration refused; the old one stays (and every machine's calibration with it).");
+                        daemon.reload_refused(&e.to_string());
+                    }
                 }
                 notify("READY", sd.ready());
                 notify("STATUS", sd.status(&ready_status));

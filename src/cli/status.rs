@@ -307,6 +307,16 @@ fn print_status(text: &mut String, s: &Status) {
         s.version,
         level_name(s.level),
     );
+    if let Some(c) = &s.commissioning {
+        print_commissioning(text, c);
+    }
+    if !s.reload_refused.is_empty() {
+        let _ = writeln!(
+            text,
+            "  reload refused (the settings and calibration in force stay): {}",
+            s.reload_refused
+        );
+    }
     for i in &s.indicators {
         let shown = level_name(i.level);
         let held = level_name(i.held_level);
@@ -342,6 +352,46 @@ fn print_status(text: &mut String, s: &Status) {
             text,
             "  stream {:<8} {} accepted, {} rejected, {} dropped{last}",
             st.stream, st.batches_accepted, st.batches_rejected, st.batches_dropped
+        );
+    }
+}
+
+/// The commissioning lines: state, time and blocks, then one line per bin while learning.
+fn print_commissioning(text: &mut String, c: &cyclomon::service::proto::Commissioning) {
+    use std::fmt::Write as _;
+    let start = if c.start.is_empty() {
+        String::new()
+    } else {
+        format!(", start {}", c.start)
+    };
+    let note = if c.note.is_empty() {
+        String::new()
+    } else {
+        format!("; note: {}", c.note)
+    };
+    if c.state == "calibrated" {
+        let _ = writeln!(
+            text,
+            "  commissioning calibrated: judged against the learned calibration {} ({}){start}{note}",
+            c.calibration_id, c.calibration_file
+        );
+        return;
+    }
+    let _ = writeln!(
+        text,
+        "  commissioning {}: {:.0} % — {:.3} of {} h with data, {} healthy blocks ({} per bin needed){start}; condition levels are not judged until it is done{note}",
+        c.state,
+        100.0 * c.progress_ratio,
+        c.elapsed_hours,
+        c.hours,
+        c.blocks,
+        c.min_blocks_per_bin,
+    );
+    for b in &c.bins {
+        let _ = writeln!(
+            text,
+            "    bin {:<14} {:>6} / {} blocks",
+            b.bin, b.blocks, b.need
         );
     }
 }
@@ -488,6 +538,54 @@ mod tests {
         for absent in ["NaN", "1970", "0.0000e0"] {
             assert!(!text.contains(absent), "{absent} in {text}");
         }
+    }
+
+    #[test]
+    fn a_learning_machine_shows_its_progress_per_bin_and_a_refused_reload() {
+        use cyclomon::service::proto::{Commissioning, LearningBin};
+        let mut s = status();
+        s.commissioning = Some(Commissioning {
+            state: "learning".into(),
+            hours: 0.5,
+            min_blocks_per_bin: 40,
+            elapsed_hours: 0.125,
+            progress_ratio: 0.25,
+            blocks: 10,
+            start: "restored".into(),
+            bins: vec![LearningBin {
+                bin: "s4.0-t20.0".into(),
+                blocks: 10,
+                need: 40,
+            }],
+            ..Default::default()
+        });
+        s.reload_refused = "machines.drive1.calibration: not a calibration".into();
+        let mut text = String::new();
+        print_status(&mut text, &s);
+        assert!(
+            text.contains("commissioning learning: 25 % — 0.125 of 0.5 h with data, 10 healthy blocks (40 per bin needed), start restored"),
+            "{text}"
+        );
+        assert!(
+            text.contains("bin s4.0-t20.0         10 / 40 blocks"),
+            "{text}"
+        );
+        assert!(
+            text.contains("reload refused (the settings and calibration in force stay): machines.drive1.calibration"),
+            "{text}"
+        );
+        s.commissioning = Some(Commissioning {
+            state: "calibrated".into(),
+            calibration_id: "drive1-x".into(),
+            calibration_file: "/s/drive1.cal.toml".into(),
+            ..Default::default()
+        });
+        let mut text = String::new();
+        print_status(&mut text, &s);
+        assert!(
+            text.contains("commissioning calibrated: judged against the learned calibration drive1-x (/s/drive1.cal.toml)"),
+            "{text}"
+        );
     }
 
     #[test]

@@ -65,7 +65,9 @@ pub enum CalibrationFileError {
         file_value: String,
         value: String,
     },
-    #[error("calibration file {path}: made for machine `{file_machine}`, not `{machine}`")]
+    #[error(
+        "calibration file {path}: made for machine `{file_machine}`, not `{machine}`: its limits are another machine's (calibrate this machine, or give the file to machine `{file_machine}`)"
+    )]
     Machine {
         path: String,
         file_machine: String,
@@ -292,6 +294,19 @@ impl CalibrationFile {
                 file_fp: self.drive_fingerprint.clone(),
                 drive: drive.name.clone(),
                 fp,
+            });
+        }
+        Ok(())
+    }
+
+    /// Refuses the file for another machine than the one it was made of (its healthy
+    /// statistics are that machine's, whatever the drive type).
+    pub fn check_machine(&self, path: &str, machine: &str) -> Result<(), CalibrationFileError> {
+        if self.machine != machine {
+            return Err(CalibrationFileError::Machine {
+                path: path.to_string(),
+                file_machine: self.machine.clone(),
+                machine: machine.to_string(),
             });
         }
         Ok(())
@@ -806,6 +821,14 @@ mod tests {
         a.revs_per_block = 40;
         let e = f.check_analysis("c.toml", &a).unwrap_err();
         assert!(e.to_string().contains("analysis.revs_per_block"), "{e}");
+        assert!(f.check_machine("c.toml", "m1").is_ok());
+        let e = f.check_machine("c.toml", "press2").unwrap_err();
+        assert_eq!(e.exit_code(), ExitCode::Usage);
+        assert!(
+            e.to_string()
+                .contains("made for machine `m1`, not `press2`"),
+            "{e}"
+        );
     }
 
     #[test]

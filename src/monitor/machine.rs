@@ -15,6 +15,9 @@
 //! 4. while the calibration learns its scale, feeds the block to it — only a block
 //!    of good quality on an active machine counts as a healthy block.
 //!
+//! While the machine learns its calibration ([`MachineMonitor::set_judging`] false) step
+//! 2–4 are left out: the block is passed to the alarm state without a calibration.
+//!
 //! The caller must not lose a job: a bin stays `pending` until its outcome is
 //! completed (or the cache is reloaded).
 
@@ -38,6 +41,10 @@ pub struct MachineMonitor {
     cache: CalibrationCache,
     alarms: MachineAlarms,
     names: Vec<String>,
+    /// False while the machine learns its calibration (`machines.ID.learn`): no condition
+    /// level is judged and no model calibration is started; data quality and the speed
+    /// window still are.
+    judging: bool,
 }
 
 impl MachineMonitor {
@@ -57,6 +64,7 @@ impl MachineMonitor {
             cache: CalibrationCache::new(cache)?,
             alarms: MachineAlarms::new(machine, indicators, alarm)?,
             names,
+            judging: true,
         })
     }
 
@@ -88,6 +96,10 @@ impl MachineMonitor {
             self.alarms.process_block(block, None, out);
             return None;
         };
+        if !self.judging {
+            self.alarms.process_block(block, None, out);
+            return None;
+        }
         let (job, learning) = match self.cache.request(key) {
             Lookup::Start(job) => {
                 self.alarms.process_block(block, None, out);
@@ -117,6 +129,18 @@ impl MachineMonitor {
             .zip(values.iter().copied())
             .collect();
         self.cache.observe(key, &named);
+    }
+
+    /// Judge the condition levels (true, the default) or not (a machine learning its
+    /// calibration: blocks still move the bin tracker, and bad data, `not_ok` and
+    /// `inactive` are still announced).
+    pub fn set_judging(&mut self, judging: bool) {
+        self.judging = judging;
+    }
+
+    /// Whether condition levels are judged (see [`Self::set_judging`]).
+    pub fn is_judging(&self) -> bool {
+        self.judging
     }
 
     /// See [`MachineAlarms::add_given_indicator`].

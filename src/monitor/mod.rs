@@ -17,6 +17,7 @@
 //! | [`operating_point`] | speed × torque bins centred on band multiples, reversal apart, a tracker with hysteresis |
 //! | [`calibration`] | the per-bin cache of model baselines; jobs run off the ingestion path; learned scale |
 //! | [`calibration_file`] | limits per bin from healthy recordings (`cyclomon calibrate`), the file format |
+//! | [`learning`] | commissioning in the daemon: healthy blocks per bin, progress, when it is done |
 //! | [`healthy_stats`] | log-normal fit of healthy block values, effective n, t and Clopper–Pearson |
 //! | [`alarm`] | the state machine: on/off delays, hysteresis, latching, `not_ok`, `inactive`, transitions, status |
 //! | [`quality`] | NaN/Inf, clipping, flat line, stalled or missing encoder |
@@ -43,6 +44,7 @@ pub mod diagnosis;
 pub mod efficiency;
 pub mod error;
 pub mod healthy_stats;
+pub mod learning;
 pub mod level;
 pub mod machine;
 pub mod model_baseline;

@@ -475,6 +475,58 @@ impl MachinePipeline {
         Ok(cleared)
     }
 
+    /// Judge condition levels or not (while learning, see [`MachineMonitor::set_judging`]).
+    pub fn set_judging(&mut self, judging: bool) {
+        self.monitor.set_judging(judging);
+    }
+
+    /// The accelerometer's sample rate [Hz], once a batch has come.
+    pub fn sample_rate_hz(&self) -> Option<f64> {
+        self.baseline.as_ref().map(|(fs, _)| *fs)
+    }
+
+    /// Judges against a calibration file from now on (a machine that finished learning):
+    /// `new` are the settings to run under (see [`PipelineSettings::with_calibration_file`]);
+    /// the alarm state is kept, condition levels are judged again.
+    pub fn use_settings_judging(&mut self, new: &PipelineSettings) -> Result<(), SettingsError> {
+        self.reload(new)?;
+        self.settings.machine.calibration = new.machine.calibration.clone();
+        self.settings.machine.amplitude_scale = new.machine.amplitude_scale.clone();
+        self.monitor.set_judging(true);
+        Ok(())
+    }
+
+    /// The record of a machine event that is not a level change (the switch to a learned
+    /// calibration): indicator `machine`, the machine's level before and after alike, the
+    /// given calibration id, the next alarm sequence number. The caller names its reason.
+    pub fn machine_event(&mut self, calibration_id: &str, now_ns: i64) -> AlarmRecord {
+        let st = self.status_record();
+        self.alarm_sequence += 1;
+        AlarmRecord {
+            machine: st.machine.clone(),
+            indicator: "machine".to_string(),
+            order: 0.0,
+            suspects: Vec::new(),
+            level: st.level,
+            previous_level: st.level,
+            value: f64::NAN,
+            alert: f64::NAN,
+            danger: f64::NAN,
+            speed_hz: st.speed_hz,
+            torque_nm: st.torque_nm,
+            operating_point: st.operating_point.clone(),
+            block_start_ns: 0,
+            block_end_ns: st.last_block_end_ns,
+            calibration_id: calibration_id.to_string(),
+            scale: st.scale,
+            time_ns: now_ns,
+            reason: None,
+            alarm_sequence: self.alarm_sequence,
+            latched: false,
+            acknowledgement: None,
+        }
+    }
+
     /// Makes the transitions of the call in hand into complete alarm records.
     fn finish(&mut self, out: &mut Outbox) {
         if self.transitions.is_empty() {

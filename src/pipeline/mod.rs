@@ -17,11 +17,13 @@
 //! | [`record`] | what comes out: [`AlarmRecord`], [`BlockRecord`], [`StatusRecord`] |
 //! | [`feed`] | the simulator or a recording cut into the batches sensors would send |
 //! | [`offline`] | a whole recording through a pipeline (`analyze`, `calibrate`) |
+//! | [`calibrate`] | healthy blocks → a calibration file: the one builder of `calibrate` and the daemon's commissioning |
 //!
 //! Plain synchronous Rust: no I/O, no clock (the caller passes `now_ns`), no async. The
 //! daemon (`service`) runs one pipeline per machine on a worker thread and converts what
 //! comes out to protobuf and JSON; `analyze` runs one on a file's batches.
 
+pub mod calibrate;
 pub mod event;
 pub mod feed;
 pub mod machine;

@@ -108,6 +108,8 @@ pub struct MachineSettings {
     pub calibration: Option<std::sync::Arc<crate::monitor::CalibrationFile>>,
     /// Efficiency monitoring (`machines.ID.efficiency`; needs the torque stream), or none.
     pub efficiency: Option<EfficiencySettings>,
+    /// Commissioning in the daemon (`machines.ID.learn`; never with `calibration`), or none.
+    pub learn: Option<crate::monitor::learning::LearnSettings>,
 }
 
 /// The settings of one machine's pipeline: the machine, and the analysis, threshold and
@@ -214,6 +216,27 @@ impl PipelineSettings {
             keep_spectra: true,
             keep_block_spectra: false,
         })
+    }
+
+    /// These settings judging against calibration file `file` (read from `path`), as
+    /// `machines.ID.calibration = "FILE"` would: its bins and its scale.
+    pub fn with_calibration_file(
+        &self,
+        file: std::sync::Arc<crate::monitor::CalibrationFile>,
+        path: &str,
+    ) -> Result<Self, SettingsError> {
+        let mut s = self.clone();
+        let scale = ScaleMode::File {
+            path: path.to_string(),
+            scale: file.model.scale,
+        };
+        s.machine.amplitude_scale = scale.clone();
+        s.cache.scale = scale;
+        s.cache.bins = file.bins;
+        s.cache.file = Some(std::sync::Arc::clone(&file));
+        s.machine.calibration = Some(file);
+        s.cache.validate()?;
+        Ok(s)
     }
 
     /// The order-analysis chain of a channel sampled at `fs` whose first sample is at

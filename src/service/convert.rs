@@ -202,6 +202,9 @@ pub fn status_message(s: &StatusRecord, instance: &str, time_ns: i64) -> proto::
         // Named by the status queryable, which knows the session.
         daemon_zid: String::new(),
         state: None,
+        // Set by the worker, which keeps the commissioning and hears of refused reloads.
+        commissioning: None,
+        reload_refused: String::new(),
     }
 }
 

@@ -54,6 +54,11 @@ pub struct Metrics {
     pub state_restored_alarms: GaugeVec,
     pub state_set_aside: IntCounterVec,
     pub state_writes: IntCounterVec,
+    /// Commissioning (`machines.ID.learn`): progress in [0, 1], healthy blocks per bin,
+    /// finished commissionings (the switch to the learned calibration).
+    pub learning_progress: GaugeVec,
+    pub learning_blocks: GaugeVec,
+    pub learning_completed: IntCounterVec,
 }
 
 /// Building a family failed (a name clash: a programming error, reported, not panicked on).
@@ -266,6 +271,24 @@ impl Metrics {
                 "Writes of the machine's state file by outcome: ok or failed.",
                 &["machine", "outcome"],
             )?,
+            learning_progress: gauge(
+                r,
+                "cyclomon_learning_progress_ratio",
+                "Commissioning progress of a learning machine in [0, 1]: the smaller of its machine time with data over learn.hours and its least full bin's blocks over learn.min_blocks_per_bin; 1 once calibrated.",
+                &["machine"],
+            )?,
+            learning_blocks: gauge(
+                r,
+                "cyclomon_learning_blocks",
+                "Healthy blocks a learning machine has collected per operating-point bin (the bins its speed window and torque range allow).",
+                &["machine", "bin"],
+            )?,
+            learning_completed: counter(
+                r,
+                "cyclomon_learning_completed_total",
+                "Commissionings finished: the learned calibration file was written and the machine switched to it.",
+                &["machine"],
+            )?,
             registry,
         })
     }
@@ -418,6 +441,11 @@ mod tests {
         m.efficiency_model.with_label_values(&["drive1"]).set(0.9);
         m.observe_block("drive1", 0.01, 1.0);
         m.alarm_publish_latency.observe(0.002);
+        m.learning_progress.with_label_values(&["drive1"]).set(0.5);
+        m.learning_blocks
+            .with_label_values(&["drive1", "s4.0-t20.0"])
+            .set(3.0);
+        m.learning_completed.with_label_values(&["drive1"]);
         let text = m.render();
         for family in [
             "cyclomon_build_info",
@@ -441,6 +469,9 @@ mod tests {
             "cyclomon_state_restored_alarms",
             "cyclomon_state_set_aside_total",
             "cyclomon_state_writes_total",
+            "cyclomon_learning_progress_ratio",
+            "cyclomon_learning_blocks",
+            "cyclomon_learning_completed_total",
         ] {
             assert!(
                 text.contains(&format!("# HELP {family} ")),

@@ -290,6 +290,100 @@ pub struct StatusJson {
     /// older daemons).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub state: Option<StateInfoJson>,
+    /// Commissioning (`machines.ID.learn`; absent without it, and from older daemons).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub commissioning: Option<CommissioningJson>,
+    /// The last refused reload and why (empty when none; absent from older daemons).
+    #[serde(default)]
+    pub reload_refused: String,
+}
+
+/// The JSON form of a [`Commissioning`] (the same keys; `bins` as `{bin, blocks, need}`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CommissioningJson {
+    pub state: String,
+    pub hours: f64,
+    pub min_blocks_per_bin: u64,
+    pub pfa: f64,
+    pub elapsed_hours: f64,
+    pub progress_ratio: f64,
+    pub blocks: u64,
+    pub dropped: u64,
+    pub bins: Vec<LearningBinJson>,
+    pub progress_file: String,
+    pub start: String,
+    pub note: String,
+    pub calibration_file: String,
+    pub calibration_id: String,
+    pub finished_ns: i64,
+}
+
+/// The JSON form of a [`LearningBin`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LearningBinJson {
+    pub bin: String,
+    pub blocks: u64,
+    pub need: u64,
+}
+
+impl From<&Commissioning> for CommissioningJson {
+    fn from(c: &Commissioning) -> Self {
+        Self {
+            state: c.state.clone(),
+            hours: c.hours,
+            min_blocks_per_bin: c.min_blocks_per_bin,
+            pfa: c.pfa,
+            elapsed_hours: c.elapsed_hours,
+            progress_ratio: c.progress_ratio,
+            blocks: c.blocks,
+            dropped: c.dropped,
+            bins: c
+                .bins
+                .iter()
+                .map(|b| LearningBinJson {
+                    bin: b.bin.clone(),
+                    blocks: b.blocks,
+                    need: b.need,
+                })
+                .collect(),
+            progress_file: c.progress_file.clone(),
+            start: c.start.clone(),
+            note: c.note.clone(),
+            calibration_file: c.calibration_file.clone(),
+            calibration_id: c.calibration_id.clone(),
+            finished_ns: c.finished_ns,
+        }
+    }
+}
+
+impl From<&CommissioningJson> for Commissioning {
+    fn from(c: &CommissioningJson) -> Self {
+        Self {
+            state: c.state.clone(),
+            hours: c.hours,
+            min_blocks_per_bin: c.min_blocks_per_bin,
+            pfa: c.pfa,
+            elapsed_hours: c.elapsed_hours,
+            progress_ratio: c.progress_ratio,
+            blocks: c.blocks,
+            dropped: c.dropped,
+            bins: c
+                .bins
+                .iter()
+                .map(|b| LearningBin {
+                    bin: b.bin.clone(),
+                    blocks: b.blocks,
+                    need: b.need,
+                })
+                .collect(),
+            progress_file: c.progress_file.clone(),
+            start: c.start.clone(),
+            note: c.note.clone(),
+            calibration_file: c.calibration_file.clone(),
+            calibration_id: c.calibration_id.clone(),
+            finished_ns: c.finished_ns,
+        }
+    }
 }
 
 /// The JSON form of a [`StateInfo`] (the same keys).
@@ -427,6 +521,8 @@ impl From<&Status> for StatusJson {
             streams: s.streams.iter().map(StreamStatusJson::from).collect(),
             daemon_zid: s.daemon_zid.clone(),
             state: s.state.as_ref().map(StateInfoJson::from),
+            commissioning: s.commissioning.as_ref().map(CommissioningJson::from),
+            reload_refused: s.reload_refused.clone(),
         }
     }
 }
@@ -474,6 +570,8 @@ impl TryFrom<&StatusJson> for Status {
             streams: j.streams.iter().map(StreamStatus::from).collect(),
             daemon_zid: j.daemon_zid.clone(),
             state: j.state.as_ref().map(StateInfo::from),
+            commissioning: j.commissioning.as_ref().map(Commissioning::from),
+            reload_refused: j.reload_refused.clone(),
         })
     }
 }

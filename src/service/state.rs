@@ -295,29 +295,35 @@ impl StateStore {
 
     /// Replaces the state file with `state`, atomically (see the module docs).
     pub fn write(&self, state: &MachineState) -> io::Result<()> {
-        let bytes = encode(state);
-        let tmp = self.temp_path();
-        let result = (|| {
-            let mut f = OpenOptions::new()
-                .write(true)
-                .create(true)
-                .truncate(true)
-                .open(&tmp)?;
-            f.write_all(&bytes)?;
-            f.sync_all()?;
-            drop(f);
-            fs::rename(&tmp, self.path())?;
-            sync_dir(&self.dir)
-        })();
-        if result.is_err() {
-            let _ = fs::remove_file(&tmp);
-        }
-        result
+        write_atomic(&self.path(), &self.temp_path(), &encode(state))
     }
 }
 
-/// The file's bytes; `None` if there is no file.
-fn read_bounded(path: &Path) -> Result<Option<Vec<u8>>, StateFileError> {
+/// Replaces `path` with `bytes` atomically: written to `tmp` (in the same directory),
+/// flushed to disk, renamed over `path`, the directory flushed (see the module docs). The
+/// other files the daemon keeps in the state directory are written the same way.
+pub fn write_atomic(path: &Path, tmp: &Path, bytes: &[u8]) -> io::Result<()> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let result = (|| {
+        let mut f = OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        drop(f);
+        fs::rename(tmp, path)?;
+        sync_dir(dir)
+    })();
+    if result.is_err() {
+        let _ = fs::remove_file(tmp);
+    }
+    result
+}
+
+/// The file's bytes (at most [`MAX_FILE_BYTES`]); `None` if there is no file.
+pub fn read_bounded(path: &Path) -> Result<Option<Vec<u8>>, StateFileError> {
     match fs::metadata(path) {
         Err(e) if e.kind() == io::ErrorKind::NotFound => return Ok(None),
         Err(e) => return Err(StateFileError::Read(e.to_string())),
@@ -332,7 +338,7 @@ fn read_bounded(path: &Path) -> Result<Option<Vec<u8>>, StateFileError> {
 }
 
 /// Flushes a directory's entries (the rename) to disk.
-fn sync_dir(dir: &Path) -> io::Result<()> {
+pub fn sync_dir(dir: &Path) -> io::Result<()> {
     File::open(dir)?.sync_all()
 }
 

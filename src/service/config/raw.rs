@@ -166,6 +166,18 @@ pub struct RawMachine {
     /// `[machines.ID.efficiency]`: efficiency monitoring (off when absent).
     #[serde(default)]
     pub efficiency: Option<RawEfficiencyMonitor>,
+    /// `machines.ID.learn`: commissioning in the daemon (off when absent).
+    #[serde(default)]
+    pub learn: Option<RawLearn>,
+}
+
+/// `machines.ID.learn = { hours = H, min_blocks_per_bin = N, pfa = P }` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawLearn {
+    pub hours: Option<f64>,
+    pub min_blocks_per_bin: Option<i64>,
+    pub pfa: Option<f64>,
 }
 
 /// `[machines.ID.efficiency]` as written; defaults in `monitor::efficiency`.

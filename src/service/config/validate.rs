@@ -508,10 +508,13 @@ fn validate_machine(
     let pin_fault_discs = c.range_u64(&key("pin_fault_discs"), m.pin_fault_discs, 1, discs);
     let calibration = m.calibration.as_ref().and_then(|p| {
         let path = resolve(base_dir, p);
-        let file = crate::monitor::CalibrationFile::read(&path).and_then(|f| match &drive {
-            Some(d) => f.check_drive(&path.display().to_string(), d).map(|()| f),
-            None => Ok(f),
-        });
+        let shown = path.display().to_string();
+        let file = crate::monitor::CalibrationFile::read(&path)
+            .and_then(|f| f.check_machine(&shown, id).map(|()| f))
+            .and_then(|f| match &drive {
+                Some(d) => f.check_drive(&shown, d).map(|()| f),
+                None => Ok(f),
+            });
         match file {
             Ok(f) => Some((path.display().to_string(), std::sync::Arc::new(f))),
             Err(e) => {
@@ -520,6 +523,14 @@ fn validate_machine(
             }
         }
     });
+    let learn = m.learn.as_ref().and_then(|l| validate_learn(c, id, l));
+    if m.learn.is_some() && m.calibration.is_some() {
+        c.push(
+            key("learn"),
+            "with machines.ID.calibration: allowed one of them (learn makes the calibration \
+             file itself; to judge against a file, remove learn)",
+        );
+    }
     let amplitude_scale = match m.amplitude_scale.as_str() {
         _ if calibration.is_some() => {
             if !matches!(m.amplitude_scale.as_str(), "file" | "model_units") {
@@ -572,8 +583,60 @@ fn validate_machine(
         speed_max_hz: smax,
         calibration: calibration.map(|(_, f)| f),
         efficiency,
+        learn,
     })
 }
+
+/// `machines.ID.learn`: `hours` in (0, 8760], `min_blocks_per_bin` in 1 to 5000 (default
+/// 200), `pfa` in (0, 0.5) (default 1e-4, as `calibrate --pfa`).
+fn validate_learn(
+    c: &mut Checker,
+    id: &str,
+    l: &super::raw::RawLearn,
+) -> Option<crate::monitor::learning::LearnSettings> {
+    use crate::monitor::learning::{LearnSettings, MAX_BLOCKS_PER_BIN, MAX_HOURS};
+    let key = |k: &str| format!("machines.{id}.learn.{k}");
+    let before = c.problems.len();
+    let hours = match l.hours {
+        Some(h) if h.is_finite() && h > 0.0 && h <= MAX_HOURS => h,
+        Some(h) => {
+            c.push(
+                key("hours"),
+                format!("{h}: allowed 0 < hours ≤ {MAX_HOURS} (machine time with data, fractions allowed)"),
+            );
+            f64::NAN
+        }
+        None => {
+            c.push(
+                key("hours"),
+                "missing: give the machine time with data to learn for, e.g. learn = { hours = 24 }",
+            );
+            f64::NAN
+        }
+    };
+    let need = l.min_blocks_per_bin.unwrap_or(DEFAULT_MIN_BLOCKS_PER_BIN);
+    if !(1..=MAX_BLOCKS_PER_BIN as i64).contains(&need) {
+        c.push(
+            key("min_blocks_per_bin"),
+            format!("{need}: allowed 1 to {MAX_BLOCKS_PER_BIN}"),
+        );
+    }
+    let pfa = l.pfa.unwrap_or(DEFAULT_LEARN_PFA);
+    if !(pfa.is_finite() && pfa > 0.0 && pfa < 0.5) {
+        c.push(key("pfa"), format!("{pfa}: allowed 0 < pfa < 0.5"));
+    }
+    (c.problems.len() == before).then_some(LearnSettings {
+        hours,
+        min_blocks_per_bin: need as u64,
+        pfa,
+    })
+}
+
+/// `machines.ID.learn.min_blocks_per_bin` when not given.
+pub const DEFAULT_MIN_BLOCKS_PER_BIN: i64 = 200;
+
+/// `machines.ID.learn.pfa` when not given (`calibrate --pfa`'s default).
+pub const DEFAULT_LEARN_PFA: f64 = 1e-4;
 
 /// 1 to 256 distinct channel names of `[A-Za-z0-9_-]`.
 fn check_channels(c: &mut Checker, id: &str, channels: &[String]) {

@@ -27,6 +27,7 @@
 //! | `mod.rs` | [`Daemon`]: start-up step by step, reload, shutdown |
 //! | `worker.rs` | a machine's worker thread and its handle: pipeline in; alarms, spectra, status, metrics out |
 //! | `calibration.rs` | the start-up model check and the calibration thread |
+//! | `commission.rs` | commissioning (`machines.ID.learn`): healthy blocks collected, progress kept, the learned calibration written and switched to |
 //! | `persist.rs` | a machine's state file from the worker's side: restore at start, write before an alarm is shown or published |
 //! | `publishers.rs` | the alarm, spectrum and indicator-set publisher tasks and their queues |
 //! | `queryables.rs` | status, alarm history and acknowledgement (put and query) |
@@ -52,6 +53,7 @@ use zenoh::pubsub::Subscriber;
 use zenoh::query::Queryable;
 
 mod calibration;
+mod commission;
 mod persist;
 mod publishers;
 mod queryables;
@@ -106,6 +108,8 @@ pub enum DaemonError {
         dir: PathBuf,
         source: std::io::Error,
     },
+    #[error("{0}")]
+    Commissioning(String),
 }
 
 impl Classify for DaemonError {
@@ -113,7 +117,10 @@ impl Classify for DaemonError {
         match self {
             Self::Session(e) => e.exit_code(),
             Self::Http(e) => e.exit_code(),
-            Self::Settings { .. } | Self::Model { .. } | Self::State { .. } => ExitCode::Usage,
+            Self::Settings { .. }
+            | Self::Model { .. }
+            | Self::State { .. }
+            | Self::Commissioning(_) => ExitCode::Usage,
             Self::Metrics(_) | Self::Thread(_) => ExitCode::Runtime,
         }
     }
@@ -309,6 +316,10 @@ impl Daemon {
             if old.is_some_and(|o| o.efficiency.is_some() != nm.efficiency.is_some()) {
                 ignored.push(format!("machines.{}.efficiency (added or removed)", m.id));
             }
+            // Commissioning begins or ends with a start (its files are opened then).
+            if old.is_some_and(|o| o.learn.is_some() != nm.learn.is_some()) {
+                ignored.push(format!("machines.{}.learn (added or removed)", m.id));
+            }
             let ps = new.pipeline(nm).map_err(|source| DaemonError::Settings {
                 machine: m.id.clone(),
                 source,
@@ -332,6 +343,17 @@ impl Daemon {
         self.settings.ingest = old.ingest;
         self.settings.machines = old.machines;
         Ok(ignored)
+    }
+
+    /// A reload was refused before it reached the machines (the new file does not
+    /// validate, e.g. a bad calibration file): every machine's status says so, with the
+    /// reason, until a reload is applied. The settings in force stay.
+    pub fn reload_refused(&self, reason: &str) {
+        for m in &self.machines {
+            let _ = m
+                .control
+                .try_send(Control::ReloadRefused(reason.to_string()));
+        }
     }
 
     /// Stops within `grace`: see the module docs. Returns whether everything stopped in time.

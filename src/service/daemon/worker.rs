@@ -24,6 +24,7 @@ use std::time::{Duration, Instant};
 use prost::Message;
 
 use super::calibration::CalJob;
+use super::commission::{Commissioning, Switch};
 use super::persist::Persist;
 use super::publishers::{OutgoingAlarm, OutgoingPut, Outlets};
 use super::{DaemonError, TICK};
@@ -40,6 +41,10 @@ use crate::service::keys::Topics;
 use crate::service::metrics::{Metrics, Readiness};
 use crate::service::notify::{Heartbeat, WatchdogFeed};
 use crate::service::proto::{AcknowledgementResult, Alarm, Level, Status, names};
+
+/// The `reason` of the event that announces a learned calibration in force
+/// (docs/reference.md §6).
+pub const CALIBRATED: &str = "calibrated";
 
 /// How long a stopping worker waits for the publisher to confirm its last alarms before
 /// the last write of its state file.
@@ -63,6 +68,8 @@ pub(super) enum Control {
         reply: Option<tokio::sync::oneshot::Sender<AcknowledgementResult>>,
     },
     Reload(Box<PipelineSettings>),
+    /// A reload (SIGHUP) was refused, and why: the settings in force stay; the status says so.
+    ReloadRefused(String),
 }
 
 /// What the queryables read: kept up to date by the machine's worker.
@@ -185,6 +192,9 @@ impl MachineHandle {
         let restore = persist
             .restore(&mut pipeline, metrics)
             .map_err(state_error)?;
+        let commission =
+            Commissioning::open(ctx.state_dir.as_deref(), &mut pipeline, metrics, now_ns())
+                .map_err(|e| DaemonError::Commissioning(e.to_string()))?;
         let shared = Arc::new(Mutex::new(Shared {
             status: Status::default(),
             history: restore.history,
@@ -210,6 +220,8 @@ impl MachineHandle {
             failures: Failures::default(),
             failed: false,
             persist,
+            commission,
+            reload_refused: String::new(),
         };
         for a in restore.republish {
             worker.queue_alarm(a, Instant::now());
@@ -243,6 +255,10 @@ struct Worker {
     failed: bool,
     /// The machine's state file.
     persist: Persist,
+    /// Commissioning (`machines.ID.learn`), if configured.
+    commission: Option<Commissioning>,
+    /// The last refused reload's reason (empty once a reload is applied).
+    reload_refused: String,
 }
 
 /// When the pipeline failed, within the last [`FAILURE_WINDOW`].
@@ -308,6 +324,14 @@ impl Worker {
             Ok(mut p) => {
                 p.start_clock(now_ns());
                 p.continue_alarm_sequence(self.pipeline.alarm_sequence());
+                // A learning machine still judges nothing (its settings hold the rest).
+                if self
+                    .commission
+                    .as_ref()
+                    .is_some_and(Commissioning::is_learning)
+                {
+                    p.set_judging(false);
+                }
                 self.pipeline = p;
             }
             Err(e) => {
@@ -360,6 +384,9 @@ impl Worker {
                 self.guarded(&mut out, |p, out| p.tick(now_ns(), out));
                 self.flush(&mut out, last_tick);
                 self.persist.on_tick(&self.pipeline, &self.ctx.metrics);
+                if let Some(c) = self.commission.as_mut() {
+                    c.on_tick();
+                }
             }
         }
         // Shutting down: the queue is drained (disconnected only once empty).
@@ -369,6 +396,9 @@ impl Worker {
         self.flush(&mut out, Instant::now());
         self.persist
             .finish(&self.pipeline, &self.ctx.metrics, STATE_FINISH_WAIT);
+        if let Some(c) = self.commission.as_mut() {
+            c.finish();
+        }
         self.publish_status(now_ns());
         tracing::info!(machine = %self.pipeline.id(), blocks = self.pipeline.blocks(), state = ?self.persist.path(), "Worker finished.");
         self.heartbeat.retire();
@@ -430,13 +460,33 @@ impl Worker {
                     let _ = tx.send(result);
                 }
             }
-            Control::Reload(ps) => match self.pipeline.reload(&ps) {
-                Ok(()) => {
-                    tracing::info!(machine = %id, "Settings reloaded; alarm state kept.");
-                    self.publish_status(now_ns());
+            Control::Reload(ps) => {
+                // A commissioning machine keeps its learned file, or keeps learning.
+                let (ps, judging) = match self.commission.as_mut() {
+                    Some(c) => c.on_reload(*ps),
+                    None => (*ps, true),
+                };
+                let r = if judging && ps.machine.calibration.is_some() {
+                    self.pipeline.use_settings_judging(&ps)
+                } else {
+                    self.pipeline.reload(&ps)
+                };
+                match r {
+                    Ok(()) => {
+                        tracing::info!(machine = %id, calibration = ?ps.machine.calibration.as_ref().map(|f| f.id.clone()), "Settings reloaded; alarm state kept.");
+                        self.reload_refused.clear();
+                    }
+                    Err(e) => {
+                        tracing::error!(machine = %id, error = %e, "Reload refused; the settings and calibration in force stay.");
+                        self.reload_refused = e.to_string();
+                    }
                 }
-                Err(e) => tracing::error!(machine = %id, error = %e, "Reload refused."),
-            },
+                self.publish_status(now_ns());
+            }
+            Control::ReloadRefused(reason) => {
+                self.reload_refused = reason;
+                self.publish_status(now_ns());
+            }
         }
     }
 
@@ -492,6 +542,54 @@ impl Worker {
         for b in &blocks {
             self.on_block(b);
         }
+        // Commissioning: the blocks' healthy values; the switch once it is done.
+        let mut switches = Vec::new();
+        if let Some(c) = self.commission.as_mut() {
+            for b in &blocks {
+                if let Some(sw) = c.on_block(b, &mut self.pipeline, &self.ctx.metrics, now_ns()) {
+                    switches.push(sw);
+                }
+            }
+            if !blocks.is_empty() {
+                self.publish_status(now_ns());
+            }
+        }
+        for sw in switches {
+            self.announce_switch(sw);
+        }
+    }
+
+    /// The machine now judges against its learned calibration: a log line, the status, and
+    /// an event on its alarm topic (indicator `machine`, reason `calibrated`, the file's id;
+    /// kept in the state file and the history like an acknowledgement event).
+    fn announce_switch(&mut self, sw: Switch) {
+        let id = self.pipeline.id().to_string();
+        tracing::info!(
+            machine = %id,
+            calibration_id = %sw.id,
+            file = %sw.path.display(),
+            blocks = sw.blocks,
+            bins = sw.bins,
+            elapsed_hours = sw.elapsed_hours,
+            "Commissioning finished: calibration learned and written; the machine is judged against it from now on."
+        );
+        let record = self.pipeline.machine_event(&sw.id, now_ns());
+        let mut alarm = Alarm::from(&record);
+        alarm.reason = CALIBRATED.to_string();
+        self.persist.record(
+            std::slice::from_ref(&alarm),
+            &self.pipeline,
+            &self.ctx.metrics,
+        );
+        self.publish_status(now_ns());
+        {
+            let mut s = lock(&self.shared);
+            s.history.push_back(alarm.clone());
+            while s.history.len() > self.ctx.history_len {
+                s.history.pop_front();
+            }
+        }
+        self.queue_alarm(alarm, Instant::now());
     }
 
     fn on_block(&mut self, b: &BlockRecord) {
@@ -607,6 +705,8 @@ impl Worker {
             .set_machine_state(&st.machine, st.level.as_str());
         let mut status = status_message(&st, &self.ctx.instance, now);
         status.state = Some(self.persist.info.clone());
+        status.commissioning = self.commission.as_ref().map(Commissioning::info);
+        status.reload_refused = self.reload_refused.clone();
         lock(&self.shared).status = status;
     }
 }
