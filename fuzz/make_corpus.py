@@ -12,6 +12,7 @@ import struct
 import subprocess
 import sys
 import tempfile
+import zlib
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CORPUS = os.path.join(ROOT, "fuzz", "corpus")
@@ -59,6 +60,29 @@ def pulse_batch(seq, rate, count, ppr, idx):
             + field(6, 0, varint(ppr)) + field(7, 2, varint(len(packed)) + packed))
 
 
+def mat_element(ty, data):
+    pad = (-len(data)) % 8
+    return struct.pack("<II", ty, len(data)) + data + b"\0" * pad
+
+
+def mat_array(name, cls, dims, ty, data):
+    """A level-5 miMATRIX: flags (class), dimensions, name, real part of storage type ty."""
+    body = (mat_element(6, struct.pack("<II", cls, 0))
+            + mat_element(5, struct.pack(f"<{len(dims)}i", *dims))
+            + mat_element(1, name.encode()) + mat_element(ty, data))
+    return mat_element(14, body)
+
+
+def compressed(element):
+    z = zlib.compress(element)
+    return struct.pack("<II", 15, len(z)) + z
+
+
+def mat_file(elements):
+    text = b"MATLAB 5.0 MAT-file, fuzz seed".ljust(116, b" ")
+    return text + b"\0" * 8 + struct.pack("<H", 0x0100) + b"IM" + b"".join(elements)
+
+
 def main():
     exe = sys.argv[1]
     with tempfile.TemporaryDirectory() as tmp:
@@ -71,6 +95,7 @@ def main():
         put("wav", "simulated.wav", sim("s.wav", "--samples", "300"))
         put("wav", "simulated-two-faults.wav",
             sim("f.wav", "--samples", "200", "--fault", "housing_pin:discs=3:severity=0.5"))
+        put("mat", "simulated.mat", sim("s.mat", "--samples", "200"))
         csv = sim("s.csv", "--samples", "60")
         put("csv", "simulated.csv", csv)
         rows = [l.split(",") for l in sim("b.csv", "--samples", "256").decode().splitlines()[1:]]
@@ -88,6 +113,24 @@ def main():
     put("wav", "huge-data-chunk-8bit.wav",
         b"\x01\x00RIFF" + struct.pack("<I", 0xFFFFFFF0) + b"WAVEfmt " + struct.pack("<I", 16)
         + fmt8 + b"data" + struct.pack("<I", 0xFFFFFFF0) + body)
+
+    # MATLAB's own shapes: a double stored as uint8, a compressed int16 encoder, a time
+    # vector in ms (map 2 of the target), and a compressed variable whose dimensions claim
+    # far more than it inflates to.
+    put("mat", "matlab-compressed.mat", b"\x01\x01" + mat_file([
+        mat_array("Data1", 6, [len(accel), 1], 2, bytes(int(abs(a) * 40) % 256 for a in accel)),
+        compressed(mat_array("Enc", 10, [1, len(angle)], 3,
+                             b"".join(struct.pack("<h", int(a * 600) % 4096) for a in angle))),
+    ]))
+    put("mat", "time-ms.mat", b"\x01\x02" + mat_file([
+        mat_array("accel_m_s2", 6, [len(accel), 1], 9, struct.pack(f"<{len(accel)}d", *accel)),
+        mat_array("t", 6, [len(accel), 1], 9,
+                  struct.pack(f"<{len(accel)}d", *[k * 0.05 for k in range(len(accel))])),
+    ]))
+    put("mat", "huge-dims-compressed.mat", mat_file([
+        compressed(mat_array("x", 6, [0x7FFFFFFF, 1], 9, struct.pack("<4d", 1, 2, 3, 4))),
+        mat_array("fs", 6, [1, 1], 9, struct.pack("<d", 1000.0)),
+    ]))
 
     put("ingest", "accel-a1.pb", b"\x00" + sample_batch(1, 20000.0, 1, accel))
     put("ingest", "angle.pb", b"\x02" + sample_batch(1, 20000.0, 0, angle))

@@ -399,3 +399,225 @@ fn a_foreign_csv_reads_through_the_column_map() {
     assert_eq!(code, 64, "{err}");
     assert!(err.contains("has no column `Ch1`"), "{err}");
 }
+
+/// Every number of two JSON documents within `rel` of each other, every other value equal
+/// (`skip`: keys whose values may differ, e.g. the input's file name).
+fn assert_json_close(
+    a: &serde_json::Value,
+    b: &serde_json::Value,
+    rel: f64,
+    at: &str,
+    skip: &[&str],
+) {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Number(x), Value::Number(y)) => {
+            let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+            assert!(
+                (x - y).abs() <= rel * x.abs().max(y.abs()).max(1e-300),
+                "{at}: {x} vs {y}"
+            );
+        }
+        (Value::Array(x), Value::Array(y)) => {
+            assert_eq!(x.len(), y.len(), "{at}: lengths");
+            for (i, (x, y)) in x.iter().zip(y).enumerate() {
+                assert_json_close(x, y, rel, &format!("{at}[{i}]"), skip);
+            }
+        }
+        (Value::Object(x), Value::Object(y)) => {
+            assert_eq!(
+                x.keys().collect::<Vec<_>>(),
+                y.keys().collect::<Vec<_>>(),
+                "{at}: keys"
+            );
+            for (k, v) in x {
+                if !skip.contains(&k.as_str()) {
+                    assert_json_close(v, &y[k], rel, &format!("{at}.{k}"), skip);
+                }
+            }
+        }
+        _ => assert_eq!(a, b, "{at}"),
+    }
+}
+
+/// `simulate --out x.mat` and `--out x.csv` of one seed analyse to the same JSON (the MAT
+/// holds the doubles themselves, the CSV their shortest decimals, which read back exactly:
+/// only the sample rate differs, derived from `time_s` for the CSV); a MATLAB-style file
+/// (a compressed `double` stored as `int16`, other names, a sample rate as `Fs`) reads
+/// through `--column`; and the bad ones exit 65 or 64 naming the variable or the flag.
+#[test]
+fn simulated_mat_analyses_like_its_csv() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).to_str().unwrap().to_owned();
+    let (csv, mat) = (p("x.csv"), p("x.mat"));
+    for out in [&csv, &mat] {
+        let (code, _, err) = cyclomon(&[
+            "simulate",
+            "--speed",
+            "10",
+            "--seconds",
+            "10",
+            "--snr-db",
+            "20",
+            "--torque",
+            "20",
+            "--quiet",
+            "--out",
+            out,
+        ]);
+        assert_eq!(code, 0, "{err}");
+    }
+    let json = |args: &[&str]| -> serde_json::Value {
+        let (code, out, err) = cyclomon(args);
+        assert_eq!(code, 0, "{args:?}: {err}");
+        serde_json::from_str(&out).unwrap()
+    };
+    let a = json(&["analyze", "--input", &csv, "--json"]);
+    let b = json(&["analyze", "--input", &mat, "--json"]);
+    assert!(a["order_spectrum"]["blocks"].as_u64().unwrap() >= 2);
+    assert!(
+        a["calibration"]["id"].is_string(),
+        "judged: {}",
+        a["calibration"]
+    );
+    assert_json_close(&a, &b, 1e-9, "", &["file"]);
+    // Through the column map, by the file's own names.
+    let c = json(&[
+        "analyze",
+        "--input",
+        &mat,
+        "--column",
+        "accel=accel_m_s2",
+        "--column",
+        "angle=angle_rad:rad",
+        "--json",
+    ]);
+    assert_json_close(&b, &c, 0.0, "", &[]);
+    // The identify and replay readers take the same file.
+    let (code, _, err) = cyclomon(&["identify", "--input", &mat, "--json"]);
+    assert_eq!(code, 0, "identify: {err}");
+
+    // Bad input: a variable that is not there, a non-numeric one, CSV flags, --channels.
+    let (code, _, err) = cyclomon(&["analyze", "--input", &mat, "--column", "accel=Data1"]);
+    assert_eq!(code, 65, "{err}");
+    assert!(
+        err.contains("--column accel=Data1: no variable `Data1`; the file has: sample_rate_hz (double 1×1), start_s (double 1×1), accel_m_s2 (double 200000×1)"),
+        "{err}"
+    );
+    let (code, _, err) = cyclomon(&["analyze", "--input", &mat, "--delimiter", ";"]);
+    assert_eq!(code, 64, "{err}");
+    assert!(
+        err.contains("--delimiter") && err.contains("for CSV files"),
+        "{err}"
+    );
+    let (code, _, err) = cyclomon(&["analyze", "--input", &mat, "--channels", "accel"]);
+    assert_eq!(code, 64, "{err}");
+    assert!(err.contains("--channels is for WAV files"), "{err}");
+    let (code, _, err) = cyclomon(&[
+        "analyze",
+        "--input",
+        &mat,
+        "--column",
+        "accel=Data1:furlong",
+    ]);
+    assert_eq!(code, 64, "{err}");
+    assert!(err.contains("unit `furlong`"), "{err}");
+}
+
+/// A MAT-file as MATLAB saves it with `-v7`: compressed variables, an acceleration in g
+/// kept as `int16` counts of a scale, an encoder in counts, the rate as `Fs`; and a char
+/// variable named as the accelerometer.
+#[test]
+fn a_matlab_file_reads_by_its_variable_names() {
+    use std::io::Write as _;
+    fn element(ty: u32, data: &[u8]) -> Vec<u8> {
+        let mut out = ty.to_le_bytes().to_vec();
+        out.extend_from_slice(&(data.len() as u32).to_le_bytes());
+        out.extend_from_slice(data);
+        out.resize(out.len().div_ceil(8) * 8, 0);
+        out
+    }
+    fn array(name: &str, class: u8, dims: [i32; 2], ty: u32, data: &[u8]) -> Vec<u8> {
+        let mut m = element(6, &[class, 0, 0, 0, 0, 0, 0, 0]);
+        m.extend(element(
+            5,
+            &[dims[0].to_le_bytes(), dims[1].to_le_bytes()].concat(),
+        ));
+        m.extend(element(1, name.as_bytes()));
+        m.extend(element(ty, data));
+        element(14, &m)
+    }
+    fn compressed(el: &[u8]) -> Vec<u8> {
+        let mut z = flate2::write::ZlibEncoder::new(Vec::new(), flate2::Compression::default());
+        z.write_all(el).unwrap();
+        let z = z.finish().unwrap();
+        let mut out = 15u32.to_le_bytes().to_vec();
+        out.extend_from_slice(&(z.len() as u32).to_le_bytes());
+        out.extend(z);
+        out
+    }
+    let fs = 5000.0;
+    let n = 50_000usize;
+    // 10 Hz shaft, a tone at order 7 of 0.5 g; the encoder counts 1024 a revolution.
+    let mut accel = Vec::new();
+    let mut enc = Vec::new();
+    for k in 0..n {
+        let th = std::f64::consts::TAU * 10.0 * k as f64 / fs;
+        accel.extend_from_slice(&((0.5 * (7.0 * th).sin() * 20000.0).round() as i16).to_le_bytes());
+        enc.extend_from_slice(
+            &(((th / std::f64::consts::TAU * 1024.0).floor() as u32) % 1024).to_le_bytes(),
+        );
+    }
+    let mut file = b"MATLAB 5.0 MAT-file, Platform: GLNXA64, Created on: Sun Dec 20 2026".to_vec();
+    file.resize(116, b' ');
+    file.extend_from_slice(&[0; 8]);
+    file.extend_from_slice(&0x0100u16.to_le_bytes());
+    file.extend_from_slice(b"IM");
+    file.extend(compressed(&array("Fs", 6, [1, 1], 9, &fs.to_le_bytes())));
+    file.extend(compressed(&array("Data1", 6, [n as i32, 1], 3, &accel)));
+    file.extend(compressed(&array("Enc", 13, [1, n as i32], 6, &enc)));
+    file.extend(array("Notes", 4, [1, 2], 4, &[b'o', 0, b'k', 0]));
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("run.mat");
+    std::fs::write(&path, &file).unwrap();
+    let path = path.to_str().unwrap();
+    let (code, out, err) = cyclomon(&[
+        "analyze",
+        "--input",
+        path,
+        "--column",
+        "accel=Data1:g",
+        "--column",
+        "angle=Enc:counts:1024",
+        "--revs-per-block",
+        "20",
+        "--json",
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let j: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(j["input"]["sample_rate_hz"], 5000.0);
+    assert_eq!(j["input"]["samples"], n);
+    assert!(
+        (j["speed"]["mean_hz"].as_f64().unwrap() - 10.0).abs() < 0.01,
+        "{}",
+        j["speed"]
+    );
+    // The tone: 0.5 g × 20000 counts, in g → m/s², RMS = A/√2.
+    let want = 0.5 * 20000.0 * 9.806_65 / std::f64::consts::SQRT_2;
+    let top = &j["peaks"][0];
+    assert!((top["order"].as_f64().unwrap() - 7.0).abs() < 1e-9, "{top}");
+    let got = top["amplitude_rms"].as_f64().unwrap();
+    assert!((got / want - 1.0).abs() < 0.01, "{got} vs {want}");
+    let (code, _, err) = cyclomon(&["analyze", "--input", path, "--column", "accel=Notes"]);
+    assert_eq!(code, 65, "{err}");
+    assert!(
+        err.contains("variable `Notes` (char array 1×2), given as accel: not a real numeric"),
+        "{err}"
+    );
+    let (code, _, err) = cyclomon(&["analyze", "--input", path]);
+    assert_eq!(code, 65, "{err}");
+    assert!(
+        err.contains("no accelerometer") && err.contains("Data1 (double 50000×1)"),
+        "{err}"
+    );
+}

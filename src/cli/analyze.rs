@@ -1,4 +1,4 @@
-//! `cyclomon analyze`: a recording (CSV or WAV) through the daemon's own pipeline.
+//! `cyclomon analyze`: a recording (CSV, WAV or MATLAB MAT) through the daemon's own pipeline.
 //!
 //! The recording is cut into the batches its sensors would have sent (0.1 s each,
 //! [`cyclomon::pipeline::feed`]) and fed to a [`MachinePipeline`] built from the daemon's
@@ -58,7 +58,7 @@ use super::flags;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Recording: CSV (docs/reference.md §3) or WAV (with --channels).
+    /// Recording: CSV (docs/reference.md §3), WAV or MATLAB MAT (level 5, `.mat`).
     #[arg(long, value_name = "FILE")]
     input: PathBuf,
     /// The daemon's configuration to judge by (default: the embedded one,
@@ -729,7 +729,17 @@ pub fn run(args: Args) -> Result<(), CliError> {
         .map_err(|e| CliError::usage(format!("the analysis settings: {e}")))?;
     let channel = machine.accel_channels[0].clone();
     let source = feed.source;
-    let blocks = run_pipeline(&mut pipeline, feed, &channel, true, "analyze")?;
+    // The Welch spectrum of the whole record needs none of the pipeline's results: it runs
+    // on a second core while the pipeline runs on this one.
+    let (blocks, fspec) = std::thread::scope(|s| {
+        let welch = s.spawn(|| frequency_spectrum(&accel.values, fs, 1 << 18, window));
+        let blocks = run_pipeline(&mut pipeline, feed, &channel, true, "analyze");
+        let fspec = welch
+            .join()
+            .map_err(|_| CliError::runtime("the frequency spectrum's thread failed"));
+        (blocks, fspec)
+    });
+    let (blocks, fspec) = (blocks?, fspec?);
     if blocks.is_empty() {
         return Err(CliError::data(format!(
             "{input}: fewer samples than one block: the record holds {revs_total:.1} revolutions \
@@ -821,7 +831,6 @@ pub fn run(args: Args) -> Result<(), CliError> {
         (None, None) => None,
     };
     let peaks = largest_peaks(&amp, resolution, 0.5 * resolution, args.peaks);
-    let fspec = frequency_spectrum(&accel.values, fs, 1 << 18, window);
     let fpeaks = fspec.as_ref().map_or_else(Vec::new, |f| {
         largest_peaks(
             &f.amplitude_rms,

@@ -43,7 +43,7 @@ pub const NOMINAL_TORQUE_NM: f64 = 9.0;
     cyclomon calibrate --input h1.csv --input h2.csv --machine press1 --torque 9 --out press1-cal.toml\n  \
     cyclomon analyze --input today.csv --torque 9 --calibration press1-cal.toml")]
 pub struct Args {
-    /// A healthy recording (CSV or WAV with --channels); repeat for more.
+    /// A healthy recording (CSV, WAV or MATLAB MAT); repeat for more.
     #[arg(long, value_name = "FILE", required = true)]
     input: Vec<PathBuf>,
     /// The machine the recordings are of (its id is in the file; with --config, the

@@ -28,7 +28,7 @@ use serde_json::json;
     cyclomon simulate --scenario configs/scenarios/table3.toml --out t3.csv\n  \
     cyclomon identify --input t3.csv --json --plot t3-fit.png")]
 pub struct Args {
-    /// Healthy recording: CSV (docs/reference.md §3) or WAV (with --channels), with the
+    /// Healthy recording: CSV (docs/reference.md §3), WAV or MATLAB MAT, with the
     /// shaft angle (`angle_rad`, or `tacho_v`).
     #[arg(long, value_name = "FILE")]
     input: PathBuf,

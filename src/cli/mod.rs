@@ -57,9 +57,9 @@ enum Command {
     Ack(ack::AckArgs),
     /// Print one machine's alarm history (acknowledgements included).
     History(ack::HistoryArgs),
-    /// Simulate the paper's signal model (§2.2) and write a recording (CSV or WAV).
+    /// Simulate the paper's signal model (§2.2) and write a recording (CSV, WAV or MAT).
     Simulate(Box<simulate::Args>),
-    /// Publish a recording (CSV/WAV) as sensor batches over Zenoh, paced at real time × --rate.
+    /// Publish a recording (CSV/WAV/MAT) as sensor batches over Zenoh, paced at real time × --rate.
     Replay(Box<replay::Args>),
 }
 

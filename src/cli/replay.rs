@@ -1,5 +1,5 @@
 //! `cyclomon replay --input FILE --machine ID [--rate X] [--connect EP] [--loop]`: publishes a
-//! recording (CSV or WAV, read as `analyze` reads it) as sensor batches over Zenoh, paced at
+//! recording (CSV, WAV or MAT, read as `analyze` reads it) as sensor batches over Zenoh, paced at
 //! real time × `--rate` (`max` or 0: as fast as possible). The publishing flags and the
 //! runner are shared with `cyclomon simulate --publish` (see `cyclomon::service::source`).
 //!
@@ -74,7 +74,7 @@ pub struct PublishArgs {
     cyclomon replay --input pin.wav --channels accel,angle --machine drive1 --rate max --loop\n  \
     cyclomon replay --input tacho.csv --machine drive1 --tacho-ppr 2")]
 pub struct Args {
-    /// The recording: CSV (docs/reference.md §3) or WAV (with --channels).
+    /// The recording: CSV (docs/reference.md §3), WAV or MATLAB MAT (`.mat`).
     #[arg(long, value_name = "FILE")]
     input: PathBuf,
     /// WAV channel map, e.g. accel,angle,torque.

@@ -114,8 +114,9 @@ pub struct Args {
     /// Convolution engine: auto, fft, recursion.
     #[arg(long, value_name = "E")]
     engine: Option<Engine>,
-    /// Output recording: FILE.csv (time_s,accel_m_s2,angle_rad,torque_nm) or FILE.wav
-    /// (32-bit float, channels accel,angle,torque; angle wrapped to [0, 2π)).
+    /// Output recording: FILE.csv (time_s,accel_m_s2,angle_rad,torque_nm), FILE.wav
+    /// (32-bit float, channels accel,angle,torque; angle wrapped to [0, 2π)) or FILE.mat
+    /// (MATLAB level 5: double vectors of those names, sample_rate_hz, start_s).
     #[arg(
         long,
         value_name = "FILE",
@@ -404,7 +405,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let out = args.out.clone().unwrap_or_default();
     let format = Format::from_path(&out).ok_or_else(|| {
         CliError::usage(format!(
-            "--out {}: the file name must end in .csv or .wav",
+            "--out {}: the file name must end in .csv, .wav or .mat",
             out.display()
         ))
     })?;
@@ -433,7 +434,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
             None => "no noise".into(),
         };
         let channels = match format {
-            Format::Csv => String::new(),
+            Format::Csv | Format::Mat => String::new(),
             Format::Wav => format!(", channels {map}"),
         };
         eprintln!(

@@ -7,6 +7,7 @@
 
 pub mod heatmap;
 pub mod layout;
+pub mod mat;
 pub mod plot;
 pub mod read;
 pub mod recording;

@@ -3,10 +3,10 @@
 //!
 //! * **CSV**: one header row (`time_s`, `accel_m_s2` or `accel_<ch>_m_s2`…,
 //!   `angle_rad`, `tacho_v`, `torque_nm`; other columns are ignored), then one row
-//!   per sample. The parser works on the raw bytes without allocating per cell and
-//!   splits large files between threads at line boundaries. Numbers are decimal
-//!   (`-1.25e-3`); they are converted exactly when the mantissa has at most 15
-//!   digits (Clinger's fast path), otherwise within one unit in the last place.
+//!   per sample. The parser works on the raw bytes without allocating per cell; a file
+//!   is read in a stream of 1 MiB chunks of whole lines, parsed by one thread per core
+//!   and collected in file order (bounded channels; `parse_body`). Numbers are decimal
+//!   (`-1.25e-3`), converted correctly rounded by `fast-float2` ([`parse_number`]).
 //! * Errors name the file, the line (1-based, the header is line 1) and the column.
 //!   NaN and infinite cells are errors; the time column must be uniform (within a
 //!   quarter of a sample period) unless `--fs` overrides it.
@@ -19,6 +19,7 @@
 //!   from `time_s`, read from the WAV header or given with `--fs`) must be 1 Hz to 10 MHz,
 //!   as for the daemon's ingest.
 
+use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use super::layout::{ColumnRole, CsvLayout, detect_decimal, detect_delimiter};
@@ -78,101 +79,14 @@ enum Role {
     Ignore,
 }
 
-const POW10: [f64; 23] = [
-    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
-    1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
-];
-
 /// Parses a decimal number (surrounding blanks allowed); `None` when it is not one.
 /// NaN and infinities parse (as themselves) so that the caller can name them.
+///
+/// The conversion is `fast-float2`'s (the Eisel–Lemire algorithm with a big-integer
+/// fallback): correctly rounded for every input, mantissas of any length included.
+#[inline]
 pub fn parse_number(cell: &[u8]) -> Option<f64> {
-    let s = trim(cell);
-    let mut i = 0;
-    let n = s.len();
-    let neg = match s.first() {
-        Some(b'-') => {
-            i += 1;
-            true
-        }
-        Some(b'+') => {
-            i += 1;
-            false
-        }
-        _ => false,
-    };
-    let mut m: u64 = 0;
-    let mut digits = 0u32;
-    let mut exp: i32 = 0;
-    let mut any = false;
-    while i < n && s[i].is_ascii_digit() {
-        any = true;
-        if digits < 19 {
-            m = m * 10 + u64::from(s[i] - b'0');
-            if m != 0 {
-                digits += 1;
-            }
-        } else {
-            exp += 1;
-        }
-        i += 1;
-    }
-    if i < n && s[i] == b'.' {
-        i += 1;
-        while i < n && s[i].is_ascii_digit() {
-            any = true;
-            if digits < 19 {
-                m = m * 10 + u64::from(s[i] - b'0');
-                if m != 0 {
-                    digits += 1;
-                }
-                exp -= 1;
-            }
-            i += 1;
-        }
-    }
-    if !any {
-        return std::str::from_utf8(s).ok()?.parse().ok();
-    }
-    if i < n && (s[i] == b'e' || s[i] == b'E') {
-        i += 1;
-        let eneg = match s.get(i) {
-            Some(b'-') => {
-                i += 1;
-                true
-            }
-            Some(b'+') => {
-                i += 1;
-                false
-            }
-            _ => false,
-        };
-        let mut e: i32 = 0;
-        let start = i;
-        while i < n && s[i].is_ascii_digit() {
-            e = e.saturating_mul(10).saturating_add(i32::from(s[i] - b'0'));
-            i += 1;
-        }
-        if i == start {
-            return None;
-        }
-        exp = exp.saturating_add(if eneg { -e } else { e });
-    }
-    if i != n {
-        return None;
-    }
-    let v = if m == 0 {
-        0.0
-    } else if (-22..=22).contains(&exp) {
-        let mf = m as f64;
-        if exp >= 0 {
-            mf * POW10[exp as usize]
-        } else {
-            mf / POW10[(-exp) as usize]
-        }
-    } else {
-        return std::str::from_utf8(s).ok()?.parse().ok();
-    };
-    Some(if neg { -v } else { v })
+    fast_float2::parse::<f64, _>(trim(cell)).ok()
 }
 
 fn trim(mut s: &[u8]) -> &[u8] {
@@ -185,9 +99,9 @@ fn trim(mut s: &[u8]) -> &[u8] {
     s
 }
 
-/// A parse failure inside a chunk: byte offset of the line, column, message.
+/// A parse failure inside a chunk: the line (0-based within the chunk), column, message.
 struct ChunkError {
-    offset: usize,
+    line: usize,
     column: usize,
     message: String,
 }
@@ -205,33 +119,44 @@ struct Marks {
     decimal: u8,
 }
 
+/// The rows of one chunk: one vector per kept column (empty for the others), and the
+/// number of lines the chunk held (blank ones too), to number the lines of the next.
+struct ParsedChunk {
+    cols: Vec<Vec<f64>>,
+    lines: usize,
+}
+
 /// Parses the rows in `data` (whole lines) into one vector per column.
-/// `bounded[c]`: column `c` holds data, whose magnitude must not exceed [`MAX_ABS_VALUE`].
-fn parse_chunk(
-    data: &[u8],
-    base: usize,
-    bounded: &[bool],
-    marks: Marks,
-) -> Result<Vec<Vec<f64>>, ChunkError> {
+/// `bounded[c]`: column `c` holds data, whose magnitude must not exceed [`MAX_ABS_VALUE`],
+/// and is kept; the other columns are checked to be finite numbers and dropped.
+fn parse_chunk(data: &[u8], bounded: &[bool], marks: Marks) -> Result<ParsedChunk, ChunkError> {
     let mut buf = Vec::new();
     let ncols = bounded.len();
     // A row takes at least two bytes a cell, so this is never more than the bytes present
     // (8 bytes a value): `ncols * rows_guess * 8 <= data.len() + 8 * ncols`.
     let rows_guess = data.len() / (ncols * 8).max(1) + 1;
-    let mut cols: Vec<Vec<f64>> = (0..ncols).map(|_| Vec::with_capacity(rows_guess)).collect();
+    let mut cols: Vec<Vec<f64>> = bounded
+        .iter()
+        .map(|&keep| Vec::with_capacity(if keep { rows_guess } else { 0 }))
+        .collect();
     let mut pos = 0;
+    let mut line_no = 0;
     while pos < data.len() {
         let end = memchr::memchr(b'\n', &data[pos..]).map_or(data.len(), |e| pos + e);
         let line = &data[pos..end];
+        let err = |column: usize, message: String| ChunkError {
+            line: line_no,
+            column,
+            message,
+        };
         if !trim(line).is_empty() {
             let mut c = 0;
             for cell in line.split(|&b| b == marks.delimiter) {
                 if c >= ncols {
-                    return Err(ChunkError {
-                        offset: base + pos,
-                        column: c + 1,
-                        message: format!("more cells than the {ncols} columns of the header"),
-                    });
+                    return Err(err(
+                        c + 1,
+                        format!("more cells than the {ncols} columns of the header"),
+                    ));
                 }
                 let number = if marks.decimal == b',' {
                     with_point(cell, &mut buf);
@@ -241,48 +166,248 @@ fn parse_chunk(
                 };
                 match number {
                     Some(v) if v.is_finite() && !(bounded[c] && v.abs() > MAX_ABS_VALUE) => {
-                        cols[c].push(v)
+                        if bounded[c] {
+                            cols[c].push(v);
+                        }
                     }
                     Some(v) if v.is_finite() => {
-                        return Err(ChunkError {
-                            offset: base + pos,
-                            column: c + 1,
-                            message: format!(
+                        return Err(err(
+                            c + 1,
+                            format!(
                                 "{v:e} is larger than ±{MAX_ABS_VALUE:e}, the largest value accepted"
                             ),
-                        });
+                        ));
                     }
                     Some(v) => {
-                        return Err(ChunkError {
-                            offset: base + pos,
-                            column: c + 1,
-                            message: format!("{v} is not a finite number"),
-                        });
+                        return Err(err(c + 1, format!("{v} is not a finite number")));
                     }
                     None => {
-                        return Err(ChunkError {
-                            offset: base + pos,
-                            column: c + 1,
-                            message: format!(
-                                "`{}` is not a number",
-                                String::from_utf8_lossy(trim(cell))
-                            ),
-                        });
+                        return Err(err(
+                            c + 1,
+                            format!("`{}` is not a number", String::from_utf8_lossy(trim(cell))),
+                        ));
                     }
                 }
                 c += 1;
             }
             if c < ncols {
-                return Err(ChunkError {
-                    offset: base + pos,
-                    column: c + 1,
-                    message: format!("missing cell: the row has {c} of {ncols} cells"),
-                });
+                return Err(err(
+                    c + 1,
+                    format!("missing cell: the row has {c} of {ncols} cells"),
+                ));
             }
         }
+        line_no += 1;
         pos = end + 1;
     }
-    Ok(cols)
+    Ok(ParsedChunk {
+        cols,
+        lines: line_no,
+    })
+}
+
+/// Bytes of body the reader hands to a parser at a time (cut at the last line end).
+const CHUNK_BYTES: usize = 1 << 20;
+
+/// Chunks in flight between the reader and the parsers, and between the parsers and the
+/// collector: what the streaming parse holds in memory beyond the columns.
+const CHUNKS_IN_FLIGHT: usize = 4;
+
+/// A chunk of whole lines, numbered from 0 in file order.
+type Chunk = (usize, Vec<u8>);
+
+/// Reads `src` in chunks of whole lines (the last may lack its line end); `None` at the end.
+struct ChunkReader<R> {
+    src: R,
+    carry: Vec<u8>,
+    next: usize,
+    done: bool,
+}
+
+impl<R: std::io::Read> ChunkReader<R> {
+    fn new(src: R) -> Self {
+        Self {
+            src,
+            carry: Vec::new(),
+            next: 0,
+            done: false,
+        }
+    }
+
+    /// The next chunk, in `buf` (a recycled buffer, cleared here).
+    fn next_chunk(&mut self, mut buf: Vec<u8>) -> std::io::Result<Option<Chunk>> {
+        if self.done {
+            return Ok(None);
+        }
+        buf.clear();
+        buf.append(&mut self.carry);
+        // `read_to_end` on a `take` fills the buffer without zeroing it first.
+        let n = (&mut self.src)
+            .take(CHUNK_BYTES as u64)
+            .read_to_end(&mut buf)?;
+        if n < CHUNK_BYTES {
+            self.done = true;
+        }
+        if !self.done {
+            // Keep the partial last line for the next chunk.
+            match memchr::memrchr(b'\n', &buf) {
+                Some(i) => self.carry.extend_from_slice(&buf[i + 1..]),
+                None => {
+                    // A line longer than a chunk: read on until its end.
+                    self.carry = std::mem::take(&mut buf);
+                    return self.next_chunk(Vec::new());
+                }
+            }
+            let keep = buf.len() - self.carry.len();
+            buf.truncate(keep);
+        }
+        if buf.is_empty() && self.done {
+            return Ok(None);
+        }
+        let i = self.next;
+        self.next += 1;
+        Ok(Some((i, buf)))
+    }
+}
+
+/// Why the streaming parse stopped.
+enum BodyError {
+    Io(std::io::Error),
+    /// A bad cell: the line (0-based from the first body line), column, message.
+    Cell(ChunkError),
+}
+
+/// Parses the body rows from `src`: a reader thread cuts it into chunks of whole lines,
+/// parser threads (as many as there are cores) turn chunks into columns, and this thread
+/// appends them in file order; the channels between them are bounded, and the read
+/// buffers go back to the reader. `size_hint` (bytes) sizes the columns once.
+fn parse_body<R: std::io::Read + Send>(
+    src: R,
+    size_hint: usize,
+    bounded: &[bool],
+    marks: Marks,
+) -> Result<Vec<Vec<f64>>, BodyError> {
+    use std::sync::mpsc::{TryRecvError, sync_channel};
+    use std::sync::{Arc, Mutex};
+    let ncols = bounded.len();
+    let mut reader = ChunkReader::new(src);
+    let mut cols: Vec<Vec<f64>> = vec![Vec::new(); ncols];
+    let mut lines = 0usize;
+    let append = |part: ParsedChunk, cols: &mut Vec<Vec<f64>>, lines: &mut usize| {
+        for (c, mut v) in cols.iter_mut().zip(part.cols) {
+            if c.is_empty() && c.capacity() < v.len() {
+                *c = v;
+            } else {
+                c.append(&mut v);
+            }
+        }
+        *lines += part.lines;
+    };
+    let first = reader.next_chunk(Vec::new()).map_err(BodyError::Io)?;
+    let Some((_, first)) = first else {
+        return Ok(cols);
+    };
+    let first_part = parse_chunk(&first, bounded, marks).map_err(BodyError::Cell)?;
+    if reader.done {
+        // A small file: one chunk, no thread to start.
+        append(first_part, &mut cols, &mut lines);
+        return Ok(cols);
+    }
+    // Size the columns from the first chunk's rows per byte (at most the bytes present allow).
+    let rows = first_part
+        .cols
+        .iter()
+        .map(Vec::len)
+        .max()
+        .unwrap_or(0)
+        .max(1);
+    let estimate =
+        (size_hint as f64 / first.len().max(1) as f64 * rows as f64 * 1.01) as usize + 16;
+    let cap = estimate.min(size_hint / (2 * ncols).max(1) + 16);
+    for (c, &keep) in cols.iter_mut().zip(bounded) {
+        if keep {
+            c.reserve_exact(cap);
+        }
+    }
+    append(first_part, &mut cols, &mut lines);
+    let workers = std::thread::available_parallelism().map_or(1, |n| n.get().min(8));
+    let (chunk_tx, chunk_rx) = sync_channel::<Chunk>(CHUNKS_IN_FLIGHT);
+    let (part_tx, part_rx) =
+        sync_channel::<(usize, Result<ParsedChunk, ChunkError>)>(CHUNKS_IN_FLIGHT);
+    let (recycle_tx, recycle_rx) = sync_channel::<Vec<u8>>(CHUNKS_IN_FLIGHT + workers + 1);
+    let _ = recycle_tx.send(first);
+    let chunk_rx = Arc::new(Mutex::new(chunk_rx));
+    std::thread::scope(|s| {
+        let read = s.spawn(move || -> std::io::Result<usize> {
+            loop {
+                let buf = match recycle_rx.try_recv() {
+                    Ok(b) => b,
+                    Err(TryRecvError::Empty | TryRecvError::Disconnected) => Vec::new(),
+                };
+                match reader.next_chunk(buf)? {
+                    // A closed channel: the collector stopped at an error.
+                    Some(chunk) => {
+                        if chunk_tx.send(chunk).is_err() {
+                            return Ok(reader.next);
+                        }
+                    }
+                    None => return Ok(reader.next),
+                }
+            }
+        });
+        for _ in 0..workers {
+            let (chunk_rx, part_tx, recycle_tx) =
+                (Arc::clone(&chunk_rx), part_tx.clone(), recycle_tx.clone());
+            s.spawn(move || {
+                loop {
+                    // The lock is held only to take the next chunk.
+                    let next = chunk_rx.lock().map(|rx| rx.recv());
+                    let Ok(Ok((i, buf))) = next else { return };
+                    let part = parse_chunk(&buf, bounded, marks);
+                    let _ = recycle_tx.try_send(buf);
+                    if part_tx.send((i, part)).is_err() {
+                        return;
+                    }
+                }
+            });
+        }
+        drop(part_tx);
+        drop(recycle_tx);
+        // Collect in file order; chunks that come early wait here (at most those in flight).
+        let mut waiting = std::collections::BTreeMap::new();
+        let mut want = 1usize;
+        let mut failed = None;
+        for (i, part) in part_rx.iter() {
+            waiting.insert(i, part);
+            while let Some(part) = waiting.remove(&want) {
+                match part {
+                    Ok(p) => append(p, &mut cols, &mut lines),
+                    Err(mut e) => {
+                        e.line += lines;
+                        failed = Some(BodyError::Cell(e));
+                        break;
+                    }
+                }
+                want += 1;
+            }
+            if failed.is_some() {
+                break;
+            }
+        }
+        // Dropping the receiver ends the parsers, whose end ends the reader.
+        drop(part_rx);
+        let read = read
+            .join()
+            .unwrap_or_else(|_| Err(std::io::Error::other("the CSV reader thread failed")));
+        match (failed, read) {
+            (Some(e), _) => Err(e),
+            (None, Err(e)) => Err(BodyError::Io(e)),
+            (None, Ok(chunks)) if chunks == want => Ok(cols),
+            (None, Ok(_)) => Err(BodyError::Io(std::io::Error::other(
+                "a CSV parser thread failed",
+            ))),
+        }
+    })
 }
 
 /// Reads a CSV recording. `fs` overrides the sample rate (then `time_s` may be absent).
@@ -301,11 +426,27 @@ pub fn read_csv_with(
         value: String::new(),
         message,
     })?;
-    let data = std::fs::read(path).map_err(|source| ReadError::Io {
+    let io = |source| ReadError::Io {
         path: path.to_owned(),
         source,
-    })?;
-    parse_csv_with(&data, path, fs, layout)
+    };
+    let mut file = std::fs::File::open(path).map_err(io)?;
+    let size = file.metadata().map_or(0, |m| m.len() as usize);
+    // The head: enough for the header and the first row (their marks are detected there).
+    let mut head = Vec::new();
+    let mut limit = 64 << 10;
+    loop {
+        (&mut file)
+            .take((limit - head.len()) as u64)
+            .read_to_end(&mut head)
+            .map_err(io)?;
+        let rows = memchr::memchr_iter(b'\n', &head).take(2).count();
+        if rows == 2 || head.len() < limit {
+            break;
+        }
+        limit *= 2;
+    }
+    parse_csv_stream(&head, file, size, path, fs, layout)
 }
 
 /// Parses CSV bytes (see [`read_csv`]); `path` only names the source in errors.
@@ -346,6 +487,20 @@ fn header_name(cell: &str) -> String {
 /// Parses CSV bytes of the given layout (see [`read_csv_with`]).
 pub fn parse_csv_with(
     data: &[u8],
+    path: &Path,
+    fs: Option<f64>,
+    layout: &CsvLayout,
+) -> Result<Recording, ReadError> {
+    parse_csv_stream(data, std::io::empty(), data.len(), path, fs, layout)
+}
+
+/// Parses a CSV whose first bytes are `data` (the header and, for the detection of the
+/// decimal mark, the first row) and whose other bytes come from `rest`; `size` is the
+/// whole file's length (it sizes the columns).
+fn parse_csv_stream<R: std::io::Read + Send>(
+    data: &[u8],
+    rest: R,
+    size: usize,
     path: &Path,
     fs: Option<f64>,
     layout: &CsvLayout,
@@ -446,89 +601,34 @@ pub fn parse_csv_with(
         });
     }
     let body_start = (header_end + 1).min(data.len());
-    let body = &data[body_start..];
-    // Split the body between threads at line boundaries.
-    let threads = if body.len() > 4 << 20 {
-        std::thread::available_parallelism().map_or(1, |n| n.get().min(4))
-    } else {
-        1
-    };
-    let mut bounds = vec![0usize];
-    for t in 1..threads {
-        let guess = body.len() * t / threads;
-        let cut = memchr::memchr(b'\n', &body[guess..]).map_or(body.len(), |e| guess + e + 1);
-        if cut > *bounds.last().unwrap_or(&0) {
-            bounds.push(cut);
-        }
-    }
-    bounds.push(body.len());
-    bounds.dedup();
     let ncols = names.len();
     let bounded: Vec<bool> = roles.iter().map(|r| *r != Role::Ignore).collect();
-    let bounded = &bounded;
-    let results: Vec<Result<Vec<Vec<f64>>, ChunkError>> = if threads == 1 {
-        // A small file: no thread to start.
-        vec![parse_chunk(body, 0, bounded, marks)]
-    } else {
-        std::thread::scope(|s| {
-            let handles: Vec<_> = bounds
-                .windows(2)
-                .map(|w| {
-                    let (a, b) = (w[0], w[1]);
-                    s.spawn(move || parse_chunk(&body[a..b], a, bounded, marks))
-                })
-                .collect();
-            handles
-                .into_iter()
-                .map(|h| {
-                    h.join().unwrap_or_else(|_| {
-                        Err(ChunkError {
-                            offset: 0,
-                            column: 0,
-                            message: "parser thread failed".into(),
-                        })
-                    })
-                })
-                .collect()
-        })
-    };
-    let mut cols: Vec<Vec<f64>> = vec![Vec::new(); ncols];
-    for r in results {
-        match r {
-            Ok(part) => {
-                for (c, mut v) in cols.iter_mut().zip(part) {
-                    if c.is_empty() {
-                        *c = v;
-                    } else {
-                        c.append(&mut v);
-                    }
-                }
-            }
-            Err(e) => {
-                let line = 2 + body[..e.offset.min(body.len())]
-                    .iter()
-                    .filter(|&&b| b == b'\n')
-                    .count();
-                let name = names
-                    .get(e.column.wrapping_sub(1))
-                    .cloned()
-                    .unwrap_or_default();
-                return Err(ReadError::Cell {
-                    path: p(),
-                    line,
-                    column: e.column,
-                    name,
-                    message: e.message,
-                });
-            }
-        }
-    }
+    let body = std::io::Read::chain(&data[body_start..], rest);
+    let mut cols = parse_body(body, size, &bounded, marks).map_err(|e| match e {
+        BodyError::Io(source) => ReadError::Io { path: p(), source },
+        BodyError::Cell(e) => ReadError::Cell {
+            path: p(),
+            line: e.line + 2,
+            column: e.column,
+            name: names
+                .get(e.column.wrapping_sub(1))
+                .cloned()
+                .unwrap_or_default(),
+            message: e.message,
+        },
+    })?;
+    debug_assert_eq!(cols.len(), ncols);
     for (c, &f) in cols.iter_mut().zip(&factors) {
         if f != 1.0 {
             c.iter_mut().for_each(|v| *v *= f);
         }
     }
-    let n = cols.first().map_or(0, Vec::len);
+    // Rows: the length of a kept column (ignored ones are not kept).
+    let n = cols
+        .iter()
+        .zip(&bounded)
+        .find(|(_, keep)| **keep)
+        .map_or(0, |(c, _)| c.len());
     if n == 0 {
         return Err(ReadError::Format {
             path: p(),
@@ -543,53 +643,41 @@ pub fn parse_csv_with(
         Some(f) => f,
         None => {
             let t = time.as_deref().unwrap_or(&[]);
-            if n < 2 {
-                return Err(ReadError::Format {
-                    path: p(),
-                    message: "one row only: the sample rate cannot be derived (give --fs)".into(),
-                });
-            }
-            let span = t[n - 1] - t[0];
-            if span.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
-                return Err(ReadError::Cell {
-                    path: p(),
-                    line: n + 1,
-                    column: col(Role::Time).map_or(0, |c| c + 1),
-                    name: time_name.clone(),
-                    message: format!("time does not increase ({} → {})", t[0], t[n - 1]),
-                });
-            }
-            let fs = (n - 1) as f64 / span;
             let time_col = col(Role::Time).map_or(0, |c| c + 1);
-            if !rate_ok(fs) {
-                return Err(ReadError::Format {
-                    path: p(),
-                    message: format!(
-                        "column {time_col} (`{time_name}`) goes from {} s to {} s in {n} rows: a \
-                         sample rate of {} Hz; allowed {MIN_SAMPLE_RATE_HZ} Hz to \
-                         {MAX_SAMPLE_RATE_HZ} Hz (or give the true rate with --fs)",
-                        num(t[0]),
-                        num(t[n - 1]),
-                        num(fs)
-                    ),
-                });
-            }
-            let dt = 1.0 / fs;
-            for (i, &ti) in t.iter().enumerate() {
-                let expect = t[0] + i as f64 * dt;
-                if (ti - expect).abs() > 0.25 * dt {
+            match uniform_rate(t) {
+                Ok(fs) => fs,
+                Err(TimeFault::TooShort) => {
+                    return Err(ReadError::Format {
+                        path: p(),
+                        message: "one row only: the sample rate cannot be derived (give --fs)"
+                            .into(),
+                    });
+                }
+                Err(TimeFault::NotIncreasing { first, last }) => {
                     return Err(ReadError::Cell {
                         path: p(),
-                        line: i + 2,
-                        column: col(Role::Time).map_or(0, |c| c + 1),
+                        line: n + 1,
+                        column: time_col,
                         name: time_name.clone(),
-                        message: format!(
-                            "non-uniform time: {ti} s where uniform sampling at {fs:.6} Hz puts {expect} s"
-                        ),
+                        message: format!("time does not increase ({first} → {last})"),
+                    });
+                }
+                Err(TimeFault::Rate { message }) => {
+                    return Err(ReadError::Format {
+                        path: p(),
+                        message: format!("column {time_col} (`{time_name}`) {message}"),
+                    });
+                }
+                Err(TimeFault::NonUniform { index, message }) => {
+                    return Err(ReadError::Cell {
+                        path: p(),
+                        line: index + 2,
+                        column: time_col,
+                        name: time_name.clone(),
+                        message,
                     });
                 }
             }
-            fs
         }
     };
     let mut accel: Vec<AccelChannel> = accel_names
@@ -613,6 +701,61 @@ pub fn parse_csv_with(
         tacho_v: take(Role::Tacho),
         torque_nm: take(Role::Torque),
     })
+}
+
+/// Why a time column gives no sample rate ([`uniform_rate`]).
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) enum TimeFault {
+    /// Fewer than two samples.
+    TooShort,
+    /// The last time is not after the first.
+    NotIncreasing { first: f64, last: f64 },
+    /// The rate is outside 1 Hz to 10 MHz; `message` starts with "goes from".
+    Rate { message: String },
+    /// Sample `index` (0-based) is off the uniform grid by more than a quarter period.
+    NonUniform { index: usize, message: String },
+}
+
+/// The sample rate of a uniformly sampled time vector [Hz]: (n − 1) / span, every sample
+/// within a quarter of a period of the uniform grid from the first (CSV and MAT readers).
+pub(crate) fn uniform_rate(t: &[f64]) -> Result<f64, TimeFault> {
+    let n = t.len();
+    if n < 2 {
+        return Err(TimeFault::TooShort);
+    }
+    let span = t[n - 1] - t[0];
+    if span.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
+        return Err(TimeFault::NotIncreasing {
+            first: t[0],
+            last: t[n - 1],
+        });
+    }
+    let fs = (n - 1) as f64 / span;
+    if !rate_ok(fs) {
+        return Err(TimeFault::Rate {
+            message: format!(
+                "goes from {} s to {} s in {n} rows: a sample rate of {} Hz; allowed \
+                 {MIN_SAMPLE_RATE_HZ} Hz to {MAX_SAMPLE_RATE_HZ} Hz (or give the true rate \
+                 with --fs)",
+                num(t[0]),
+                num(t[n - 1]),
+                num(fs)
+            ),
+        });
+    }
+    let dt = 1.0 / fs;
+    for (i, &ti) in t.iter().enumerate() {
+        let expect = t[0] + i as f64 * dt;
+        if (ti - expect).abs() > 0.25 * dt {
+            return Err(TimeFault::NonUniform {
+                index: i,
+                message: format!(
+                    "non-uniform time: {ti} s where uniform sampling at {fs:.6} Hz puts {expect} s"
+                ),
+            });
+        }
+    }
+    Ok(fs)
 }
 
 /// Reads a WAV recording; `channels` names each WAV channel (see the module docs), or
@@ -647,7 +790,7 @@ fn num(v: f64) -> String {
     }
 }
 
-fn rate_ok(fs: f64) -> bool {
+pub(crate) fn rate_ok(fs: f64) -> bool {
     fs.is_finite() && (MIN_SAMPLE_RATE_HZ..=MAX_SAMPLE_RATE_HZ).contains(&fs)
 }
 
@@ -965,7 +1108,7 @@ pub fn parse_wav(
 }
 
 /// `--fs`, when given, must be a sample rate the readers accept (1 Hz to 10 MHz).
-fn check_fs_flag(fs: Option<f64>) -> Result<(), ReadError> {
+pub(crate) fn check_fs_flag(fs: Option<f64>) -> Result<(), ReadError> {
     match fs {
         Some(f) if !rate_ok(f) => Err(ReadError::Flag {
             flag: "--fs",
@@ -978,7 +1121,8 @@ fn check_fs_flag(fs: Option<f64>) -> Result<(), ReadError> {
     }
 }
 
-/// Reads a recording by extension: `.wav` or CSV otherwise. `fs` overrides the sample
+/// Reads a recording by extension: `.wav`, `.mat` (MATLAB level 5, [`super::mat`]) or CSV
+/// otherwise. `fs` overrides the sample
 /// rate; `channels` names the WAV channels (default: the names the file gives).
 pub fn read_recording(
     path: &Path,
@@ -1013,6 +1157,24 @@ pub fn read_recording_with(
             ),
         });
     }
+    let is_mat = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("mat"));
+    if is_mat {
+        if channels.is_some() {
+            return Err(ReadError::Flag {
+                flag: "--channels",
+                value: String::new(),
+                message: format!(
+                    "{}: --channels is for WAV files; a MAT-file's variables are named with \
+                     --column ROLE=NAME",
+                    path.display()
+                ),
+            });
+        }
+        return super::mat::read_mat(path, fs, layout);
+    }
     if is_wav {
         let mut r = read_wav(path, channels)?;
         if let Some(f) = fs {
@@ -1027,6 +1189,103 @@ pub fn read_recording_with(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    const POW10: [f64; 23] = [
+        1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
+        1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
+    ];
+
+    /// The hand-written parser cyclomon had before `fast-float2` (Clinger's fast path,
+    /// else the standard library): the oracle the new one is compared with.
+    fn old_parse_number(cell: &[u8]) -> Option<f64> {
+        let s = trim(cell);
+        let mut i = 0;
+        let n = s.len();
+        let neg = match s.first() {
+            Some(b'-') => {
+                i += 1;
+                true
+            }
+            Some(b'+') => {
+                i += 1;
+                false
+            }
+            _ => false,
+        };
+        let mut m: u64 = 0;
+        let mut digits = 0u32;
+        let mut exp: i32 = 0;
+        let mut any = false;
+        while i < n && s[i].is_ascii_digit() {
+            any = true;
+            if digits < 19 {
+                m = m * 10 + u64::from(s[i] - b'0');
+                if m != 0 {
+                    digits += 1;
+                }
+            } else {
+                exp += 1;
+            }
+            i += 1;
+        }
+        if i < n && s[i] == b'.' {
+            i += 1;
+            while i < n && s[i].is_ascii_digit() {
+                any = true;
+                if digits < 19 {
+                    m = m * 10 + u64::from(s[i] - b'0');
+                    if m != 0 {
+                        digits += 1;
+                    }
+                    exp -= 1;
+                }
+                i += 1;
+            }
+        }
+        if !any {
+            return std::str::from_utf8(s).ok()?.parse().ok();
+        }
+        if i < n && (s[i] == b'e' || s[i] == b'E') {
+            i += 1;
+            let eneg = match s.get(i) {
+                Some(b'-') => {
+                    i += 1;
+                    true
+                }
+                Some(b'+') => {
+                    i += 1;
+                    false
+                }
+                _ => false,
+            };
+            let mut e: i32 = 0;
+            let start = i;
+            while i < n && s[i].is_ascii_digit() {
+                e = e.saturating_mul(10).saturating_add(i32::from(s[i] - b'0'));
+                i += 1;
+            }
+            if i == start {
+                return None;
+            }
+            exp = exp.saturating_add(if eneg { -e } else { e });
+        }
+        if i != n {
+            return None;
+        }
+        let v = if m == 0 {
+            0.0
+        } else if (-22..=22).contains(&exp) {
+            let mf = m as f64;
+            if exp >= 0 {
+                mf * POW10[exp as usize]
+            } else {
+                mf / POW10[(-exp) as usize]
+            }
+        } else {
+            return std::str::from_utf8(s).ok()?.parse().ok();
+        };
+        Some(if neg { -v } else { v })
+    }
 
     #[test]
     fn numbers() {
@@ -1047,6 +1306,132 @@ mod tests {
             assert!(parse_number(s.as_bytes()).is_none(), "{s}");
         }
         assert!(parse_number(b"NaN").unwrap().is_nan());
+    }
+
+    /// Units in the last place between two finite doubles of one sign.
+    fn ulps(a: f64, b: f64) -> u64 {
+        (a.to_bits() as i64 - b.to_bits() as i64).unsigned_abs()
+    }
+
+    #[test]
+    fn the_new_parser_agrees_with_the_old_and_is_correctly_rounded() {
+        use rand::{Rng, SeedableRng};
+        let tricky = [
+            "0",
+            "-0",
+            "+0",
+            "1",
+            "-1",
+            "+2.5",
+            " 7 ",
+            "\t-3.25\r",
+            "1e5",
+            "1E+5",
+            "1e-5",
+            "-2.5e-3",
+            "3.",
+            ".5",
+            "-.5",
+            "0.1",
+            "0.3",
+            "1e22",
+            "1e23",
+            "1e-22",
+            "1e-23",
+            "9007199254740993",
+            "0.12345678901234568",
+            "123456789012345678901234567890",
+            "0.000000000000000000000000000001234567890123456789",
+            "1.7976931348623157e308",
+            "2.2250738585072014e-308",
+            "4.9e-324",
+            "1e-400",
+            "1e400",
+            "-1e400",
+            "00012.5000",
+            "6.02214076e23",
+            "1.000000000000000000000000000000001",
+            "2.00000000000000011102230246251565404236316680908203125",
+            "-9.87654321987654321e-200",
+        ];
+        for t in tricky {
+            let exact: f64 = t.trim().parse().unwrap();
+            let new = parse_number(t.as_bytes()).unwrap();
+            let old = old_parse_number(t.as_bytes()).unwrap();
+            assert_eq!(
+                new.to_bits(),
+                exact.to_bits(),
+                "{t}: new {new:e}, exact {exact:e}"
+            );
+            assert!(ulps(old, new) <= 1, "{t}: old {old:e}, new {new:e}");
+        }
+        // Not numbers, for both.
+        for t in [
+            "", " ", "abc", "1.2.3", "1e", "1e+", "--1", "+-1", "1,2", "0x10", "1_000", "1 2",
+            "e5", ".",
+        ] {
+            assert!(parse_number(t.as_bytes()).is_none(), "new parsed `{t}`");
+            assert!(old_parse_number(t.as_bytes()).is_none(), "old parsed `{t}`");
+        }
+        // NaN and infinities parse as themselves, for the caller to refuse.
+        for t in ["NaN", "nan", "inf", "-inf", "+inf", "infinity", "-Infinity"] {
+            let new = parse_number(t.as_bytes()).unwrap();
+            let old = old_parse_number(t.as_bytes()).unwrap();
+            assert!(!new.is_finite() && !old.is_finite(), "{t}");
+            assert_eq!(new.is_nan(), old.is_nan(), "{t}");
+        }
+        // What `simulate` writes (ryu's shortest form) and long random decimals, seeded.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(14);
+        let mut fmt = ryu::Buffer::new();
+        for _ in 0..200_000 {
+            let v: f64 = rng.random::<f64>()
+                * 10f64.powi(rng.random_range(-30..30))
+                * if rng.random::<bool>() { -1.0 } else { 1.0 };
+            for t in [
+                fmt.format_finite(v).to_string(),
+                format!("{v:.25e}"),
+                format!("{v:.12}"),
+            ] {
+                let exact: f64 = t.parse().unwrap();
+                let new = parse_number(t.as_bytes()).unwrap();
+                assert_eq!(new.to_bits(), exact.to_bits(), "{t}");
+                let old = old_parse_number(t.as_bytes()).unwrap();
+                assert!(ulps(old, new) <= 1, "{t}: old {old:e}, new {new:e}");
+            }
+        }
+    }
+
+    #[test]
+    fn decimal_commas_read_as_their_points() {
+        let point =
+            "time_s;accel_m_s2\n0;-1.5e-3\n0.001;2.25\n0.002;+.5\n0.003;123456789.123456789\n";
+        let comma = point.replace('.', ",");
+        let a = parse_csv(point.as_bytes(), Path::new("p.csv"), None).unwrap();
+        let b = parse_csv(comma.as_bytes(), Path::new("c.csv"), None).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(b.accel[0].values, [-1.5e-3, 2.25, 0.5, 123456789.123456789]);
+        let e = parse_csv(
+            "time_s;accel_m_s2\n0,0;1\n0,001;inf\n".as_bytes(),
+            Path::new("c.csv"),
+            None,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("line 3, column 2") && e.contains("not a finite number"),
+            "{e}"
+        );
+        let e = parse_csv(
+            "time_s;accel_m_s2\n0,0;1\n0,001;NaN\n".as_bytes(),
+            Path::new("c.csv"),
+            None,
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("line 3, column 2") && e.contains("NaN is not a finite number"),
+            "{e}"
+        );
     }
 
     fn parse(s: &str) -> Result<Recording, ReadError> {

@@ -47,15 +47,18 @@ impl Classify for WriteError {
 pub enum Format {
     Csv,
     Wav,
+    /// MATLAB MAT-file, level 5 ([`super::mat`]).
+    Mat,
 }
 
 impl Format {
-    /// From a file name's extension (`.csv`, `.wav`, any case).
+    /// From a file name's extension (`.csv`, `.wav`, `.mat`, any case).
     pub fn from_path(path: &Path) -> Option<Self> {
         let ext = path.extension()?.to_str()?.to_ascii_lowercase();
         match ext.as_str() {
             "csv" => Some(Self::Csv),
             "wav" => Some(Self::Wav),
+            "mat" => Some(Self::Mat),
             _ => None,
         }
     }
@@ -251,14 +254,36 @@ pub fn write_wav_to<W: Write>(rec: &Recording, mut out: W) -> Result<(), WavWrit
     Ok(())
 }
 
-/// Writes CSV or WAV, chosen by the file name's extension.
+/// Writes the MAT-file form ([`super::mat::write_mat_to`]).
+pub fn write_mat(rec: &Recording, path: &Path) -> Result<(), WriteError> {
+    let file = std::fs::File::create(path).map_err(|source| WriteError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    super::mat::write_mat_to(rec, std::io::BufWriter::with_capacity(1 << 20, file)).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::InvalidInput {
+            WriteError::Format {
+                path: path.to_owned(),
+                message: e.to_string(),
+            }
+        } else {
+            WriteError::Io {
+                path: path.to_owned(),
+                source: e,
+            }
+        }
+    })
+}
+
+/// Writes CSV, WAV or MAT, chosen by the file name's extension.
 pub fn write_recording(rec: &Recording, path: &Path) -> Result<(), WriteError> {
     match Format::from_path(path) {
         Some(Format::Csv) => write_csv(rec, path),
         Some(Format::Wav) => write_wav(rec, path),
+        Some(Format::Mat) => write_mat(rec, path),
         None => Err(WriteError::Format {
             path: path.to_owned(),
-            message: "unknown output format: the name must end in .csv or .wav".into(),
+            message: "unknown output format: the name must end in .csv, .wav or .mat".into(),
         }),
     }
 }
@@ -360,7 +385,7 @@ mod tests {
         assert_eq!(v[6], 3.0);
         assert!((f64::from(v[7]) - (7.0 - TAU)).abs() < 1e-6);
         let bad = write_recording(&rec(), &dir.path().join("r.txt")).unwrap_err();
-        assert!(bad.to_string().contains(".csv or .wav"));
+        assert!(bad.to_string().contains(".csv, .wav or .mat"));
         let mut odd = rec();
         odd.sample_rate_hz = 2.5;
         let e = write_wav(&odd, &p).unwrap_err();
