@@ -253,6 +253,7 @@ fn decode(ty: u32, b: &[u8], e: Endian) -> f64 {
 
 /// The head of a `miMATRIX`'s contents: flags, dimensions, name; and the offset of what
 /// follows the name (the real part of a numeric array).
+#[allow(clippy::type_complexity)]
 fn matrix_head(m: &[u8], e: Endian) -> Result<(u8, bool, bool, Vec<usize>, String, usize), String> {
     if m.is_empty() {
         // An empty miMATRIX (MATLAB writes one for an empty cell element).
@@ -348,7 +349,7 @@ fn variables<'a>(
     let mut pos = 128;
     while data.len() - pos >= 8 {
         let ty = e.u32(&data[pos..]);
-        let el = element(data, pos, e, ty != MI_COMPRESSED).map_err(|m| fmt(m))?;
+        let el = element(data, pos, e, ty != MI_COMPRESSED).map_err(fmt)?;
         let at = pos;
         pos = el.next.min(data.len());
         let (body, head) = match el.ty {
@@ -359,7 +360,7 @@ fn variables<'a>(
                 let mut scratch = Vec::new();
                 let head = inflate(el.data, HEAD_BYTES, &mut scratch)
                     .map_err(|m| fmt(format!("the compressed element at byte {at}: {m}")))?;
-                if head.len() < 8 || e.u32(&head) != MI_MATRIX {
+                if head.len() < 8 || e.u32(head) != MI_MATRIX {
                     continue;
                 }
                 (

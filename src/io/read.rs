@@ -287,7 +287,7 @@ fn parse_body<R: std::io::Read + Send>(
     bounded: &[bool],
     marks: Marks,
 ) -> Result<Vec<Vec<f64>>, BodyError> {
-    use std::sync::mpsc::{TryRecvError, sync_channel};
+    use std::sync::mpsc::sync_channel;
     use std::sync::{Arc, Mutex};
     let ncols = bounded.len();
     let mut reader = ChunkReader::new(src);
@@ -340,10 +340,7 @@ fn parse_body<R: std::io::Read + Send>(
     std::thread::scope(|s| {
         let read = s.spawn(move || -> std::io::Result<usize> {
             loop {
-                let buf = match recycle_rx.try_recv() {
-                    Ok(b) => b,
-                    Err(TryRecvError::Empty | TryRecvError::Disconnected) => Vec::new(),
-                };
+                let buf: Vec<u8> = recycle_rx.try_recv().unwrap_or_default();
                 match reader.next_chunk(buf)? {
                     // A closed channel: the collector stopped at an error.
                     Some(chunk) => {
@@ -1409,7 +1406,10 @@ mod tests {
         let a = parse_csv(point.as_bytes(), Path::new("p.csv"), None).unwrap();
         let b = parse_csv(comma.as_bytes(), Path::new("c.csv"), None).unwrap();
         assert_eq!(a, b);
-        assert_eq!(b.accel[0].values, [-1.5e-3, 2.25, 0.5, 123456789.123456789]);
+        assert_eq!(
+            b.accel[0].values,
+            [-1.5e-3, 2.25, 0.5, 123_456_789.123_456_79]
+        );
         let e = parse_csv(
             "time_s;accel_m_s2\n0,0;1\n0,001;inf\n".as_bytes(),
             Path::new("c.csv"),
