@@ -32,6 +32,9 @@ use cyclomon::dsp::ordermap::{OrderMap, OrderMapRow};
 use cyclomon::dsp::peaks::largest_peaks;
 use cyclomon::dsp::spectrum::{Averaging, SpectrumAverager};
 use cyclomon::dsp::tacho::{angle_from_pulses, pulse_times, smooth_count_angle};
+use cyclomon::dsp::tacholess::{
+    DEFAULT_TOLERANCE, TacholessEstimate, TacholessSettings, estimate_angle,
+};
 use cyclomon::dsp::tracker::SpeedStats;
 use cyclomon::dsp::window::{Window, WindowKind};
 use cyclomon::error::CliError;
@@ -114,6 +117,40 @@ pub struct Args {
         value_parser = flags::real(Included(1.0), Unbounded)
     )]
     counts_per_rev: Option<f64>,
+    /// No encoder or tacho: estimate the shaft angle from the vibration itself, by
+    /// tracking the line at `--ref-order` of a shaft turning near `--speed-hint`
+    /// (docs/order-analysis.md, Tacholess). Any angle or tacho column is then ignored.
+    #[arg(long, requires = "speed_hint")]
+    tacholess: bool,
+    /// With --tacholess: the input shaft's approximate speed [Hz] (within
+    /// --speed-tolerance of the truth).
+    #[arg(
+        long,
+        requires = "tacholess",
+        allow_negative_numbers = true,
+        value_name = "HZ",
+        value_parser = flags::real(Excluded(0.0), Unbounded)
+    )]
+    speed_hint: Option<f64>,
+    /// With --tacholess: the order of the tracked line (events per input revolution);
+    /// default: the drive's mesh order (its number of housing pins).
+    #[arg(
+        long,
+        requires = "tacholess",
+        allow_negative_numbers = true,
+        value_name = "N",
+        value_parser = flags::real(Excluded(0.0), Unbounded)
+    )]
+    ref_order: Option<f64>,
+    /// With --tacholess: the search band around the hint, as a fraction (default 0.2).
+    #[arg(
+        long,
+        requires = "tacholess",
+        allow_negative_numbers = true,
+        value_name = "X",
+        value_parser = flags::real(Excluded(0.0), Excluded(0.9))
+    )]
+    speed_tolerance: Option<f64>,
     /// WAV channel map, e.g. `accel,angle` (names: accel, accel_<ch>, angle, tacho, torque, -).
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
     channels: Option<Vec<String>>,
@@ -220,6 +257,10 @@ pub struct Args {
     /// Write the frequency spectrum as PNG.
     #[arg(long, value_name = "PNG")]
     frequency: Option<PathBuf>,
+    /// Write the input-shaft speed against time as PNG (for --tacholess, with its
+    /// uncertainty band).
+    #[arg(long, value_name = "PNG")]
+    speed_png: Option<PathBuf>,
 }
 
 /// Reduces a spectrum to at most `max_points` (keeping the largest value of each
@@ -323,8 +364,11 @@ pub(crate) struct Feed {
     pub(crate) samples: usize,
     pub(crate) speed: (f64, f64, f64),
     pub(crate) source: &'static str,
+    /// The tacholess estimate the angle came from (with `--tacholess`).
+    pub(crate) tacholess: Option<(TacholessSettings, TacholessEstimate)>,
 }
 
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn prepare(
     input_path: &Path,
     tacho_ppr: Option<u32>,
@@ -333,11 +377,26 @@ pub(crate) fn prepare(
     rec: &Recording,
     accel: &AccelChannel,
     torque_stream: bool,
+    tacholess: Option<TacholessSettings>,
 ) -> Result<Feed, CliError> {
     let fs = rec.sample_rate_hz;
     let input = input_path.display();
-    let use_tacho = tacho_ppr.is_some() || rec.angle_rad.is_none();
-    let (first, angle, is_encoder, source) = if use_tacho {
+    let use_tacho = tacholess.is_none() && (tacho_ppr.is_some() || rec.angle_rad.is_none());
+    let mut estimate = None;
+    let (first, angle, is_encoder, source) = if let Some(t) = tacholess {
+        let e = estimate_angle(&accel.values, fs, &t).map_err(|e| {
+            CliError::data(format!(
+                "{input}: --tacholess on column `{}`: {e}",
+                accel.column_name()
+            ))
+        })?;
+        for w in &e.warnings {
+            eprintln!("cyclomon analyze: warning: {input}: --tacholess: {w}");
+        }
+        let angle = e.angle_rad.clone();
+        estimate = Some((t, e));
+        (0, angle, true, "tacholess")
+    } else if use_tacho {
         let tacho = rec.tacho_v.as_deref().ok_or_else(|| {
             CliError::data(format!(
                 "{input}: no shaft angle: the recording has neither `angle_rad` nor `tacho_v`"
@@ -402,7 +461,49 @@ pub(crate) fn prepare(
         samples: usable,
         speed,
         source,
+        tacholess: estimate,
     })
+}
+
+/// The speed against time from an unwrapped angle [rad]: mean speed over windows of
+/// 0.1 s (signed: a reversal shows as negative), at the windows' centres [s].
+fn speed_against_time(angle: &[f64], fs: f64, start_s: f64) -> (Vec<f64>, Vec<f64>) {
+    let w = ((0.1 * fs).round() as usize).max(1);
+    let mut t = Vec::new();
+    let mut v = Vec::new();
+    let mut i = 0;
+    while i + w < angle.len() {
+        t.push(start_s + (i as f64 + 0.5 * w as f64) / fs);
+        v.push((angle[i + w] - angle[i]) / TAU * fs / w as f64);
+        i += w;
+    }
+    (t, v)
+}
+
+/// `speed` of analyze's JSON (docs/reference.md §4): the profile, and with
+/// `--tacholess` how the angle was estimated and how good it is.
+fn speed_json(
+    mean_hz: f64,
+    min_hz: f64,
+    max_hz: f64,
+    tacholess: Option<&(TacholessSettings, TacholessEstimate)>,
+) -> serde_json::Value {
+    let mut v = json!({"mean_hz": mean_hz, "min_hz": min_hz, "max_hz": max_hz});
+    if let Some((s, e)) = tacholess {
+        v["tacholess"] = json!({
+            "speed_hint_hz": s.speed_hint_hz,
+            "ref_order": s.ref_order,
+            "tolerance": s.tolerance,
+            "mean_hz": e.mean_speed_hz,
+            "mean_sd_hz": e.mean_speed_sd_hz,
+            "angle_sd_rad": e.angle_sd_rad,
+            "ridge_snr_db": e.ridge_snr_db,
+            "line_snr_db": e.line_snr_db,
+            "warnings": e.warnings,
+            "track": e.track,
+        });
+    }
+    v
 }
 
 /// Runs the pipeline over the record's batches; calibrations run as soon as a block asks.
@@ -612,6 +713,11 @@ pub fn run(args: Args) -> Result<(), CliError> {
         &rec,
         accel,
         torque_stream,
+        args.speed_hint.map(|hint| TacholessSettings {
+            speed_hint_hz: hint,
+            ref_order: args.ref_order.unwrap_or(f64::from(drive.pins)),
+            tolerance: args.speed_tolerance.unwrap_or(DEFAULT_TOLERANCE),
+        }),
     )?;
     let samples = feed.samples;
     let feed_torque = feed.torque_stream;
@@ -729,6 +835,13 @@ pub fn run(args: Args) -> Result<(), CliError> {
         .map_err(|e| CliError::usage(format!("the analysis settings: {e}")))?;
     let channel = machine.accel_channels[0].clone();
     let source = feed.source;
+    let mut feed = feed;
+    let tacholess = feed.tacholess.take();
+    let feed_start_s = feed.recording.start_s;
+    let speed_series = args
+        .speed_png
+        .as_ref()
+        .map(|_| speed_against_time(&feed.angle, fs, feed.recording.start_s));
     let blocks = run_pipeline(&mut pipeline, feed, &channel, true, "analyze")?;
     if blocks.is_empty() {
         return Err(CliError::data(format!(
@@ -843,7 +956,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
                 "angle_source": source,
                 "channel": accel.column_name(),
             },
-            "speed": {"mean_hz": mean_hz, "min_hz": chunk_min, "max_hz": chunk_max},
+            "speed": speed_json(mean_hz, chunk_min, chunk_max, tacholess.as_ref()),
             "order_spectrum": {
                 "resolution": resolution,
                 "samples_per_rev": k,
@@ -894,10 +1007,29 @@ pub fn run(args: Args) -> Result<(), CliError> {
     } else {
         let _ = writeln!(
             text,
-            "{input}: {} samples at {fs} Hz ({:.3} s), angle from the {source}",
+            "{input}: {} samples at {fs} Hz ({:.3} s), angle from the {}",
             rec.len(),
-            rec.duration_s()
+            rec.duration_s(),
+            if source == "tacholess" {
+                "vibration (tacholess)"
+            } else {
+                source
+            }
         );
+        if let Some((s, e)) = &tacholess {
+            let _ = writeln!(
+                text,
+                "tacholess: the line at order {} tracked near {} Hz (ridge {:.1} dB over the \
+                 band, line SNR {:.1} dB): mean speed {:.5} ± {:.5} Hz, angle ± {:.2e} rad",
+                s.ref_order,
+                s.speed_hint_hz,
+                e.ridge_snr_db,
+                e.line_snr_db,
+                e.mean_speed_hz,
+                e.mean_speed_sd_hz,
+                e.angle_sd_rad
+            );
+        }
         let _ = writeln!(
             text,
             "speed: mean {mean_hz:.4} Hz, blocks from {smin:.4} to {smax:.4} Hz; \
@@ -1096,6 +1228,47 @@ pub fn run(args: Args) -> Result<(), CliError> {
             ),
             60.0,
         )?;
+    }
+    if let (Some(path), Some((t, v))) = (&args.speed_png, speed_series) {
+        let mut chart = Chart::new(
+            format!("Input-shaft speed (angle from the {source})"),
+            "time [s]",
+            "speed [Hz]",
+        )
+        .series(
+            if tacholess.is_some() {
+                "from the angle, 0.1 s windows"
+            } else {
+                ""
+            },
+            t,
+            v,
+            SeriesStyle::Line,
+        );
+        if let Some((s, e)) = &tacholess {
+            let tr = &e.track;
+            let t0 = feed_start_s;
+            let x: Vec<f64> = tr.time_s.iter().map(|t| t + t0).collect();
+            let band = |sign: f64| {
+                tr.speed_hz
+                    .iter()
+                    .map(|v| v + sign * 2.0 * tr.speed_sd_hz)
+                    .collect()
+            };
+            chart = chart
+                .series(
+                    format!(
+                        "tacholess, order {} ridge, frames of {:.2} s",
+                        s.ref_order, tr.frame_s
+                    ),
+                    x.clone(),
+                    tr.speed_hz.clone(),
+                    SeriesStyle::LinePoints,
+                )
+                .series("± 2 σ", x.clone(), band(1.0), SeriesStyle::Line)
+                .series("", x, band(-1.0), SeriesStyle::Line);
+        }
+        write_chart(path, &chart)?;
     }
     if let Some(path) = &args.frequency {
         let f = fspec.as_ref().ok_or_else(|| {

@@ -162,6 +162,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
             &rec,
             accel,
             torque_stream,
+            None,
         )?;
         let channel = if accel.name.is_empty() {
             "accel".to_string()

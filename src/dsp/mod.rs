@@ -7,6 +7,7 @@
 //! |------|------|--------------|
 //! | shaft angle | [`angle`] | encoder radians or counts (wrapped or not) → unwrapped angle |
 //! | shaft angle | [`tacho`] | analog tacho → pulse times (threshold, hysteresis, sub-sample crossing) → angle by monotone cubic |
+//! | shaft angle | [`tacholess`] | no encoder: a reference order's ridge in the STFT, then its phase → angle |
 //! | resampling | [`resample`] | time samples → K samples per revolution, anti-aliased in the angle domain |
 //! | streaming | [`tracker`] | [`OrderTracker`](tracker::OrderTracker): batches of any size → blocks of R whole revolutions |
 //! | window | [`window`] | Hann (default), flat-top, rectangular; ENBW and main-lobe width |
@@ -53,6 +54,7 @@ pub mod plan;
 pub mod resample;
 pub mod spectrum;
 pub mod tacho;
+pub mod tacholess;
 pub mod tracker;
 pub mod window;
 
