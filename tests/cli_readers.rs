@@ -456,7 +456,7 @@ fn simulated_mat_analyses_like_its_csv() {
             "--speed",
             "10",
             "--seconds",
-            "10",
+            "20",
             "--snr-db",
             "20",
             "--torque",
