@@ -501,7 +501,7 @@ fn simulated_mat_analyses_like_its_csv() {
     let (code, _, err) = cyclomon(&["analyze", "--input", &mat, "--column", "accel=Data1"]);
     assert_eq!(code, 65, "{err}");
     assert!(
-        err.contains("--column accel=Data1: no variable `Data1`; the file has: sample_rate_hz (double 1×1), start_s (double 1×1), accel_m_s2 (double 200000×1)"),
+        err.contains("--column accel=Data1: no variable `Data1`; the file has: sample_rate_hz (double 1×1), start_s (double 1×1), accel_m_s2 (double 400000×1)"),
         "{err}"
     );
     let (code, _, err) = cyclomon(&["analyze", "--input", &mat, "--delimiter", ";"]);
