@@ -1183,22 +1183,66 @@ pub fn read_recording_with(
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
+const REFERENCE_POW10: [f64; 23] = [
+    1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
+    1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
+];
 
-    const POW10: [f64; 23] = [
-        1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15, 1e16,
-        1e17, 1e18, 1e19, 1e20, 1e21, 1e22,
-    ];
-
-    /// The hand-written parser cyclomon had before `fast-float2` (Clinger's fast path,
-    /// else the standard library): the oracle the new one is compared with.
-    fn old_parse_number(cell: &[u8]) -> Option<f64> {
-        let s = trim(cell);
-        let mut i = 0;
-        let n = s.len();
-        let neg = match s.first() {
+/// The hand-written parser cyclomon had before `fast-float2` (Clinger's fast path,
+/// else the standard library), kept as the one reference that the parser test and the
+/// CSV bench compare the new one with. Not part of the API.
+#[doc(hidden)]
+pub fn reference_parse_number(cell: &[u8]) -> Option<f64> {
+    let s = trim(cell);
+    let mut i = 0;
+    let n = s.len();
+    let neg = match s.first() {
+        Some(b'-') => {
+            i += 1;
+            true
+        }
+        Some(b'+') => {
+            i += 1;
+            false
+        }
+        _ => false,
+    };
+    let mut m: u64 = 0;
+    let mut digits = 0u32;
+    let mut exp: i32 = 0;
+    let mut any = false;
+    while i < n && s[i].is_ascii_digit() {
+        any = true;
+        if digits < 19 {
+            m = m * 10 + u64::from(s[i] - b'0');
+            if m != 0 {
+                digits += 1;
+            }
+        } else {
+            exp += 1;
+        }
+        i += 1;
+    }
+    if i < n && s[i] == b'.' {
+        i += 1;
+        while i < n && s[i].is_ascii_digit() {
+            any = true;
+            if digits < 19 {
+                m = m * 10 + u64::from(s[i] - b'0');
+                if m != 0 {
+                    digits += 1;
+                }
+                exp -= 1;
+            }
+            i += 1;
+        }
+    }
+    if !any {
+        return std::str::from_utf8(s).ok()?.parse().ok();
+    }
+    if i < n && (s[i] == b'e' || s[i] == b'E') {
+        i += 1;
+        let eneg = match s.get(i) {
             Some(b'-') => {
                 i += 1;
                 true
@@ -1209,80 +1253,38 @@ mod tests {
             }
             _ => false,
         };
-        let mut m: u64 = 0;
-        let mut digits = 0u32;
-        let mut exp: i32 = 0;
-        let mut any = false;
+        let mut e: i32 = 0;
+        let start = i;
         while i < n && s[i].is_ascii_digit() {
-            any = true;
-            if digits < 19 {
-                m = m * 10 + u64::from(s[i] - b'0');
-                if m != 0 {
-                    digits += 1;
-                }
-            } else {
-                exp += 1;
-            }
+            e = e.saturating_mul(10).saturating_add(i32::from(s[i] - b'0'));
             i += 1;
         }
-        if i < n && s[i] == b'.' {
-            i += 1;
-            while i < n && s[i].is_ascii_digit() {
-                any = true;
-                if digits < 19 {
-                    m = m * 10 + u64::from(s[i] - b'0');
-                    if m != 0 {
-                        digits += 1;
-                    }
-                    exp -= 1;
-                }
-                i += 1;
-            }
-        }
-        if !any {
-            return std::str::from_utf8(s).ok()?.parse().ok();
-        }
-        if i < n && (s[i] == b'e' || s[i] == b'E') {
-            i += 1;
-            let eneg = match s.get(i) {
-                Some(b'-') => {
-                    i += 1;
-                    true
-                }
-                Some(b'+') => {
-                    i += 1;
-                    false
-                }
-                _ => false,
-            };
-            let mut e: i32 = 0;
-            let start = i;
-            while i < n && s[i].is_ascii_digit() {
-                e = e.saturating_mul(10).saturating_add(i32::from(s[i] - b'0'));
-                i += 1;
-            }
-            if i == start {
-                return None;
-            }
-            exp = exp.saturating_add(if eneg { -e } else { e });
-        }
-        if i != n {
+        if i == start {
             return None;
         }
-        let v = if m == 0 {
-            0.0
-        } else if (-22..=22).contains(&exp) {
-            let mf = m as f64;
-            if exp >= 0 {
-                mf * POW10[exp as usize]
-            } else {
-                mf / POW10[(-exp) as usize]
-            }
-        } else {
-            return std::str::from_utf8(s).ok()?.parse().ok();
-        };
-        Some(if neg { -v } else { v })
+        exp = exp.saturating_add(if eneg { -e } else { e });
     }
+    if i != n {
+        return None;
+    }
+    let v = if m == 0 {
+        0.0
+    } else if (-22..=22).contains(&exp) {
+        let mf = m as f64;
+        if exp >= 0 {
+            mf * REFERENCE_POW10[exp as usize]
+        } else {
+            mf / REFERENCE_POW10[(-exp) as usize]
+        }
+    } else {
+        return std::str::from_utf8(s).ok()?.parse().ok();
+    };
+    Some(if neg { -v } else { v })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
 
     #[test]
     fn numbers() {
@@ -1354,7 +1356,7 @@ mod tests {
         for t in tricky {
             let exact: f64 = t.trim().parse().unwrap();
             let new = parse_number(t.as_bytes()).unwrap();
-            let old = old_parse_number(t.as_bytes()).unwrap();
+            let old = reference_parse_number(t.as_bytes()).unwrap();
             assert_eq!(
                 new.to_bits(),
                 exact.to_bits(),
@@ -1368,12 +1370,15 @@ mod tests {
             "e5", ".",
         ] {
             assert!(parse_number(t.as_bytes()).is_none(), "new parsed `{t}`");
-            assert!(old_parse_number(t.as_bytes()).is_none(), "old parsed `{t}`");
+            assert!(
+                reference_parse_number(t.as_bytes()).is_none(),
+                "old parsed `{t}`"
+            );
         }
         // NaN and infinities parse as themselves, for the caller to refuse.
         for t in ["NaN", "nan", "inf", "-inf", "+inf", "infinity", "-Infinity"] {
             let new = parse_number(t.as_bytes()).unwrap();
-            let old = old_parse_number(t.as_bytes()).unwrap();
+            let old = reference_parse_number(t.as_bytes()).unwrap();
             assert!(!new.is_finite() && !old.is_finite(), "{t}");
             assert_eq!(new.is_nan(), old.is_nan(), "{t}");
         }
@@ -1392,7 +1397,7 @@ mod tests {
                 let exact: f64 = t.parse().unwrap();
                 let new = parse_number(t.as_bytes()).unwrap();
                 assert_eq!(new.to_bits(), exact.to_bits(), "{t}");
-                let old = old_parse_number(t.as_bytes()).unwrap();
+                let old = reference_parse_number(t.as_bytes()).unwrap();
                 assert!(ulps(old, new) <= 1, "{t}: old {old:e}, new {new:e}");
             }
         }
