@@ -67,9 +67,10 @@ enum Command {
 /// `status`, `simulate --publish` and `replay`).
 #[derive(Debug, Clone, clap::Args)]
 pub(crate) struct ZenohArgs {
-    /// Zenoh endpoint to connect to.
-    #[arg(long, value_name = "ENDPOINT", default_value = cyclomon::service::session::DEFAULT_ENDPOINT)]
-    pub connect: String,
+    /// Zenoh endpoint to connect to (default: tcp/127.0.0.1:7447, or the endpoints of
+    /// --zenoh-config; given with it, it replaces the file's).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Option<String>,
     /// A Zenoh JSON5 configuration file (e.g. client mode to a router with TLS).
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<std::path::PathBuf>,
@@ -82,9 +83,18 @@ impl ZenohArgs {
     /// The client session configuration these flags describe.
     pub fn client_config(&self) -> Result<zenoh::Config, CliError> {
         Ok(cyclomon::service::session::client_config(
-            Some(&self.connect),
+            self.connect.as_deref(),
             self.zenoh_config.as_deref(),
         )?)
+    }
+
+    /// Where the session connects, for messages: the endpoint, or the file that names it.
+    pub fn endpoint(&self) -> String {
+        match (&self.connect, &self.zenoh_config) {
+            (Some(ep), _) => ep.clone(),
+            (None, Some(file)) => format!("the endpoints of {}", file.display()),
+            (None, None) => cyclomon::service::session::DEFAULT_ENDPOINT.to_string(),
+        }
     }
 }
 

@@ -244,7 +244,7 @@ pub(crate) fn run_publish(
     rt.block_on(async move {
         let session = session::open(config).await?;
         let result = async {
-            source::wait_connected(&session, &p.zenoh.connect, wait).await?;
+            source::wait_connected(&session, &p.zenoh.endpoint(), wait).await?;
             // Is a daemon there, and does it know the machine? (Its liveliness token
             // comes with the connection.)
             let view = probe::machine_view(
@@ -299,7 +299,7 @@ pub(crate) fn run_publish(
                 stats.rounds,
                 stats.messages,
                 stats.stream_s,
-                p.zenoh.connect,
+                p.zenoh.endpoint(),
                 if stats.stopped { ", interrupted" } else { "" }
             );
         }

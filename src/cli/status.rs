@@ -95,7 +95,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
              is `cyclomon run` or `cyclomon demo` running and reachable at {}? (set --connect ENDPOINT)",
             topics.liveliness_all(),
             args.timeout_s,
-            args.zenoh.connect
+            args.zenoh.endpoint()
         )));
     }
     statuses.sort_by(|a, b| a.status.machine.cmp(&b.status.machine));

@@ -140,7 +140,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
         let sub = Feed::declare(&session, &key, !args.indicators).await?;
         eprintln!(
             "cyclomon watch: subscribed to {key} via {}",
-            args.zenoh.connect
+            args.zenoh.endpoint()
         );
         // The daemons' liveliness tokens (with the ones already there): say when none is
         // alive, and when one comes or goes, so that silence is never mistaken for health;
