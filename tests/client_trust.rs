@@ -182,11 +182,17 @@ async fn watch_and_status_believe_only_the_daemon_and_flag_a_rival() {
     // Three forgeries: the daemon's instance and session copied (the source info is the
     // rival's), no daemon named, a daemon named whose token is not there.
     let rival_zid = rival.zid().to_string();
-    for a in [
+    // Each with its own number: watch's advanced subscriber drops a number one source has
+    // already delivered before watch sees it (zenoh-ext's own duplicate check).
+    for (n, mut a) in [
         forged("forged_copy", "default", &daemon_zid),
         forged("forged_anonymous", "", ""),
         forged("forged_ghost", "ghost", &rival_zid),
-    ] {
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        a.alarm_sequence += n as u64;
         session::put_alarm(&rival, &alarm_key, &a, AlarmEncoding::Protobuf)
             .await
             .expect("put a forged alarm");
@@ -237,9 +243,24 @@ async fn watch_and_status_believe_only_the_daemon_and_flag_a_rival() {
         watch_out.text(),
         watch_err.text()
     );
+    // Only the daemon's alarms: what its publisher's cache held when watch joined (the
+    // machine's first `not_ok`) and the acknowledgement; none of the forgeries.
     let printed = json_lines(&watch_out.text());
-    assert_eq!(printed.len(), 1, "only the daemon's alarm: {printed:?}");
-    let a = &printed[0];
+    for a in &printed {
+        assert_eq!(
+            a["trust"], "daemon",
+            "only the daemon's alarms: {printed:?}"
+        );
+        assert_eq!(a["daemon_zid"], daemon_zid.as_str(), "{a}");
+        assert!(
+            !a["indicator"].as_str().unwrap_or("").starts_with("forged"),
+            "{a}"
+        );
+    }
+    let a = printed
+        .iter()
+        .find(|a| a["reason"] == "acknowledged")
+        .expect("the acknowledgement is printed");
     assert_eq!(a["trust"], "daemon", "{a}");
     assert_eq!(a["instance"], "default", "{a}");
     assert_eq!(a["daemon_zid"], daemon_zid.as_str(), "{a}");

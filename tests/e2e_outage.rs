@@ -252,16 +252,18 @@ fn feed(daemon: String, dir: PathBuf, stop: Arc<AtomicBool>) -> std::thread::Joi
     std::thread::spawn(move || {
         let mut runs = 0;
         while !stop.load(Ordering::Relaxed) {
-            let fault = if runs % 2 == 0 {
-                "housing_pin:severity=40:onset=0"
+            // Faulty runs, then healthy ones (no fault at all).
+            let fault: &[&str] = if runs % 2 == 0 {
+                &["--fault", "housing_pin:severity=40:onset=0"]
             } else {
-                "none"
+                &[]
             };
             let log = fs::File::create(dir.join(format!("sensors-{runs}.err"))).expect("log");
             let child = Command::new(CYCLOMON)
                 .args(["simulate", "--publish", "--machine", "drive1"])
                 .args(["--speed", "4", "--torque", "20", "--snr-db", "20"])
-                .args(["--seconds", "120", "--rate", "40", "--fault", fault])
+                .args(["--seconds", "120", "--rate", "40"])
+                .args(fault)
                 .args(["--connect", &daemon, "--connect-timeout-s", "10"])
                 .env_remove("RUST_LOG")
                 .stdin(Stdio::null())
