@@ -2,6 +2,9 @@
 //! encoder angle through unwrap → angular resampling (dense grid + half-band
 //! cascade) → blocks → order spectrum → indicators. Elements = input samples.
 //!
+//! The `outputs` group times analyze's order tracks (three orders, frames of 8
+//! revolutions) and the frequency × speed map on the same 82 s.
+//!
 //! `cargo bench --bench dsp -- --warm-up-time 1 --measurement-time 3`
 
 use std::f64::consts::TAU;
@@ -10,7 +13,9 @@ use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use cyclomon::drive::DriveGeometry;
 use cyclomon::drive::orders::OrderOptions;
 use cyclomon::dsp::indicators::IndicatorBank;
+use cyclomon::dsp::ordertrack::order_tracks;
 use cyclomon::dsp::plan::{default_revs_per_block, default_samples_per_rev};
+use cyclomon::dsp::rpmmap::rpm_freq_map;
 use cyclomon::dsp::spectrum::OrderSpectrumAnalyzer;
 use cyclomon::dsp::tracker::{OrderTracker, TrackerSettings};
 use cyclomon::dsp::window::WindowKind;
@@ -64,6 +69,21 @@ fn bench(c: &mut Criterion) {
             }
             total
         })
+    });
+    g.finish();
+
+    let unwrapped: Vec<f64> = (0..n).map(|i| TAU * speed * i as f64 / fs).collect();
+    let mut g = c.benchmark_group("outputs");
+    g.throughput(Throughput::Elements(n as u64));
+    g.sample_size(10);
+    g.bench_function("order_tracks_3_orders", |b| {
+        b.iter(|| {
+            order_tracks(&accel, &unwrapped, fs, 0.0, &[1.0, 30.0 / 29.0, 60.0], 8.0)
+                .map(|t| t.frames.len())
+        })
+    });
+    g.bench_function("rpm_freq_map", |b| {
+        b.iter(|| rpm_freq_map(&accel, &unwrapped, fs, 4096, 40).map(|m| m.rows.len()))
     });
     g.finish();
 }

@@ -29,7 +29,9 @@ use cyclomon::dsp::angle::{AngleUnit, unwrap_all};
 use cyclomon::dsp::frequency::frequency_spectrum;
 use cyclomon::dsp::indicators::{IndicatorBank, IndicatorValue, overall_rms};
 use cyclomon::dsp::ordermap::{OrderMap, OrderMapRow};
+use cyclomon::dsp::ordertrack::{OrderTracks, order_tracks, unresolved_pairs};
 use cyclomon::dsp::peaks::largest_peaks;
+use cyclomon::dsp::rpmmap::rpm_freq_map;
 use cyclomon::dsp::spectrum::{Averaging, SpectrumAverager};
 use cyclomon::dsp::tacho::{angle_from_pulses, pulse_times, smooth_count_angle};
 use cyclomon::dsp::tacholess::{
@@ -38,8 +40,8 @@ use cyclomon::dsp::tacholess::{
 use cyclomon::dsp::tracker::SpeedStats;
 use cyclomon::dsp::window::{Window, WindowKind};
 use cyclomon::error::CliError;
-use cyclomon::io::heatmap::write_order_map;
-use cyclomon::io::plot::{Chart, Marker, SeriesStyle, write_chart};
+use cyclomon::io::heatmap::{write_order_map, write_rpm_map};
+use cyclomon::io::plot::{Chart, Marker, SeriesStyle, write_chart, write_panels};
 use cyclomon::io::read::read_recording_with;
 use cyclomon::io::recording::{AccelChannel, Recording};
 use cyclomon::monitor::diagnosis::diagnose_orders;
@@ -58,6 +60,7 @@ use cyclomon::service::proto::BlockJson;
 use serde_json::json;
 
 use super::flags;
+use super::progress::Progress;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -261,6 +264,111 @@ pub struct Args {
     /// uncertainty band).
     #[arg(long, value_name = "PNG")]
     speed_png: Option<PathBuf>,
+    /// Order range of --plot, --map and --rpm-map's order lines, `LO:HI` (default: all).
+    #[arg(long, value_name = "LO:HI", value_parser = flags::span())]
+    orders: Option<(f64, f64)>,
+    /// Frequency range [Hz] of --frequency and --rpm-map, `LO:HI` (default: 0 to fs/2).
+    #[arg(long, value_name = "LO:HI", value_parser = flags::span())]
+    freq: Option<(f64, f64)>,
+    /// Amplitudes of --plot, --frequency and --track-png in dB re 1 (of the sensor's
+    /// unit, RMS) on a linear axis, instead of a logarithmic axis.
+    #[arg(long)]
+    db: bool,
+    /// Orders to track against time and speed (MATLAB `ordertrack`): numbers, or the
+    /// drive's characteristic orders by name, e.g. `1,30,mesh_1`; in --json as `tracks`.
+    #[arg(long, value_name = "LIST", value_delimiter = ',')]
+    track: Option<Vec<String>>,
+    /// With --track: revolutions of shaft travel per frame (default 8: the frames
+    /// separate orders 2/8 = 0.25 apart); frames hop by half.
+    #[arg(
+        long,
+        requires = "track",
+        allow_negative_numbers = true,
+        value_name = "N",
+        value_parser = flags::real(Included(1.0), Included(100_000.0))
+    )]
+    track_revs: Option<f64>,
+    /// With --track: write the tracks as PNG, amplitude against time and against speed.
+    #[arg(long, value_name = "PNG", requires = "track")]
+    track_png: Option<PathBuf>,
+    /// Write the frequency × speed map (MATLAB `rpmfreqmap`) as PNG, with the drive's
+    /// characteristic orders as lines f = order × speed.
+    #[arg(long, value_name = "PNG")]
+    rpm_map: Option<PathBuf>,
+}
+
+/// Revolutions per order-track frame by default.
+const TRACK_REVS: f64 = 8.0;
+
+/// The orders of `--track`: numbers or characteristic order names.
+fn track_orders(list: &[String], orders: &[CharacteristicOrder]) -> Result<Vec<f64>, CliError> {
+    list.iter()
+        .map(|item| {
+            let t = item.trim();
+            if let Ok(v) = t.parse::<f64>() {
+                return if v.is_finite() && v > 0.0 {
+                    Ok(v)
+                } else {
+                    Err(CliError::usage(format!(
+                        "--track `{t}`: an order is a positive number"
+                    )))
+                };
+            }
+            orders
+                .iter()
+                .find(|o| o.name == t)
+                .map(|o| o.order)
+                .ok_or_else(|| {
+                    CliError::usage(format!(
+                        "--track `{t}`: neither a number nor one of the drive's orders ({})",
+                        orders
+                            .iter()
+                            .map(|o| o.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ))
+                })
+        })
+        .collect()
+}
+
+/// Frame length of the frequency × speed map: about fs/4096 Hz resolution, shorter
+/// for a short record (at least 8 frames), a power of two from 256.
+fn rpm_segment(samples: usize) -> usize {
+    let mut n = 4096;
+    while n > 256 && samples < 8 * n {
+        n /= 2;
+    }
+    n
+}
+
+/// `tracks` of analyze's JSON (docs/reference.md §4).
+fn tracks_json(t: &OrderTracks) -> serde_json::Value {
+    let num = |x: f64| if x.is_finite() { json!(x) } else { json!(null) };
+    json!({
+        "revs_per_frame": t.revs_per_frame,
+        "resolution": t.resolution(),
+        "orders": t.orders,
+        "frames": t.frames.iter().map(|f| json!({
+            "time_s": f.time_s,
+            "start_s": f.start_s,
+            "end_s": f.end_s,
+            "speed_hz": f.speed_hz,
+            "reversing": f.reversing,
+            "amplitude_rms": f.amplitude_rms.iter().map(|&a| num(a)).collect::<Vec<_>>(),
+        })).collect::<Vec<_>>(),
+    })
+}
+
+/// The plotted amplitudes: as they are for a log axis, or in dB re 1 with `--db`.
+fn to_axis(y: Vec<f64>, db: bool) -> Vec<f64> {
+    if db {
+        y.into_iter()
+            .map(|v| if v > 0.0 { 20.0 * v.log10() } else { f64::NAN })
+            .collect()
+    } else {
+        y
+    }
 }
 
 /// Reduces a spectrum to at most `max_points` (keeping the largest value of each
@@ -359,6 +467,8 @@ pub(crate) struct Feed {
     pub(crate) torque_stream: bool,
     /// The shaft angle fed [rad] (also for a tacho record: from its pulses).
     pub(crate) angle: Vec<f64>,
+    /// The recording's sample that `angle[0]` belongs to (the first tacho pulse, …).
+    pub(crate) first: usize,
     /// Samples fed, and the speed profile of the angle (from the tacho's pulses for a
     /// tacho record): mean, min and max [Hz] ([`speed_profile`]).
     pub(crate) samples: usize,
@@ -458,6 +568,7 @@ pub(crate) fn prepare(
         tacho_ppr: use_tacho.then(|| tacho_ppr.unwrap_or(1)),
         torque_stream,
         angle,
+        first,
         samples: usable,
         speed,
         source,
@@ -514,7 +625,8 @@ pub(crate) fn run_pipeline(
     run_jobs: bool,
     who: &str,
 ) -> Result<Vec<BlockRecord>, CliError> {
-    Ok(cyclomon::pipeline::offline::run_recording(
+    let mut progress = Progress::new(who);
+    let blocks = cyclomon::pipeline::offline::run_recording_with_progress(
         pipeline,
         feed.recording,
         feed.tacho_ppr,
@@ -522,7 +634,10 @@ pub(crate) fn run_pipeline(
         channel,
         run_jobs,
         &mut |n| eprintln!("cyclomon {who}: note: {n}"),
-    )?)
+        &mut |f| progress.update(f),
+    );
+    progress.finish();
+    Ok(blocks?)
 }
 
 /// The record's summary judged against one calibration.
@@ -846,17 +961,54 @@ pub fn run(args: Args) -> Result<(), CliError> {
         .speed_png
         .as_ref()
         .map(|_| speed_against_time(&feed.angle, fs, feed.recording.start_s));
-    // The Welch spectrum of the whole record needs none of the pipeline's results: it runs
-    // on a second core while the pipeline runs on this one.
-    let (blocks, fspec) = std::thread::scope(|s| {
-        let welch = s.spawn(|| frequency_spectrum(&accel.values, fs, 1 << 18, window));
+    // Order tracks and the frequency × speed map read the vibration against the angle fed.
+    let track = match &args.track {
+        Some(list) => {
+            let o = track_orders(list, &orders)?;
+            let revs = args.track_revs.unwrap_or(TRACK_REVS);
+            for (a, b) in unresolved_pairs(&o, revs) {
+                eprintln!(
+                    "cyclomon analyze: warning: --track: orders {a} and {b} are closer than \
+                     the frames resolve ({:.3} orders with --track-revs {revs}); each track \
+                     holds some of the other (raise --track-revs)",
+                    2.0 / revs
+                );
+            }
+            Some((o, revs))
+        }
+        None => None,
+    };
+    let angle = std::mem::take(&mut feed.angle);
+    let first = feed.first;
+    let aligned = &accel.values[first..(first + angle.len()).min(accel.values.len())];
+    let angle = &angle[..aligned.len()];
+    // The Welch spectrum of the whole record, the tracks and the map need none of the
+    // pipeline's results: they run on a second core while the pipeline runs on this one.
+    let (blocks, side) = std::thread::scope(|s| {
+        let side = s.spawn(|| {
+            let fspec = frequency_spectrum(&accel.values, fs, 1 << 18, window);
+            let tracks = track
+                .as_ref()
+                .map(|(o, revs)| order_tracks(aligned, angle, fs, feed_start_s, o, *revs));
+            let rpm = args
+                .rpm_map
+                .as_ref()
+                .map(|_| rpm_freq_map(aligned, angle, fs, rpm_segment(aligned.len()), 40));
+            (fspec, tracks, rpm)
+        });
         let blocks = run_pipeline(&mut pipeline, feed, &channel, true, "analyze");
-        let fspec = welch
+        let side = side
             .join()
             .map_err(|_| CliError::runtime("the frequency spectrum's thread failed"));
-        (blocks, fspec)
+        (blocks, side)
     });
-    let (blocks, fspec) = (blocks?, fspec?);
+    let (blocks, (fspec, tracks, rpm)) = (blocks?, side?);
+    let tracks = tracks
+        .transpose()
+        .map_err(|e| CliError::data(format!("{input}: --track: {e}")))?;
+    let rpm = rpm
+        .transpose()
+        .map_err(|e| CliError::data(format!("{input}: --rpm-map: {e}")))?;
     if blocks.is_empty() {
         return Err(CliError::data(format!(
             "{input}: fewer samples than one block: the record holds {revs_total:.1} revolutions \
@@ -989,6 +1141,9 @@ pub fn run(args: Args) -> Result<(), CliError> {
             "indicators": indicators_json(&indicators, judged.as_ref()),
             "blocks": blocks_json(&blocks),
         });
+        if let Some(t) = &tracks {
+            out["tracks"] = tracks_json(t);
+        }
         if let Some((mean, model, judged, skipped)) = efficiency_summary(&blocks) {
             let num = |x: f64| if x.is_finite() { json!(x) } else { json!(null) };
             out["efficiency"] = json!({
@@ -1185,6 +1340,8 @@ pub fn run(args: Args) -> Result<(), CliError> {
 
     super::emit(&text)?;
 
+    // One marker per distinct order (coinciding orders share it: `rotation_1/housing_pin`);
+    // the charts stack labels in rows so that none overlaps another.
     let markers: Vec<Marker> = {
         let mut m: Vec<Marker> = Vec::new();
         for o in &orders {
@@ -1196,36 +1353,57 @@ pub fn run(args: Args) -> Result<(), CliError> {
                 }),
             }
         }
-        // Keep labels apart: a marker within 2 % of the range of a labelled one
-        // keeps its line but loses its label.
         m.sort_by(|a, b| a.x.total_cmp(&b.x));
-        let mut last = f64::NEG_INFINITY;
-        for x in &mut m {
-            if x.x - last < 0.02 * max_order {
-                x.label.clear();
-            } else {
-                last = x.x;
-            }
-        }
         m
     };
+    let unit = accel_unit(&args.input);
+    let db = args.db;
+    let y_label = if db {
+        format!("amplitude [dB re 1 {unit} RMS]")
+    } else {
+        format!("amplitude [{unit} RMS]")
+    };
+    let order_range = args.orders.map(|(lo, hi)| (lo, hi.min(max_order)));
+    if let Some((lo, hi)) = order_range.filter(|(lo, hi)| lo >= hi) {
+        return Err(CliError::usage(format!(
+            "--orders {lo}:{hi}: the spectrum ends at order {max_order:.2}"
+        )));
+    }
+    let spectrum_chart = |title: String, x_label: &str, amp: &[f64], res: f64| {
+        let (x, y) = for_plot(amp, res, 2400, 1e-6);
+        let mut chart = Chart::new(title, x_label, y_label.as_str()).series(
+            "",
+            x,
+            to_axis(y, db),
+            SeriesStyle::Stems,
+        );
+        chart.y_log = !db;
+        chart.y_db = db;
+        chart
+    };
     if let Some(path) = &args.plot {
-        let mut chart = Chart::new(
+        // Only the range shown is thinned for the plot (a narrow range keeps every bin).
+        let (lo_bin, hi_bin) = order_range.map_or((0, amp.len()), |(lo, hi)| {
+            (
+                ((lo / resolution).floor() as usize).min(amp.len()),
+                ((hi / resolution).ceil() as usize + 1).min(amp.len()),
+            )
+        });
+        let mut chart = spectrum_chart(
             format!(
                 "Order spectrum ({} blocks of {r} rev, {} window, mean speed {mean_hz:.2} Hz)",
                 blocks.len(),
                 window
             ),
             "order [cycles per input revolution]",
-            "amplitude [RMS, input units]",
-        )
-        .series(
-            "",
-            for_plot(&amp, resolution, 2400, 1e-6).0,
-            for_plot(&amp, resolution, 2400, 1e-6).1,
-            SeriesStyle::Stems,
+            &amp[lo_bin..hi_bin],
+            resolution,
         );
-        chart.y_log = true;
+        for s in &mut chart.series {
+            s.x.iter_mut()
+                .for_each(|x| *x += lo_bin as f64 * resolution);
+        }
+        chart.x_range = order_range;
         chart.markers = markers.clone();
         write_chart(path, &chart)?;
     }
@@ -1233,7 +1411,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
         write_order_map(
             path,
             &map,
-            max_order,
+            order_range.unwrap_or((0.0, max_order)),
             &markers,
             &format!(
                 "Order map of {} (amplitude RMS, dB re maximum)",
@@ -1283,36 +1461,140 @@ pub fn run(args: Args) -> Result<(), CliError> {
         }
         write_chart(path, &chart)?;
     }
+    let nyquist = 0.5 * fs;
+    let freq_range = args.freq.map(|(lo, hi)| (lo, hi.min(nyquist)));
+    if let Some((lo, hi)) = freq_range.filter(|(lo, hi)| lo >= hi) {
+        return Err(CliError::usage(format!(
+            "--freq {lo}:{hi}: the spectrum ends at fs/2 = {nyquist} Hz"
+        )));
+    }
     if let Some(path) = &args.frequency {
         let f = fspec.as_ref().ok_or_else(|| {
             CliError::data(format!("{input}: too short for a frequency spectrum"))
         })?;
-        let mut chart = Chart::new(
+        let (lo_bin, hi_bin) = freq_range.map_or((0, f.amplitude_rms.len()), |(lo, hi)| {
+            let n = f.amplitude_rms.len();
+            (
+                ((lo / f.resolution_hz).floor() as usize).min(n),
+                ((hi / f.resolution_hz).ceil() as usize + 1).min(n),
+            )
+        });
+        let mut chart = spectrum_chart(
             format!(
                 "Frequency spectrum ({} segments, {:.4} Hz resolution)",
                 f.segments, f.resolution_hz
             ),
             "frequency [Hz]",
-            "amplitude [RMS, input units]",
-        )
-        .series(
-            "",
-            for_plot(&f.amplitude_rms, f.resolution_hz, 2400, 1e-6).0,
-            for_plot(&f.amplitude_rms, f.resolution_hz, 2400, 1e-6).1,
-            SeriesStyle::Stems,
+            &f.amplitude_rms[lo_bin..hi_bin],
+            f.resolution_hz,
         );
-        chart.y_log = true;
+        for s in &mut chart.series {
+            s.x.iter_mut()
+                .for_each(|x| *x += lo_bin as f64 * f.resolution_hz);
+        }
+        chart.x_range = freq_range;
         chart.markers = markers
             .iter()
             .map(|m| Marker {
                 x: m.x * mean_hz,
                 label: m.label.clone(),
             })
-            .filter(|m| m.x <= 0.5 * fs)
+            .filter(|m| m.x <= nyquist)
             .collect();
         write_chart(path, &chart)?;
     }
+    if let (Some(path), Some(t)) = (&args.track_png, &tracks) {
+        let label = |o: f64| {
+            orders
+                .iter()
+                .filter(|c| (c.order - o).abs() < 1e-9)
+                .map(|c| c.name.as_str())
+                .collect::<Vec<_>>()
+                .join("/")
+        };
+        let name = |o: f64| match label(o) {
+            l if l.is_empty() => format!("order {o}"),
+            l => format!("order {o} ({l})"),
+        };
+        let mut by_time = Chart::new(
+            format!(
+                "Order tracks against time (frames of {} revolutions of travel)",
+                t.revs_per_frame
+            ),
+            "time [s]",
+            y_label.as_str(),
+        );
+        let mut by_speed = Chart::new(
+            "Order tracks against speed (negative: backwards)",
+            "input-shaft speed [Hz]",
+            y_label.as_str(),
+        );
+        for (k, &o) in t.orders.iter().enumerate() {
+            let amp: Vec<f64> = t.frames.iter().map(|f| f.amplitude_rms[k]).collect();
+            let y = to_axis(amp, db);
+            by_time = by_time.series(
+                name(o),
+                t.frames.iter().map(|f| f.time_s).collect(),
+                y.clone(),
+                SeriesStyle::LinePoints,
+            );
+            // Against speed: sorted by speed, so the line reads as a curve.
+            let mut pts: Vec<(f64, f64)> = t
+                .frames
+                .iter()
+                .map(|f| f.speed_hz)
+                .zip(y)
+                .filter(|(_, y)| y.is_finite())
+                .collect();
+            pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+            by_speed = by_speed.series(
+                name(o),
+                pts.iter().map(|p| p.0).collect(),
+                pts.iter().map(|p| p.1).collect(),
+                SeriesStyle::LinePoints,
+            );
+        }
+        for c in [&mut by_time, &mut by_speed] {
+            c.y_log = !db;
+            c.y_db = db;
+        }
+        write_panels(
+            path,
+            &format!("Order tracks of {}", args.input.display()),
+            &[by_time, by_speed],
+            (1200, 1100),
+        )?;
+    }
+    if let (Some(path), Some(m)) = (&args.rpm_map, &rpm) {
+        let lines: Vec<Marker> = markers
+            .iter()
+            .filter(|m| order_range.is_none_or(|(lo, hi)| m.x >= lo && m.x <= hi))
+            .cloned()
+            .collect();
+        write_rpm_map(
+            path,
+            m,
+            freq_range.unwrap_or((0.0, nyquist)),
+            &lines,
+            &format!(
+                "Frequency × speed map of {} ({:.2} Hz resolution; dB re maximum)",
+                args.input.display(),
+                m.resolution_hz
+            ),
+            60.0,
+        )?;
+    }
     Ok(())
+}
+
+/// The unit the accelerometer's values are in: m/s² for CSV and MAT (the readers
+/// convert g and mV with `--sensitivity`); a WAV's own units (m/s² in the float WAV
+/// `simulate` writes, full scale in an integer one).
+fn accel_unit(input: &Path) -> &'static str {
+    let wav = input
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("wav"));
+    if wav { "WAV units" } else { "m/s²" }
 }
 
 /// `indicators[]` of docs/reference.md §4, with `alert`, `danger` and `level` when judged.

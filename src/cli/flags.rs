@@ -82,6 +82,34 @@ where
     }
 }
 
+/// A plot range `LO:HI` of two finite numbers, 0 ≤ LO < HI (either may be left out:
+/// `:100` is 0 to 100, `30:` is 30 to the end).
+pub(crate) fn span() -> impl Fn(&str) -> Result<(f64, f64), String> + Clone + Send + Sync + 'static
+{
+    |s: &str| {
+        let allowed = "LO:HI with 0 ≤ LO < HI, e.g. 0:100 (either may be left out)";
+        let (lo, hi) = s
+            .split_once(':')
+            .ok_or_else(|| format!("no `:`; allowed {allowed}"))?;
+        let num = |t: &str, empty: f64| -> Result<f64, String> {
+            let t = t.trim();
+            if t.is_empty() {
+                return Ok(empty);
+            }
+            t.parse::<f64>()
+                .ok()
+                .filter(|v| !v.is_nan())
+                .ok_or_else(|| format!("`{t}` is not a number; allowed {allowed}"))
+        };
+        let (lo, hi) = (num(lo, 0.0)?, num(hi, f64::INFINITY)?);
+        if lo >= 0.0 && lo.is_finite() && hi > lo {
+            Ok((lo, hi))
+        } else {
+            Err(format!("allowed {allowed}"))
+        }
+    }
+}
+
 /// An even integer from `lo` to `hi`.
 pub(crate) fn even(
     lo: usize,
@@ -118,6 +146,18 @@ mod tests {
         assert_eq!(p("0"), Ok(0.0));
         assert_eq!(finite()("inf"), Err("allowed a finite number".to_string()));
         assert_eq!(finite()("-3"), Ok(-3.0));
+    }
+
+    #[test]
+    fn spans_are_two_ordered_numbers() {
+        let p = span();
+        assert_eq!(p("0:100"), Ok((0.0, 100.0)));
+        assert_eq!(p(" 30 : 31.5"), Ok((30.0, 31.5)));
+        assert_eq!(p(":100"), Ok((0.0, 100.0)));
+        assert_eq!(p("30:"), Ok((30.0, f64::INFINITY)));
+        for bad in ["100", "5:5", "6:5", "-1:5", "a:5", "1:b", "nan:4"] {
+            assert!(p(bad).is_err(), "{bad}");
+        }
     }
 
     #[test]

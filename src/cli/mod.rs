@@ -16,6 +16,7 @@ mod flags;
 mod identify;
 mod loads;
 mod orders;
+mod progress;
 mod replay;
 mod run;
 mod simulate;

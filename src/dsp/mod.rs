@@ -13,6 +13,8 @@
 //! | window | [`window`] | Hann (default), flat-top, rectangular; ENBW and main-lobe width |
 //! | spectrum | [`spectrum`] | one block → RMS order spectrum; linear or exponential averaging |
 //! | order map | [`ordermap`] | order spectra of successive blocks with time and speed (Figure 10) |
+//! | order tracks | [`ordertrack`] | chosen orders' amplitude against time and speed, frames over the distance travelled (MATLAB `ordertrack`) |
+//! | rpm map | [`rpmmap`] | frequency spectra sorted by shaft speed (MATLAB `rpmfreqmap`) |
 //! | frequency | [`frequency`] | Welch frequency spectrum for constant-speed records (Figure 8) |
 //! | peaks | [`peaks`] | largest local maxima of a spectrum |
 //! | indicators | [`indicators`] | band RMS at the drive's characteristic orders, band RMS between orders, overall RMS |
@@ -49,9 +51,11 @@ pub mod angle;
 pub mod frequency;
 pub mod indicators;
 pub mod ordermap;
+pub mod ordertrack;
 pub mod peaks;
 pub mod plan;
 pub mod resample;
+pub mod rpmmap;
 pub mod spectrum;
 pub mod tacho;
 pub mod tacholess;

@@ -79,6 +79,8 @@ pub struct Chart {
     pub markers: Vec<Marker>,
     /// Logarithmic y axis (values ≤ 0 are clipped to the smallest positive value).
     pub y_log: bool,
+    /// The y values are levels in dB: a linear axis whose stems rise from the bottom.
+    pub y_db: bool,
     /// Optional fixed x range; by default the range of the data.
     pub x_range: Option<(f64, f64)>,
     pub size: (u32, u32),
@@ -97,6 +99,7 @@ impl Chart {
             series: Vec::new(),
             markers: Vec::new(),
             y_log: false,
+            y_db: false,
             x_range: None,
             size: (1200, 700),
         }
@@ -153,6 +156,35 @@ fn widen((lo, hi): (f64, f64)) -> (f64, f64) {
     }
 }
 
+/// Rows of marker labels at most: a label that finds no free row keeps its line only.
+const MAX_LABEL_ROWS: usize = 6;
+
+/// Stacks labels so that none overlaps another: `spans` are each label's pixel extent
+/// (left, right); each gets the first row (0 at the top) where it stays `gap` pixels
+/// clear of the labels already placed there, or `None` when all `max_rows` are taken.
+fn label_rows(spans: &[(i32, i32)], gap: i32, max_rows: usize) -> Vec<Option<usize>> {
+    let mut order: Vec<usize> = (0..spans.len()).collect();
+    order.sort_by_key(|&i| spans[i].0);
+    // The right edge of the last label placed in each row.
+    let mut right: Vec<i32> = Vec::new();
+    let mut rows = vec![None; spans.len()];
+    for i in order {
+        let (l, r) = spans[i];
+        match right.iter().position(|&e| l >= e + gap) {
+            Some(k) => {
+                right[k] = r;
+                rows[i] = Some(k);
+            }
+            None if right.len() < max_rows => {
+                right.push(r);
+                rows[i] = Some(right.len() - 1);
+            }
+            None => {}
+        }
+    }
+    rows
+}
+
 /// Draws `chart` into a PNG at `path`.
 pub fn write_chart(path: &Path, chart: &Chart) -> Result<(), PlotError> {
     ensure_font();
@@ -192,19 +224,38 @@ where
         .axis_desc_style(("sans-serif", 18))
         .light_line_style(RGBColor(235, 235, 235))
         .draw()?;
-    for m in &chart.markers {
-        let grey = RGBColor(120, 120, 120);
+    let grey = RGBColor(120, 120, 120);
+    let font = ("sans-serif", 14).into_font().color(&grey);
+    let in_x = |x: f64| {
+        let (lo, hi) = (ctx.x_range().start, ctx.x_range().end);
+        x >= lo && x <= hi
+    };
+    let shown: Vec<&Marker> = chart.markers.iter().filter(|m| in_x(m.x)).collect();
+    let spans: Vec<(i32, i32)> = shown
+        .iter()
+        .map(|m| {
+            let x = ctx.backend_coord(&(m.x, y_hi)).0;
+            let w = ctx
+                .plotting_area()
+                .estimate_text_size(&m.label, &font)
+                .map_or(8 * m.label.chars().count() as i32, |(w, _)| w as i32);
+            (x + 2, x + 2 + w)
+        })
+        .collect();
+    let rows = label_rows(&spans, 6, MAX_LABEL_ROWS);
+    for (m, row) in shown.iter().zip(rows) {
         ctx.draw_series(DashedLineSeries::new(
             [(m.x, y_lo), (m.x, y_hi)],
             6,
             4,
             ShapeStyle::from(&grey).stroke_width(1),
         ))?;
-        ctx.draw_series(std::iter::once(Text::new(
-            m.label.clone(),
-            (m.x, y_hi),
-            ("sans-serif", 14).into_font().color(&grey),
-        )))?;
+        if let (Some(row), false) = (row, m.label.is_empty()) {
+            ctx.draw_series(std::iter::once(
+                EmptyElement::at((m.x, y_hi))
+                    + Text::new(m.label.clone(), (2, 2 + 16 * row as i32), font.clone()),
+            ))?;
+        }
     }
     for (k, s) in chart.series.iter().enumerate() {
         let c = palette(k);
@@ -283,6 +334,25 @@ mod tests {
             SeriesStyle::Stems,
         );
         write_chart(&path, &log).unwrap();
+    }
+
+    #[test]
+    fn labels_never_overlap() {
+        // Five labels 30 px wide, 10 px apart: the second row takes every other one.
+        let spans: Vec<(i32, i32)> = (0..5).map(|i| (10 * i, 10 * i + 30)).collect();
+        let rows = label_rows(&spans, 4, 6);
+        for (i, a) in spans.iter().enumerate() {
+            for (j, b) in spans.iter().enumerate().skip(i + 1) {
+                if rows[i] == rows[j] {
+                    assert!(a.1 + 4 <= b.0 || b.1 + 4 <= a.0, "{i} and {j} overlap");
+                }
+            }
+        }
+        assert_eq!(rows[0], Some(0));
+        assert_eq!(rows[1], Some(1));
+        // With one row only, the overlapping ones get none.
+        let one = label_rows(&spans, 4, 1);
+        assert_eq!(one, vec![Some(0), None, None, None, Some(0)]);
     }
 
     #[test]
@@ -378,12 +448,17 @@ fn draw_panel(
     } else {
         let (lo, hi) = widen(finite_range(ys).ok_or_else(|| "no finite data to plot".to_owned())?);
         let pad = 0.06 * (hi - lo);
-        let lo = if lo >= 0.0 { 0.0 } else { lo - pad };
+        let lo = if lo >= 0.0 && !chart.y_db {
+            0.0
+        } else {
+            lo - pad
+        };
         let hi = hi + pad;
         let mut ctx = builder
             .build_cartesian_2d(x_range.0..x_range.1, lo..hi)
             .map_err(|e| e.to_string())?;
-        draw_body(&mut ctx, chart, lo, hi, 0.0f64.clamp(lo, hi)).map_err(|e| e.to_string())?;
+        let base = if chart.y_db { lo } else { 0.0f64.clamp(lo, hi) };
+        draw_body(&mut ctx, chart, lo, hi, base).map_err(|e| e.to_string())?;
     }
     Ok(())
 }

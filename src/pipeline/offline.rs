@@ -23,7 +23,33 @@ pub fn run_recording(
     run_jobs: bool,
     note: &mut dyn FnMut(String),
 ) -> Result<Vec<BlockRecord>, FeedError> {
+    run_recording_with_progress(
+        pipeline,
+        recording,
+        tacho_ppr,
+        torque_stream,
+        channel,
+        run_jobs,
+        note,
+        &mut |_| {},
+    )
+}
+
+/// [`run_recording`], telling `progress` the fraction of the record fed so far (0 to 1)
+/// after every batch.
+#[allow(clippy::too_many_arguments)]
+pub fn run_recording_with_progress(
+    pipeline: &mut MachinePipeline,
+    recording: Recording,
+    tacho_ppr: Option<u32>,
+    torque_stream: bool,
+    channel: &str,
+    run_jobs: bool,
+    note: &mut dyn FnMut(String),
+    progress: &mut dyn FnMut(f64),
+) -> Result<Vec<BlockRecord>, FeedError> {
     let fs = recording.sample_rate_hz;
+    let total = recording.len().max(1) as f64;
     let mut source = RecordingSource::new(recording, false)?;
     if let Some(ppr) = tacho_ppr {
         source = source.with_tacho(ppr)?;
@@ -58,6 +84,7 @@ pub fn run_recording(
         }
         sequence += 1;
         index = end;
+        progress((index as f64 / total).min(1.0));
     }
     Ok(blocks)
 }
