@@ -523,6 +523,7 @@ fn simulate(a: &Args, speed_hz: f64) -> Result<[Buffer; 2], String> {
             discs: 1,
             severity: a.severity,
             onset_s: 0.0,
+            position: 1,
         }],
         seed: 8,
         ..base

@@ -2,18 +2,23 @@
 //! encoder angle through unwrap → angular resampling (dense grid + half-band
 //! cascade) → blocks → order spectrum → indicators. Elements = input samples.
 //!
+//! Also the synchronous averages of docs/localisation.md (average, residual, locate).
+//!
 //! `cargo bench --bench dsp -- --warm-up-time 1 --measurement-time 3`
 
 use std::f64::consts::TAU;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use cyclomon::drive::DriveGeometry;
+use cyclomon::drive::FaultKind;
 use cyclomon::drive::orders::OrderOptions;
 use cyclomon::dsp::indicators::IndicatorBank;
 use cyclomon::dsp::plan::{default_revs_per_block, default_samples_per_rev};
 use cyclomon::dsp::spectrum::OrderSpectrumAnalyzer;
 use cyclomon::dsp::tracker::{OrderTracker, TrackerSettings};
+use cyclomon::dsp::tsa::{Healthy, SyncAverager, residual};
 use cyclomon::dsp::window::WindowKind;
+use cyclomon::monitor::localise::{LocaliseSettings, locate};
 
 fn bench(c: &mut Criterion) {
     let fs = 25_600.0;
@@ -63,6 +68,60 @@ fn bench(c: &mut Criterion) {
                 tracker.recycle(blocks.drain(..));
             }
             total
+        })
+    });
+    g.finish();
+    tsa(c);
+}
+
+/// Synchronous averaging (docs/localisation.md): 1000 revolutions at K = 512 into the
+/// 1- and 29-revolution averages, then each family's residual and located part.
+/// Elements = angle-domain samples averaged.
+fn tsa(c: &mut Criterion) {
+    let k = 512;
+    let revs = 1000i64;
+    let drive = DriveGeometry::fca25g29();
+    let rev: Vec<Vec<f64>> = (0..revs)
+        .map(|r| {
+            (0..k)
+                .map(|q| {
+                    let a = TAU * (r as f64 + q as f64 / k as f64);
+                    (35.0 * a).sin() + 0.3 * (1234.5 * a).sin()
+                })
+                .collect()
+        })
+        .collect();
+    let mut g = c.benchmark_group("synchronous_average");
+    g.throughput(Throughput::Elements(revs as u64 * k as u64));
+    g.sample_size(10);
+    g.bench_function("average_1_and_29_rev_k512_1000rev", |b| {
+        b.iter(|| {
+            let mut one = SyncAverager::new(k, 1).unwrap();
+            let mut lobe = SyncAverager::new(k, 29).unwrap();
+            for (r, x) in rev.iter().enumerate() {
+                one.push_rev(r as i64, x);
+                lobe.push_rev(r as i64, x);
+            }
+            (one.finish().unwrap(), lobe.finish().unwrap())
+        })
+    });
+    let mut lobe = SyncAverager::new(k, 29).unwrap();
+    for (r, x) in rev.iter().enumerate() {
+        lobe.push_rev(r as i64, x);
+    }
+    let avg = lobe.finish().unwrap();
+    g.throughput(Throughput::Elements(avg.mean.len() as u64));
+    g.bench_function("residual_and_locate_lobe_29rev_k512", |b| {
+        b.iter(|| {
+            let res = residual(&avg, Healthy::RevolutionPart, 1e-3).unwrap();
+            locate(
+                &drive,
+                FaultKind::DiscLobe,
+                &res.samples,
+                k,
+                29,
+                &LocaliseSettings::default(),
+            )
         })
     });
     g.finish();

@@ -179,6 +179,7 @@ fn severity_for_rise(rise_db: f64, k: usize, healthy_noisy: f64) -> f64 {
         discs: 1,
         severity: s,
         onset_s: 0.0,
+        position: 1,
     };
     let power = |s: f64| {
         let f = if s > 0.0 { vec![fault(s)] } else { vec![] };
@@ -256,6 +257,7 @@ fn limits_from_healthy_runs_meet_the_false_alarm_target_on_unseen_runs() {
         discs: 1,
         severity: s,
         onset_s: 0.0,
+        position: 1,
     }];
     let faulty = blocks(sim(21, fault, Some(sigma), Some(SNR_DB)), 60.0, 1.0);
     let judged: Vec<&BlockRecord> = faulty.iter().skip(4).collect();

@@ -229,6 +229,7 @@ fn severity_for_rise(kind: FaultKind, rise_db: f64) -> f64 {
         discs: 1,
         severity,
         onset_s: 0.0,
+        position: 1,
     };
     let secs = 120.0;
     let p0 = band_power(vec![], None, secs, 1)[k];
@@ -258,6 +259,7 @@ fn each_fault_family_lifted_6_db_at_snr_10_db_is_raised_within_10_blocks() {
             discs: 1,
             severity,
             onset_s: onset,
+            position: 1,
         }];
         let mut sim = Simulator::new(&drive, &sim_config(faults, 21)).expect("sim");
         let r = run(&mut p, &mut sim, onset + 200.0, 0, |_, a| a);
@@ -317,6 +319,7 @@ fn a_stalled_encoder_is_not_ok_and_suppresses_condition_alarms() {
         discs: 1,
         severity: 5.0,
         onset_s: stall,
+        position: 1,
     }];
     let mut sim = Simulator::new(&drive, &sim_config(faults, 3)).expect("sim");
     let mut frozen = None;
@@ -558,6 +561,7 @@ fn a_learned_scale_judges_a_sensor_in_other_units() {
         discs: 1,
         severity,
         onset_s: onset,
+        position: 1,
     }];
     // Judged in model units, the scaled healthy part alarms at once: the scale matters.
     let mut model_units = MachinePipeline::new(settings()).expect("pipeline");

@@ -108,6 +108,7 @@ fn housing_pin(onset_s: f64) -> FaultSpec {
         discs: 1,
         severity: 40.0,
         onset_s,
+        position: 1,
     }
 }
 

@@ -25,6 +25,7 @@ use std::ops::Bound::{Excluded, Included, Unbounded};
 use std::path::{Path, PathBuf};
 
 use cyclomon::drive::orders::{CharacteristicOrder, OrderOptions};
+use cyclomon::drive::{DriveGeometry, FaultKind};
 use cyclomon::dsp::angle::{AngleUnit, unwrap_all};
 use cyclomon::dsp::frequency::frequency_spectrum;
 use cyclomon::dsp::indicators::{IndicatorBank, IndicatorValue, overall_rms};
@@ -36,16 +37,22 @@ use cyclomon::dsp::tracker::SpeedStats;
 use cyclomon::dsp::window::{Window, WindowKind};
 use cyclomon::error::CliError;
 use cyclomon::io::heatmap::write_order_map;
-use cyclomon::io::plot::{Chart, Marker, SeriesStyle, write_chart};
+use cyclomon::io::plot::{Chart, Marker, SeriesStyle, write_chart, write_panels};
 use cyclomon::io::read::read_recording_with;
 use cyclomon::io::recording::{AccelChannel, Recording};
+use cyclomon::model::simulator::FaultSpec;
 use cyclomon::monitor::diagnosis::diagnose_orders;
 use cyclomon::monitor::efficiency::{EfficiencyEstimate, EfficiencySettings};
+use cyclomon::monitor::localise::{LocaliseSettings, check_pin_offset, event_angles};
 use cyclomon::monitor::{
     Calibration, CalibrationFile, Diagnosis, Level, LimitSource, OperatingPoint, ScaleMode,
     Thresholds,
 };
 use cyclomon::pipeline::feed::MAX_TACHO_PPR;
+use cyclomon::pipeline::localisation::{
+    LocalisationReport, LocalisationSettings, RecordAverages, average_record, localise_record,
+    periods,
+};
 use cyclomon::pipeline::{
     AngleSource, BlockRecord, MachinePipeline, MachineSettings, PipelineSettings, TorqueSource,
 };
@@ -220,6 +227,30 @@ pub struct Args {
     /// Write the frequency spectrum as PNG.
     #[arg(long, value_name = "PNG")]
     frequency: Option<PathBuf>,
+    /// Encoder angle [deg] at which disc 1's eccentricity points at housing pin 1, the
+    /// reference the located pin, lobe and roller are counted from (−360 < DEG < 360);
+    /// default: the machine's `pin_offset_deg` (0, the simulator's).
+    #[arg(long, value_name = "DEG", allow_negative_numbers = true, value_parser = flags::finite())]
+    pin_offset_deg: Option<f64>,
+    /// A healthy recording at the same speed profile (same columns): its synchronous
+    /// averages are the healthy ones the record's are compared with. Without it, the
+    /// lobe and roller families are compared with the part of their own average that
+    /// repeats every revolution, and the pin family is not tested.
+    #[arg(long, value_name = "FILE")]
+    tsa_reference: Option<PathBuf>,
+    /// False-alarm probability of each family's synchronous-average residual test
+    /// (0 < P < 0.5).
+    #[arg(
+        long,
+        value_name = "P",
+        default_value_t = 1e-3,
+        value_parser = flags::real(Excluded(0.0), Excluded(0.5))
+    )]
+    tsa_false_alarm: f64,
+    /// Write each tested family's synchronous average and residual as PNG, the located
+    /// part's events marked.
+    #[arg(long, value_name = "PNG")]
+    tsa_png: Option<PathBuf>,
 }
 
 /// Reduces a spectrum to at most `max_points` (keeping the largest value of each
@@ -534,6 +565,12 @@ pub fn run(args: Args) -> Result<(), CliError> {
             drive.discs
         )));
     }
+    let pin_offset_deg = match args.pin_offset_deg {
+        Some(d) => {
+            check_pin_offset(d).map_err(|e| CliError::usage(format!("--pin-offset-deg {e}")))?
+        }
+        None => template.pin_offset_deg,
+    };
     let orders = drive.characteristic_orders(&OrderOptions {
         pin_fault_discs,
         ..OrderOptions::default()
@@ -729,6 +766,31 @@ pub fn run(args: Args) -> Result<(), CliError> {
         .map_err(|e| CliError::usage(format!("the analysis settings: {e}")))?;
     let channel = machine.accel_channels[0].clone();
     let source = feed.source;
+    // A healthy reference is read first: both go through the same resampler (the same
+    // lowest speed), so that their synchronous parts cancel.
+    let reference = match &args.tsa_reference {
+        Some(p) => Some(read_reference(p, &args, &accel.name)?),
+        None => None,
+    };
+    let loc_settings = LocalisationSettings {
+        samples_per_rev: k,
+        min_speed_hz: reference.as_ref().map_or(machine.speed_min_hz, |r| {
+            r.min_speed_hz.min(machine.speed_min_hz)
+        }),
+        pin_offset_deg,
+        pin_discs: pin_fault_discs,
+        roller_discs: OrderOptions::default().roller_fault_discs,
+        kinematics: OrderOptions::default().kinematics,
+        roller_defect: OrderOptions::default().roller_defect,
+        false_alarm: args.tsa_false_alarm,
+    };
+    let record_avg = record_averages(
+        &machine.drive,
+        &feed.recording.accel[0].values,
+        &feed.angle,
+        fs,
+        &loc_settings,
+    )?;
     let blocks = run_pipeline(&mut pipeline, feed, &channel, true, "analyze")?;
     if blocks.is_empty() {
         return Err(CliError::data(format!(
@@ -831,6 +893,23 @@ pub fn run(args: Args) -> Result<(), CliError> {
         )
     });
     let max_order = (amp.len() - 1) as f64 * resolution;
+    let reference_averages = match (&reference, &args.tsa_reference) {
+        (Some(r), Some(p)) => Some(
+            record_averages(&machine.drive, &r.accel, &r.angle, r.fs, &loc_settings)
+                .map_err(|e| CliError::data(format!("--tsa-reference {}: {e}", p.display())))?,
+        ),
+        _ => None,
+    };
+    let localisation = localise_record(
+        &machine.drive,
+        &record_avg,
+        reference_averages.as_ref(),
+        &loc_settings,
+        mean_hz,
+    );
+    for (_, why) in &localisation.skipped {
+        eprintln!("cyclomon analyze: warning: localisation: {why}");
+    }
 
     let mut text = String::new();
     if args.json {
@@ -862,6 +941,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
             "peaks": peaks.iter().map(|p| json!({"order": p.position, "amplitude_rms": p.amplitude_rms})).collect::<Vec<_>>(),
             "indicators": indicators_json(&indicators, judged.as_ref()),
             "blocks": blocks_json(&blocks),
+            "localisation": localisation_json(&localisation),
         });
         if let Some((mean, model, judged, skipped)) = efficiency_summary(&blocks) {
             let num = |x: f64| if x.is_finite() { json!(x) } else { json!(null) };
@@ -1022,6 +1102,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
                 }
             }
         }
+        localisation_text(&mut text, &localisation);
         if let Some(f) = &fspec {
             let _ = writeln!(
                 text,
@@ -1126,6 +1207,238 @@ pub fn run(args: Args) -> Result<(), CliError> {
             .collect();
         write_chart(path, &chart)?;
     }
+    if let Some(path) = &args.tsa_png {
+        write_tsa_png(path, &localisation, &machine.drive, &loc_settings)?;
+    }
+    Ok(())
+}
+
+/// A healthy reference recording, as `prepare` feeds it.
+struct Reference {
+    accel: Vec<f64>,
+    angle: Vec<f64>,
+    fs: f64,
+    min_speed_hz: f64,
+}
+
+fn read_reference(path: &Path, args: &Args, channel: &str) -> Result<Reference, CliError> {
+    let rec = read_recording_with(
+        path,
+        args.fs,
+        args.channels.as_deref(),
+        &args.layout.layout(),
+    )?;
+    let accel = rec
+        .accel
+        .iter()
+        .find(|c| c.name == channel)
+        .or_else(|| (rec.accel.len() == 1).then(|| &rec.accel[0]))
+        .ok_or_else(|| {
+            CliError::usage(format!(
+                "--tsa-reference {}: no channel `{channel}` (it has {})",
+                path.display(),
+                rec.accel
+                    .iter()
+                    .map(|c| c.column_name())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ))
+        })?;
+    let feed = prepare(
+        path,
+        args.tacho_ppr,
+        args.counts_per_rev,
+        args.layout.layout().angle_counts_per_rev().is_some(),
+        &rec,
+        accel,
+        false,
+    )?;
+    let (mean, min, _) = feed.speed;
+    if !(mean.is_finite() && mean > 0.0) {
+        return Err(CliError::data(format!(
+            "--tsa-reference {}: the shaft angle never advances",
+            path.display()
+        )));
+    }
+    Ok(Reference {
+        fs: rec.sample_rate_hz,
+        min_speed_hz: min.max(mean / 8.0),
+        accel: feed.recording.accel[0].values.clone(),
+        angle: feed.angle,
+    })
+}
+
+/// The synchronous averages of a record over every period the families need.
+fn record_averages(
+    drive: &DriveGeometry,
+    accel: &[f64],
+    angle: &[f64],
+    fs: f64,
+    s: &LocalisationSettings,
+) -> Result<RecordAverages, CliError> {
+    let mut ps: Vec<usize> = periods(drive, s)
+        .into_iter()
+        .filter_map(|(_, p)| p.map(|p| p as usize))
+        .collect();
+    ps.sort_unstable();
+    ps.dedup();
+    average_record(accel, angle, fs, s.samples_per_rev, s.min_speed_hz, &ps)
+        .map_err(|e| CliError::data(format!("synchronous averages: {e}")))
+}
+
+/// `localisation` of docs/reference.md §4: one object per tested family.
+fn localisation_json(r: &LocalisationReport) -> serde_json::Value {
+    let mut out = serde_json::Map::new();
+    for f in &r.families {
+        let res = &f.residual;
+        let loc = f.location.as_ref();
+        out.insert(
+            f.family.as_str().to_owned(),
+            json!({
+                "index": loc.map(|l| l.index),
+                "candidates": loc.map(|l| l.candidates.clone()),
+                "angle_deg": loc.map(|l| l.angle_deg),
+                "confidence": loc.map(|l| l.confidence),
+                "period_revs": f.period_revs,
+                "averages": res.averages,
+                "healthy": f.healthy,
+                "energy_ratio": res.energy_ratio,
+                "limit": res.limit,
+                "false_alarm": res.false_alarm,
+                "residual_kurtosis": res.kurtosis,
+                "significant": res.significant(),
+            }),
+        );
+    }
+    serde_json::Value::Object(out)
+}
+
+fn localisation_text(text: &mut String, r: &LocalisationReport) {
+    if r.families.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        text,
+        "synchronous averages ({} forward revolutions), residual energy ratio against its limit:",
+        r.revolutions
+    );
+    for f in &r.families {
+        let res = &f.residual;
+        let part = FaultSpec::position_key(f.family);
+        let _ = write!(
+            text,
+            "  {:<14} period {:>3} rev  {:>4} averages  vs {:<15}  energy {:>9.3}  limit {:>6.3}  kurtosis {:>6.2}",
+            f.family.as_str(),
+            f.period_revs,
+            res.averages,
+            f.healthy,
+            res.energy_ratio,
+            res.limit,
+            res.kurtosis
+        );
+        match (&f.location, res.significant()) {
+            (Some(l), true) => {
+                let others = if l.candidates.len() > 1 {
+                    format!(
+                        " (or {}: same events)",
+                        l.candidates[1..]
+                            .iter()
+                            .map(|c| c.to_string())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )
+                } else {
+                    String::new()
+                };
+                let _ = writeln!(
+                    text,
+                    "  significant: {part} {}{others} at {:.1}°, confidence {:.2}",
+                    l.index, l.angle_deg, l.confidence
+                );
+            }
+            _ => {
+                let _ = writeln!(text, "  not significant");
+            }
+        }
+    }
+}
+
+/// The tested families' averages and residuals, one panel each, the located part's
+/// events marked.
+fn write_tsa_png(
+    path: &Path,
+    r: &LocalisationReport,
+    drive: &DriveGeometry,
+    s: &LocalisationSettings,
+) -> Result<(), CliError> {
+    if r.families.is_empty() {
+        return Err(CliError::data(format!(
+            "--tsa-png {}: no family could be tested (see the warnings)",
+            path.display()
+        )));
+    }
+    let mut charts = Vec::new();
+    for f in &r.families {
+        let k = s.samples_per_rev as f64;
+        let x: Vec<f64> = (0..f.average.len()).map(|q| q as f64 / k * 360.0).collect();
+        let mut title = format!(
+            "{}: synchronous average over {} rev ({} averages) and residual vs {}",
+            f.family.as_str(),
+            f.period_revs,
+            f.residual.averages,
+            f.healthy
+        );
+        let mut markers = Vec::new();
+        if let Some(l) = &f.location {
+            let ls = LocaliseSettings {
+                pin_offset_deg: s.pin_offset_deg,
+                discs: if f.family == FaultKind::OutputRoller {
+                    s.roller_discs
+                } else if f.family == FaultKind::HousingPin {
+                    s.pin_discs
+                } else {
+                    1
+                },
+                kinematics: s.kinematics,
+                roller_defect: s.roller_defect,
+            };
+            let label = format!("{} {}", FaultSpec::position_key(f.family), l.index);
+            for (i, a) in event_angles(drive, f.family, l.index, f.period_revs, &ls)
+                .iter()
+                .enumerate()
+            {
+                markers.push(Marker {
+                    x: a.to_degrees(),
+                    label: if i == 0 { label.clone() } else { String::new() },
+                });
+            }
+            let _ = write!(
+                title,
+                "; {label}{}",
+                if f.residual.significant() {
+                    ""
+                } else {
+                    " (not significant)"
+                }
+            );
+        }
+        let mut chart = Chart::new(
+            title,
+            "input angle in the period [deg]",
+            "acceleration [input units]",
+        )
+        .series("average", x.clone(), f.average.clone(), SeriesStyle::Line)
+        .series("residual", x, f.residual.samples.clone(), SeriesStyle::Line);
+        chart.markers = markers;
+        charts.push(chart);
+    }
+    let height = 420 * charts.len() as u32 + 60;
+    write_panels(
+        path,
+        "Synchronous averages in the angle domain and the located part",
+        &charts,
+        (1400, height),
+    )?;
     Ok(())
 }
 

@@ -143,6 +143,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
             discs: 1,
             severity: args.severity,
             onset_s: args.fault_after,
+            position: 1,
         })
         .into_iter()
         .collect();

@@ -57,8 +57,10 @@ pub struct Args {
     /// constant --torque.
     #[arg(long, value_name = "X", allow_negative_numbers = true)]
     friction_scale: Option<f64>,
-    /// A fault, repeatable: KIND[:discs=N][:severity=X][:onset=S], KIND one of
-    /// housing_pin, disc_lobe, output_roller. Severity 1 = the largest contact force.
+    /// A fault, repeatable: KIND[:discs=N][:severity=X][:onset=S][:pin=N|:lobe=N|:roller=N],
+    /// KIND one of housing_pin, disc_lobe, output_roller. Severity 1 = the largest
+    /// contact force. pin/lobe/roller: which part is damaged (1-based; at input angle 0
+    /// disc 1's eccentricity points at pin 1, docs/localisation.md); default 1.
     #[arg(long, value_name = "SPEC")]
     fault: Vec<String>,
     /// Natural frequency f_n of the SDOF kernel [Hz].
@@ -157,7 +159,7 @@ fn read_text(p: &Path) -> std::io::Result<String> {
     std::fs::read_to_string(p)
 }
 
-/// Parses `KIND[:discs=N][:severity=X][:onset=S]`.
+/// Parses `KIND[:discs=N][:severity=X][:onset=S][:pin=N|:lobe=N|:roller=N]`.
 fn parse_fault(spec: &str, drive: &DriveGeometry) -> Result<FaultSpec, CliError> {
     let bad = |m: String| CliError::usage(format!("--fault {spec}: {m}"));
     let mut parts = spec.split(':');
@@ -167,11 +169,13 @@ fn parse_fault(spec: &str, drive: &DriveGeometry) -> Result<FaultSpec, CliError>
         discs: 1,
         severity: 1.0,
         onset_s: 0.0,
+        position: 1,
     };
     for p in parts {
         let (key, value) = p.split_once('=').ok_or_else(|| {
             bad(format!(
-                "`{p}`: expected key=value (discs, severity, onset)"
+                "`{p}`: expected key=value (discs, severity, onset, {})",
+                FaultSpec::position_key(kind)
             ))
         })?;
         match key {
@@ -200,9 +204,23 @@ fn parse_fault(spec: &str, drive: &DriveGeometry) -> Result<FaultSpec, CliError>
                     .filter(|s| s.is_finite() && *s >= 0.0)
                     .ok_or_else(|| bad(format!("onset={value}: allowed a time ≥ 0 s")))?
             }
+            k if k == FaultSpec::position_key(kind) => {
+                let parts = drive.part_count(kind);
+                f.position = value
+                    .parse::<u32>()
+                    .ok()
+                    .filter(|n| (1..=parts).contains(n))
+                    .ok_or_else(|| {
+                        bad(format!(
+                            "{k}={value}: allowed 1 to {parts} (the drive's {k}s, counted \
+                             from pin 1 at input angle 0)"
+                        ))
+                    })?
+            }
             other => {
                 return Err(bad(format!(
-                    "unknown key `{other}` (allowed: discs, severity, onset)"
+                    "unknown key `{other}` (allowed for {kind}: discs, severity, onset, {})",
+                    FaultSpec::position_key(kind)
                 )));
             }
         }

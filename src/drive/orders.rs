@@ -162,7 +162,8 @@ impl DriveGeometry {
     }
 
     /// The event trains of a fault that touches `discs` discs (clamped to 1..=Z_D;
-    /// a disc-lobe fault always touches exactly one).
+    /// a disc-lobe fault always touches exactly one), on part 1 (see
+    /// [`DriveGeometry::fault_trains_at`]).
     pub fn fault_trains(
         &self,
         kind: FaultKind,
@@ -170,8 +171,59 @@ impl DriveGeometry {
         kinematics: FaultKinematics,
         roller: RollerDefect,
     ) -> Vec<EventTrain> {
+        self.fault_trains_at(kind, discs, kinematics, roller, 1)
+    }
+
+    /// How many parts of a kind the drive has: Z_HP pins, Z_L lobes, Z_OR rollers.
+    pub fn part_count(&self, kind: FaultKind) -> u32 {
+        match kind {
+            FaultKind::HousingPin => self.pins,
+            FaultKind::DiscLobe => self.lobes,
+            FaultKind::OutputRoller => self.rollers,
+        }
+    }
+
+    /// Input angle [rad] at which disc 1 first meets the damaged part `position`
+    /// (1-based, clamped to 1..=[`part_count`](Self::part_count)), from the reference
+    /// of docs/localisation.md: at input angle 0 disc 1's eccentricity points at pin 1,
+    /// pin 1 is engaged with lobe 1, and roller 1 is the roller the contact direction
+    /// of disc 1 passes at that instant; pins, lobes and rollers are numbered in the
+    /// direction the input turns.
+    ///
+    /// * pin n: disc 1's eccentricity ε₁ = φ reaches pin n's angle (n−1)·2π/Z_HP;
+    /// * lobe n: the eccentricity ray turns at (i+1)/i relative to the disc, so it
+    ///   reaches lobe n (at (n−1)·2π/Z_L on the disc) at φ = (n−1)·2π/Z_HP, where
+    ///   lobe n meets pin n;
+    /// * roller n: likewise the contact direction reaches roller n (at (n−1)·2π/Z_OR on
+    ///   the disc) at φ = (n−1)·2π·i/((i+1)·Z_OR).
+    pub fn part_angle_rad(&self, kind: FaultKind, position: u32) -> f64 {
+        let n = f64::from(position.clamp(1, self.part_count(kind)) - 1);
+        let i = self.reduction_ratio();
+        match kind {
+            FaultKind::HousingPin | FaultKind::DiscLobe => n * self.pin_pitch_rad(),
+            FaultKind::OutputRoller => n * TAU * i / ((i + 1.0) * f64::from(self.rollers)),
+        }
+    }
+
+    /// The event trains of a fault on part `position` (1-based pin, lobe or roller;
+    /// [`part_angle_rad`](Self::part_angle_rad)) that touches `discs` discs.
+    ///
+    /// Disc l (0-based) leads disc 1 by l·2π/Z_D of crank angle (model-spec §4:
+    /// ε_l = φ + l·2π/Z_D), so it meets the same pin l·2π/Z_D of input angle *earlier*;
+    /// for a roller the contact direction turns at (i+1)/i relative to the carrier, so
+    /// the shift is the same fraction l/Z_D of the per-disc period, earlier too.
+    /// Offsets are taken modulo the spacing.
+    pub fn fault_trains_at(
+        &self,
+        kind: FaultKind,
+        discs: u32,
+        kinematics: FaultKinematics,
+        roller: RollerDefect,
+        position: u32,
+    ) -> Vec<EventTrain> {
         let lambda = discs.clamp(1, self.discs);
         let i = self.reduction_ratio();
+        let at = self.part_angle_rad(kind, position);
         match kinematics {
             FaultKinematics::Paper => {
                 let spacing = match kind {
@@ -182,7 +234,7 @@ impl DriveGeometry {
                 };
                 vec![EventTrain {
                     spacing_rad: spacing,
-                    offset_rad: 0.0,
+                    offset_rad: at.rem_euclid(spacing),
                     disc: None,
                 }]
             }
@@ -207,19 +259,44 @@ impl DriveGeometry {
                 };
                 (0..touched)
                     .map(|l| {
-                        // Disc l's crank leads by l·2π/Z_D. A pin is met by disc l
-                        // l·2π/Z_D of input angle later; for a roller the contact
-                        // direction turns at (i+1)/i, so the shift is the same
-                        // fraction l/Z_D of the per-disc period.
                         let frac = f64::from(l) / f64::from(self.discs);
                         EventTrain {
                             spacing_rad: per_disc,
-                            offset_rad: frac * per_disc,
+                            offset_rad: snap_mod(at - frac * per_disc, per_disc),
                             disc: Some(l),
                         }
                     })
                     .collect()
             }
+        }
+    }
+
+    /// The synchronous-average period of a fault family [whole input revolutions]:
+    /// the fewest revolutions after which its events recur at the same input angles,
+    /// i.e. the damaged part meets the same pin again with the crank in the same place.
+    /// A pin fault (any number of discs): 1. A lobe, or a roller on its pin or eyelet:
+    /// the numerator of the spacing Z_L/Z_HP revolutions in lowest terms,
+    /// Z_L/gcd(Z_L, Z_HP) (29 on the FCA 25: one output turn). The paper's printed
+    /// kinematics: its spacings (i+1)/i = Z_HP/Z_L and 1/λ in lowest terms likewise.
+    /// `None` for a free sleeve: its slip-free rolling ratio (1 + e/r_r) makes the
+    /// period no whole number of revolutions in general.
+    pub fn fault_period_revs(
+        &self,
+        kind: FaultKind,
+        kinematics: FaultKinematics,
+        roller: RollerDefect,
+    ) -> Option<u64> {
+        let (zl, zhp) = (u64::from(self.lobes), u64::from(self.pins));
+        let g = gcd(zl, zhp);
+        match (kind, kinematics) {
+            (FaultKind::HousingPin, _) => Some(1),
+            (FaultKind::DiscLobe, FaultKinematics::Kinematic) => Some(zl / g),
+            (FaultKind::DiscLobe, FaultKinematics::Paper) => Some(zhp / g),
+            (FaultKind::OutputRoller, FaultKinematics::Paper) => Some(1),
+            (FaultKind::OutputRoller, FaultKinematics::Kinematic) => match roller {
+                RollerDefect::Fixed => Some(zl / g),
+                RollerDefect::FreeSleeve => None,
+            },
         }
     }
 
@@ -246,6 +323,18 @@ impl DriveGeometry {
             base
         }
     }
+}
+
+/// Greatest common divisor (gcd(0, b) = b).
+pub fn gcd(a: u64, b: u64) -> u64 {
+    if b == 0 { a } else { gcd(b, a % b) }
+}
+
+/// `x` modulo `m` in [0, m), with values within 1e-9·m of m taken as 0 (an event
+/// that rounds to the end of the spacing is the next one's start).
+fn snap_mod(x: f64, m: f64) -> f64 {
+    let r = x.rem_euclid(m);
+    if (m - r).abs() <= 1e-9 * m { 0.0 } else { r }
 }
 
 /// Options that select which orders the indicators look at.
@@ -378,9 +467,10 @@ mod tests {
             3.0,
             1e-12
         ));
+        // Disc 2 leads by 120° of crank: it meets the pin 120° earlier (at 240°).
         let t = g().fault_trains(FaultKind::HousingPin, 3, K, F);
-        assert!(close(t[1].offset_rad.to_degrees(), 120.0, 1e-9));
-        assert!(close(t[2].offset_rad.to_degrees(), 240.0, 1e-9));
+        assert!(close(t[1].offset_rad.to_degrees(), 240.0, 1e-9));
+        assert!(close(t[2].offset_rad.to_degrees(), 120.0, 1e-9));
         assert!(close(
             g().fault_order(FaultKind::HousingPin, 2, P, F),
             2.0,
@@ -438,6 +528,52 @@ mod tests {
         );
         let mesh3 = &orders[5];
         assert!(close(mesh3.order * 4.0, 720.0, 1e-9));
+    }
+
+    #[test]
+    fn part_positions_follow_the_kinematics() {
+        let d = g();
+        let deg = |x: f64| x.to_degrees();
+        // Pin 7 on one disc: met at 6 pitches = 36°; on three discs also 120° and 240°
+        // earlier (disc 2 leads by 120°).
+        let t = d.fault_trains_at(FaultKind::HousingPin, 3, K, F, 7);
+        assert!(close(deg(t[0].offset_rad), 36.0, 1e-9));
+        assert!(close(deg(t[1].offset_rad), 276.0, 1e-9));
+        assert!(close(deg(t[2].offset_rad), 156.0, 1e-9));
+        // Lobe 5 meets pin 5 at 24°, then every 348° (two pitches back each time).
+        let t = d.fault_trains_at(FaultKind::DiscLobe, 1, K, F, 5);
+        assert!(close(deg(t[0].offset_rad), 24.0, 1e-9));
+        assert!(close(deg(t[0].spacing_rad), 348.0, 1e-9));
+        // Roller 3: two roller pitches (2 × 30° on the disc) × 29/30 = 58°.
+        let t = d.fault_trains_at(FaultKind::OutputRoller, 1, K, F, 3);
+        assert!(close(deg(t[0].offset_rad), 58.0, 1e-9));
+        // The last part and out-of-range positions are clamped.
+        let t = d.fault_trains_at(FaultKind::HousingPin, 1, K, F, 60);
+        assert!(close(deg(t[0].offset_rad), 354.0, 1e-9));
+        assert_eq!(
+            d.fault_trains(FaultKind::DiscLobe, 1, K, F)[0].offset_rad,
+            0.0
+        );
+        assert_eq!(d.part_count(FaultKind::OutputRoller), 12);
+    }
+
+    #[test]
+    fn synchronous_periods() {
+        let d = g();
+        assert_eq!(d.fault_period_revs(FaultKind::HousingPin, K, F), Some(1));
+        // 58/60 = 29/30 revolutions apart: 30 events in 29 revolutions, the output's turn.
+        assert_eq!(d.fault_period_revs(FaultKind::DiscLobe, K, F), Some(29));
+        assert_eq!(d.fault_period_revs(FaultKind::OutputRoller, K, F), Some(29));
+        assert_eq!(
+            d.fault_period_revs(FaultKind::OutputRoller, K, RollerDefect::FreeSleeve),
+            None
+        );
+        assert_eq!(d.fault_period_revs(FaultKind::DiscLobe, P, F), Some(30));
+        // A lobe meets the same pin again after exactly that many revolutions.
+        let t = d.fault_trains_at(FaultKind::DiscLobe, 1, K, F, 1)[0];
+        let events_per_period = 29.0 * TAU / t.spacing_rad;
+        assert!(close(events_per_period, 30.0, 1e-12));
+        assert_eq!(gcd(58, 60), 2);
     }
 
     #[test]

@@ -15,6 +15,7 @@
 //! | frequency | [`frequency`] | Welch frequency spectrum for constant-speed records (Figure 8) |
 //! | peaks | [`peaks`] | largest local maxima of a spectrum |
 //! | indicators | [`indicators`] | band RMS at the drive's characteristic orders, band RMS between orders, overall RMS |
+//! | synchronous average | [`tsa`] | angle-domain average over a family's period of P revolutions, residual against a healthy average, energy-ratio test |
 //! | chain | [`analysis`] | tracker → spectrum → averager → indicators in one place (`analyze` and the model baseline) |
 //!
 //! ## Conventions
@@ -54,6 +55,7 @@ pub mod resample;
 pub mod spectrum;
 pub mod tacho;
 pub mod tracker;
+pub mod tsa;
 pub mod window;
 
 use crate::error::{Classify, ExitCode};

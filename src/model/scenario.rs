@@ -45,6 +45,8 @@
 //! [[faults]]
 //! kind = "housing_pin"               # housing_pin | disc_lobe | output_roller
 //! discs = 1
+//! pin = 1                            # the damaged part: pin (housing_pin), lobe
+//!                                    # (disc_lobe) or roller (output_roller), 1-based
 //! severity = 1.0
 //! onset_s = 0.0
 //! ```
@@ -151,6 +153,10 @@ pub struct RawNoise {
 pub struct RawFault {
     pub kind: FaultKind,
     pub discs: Option<i64>,
+    /// The damaged pin, lobe or roller (1-based); only the key of the fault's kind.
+    pub pin: Option<i64>,
+    pub lobe: Option<i64>,
+    pub roller: Option<i64>,
     pub severity: Option<f64>,
     pub onset_s: Option<f64>,
 }
@@ -428,11 +434,33 @@ impl Scenario {
                     format!("allowed: 1 to Z_D = {}", drive.discs),
                 ));
             }
+            let key = FaultSpec::position_key(f.kind);
+            let mut position = 1;
+            for (name, v) in [("pin", f.pin), ("lobe", f.lobe), ("roller", f.roller)] {
+                let Some(v) = v else { continue };
+                let parts = drive.part_count(f.kind);
+                if name != key {
+                    return Err(invalid(
+                        &format!("faults[{k}].{name}"),
+                        format!("{v}"),
+                        format!("a {} fault is placed with `{key}`", f.kind),
+                    ));
+                }
+                if v < 1 || v > i64::from(parts) {
+                    return Err(invalid(
+                        &format!("faults[{k}].{name}"),
+                        format!("{v}"),
+                        format!("allowed: 1 to {parts} (the drive's {name}s)"),
+                    ));
+                }
+                position = v as u32;
+            }
             cfg.faults.push(FaultSpec {
                 kind: f.kind,
                 discs: discs as u32,
                 severity: f.severity.unwrap_or(1.0),
                 onset_s: f.onset_s.unwrap_or(0.0),
+                position,
             });
         }
         cfg.validate(drive).map_err(|e: InvalidValue| {
@@ -542,6 +570,7 @@ mod tests {
         assert_eq!(c.snr_db, None);
         assert_eq!(c.sdof.sign, KernelSign::Paper);
         assert_eq!(c.faults[0].discs, 3);
+        assert_eq!(c.faults[0].position, 1);
         assert!((c.profile.turns(1.0) - 2.0).abs() < 1e-12);
     }
 
@@ -563,6 +592,16 @@ mod tests {
                 "[[faults]]\nkind = \"housing_pin\"\ndiscs = 4",
                 "faults[0].discs",
                 "1 to Z_D = 3",
+            ),
+            (
+                "[[faults]]\nkind = \"housing_pin\"\npin = 61",
+                "faults[0].pin",
+                "1 to 60",
+            ),
+            (
+                "[[faults]]\nkind = \"housing_pin\"\n[[faults]]\nkind = \"output_roller\"\nlobe = 2",
+                "faults[1].lobe",
+                "placed with `roller`",
             ),
             (
                 "[[faults]]\nkind = \"housing_pin\"\n[[faults]]\nkind = \"disc_lobe\"\nseverity = -1.0",

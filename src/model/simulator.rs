@@ -81,6 +81,20 @@ pub struct FaultSpec {
     pub severity: f64,
     /// No events of this fault before this time [s], ≥ 0.
     pub onset_s: f64,
+    /// Which pin, lobe or roller is damaged, 1-based, counted from the reference of
+    /// [`DriveGeometry::part_angle_rad`] (docs/localisation.md); 1 by default.
+    pub position: u32,
+}
+
+impl FaultSpec {
+    /// The key that names the position of this kind of fault: `pin`, `lobe` or `roller`.
+    pub fn position_key(kind: FaultKind) -> &'static str {
+        match kind {
+            FaultKind::HousingPin => "pin",
+            FaultKind::DiscLobe => "lobe",
+            FaultKind::OutputRoller => "roller",
+        }
+    }
 }
 
 /// The healthy event families to include.
@@ -266,6 +280,21 @@ impl SimConfig {
                     "allowed: 0 to 1e6 (1 = the largest contact force)".into(),
                 ));
             }
+            let parts = drive.part_count(f.kind);
+            if !(1..=parts).contains(&f.position) {
+                return Err(bad(
+                    match f.kind {
+                        FaultKind::HousingPin => "faults.pin",
+                        FaultKind::DiscLobe => "faults.lobe",
+                        FaultKind::OutputRoller => "faults.roller",
+                    },
+                    format!("{:?}", f.position),
+                    format!(
+                        "allowed: 1 to {parts} (the drive's {}s)",
+                        FaultSpec::position_key(f.kind)
+                    ),
+                ));
+            }
             if !(f.onset_s.is_finite() && f.onset_s >= 0.0) {
                 return Err(bad(
                     "faults.onset_s",
@@ -356,7 +385,13 @@ fn sources(drive: &DriveGeometry, cfg: &SimConfig) -> (Vec<TrainTurns>, Vec<Sour
         });
     }
     for fault in &cfg.faults {
-        for t in drive.fault_trains(fault.kind, fault.discs, cfg.kinematics, cfg.roller_defect) {
+        for t in drive.fault_trains_at(
+            fault.kind,
+            fault.discs,
+            cfg.kinematics,
+            cfg.roller_defect,
+            fault.position,
+        ) {
             let disc = t.disc.unwrap_or(0);
             let (reference, what) = match fault.kind {
                 FaultKind::HousingPin | FaultKind::DiscLobe => {
@@ -874,6 +909,7 @@ mod tests {
                 discs: 1,
                 severity: 2.0,
                 onset_s: 0.05,
+                position: 1,
             }],
             ..clean_table2()
         };
@@ -899,6 +935,7 @@ mod tests {
                 discs: 2,
                 severity: 0.7,
                 onset_s: 0.5,
+                position: 1,
             }],
             ..SimConfig::table2()
         };
@@ -984,6 +1021,7 @@ mod tests {
                 discs,
                 severity: 1.0,
                 onset_s: 0.0,
+                position: 1,
             }],
             kinematics: kin,
             ..clean_table2()
@@ -1056,12 +1094,14 @@ mod tests {
                     discs: 1,
                     severity: 1.0,
                     onset_s: 0.9,
+                    position: 1,
                 },
                 FaultSpec {
                     kind: FaultKind::OutputRoller,
                     discs: 1,
                     severity: 0.5,
                     onset_s: 0.0,
+                    position: 1,
                 },
             ],
             ..clean_table2()
@@ -1209,6 +1249,7 @@ mod tests {
                 discs: 1,
                 severity: 2.0,
                 onset_s: 0.0,
+                position: 1,
             }],
             ..clean_table2()
         };

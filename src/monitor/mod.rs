@@ -21,6 +21,7 @@
 //! | [`alarm`] | the state machine: on/off delays, hysteresis, latching, `not_ok`, `inactive`, transitions, status |
 //! | [`quality`] | NaN/Inf, clipping, flat line, stalled or missing encoder |
 //! | [`diagnosis`] | worst level and suspects, naming every family on a shared order |
+//! | [`localise`] | which pin, lobe or roller: a synchronous-average residual's impact angles matched to each part's events |
 //! | [`efficiency`] | the running efficiency per block from the torques, against the model's η (the `efficiency` indicator) |
 //! | [`model_baseline`] | the healthy model at a bin centre, analysed by the shared dsp chain |
 //! | [`machine`] | the three wired together per machine, as the daemon and `analyze` use them |
@@ -44,6 +45,7 @@ pub mod efficiency;
 pub mod error;
 pub mod healthy_stats;
 pub mod level;
+pub mod localise;
 pub mod machine;
 pub mod model_baseline;
 pub mod operating_point;

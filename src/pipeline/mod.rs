@@ -17,6 +17,7 @@
 //! | [`record`] | what comes out: [`AlarmRecord`], [`BlockRecord`], [`StatusRecord`] |
 //! | [`feed`] | the simulator or a recording cut into the batches sensors would send |
 //! | [`offline`] | a whole recording through a pipeline (`analyze`, `calibrate`) |
+//! | [`localisation`] | a whole recording's synchronous averages per fault family and the located part (`analyze`) |
 //!
 //! Plain synchronous Rust: no I/O, no clock (the caller passes `now_ns`), no async. The
 //! daemon (`service`) runs one pipeline per machine on a worker thread and converts what
@@ -24,6 +25,7 @@
 
 pub mod event;
 pub mod feed;
+pub mod localisation;
 pub mod machine;
 pub mod offline;
 pub mod record;

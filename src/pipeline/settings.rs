@@ -102,6 +102,9 @@ pub struct MachineSettings {
     /// Discs whose lobes strike a damaged housing pin (1 to the drive's discs): the
     /// housing-pin fault order is this × 1 per input revolution.
     pub pin_fault_discs: usize,
+    /// Encoder angle [deg] at which disc 1's eccentricity points at pin 1
+    /// (`machines.ID.pin_offset_deg`; `analyze`'s localisation), |x| < 360.
+    pub pin_offset_deg: f64,
     /// How the model's amplitudes are scaled to the sensor's.
     pub amplitude_scale: ScaleMode,
     /// The calibration file judged against (`machines.ID.calibration`), if any.

@@ -156,6 +156,9 @@ pub struct RawMachine {
     pub speed_max_hz: f64,
     #[serde(default = "default_pin_fault_discs")]
     pub pin_fault_discs: u64,
+    /// Encoder angle [deg] at which disc 1's eccentricity points at pin 1 (localisation).
+    #[serde(default)]
+    pub pin_offset_deg: f64,
     #[serde(default = "default_amplitude_scale")]
     pub amplitude_scale: String,
     #[serde(default = "default_learn_blocks")]
@@ -223,5 +226,6 @@ torque_nm = 20.0"#;
             Some(m.amplitude_scale.as_str())
         );
         assert_eq!(ex["learn_blocks"].as_integer(), Some(m.learn_blocks as i64));
+        assert_eq!(ex["pin_offset_deg"].as_float(), Some(m.pin_offset_deg));
     }
 }

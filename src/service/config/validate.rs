@@ -506,6 +506,9 @@ fn validate_machine(
     }
     let discs = drive.as_ref().map_or(1, |d| d.discs as u64);
     let pin_fault_discs = c.range_u64(&key("pin_fault_discs"), m.pin_fault_discs, 1, discs);
+    if let Err(e) = crate::monitor::localise::check_pin_offset(m.pin_offset_deg) {
+        c.push(key("pin_offset_deg"), e);
+    }
     let calibration = m.calibration.as_ref().and_then(|p| {
         let path = resolve(base_dir, p);
         let file = crate::monitor::CalibrationFile::read(&path).and_then(|f| match &drive {
@@ -561,6 +564,7 @@ fn validate_machine(
     };
     Some(MachineSettings {
         pin_fault_discs: pin_fault_discs as usize,
+        pin_offset_deg: m.pin_offset_deg,
         amplitude_scale,
         id: id.to_string(),
         drive_name: m.drive.clone(),
