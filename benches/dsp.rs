@@ -18,7 +18,7 @@ use cyclomon::dsp::spectrum::OrderSpectrumAnalyzer;
 use cyclomon::dsp::tracker::{OrderTracker, TrackerSettings};
 use cyclomon::dsp::tsa::{Healthy, SyncAverager, residual};
 use cyclomon::dsp::window::WindowKind;
-use cyclomon::monitor::localise::{LocaliseSettings, locate};
+use cyclomon::monitor::localise::{LocaliseSettings, locate, ring_order};
 
 fn bench(c: &mut Criterion) {
     let fs = 25_600.0;
@@ -118,6 +118,8 @@ fn tsa(c: &mut Criterion) {
                 &drive,
                 FaultKind::DiscLobe,
                 &res.samples,
+                &res.noise,
+                ring_order(&avg.mean, 29),
                 k,
                 29,
                 &LocaliseSettings::default(),

@@ -1499,10 +1499,12 @@ fn localisation_json(r: &LocalisationReport) -> serde_json::Value {
                 "averages": res.averages,
                 "healthy": f.healthy,
                 "energy_ratio": res.energy_ratio,
-                "limit": res.limit,
+                "energy_limit": res.limit,
+                "statistic": loc.map(|l| l.statistic),
+                "limit": loc.map(|l| l.limit),
                 "false_alarm": res.false_alarm,
                 "residual_kurtosis": res.kurtosis,
-                "significant": res.significant(),
+                "significant": f.significant(),
             }),
         );
     }
@@ -1515,7 +1517,7 @@ fn localisation_text(text: &mut String, r: &LocalisationReport) {
     }
     let _ = writeln!(
         text,
-        "synchronous averages ({} forward revolutions), residual energy ratio against its limit:",
+        "synchronous averages ({} forward revolutions), the located part's innovation statistic against its limit:",
         r.revolutions
     );
     for f in &r.families {
@@ -1523,16 +1525,17 @@ fn localisation_text(text: &mut String, r: &LocalisationReport) {
         let part = FaultSpec::position_key(f.family);
         let _ = write!(
             text,
-            "  {:<14} period {:>3} rev  {:>4} averages  vs {:<15}  energy {:>9.3}  limit {:>6.3}  kurtosis {:>6.2}",
+            "  {:<14} period {:>3} rev  {:>4} averages  vs {:<15}  statistic {:>9.3}  limit {:>6.3}  energy {:>8.3}  kurtosis {:>6.2}",
             f.family.as_str(),
             f.period_revs,
             res.averages,
             f.healthy,
+            f.location.as_ref().map_or(f64::NAN, |l| l.statistic),
+            f.location.as_ref().map_or(f64::NAN, |l| l.limit),
             res.energy_ratio,
-            res.limit,
             res.kurtosis
         );
-        match (&f.location, res.significant()) {
+        match (&f.location, f.significant()) {
             (Some(l), true) => {
                 let others = if l.candidates.len() > 1 {
                     format!(
@@ -1597,6 +1600,7 @@ fn write_tsa_png(
                 },
                 kinematics: s.kinematics,
                 roller_defect: s.roller_defect,
+                false_alarm: s.false_alarm,
             };
             let label = format!("{} {}", FaultSpec::position_key(f.family), l.index);
             for (i, a) in event_angles(drive, f.family, l.index, f.period_revs, &ls)
@@ -1611,7 +1615,7 @@ fn write_tsa_png(
             let _ = write!(
                 title,
                 "; {label}{}",
-                if f.residual.significant() {
+                if f.significant() {
                     ""
                 } else {
                     " (not significant)"

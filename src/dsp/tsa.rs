@@ -29,7 +29,9 @@
 //! it needs P > 1; a pin (P = 1) needs a reference, since its once-per-revolution
 //! impulse shares its period with the crank's.
 //!
-//! **Test.** The energy ratio ER = mean over the period of r²/var(r) is 1 on average
+//! **Test.** (The decision of analyze's localisation is the located part's ring-model
+//! statistic, [`crate::monitor::localise::locate`], on [`Residual::noise`]; the energy
+//! ratio here is a description.) The energy ratio ER = mean over the period of r²/var(r) is 1 on average
 //! for a healthy machine and follows an F(d, d) distribution (d the effective samples
 //! of residual and noise estimate alike, which are independent); the limit is the upper
 //! `1 − false_alarm` point of ln ER ≈ N(0, 4/d). It depends on the number of
@@ -149,11 +151,12 @@ impl SyncAverager {
         }
         let mut mean = vec![0.0; n];
         let mut half_diff = vec![0.0; n];
-        let mut counts = vec![0; p];
+        let counts: Vec<u64> = (0..p)
+            .map(|j| self.count[0][j] + self.count[1][j])
+            .collect();
         let mut sigma2 = 0.0;
         for j in 0..p {
             let (ne, no) = (self.count[0][j] as f64, self.count[1][j] as f64);
-            counts[j] = self.count[0][j] + self.count[1][j];
             // Var(m_e − m_o) = σ²(ne + no)/(ne·no); × √(ne·no)/(ne + no) → σ²/(ne + no).
             let scale = (ne * no).sqrt() / (ne + no);
             for q in j * k..(j + 1) * k {
@@ -220,6 +223,9 @@ impl Healthy<'_> {
 pub struct Residual {
     /// Average minus healthy, P·K samples.
     pub samples: Vec<f64>,
+    /// The same map applied to the half difference: a realisation of the residual's
+    /// noise alone (its variance and spectrum), P·K samples.
+    pub noise: Vec<f64>,
     /// Noise variance of the residual per sample, per slot (pooled over the period).
     pub var: Vec<f64>,
     /// Mean of r²/var(r) over the period (1 on average when healthy).
@@ -327,6 +333,7 @@ pub fn residual(
     let limit = (z * (2.0 / d1.max(1.0) + 2.0 / d2.max(1.0)).sqrt()).exp();
     Ok(Residual {
         samples,
+        noise,
         var,
         energy_ratio,
         limit,

@@ -9,18 +9,16 @@
 //! somewhere else: `pin_offset_deg` is the encoder angle at which disc 1's eccentricity
 //! points at pin 1, and every expected event angle moves by it.
 //!
-//! **Method: a matched filter over the parts.** Each candidate part c has a known set of
-//! event angles within the family's period ([`event_angles`]: one per revolution per
-//! disc for a pin, 30 per 29 revolutions for a lobe on the FCA 25, …), the same that the
-//! simulator places. An impact starts a burst of the structure's response, so the
-//! residual's envelope energy e (|analytic signal|²) rises at each of c's events:
-//! `edge(a) = mean e[a, a+w) − mean e[a−w, a)`, with w the smallest angle between two
-//! candidates' events, and the candidate's score is Σ edge over its events. The part is
-//! the best score; the confidence is `(best − median)/(second − median)` over the
-//! candidates whose event sets differ from the best one's (∞ reads as a large number).
-//! Candidates with the same event set cannot be told apart by any angle-domain method —
-//! a pin spanning all three discs of the FCA 25 repeats every 120° = 20 pins — and are
-//! all listed.
+//! **Method: a matched fit of the ring model over the parts** ([`locate`]). Each
+//! candidate part c has a known set of event angles within the family's period
+//! ([`event_angles`]: one per revolution per disc for a pin, 30 per 29 revolutions for a
+//! lobe on the FCA 25, …), the same that the simulator places. Every impact starts a ring
+//! of the structure's resonance; the residual is fitted with the periodic sum of c's
+//! rings (unknown amplitude and phase, five decays), and c's score is the fitted energy
+//! over its expectation for the noise alone. The part is the best score, significant
+//! above ln(C·G/p). Candidates with the same event set cannot be told apart by any
+//! angle-domain method — a pin spanning all three discs of the FCA 25 repeats every
+//! 120° = 20 pins — and are all listed.
 
 use std::f64::consts::TAU;
 
@@ -41,6 +39,8 @@ pub struct LocaliseSettings {
     pub discs: u32,
     pub kinematics: FaultKinematics,
     pub roller_defect: RollerDefect,
+    /// False-alarm probability of the test of the best candidate (0 < p < 0.5).
+    pub false_alarm: f64,
 }
 
 impl Default for LocaliseSettings {
@@ -50,6 +50,7 @@ impl Default for LocaliseSettings {
             discs: 1,
             kinematics: FaultKinematics::Kinematic,
             roller_defect: RollerDefect::Fixed,
+            false_alarm: 1e-3,
         }
     }
 }
@@ -79,8 +80,13 @@ pub struct Location {
     pub angle_deg: f64,
     /// (best − median)/(second − median) of the scores, capped at 1e6.
     pub confidence: f64,
-    /// The score of every index 1..=N.
+    /// The statistic T of every index 1..=N (mean innovation energy over its windows,
+    /// per sample, over the noise's).
     pub scores: Vec<f64>,
+    /// T of the best candidate, its limit at the false-alarm rate, and whether it is over.
+    pub statistic: f64,
+    pub limit: f64,
+    pub significant: bool,
 }
 
 /// Event angles [rad] of part `position` within a period of `period_revs` revolutions,
@@ -106,7 +112,7 @@ pub fn event_angles(
     out
 }
 
-/// Envelope energy |analytic(x)|² of a periodic signal (circular FFT).
+/// Envelope energy |analytic(x)|² of a periodic signal (circular FFT), for plots.
 pub fn envelope_energy(x: &[f64]) -> Vec<f64> {
     let n = x.len();
     if n < 2 {
@@ -131,68 +137,215 @@ pub fn envelope_energy(x: &[f64]) -> Vec<f64> {
     z.iter().map(|c| (c * scale).norm_sqr()).collect()
 }
 
-/// `mean e[s, s+w) − mean e[s−w, s)` at every sample, circularly.
-fn edges(e: &[f64], w: usize) -> Vec<f64> {
-    let n = e.len();
-    let w = w.clamp(1, (n / 2).max(1));
-    // Circular prefix sums over three copies' worth of indices.
-    let mut pre = vec![0.0; 2 * n + 1];
-    for i in 0..2 * n {
-        pre[i + 1] = pre[i] + e[i % n];
+/// Decay of the ring model per revolution (amplitude factor e^{−2πα}) that the fit tries:
+/// from a lightly damped resonance at constant speed (the paper's ζ = 5e-4 at 4 Hz keeps
+/// 90 % per revolution) to the fast loss of coherence of a ring averaged at a varying
+/// speed.
+pub const DECAY_PER_REV: [f64; 5] = [0.9, 0.5, 0.1, 1e-2, 1e-4];
+
+/// The order [cycles per revolution] at which the structure rings: the strongest line of
+/// a synchronous average of `period_revs` revolutions above order 2 (the record's own:
+/// its crank and mesh impacts excite the resonance at every speed the record ran at),
+/// by parabolic interpolation.
+pub fn ring_order(average: &[f64], period_revs: usize) -> f64 {
+    let n = average.len();
+    if n < 4 || period_revs == 0 {
+        return 0.0;
     }
-    let sum = |from: usize, len: usize| pre[from + len] - pre[from];
+    let mut z: Vec<Complex64> = average.iter().map(|&v| Complex64::new(v, 0.0)).collect();
+    FftPlanner::new().plan_fft_forward(n).process(&mut z);
+    let lo = (2 * period_revs).min(n / 2 - 1).max(1);
+    let hi = (n / 2).max(lo + 1);
+    let p: Vec<f64> = z.iter().map(|c| c.norm()).collect();
+    let m = (lo..hi)
+        .max_by(|&a, &b| p[a].total_cmp(&p[b]))
+        .unwrap_or(lo);
+    let (l, c, r) = (p[m - 1], p[m], p[(m + 1) % n]);
+    let d = l - 2.0 * c + r;
+    let frac = if d.abs() > 0.0 {
+        (0.5 * (l - r) / d).clamp(-0.5, 0.5)
+    } else {
+        0.0
+    };
+    (m as f64 + frac) / period_revs as f64
+}
+
+/// The model of one candidate's response: Σ over its events e of z^((j − s_e) mod n),
+/// z = e^{p}, p = −α + iβ per sample: the steady, periodic sum of every ring its
+/// impacts start (exact at constant speed for a one-mode structure). O(n) by the
+/// recursion b[j] = z·b[j−1] + (1 − zⁿ)·count[j].
+fn ring_basis(events: &[usize], n: usize, z: Complex64) -> Vec<Complex64> {
+    let mut count = vec![0.0; n];
+    for &e in events {
+        count[e % n] += 1.0;
+    }
+    let one = Complex64::new(1.0, 0.0);
+    let zn = z.powu(n as u32);
+    let mut b0 = Complex64::new(0.0, 0.0);
+    for &e in events {
+        b0 += z.powu(((n - e % n) % n) as u32);
+    }
+    let mut b = Vec::with_capacity(n);
+    b.push(b0);
+    for j in 1..n {
+        let prev = b[j - 1];
+        b.push(z * prev + (one - zn) * count[j]);
+    }
+    b
+}
+
+/// Half-width [bins] of the smoothing of the noise's periodogram.
+const SPECTRUM_SMOOTHING_BINS: usize = 32;
+
+/// The noise's spectrum λ_f (eigenvalues of its circulant covariance): its periodogram
+/// |N_f|²/n averaged over ±[`SPECTRUM_SMOOTHING_BINS`] bins, so that one realisation
+/// gives an expectation good to about 1/√65.
+fn noise_spectrum(noise: &[f64]) -> Vec<f64> {
+    let n = noise.len();
+    let mut z: Vec<Complex64> = noise.iter().map(|&v| Complex64::new(v, 0.0)).collect();
+    FftPlanner::new().plan_fft_forward(n).process(&mut z);
+    let p: Vec<f64> = z.iter().map(|c| c.norm_sqr() / n as f64).collect();
+    let w = SPECTRUM_SMOOTHING_BINS.min(n.saturating_sub(1) / 2);
+    let mut pre = vec![0.0; 3 * n + 1];
+    for i in 0..3 * n {
+        pre[i + 1] = pre[i] + p[i % n];
+    }
     (0..n)
-        .map(|s| {
-            let after = sum(s, w);
-            let before = sum(s + n - w, w);
-            (after - before) / w as f64
-        })
+        .map(|f| (pre[f + n + w + 1] - pre[f + n - w]) / (2 * w + 1) as f64)
         .collect()
 }
 
-/// The smallest angle [rad] between events of different candidates (the edge width).
-fn candidate_spacing(sets: &[Vec<f64>], span: f64) -> f64 {
-    let mut all: Vec<f64> = sets.iter().flatten().copied().collect();
-    all.sort_by(f64::total_cmp);
-    all.dedup_by(|a, b| (*a - *b).abs() < 1e-9);
-    let mut best = span;
-    for w in all.windows(2) {
-        best = best.min(w[1] - w[0]);
+/// E[energy of the projection of the noise on span{Re b, Im b}] = tr(P·Σ): the two
+/// orthonormal basis vectors' Σ_f λ_f |Q_f|²/n.
+fn expected_noise_energy(b: &[Complex64], lambda: &[f64], fft: &dyn rustfft::Fft<f64>) -> f64 {
+    let n = b.len();
+    let u: Vec<f64> = b.iter().map(|c| c.re).collect();
+    let mut v: Vec<f64> = b.iter().map(|c| c.im).collect();
+    let uu: f64 = u.iter().map(|x| x * x).sum();
+    let mut basis = Vec::new();
+    if uu > 0.0 {
+        let uv: f64 = u.iter().zip(&v).map(|(a, b)| a * b).sum();
+        for (vi, ui) in v.iter_mut().zip(&u) {
+            *vi -= uv / uu * ui;
+        }
+        basis.push(u);
     }
-    if let (Some(f), Some(l)) = (all.first(), all.last()) {
-        best = best.min(f + span - l);
+    let vv: f64 = v.iter().map(|x| x * x).sum();
+    if vv > 1e-9 * uu.max(f64::MIN_POSITIVE) {
+        basis.push(v);
     }
-    best
+    basis
+        .iter()
+        .map(|q| {
+            let norm: f64 = q.iter().map(|x| x * x).sum();
+            let mut z: Vec<Complex64> = q.iter().map(|&x| Complex64::new(x, 0.0)).collect();
+            fft.process(&mut z);
+            z.iter()
+                .zip(lambda)
+                .map(|(c, l)| l * c.norm_sqr())
+                .sum::<f64>()
+                / (n as f64 * norm)
+        })
+        .sum()
+}
+
+/// Energy of the least-squares projection of `x` on span{Re b, Im b}.
+fn projected_energy(x: &[f64], b: &[Complex64]) -> f64 {
+    let (mut uu, mut vv, mut uv, mut xu, mut xv) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    for (&xi, bi) in x.iter().zip(b) {
+        uu += bi.re * bi.re;
+        vv += bi.im * bi.im;
+        uv += bi.re * bi.im;
+        xu += xi * bi.re;
+        xv += xi * bi.im;
+    }
+    let det = uu * vv - uv * uv;
+    if det > 1e-9 * uu * vv && det > 0.0 {
+        (vv * xu * xu - 2.0 * uv * xu * xv + uu * xv * xv) / det
+    } else if uu > 0.0 {
+        xu * xu / uu
+    } else {
+        0.0
+    }
 }
 
 /// Locates the damaged part of `kind` from a residual of K samples per revolution over
-/// `period_revs` revolutions. `None` when the residual is empty or all zero.
+/// `period_revs` revolutions, and tests it. `noise` is a realisation of the residual's
+/// noise alone (the same linear map applied to the half difference of the averages,
+/// [`crate::dsp::tsa::Residual::noise`]), `ring_order` the order the structure rings at
+/// ([`ring_order`] of the record's average). `None` when the residual is empty or zero.
+///
+/// **A matched fit of the ring model.** Each impact starts a ring of the structure's
+/// resonance; their steady, periodic sum over candidate c's events is
+/// `b_c[j] = Σ_e z^((j − s_e) mod n)`, z = e^{−α + iβ} per sample, β from `ring_order`,
+/// α from [`DECAY_PER_REV`]. The residual is projected on span{Re b_c, Im b_c} (an
+/// unknown amplitude and phase); c's score is the projected energy over its expectation
+/// for the noise alone (tr(P_c·Σ), Σ from the noise realisation's smoothed spectrum). It uses the
+/// whole period, not only the onset: at constant speed the rings of a lightly damped
+/// resonance add up for many revolutions and each impact hides in them, but the shape
+/// of their sum — where it steps, how it decays — still says where they start.
+///
+/// **Test.** For noise alone each score is about Exp(1) (a χ²₂/2); the best of C
+/// distinct candidates × G decays is significant above ln(C·G/`false_alarm`)
+/// (Bonferroni: P(max > x) ≤ C·G·e^{−x}).
+#[allow(clippy::too_many_arguments)]
 pub fn locate(
     drive: &DriveGeometry,
     kind: FaultKind,
     residual: &[f64],
+    noise: &[f64],
+    ring_order: f64,
     samples_per_rev: usize,
     period_revs: usize,
     s: &LocaliseSettings,
 ) -> Option<Location> {
     let n = residual.len();
-    if n == 0 || n != samples_per_rev * period_revs || residual.iter().all(|x| *x == 0.0) {
+    if n == 0
+        || n != samples_per_rev * period_revs
+        || noise.len() != n
+        || residual.iter().all(|x| *x == 0.0)
+    {
         return None;
     }
-    let span = TAU * period_revs as f64;
     let parts = drive.part_count(kind);
     let sets: Vec<Vec<f64>> = (1..=parts)
         .map(|c| event_angles(drive, kind, c, period_revs, s))
         .collect();
     let per_rad = samples_per_rev as f64 / TAU;
-    let w = ((candidate_spacing(&sets, span) * per_rad).round() as usize).max(1);
-    let edge = edges(&envelope_energy(residual), w);
-    let at = |a: f64| ((a * per_rad).round() as usize) % n;
-    let scores: Vec<f64> = sets
-        .iter()
-        .map(|set| set.iter().map(|&a| edge[at(a)]).sum())
-        .collect();
-    let best = (0..scores.len()).max_by(|&a, &b| scores[a].total_cmp(&scores[b]))?;
+    let at = |x: f64| ((x * per_rad).round() as i64).rem_euclid(n as i64) as usize;
+    let beta = TAU * ring_order.max(0.0) / samples_per_rev as f64;
+    let lambda = noise_spectrum(noise);
+    let mut planner = FftPlanner::new();
+    let fft = planner.plan_fft_forward(n);
+    let mut chosen: Option<(usize, Vec<f64>)> = None;
+    let mut best_val = f64::NEG_INFINITY;
+    for &f in &DECAY_PER_REV {
+        let alpha = -f.ln() / samples_per_rev as f64;
+        let z = Complex64::from_polar((-alpha).exp(), beta);
+        let mut scores = Vec::with_capacity(sets.len());
+        for set in &sets {
+            let ev: Vec<usize> = set.iter().map(|&x| at(x)).collect();
+            // An unknown amplitude and phase: the resampler's filters and the averaging
+            // at a varying speed move the phase of the ring's start.
+            let b = ring_basis(&ev, n, z);
+            let expected = expected_noise_energy(&b, &lambda, fft.as_ref());
+            scores.push(if expected > 0.0 {
+                projected_energy(residual, &b) / expected
+            } else {
+                0.0
+            });
+        }
+        let (c, v) = scores
+            .iter()
+            .copied()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(&b.1))?;
+        if v > best_val {
+            best_val = v;
+            chosen = Some((c, scores));
+        }
+    }
+    let (best, scores) = chosen?;
     let same = |c: usize| {
         sets[c].len() == sets[best].len()
             && sets[c]
@@ -204,6 +357,8 @@ pub fn locate(
         .filter(|&c| same(c))
         .map(|c| c as u32 + 1)
         .collect();
+    let distinct = (parts as usize / candidates.len().max(1)).max(1);
+    let limit = ((distinct * DECAY_PER_REV.len()) as f64 / s.false_alarm).ln();
     let mut sorted = scores.clone();
     sorted.sort_by(f64::total_cmp);
     let median = sorted[sorted.len() / 2];
@@ -216,23 +371,15 @@ pub fn locate(
     } else {
         1e6
     };
-    // The measured angle: the largest edge within ±w/2 of the best's strongest event.
-    let strongest = sets[best]
-        .iter()
-        .copied()
-        .max_by(|a, b| edge[at(*a)].total_cmp(&edge[at(*b)]))?;
-    let centre = at(strongest);
-    let half = (w / 2) as i64;
-    let peak = (-half..=half)
-        .map(|d| (centre as i64 + d).rem_euclid(n as i64) as usize)
-        .max_by(|a, b| edge[*a].total_cmp(&edge[*b]))
-        .unwrap_or(centre);
     Some(Location {
         family: kind,
         index: candidates[0],
         candidates,
-        angle_deg: (peak as f64 / per_rad).to_degrees(),
+        angle_deg: sets[best].first().copied().unwrap_or(0.0).to_degrees(),
         confidence,
+        statistic: scores[best],
+        limit,
+        significant: scores[best] > limit,
         scores,
     })
 }
@@ -242,6 +389,33 @@ mod tests {
     use super::*;
 
     const K: usize = 512;
+
+    /// Deterministic white noise of standard deviation `sigma` (a 64-bit LCG, sums of
+    /// uniforms), n samples.
+    fn noise(n: usize, sigma: f64, seed: u64) -> Vec<f64> {
+        let mut state = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (0..n)
+            .map(|_| {
+                let mut acc = 0.0;
+                for _ in 0..12 {
+                    state = state
+                        .wrapping_mul(6364136223846793005)
+                        .wrapping_add(1442695040888963407);
+                    acc += (state >> 11) as f64 / (1u64 << 53) as f64;
+                }
+                (acc - 6.0) * sigma
+            })
+            .collect()
+    }
+
+    /// `x` plus noise, and another realisation of the same noise.
+    fn noisy(x: &[f64], sigma: f64, seed: u64) -> (Vec<f64>, Vec<f64>) {
+        let a = noise(x.len(), sigma, seed);
+        let y = x.iter().zip(&a).map(|(x, a)| x + a).collect();
+        (y, noise(x.len(), sigma, seed + 1000))
+    }
 
     /// A decaying burst at order `ring` after each of the given angles [rad].
     fn bursts(angles: &[f64], period: usize, ring: f64) -> Vec<f64> {
@@ -273,7 +447,13 @@ mod tests {
             };
             for c in 1..=d.part_count(kind) {
                 let ev = event_angles(&d, kind, c, period, &s);
-                let loc = locate(&d, kind, &bursts(&ev, period, 35.0), K, period, &s).unwrap();
+                let (x, nz) = noisy(&bursts(&ev, period, 35.0), 0.01, u64::from(c));
+                let loc = locate(&d, kind, &x, &nz, 35.0, K, period, &s).unwrap();
+                assert!(
+                    loc.significant,
+                    "{kind} {c}: {} ≤ {}",
+                    loc.statistic, loc.limit
+                );
                 assert_eq!(loc.index, c, "{kind} {c} discs {discs}");
                 assert_eq!(loc.candidates, vec![c]);
                 assert!(loc.confidence > 1.5, "{kind} {c}: {}", loc.confidence);
@@ -290,7 +470,8 @@ mod tests {
         };
         let ev = event_angles(&d, FaultKind::HousingPin, 27, 1, &s);
         assert_eq!(ev.len(), 3);
-        let loc = locate(&d, FaultKind::HousingPin, &bursts(&ev, 1, 35.0), K, 1, &s).unwrap();
+        let (x, nz) = noisy(&bursts(&ev, 1, 35.0), 0.01, 3);
+        let loc = locate(&d, FaultKind::HousingPin, &x, &nz, 35.0, K, 1, &s).unwrap();
         assert_eq!(loc.candidates, vec![7, 27, 47]);
         assert_eq!(loc.index, 7);
     }
@@ -300,21 +481,87 @@ mod tests {
     #[test]
     fn the_pin_offset_shifts_the_index() {
         let d = DriveGeometry::fca25g29();
-        let x = bursts(&[50f64.to_radians()], 1, 35.0);
+        let (x, nz) = noisy(&bursts(&[50f64.to_radians()], 1, 35.0), 0.01, 5);
         let mut s = LocaliseSettings {
             pin_offset_deg: 50.0,
             ..LocaliseSettings::default()
         };
-        let loc = locate(&d, FaultKind::HousingPin, &x, K, 1, &s).unwrap();
+        let loc = locate(&d, FaultKind::HousingPin, &x, &nz, 35.0, K, 1, &s).unwrap();
         assert_eq!(loc.index, 1);
         assert!((loc.angle_deg - 50.0).abs() < 1.5, "{}", loc.angle_deg);
         s.pin_offset_deg = -10.0;
-        let loc = locate(&d, FaultKind::HousingPin, &x, K, 1, &s).unwrap();
+        let loc = locate(&d, FaultKind::HousingPin, &x, &nz, 35.0, K, 1, &s).unwrap();
         assert_eq!(loc.index, 11); // 60° = 10 pitches after pin 1 at −10°.
         assert!(check_pin_offset(360.0).is_err());
         assert!(check_pin_offset(f64::NAN).is_err());
         assert_eq!(check_pin_offset(-359.0), Ok(-359.0));
-        assert!(locate(&d, FaultKind::HousingPin, &vec![0.0; K], K, 1, &s).is_none());
+        assert!(
+            locate(
+                &d,
+                FaultKind::HousingPin,
+                &vec![0.0; K],
+                &nz,
+                35.0,
+                K,
+                1,
+                &s
+            )
+            .is_none()
+        );
+    }
+
+    /// The steady-state response of a ring at order 35.4 (not a whole order: the rings
+    /// of successive events interfere) to one impact per revolution at pin 17's angle,
+    /// decaying by only 10 % per revolution: its envelope hardly steps at the event,
+    /// but the ring model's fit finds where the rings start.
+    #[test]
+    fn a_long_ring_is_located_by_the_ring_model() {
+        let n = K;
+        let at = (96.0 / 360.0 * K as f64) as usize;
+        let (w, decay) = (TAU * 35.4 / K as f64, 0.1f64 / K as f64);
+        let x: Vec<f64> = (0..n)
+            .map(|i| {
+                let mut v = 0.0;
+                for rev in 0..200 {
+                    let d = ((i + n - at) % n + rev * n) as f64;
+                    v += (-decay * d).exp() * (w * d).sin();
+                }
+                v
+            })
+            .collect();
+        let d = DriveGeometry::fca25g29();
+        let (y, nz) = noisy(&x, 0.05, 9);
+        let order = ring_order(&x, 1);
+        assert!((order - 35.4).abs() < 0.5, "{order}");
+        let loc = locate(
+            &d,
+            FaultKind::HousingPin,
+            &y,
+            &nz,
+            order,
+            K,
+            1,
+            &LocaliseSettings::default(),
+        )
+        .unwrap();
+        assert_eq!(loc.index, 17);
+        assert!(loc.significant);
+    }
+
+    /// Noise alone: the best of 60 candidates stays under its limit (at 1e-3 over the
+    /// candidates; 200 realisations see at most a few, not fitted to them).
+    #[test]
+    fn noise_alone_is_rarely_significant() {
+        let d = DriveGeometry::fca25g29();
+        let s = LocaliseSettings::default();
+        let mut over = 0;
+        for seed in 0..200 {
+            let x = noise(K, 1.0, 2 * seed + 7);
+            let nz = noise(K, 1.0, 2 * seed + 8);
+            let l = locate(&d, FaultKind::HousingPin, &x, &nz, 35.0, K, 1, &s).unwrap();
+            over += usize::from(l.significant);
+        }
+        assert!(over <= 3, "{over} of 200");
     }
 
     #[test]

@@ -11,7 +11,7 @@ use crate::drive::{DriveGeometry, FaultKind, FaultKinematics, RollerDefect};
 use crate::dsp::DspError;
 use crate::dsp::tracker::{OrderTracker, RevBlock, TrackerSettings};
 use crate::dsp::tsa::{self, Healthy, MIN_AVERAGES, Residual, SyncAverage, SyncAverager};
-use crate::monitor::localise::{LocaliseSettings, Location, locate};
+use crate::monitor::localise::{LocaliseSettings, Location, locate, ring_order};
 
 /// Which families to test and how their events are placed.
 #[derive(Debug, Clone, PartialEq)]
@@ -40,6 +40,14 @@ pub struct FamilyResult {
     /// The record's average (for plots).
     pub average: Vec<f64>,
     pub location: Option<Location>,
+}
+
+impl FamilyResult {
+    /// Whether the located part's innovation statistic is over its limit
+    /// ([`locate`]): the decision of the family's test.
+    pub fn significant(&self) -> bool {
+        self.location.as_ref().is_some_and(|l| l.significant)
+    }
 }
 
 /// What was tested and what could not be, with the reason (naming the family and the
@@ -215,8 +223,18 @@ pub fn localise_record(
             discs,
             kinematics: s.kinematics,
             roller_defect: s.roller_defect,
+            false_alarm: s.false_alarm,
         };
-        let location = locate(drive, kind, &res.samples, s.samples_per_rev, p, &ls);
+        let location = locate(
+            drive,
+            kind,
+            &res.samples,
+            &res.noise,
+            ring_order(&avg.mean, p),
+            s.samples_per_rev,
+            p,
+            &ls,
+        );
         report.families.push(FamilyResult {
             family: kind,
             period_revs: p,
