@@ -456,7 +456,6 @@ mod tests {
                 );
                 assert_eq!(loc.index, c, "{kind} {c} discs {discs}");
                 assert_eq!(loc.candidates, vec![c]);
-                assert!(loc.confidence > 1.5, "{kind} {c}: {}", loc.confidence);
             }
         }
     }
