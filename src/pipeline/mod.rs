@@ -18,6 +18,7 @@
 //! | [`feed`] | the simulator or a recording cut into the batches sensors would send |
 //! | [`offline`] | a whole recording through a pipeline (`analyze`, `calibrate`) |
 //! | [`calibrate`] | healthy blocks → a calibration file: the one builder of `calibrate` and the daemon's commissioning |
+//! | [`localisation`] | a whole recording's synchronous averages per fault family and the located part (`analyze`) |
 //!
 //! Plain synchronous Rust: no I/O, no clock (the caller passes `now_ns`), no async. The
 //! daemon (`service`) runs one pipeline per machine on a worker thread and converts what
@@ -26,6 +27,7 @@
 pub mod calibrate;
 pub mod event;
 pub mod feed;
+pub mod localisation;
 pub mod machine;
 pub mod offline;
 pub mod record;
