@@ -290,13 +290,20 @@ fn cli_round_trip_and_bad_input() {
     assert_eq!(v["localisation"]["housing_pin"]["index"], 16);
     // 40 s at 4 Hz is 160 revolutions: enough for a lobe's 29-revolution period (4
     // averages need 117), and without a reference the pin family is named as untested.
-    let o = cyclomon(&["analyze", "--input", &faulty, "--json"]);
+    let o = cyclomon(&["analyze", "--input", &faulty, "--localise", "--json"]);
     assert!(o.status.success());
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(
         err.contains("housing_pin") && err.contains("--tsa-reference"),
         "{err}"
     );
+    // Not asked for: no averages, no key, no warning.
+    let o = cyclomon(&["analyze", "--input", &faulty, "--json"]);
+    assert!(o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!err.contains("localisation"), "{err}");
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(v.get("localisation").is_none(), "{v}");
     // A record too short for the lobe's period: a warning with the length, the rest reported.
     let short = path("short.csv");
     let o = cyclomon(&[

@@ -267,6 +267,11 @@ pub struct Args {
     /// Write the frequency spectrum as PNG.
     #[arg(long, value_name = "PNG")]
     frequency: Option<PathBuf>,
+    /// Locate the damaged pin, lobe and roller from synchronous averages in the angle
+    /// domain (docs/localisation.md): `localisation` in the JSON and the summary. Implied
+    /// by --tsa-reference, --tsa-png and --pin-offset-deg.
+    #[arg(long)]
+    localise: bool,
     /// Encoder angle [deg] at which disc 1's eccentricity points at housing pin 1, the
     /// reference the located pin, lobe and roller are counted from (−360 < DEG < 360);
     /// default: the machine's `pin_offset_deg` (0, the simulator's).
@@ -993,6 +998,10 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let source = feed.source;
     // A healthy reference is read first: both go through the same resampler (the same
     // lowest speed), so that their synchronous parts cancel.
+    let localise = args.localise
+        || args.tsa_reference.is_some()
+        || args.tsa_png.is_some()
+        || args.pin_offset_deg.is_some();
     let reference = match &args.tsa_reference {
         Some(p) => Some(read_reference(p, &args, &accel.name, machine.drive.pins)?),
         None => None,
@@ -1010,13 +1019,17 @@ pub fn run(args: Args) -> Result<(), CliError> {
         false_alarm: args.tsa_false_alarm,
     };
     // The angle fed starts at the recording's sample `feed.first` (a tacho's first pulse).
-    let record_avg = record_averages(
-        &machine.drive,
-        &accel.values[feed.first..],
-        &feed.angle,
-        fs,
-        &loc_settings,
-    )?;
+    let record_avg = if localise {
+        Some(record_averages(
+            &machine.drive,
+            &accel.values[feed.first..],
+            &feed.angle,
+            fs,
+            &loc_settings,
+        )?)
+    } else {
+        None
+    };
     let mut feed = feed;
     let tacholess = feed.tacholess.take();
     let feed_start_s = feed.recording.start_s;
@@ -1179,14 +1192,16 @@ pub fn run(args: Args) -> Result<(), CliError> {
         ),
         _ => None,
     };
-    let localisation = localise_record(
-        &machine.drive,
-        &record_avg,
-        reference_averages.as_ref(),
-        &loc_settings,
-        mean_hz,
-    );
-    for (_, why) in &localisation.skipped {
+    let localisation = record_avg.as_ref().map(|avg| {
+        localise_record(
+            &machine.drive,
+            avg,
+            reference_averages.as_ref(),
+            &loc_settings,
+            mean_hz,
+        )
+    });
+    for (_, why) in localisation.iter().flat_map(|l| &l.skipped) {
         eprintln!("cyclomon analyze: warning: localisation: {why}");
     }
 
@@ -1220,8 +1235,10 @@ pub fn run(args: Args) -> Result<(), CliError> {
             "peaks": peaks.iter().map(|p| json!({"order": p.position, "amplitude_rms": p.amplitude_rms})).collect::<Vec<_>>(),
             "indicators": indicators_json(&indicators, judged.as_ref()),
             "blocks": blocks_json(&blocks),
-            "localisation": localisation_json(&localisation),
         });
+        if let Some(l) = &localisation {
+            out["localisation"] = localisation_json(l);
+        }
         if let Some(t) = &tracks {
             out["tracks"] = tracks_json(t);
         }
@@ -1403,7 +1420,9 @@ pub fn run(args: Args) -> Result<(), CliError> {
                 }
             }
         }
-        localisation_text(&mut text, &localisation);
+        if let Some(l) = &localisation {
+            localisation_text(&mut text, l);
+        }
         if let Some(f) = &fspec {
             let _ = writeln!(
                 text,
@@ -1666,8 +1685,8 @@ pub fn run(args: Args) -> Result<(), CliError> {
             60.0,
         )?;
     }
-    if let Some(path) = &args.tsa_png {
-        write_tsa_png(path, &localisation, &machine.drive, &loc_settings)?;
+    if let (Some(path), Some(l)) = (&args.tsa_png, &localisation) {
+        write_tsa_png(path, l, &machine.drive, &loc_settings)?;
     }
     Ok(())
 }
