@@ -133,7 +133,7 @@ fn every_bad_flag_value_exits_64_naming_the_flag_and_the_value() {
         ),
         (
             vec!["simulate", "--out", "x.txt"],
-            vec!["--out", ".csv, .wav or .mat"],
+            vec!["--out", ".csv, .wav, .mat or .tdms"],
         ),
         (
             vec!["simulate", "--seed", "-1", "--out", "x.csv"],

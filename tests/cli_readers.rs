@@ -621,3 +621,112 @@ fn a_matlab_file_reads_by_its_variable_names() {
         "{err}"
     );
 }
+
+/// `simulate --out x.tdms` and `--out x.csv` of one seed analyse to the same JSON (the
+/// TDMS holds the doubles themselves and its rate as `wf_increment`, the CSV the shortest
+/// decimals and `time_s`); the channels read by `GROUP/CHANNEL` and by name alone; the
+/// identify reader takes the file (and replay, before it connects, refuses a bad one);
+/// and a group or channel that is not there,
+/// a truncated file and CSV or WAV flags exit 65 or 64 naming the place (issue 14, item 3).
+#[test]
+fn simulated_tdms_analyses_like_its_csv() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).to_str().unwrap().to_owned();
+    let (csv, tdms) = (p("x.csv"), p("x.tdms"));
+    for out in [&csv, &tdms] {
+        let (code, _, err) = cyclomon(&[
+            "simulate",
+            "--speed",
+            "10",
+            "--seconds",
+            "20",
+            "--snr-db",
+            "20",
+            "--torque",
+            "20",
+            "--quiet",
+            "--out",
+            out,
+        ]);
+        assert_eq!(code, 0, "{err}");
+    }
+    let json = |args: &[&str]| -> serde_json::Value {
+        let (code, out, err) = cyclomon(args);
+        assert_eq!(code, 0, "{args:?}: {err}");
+        serde_json::from_str(&out).unwrap()
+    };
+    let a = json(&["analyze", "--input", &csv, "--json"]);
+    let b = json(&["analyze", "--input", &tdms, "--json"]);
+    assert!(a["order_spectrum"]["blocks"].as_u64().unwrap() >= 2);
+    assert!(
+        a["calibration"]["id"].is_string(),
+        "judged: {}",
+        a["calibration"]
+    );
+    assert_json_close(&a, &b, 1e-9, "", &["file"]);
+    // Through the column map: by group and channel, and by the channel's name alone.
+    let c = json(&[
+        "analyze",
+        "--input",
+        &tdms,
+        "--column",
+        "accel=cyclomon/accel_m_s2",
+        "--column",
+        "angle=angle_rad:rad",
+        "--json",
+    ]);
+    assert_json_close(&b, &c, 0.0, "", &[]);
+    let (code, _, err) = cyclomon(&["identify", "--input", &tdms, "--json"]);
+    assert_eq!(code, 0, "identify: {err}");
+    // replay reads it through the same reader: a missing group is refused before any
+    // connection is tried.
+    let (code, _, err) = cyclomon(&[
+        "replay",
+        "--input",
+        &tdms,
+        "--machine",
+        "m1",
+        "--column",
+        "accel=Messung/x",
+    ]);
+    assert_eq!(code, 65, "replay: {err}");
+    assert!(err.contains("no group `Messung`"), "replay: {err}");
+
+    // Bad input, each named: the group, the channel, a truncated file.
+    let has = "the file has: cyclomon/accel_m_s2 (f64 × 400000), cyclomon/angle_rad (f64 × \
+               400000), cyclomon/torque_nm (f64 × 400000)";
+    for (column, says) in [
+        ("accel=Messung/accel_m_s2", "no group `Messung`"),
+        ("accel=cyclomon/Ch1", "no channel `cyclomon/Ch1`"),
+        ("accel=Ch1", "no channel `Ch1` in any group"),
+    ] {
+        let (code, _, err) = cyclomon(&["analyze", "--input", &tdms, "--column", column]);
+        assert_eq!(code, 65, "{err}");
+        assert!(
+            err.contains(&format!("{tdms}: --column {column}: {says}; {has}")),
+            "{err}"
+        );
+    }
+    let cut = p("cut.tdms");
+    let bytes = std::fs::read(&tdms).unwrap();
+    std::fs::write(&cut, &bytes[..bytes.len() - 1000]).unwrap();
+    let (code, _, err) = cyclomon(&["analyze", "--input", &cut]);
+    assert_eq!(code, 65, "{err}");
+    assert!(
+        err.contains(&format!("{cut}: segment 1 (byte 0): says it holds"))
+            && err.contains("the file is truncated"),
+        "{err}"
+    );
+    for (flag, value, says) in [
+        ("--delimiter", ";", "--delimiter: "),
+        ("--decimal", ",", "--decimal: "),
+        ("--channels", "accel", "--channels is for WAV files"),
+    ] {
+        let (code, _, err) = cyclomon(&["analyze", "--input", &tdms, flag, value]);
+        assert_eq!(code, 64, "{flag}: {err}");
+        assert!(err.contains(says) && err.contains(&tdms), "{flag}: {err}");
+    }
+    let (code, _, err) = cyclomon(&["analyze", "--input", &tdms, "--column", "accel=Ch1:furlong"]);
+    assert_eq!(code, 64, "{err}");
+    assert!(err.contains("unit `furlong`"), "{err}");
+}

@@ -150,7 +150,7 @@ fn bad_input_exits_64_with_a_message_naming_the_key_and_range() {
     }
     let o = run(&["simulate", "--out", "x.txt"]);
     assert_eq!(o.status.code(), Some(64));
-    assert!(stderr(&o).contains(".csv, .wav or .mat"));
+    assert!(stderr(&o).contains(".csv, .wav, .mat or .tdms"));
 }
 
 #[test]

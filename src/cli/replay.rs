@@ -74,7 +74,7 @@ pub struct PublishArgs {
     cyclomon replay --input pin.wav --channels accel,angle --machine drive1 --rate max --loop\n  \
     cyclomon replay --input tacho.csv --machine drive1 --tacho-ppr 2")]
 pub struct Args {
-    /// The recording: CSV (docs/reference.md §3), WAV or MATLAB MAT (`.mat`).
+    /// The recording: CSV (docs/reference.md §3), WAV, MATLAB MAT (`.mat`) or NI TDMS (`.tdms`).
     #[arg(long, value_name = "FILE")]
     input: PathBuf,
     /// WAV channel map, e.g. accel,angle,torque.

@@ -117,8 +117,10 @@ pub struct Args {
     #[arg(long, value_name = "E")]
     engine: Option<Engine>,
     /// Output recording: FILE.csv (time_s,accel_m_s2,angle_rad,torque_nm), FILE.wav
-    /// (32-bit float, channels accel,angle,torque; angle wrapped to [0, 2π)) or FILE.mat
-    /// (MATLAB level 5: double vectors of those names, sample_rate_hz, start_s).
+    /// (32-bit float, channels accel,angle,torque; angle wrapped to [0, 2π)), FILE.mat
+    /// (MATLAB level 5: double vectors of those names, sample_rate_hz, start_s) or
+    /// FILE.tdms (NI TDMS: group `cyclomon`, f64 channels of those names with
+    /// wf_increment, wf_start_offset and unit_string).
     #[arg(
         long,
         value_name = "FILE",
@@ -423,7 +425,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let out = args.out.clone().unwrap_or_default();
     let format = Format::from_path(&out).ok_or_else(|| {
         CliError::usage(format!(
-            "--out {}: the file name must end in .csv, .wav or .mat",
+            "--out {}: the file name must end in .csv, .wav, .mat or .tdms",
             out.display()
         ))
     })?;
@@ -452,7 +454,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
             None => "no noise".into(),
         };
         let channels = match format {
-            Format::Csv | Format::Mat => String::new(),
+            Format::Csv | Format::Mat | Format::Tdms => String::new(),
             Format::Wav => format!(", channels {map}"),
         };
         eprintln!(

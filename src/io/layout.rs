@@ -109,7 +109,8 @@ impl Unit {
         }
     }
 
-    fn parse(text: &str, role: &ColumnRole) -> Option<Unit> {
+    /// A unit as the flag (or a TDMS `unit_string`) spells it, if it is one of `role`'s.
+    pub(crate) fn parse(text: &str, role: &ColumnRole) -> Option<Unit> {
         let u = match text {
             "s" => Unit::Seconds,
             "ms" => Unit::Milliseconds,
@@ -156,6 +157,9 @@ pub struct ColumnMap {
     /// The column's name in the file's header.
     pub name: String,
     pub unit: Unit,
+    /// Whether the flag named the unit (`NAME:UNIT`); without one a TDMS channel's own
+    /// `unit_string` applies.
+    pub unit_given: bool,
 }
 
 impl FromStr for ColumnMap {
@@ -187,7 +191,7 @@ impl FromStr for ColumnMap {
                 }
             },
         };
-        let (name, unit) = match rest.split_once(':') {
+        let (name, unit, unit_given) = match rest.split_once(':') {
             Some((name, unit)) => {
                 let u = Unit::parse(unit.trim(), &role).ok_or_else(|| {
                     format!(
@@ -195,9 +199,9 @@ impl FromStr for ColumnMap {
                         Unit::allowed(&role)
                     )
                 })?;
-                (name, u)
+                (name, u, true)
             }
-            None => (rest, Unit::default_of(&role)),
+            None => (rest, Unit::default_of(&role), false),
         };
         let name = name.trim();
         if name.is_empty() {
@@ -209,6 +213,7 @@ impl FromStr for ColumnMap {
             role,
             name: name.to_owned(),
             unit,
+            unit_given,
         })
     }
 }

@@ -1,4 +1,5 @@
-//! Files in and out: recordings (CSV, WAV) and PNG plots.
+//! Files in and out: recordings (CSV, WAV, MATLAB MAT in [`mat`], NI TDMS in [`tdms`]) and
+//! PNG plots.
 //!
 //! * [`recording`]: [`Recording`](recording::Recording), the in-memory form of a
 //!   recording (uniform samples, several channels).
@@ -11,6 +12,7 @@ pub mod mat;
 pub mod plot;
 pub mod read;
 pub mod recording;
+pub mod tdms;
 pub mod write;
 
 /// Reads and validates a drive file (the parsing is [`crate::drive::DriveGeometry::from_toml_str`]).

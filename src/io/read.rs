@@ -1118,8 +1118,8 @@ pub(crate) fn check_fs_flag(fs: Option<f64>) -> Result<(), ReadError> {
     }
 }
 
-/// Reads a recording by extension: `.wav`, `.mat` (MATLAB level 5, [`super::mat`]) or CSV
-/// otherwise. `fs` overrides the sample
+/// Reads a recording by extension: `.wav`, `.mat` (MATLAB level 5, [`super::mat`]),
+/// `.tdms` (NI TDMS, [`super::tdms`]) or CSV otherwise. `fs` overrides the sample
 /// rate; `channels` names the WAV channels (default: the names the file gives).
 pub fn read_recording(
     path: &Path,
@@ -1153,6 +1153,24 @@ pub fn read_recording_with(
                 path.display()
             ),
         });
+    }
+    let is_tdms = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("tdms"));
+    if is_tdms {
+        if channels.is_some() {
+            return Err(ReadError::Flag {
+                flag: "--channels",
+                value: String::new(),
+                message: format!(
+                    "{}: --channels is for WAV files; a TDMS file's channels are named with \
+                     --column ROLE=GROUP/CHANNEL",
+                    path.display()
+                ),
+            });
+        }
+        return super::tdms::read_tdms(path, fs, layout);
     }
     let is_mat = path
         .extension()

@@ -49,16 +49,19 @@ pub enum Format {
     Wav,
     /// MATLAB MAT-file, level 5 ([`super::mat`]).
     Mat,
+    /// NI TDMS ([`super::tdms`]).
+    Tdms,
 }
 
 impl Format {
-    /// From a file name's extension (`.csv`, `.wav`, `.mat`, any case).
+    /// From a file name's extension (`.csv`, `.wav`, `.mat`, `.tdms`, any case).
     pub fn from_path(path: &Path) -> Option<Self> {
         let ext = path.extension()?.to_str()?.to_ascii_lowercase();
         match ext.as_str() {
             "csv" => Some(Self::Csv),
             "wav" => Some(Self::Wav),
             "mat" => Some(Self::Mat),
+            "tdms" => Some(Self::Tdms),
             _ => None,
         }
     }
@@ -275,15 +278,30 @@ pub fn write_mat(rec: &Recording, path: &Path) -> Result<(), WriteError> {
     })
 }
 
-/// Writes CSV, WAV or MAT, chosen by the file name's extension.
+/// Writes the TDMS form ([`super::tdms::write_tdms_to`]).
+pub fn write_tdms(rec: &Recording, path: &Path) -> Result<(), WriteError> {
+    let file = std::fs::File::create(path).map_err(|source| WriteError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    super::tdms::write_tdms_to(rec, std::io::BufWriter::with_capacity(1 << 20, file)).map_err(
+        |source| WriteError::Io {
+            path: path.to_owned(),
+            source,
+        },
+    )
+}
+
+/// Writes CSV, WAV, MAT or TDMS, chosen by the file name's extension.
 pub fn write_recording(rec: &Recording, path: &Path) -> Result<(), WriteError> {
     match Format::from_path(path) {
         Some(Format::Csv) => write_csv(rec, path),
         Some(Format::Wav) => write_wav(rec, path),
         Some(Format::Mat) => write_mat(rec, path),
+        Some(Format::Tdms) => write_tdms(rec, path),
         None => Err(WriteError::Format {
             path: path.to_owned(),
-            message: "unknown output format: the name must end in .csv, .wav or .mat".into(),
+            message: "unknown output format: the name must end in .csv, .wav, .mat or .tdms".into(),
         }),
     }
 }
@@ -385,7 +403,7 @@ mod tests {
         assert_eq!(v[6], 3.0);
         assert!((f64::from(v[7]) - (7.0 - TAU)).abs() < 1e-6);
         let bad = write_recording(&rec(), &dir.path().join("r.txt")).unwrap_err();
-        assert!(bad.to_string().contains(".csv, .wav or .mat"));
+        assert!(bad.to_string().contains(".csv, .wav, .mat or .tdms"));
         let mut odd = rec();
         odd.sample_rate_hz = 2.5;
         let e = write_wav(&odd, &p).unwrap_err();
