@@ -201,3 +201,112 @@ fn bad_flags_and_records_are_named() {
     assert_eq!(code, 65, "{err}");
     assert!(err.contains("--ref-order"), "{err}");
 }
+
+/// The same record without its `angle_rad` column (what a portable DAQ records).
+fn accelerometer_only(csv: &Path) -> PathBuf {
+    let text = std::fs::read_to_string(csv).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let angle = header.iter().position(|h| *h == "angle_rad").unwrap();
+    let keep = |l: &str| {
+        l.split(',')
+            .enumerate()
+            .filter(|(i, _)| *i != angle)
+            .map(|(_, c)| c)
+            .collect::<Vec<_>>()
+            .join(",")
+    };
+    let mut out = keep(&header.join(","));
+    out.push('\n');
+    for l in lines {
+        out.push_str(&keep(l));
+        out.push('\n');
+    }
+    let path = csv.with_file_name("accel-only.csv");
+    std::fs::write(&path, out).unwrap();
+    path
+}
+
+/// `calibrate --tacholess` of an accelerometer-only record (issue 14, item 2 for
+/// calibrate): the limits of every indicator within 0.5 dB, and the scale within 1 %, of
+/// the calibration the encoder gives on the same record.
+#[test]
+fn calibrate_tacholess_matches_the_encoder_calibration() {
+    let dir = tempfile::tempdir().unwrap();
+    let csv = simulate(
+        dir.path(),
+        "c.csv",
+        &["--speed", "4.2", "--torque", "20"],
+        "1",
+    );
+    let accel = accelerometer_only(&csv);
+    let calibrate = |input: &Path, out: &str, extra: &[&str]| -> toml::Table {
+        let out = dir.path().join(out);
+        let mut args = vec![
+            "calibrate",
+            "--machine",
+            "m",
+            "--input",
+            input.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        let (code, _, err) = cyclomon(&args);
+        assert_eq!(code, 0, "calibrate {extra:?}: {err}");
+        toml::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap()
+    };
+    // Without an angle and without --tacholess: refused, naming the cure.
+    let (code, _, err) = cyclomon(&[
+        "calibrate",
+        "--machine",
+        "m",
+        "--input",
+        accel.to_str().unwrap(),
+        "--out",
+        dir.path().join("x.toml").to_str().unwrap(),
+    ]);
+    assert_eq!(code, 65, "{err}");
+    assert!(
+        err.contains("no shaft angle") && err.contains("--tacholess"),
+        "{err}"
+    );
+    let enc = calibrate(&csv, "enc.toml", &[]);
+    let tl = calibrate(&accel, "tl.toml", &["--tacholess", "--speed-hint", "4"]);
+    let num = |t: &toml::Table, k: &str| t["model"][k].as_float().unwrap();
+    let scale = (num(&tl, "scale") / num(&enc, "scale") - 1.0).abs();
+    assert!(
+        scale < 0.01,
+        "scale {} vs {}",
+        num(&tl, "scale"),
+        num(&enc, "scale")
+    );
+    // Every limit of every bin and indicator.
+    let limits = |t: &toml::Table| -> Vec<(String, f64)> {
+        let mut v = Vec::new();
+        for bin in t["bin"].as_array().unwrap() {
+            for ind in bin["indicator"].as_array().unwrap() {
+                for key in ["alert", "danger"] {
+                    let name = format!("{} {} {key}", bin["label"], ind["name"]);
+                    v.push((name, ind[key].as_float().unwrap()));
+                }
+            }
+        }
+        v
+    };
+    let (a, b) = (limits(&enc), limits(&tl));
+    assert_eq!(a.len(), b.len());
+    assert!(!a.is_empty());
+    let mut worst = 0f64;
+    for ((name, x), (_, y)) in a.iter().zip(&b) {
+        let db = 20.0 * (y / x).log10();
+        worst = worst.max(db.abs());
+        assert!(
+            db.abs() < 0.5,
+            "{name}: {y:e} vs the encoder's {x:e} ({db:.2} dB)"
+        );
+    }
+    eprintln!(
+        "calibrate --tacholess: worst limit {worst:.3} dB from the encoder's, scale {scale:.1e}"
+    );
+}

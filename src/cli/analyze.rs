@@ -1,4 +1,4 @@
-//! `cyclomon analyze`: a recording (CSV, WAV or MATLAB MAT) through the daemon's own pipeline.
+//! `cyclomon analyze`: a recording (CSV, WAV, MATLAB MAT or NI TDMS) through the daemon's own pipeline.
 //!
 //! The recording is cut into the batches its sensors would have sent (0.1 s each,
 //! [`cyclomon::pipeline::feed`]) and fed to a [`MachinePipeline`] built from the daemon's
@@ -35,9 +35,7 @@ use cyclomon::dsp::peaks::largest_peaks;
 use cyclomon::dsp::rpmmap::rpm_freq_map;
 use cyclomon::dsp::spectrum::{Averaging, SpectrumAverager};
 use cyclomon::dsp::tacho::{angle_from_pulses, pulse_times, smooth_count_angle};
-use cyclomon::dsp::tacholess::{
-    DEFAULT_TOLERANCE, TacholessEstimate, TacholessSettings, estimate_angle,
-};
+use cyclomon::dsp::tacholess::{TacholessEstimate, TacholessSettings, estimate_angle};
 use cyclomon::dsp::tracker::SpeedStats;
 use cyclomon::dsp::window::{Window, WindowKind};
 use cyclomon::error::CliError;
@@ -71,7 +69,7 @@ use super::progress::Progress;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Recording: CSV (docs/reference.md §3), WAV or MATLAB MAT (level 5, `.mat`).
+    /// Recording: CSV (docs/reference.md §3), WAV, MATLAB MAT (level 5, `.mat`) or NI TDMS (`.tdms`).
     #[arg(long, value_name = "FILE")]
     input: PathBuf,
     /// The daemon's configuration to judge by (default: the embedded one,
@@ -127,40 +125,8 @@ pub struct Args {
         value_parser = flags::real(Included(1.0), Unbounded)
     )]
     counts_per_rev: Option<f64>,
-    /// No encoder or tacho: estimate the shaft angle from the vibration itself, by
-    /// tracking the line at `--ref-order` of a shaft turning near `--speed-hint`
-    /// (docs/order-analysis.md, Tacholess). Any angle or tacho column is then ignored.
-    #[arg(long, requires = "speed_hint")]
-    tacholess: bool,
-    /// With --tacholess: the input shaft's approximate speed [Hz] (within
-    /// --speed-tolerance of the truth).
-    #[arg(
-        long,
-        requires = "tacholess",
-        allow_negative_numbers = true,
-        value_name = "HZ",
-        value_parser = flags::real(Excluded(0.0), Unbounded)
-    )]
-    speed_hint: Option<f64>,
-    /// With --tacholess: the order of the tracked line (events per input revolution);
-    /// default: the drive's mesh order (its number of housing pins).
-    #[arg(
-        long,
-        requires = "tacholess",
-        allow_negative_numbers = true,
-        value_name = "N",
-        value_parser = flags::real(Excluded(0.0), Unbounded)
-    )]
-    ref_order: Option<f64>,
-    /// With --tacholess: the search band around the hint, as a fraction (default 0.2).
-    #[arg(
-        long,
-        requires = "tacholess",
-        allow_negative_numbers = true,
-        value_name = "X",
-        value_parser = flags::real(Excluded(0.0), Excluded(0.9))
-    )]
-    speed_tolerance: Option<f64>,
+    #[command(flatten)]
+    tacholess: flags::TacholessArgs,
     /// WAV channel map, e.g. `accel,angle` (names: accel, accel_<ch>, angle, tacho, torque, -).
     #[arg(long, value_name = "LIST", value_delimiter = ',')]
     channels: Option<Vec<String>>,
@@ -537,7 +503,7 @@ pub(crate) fn prepare(
             ))
         })?;
         for w in &e.warnings {
-            eprintln!("cyclomon analyze: warning: {input}: --tacholess: {w}");
+            eprintln!("cyclomon: warning: {input}: --tacholess: {w}");
         }
         let angle = e.angle_rad.clone();
         estimate = Some((t, e));
@@ -545,7 +511,8 @@ pub(crate) fn prepare(
     } else if use_tacho {
         let tacho = rec.tacho_v.as_deref().ok_or_else(|| {
             CliError::data(format!(
-                "{input}: no shaft angle: the recording has neither `angle_rad` nor `tacho_v`"
+                "{input}: no shaft angle: the recording has neither `angle_rad` nor `tacho_v` \
+                 (without either, estimate it with --tacholess --speed-hint HZ)"
             ))
         })?;
         let ppr = tacho_ppr.unwrap_or(1);
@@ -874,11 +841,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
         &rec,
         accel,
         torque_stream,
-        args.speed_hint.map(|hint| TacholessSettings {
-            speed_hint_hz: hint,
-            ref_order: args.ref_order.unwrap_or(f64::from(drive.pins)),
-            tolerance: args.speed_tolerance.unwrap_or(DEFAULT_TOLERANCE),
-        }),
+        args.tacholess.settings(f64::from(drive.pins)),
     )?;
     let samples = feed.samples;
     let feed_torque = feed.torque_stream;
@@ -1735,11 +1698,7 @@ fn read_reference(
         &rec,
         accel,
         false,
-        args.speed_hint.map(|hint| TacholessSettings {
-            speed_hint_hz: hint,
-            ref_order: args.ref_order.unwrap_or(f64::from(drive_pins)),
-            tolerance: args.speed_tolerance.unwrap_or(DEFAULT_TOLERANCE),
-        }),
+        args.tacholess.settings(f64::from(drive_pins)),
     )?;
     let (mean, min, _) = feed.speed;
     if !(mean.is_finite() && mean > 0.0) {

@@ -9,6 +9,9 @@
 //! blocks' log-normal statistics at `--pfa`, or from the model × the configured factors;
 //! the file says which. Prints the limits (and `--plot` draws them against speed).
 //!
+//! The shaft angle is found as `analyze` finds it, also with `--tacholess` (the angle
+//! estimated from the vibration's reference line, [`super::analyze::prepare`]).
+//!
 //! Without `--torque` and a `torque_nm` column the calibration spans speed alone; the
 //! model then runs at [`NOMINAL_TORQUE_NM`] (its scale absorbs the difference).
 //!
@@ -43,7 +46,7 @@ pub const NOMINAL_TORQUE_NM: f64 = 9.0;
     cyclomon calibrate --input h1.csv --input h2.csv --machine press1 --torque 9 --out press1-cal.toml\n  \
     cyclomon analyze --input today.csv --torque 9 --calibration press1-cal.toml")]
 pub struct Args {
-    /// A healthy recording (CSV, WAV or MATLAB MAT); repeat for more.
+    /// A healthy recording (CSV, WAV, MATLAB MAT or NI TDMS); repeat for more.
     #[arg(long, value_name = "FILE", required = true)]
     input: Vec<PathBuf>,
     /// The machine the recordings are of (its id is in the file; with --config, the
@@ -84,6 +87,8 @@ pub struct Args {
     /// Use the `tacho_v` channel with N pulses per revolution.
     #[arg(long, value_name = "N", value_parser = flags::int::<u32>(1, 1_000_000))]
     tacho_ppr: Option<u32>,
+    #[command(flatten)]
+    tacholess: flags::TacholessArgs,
     /// Draw the alert and danger limits of every indicator against speed (PNG).
     #[arg(long, value_name = "PNG")]
     plot: Option<PathBuf>,
@@ -162,7 +167,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
             &rec,
             accel,
             torque_stream,
-            None,
+            args.tacholess.settings(f64::from(machine.drive.pins)),
         )?;
         let channel = if accel.name.is_empty() {
             "accel".to_string()

@@ -226,3 +226,62 @@ impl CsvLayoutArgs {
         }
     }
 }
+
+/// The flags of tacholess order tracking (docs/order-analysis.md, Tacholess), shared by
+/// `analyze`, `calibrate` and `identify` so that each estimates the shaft angle from
+/// the vibration in the same way ([`cyclomon::dsp::tacholess`]).
+#[derive(Debug, Clone, Default, clap::Args)]
+pub(crate) struct TacholessArgs {
+    /// No encoder or tacho: estimate the shaft angle from the vibration itself, by
+    /// tracking the line at `--ref-order` of a shaft turning near `--speed-hint`
+    /// (docs/order-analysis.md, Tacholess). Any angle or tacho column is then ignored.
+    #[arg(long, requires = "speed_hint")]
+    tacholess: bool,
+    /// With --tacholess: the input shaft's approximate speed [Hz] (within
+    /// --speed-tolerance of the truth).
+    #[arg(
+        long,
+        requires = "tacholess",
+        allow_negative_numbers = true,
+        value_name = "HZ",
+        value_parser = real(Excluded(0.0), Unbounded)
+    )]
+    speed_hint: Option<f64>,
+    /// With --tacholess: the order of the tracked line (events per input revolution);
+    /// default: the drive's mesh order (its number of housing pins).
+    #[arg(
+        long,
+        requires = "tacholess",
+        allow_negative_numbers = true,
+        value_name = "N",
+        value_parser = real(Excluded(0.0), Unbounded)
+    )]
+    ref_order: Option<f64>,
+    /// With --tacholess: the search band around the hint, as a fraction (default 0.2).
+    #[arg(
+        long,
+        requires = "tacholess",
+        allow_negative_numbers = true,
+        value_name = "X",
+        value_parser = real(Excluded(0.0), Excluded(0.9))
+    )]
+    speed_tolerance: Option<f64>,
+}
+
+impl TacholessArgs {
+    /// The tracking settings of `--tacholess` (`None` without it); the reference order
+    /// defaults to the drive's mesh order `mesh_order`.
+    pub(crate) fn settings(
+        &self,
+        mesh_order: f64,
+    ) -> Option<cyclomon::dsp::tacholess::TacholessSettings> {
+        let hint = self.speed_hint.filter(|_| self.tacholess)?;
+        Some(cyclomon::dsp::tacholess::TacholessSettings {
+            speed_hint_hz: hint,
+            ref_order: self.ref_order.unwrap_or(mesh_order),
+            tolerance: self
+                .speed_tolerance
+                .unwrap_or(cyclomon::dsp::tacholess::DEFAULT_TOLERANCE),
+        })
+    }
+}

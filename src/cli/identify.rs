@@ -1,7 +1,8 @@
 //! `cyclomon identify`: the SDOF parameters {f_n, ζ, k} of Eq. 15 from a healthy
 //! recording at any speed profile ([`cyclomon::model::identify`], model-spec §6).
 //!
-//! The recording gives the vibration and the shaft angle (`angle_rad`, else `tacho_v`);
+//! The recording gives the vibration and the shaft angle (`angle_rad`, else `tacho_v`, or
+//! with `--tacholess` the angle estimated from the vibration, as `analyze` does);
 //! the drive and the torque (`--torque`, else the `torque_nm` column, per sample) give
 //! the model's event skeleton; the kernel between the two is fitted. Prints a summary,
 //! or JSON (docs/reference.md §4) with `--json`; `--plot` draws the measured and the
@@ -15,8 +16,6 @@ use std::fmt::Write as _;
 use std::path::PathBuf;
 
 use cyclomon::drive::DriveGeometry;
-use cyclomon::dsp::angle::{AngleUnit, unwrap_all};
-use cyclomon::dsp::tacho::{angle_from_pulses, pulse_times};
 use cyclomon::error::CliError;
 use cyclomon::io::plot::{Chart, Marker, SeriesStyle, write_chart};
 use cyclomon::io::read::read_recording_with;
@@ -28,8 +27,8 @@ use serde_json::json;
     cyclomon simulate --scenario configs/scenarios/table3.toml --out t3.csv\n  \
     cyclomon identify --input t3.csv --json --plot t3-fit.png")]
 pub struct Args {
-    /// Healthy recording: CSV (docs/reference.md §3), WAV or MATLAB MAT, with the
-    /// shaft angle (`angle_rad`, or `tacho_v`).
+    /// Healthy recording: CSV (docs/reference.md §3), WAV, MATLAB MAT or NI TDMS, with
+    /// the shaft angle (`angle_rad`, or `tacho_v`; or none with --tacholess).
     #[arg(long, value_name = "FILE")]
     input: PathBuf,
     /// Drive description (TOML); default: the embedded FCA 25 G29 (paper Table 1).
@@ -52,6 +51,8 @@ pub struct Args {
     /// Use the `tacho_v` channel with N pulses per revolution (default when there is no `angle_rad`).
     #[arg(long, value_name = "N")]
     tacho_ppr: Option<u32>,
+    #[command(flatten)]
+    tacholess: super::flags::TacholessArgs,
     /// Print JSON (docs/reference.md §4) instead of a summary.
     #[arg(long)]
     json: bool,
@@ -125,28 +126,21 @@ pub fn run(args: Args) -> Result<(), CliError> {
             names.join(", ")
         ))
     })?;
-    // The shaft angle: the encoder column, else the tacho (from its first pulse on).
-    let use_tacho = args.tacho_ppr.is_some() || rec.angle_rad.is_none();
-    let (first, angle, angle_source) = if use_tacho {
-        let tacho = rec.tacho_v.as_deref().ok_or_else(|| {
-            CliError::data(format!(
-                "{input}: no shaft angle: the recording needs an `angle_rad` or a `tacho_v` column"
-            ))
-        })?;
-        let pulses = pulse_times(tacho, fs, 0.0, None, None);
-        let (first, angle) =
-            angle_from_pulses(&pulses, args.tacho_ppr.unwrap_or(1), fs, 0.0, rec.len())
-                .map_err(|e| CliError::data(format!("{input}: column `tacho_v`: {e}")))?;
-        (first, angle, "tacho")
-    } else {
-        let raw = rec.angle_rad.as_deref().unwrap_or(&[]);
-        let angle = unwrap_all(raw, AngleUnit::Radians)
-            .map_err(|e| CliError::data(format!("{input}: column `angle_rad`: {e}")))?;
-        (0, angle, "encoder")
-    };
-    let usable = accel.values.len().saturating_sub(first).min(angle.len());
-    let vibration = &accel.values[first..first + usable];
-    let angle = &angle[..usable];
+    // The shaft angle as `analyze` finds it: the encoder column, else the tacho (from its
+    // first pulse on), or with --tacholess the vibration's own reference line.
+    let feed = super::analyze::prepare(
+        &args.input,
+        args.tacho_ppr,
+        None,
+        args.layout.layout().angle_counts_per_rev().is_some(),
+        &rec,
+        accel,
+        true,
+        args.tacholess.settings(f64::from(drive.pins)),
+    )?;
+    let (first, usable, angle_source) = (feed.first, feed.samples, feed.source);
+    let vibration = &feed.recording.accel[0].values[..usable];
+    let angle = &feed.angle[..usable];
     let (torque, torque_label) = match (args.torque, rec.torque_nm.as_deref()) {
         (Some(t), _) => (Torque::Constant(t), format!("{t} N·m (--torque)")),
         (None, Some(col)) => {
