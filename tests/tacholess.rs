@@ -310,3 +310,58 @@ fn calibrate_tacholess_matches_the_encoder_calibration() {
         "calibrate --tacholess: worst limit {worst:.3} dB from the encoder's, scale {scale:.1e}"
     );
 }
+
+/// `identify --tacholess` of an accelerometer-only sweep (issue 14, item 2 for
+/// identify): it runs on the estimated angle (`angle_source` "tacholess", exit 0) and
+/// finds the resonance's frequency within 0.1 % of the encoder's identification of the
+/// same record. Its damping is not determined from an estimated angle (the exact complex
+/// fit needs the angle to a fraction of a sample; identification.md, Limits): the answer
+/// is then "not identifiable" with the reason, never a wrong number.
+#[test]
+fn identify_tacholess_finds_the_resonance_of_a_sweep() {
+    let dir = tempfile::tempdir().unwrap();
+    let profile = dir.path().join("sweep.csv");
+    std::fs::write(&profile, "time_s,speed_hz\n0,3.3\n20,4.9\n40,3.3\n").unwrap();
+    let csv = simulate(
+        dir.path(),
+        "s.csv",
+        &["--profile", profile.to_str().unwrap(), "--torque", "20"],
+        "2",
+    );
+    let accel = accelerometer_only(&csv);
+    let identify = |input: &Path, extra: &[&str]| -> serde_json::Value {
+        let mut args = vec!["identify", "--input", input.to_str().unwrap(), "--json"];
+        args.extend_from_slice(extra);
+        let (code, out, err) = cyclomon(&args);
+        assert_eq!(code, 0, "identify {extra:?}: {err}");
+        serde_json::from_str(&out).unwrap()
+    };
+    let enc = identify(&csv, &[]);
+    assert_eq!(enc["identifiable"], true, "{enc}");
+    let tl = identify(
+        &accel,
+        &[
+            "--tacholess",
+            "--speed-hint",
+            "4.1",
+            "--speed-tolerance",
+            "0.25",
+        ],
+    );
+    assert_eq!(tl["angle_source"], "tacholess");
+    let fit = if tl["identifiable"] == true {
+        &tl["fit"]
+    } else {
+        assert!(tl["reason"].is_string(), "{tl}");
+        &tl["candidate"]
+    };
+    let (a, b) = (
+        enc["fn_hz"].as_f64().unwrap(),
+        fit["fn_hz"].as_f64().unwrap(),
+    );
+    eprintln!(
+        "identify --tacholess: f_n {b:.4} Hz vs the encoder's {a:.4} Hz, identifiable {}, {}",
+        tl["identifiable"], tl["reason"]
+    );
+    assert!((b / a - 1.0).abs() < 1e-3, "f_n {b} vs the encoder's {a}");
+}
