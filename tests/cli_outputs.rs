@@ -140,6 +140,97 @@ fn tracks_of_a_back_and_forth_joint_match_constant_speed() {
     assert!(frames.iter().any(|f| f["reversing"].as_bool().unwrap()));
 }
 
+/// The simulator's robot-joint motion (`--moves`): S-curve point-to-point moves of 12
+/// revolutions, out and back, with 30 % of the time at standstill. The recording's angle
+/// goes out 12 revolutions and comes home; the tracks of the mesh line and of an output
+/// roller fault's line read, while the joint cruises, within 1 dB of a constant 4 Hz run.
+#[test]
+fn s_curve_moves_with_dwell_keep_the_order_lines() {
+    let dir = tempfile::tempdir().unwrap();
+    let moving = dir.path().join("moves.csv");
+    let steady = dir.path().join("steady.csv");
+    let fault = ["--fault", "output_roller:severity=3"];
+    // Ramps of 0.35 s (0.7 rev), 2.65 s cruise, 1.44 s dwell: 30.1 % standstill.
+    let spec = "revs=12,speed=4,accel=16,jerk=160,dwell=1.44";
+    simulate(
+        &moving,
+        &[&["--moves", spec, "--seconds", "38.32"][..], &fault].concat(),
+    );
+    simulate(
+        &steady,
+        &[&["--speed", "4", "--seconds", "20"][..], &fault].concat(),
+    );
+    // The angle column: out 12 revolutions, home again, standing still 30 % of the time.
+    let text = std::fs::read_to_string(&moving).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = header.iter().position(|h| *h == "angle_rad").unwrap();
+    let angle: Vec<f64> = lines
+        .map(|l| l.split(',').nth(col).unwrap().parse().unwrap())
+        .collect();
+    let tau = std::f64::consts::TAU;
+    let (lo, hi) = angle
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+    assert!(
+        lo.abs() < 1e-9 && (hi - 12.0 * tau).abs() < 1e-6,
+        "{lo} {hi}"
+    );
+    assert!(
+        angle.last().unwrap().abs() < 1e-6,
+        "{}",
+        angle.last().unwrap()
+    );
+    let still = angle.windows(2).filter(|w| w[1] == w[0]).count() as f64 / angle.len() as f64;
+    assert!((still - 0.301).abs() < 0.01, "standstill {still}");
+
+    let run = |f: &Path| {
+        json(&[
+            "analyze",
+            "--input",
+            f.to_str().unwrap(),
+            "--revs-per-block",
+            "6",
+            "--track",
+            "mesh_1,output_roller",
+            "--track-revs",
+            "6",
+            "--json",
+        ])
+    };
+    let (m, s) = (run(&moving), run(&steady));
+    let orders = m["tracks"]["orders"].as_array().unwrap();
+    for (k, order) in orders.iter().enumerate() {
+        let reference = median(&s, k, |_| true);
+        for sign in [1.0, -1.0] {
+            let v = median(&m, k, |f: &serde_json::Value| {
+                !f["reversing"].as_bool().unwrap()
+                    && (f["speed_hz"].as_f64().unwrap() - sign * 4.0).abs() < 0.05
+            });
+            let d = 20.0 * (v / reference).log10();
+            eprintln!("moves: order {order} at {sign:+} × 4 Hz: {d:+.3} dB");
+            assert!(
+                d.abs() < 1.0,
+                "order {order}: {d:+.2} dB at {sign:+} × 4 Hz against the constant-speed run"
+            );
+        }
+    }
+    // A move description that cannot be: exit 64, naming the flag and the key.
+    for (spec, want) in [
+        ("revs=0,speed=4,accel=16", "revs"),
+        ("revs=2,speed=4", "accel"),
+        ("revs=2,speed=4,accel=16,jerk=-1", "jerk"),
+        ("revs=2,speed=4,accel=16,rpm=3", "rpm"),
+    ] {
+        let (code, _, err) = cyclomon(&["simulate", "--moves", spec, "--out", "x.csv"]);
+        assert_eq!(code, 64, "{spec}: {err}");
+        assert!(
+            err.contains("--moves") && err.contains(want),
+            "{spec}: {err}"
+        );
+    }
+}
+
 /// Every picture is written, with ranges and dB; the ranges' and the tracks' bad values
 /// are refused with exit 64 and a message that names the flag.
 #[test]

@@ -13,6 +13,7 @@ use cyclomon::drive::{DriveGeometry, FaultKind, FaultKinematics, RollerDefect};
 use cyclomon::error::CliError;
 use cyclomon::io::recording::Recording;
 use cyclomon::io::write::{Format, wav_channel_map, write_recording};
+use cyclomon::model::moves::MoveCycle;
 use cyclomon::model::profile::PiecewiseLinear;
 use cyclomon::model::scenario::parse_snr_db;
 use cyclomon::model::simulator::{MAX_SAMPLES, Simulator};
@@ -45,8 +46,19 @@ pub struct Args {
     )]
     speed: Option<f64>,
     /// Speed profile: a CSV `time_s,speed_hz`, piecewise linear, held after the last row.
-    #[arg(long, value_name = "FILE")]
+    #[arg(long, value_name = "FILE", conflicts_with = "moves")]
     profile: Option<PathBuf>,
+    /// A robot joint's motion: point-to-point moves of REVS input revolutions at up to
+    /// HZ, accelerating at A Hz/s (a trapezoid; with `jerk=J` Hz/s², an S-curve), each
+    /// followed by a dwell of S seconds, back and forth (`one-way`: always forward),
+    /// e.g. `revs=5,speed=4,accel=20,jerk=400,dwell=1`.
+    #[arg(
+        long,
+        value_name = "revs=REVS,speed=HZ,accel=A[,jerk=J][,dwell=S][,one-way]",
+        conflicts_with = "speed",
+        value_parser = parse_moves
+    )]
+    moves: Option<MoveCycle>,
     /// Input torque M_in [N·m].
     #[arg(long, value_name = "NM", allow_negative_numbers = true)]
     torque: Option<f64>,
@@ -147,7 +159,7 @@ fn flag_of(key: &str) -> &str {
         "sdof.damping_ratio" => "--zeta",
         "sdof.stiffness_n_per_m" => "--k",
         "torque_nm" => "--torque",
-        "profile" => "--speed/--profile",
+        "profile" => "--speed/--profile/--moves",
         "noise.snr_db" => "--snr-db",
         "timing" => "--timing",
         "engine" => "--engine",
@@ -335,6 +347,14 @@ fn resolve(args: &Args) -> Result<Resolved, CliError> {
     if let Some(v) = args.speed {
         cfg.profile = MotionProfile::Constant { speed_hz: v };
     }
+    if let Some(m) = &args.moves {
+        cfg.profile = MotionProfile::Moves(m.clone());
+    }
+    if let MotionProfile::Moves(m) = &cfg.profile
+        && !m.reaches_cruise()
+    {
+        eprintln!("cyclomon simulate: note: {}", m.describe());
+    }
     if let Some(p) = &args.profile {
         let text = std::fs::read_to_string(p).map_err(|e| {
             CliError::data(format!("{}: cannot read the profile: {e}", p.display()))
@@ -506,4 +526,47 @@ fn run_publish(args: Args) -> Result<(), CliError> {
         &label,
         args.quiet,
     )
+}
+
+/// `--moves revs=REVS,speed=HZ,accel=A[,jerk=J][,dwell=S][,one-way]`.
+fn parse_moves(spec: &str) -> Result<MoveCycle, String> {
+    let (mut revs, mut speed, mut accel) = (None, None, None);
+    let (mut jerk, mut dwell, mut back_and_forth) = (None, 0.0, true);
+    for part in spec.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+        if part == "one-way" {
+            back_and_forth = false;
+            continue;
+        }
+        let Some((key, value)) = part.split_once('=') else {
+            return Err(format!(
+                "`{part}`: expected KEY=VALUE (revs, speed, accel, jerk, dwell) or `one-way`"
+            ));
+        };
+        let v: f64 = value
+            .trim()
+            .parse()
+            .map_err(|_| format!("{key}={value}: not a number"))?;
+        match key.trim() {
+            "revs" => revs = Some(v),
+            "speed" => speed = Some(v),
+            "accel" => accel = Some(v),
+            "jerk" => jerk = Some(v),
+            "dwell" => dwell = v,
+            other => {
+                return Err(format!(
+                    "unknown key `{other}`: the keys are revs, speed, accel, jerk, dwell and one-way"
+                ));
+            }
+        }
+    }
+    let need = |v: Option<f64>, k: &str| v.ok_or_else(|| format!("`{k}=` is required"));
+    MoveCycle::new(
+        need(revs, "revs")?,
+        need(speed, "speed")?,
+        need(accel, "accel")?,
+        jerk,
+        dwell,
+        back_and_forth,
+    )
+    .map_err(|e| e.to_string())
 }

@@ -39,6 +39,7 @@
 pub mod convolve;
 pub mod identify;
 pub mod kernel;
+pub mod moves;
 pub mod profile;
 pub mod scenario;
 pub mod simulator;

@@ -20,6 +20,7 @@
 //! radians of the input shaft and start at θ(0) = 0. Internally the profile works in
 //! revolutions (`turns`), which keeps event angles such as k/Z_HP exact to rounding.
 
+use super::moves::MoveCycle;
 use std::f64::consts::TAU;
 
 /// A piecewise-linear speed profile `(time_s, speed_hz)`, with the cumulative
@@ -211,6 +212,8 @@ pub enum MotionProfile {
         amplitude_hz: f64,
         frequency_hz: f64,
     },
+    /// A robot joint's point-to-point moves with dwells ([`super::moves`]).
+    Moves(MoveCycle),
 }
 
 impl MotionProfile {
@@ -289,6 +292,7 @@ impl MotionProfile {
                 amplitude_hz,
                 frequency_hz,
             } => mean_hz + amplitude_hz * (TAU * frequency_hz * t).sin(),
+            Self::Moves(m) => m.speed_hz(t),
         }
     }
 
@@ -320,6 +324,7 @@ impl MotionProfile {
                 let w = TAU * frequency_hz;
                 mean_hz * t + amplitude_hz * (1.0 - (w * t).cos()) / w
             }
+            Self::Moves(m) => m.turns(t),
         }
     }
 
@@ -355,6 +360,7 @@ impl MotionProfile {
                 amplitude_hz,
                 ..
             } => mean_hz.abs() + amplitude_hz.abs(),
+            Self::Moves(m) => m.peak_hz(),
         }
     }
 }

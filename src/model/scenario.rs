@@ -22,7 +22,7 @@
 //! kinematics = "kinematic"           # kinematic | paper
 //! roller_defect = "fixed"            # fixed | free_sleeve
 //! engine = "auto"                    # auto | fft | recursion
-//! [profile]                          # kind = constant | ramp | points | csv | pattern | sine
+//! [profile]                          # kind = constant | ramp | points | csv | pattern | sine | moves
 //! kind = "constant"
 //! speed_hz = 4.0
 //! [sdof]
@@ -55,6 +55,7 @@ use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
 use super::kernel::{KernelSign, Sdof};
+use super::moves::MoveCycle;
 use super::profile::{MotionProfile, PiecewiseLinear, ProfileError};
 use super::simulator::{Engine, Families, FaultSpec, InvalidValue, SimConfig};
 use super::skeleton::EventTiming;
@@ -127,6 +128,22 @@ pub enum RawProfile {
         amplitude_hz: f64,
         frequency_hz: f64,
     },
+    /// A robot joint's point-to-point moves with dwells (`model::moves`).
+    Moves {
+        revs: f64,
+        speed_hz: f64,
+        accel_hz_s: f64,
+        #[serde(default)]
+        jerk_hz_s2: Option<f64>,
+        #[serde(default)]
+        dwell_s: f64,
+        #[serde(default = "default_true")]
+        back_and_forth: bool,
+    },
+}
+
+fn default_true() -> bool {
+    true
 }
 
 #[derive(Debug, Clone, Default, Deserialize)]
@@ -383,6 +400,24 @@ impl Scenario {
                         frequency_hz,
                     }
                 }
+                RawProfile::Moves {
+                    revs,
+                    speed_hz,
+                    accel_hz_s,
+                    jerk_hz_s2,
+                    dwell_s,
+                    back_and_forth,
+                } => MotionProfile::Moves(
+                    MoveCycle::new(
+                        revs,
+                        speed_hz,
+                        accel_hz_s,
+                        jerk_hz_s2,
+                        dwell_s,
+                        back_and_forth,
+                    )
+                    .map_err(|e| invalid(&format!("profile.{}", e.key), e.value, e.why))?,
+                ),
             };
         }
         let sd = raw.sdof.unwrap_or_default();
@@ -538,6 +573,25 @@ mod tests {
                 ..SimConfig::table2()
             }
         );
+    }
+
+    #[test]
+    fn robot_joint_moves() {
+        let s = parse(
+            "[profile]\nkind = \"moves\"\nrevs = 5.0\nspeed_hz = 4.0\naccel_hz_s = 20.0\ndwell_s = 0.5",
+        )
+        .unwrap();
+        // Trapezoid, back and forth: out 5 revolutions in 1.45 s, home after a cycle.
+        assert!((s.config.profile.turns(1.45) - 5.0).abs() < 1e-12);
+        assert!(s.config.profile.turns(3.9).abs() < 1e-9);
+        assert_eq!(s.config.profile.max_abs_speed_hz(), 4.0);
+        let m = msg("[profile]\nkind = \"moves\"\nrevs = 5.0\nspeed_hz = 4.0\naccel_hz_s = -2.0");
+        assert!(
+            m.contains("profile.accel_hz_s") && m.contains("-2.0"),
+            "{m}"
+        );
+        let m = msg("[profile]\nkind = \"moves\"\nrevs = 5.0\nspeed_hz = 4.0");
+        assert!(m.contains("accel_hz_s"), "{m}");
     }
 
     #[test]
