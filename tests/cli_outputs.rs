@@ -215,6 +215,37 @@ fn s_curve_moves_with_dwell_keep_the_order_lines() {
             );
         }
     }
+    // The pipeline's blocks run over the distance travelled: 12-revolution moves give
+    // 29-revolution blocks, which span the reversals and skip the dwells, and say so.
+    let v = json(&[
+        "analyze",
+        "--input",
+        moving.to_str().unwrap(),
+        "--revs-per-block",
+        "29",
+        "--json",
+    ]);
+    let blocks = v["blocks"].as_array().unwrap();
+    assert!(blocks.len() >= 4, "{} blocks", blocks.len());
+    for b in blocks {
+        assert!(b["reversals"].as_u64().unwrap() >= 2, "{b}");
+        assert!(b["standstill_s"].as_f64().unwrap() > 2.5, "{b}");
+        let speed = b["speed_hz"].as_f64().unwrap().abs();
+        assert!(speed > 3.0 && speed < 4.0, "{b}");
+    }
+    assert!(blocks.iter().any(|b| b["speed_hz"].as_f64().unwrap() < 0.0));
+    let (code, text, _) = cyclomon(&[
+        "analyze",
+        "--input",
+        moving.to_str().unwrap(),
+        "--revs-per-block",
+        "29",
+    ]);
+    assert_eq!(code, 0);
+    assert!(
+        text.contains("span a reversal") && text.contains("standstill"),
+        "{text}"
+    );
     // A move description that cannot be: exit 64, naming the flag and the key.
     for (spec, want) in [
         ("revs=0,speed=4,accel=16", "revs"),

@@ -512,3 +512,78 @@ fn coarse_encoder_counts_are_smoothed_to_within_0_1_db() {
         );
     }
 }
+
+/// A robot joint (issue 14 item 1): S-curve moves of 12 revolutions out and back, 30 %
+/// of the time at standstill. Blocks over the distance travelled span the reversals and
+/// skip the dwells; a tone at a whole and at a fractional order reads its RMS value in
+/// its band (± 3 bins, power over the window's ENBW) within 0.3 dB, averaged over the
+/// blocks, as at constant speed. A block of R revolutions at a reversal says so.
+#[test]
+fn travel_blocks_span_reversals_and_skip_standstill() {
+    use cyclomon::model::moves::MoveCycle;
+    let (k, r) = (256, 8);
+    let moves = MoveCycle::new(12.0, 4.0, 16.0, Some(160.0), 1.44, true).unwrap();
+    assert!((moves.dwell_fraction() - 0.30).abs() < 0.005);
+    let secs = 4.0 * moves.period_s();
+    let n = (secs * FS) as usize;
+    let theta: Vec<f64> = (0..n).map(|i| TAU * moves.turns(i as f64 / FS)).collect();
+    let tones = [(12.0, 1.0, 0.3), (30.0 / 29.0 * 7.0, 0.5, 1.1)];
+    let x: Vec<f64> = theta
+        .iter()
+        .map(|th| tones.iter().map(|(o, a, p)| a * (o * th + p).sin()).sum())
+        .collect();
+    let span = TrackerSettings {
+        span_reversals: true,
+        ..settings(k, r, 0.5)
+    };
+    let bl = blocks(span, &x, &theta, 4096);
+    // 96 revolutions travelled: 8-revolution blocks every 4 (overlap 0) … at least 10.
+    assert!(bl.len() >= 10, "{} blocks", bl.len());
+    let spanning: Vec<&RevBlock> = bl.iter().filter(|b| b.speed.reversals > 0).collect();
+    assert!(!spanning.is_empty());
+    for b in &spanning {
+        // The dwell at the reversal is skipped: not in the speed, said as standstill.
+        assert!(b.speed.standstill_s > 1.3, "{:?}", b.speed);
+        assert!(
+            b.speed.mean_hz > 1.0 && b.speed.mean_hz < 4.01,
+            "{:?}",
+            b.speed
+        );
+    }
+    assert!(bl.iter().any(|b| b.direction < 0));
+    let sp = spectra(k, r, &bl);
+    for &(order, peak, _) in &tones {
+        let bin = (order * r as f64).round() as usize;
+        let band = |s: &Vec<f64>| (bin - 3..=bin + 3).map(|b| s[b] * s[b]).sum::<f64>() / 1.5;
+        let all = (sp.iter().map(band).sum::<f64>() / sp.len() as f64).sqrt();
+        let at_rev: Vec<f64> = bl
+            .iter()
+            .zip(&sp)
+            .filter(|(b, _)| b.speed.reversals > 0)
+            .map(|(_, s)| band(s))
+            .collect();
+        let rev = (at_rev.iter().sum::<f64>() / at_rev.len() as f64).sqrt();
+        let want = peak / 2f64.sqrt();
+        eprintln!(
+            "order {order:.4}: all blocks {:+.3} dB, blocks at a reversal {:+.3} dB",
+            db(all, want),
+            db(rev, want)
+        );
+        assert!(
+            db(all, want).abs() < 0.3,
+            "order {order}: {:+.3} dB",
+            db(all, want)
+        );
+    }
+    // Streaming equals batch across reversals too.
+    let other = blocks(span, &x, &theta, 777);
+    assert_eq!(other.len(), bl.len());
+    for (a, b) in other.iter().zip(&bl) {
+        assert_eq!(a.samples, b.samples);
+        assert_eq!(a.speed, b.speed);
+    }
+    // Without travel blocks, a 12-revolution move gives blocks only within one move.
+    let plain = blocks(settings(k, r, 0.5), &x, &theta, 4096);
+    assert!(plain.iter().all(|b| b.speed.reversals == 0));
+    assert!(plain.len() < bl.len());
+}

@@ -729,6 +729,8 @@ fn blocks_json(blocks: &[BlockRecord]) -> serde_json::Value {
             if let Some(e) = &b.efficiency {
                 v["efficiency"] = efficiency_json(e);
             }
+            v["standstill_s"] = json!(b.standstill_s);
+            v["reversals"] = json!(b.reversals);
             v
         })
         .collect()
@@ -1112,6 +1114,8 @@ pub fn run(args: Args) -> Result<(), CliError> {
                     mean_hz: b.speed_hz.abs(),
                     min_hz: b.speed_min_hz,
                     max_hz: b.speed_max_hz,
+                    standstill_s: b.standstill_s,
+                    reversals: b.reversals,
                 },
                 direction: if b.speed_hz < 0.0 { -1 } else { 1 },
                 amplitude_rms: spectrum.clone(),
@@ -1302,6 +1306,17 @@ pub fn run(args: Args) -> Result<(), CliError> {
              {} blocks of {r} revolutions at {k} samples/rev (resolution {resolution:.5} orders, up to order {max_order:.1}), {window} window",
             blocks.len(),
         );
+        let spanning = blocks.iter().filter(|b| b.reversals > 0).count();
+        let still = blocks.iter().filter(|b| b.standstill_s > 0.0).count();
+        if spanning > 0 || still > 0 {
+            let most = blocks.iter().map(|b| b.standstill_s).fold(0.0, f64::max);
+            let _ = writeln!(
+                text,
+                "motion: {spanning} blocks span a reversal (blocks run over the distance the shaft \
+                 travels); {still} blocks held a standstill, skipped and not in their speed \
+                 (up to {most:.3} s in one)",
+            );
+        }
         let _ = writeln!(text, "largest order peaks:");
         for p in &peaks {
             let _ = writeln!(

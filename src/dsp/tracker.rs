@@ -8,9 +8,21 @@
 //!
 //! * **Angle**: raw encoder values are unwrapped ([`AngleUnwrapper`]).
 //! * **Direction**: the tracker follows the shaft's direction with a hysteresis of
-//!   two output samples of angle. A reversal ends the current block (a block never
-//!   straddles a reversal: the phase of every order would jump there); a block
+//!   two output samples of angle. By default a reversal ends the current block (a block
+//!   never straddles a reversal: the phase of every order would jump there); a block
 //!   turning backwards is analysed in the backward angle, so orders stay positive.
+//! * **Travel** ([`TrackerSettings::span_reversals`], what the daemon's pipeline runs):
+//!   blocks are R revolutions of the *distance the shaft travels*, whatever the
+//!   direction, so a robot joint that moves a few revolutions, stops and comes back keeps
+//!   all its data. An order stays at its order in the distance (a backward stretch is an
+//!   order's line traversed the other way round); only its phase jumps at a reversal,
+//!   which spreads a little of the line's power into the neighbouring bins. A block's
+//!   direction is that of most of its samples, and its speed statistics say how many
+//!   reversals it spans.
+//! * **Standstill** is skipped: a shaft that does not turn produces no angle samples.
+//!   The time between two output samples that the shaft took longer than at
+//!   [`STANDSTILL_HZ`] is counted as standstill (`SpeedStats::standstill_s`), not as
+//!   time in the block's speed.
 //! * **Blocks** start at whole revolutions of the shaft angle (angle index a
 //!   multiple of K) and follow each other every `hop_revs` revolutions (overlap).
 //! * **Gaps**: a NaN or infinite value in either stream, or [`OrderTracker::reset`],
@@ -39,7 +51,14 @@ pub struct TrackerSettings {
     pub angle_unit: AngleUnit,
     /// Time of the first sample [s].
     pub start_time_s: f64,
+    /// Blocks over the distance travelled, across reversals (see the module docs);
+    /// false: a reversal ends the block.
+    pub span_reversals: bool,
 }
+
+/// Below this speed [Hz] the shaft is taken as standing still: the time between two
+/// output samples that is longer than one sample at this speed counts as standstill.
+pub const STANDSTILL_HZ: f64 = 0.05;
 
 impl TrackerSettings {
     /// Settings without overlap, angles in radians, starting at t = 0.
@@ -52,6 +71,7 @@ impl TrackerSettings {
             min_speed_hz: 0.5,
             angle_unit: AngleUnit::Radians,
             start_time_s: 0.0,
+            span_reversals: false,
         }
     }
 
@@ -126,12 +146,16 @@ impl TrackerSettings {
     }
 }
 
-/// Speed statistics of a block [Hz, rev/s, always ≥ 0].
+/// Speed statistics of a block [Hz, rev/s, always ≥ 0], over the time the shaft moved.
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
 pub struct SpeedStats {
     pub mean_hz: f64,
     pub min_hz: f64,
     pub max_hz: f64,
+    /// Time within the block at standstill, not counted in the speeds [s].
+    pub standstill_s: f64,
+    /// Reversals of the direction within the block (0 unless it spans reversals).
+    pub reversals: u32,
 }
 
 /// R whole revolutions of acceleration sampled at K points per revolution.
@@ -159,6 +183,16 @@ struct BlockAssembler {
     hop: usize,
     ring: Vec<f64>,
     rev_times: Vec<f64>,
+    /// Per revolution slot: time moving, time at standstill [s], net direction of its
+    /// samples, reversals that start within it.
+    rev_moving: Vec<f64>,
+    rev_still: Vec<f64>,
+    rev_signed: Vec<i64>,
+    rev_flips: Vec<u32>,
+    /// Time and direction of the run's last sample.
+    last: Option<(f64, i8)>,
+    /// Longest time between two output samples that still counts as moving [s].
+    still_after_s: f64,
     run: Option<(i64, i64)>, // (first rev of the run, next expected angle index)
     pool: Vec<Vec<f64>>,
     emitted: u64,
@@ -167,15 +201,18 @@ struct BlockAssembler {
 impl BlockAssembler {
     fn reset(&mut self) {
         self.run = None;
+        self.last = None;
     }
 
     #[inline]
     fn accept(&mut self, v: f64, m: i64, t: f64, direction: i8, out: &mut Vec<RevBlock>) {
         let k = self.k as i64;
+        let slots = self.r as i64 + 1;
         let (r0, expected) = match self.run {
             Some((r0, e)) if e == m => (r0, e),
             _ => {
                 // Start (or restart) a run at a whole revolution.
+                self.last = None;
                 if m.rem_euclid(k) != 0 {
                     self.run = None;
                     return;
@@ -183,20 +220,42 @@ impl BlockAssembler {
                 (m / k, m)
             }
         };
-        if m.rem_euclid(k) == 0 {
-            let rev = m.div_euclid(k);
-            self.rev_times[rev.rem_euclid(self.r as i64 + 1) as usize] = t;
-            let done = rev - r0;
-            if done >= self.r as i64 && (done - self.r as i64) % self.hop as i64 == 0 {
-                self.emit(rev, r0, direction, out);
+        // The interval from the previous sample belongs to the revolution it lies in.
+        if let Some((t_prev, d_prev)) = self.last {
+            let q = (m - 1).div_euclid(k).rem_euclid(slots) as usize;
+            let dt = t - t_prev;
+            if dt.is_finite() {
+                if dt <= self.still_after_s {
+                    self.rev_moving[q] += dt;
+                } else {
+                    self.rev_still[q] += dt;
+                }
+            }
+            if d_prev != direction {
+                self.rev_flips[q] += 1;
             }
         }
+        self.last = Some((t, direction));
+        if m.rem_euclid(k) == 0 {
+            let rev = m.div_euclid(k);
+            let slot = rev.rem_euclid(slots) as usize;
+            self.rev_times[slot] = t;
+            let done = rev - r0;
+            if done >= self.r as i64 && (done - self.r as i64) % self.hop as i64 == 0 {
+                self.emit(rev, r0, out);
+            }
+            self.rev_moving[slot] = 0.0;
+            self.rev_still[slot] = 0.0;
+            self.rev_signed[slot] = 0;
+            self.rev_flips[slot] = 0;
+        }
+        self.rev_signed[m.div_euclid(k).rem_euclid(slots) as usize] += i64::from(direction);
         let pos = (m - r0 * k).rem_euclid((self.k * self.r) as i64) as usize;
         self.ring[pos] = v;
         self.run = Some((r0, expected + 1));
     }
 
-    fn emit(&mut self, end_rev: i64, r0: i64, direction: i8, out: &mut Vec<RevBlock>) {
+    fn emit(&mut self, end_rev: i64, r0: i64, out: &mut Vec<RevBlock>) {
         let n = self.k * self.r;
         let first = end_rev - self.r as i64;
         let start = ((first - r0) * self.k as i64).rem_euclid(n as i64) as usize;
@@ -204,15 +263,22 @@ impl BlockAssembler {
         samples.clear();
         samples.extend_from_slice(&self.ring[start..]);
         samples.extend_from_slice(&self.ring[..start]);
-        let rt = |rev: i64| self.rev_times[rev.rem_euclid(self.r as i64 + 1) as usize];
-        let (t_start, t_end) = (rt(first), rt(end_rev));
+        let slot = |rev: i64| rev.rem_euclid(self.r as i64 + 1) as usize;
+        let (t_start, t_end) = (self.rev_times[slot(first)], self.rev_times[slot(end_rev)]);
         let mut min_dt = f64::INFINITY;
         let mut max_dt = 0.0f64;
+        let (mut moving, mut still, mut signed, mut flips) = (0.0, 0.0, 0i64, 0u32);
         for q in first..end_rev {
-            let dt = rt(q + 1) - rt(q);
+            let s = slot(q);
+            let dt = self.rev_moving[s];
             min_dt = min_dt.min(dt);
             max_dt = max_dt.max(dt);
+            moving += dt;
+            still += self.rev_still[s];
+            signed += self.rev_signed[s];
+            flips += self.rev_flips[s];
         }
+        let direction = if signed < 0 { -1 } else { 1 };
         out.push(RevBlock {
             index: self.emitted,
             samples,
@@ -221,9 +287,11 @@ impl BlockAssembler {
             start_time_s: t_start,
             end_time_s: t_end,
             speed: SpeedStats {
-                mean_hz: self.r as f64 / (t_end - t_start),
+                mean_hz: self.r as f64 / moving,
                 min_hz: 1.0 / max_dt,
                 max_hz: 1.0 / min_dt,
+                standstill_s: still,
+                reversals: flips,
             },
         });
         self.emitted += 1;
@@ -243,6 +311,8 @@ pub struct OrderTracker {
     direction: i8,
     anchor: f64,
     hysteresis: f64,
+    /// Distance travelled [rad] (with `span_reversals`).
+    travel: f64,
 }
 
 impl OrderTracker {
@@ -261,6 +331,12 @@ impl OrderTracker {
                 hop: settings.hop_revs,
                 ring: vec![0.0; k * r],
                 rev_times: vec![f64::NAN; r + 1],
+                rev_moving: vec![0.0; r + 1],
+                rev_still: vec![0.0; r + 1],
+                rev_signed: vec![0; r + 1],
+                rev_flips: vec![0; r + 1],
+                last: None,
+                still_after_s: 1.0 / (k as f64 * STANDSTILL_HZ),
                 run: None,
                 pool: Vec::new(),
                 emitted: 0,
@@ -271,6 +347,7 @@ impl OrderTracker {
             direction: 0,
             anchor: f64::NAN,
             hysteresis: 2.0 * std::f64::consts::TAU / k as f64,
+            travel: 0.0,
         })
     }
 
@@ -312,6 +389,7 @@ impl OrderTracker {
     #[allow(unused_assignments)] // the last flush! resets a counter no one reads
     pub fn push(&mut self, accel: &[f64], angle: &[f64], out: &mut Vec<RevBlock>) {
         const CHUNK: usize = 256;
+        let span = self.settings.span_reversals;
         let mut psi = [0.0f64; CHUNK];
         let len = accel.len().min(angle.len());
         // Pending run of samples for the resampler: accel[start..start + m] from sample n_start.
@@ -361,11 +439,17 @@ impl OrderTracker {
                 let ahead = f64::from(self.direction) * (theta - self.anchor);
                 if ahead > 0.0 {
                     self.anchor = theta;
+                    self.travel += ahead;
                 } else if -ahead > self.hysteresis {
-                    // Reversal: end the block, follow the new direction.
+                    // Reversal: follow the new direction; the block goes on over the
+                    // distance travelled, or ends.
                     flush!();
-                    self.resampler.reset();
-                    self.blocks.reset();
+                    if span {
+                        self.travel -= ahead;
+                    } else {
+                        self.resampler.reset();
+                        self.blocks.reset();
+                    }
                     self.direction = -self.direction;
                     self.anchor = theta;
                 }
@@ -374,7 +458,11 @@ impl OrderTracker {
                 start = i;
                 n_start = n;
             }
-            psi[m] = f64::from(self.direction) * theta;
+            psi[m] = if span {
+                self.travel
+            } else {
+                f64::from(self.direction) * theta
+            };
             m += 1;
             if m == CHUNK {
                 flush!();

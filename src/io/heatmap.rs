@@ -408,6 +408,7 @@ mod tests {
                 mean_hz: 4.0,
                 min_hz: 3.5,
                 max_hz: 4.5,
+                ..SpeedStats::default()
             },
             direction: dir,
             amplitude_rms: (0..200).map(|b| 1.0 + f64::from(b % 7)).collect(),

@@ -1148,6 +1148,8 @@ impl MachinePipeline {
             block_spectra,
             speed_min_hz: r.speed.min_hz,
             speed_max_hz: r.speed.max_hz,
+            standstill_s: r.speed.standstill_s,
+            reversals: r.speed.reversals,
             quality: quality.reason(),
             duration_s: r.end_time_s - r.start_time_s,
             efficiency: eff.map(|(e, _)| e),

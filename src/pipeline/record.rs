@@ -145,6 +145,10 @@ pub struct BlockRecord {
     /// Lowest and highest speed within the block [Hz, unsigned].
     pub speed_min_hz: f64,
     pub speed_max_hz: f64,
+    /// Time at standstill within the block, skipped [s].
+    pub standstill_s: f64,
+    /// Reversals of the direction within the block.
+    pub reversals: u32,
     /// Data-quality problem of the block, if any.
     pub quality: Option<NotOkReason>,
     /// Duration of the block [s].

@@ -249,6 +249,8 @@ impl PipelineSettings {
             tracker: TrackerSettings {
                 min_speed_hz: self.machine.speed_min_hz,
                 start_time_s,
+                // A robot joint's short moves and reversals keep their data.
+                span_reversals: true,
                 ..TrackerSettings::new(fs, self.samples_per_rev, self.revs_per_block)
                     .with_overlap(self.overlap)
             },
