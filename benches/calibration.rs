@@ -23,6 +23,7 @@ fn bench(c: &mut Criterion) {
         window: WindowKind::Hann,
         averaging: Averaging::Linear,
         band_bins: 2,
+        envelope: None,
     };
     let src = ModelBaseline::new(
         drive,

@@ -2,13 +2,20 @@
 //! encoder angle through unwrap → angular resampling (dense grid + half-band
 //! cascade) → blocks → order spectrum → indicators. Elements = input samples.
 //!
+//! `family_evidence_block_k512_r87`: what the family evidence adds per block — the
+//! envelope order spectrum of the band around the resonance (real FFT, inverse complex
+//! FFT, window and FFT of the envelope) and every indicator (lines, combs, envelope
+//! combs) of the FCA 25's family plan. Elements = block samples (K·R = 44 544).
+//!
 //! `cargo bench --bench dsp -- --warm-up-time 1 --measurement-time 3`
 
 use std::f64::consts::TAU;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use cyclomon::drive::DriveGeometry;
+use cyclomon::drive::families::FamilyPlan;
 use cyclomon::drive::orders::OrderOptions;
+use cyclomon::dsp::envelope::{EnvelopeAnalyzer, EnvelopeBand};
 use cyclomon::dsp::indicators::IndicatorBank;
 use cyclomon::dsp::plan::{default_revs_per_block, default_samples_per_rev};
 use cyclomon::dsp::spectrum::OrderSpectrumAnalyzer;
@@ -63,6 +70,40 @@ fn bench(c: &mut Criterion) {
                 tracker.recycle(blocks.drain(..));
             }
             total
+        })
+    });
+    g.finish();
+
+    // The family evidence of one block.
+    let drive = DriveGeometry::fca25g29();
+    let plan = FamilyPlan::new(&drive, &OrderOptions::default(), k, r, 2.0, 1);
+    let mut all = orders.clone();
+    all.extend(plan.indicators());
+    let bank = IndicatorBank::new(all, 1, analyzer.resolution(), analyzer.window().enbw_bins());
+    let block: Vec<f64> = (0..k * r)
+        .map(|q| {
+            let th = TAU * q as f64 / k as f64;
+            (35.0 * th).sin() * (1.0 + 0.3 * (th * 30.0 / 29.0).cos()) + 0.2 * (60.0 * th).sin()
+        })
+        .collect();
+    let mut envelope = EnvelopeAnalyzer::new(k, r, WindowKind::Hann).unwrap();
+    let band = EnvelopeBand::around(35.0, plan.envelope_half_width);
+    let mut env = Vec::new();
+    analyzer.process(&block, &mut spectrum);
+    let mut g = c.benchmark_group("family_evidence");
+    g.throughput(Throughput::Elements((k * r) as u64));
+    g.sample_size(20);
+    g.bench_function("family_evidence_block_k512_r87", |b| {
+        b.iter(|| {
+            envelope.process(&block, band, &mut env);
+            bank.compute_with_envelope(&spectrum, &env, &mut values);
+            values.iter().map(|v| v.amplitude_rms).sum::<f64>()
+        })
+    });
+    g.bench_function("order_spectrum_block_k512_r87", |b| {
+        b.iter(|| {
+            analyzer.process(&block, &mut spectrum);
+            spectrum[90]
         })
     });
     g.finish();

@@ -174,6 +174,7 @@ fn baseline_source(revs_per_block: usize) -> ModelBaseline {
         window: WindowKind::Hann,
         averaging: Averaging::Linear,
         band_bins: 1,
+        envelope: None,
     };
     ModelBaseline::new(
         drive,

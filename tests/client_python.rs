@@ -99,6 +99,26 @@ fn full_alarm(seq: u64) -> Alarm {
         cleared: Vec::new(),
         instance: "default".into(),
         daemon_zid: "0123456789abcdef".into(),
+        evidence: vec![
+            cyclomon::service::proto::Evidence {
+                indicator: "comb_disc_lobe".into(),
+                level: Level::Danger as i32,
+                value: 2.5,
+                alert: 1.0,
+                danger: 2.0,
+                over_alert_db: 7.958800173440752,
+            },
+            cyclomon::service::proto::Evidence {
+                indicator: "env_disc_lobe".into(),
+                level: Level::Alert as i32,
+                value: f64::NAN,
+                alert: 1.0,
+                danger: 2.0,
+                over_alert_db: 1.5,
+            },
+        ],
+        score: 7.958800173440752,
+        explanation: "disc_lobe and output_roller strike at the same angles".into(),
     }
 }
 

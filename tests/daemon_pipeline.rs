@@ -187,6 +187,7 @@ fn band_power(faults: Vec<FaultSpec>, snr: Option<f64>, seconds: f64, seed: u64)
         window: ps.window,
         averaging: Averaging::Linear,
         band_bins: ps.band_bins,
+        envelope: ps.chain(FS, 0.0).envelope,
     };
     let mut an = OrderAnalysis::new(&chain, &ps.orders).expect("chain");
     let n = (seconds * FS) as usize;
@@ -278,13 +279,13 @@ fn each_fault_family_lifted_6_db_at_snr_10_db_is_raised_within_10_blocks() {
             .iter()
             .filter(|b| b.block_end_ns > onset_ns)
             .collect();
-        let raised = r.out.alarms.iter().find(|t| {
-            t.level.is_raised()
-                && t.indicator == kind.as_str()
-                && p.suspects_of(&t.indicator)
-                    .iter()
-                    .any(|s| s == kind.as_str())
-        });
+        // The component alarm naming the family (the disc lobe and the output roller
+        // strike at the same angles on this drive: one alarm names both).
+        let raised = r
+            .out
+            .alarms
+            .iter()
+            .find(|t| t.level.is_raised() && t.suspects.iter().any(|s| s == kind.as_str()));
         let Some(t) = raised else {
             let last = blocks_after.last().expect("blocks after onset");
             panic!(
@@ -298,9 +299,12 @@ fn each_fault_family_lifted_6_db_at_snr_10_db_is_raised_within_10_blocks() {
             .expect("the alarm's block")
             + 1;
         eprintln!(
-            "{kind:?}: severity {severity:.3} raised {} in block {within} after the onset, suspects {:?}",
+            "{kind:?}: severity {severity:.3} raised {} {} in block {within} after the onset, \
+             suspects {:?}, score {:.1} dB",
+            t.indicator,
             t.level.as_str(),
-            p.suspects_of(&t.indicator)
+            t.suspects,
+            t.score
         );
         assert!(within <= 10, "{kind:?}: raised only in block {within}");
     }
@@ -603,7 +607,7 @@ fn a_learned_scale_judges_a_sensor_in_other_units() {
         r.out
             .alarms
             .iter()
-            .any(|t| t.level.is_raised() && t.indicator == "disc_lobe"),
+            .any(|t| t.level.is_raised() && t.suspects.iter().any(|s| s == "disc_lobe")),
         "the fault is raised on the learned scale"
     );
 }

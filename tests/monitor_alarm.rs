@@ -20,6 +20,7 @@ fn one() -> Vec<CharacteristicOrder> {
         family: "mesh",
         order: 60.0,
         suspect: "mesh",
+        kind: Default::default(),
     }]
 }
 

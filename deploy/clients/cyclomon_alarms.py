@@ -27,7 +27,10 @@ Either way the line printed is the same JSON object, the form `cyclomon watch
 level, previous_level, value, alert, danger, speed_hz, torque_nm,
 block_start_ns, block_end_ns, calibration_id, time_ns) and suspects,
 operating_point, scale, reason, alarm_sequence, latched, operator, cleared
-(who acknowledged, on the records an acknowledgement made). Levels are ok, alert,
+(who acknowledged, on the records an acknowledgement made), and for a component
+alarm (indicator housing_pin, disc_lobe, output_roller, eccentric, mesh) its
+evidence (the family indicators that rose, by how much over their alert limit),
+score and explanation (why several suspects remain). Levels are ok, alert,
 danger, not_ok, inactive (null if unset); a NaN value is null. A JSON alarm
 is printed as received; missing keys are reported on stderr, the line is
 still printed. `--format text` prints a short sentence instead.
@@ -243,7 +246,43 @@ ALARM_FIELDS = {
     22: ("cleared", LEN, as_string),
     23: ("instance", LEN, as_string),
     24: ("daemon_zid", LEN, as_string),
+    25: ("evidence", LEN, lambda n, v: decode_evidence(v)),
+    26: ("score", FIXED64, lambda n, v: as_double(v)),
+    27: ("explanation", LEN, as_string),
 }
+
+# Evidence (a component alarm's indicators that rose): field number -> (key, wire, converter).
+EVIDENCE_FIELDS = {
+    1: ("indicator", LEN, as_string),
+    2: ("level", VARINT, lambda n, v: as_int32(v)),
+    3: ("value", FIXED64, lambda n, v: as_double(v)),
+    4: ("alert", FIXED64, lambda n, v: as_double(v)),
+    5: ("danger", FIXED64, lambda n, v: as_double(v)),
+    6: ("over_alert_db", FIXED64, lambda n, v: as_double(v)),
+}
+
+
+def decode_evidence(buf):
+    """One `cyclomon.v1.Evidence` -> its JSON object (the form `cyclomon watch --json` prints)."""
+    raw = {"indicator": "", "level": 0, "value": 0.0, "alert": 0.0, "danger": 0.0,
+           "over_alert_db": 0.0}
+    for number, wire, value in records(bytes(buf)):
+        spec = EVIDENCE_FIELDS.get(number)
+        if spec is None:
+            continue
+        key, want, convert = spec
+        if wire != want:
+            raise DecodeError(f"evidence field {number} ({key}): {WIRE_NAMES.get(wire, wire)} "
+                              f"record, expected {WIRE_NAMES[want]}")
+        raw[key] = convert(number, value)
+    return {
+        "indicator": raw["indicator"],
+        "level": LEVEL_NAMES.get(raw["level"]),
+        "value": finite(raw["value"]),
+        "alert": finite(raw["alert"]),
+        "danger": finite(raw["danger"]),
+        "over_alert_db": finite(raw["over_alert_db"]),
+    }
 WIRE_NAMES = {VARINT: "varint", FIXED64: "64-bit", LEN: "length-delimited", FIXED32: "32-bit"}
 
 
@@ -255,6 +294,7 @@ def decode_alarm_message(buf):
         "torque_nm": 0.0, "operating_point": "", "block_start_ns": 0, "block_end_ns": 0,
         "calibration_id": "", "scale": 0, "time_ns": 0, "reason": "", "alarm_sequence": 0,
         "latched": False, "operator": "", "cleared": [], "instance": "", "daemon_zid": "",
+        "evidence": [], "score": 0.0, "explanation": "",
     }
     for number, wire, value in records(buf):
         spec = ALARM_FIELDS.get(number)
@@ -264,7 +304,7 @@ def decode_alarm_message(buf):
         if wire != want:
             raise DecodeError(f"field {number} ({key}): {WIRE_NAMES.get(wire, wire)} record, "
                               f"expected {WIRE_NAMES[want]}")
-        if key in ("suspects", "cleared"):
+        if key in ("suspects", "cleared", "evidence"):
             raw[key].append(convert(number, value))
         else:
             raw[key] = convert(number, value)
@@ -303,6 +343,9 @@ def alarm_json(raw):
         "cleared": list(raw["cleared"]),
         "instance": raw["instance"],
         "daemon_zid": raw["daemon_zid"],
+        "evidence": list(raw["evidence"]),
+        "score": finite(raw["score"]),
+        "explanation": raw["explanation"],
     }
 
 
@@ -472,6 +515,12 @@ def text_line(alarm):
         f"value {num('value', '.4g')} (alert {num('alert', '.4g')}, danger {num('danger', '.4g')}), "
         f"suspect {alarm.get('suspect') or 'none'}, speed {num('speed_hz', '.3g')} Hz, "
         f"torque {num('torque_nm', '.3g')} N·m, calibration {alarm.get('calibration_id', '?')}"
+        + (f", score {num('score', '+.1f')} dB" if isinstance(alarm.get("score"), (int, float)) else "")
+        + (", evidence " + ", ".join(
+            f"{e.get('indicator')} {e.get('over_alert_db'):+.1f} dB"
+            for e in alarm["evidence"] if isinstance(e.get("over_alert_db"), (int, float)))
+           if alarm.get("evidence") else "")
+        + (f" ({alarm['explanation']})" if alarm.get("explanation") else "")
         + (f", reason {alarm['reason']}" if alarm.get("reason") else "")
     )
 

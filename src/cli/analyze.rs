@@ -24,6 +24,8 @@ use std::fmt::Write as _;
 use std::ops::Bound::{Excluded, Included, Unbounded};
 use std::path::{Path, PathBuf};
 
+use cyclomon::drive::families::FamilyPlan;
+use cyclomon::drive::orders::IndicatorKind;
 use cyclomon::drive::orders::{CharacteristicOrder, OrderOptions};
 use cyclomon::dsp::angle::{AngleUnit, unwrap_all};
 use cyclomon::dsp::frequency::frequency_spectrum;
@@ -39,11 +41,10 @@ use cyclomon::io::heatmap::write_order_map;
 use cyclomon::io::plot::{Chart, Marker, SeriesStyle, write_chart};
 use cyclomon::io::read::read_recording_with;
 use cyclomon::io::recording::{AccelChannel, Recording};
-use cyclomon::monitor::diagnosis::diagnose_orders;
+use cyclomon::monitor::diagnosis::{FamilyReading, Finding, diagnose_components};
 use cyclomon::monitor::efficiency::{EfficiencyEstimate, EfficiencySettings};
 use cyclomon::monitor::{
-    Calibration, CalibrationFile, Diagnosis, Level, LimitSource, OperatingPoint, ScaleMode,
-    Thresholds,
+    Calibration, CalibrationFile, Level, LimitSource, OperatingPoint, ScaleMode, Thresholds,
 };
 use cyclomon::pipeline::feed::MAX_TACHO_PPR;
 use cyclomon::pipeline::{
@@ -170,6 +171,15 @@ pub struct Args {
         value_parser = flags::int::<u32>(1, 1_000)
     )]
     pin_fault_discs: Option<u32>,
+    /// The resonance [Hz] the envelope indicators demodulate around (the band
+    /// f_n/speed ± H orders); default: the machine's `resonance_hz`, else the model's f_n.
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "HZ",
+        value_parser = flags::real(Excluded(0.0), Included(1e6))
+    )]
+    resonance_hz: Option<f64>,
     /// Input torque [N·m] for the model-calibrated thresholds; default: the `torque_nm`
     /// column, fed as the machine's torque stream (without either, no thresholds).
     #[arg(long, value_name = "NM", allow_negative_numbers = true, value_parser = flags::finite())]
@@ -431,15 +441,19 @@ struct Judged {
     limits: Vec<Option<(Thresholds, Level)>>,
     /// Per indicator (in order): the model baseline and the record's noise floor.
     baselines: Vec<(f64, f64)>,
-    diagnosis: Diagnosis,
+    /// The worst component level (`not_ok` when no family indicator has limits).
+    level: Level,
+    /// One per suspected component, worst first ([`diagnose_components`]).
+    findings: Vec<Finding>,
 }
 
 fn judge_summary(
     calibration: Calibration,
     orders: &[CharacteristicOrder],
+    plan: &FamilyPlan,
+    alert_factor: f64,
     indicators: &[IndicatorValue],
     noise_floor: &[f64],
-    tolerance: f64,
 ) -> Judged {
     let baselines: Vec<(f64, f64)> = indicators
         .iter()
@@ -455,16 +469,88 @@ fn judge_summary(
                 .map(|t| (t, t.level_of(i.amplitude_rms)))
         })
         .collect();
-    let levels: Vec<Level> = limits
+    // The component diagnosis of the daemon's alarms, on the record's average.
+    let readings: Vec<FamilyReading<'_>> = orders
         .iter()
-        .map(|l| l.map_or(Level::NotOk, |(_, level)| level))
+        .zip(indicators)
+        .zip(&limits)
+        .filter(|((o, _), _)| !matches!(o.kind, IndicatorKind::Line))
+        .filter_map(|((o, i), l)| {
+            l.map(|(t, level)| FamilyReading {
+                indicator: &o.name,
+                component: o.suspect,
+                level,
+                value: i.amplitude_rms,
+                alert: t.alert,
+                danger: t.danger,
+                healthy: t.alert / alert_factor,
+            })
+        })
         .collect();
+    let findings = diagnose_components(plan, &readings);
+    let level = if readings.is_empty() {
+        Level::NotOk
+    } else {
+        findings.first().map_or(Level::Ok, |f| f.level)
+    };
     Judged {
-        diagnosis: diagnose_orders(orders, &levels, tolerance),
+        level,
+        findings,
         calibration,
         limits,
         baselines,
     }
+}
+
+/// `diagnosis` of docs/reference.md §4: the level, the suspects (all findings' in
+/// rank order), per suspect its score and evidence, per finding why several suspects
+/// remain, and `location` (null: no localisation yet).
+fn diagnosis_json(level: Level, findings: &[Finding]) -> serde_json::Value {
+    let num = |x: f64| if x.is_finite() { json!(x) } else { json!(null) };
+    let suspects: Vec<&str> = findings
+        .iter()
+        .flat_map(|f| f.suspects.iter().map(|s| s.component))
+        .collect();
+    let mut score = serde_json::Map::new();
+    let mut evidence = serde_json::Map::new();
+    for s in findings.iter().flat_map(|f| &f.suspects) {
+        score.insert(s.component.to_owned(), num(s.score));
+        evidence.insert(
+            s.component.to_owned(),
+            s.evidence
+                .iter()
+                .map(|e| {
+                    json!({
+                        "indicator": e.indicator,
+                        "level": e.level,
+                        "value": num(e.value),
+                        "alert": num(e.alert),
+                        "danger": num(e.danger),
+                        "over_alert_db": num(e.over_alert_db),
+                    })
+                })
+                .collect(),
+        );
+    }
+    let alarms: Vec<serde_json::Value> = findings
+        .iter()
+        .map(|f| {
+            json!({
+                "component": f.component,
+                "level": f.level,
+                "suspects": f.suspects.iter().map(|s| s.component).collect::<Vec<_>>(),
+                "reason": f.reason,
+            })
+        })
+        .collect();
+    json!({
+        "level": level,
+        "suspects": suspects,
+        "score": score,
+        "evidence": evidence,
+        "findings": alarms,
+        "location": null,
+    })
 }
 
 /// `blocks[]` of docs/reference.md §4: the same JSON as `watch --indicators --json`
@@ -657,6 +743,9 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let mut machine = template.clone();
     machine.drive = drive;
     machine.pin_fault_discs = pin_fault_discs as usize;
+    if let Some(f) = args.resonance_hz {
+        machine.resonance_hz = Some(f);
+    }
     machine.accel_channels = vec![if accel.name.is_empty() {
         "accel".to_string()
     } else {
@@ -725,8 +814,13 @@ pub fn run(args: Args) -> Result<(), CliError> {
         };
         ps.cache.file = Some(std::sync::Arc::clone(f));
     }
+    // The indicators judged: the order lines and the family combs.
+    let orders = ps.orders.clone();
     let mut pipeline = MachinePipeline::new(ps.clone())
         .map_err(|e| CliError::usage(format!("the analysis settings: {e}")))?;
+    for w in ps.unresolved(Some(fs)) {
+        eprintln!("cyclomon analyze: warning: {w}");
+    }
     let channel = machine.accel_channels[0].clone();
     let source = feed.source;
     let blocks = run_pipeline(&mut pipeline, feed, &channel, true, "analyze")?;
@@ -743,11 +837,19 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let mut averager =
         SpectrumAverager::new(Averaging::Linear).map_err(|e| CliError::runtime(e.to_string()))?;
     let mut map = OrderMap::new(resolution);
+    // The envelope spectra of the blocks whose resonance band fitted.
+    let mut env_averager =
+        SpectrumAverager::new(Averaging::Linear).map_err(|e| CliError::runtime(e.to_string()))?;
     for b in &blocks {
         let Some((_, spectrum)) = b.block_spectra.first() else {
             continue;
         };
         averager.add(spectrum);
+        if let Some((_, e)) = b.block_envelopes.first()
+            && !e.is_empty()
+        {
+            env_averager.add(e);
+        }
         if args.map.is_some() {
             let s = |ns: i64| (ns - b.origin_ns) as f64 * 1e-9;
             map.rows.push(OrderMapRow {
@@ -771,11 +873,12 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let amp = averager.amplitude_rms();
     let enbw = Window::new(window, k * r).enbw_bins();
     let bank = IndicatorBank::new(orders.clone(), analysis.band_bins, resolution, enbw);
+    let env = env_averager.amplitude_rms();
     let mut indicators = Vec::new();
-    bank.compute(&amp, &mut indicators);
+    bank.compute_with_envelope(&amp, &env, &mut indicators);
     // The record's own noise at each order, over ± half an order (at least 8 bins).
     let floor_half_width = cyclomon::dsp::analysis::floor_half_width_bins(resolution);
-    let noise_floor = bank.noise_floor(&amp, floor_half_width);
+    let noise_floor = bank.noise_floor_with_envelope(&amp, &env, floor_half_width);
     let judged = match (&cal_file, torque) {
         (Some((path, f)), t) => {
             let point = OperatingPoint::new(mean_hz, t.unwrap_or(0.0));
@@ -791,9 +894,10 @@ pub fn run(args: Args) -> Result<(), CliError> {
             Some(judge_summary(
                 calibration,
                 &orders,
+                &ps.families,
+                ps.cache.factors.alert(),
                 &indicators,
                 &noise_floor,
-                ps.tolerance(),
             ))
         }
         (None, Some(t)) => {
@@ -813,9 +917,10 @@ pub fn run(args: Args) -> Result<(), CliError> {
             Some(judge_summary(
                 calibration,
                 &orders,
+                &ps.families,
+                ps.cache.factors.alert(),
                 &indicators,
                 &noise_floor,
-                ps.tolerance(),
             ))
         }
         (None, None) => None,
@@ -874,8 +979,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
             });
         }
         if let Some(j) = &judged {
-            out["diagnosis"] =
-                json!({"level": j.diagnosis.level, "suspects": j.diagnosis.suspects});
+            out["diagnosis"] = diagnosis_json(j.level, &j.findings);
             out["calibration"] = json!({
                 "id": j.calibration.id,
                 "scale": j.calibration.scale.as_str(),
@@ -937,16 +1041,27 @@ pub fn run(args: Args) -> Result<(), CliError> {
         }
         match &judged {
             Some(j) => {
-                let _ = writeln!(
-                    text,
-                    "diagnosis: {}{}",
-                    j.diagnosis.level,
-                    if j.diagnosis.suspects.is_empty() {
-                        String::new()
-                    } else {
-                        format!(" (suspects: {})", j.diagnosis.suspects.join(", "))
+                let _ = writeln!(text, "diagnosis: {}", j.level);
+                for f in &j.findings {
+                    let names: Vec<String> = f
+                        .suspects
+                        .iter()
+                        .map(|s| format!("{} ({:+.1} dB)", s.component, s.score))
+                        .collect();
+                    let _ = writeln!(text, "  {}: {}", f.level, names.join(", "));
+                    for s in &f.suspects {
+                        for e in &s.evidence {
+                            let _ = writeln!(
+                                text,
+                                "    {} {:.4e} over alert {:.4e} by {:+.1} dB ({})",
+                                e.indicator, e.value, e.alert, e.over_alert_db, e.level
+                            );
+                        }
                     }
-                );
+                    if !f.reason.is_empty() {
+                        let _ = writeln!(text, "    why several: {}", f.reason);
+                    }
+                }
                 match &cal_file {
                     Some((path, f)) => {
                         let data = j

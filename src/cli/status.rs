@@ -307,6 +307,16 @@ fn print_status(text: &mut String, s: &Status) {
         s.version,
         level_name(s.level),
     );
+    if !s.raised_components.is_empty() {
+        let _ = writeln!(
+            text,
+            "  component alarms: {}",
+            s.raised_components.join(", ")
+        );
+    }
+    for w in &s.warnings {
+        let _ = writeln!(text, "  warning: {w}");
+    }
     for i in &s.indicators {
         let shown = level_name(i.level);
         let held = level_name(i.held_level);

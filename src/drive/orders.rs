@@ -281,6 +281,33 @@ pub struct CharacteristicOrder {
     pub order: f64,
     /// The component a rise at this order points to: `eccentric`, `mesh` or a fault kind.
     pub suspect: &'static str,
+    /// A single line (the per-order indicators), or a family's comb
+    /// ([`super::families`]).
+    #[serde(skip)]
+    pub kind: IndicatorKind,
+}
+
+/// What an indicator measures (docs/reference.md §7).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub enum IndicatorKind {
+    /// The band RMS at `order` of the order spectrum.
+    #[default]
+    Line,
+    /// The RMS over the bands at these orders of the order spectrum (a family's
+    /// harmonics k·f_o, shared ones left out).
+    Comb { harmonics: Vec<f64> },
+    /// The RMS over the bands at these orders of the envelope order spectrum.
+    Envelope { harmonics: Vec<f64> },
+}
+
+impl IndicatorKind {
+    /// The orders the indicator reads (a line: its own).
+    pub fn orders<'a>(&'a self, line: &'a f64) -> &'a [f64] {
+        match self {
+            IndicatorKind::Line => std::slice::from_ref(line),
+            IndicatorKind::Comb { harmonics } | IndicatorKind::Envelope { harmonics } => harmonics,
+        }
+    }
 }
 
 impl DriveGeometry {
@@ -293,6 +320,7 @@ impl DriveGeometry {
                 family: "rotation",
                 order: f64::from(h),
                 suspect: "eccentric",
+                kind: IndicatorKind::Line,
             });
         }
         for h in 1..=3u32 {
@@ -301,6 +329,7 @@ impl DriveGeometry {
                 family: "mesh",
                 order: f64::from(h * self.pins),
                 suspect: "mesh",
+                kind: IndicatorKind::Line,
             });
         }
         for kind in FaultKind::ALL {
@@ -314,6 +343,7 @@ impl DriveGeometry {
                 family: kind.as_str(),
                 order: self.fault_order(kind, discs, opts.kinematics, opts.roller_defect),
                 suspect: kind.as_str(),
+                kind: IndicatorKind::Line,
             });
         }
         out

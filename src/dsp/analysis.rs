@@ -13,11 +13,12 @@
 //! gives the same spectra block by block (see [`crate::dsp::tracker`]).
 
 use super::DspError;
+use super::envelope::{EnvelopeAnalyzer, EnvelopeBand};
 use super::indicators::{IndicatorBank, IndicatorValue};
 use super::spectrum::{Averaging, OrderSpectrumAnalyzer, SpectrumAverager};
 use super::tracker::{OrderTracker, RevBlock, SpeedStats, TrackerSettings};
 use super::window::WindowKind;
-use crate::drive::orders::CharacteristicOrder;
+use crate::drive::orders::{CharacteristicOrder, IndicatorKind};
 
 /// The analysis settings besides the tracker's.
 #[derive(Debug, Clone, PartialEq)]
@@ -27,6 +28,41 @@ pub struct ChainSettings {
     pub averaging: Averaging,
     /// Indicator band: ± this many bins around each order.
     pub band_bins: usize,
+    /// The envelope order spectrum of the band around the resonance (for the
+    /// envelope indicators), or none.
+    pub envelope: Option<EnvelopeSettings>,
+}
+
+/// Where the demodulation band sits: `resonance_hz / speed ± half_width_orders`
+/// orders, placed per block from its mean speed ([`crate::dsp::envelope`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EnvelopeSettings {
+    pub resonance_hz: f64,
+    pub half_width_orders: f64,
+}
+
+impl EnvelopeSettings {
+    /// The band at `speed_hz` (|speed|).
+    pub fn band(&self, speed_hz: f64) -> EnvelopeBand {
+        EnvelopeBand::around(self.resonance_hz / speed_hz.abs(), self.half_width_orders)
+    }
+
+    /// Whether the band at `speed_hz` lies within the order spectrum (up to
+    /// `top_order`) and above the envelope's own orders (lower edge ≥ the half-band), so
+    /// that the strong low lines are not in it.
+    pub fn fits(&self, speed_hz: f64, top_order: f64) -> bool {
+        let b = self.band(speed_hz);
+        b.fits(top_order) && b.lo_order >= self.half_width_orders
+    }
+
+    /// The speeds [Hz] at which [`Self::fits`] holds: `(lowest, highest)`.
+    pub fn speed_range_hz(&self, top_order: f64) -> (f64, f64) {
+        let h = self.half_width_orders;
+        (
+            self.resonance_hz / (top_order - h),
+            self.resonance_hz / (2.0 * h),
+        )
+    }
 }
 
 /// One finished block as a monitor sees it ([`OrderAnalysis::push_reports`]).
@@ -48,6 +84,12 @@ pub struct BlockReport {
     pub indicators: Vec<IndicatorValue>,
     /// The noise-only band RMS at each characteristic order ([`IndicatorBank::noise_floor`]).
     pub noise_floor: Vec<f64>,
+    /// The averaged envelope RMS order spectrum as of this block (empty without
+    /// envelope indicators, or when the block's resonance band does not fit the
+    /// spectrum: the envelope indicators then read NaN and are not judged).
+    pub envelope_rms: Vec<f64>,
+    /// This block's own envelope spectrum (empty unless asked for, as `block_rms`).
+    pub block_envelope: Vec<f64>,
 }
 
 /// Half-width [bins] of the neighbourhood the noise floor is read over: ± half an
@@ -63,8 +105,11 @@ pub struct OrderAnalysis {
     analyzer: OrderSpectrumAnalyzer,
     averager: SpectrumAverager,
     bank: IndicatorBank,
+    /// The envelope analysis, when an indicator reads it.
+    envelope: Option<(EnvelopeSettings, EnvelopeAnalyzer, SpectrumAverager)>,
     blocks: Vec<RevBlock>,
     spectrum: Vec<f64>,
+    envelope_spectrum: Vec<f64>,
     speed_min_hz: f64,
     speed_max_hz: f64,
 }
@@ -83,13 +128,26 @@ impl OrderAnalysis {
             analyzer.resolution(),
             analyzer.window().enbw_bins(),
         );
+        let wants_envelope = orders
+            .iter()
+            .any(|o| matches!(o.kind, IndicatorKind::Envelope { .. }));
+        let envelope = match settings.envelope {
+            Some(e) if wants_envelope => Some((
+                e,
+                EnvelopeAnalyzer::new(t.samples_per_rev, t.revs_per_block, settings.window)?,
+                SpectrumAverager::new(settings.averaging)?,
+            )),
+            _ => None,
+        };
         Ok(Self {
             tracker,
             analyzer,
             averager,
             bank,
+            envelope,
             blocks: Vec::new(),
             spectrum: Vec::new(),
+            envelope_spectrum: Vec::new(),
             speed_min_hz: f64::INFINITY,
             speed_max_hz: 0.0,
         })
@@ -103,7 +161,7 @@ impl OrderAnalysis {
         angle: &[f64],
         mut on_block: impl FnMut(&RevBlock, &[f64]),
     ) {
-        self.each_block(accel, angle, |b, spectrum, _, _| on_block(b, spectrum));
+        self.each_block(accel, angle, |b, spectrum, _, _, _| on_block(b, spectrum));
     }
 
     /// Like [`OrderAnalysis::push`], for a monitor that judges every block: appends one
@@ -118,11 +176,23 @@ impl OrderAnalysis {
         keep_block: bool,
         out: &mut Vec<BlockReport>,
     ) {
-        self.each_block(accel, angle, |b, spectrum, averager, bank| {
+        self.each_block(accel, angle, |b, spectrum, averager, bank, env| {
             let averaged = averager.amplitude_rms();
+            let (envelope_rms, block_envelope) = match env {
+                Some((avg, block)) => (
+                    avg.amplitude_rms(),
+                    if keep_block {
+                        block.to_vec()
+                    } else {
+                        Vec::new()
+                    },
+                ),
+                None => (Vec::new(), Vec::new()),
+            };
             let mut indicators = Vec::with_capacity(bank.orders().len());
-            bank.compute(&averaged, &mut indicators);
-            let noise_floor = bank.noise_floor(&averaged, floor_half_width_bins);
+            bank.compute_with_envelope(&averaged, &envelope_rms, &mut indicators);
+            let noise_floor =
+                bank.noise_floor_with_envelope(&averaged, &envelope_rms, floor_half_width_bins);
             out.push(BlockReport {
                 index: b.index,
                 start_time_s: b.start_time_s,
@@ -137,17 +207,28 @@ impl OrderAnalysis {
                 },
                 indicators,
                 noise_floor,
+                envelope_rms,
+                block_envelope,
             });
         });
     }
 
     /// Tracks, analyses and averages; `f` sees each finished block, its spectrum, the
-    /// averager after it and the indicator bank.
+    /// averager after it, the indicator bank, and the envelope averager and block
+    /// envelope spectrum (none without envelope indicators or when the block's
+    /// resonance band does not fit: the envelope average then restarts).
+    #[allow(clippy::type_complexity)]
     fn each_block(
         &mut self,
         accel: &[f64],
         angle: &[f64],
-        mut f: impl FnMut(&RevBlock, &[f64], &SpectrumAverager, &IndicatorBank),
+        mut f: impl FnMut(
+            &RevBlock,
+            &[f64],
+            &SpectrumAverager,
+            &IndicatorBank,
+            Option<(&SpectrumAverager, &[f64])>,
+        ),
     ) {
         self.tracker.push(accel, angle, &mut self.blocks);
         for b in &self.blocks {
@@ -155,7 +236,21 @@ impl OrderAnalysis {
             self.averager.add(&self.spectrum);
             self.speed_min_hz = self.speed_min_hz.min(b.speed.min_hz);
             self.speed_max_hz = self.speed_max_hz.max(b.speed.max_hz);
-            f(b, &self.spectrum, &self.averager, &self.bank);
+            let env = match self.envelope.as_mut() {
+                Some((s, analyzer, averager)) => {
+                    if s.fits(b.speed.mean_hz, analyzer.top_order()) {
+                        let band = s.band(b.speed.mean_hz);
+                        analyzer.process(&b.samples, band, &mut self.envelope_spectrum);
+                        averager.add(&self.envelope_spectrum);
+                        Some((&*averager, self.envelope_spectrum.as_slice()))
+                    } else {
+                        averager.reset();
+                        None
+                    }
+                }
+                None => None,
+            };
+            f(b, &self.spectrum, &self.averager, &self.bank, env);
         }
         self.tracker.recycle(self.blocks.drain(..));
     }
@@ -165,6 +260,9 @@ impl OrderAnalysis {
     pub fn reset(&mut self, next_time_s: f64) {
         self.tracker.reset(next_time_s);
         self.averager.reset();
+        if let Some((_, _, a)) = self.envelope.as_mut() {
+            a.reset();
+        }
     }
 
     /// Blocks averaged so far.
@@ -195,13 +293,24 @@ impl OrderAnalysis {
     /// The noise-only band RMS at each characteristic order, estimated from the
     /// spectrum over ± `half_width_bins` ([`IndicatorBank::noise_floor`]).
     pub fn noise_floor_of(&self, amplitude_rms: &[f64], half_width_bins: usize) -> Vec<f64> {
-        self.bank.noise_floor(amplitude_rms, half_width_bins)
+        self.bank
+            .noise_floor_with_envelope(amplitude_rms, &self.envelope_rms(), half_width_bins)
     }
 
-    /// The indicators of an averaged spectrum, in the order of the characteristic orders.
+    /// The averaged envelope RMS order spectrum (empty without envelope indicators,
+    /// before the first block, or after a block whose resonance band did not fit).
+    pub fn envelope_rms(&self) -> Vec<f64> {
+        self.envelope
+            .as_ref()
+            .map_or_else(Vec::new, |(_, _, a)| a.amplitude_rms())
+    }
+
+    /// The indicators of an averaged spectrum, in the order of the characteristic
+    /// orders; envelope indicators from the envelope average as it is now.
     pub fn indicators_of(&self, amplitude_rms: &[f64]) -> Vec<IndicatorValue> {
         let mut out = Vec::new();
-        self.bank.compute(amplitude_rms, &mut out);
+        self.bank
+            .compute_with_envelope(amplitude_rms, &self.envelope_rms(), &mut out);
         out
     }
 }

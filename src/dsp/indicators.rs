@@ -9,7 +9,7 @@
 
 use serde::Serialize;
 
-use crate::drive::orders::CharacteristicOrder;
+use crate::drive::orders::{CharacteristicOrder, IndicatorKind};
 
 /// One indicator value (docs/reference.md §4 `indicators`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -77,22 +77,56 @@ impl IndicatorBank {
         &self.orders
     }
 
-    /// Evaluates every indicator on `amplitude` into `out` (cleared first). An order
-    /// above the reported band reads NaN.
+    /// Evaluates every indicator on `amplitude` into `out` (cleared first), without an
+    /// envelope spectrum (envelope indicators read NaN). An order above the reported
+    /// band reads NaN.
     pub fn compute(&self, amplitude: &[f64], out: &mut Vec<IndicatorValue>) {
+        self.compute_with_envelope(amplitude, &[], out);
+    }
+
+    /// The band RMS of ± b bins around `order` (NaN above the spectrum).
+    fn line(&self, amplitude: &[f64], order: f64) -> f64 {
+        let centre = (order / self.resolution).round();
+        if centre.is_nan() || centre < 0.0 || centre as usize >= amplitude.len() {
+            return f64::NAN;
+        }
+        let c = centre as usize;
+        band_bins_rms(
+            amplitude,
+            c.saturating_sub(self.band_bins),
+            c + self.band_bins,
+            self.enbw_bins,
+        )
+    }
+
+    /// The power sum of the bands at `orders` (a comb): √Σ line². NaN when any
+    /// harmonic lies above the spectrum, or for an empty spectrum.
+    fn comb(&self, amplitude: &[f64], orders: &[f64]) -> f64 {
+        if orders.is_empty() {
+            return f64::NAN;
+        }
+        orders
+            .iter()
+            .map(|&o| self.line(amplitude, o).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    }
+
+    /// Evaluates every indicator into `out` (cleared first): lines and combs on the
+    /// order spectrum `amplitude`, envelope combs on the envelope order spectrum
+    /// `envelope` (NaN when it is empty or NaN: no resonance band in this block).
+    pub fn compute_with_envelope(
+        &self,
+        amplitude: &[f64],
+        envelope: &[f64],
+        out: &mut Vec<IndicatorValue>,
+    ) {
         out.clear();
         for o in &self.orders {
-            let centre = (o.order / self.resolution).round();
-            let value = if centre as usize >= amplitude.len() {
-                f64::NAN
-            } else {
-                let c = centre as usize;
-                band_bins_rms(
-                    amplitude,
-                    c.saturating_sub(self.band_bins),
-                    c + self.band_bins,
-                    self.enbw_bins,
-                )
+            let value = match &o.kind {
+                IndicatorKind::Line => self.line(amplitude, o.order),
+                IndicatorKind::Comb { harmonics } => self.comb(amplitude, harmonics),
+                IndicatorKind::Envelope { harmonics } => self.comb(envelope, harmonics),
             };
             out.push(IndicatorValue {
                 name: o.name.clone(),
@@ -108,28 +142,59 @@ impl IndicatorBank {
     /// ± `half_width_bins` of the order (robust to the few lines in that range),
     /// turned into a mean power (÷ ln 2, exact for the exponential power of a single
     /// block, conservative for averaged ones), then into the band RMS of the ± b band.
+    /// A comb's floor is the power sum of its harmonics' floors; envelope indicators
+    /// read NaN here (see [`Self::noise_floor_with_envelope`]).
     ///
     /// Why: the model baseline of an order the healthy drive leaves empty (a fault
     /// order between the lines) is ~0, while a real or noisy record always has
     /// noise in that band; a limit below the noise would alarm on a healthy drive.
     pub fn noise_floor(&self, amplitude: &[f64], half_width_bins: usize) -> Vec<f64> {
+        self.noise_floor_with_envelope(amplitude, &[], half_width_bins)
+    }
+
+    /// [`Self::noise_floor`], envelope indicators from the envelope spectrum.
+    pub fn noise_floor_with_envelope(
+        &self,
+        amplitude: &[f64],
+        envelope: &[f64],
+        half_width_bins: usize,
+    ) -> Vec<f64> {
         let mut powers = Vec::with_capacity(2 * half_width_bins + 1);
+        let mut floor_at = |spectrum: &[f64], order: f64| -> f64 {
+            let c = (order / self.resolution).round();
+            if c.is_nan() || c < 0.0 || c as usize >= spectrum.len() {
+                return f64::NAN;
+            }
+            let c = c as usize;
+            let lo = c.saturating_sub(half_width_bins).max(1);
+            let hi = (c + half_width_bins).min(spectrum.len() - 1);
+            powers.clear();
+            powers.extend(spectrum[lo..=hi.max(lo)].iter().map(|a| a * a));
+            powers.sort_by(f64::total_cmp);
+            let median = powers[powers.len() / 2];
+            let mean_power = median / std::f64::consts::LN_2;
+            let band = (2 * self.band_bins + 1) as f64;
+            (band * mean_power / self.enbw_bins).sqrt()
+        };
         self.orders
             .iter()
-            .map(|o| {
-                let c = (o.order / self.resolution).round() as usize;
-                if c >= amplitude.len() {
-                    return f64::NAN;
+            .map(|o| match &o.kind {
+                IndicatorKind::Line => floor_at(amplitude, o.order),
+                IndicatorKind::Comb { harmonics } | IndicatorKind::Envelope { harmonics } => {
+                    let spectrum = if matches!(o.kind, IndicatorKind::Comb { .. }) {
+                        amplitude
+                    } else {
+                        envelope
+                    };
+                    if harmonics.is_empty() {
+                        return f64::NAN;
+                    }
+                    harmonics
+                        .iter()
+                        .map(|&h| floor_at(spectrum, h).powi(2))
+                        .sum::<f64>()
+                        .sqrt()
                 }
-                let lo = c.saturating_sub(half_width_bins).max(1);
-                let hi = (c + half_width_bins).min(amplitude.len() - 1);
-                powers.clear();
-                powers.extend(amplitude[lo..=hi.max(lo)].iter().map(|a| a * a));
-                powers.sort_by(f64::total_cmp);
-                let median = powers[powers.len() / 2];
-                let mean_power = median / std::f64::consts::LN_2;
-                let band = (2 * self.band_bins + 1) as f64;
-                (band * mean_power / self.enbw_bins).sqrt()
             })
             .collect()
     }
@@ -171,6 +236,44 @@ mod tests {
                 "floor {f:e}, white noise gives {want:e}"
             );
         }
+    }
+
+    #[test]
+    fn a_comb_is_the_power_sum_of_its_harmonics() {
+        let resolution = 0.1;
+        let mut amp = vec![0.0; 200];
+        amp[10] = 3.0; // order 1
+        amp[20] = 4.0; // order 2
+        amp[30] = 100.0; // order 3, left out of the comb
+        let comb = CharacteristicOrder {
+            name: "comb_x".into(),
+            family: "x",
+            order: 1.0,
+            suspect: "x",
+            kind: IndicatorKind::Comb {
+                harmonics: vec![1.0, 2.0],
+            },
+        };
+        let env = CharacteristicOrder {
+            name: "env_x".into(),
+            kind: IndicatorKind::Envelope {
+                harmonics: vec![1.0],
+            },
+            ..comb.clone()
+        };
+        let bank = IndicatorBank::new(vec![comb, env], 1, resolution, 1.0);
+        let mut out = Vec::new();
+        bank.compute(&amp, &mut out);
+        assert!((out[0].amplitude_rms - 5.0).abs() < 1e-12);
+        assert!(out[1].amplitude_rms.is_nan(), "no envelope spectrum");
+        bank.compute_with_envelope(&amp, &[2.0; 20], &mut out);
+        // Three bins of 2.0 at order 1: √(3·4).
+        assert!((out[1].amplitude_rms - 12f64.sqrt()).abs() < 1e-12);
+        let floor = bank.noise_floor(&vec![1.0; 200], 8);
+        // Two harmonics, each √(3 · 1/ln 2): √2 × that.
+        let one = (3.0 / std::f64::consts::LN_2).sqrt();
+        assert!((floor[0] - 2f64.sqrt() * one).abs() < 1e-12);
+        assert!(floor[1].is_nan());
     }
 
     #[test]

@@ -11,6 +11,7 @@
 //! | streaming | [`tracker`] | [`OrderTracker`](tracker::OrderTracker): batches of any size → blocks of R whole revolutions |
 //! | window | [`window`] | Hann (default), flat-top, rectangular; ENBW and main-lobe width |
 //! | spectrum | [`spectrum`] | one block → RMS order spectrum; linear or exponential averaging |
+//! | envelope | [`envelope`] | one block → envelope order spectrum of the band around the resonance |
 //! | order map | [`ordermap`] | order spectra of successive blocks with time and speed (Figure 10) |
 //! | frequency | [`frequency`] | Welch frequency spectrum for constant-speed records (Figure 8) |
 //! | peaks | [`peaks`] | largest local maxima of a spectrum |
@@ -45,6 +46,7 @@
 
 pub mod analysis;
 pub mod angle;
+pub mod envelope;
 pub mod frequency;
 pub mod indicators;
 pub mod ordermap;

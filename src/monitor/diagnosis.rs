@@ -122,6 +122,201 @@ pub fn diagnose_orders(
     diagnose(&v, tolerance)
 }
 
+// ---------------------------------------------------------------------------------
+// Diagnosis per component, from the family evidence (docs/alarms.md, "One alarm per
+// suspected component").
+// ---------------------------------------------------------------------------------
+
+/// One family indicator of a judged block, as the component diagnosis reads it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FamilyReading<'a> {
+    pub indicator: &'a str,
+    /// The component the indicator belongs to.
+    pub component: &'a str,
+    /// The announced (held) condition level: delays, hysteresis and latching applied.
+    pub level: Level,
+    pub value: f64,
+    pub alert: f64,
+    pub danger: f64,
+    /// The healthy level the limits stand on (the alert limit ÷ the alert factor).
+    pub healthy: f64,
+}
+
+/// One indicator that rose, by how much over its alert limit.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Evidence {
+    pub indicator: String,
+    pub level: Level,
+    pub value: f64,
+    pub alert: f64,
+    pub danger: f64,
+    /// 20·log10(value / alert) [dB]: > 0 over the alert limit.
+    pub over_alert_db: f64,
+}
+
+/// One suspected component of a finding.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Suspect {
+    pub component: &'static str,
+    pub level: Level,
+    /// The largest `over_alert_db` of its raised evidence [dB].
+    pub score: f64,
+    /// Its raised indicators, strongest first.
+    pub evidence: Vec<Evidence>,
+}
+
+/// One alarm's worth of diagnosis: the component it is named after, its level, the
+/// suspects ranked (one, or the few the evidence cannot separate) and why several.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Finding {
+    /// The alarm name: the first suspect's component.
+    pub component: &'static str,
+    pub level: Level,
+    pub suspects: Vec<Suspect>,
+    /// Why more than one suspect remains (empty with one).
+    pub reason: String,
+}
+
+impl Finding {
+    /// The evidence of the first suspect that rose most: the value and limits an alarm
+    /// shows.
+    pub fn top(&self) -> Option<&Evidence> {
+        self.suspects.first().and_then(|s| s.evidence.first())
+    }
+
+    pub fn score(&self) -> f64 {
+        self.suspects.first().map_or(f64::NAN, |s| s.score)
+    }
+}
+
+fn rank(s: &str) -> usize {
+    SUSPECTS
+        .iter()
+        .position(|k| *k == s)
+        .unwrap_or(SUSPECTS.len())
+}
+
+/// The fraction of a healthy family's rise [dB over its healthy level] that a local
+/// family covering its lines must show to explain it. A fault striking at the rotation's
+/// angles scales every integer harmonic alike, so both rise by the same dB; an unbalance
+/// raises the low lines alone, and the local comb stays at its healthy level (0 dB).
+pub const EXPLAINED_RISE_FRACTION: f64 = 0.5;
+
+/// The findings of one block from the family indicators (docs/alarms.md):
+///
+/// 1. a component is raised when one of its family indicators is (`alert`/`danger`,
+///    announced); its level is the highest, its score the largest dB over the alert
+///    limit;
+/// 2. a raised healthy family (`eccentric`, `mesh`) whose lines are all harmonics of a
+///    local fault that rose along with them (by at least [`EXPLAINED_RISE_FRACTION`] of
+///    their rise in dB over the healthy level, raised or not yet) is explained by it and
+///    not named: a pin fault
+///    on one disc raises the rotation lines, a lobe or roller fault the mesh lines; an
+///    unbalanced crank raises the rotation lines alone, and is named;
+/// 3. raised local families that strike at the same angles (the same fundamental) are
+///    one finding: no spectrum can tell them apart, so both are named, ranked by score
+///    (ties in the fixed order of [`SUSPECTS`]), with that reason;
+/// 4. findings are ordered by level, then score.
+pub fn diagnose_components(
+    plan: &crate::drive::families::FamilyPlan,
+    readings: &[FamilyReading<'_>],
+) -> Vec<Finding> {
+    let over = |r: &FamilyReading<'_>| 20.0 * (r.value / r.alert).log10();
+    // Every family's largest rise over its healthy level [dB] (raised or not).
+    let rise_of = |component: &str| {
+        readings
+            .iter()
+            .filter(|r| r.component == component && r.value.is_finite() && r.healthy > 0.0)
+            .map(|r| 20.0 * (r.value / r.healthy).log10())
+            .fold(f64::NEG_INFINITY, f64::max)
+    };
+    let mut raised: Vec<Suspect> = Vec::new();
+    for f in &plan.families {
+        let mut evidence: Vec<Evidence> = readings
+            .iter()
+            .filter(|r| r.component == f.component && r.level.is_raised())
+            .map(|r| Evidence {
+                indicator: r.indicator.to_owned(),
+                level: r.level,
+                value: r.value,
+                alert: r.alert,
+                danger: r.danger,
+                over_alert_db: over(r),
+            })
+            .collect();
+        if evidence.is_empty() {
+            continue;
+        }
+        evidence.sort_by(|a, b| b.over_alert_db.total_cmp(&a.over_alert_db));
+        raised.push(Suspect {
+            component: f.component,
+            level: evidence.iter().map(|e| e.level).max().unwrap_or(Level::Ok),
+            score: evidence[0].over_alert_db,
+            evidence,
+        });
+    }
+    // 2. Explained rises: a local family that covers the lines and rose along with them
+    // (at least EXPLAINED_RISE_FRACTION of their rise, raised or about to be).
+    let locals: Vec<(&'static str, f64)> = plan
+        .families
+        .iter()
+        .filter(|f| f.local)
+        .map(|f| (f.component, rise_of(f.component)))
+        .collect();
+    raised.retain(|s| {
+        let rise = rise_of(s.component);
+        !locals.iter().any(|(l, r)| {
+            plan.explains(l, s.component) && *r > 0.0 && *r >= EXPLAINED_RISE_FRACTION * rise
+        })
+    });
+    // 3. Same trains.
+    let mut findings: Vec<Finding> = Vec::new();
+    let mut taken = vec![false; raised.len()];
+    for i in 0..raised.len() {
+        if taken[i] {
+            continue;
+        }
+        let mut group = vec![raised[i].clone()];
+        for j in i + 1..raised.len() {
+            if !taken[j] && plan.same_train(raised[i].component, raised[j].component) {
+                taken[j] = true;
+                group.push(raised[j].clone());
+            }
+        }
+        group.sort_by(|a, b| {
+            b.score
+                .total_cmp(&a.score)
+                .then(rank(a.component).cmp(&rank(b.component)))
+        });
+        let reason = if group.len() > 1 {
+            let names: Vec<&str> = group.iter().map(|s| s.component).collect();
+            let order = plan
+                .family(group[0].component)
+                .map_or(f64::NAN, |f| f.fundamental);
+            format!(
+                "{} strike at the same angles on this drive (order {order:.4} per input \
+                 revolution): no spectrum tells them apart",
+                names.join(" and ")
+            )
+        } else {
+            String::new()
+        };
+        findings.push(Finding {
+            component: group[0].component,
+            level: group.iter().map(|s| s.level).max().unwrap_or(Level::Ok),
+            suspects: group,
+            reason,
+        });
+    }
+    findings.sort_by(|a, b| {
+        b.level
+            .cmp(&a.level)
+            .then(b.score().total_cmp(&a.score()))
+            .then(rank(a.component).cmp(&rank(b.component)))
+    });
+    findings
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -294,5 +489,107 @@ mod tests {
         let d = diagnose_orders(&o, &l, DEFAULT_TOLERANCE);
         assert_eq!(d.level, Level::Danger);
         assert_eq!(d.suspects, ["mesh"]);
+    }
+
+    mod components {
+        use super::super::*;
+        use crate::drive::DriveGeometry;
+        use crate::drive::families::FamilyPlan;
+        use crate::drive::orders::OrderOptions;
+
+        fn plan() -> FamilyPlan {
+            FamilyPlan::new(
+                &DriveGeometry::fca25g29(),
+                &OrderOptions::default(),
+                512,
+                87,
+                2.0,
+                1,
+            )
+        }
+
+        fn reading<'a>(indicator: &'a str, component: &'a str, value: f64) -> FamilyReading<'a> {
+            let level = if value > 2.0 {
+                Level::Danger
+            } else if value > 1.0 {
+                Level::Alert
+            } else {
+                Level::Ok
+            };
+            FamilyReading {
+                indicator,
+                component,
+                level,
+                value,
+                alert: 1.0,
+                danger: 2.0,
+                healthy: 0.5,
+            }
+        }
+
+        #[test]
+        fn a_pin_fault_explains_the_rotation_lines() {
+            let p = plan();
+            let r = [
+                reading("comb_housing_pin", "housing_pin", 3.0),
+                reading("env_housing_pin", "housing_pin", 1.5),
+                reading("comb_eccentric", "eccentric", 2.5),
+                reading("comb_mesh", "mesh", 1.2),
+                reading("comb_disc_lobe", "disc_lobe", 0.5),
+            ];
+            let f = diagnose_components(&p, &r);
+            assert_eq!(f.len(), 1, "{f:?}");
+            assert_eq!(f[0].component, "housing_pin");
+            assert_eq!(f[0].level, Level::Danger);
+            assert_eq!(f[0].suspects.len(), 1);
+            assert!(f[0].reason.is_empty());
+            let e = &f[0].suspects[0].evidence;
+            assert_eq!(e[0].indicator, "comb_housing_pin");
+            assert!((f[0].score() - 20.0 * 3f64.log10()).abs() < 1e-12);
+            assert_eq!(e.len(), 2);
+        }
+
+        #[test]
+        fn an_eccentric_alone_is_named_alone() {
+            let p = plan();
+            let r = [
+                reading("comb_housing_pin", "housing_pin", 0.55),
+                reading("comb_eccentric", "eccentric", 1.5),
+            ];
+            let f = diagnose_components(&p, &r);
+            assert_eq!(f.len(), 1);
+            assert_eq!(f[0].component, "eccentric");
+        }
+
+        #[test]
+        fn lobe_and_roller_are_one_finding_with_the_reason() {
+            let p = plan();
+            let r = [
+                reading("comb_disc_lobe", "disc_lobe", 1.5),
+                reading("comb_output_roller", "output_roller", 1.5),
+                reading("comb_mesh", "mesh", 1.5),
+            ];
+            let f = diagnose_components(&p, &r);
+            assert_eq!(f.len(), 1, "{f:?}");
+            let names: Vec<&str> = f[0].suspects.iter().map(|s| s.component).collect();
+            assert_eq!(names, ["disc_lobe", "output_roller"]);
+            assert!(f[0].reason.contains("same angles"), "{}", f[0].reason);
+            // A true mesh fault (no local comb raised) is named.
+            let f = diagnose_components(&p, &[reading("comb_mesh", "mesh", 1.5)]);
+            assert_eq!(f[0].component, "mesh");
+        }
+
+        #[test]
+        fn two_separate_faults_are_two_findings_worst_first() {
+            let p = plan();
+            let r = [
+                reading("comb_disc_lobe", "disc_lobe", 1.5),
+                reading("comb_housing_pin", "housing_pin", 2.5),
+            ];
+            let f = diagnose_components(&p, &r);
+            let names: Vec<&str> = f.iter().map(|f| f.component).collect();
+            assert_eq!(names, ["housing_pin", "disc_lobe"]);
+            assert!(diagnose_components(&p, &[]).is_empty());
+        }
     }
 }

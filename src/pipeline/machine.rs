@@ -52,12 +52,13 @@ use super::record::{
     StatusRecord,
 };
 use super::settings::{AngleSource, PipelineSettings, TorqueSource};
+use crate::drive::orders::IndicatorKind;
 use crate::dsp::analysis::{BlockReport, OrderAnalysis, floor_half_width_bins};
 use crate::dsp::angle::AngleUnwrapper;
 use crate::dsp::tacho::TachoAngle;
 use crate::monitor::alarm::{BlockInput, MachineStatus, Restored, SavedAlarms, UnknownIndicator};
 use crate::monitor::calibration::{CalibrationJob, CalibrationOutcome};
-use crate::monitor::diagnosis::SUSPECTS;
+use crate::monitor::diagnosis::{FamilyReading, Finding, SUSPECTS, diagnose_components};
 use crate::monitor::efficiency::{self, EfficiencyMonitor};
 use crate::monitor::quality::{NotOkReason, QualityVerdict, check_samples};
 use crate::monitor::threshold::Thresholds;
@@ -251,6 +252,15 @@ pub struct MachinePipeline {
     /// Efficiency monitoring (`machines.ID.efficiency`), and the suspects it names.
     efficiency: Option<EfficiencyMonitor>,
     efficiency_suspects: Vec<String>,
+    /// The component alarms: each family's component, its fundamental order and its
+    /// announced level (docs/alarms.md, "One alarm per suspected component").
+    components: Vec<(&'static str, f64, Level)>,
+    /// The findings of the last judged block, worst first.
+    findings: Vec<Finding>,
+    /// The finding of each component transition in `transitions`, in order (`None`: a fall).
+    pending_findings: VecDeque<Option<Finding>>,
+    /// What this configuration cannot judge ([`PipelineSettings::unresolved`]).
+    warnings: Vec<String>,
 }
 
 impl MachinePipeline {
@@ -267,9 +277,13 @@ impl MachinePipeline {
             .orders
             .iter()
             .map(|o| {
+                if !matches!(o.kind, IndicatorKind::Line) {
+                    return vec![o.suspect.to_owned()];
+                }
                 let mut s: Vec<&'static str> = settings
                     .orders
                     .iter()
+                    .filter(|p| matches!(p.kind, IndicatorKind::Line))
                     .filter(|p| (p.order - o.order).abs() <= tol)
                     .map(|p| p.suspect)
                     .collect();
@@ -293,7 +307,18 @@ impl MachinePipeline {
             }
             None => None,
         };
+        let components = settings
+            .families
+            .families
+            .iter()
+            .map(|f| (f.component, f.fundamental, Level::Ok))
+            .collect();
+        let warnings = settings.unresolved(None);
         Ok(Self {
+            components,
+            findings: Vec::new(),
+            pending_findings: VecDeque::new(),
+            warnings,
             efficiency,
             efficiency_suspects: vec![efficiency::SUSPECT.to_owned()],
             torque_nm: settings.machine.torque.initial_nm(),
@@ -336,6 +361,14 @@ impl MachinePipeline {
     pub fn suspects_of(&self, indicator: &str) -> &[String] {
         if self.efficiency.is_some() && indicator == efficiency::INDICATOR {
             return &self.efficiency_suspects;
+        }
+        if let Some(k) = self
+            .settings
+            .orders
+            .iter()
+            .position(|o| o.name == indicator && !matches!(o.kind, IndicatorKind::Line))
+        {
+            return self.suspects[k].as_slice();
         }
         self.settings
             .orders
@@ -429,8 +462,27 @@ impl MachinePipeline {
         out: &mut Outbox,
     ) -> Result<Vec<String>, UnknownIndicator> {
         let before = self.status_record().level;
-        self.monitor
-            .acknowledge(indicator, now_ns, &mut self.transitions)?;
+        // A component: every indicator of its family (its combs and its order lines).
+        let members: Vec<String> = match indicator {
+            Some(name) if self.components.iter().any(|c| c.0 == name) => self
+                .settings
+                .orders
+                .iter()
+                .filter(|o| o.suspect == name)
+                .map(|o| o.name.clone())
+                .collect(),
+            _ => Vec::new(),
+        };
+        if members.is_empty() {
+            self.monitor
+                .acknowledge(indicator, now_ns, &mut self.transitions)?;
+        } else {
+            for m in &members {
+                self.monitor
+                    .acknowledge(Some(m), now_ns, &mut self.transitions)?;
+            }
+        }
+        self.update_components(now_ns, true);
         let cleared: Vec<String> = self
             .transitions
             .iter()
@@ -471,8 +523,100 @@ impl MachinePipeline {
                 operator: operator.to_string(),
                 cleared: cleared.clone(),
             }),
+            evidence: Vec::new(),
+            score: f64::NAN,
+            explanation: String::new(),
         });
         Ok(cleared)
+    }
+
+    /// The component alarms after a judged block or an acknowledgement: drops the
+    /// transitions of the order and family indicators from the alarm stream (they stay
+    /// in status, metrics and on the indicator topic), diagnoses the block from the
+    /// family indicators' announced levels ([`diagnose_components`]) and appends one
+    /// transition per component whose level changed (with `announce`; without, the
+    /// levels are only set: a restored state). Held while the machine is not active.
+    fn update_components(&mut self, time_ns: i64, announce: bool) {
+        let orders = &self.settings.orders;
+        let factor = self.settings.cache.factors.alert();
+        self.transitions
+            .retain(|t| !orders.iter().any(|o| o.name == t.indicator));
+        let st = self.monitor.status();
+        if st.level != Level::Ok {
+            return;
+        }
+        let readings: Vec<FamilyReading<'_>> = st
+            .indicators
+            .iter()
+            .filter_map(|i| {
+                let o = orders.iter().find(|o| o.name == i.indicator)?;
+                if matches!(o.kind, IndicatorKind::Line) {
+                    return None;
+                }
+                Some(FamilyReading {
+                    indicator: &i.indicator,
+                    component: o.suspect,
+                    level: i.condition_level,
+                    value: i.value,
+                    alert: i.alert,
+                    danger: i.danger,
+                    healthy: i.alert / factor,
+                })
+            })
+            .collect();
+        let findings = diagnose_components(&self.settings.families, &readings);
+        for c in 0..self.components.len() {
+            let (name, order, previous) = self.components[c];
+            let finding = findings.iter().find(|f| f.component == name);
+            let level = finding.map_or(Level::Ok, |f| f.level);
+            if level == previous {
+                continue;
+            }
+            self.components[c].2 = level;
+            if !announce {
+                continue;
+            }
+            let (value, alert, danger) = match finding.and_then(Finding::top) {
+                Some(e) => (e.value, e.alert, e.danger),
+                None => st
+                    .indicators
+                    .iter()
+                    .find(|i| i.indicator == format!("comb_{name}"))
+                    .map_or((f64::NAN, f64::NAN, f64::NAN), |i| {
+                        (i.value, i.alert, i.danger)
+                    }),
+            };
+            self.pending_findings.push_back(finding.cloned());
+            self.transitions.push(Transition {
+                machine: st.machine.clone(),
+                indicator: name.to_owned(),
+                order,
+                suspect: name,
+                level,
+                previous_level: previous,
+                value,
+                alert,
+                danger,
+                speed_hz: st.speed_hz,
+                torque_nm: st.torque_nm,
+                block_start_ns: st.block_start_ns,
+                block_end_ns: st.block_end_ns,
+                calibration_id: st.calibration_id.clone().unwrap_or_default(),
+                time_ns,
+                reason: None,
+            });
+        }
+        self.findings = findings;
+    }
+
+    /// The component alarms raised now, worst first.
+    pub fn findings(&self) -> &[Finding] {
+        &self.findings
+    }
+
+    /// What this configuration cannot judge, one sentence each.
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
     }
 
     /// Makes the transitions of the call in hand into complete alarm records.
@@ -485,8 +629,33 @@ impl MachinePipeline {
         let latching = self.settings.alarm.latching;
         for t in std::mem::take(&mut self.transitions) {
             self.alarm_sequence += 1;
+            let component = self.components.iter().any(|c| c.0 == t.indicator);
+            let finding = if component {
+                self.pending_findings.pop_front().flatten()
+            } else {
+                None
+            };
+            let suspects = match &finding {
+                Some(f) => f.suspects.iter().map(|s| s.component.to_owned()).collect(),
+                None if component => vec![t.indicator.clone()],
+                None => self.suspects_of(&t.indicator).to_vec(),
+            };
+            let (evidence, score, explanation) = match finding {
+                Some(f) => (
+                    f.suspects
+                        .iter()
+                        .flat_map(|s| s.evidence.iter().cloned())
+                        .collect(),
+                    f.score(),
+                    f.reason,
+                ),
+                None => (Vec::new(), f64::NAN, String::new()),
+            };
             out.alarms.push(AlarmRecord {
-                suspects: self.suspects_of(&t.indicator).to_vec(),
+                evidence,
+                score,
+                explanation,
+                suspects,
                 latched: latching && t.level.is_raised(),
                 operating_point: operating_point.clone(),
                 scale,
@@ -532,7 +701,10 @@ impl MachinePipeline {
     /// [`crate::monitor::MachineAlarms::restore`]); the next alarm is numbered `sequence + 1`.
     pub fn restore_alarms(&mut self, saved: &SavedAlarms, sequence: u64) -> Restored {
         self.continue_alarm_sequence(sequence);
-        self.monitor.restore_alarms(saved)
+        let r = self.monitor.restore_alarms(saved);
+        let t = self.monitor.status().block_end_ns;
+        self.update_components(t, false);
+        r
     }
 
     /// The scale amplitudes and limits are in now.
@@ -584,6 +756,12 @@ impl MachinePipeline {
                     latched: i.latched,
                 })
                 .collect(),
+            findings: if st.level == Level::Ok {
+                self.findings.clone()
+            } else {
+                Vec::new()
+            },
+            warnings: self.warnings.clone(),
         }
     }
 
@@ -884,7 +1062,18 @@ impl MachinePipeline {
                 match &mut ch.chain {
                     Some(c) if ch.chain_next.is_some() => c.reset(t0_s),
                     _ => match OrderAnalysis::new(&chain, &self.settings.orders) {
-                        Ok(c) => ch.chain = Some(c),
+                        Ok(c) => {
+                            ch.chain = Some(c);
+                            for w in self.settings.unresolved(Some(ch.rate)) {
+                                if !self.warnings.contains(&w) {
+                                    out.notes.push(format!(
+                                        "machine {}: warning: {w}",
+                                        self.settings.machine.id
+                                    ));
+                                    self.warnings.push(w);
+                                }
+                            }
+                        }
                         Err(e) => {
                             out.notes.push(format!(
                                 "machine {}: channel {}: the analysis cannot run at {} Hz: {e}",
@@ -1019,6 +1208,7 @@ impl MachinePipeline {
                 &mut self.transitions,
             );
         }
+        self.update_components(now_ns, true);
         self.blocks += 1;
         if quality.is_good() {
             self.running_rms = g
@@ -1075,10 +1265,13 @@ impl MachinePipeline {
         } else {
             Vec::new()
         };
-        let block_spectra = if self.settings.keep_block_spectra {
-            per_channel(|r| &r.block_rms)
+        let (block_spectra, block_envelopes) = if self.settings.keep_block_spectra {
+            (
+                per_channel(|r| &r.block_rms),
+                per_channel(|r| &r.block_envelope),
+            )
         } else {
-            Vec::new()
+            (Vec::new(), Vec::new())
         };
         out.blocks.push(BlockRecord {
             sequence: self.blocks,
@@ -1094,6 +1287,7 @@ impl MachinePipeline {
             indicators,
             spectra,
             block_spectra,
+            block_envelopes,
             speed_min_hz: r.speed.min_hz,
             speed_max_hz: r.speed.max_hz,
             quality: quality.reason(),

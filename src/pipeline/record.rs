@@ -13,6 +13,7 @@
 //! RMS in the calibration's scale.
 
 use crate::monitor::calibration::{CalibrationState, ScaleMode};
+use crate::monitor::diagnosis::{Evidence, Finding};
 use crate::monitor::efficiency::EfficiencyEstimate;
 use crate::monitor::{Level, NotOkReason};
 
@@ -86,6 +87,13 @@ pub struct AlarmRecord {
     pub latched: bool,
     /// Set when an acknowledgement made this record (see [`AckRecord`]).
     pub acknowledgement: Option<AckRecord>,
+    /// A component alarm: the indicators that rose, by how much over their limits
+    /// (empty on a fall and for the machine).
+    pub evidence: Vec<Evidence>,
+    /// A component alarm: the first suspect's score [dB over its alert limit]; NaN otherwise.
+    pub score: f64,
+    /// Why several suspects remain (empty with one).
+    pub explanation: String,
 }
 
 /// What an acknowledgement did, on the records it made: the acknowledgement event itself
@@ -142,6 +150,9 @@ pub struct BlockRecord {
     /// Each channel's own RMS order spectrum of this block, unaveraged (only with
     /// `keep_block_spectra`).
     pub block_spectra: Vec<(String, Vec<f64>)>,
+    /// Each channel's own envelope order spectrum of the block, when `block_spectra`
+    /// is kept (empty for a block whose resonance band did not fit).
+    pub block_envelopes: Vec<(String, Vec<f64>)>,
     /// Lowest and highest speed within the block [Hz, unsigned].
     pub speed_min_hz: f64,
     pub speed_max_hz: f64,
@@ -188,4 +199,10 @@ pub struct StatusRecord {
     pub calibration_id: String,
     pub scale: ScaleState,
     pub indicators: Vec<IndicatorStatusRecord>,
+    /// The component alarms now raised, worst first (docs/alarms.md).
+    pub findings: Vec<Finding>,
+    /// What this configuration cannot judge (unresolved families, a resonance band
+    /// outside the spectrum or the sample rate, a calibration file without the family
+    /// indicators), one sentence each.
+    pub warnings: Vec<String>,
 }

@@ -11,8 +11,9 @@
 //! otherwise; threshold factors are amplitude ratios over the healthy baseline.
 
 use crate::drive::DriveGeometry;
+use crate::drive::families::FamilyPlan;
 use crate::drive::orders::{CharacteristicOrder, OrderOptions};
-use crate::dsp::analysis::ChainSettings;
+use crate::dsp::analysis::{ChainSettings, EnvelopeSettings};
 use crate::dsp::spectrum::Averaging;
 use crate::dsp::tracker::TrackerSettings;
 use crate::dsp::window::WindowKind;
@@ -108,6 +109,9 @@ pub struct MachineSettings {
     pub calibration: Option<std::sync::Arc<crate::monitor::CalibrationFile>>,
     /// Efficiency monitoring (`machines.ID.efficiency`; needs the torque stream), or none.
     pub efficiency: Option<EfficiencySettings>,
+    /// The resonance the envelope indicators demodulate around (`machines.ID.resonance_hz`)
+    /// [Hz]; `None`: the model's f_n.
+    pub resonance_hz: Option<f64>,
 }
 
 /// The settings of one machine's pipeline: the machine, and the analysis, threshold and
@@ -115,7 +119,11 @@ pub struct MachineSettings {
 #[derive(Debug, Clone)]
 pub struct PipelineSettings {
     pub machine: MachineSettings,
+    /// The indicators: the per-order lines, then the family combs of `families`.
     pub orders: Vec<CharacteristicOrder>,
+    /// Each family's comb and envelope harmonics, derived from the drive
+    /// ([`crate::drive::families`]).
+    pub families: FamilyPlan,
     pub samples_per_rev: usize,
     pub revs_per_block: usize,
     pub overlap: f64,
@@ -143,10 +151,20 @@ impl PipelineSettings {
         al: &AlarmSettings,
         machine: &MachineSettings,
     ) -> Result<Self, SettingsError> {
-        let orders = machine.drive.characteristic_orders(&OrderOptions {
+        let opts = OrderOptions {
             pin_fault_discs: machine.pin_fault_discs as u32,
             ..OrderOptions::default()
-        });
+        };
+        let mut orders = machine.drive.characteristic_orders(&opts);
+        let families = FamilyPlan::new(
+            &machine.drive,
+            &opts,
+            a.samples_per_rev,
+            a.revs_per_block,
+            a.window.main_lobe_half_width_bins(),
+            a.band_bins,
+        );
+        orders.extend(families.indicators());
         let averaging = if a.average_alpha >= 1.0 {
             Averaging::Exponential { alpha: 1.0 }
         } else {
@@ -193,6 +211,7 @@ impl PipelineSettings {
         Ok(Self {
             machine: machine.clone(),
             orders,
+            families,
             samples_per_rev: a.samples_per_rev,
             revs_per_block: a.revs_per_block,
             overlap: a.overlap,
@@ -229,7 +248,83 @@ impl PipelineSettings {
             window: self.window,
             averaging: self.averaging,
             band_bins: self.band_bins,
+            envelope: Some(EnvelopeSettings {
+                resonance_hz: self.resonance_hz(),
+                half_width_orders: self.families.envelope_half_width,
+            }),
         }
+    }
+
+    /// The resonance the envelope indicators demodulate [Hz]: `machines.ID.resonance_hz`
+    /// (`analyze --resonance-hz`) when set, else the model's f_n (the one `cyclomon
+    /// calibrate` identified, or the default model's).
+    pub fn resonance_hz(&self) -> f64 {
+        self.machine
+            .resonance_hz
+            .unwrap_or(self.model.sdof.natural_hz)
+    }
+
+    /// What this configuration cannot judge, one sentence each (a warning at start and
+    /// in status): families the block length does not resolve, and a resonance band
+    /// outside the order spectrum at the monitored speeds (then the envelope
+    /// indicators are not judged there), or above the sample rate's band `fs`
+    /// (`None`: not known yet).
+    pub fn unresolved(&self, fs: Option<f64>) -> Vec<String> {
+        let mut out: Vec<String> = self
+            .families
+            .unresolved
+            .iter()
+            .map(|u| u.to_string())
+            .collect();
+        // A calibration file made before the family indicators: they are not judged.
+        if let Some(f) = &self.cache.file {
+            let missing: Vec<&str> = self
+                .orders
+                .iter()
+                .map(|o| o.name.as_str())
+                .filter(|n| {
+                    !f.bin
+                        .iter()
+                        .any(|b| b.indicator.iter().any(|i| i.name == *n))
+                })
+                .collect();
+            if !missing.is_empty() {
+                out.push(format!(
+                    "calibration file `{}` has no limits for {}: those indicators are not \
+                     judged and no component alarm can rise from them; make the file again \
+                     with `cyclomon calibrate`",
+                    f.id,
+                    missing.join(", ")
+                ));
+            }
+        }
+        let f_n = self.resonance_hz();
+        let half = self.families.envelope_half_width;
+        let top = self.families.top_order;
+        let (lo, hi) = (self.machine.speed_min_hz, self.machine.speed_max_hz);
+        let env = EnvelopeSettings {
+            resonance_hz: f_n,
+            half_width_orders: half,
+        };
+        if lo > 0.0 && !(env.fits(lo, top) && env.fits(hi, top)) {
+            let (a, b) = env.speed_range_hz(top);
+            out.push(format!(
+                "the envelope indicators are judged only between {a:.2} and {b:.2} Hz of the \
+                 monitored {lo} to {hi} Hz: their band around the resonance ({f_n} Hz, ± {half} \
+                 orders) must lie above order {half} and within the order spectrum (up to order \
+                 {top}); set machines.ID.resonance_hz, raise analysis.samples_per_rev or narrow \
+                 the speed window"
+            ));
+        }
+        if let Some(fs) = fs
+            && f_n + half * hi >= 0.5 * fs
+        {
+            out.push(format!(
+                "the sample rate {fs} Hz is below the resonance band ({f_n} Hz + {half}                  orders at {hi} Hz needs more than {} Hz): the envelope indicators see no                  resonance",
+                2.0 * (f_n + half * hi)
+            ));
+        }
+        out
     }
 
     /// The model baseline of this machine for a stream sampled at `fs`: the healthy model

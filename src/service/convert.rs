@@ -159,6 +159,20 @@ impl From<&AlarmRecord> for proto::Alarm {
             // Named by the publisher and the history queryable, which know the session.
             instance: String::new(),
             daemon_zid: String::new(),
+            evidence: a
+                .evidence
+                .iter()
+                .map(|e| proto::Evidence {
+                    indicator: e.indicator.clone(),
+                    level: level(e.level),
+                    value: e.value,
+                    alert: e.alert,
+                    danger: e.danger,
+                    over_alert_db: e.over_alert_db,
+                })
+                .collect(),
+            score: a.score,
+            explanation: a.explanation.clone(),
         }
     }
 }
@@ -202,6 +216,8 @@ pub fn status_message(s: &StatusRecord, instance: &str, time_ns: i64) -> proto::
         // Named by the status queryable, which knows the session.
         daemon_zid: String::new(),
         state: None,
+        raised_components: s.findings.iter().map(|f| f.component.to_string()).collect(),
+        warnings: s.warnings.clone(),
     }
 }
 

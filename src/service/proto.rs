@@ -164,6 +164,26 @@ pub struct AlarmJson {
     pub instance: String,
     #[serde(default)]
     pub daemon_zid: String,
+    /// A component alarm: the family indicators that rose (docs/alarms.md).
+    #[serde(default)]
+    pub evidence: Vec<EvidenceJson>,
+    /// A component alarm: the first suspect's score [dB over its alert limit].
+    #[serde(default)]
+    pub score: Option<f64>,
+    /// Why several suspects remain (empty with one).
+    #[serde(default)]
+    pub explanation: String,
+}
+
+/// JSON form of one [`Evidence`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvidenceJson {
+    pub indicator: String,
+    pub level: Option<String>,
+    pub value: Option<f64>,
+    pub alert: Option<f64>,
+    pub danger: Option<f64>,
+    pub over_alert_db: Option<f64>,
 }
 
 impl From<&Alarm> for AlarmJson {
@@ -201,6 +221,20 @@ impl From<&Alarm> for AlarmJson {
             cleared: a.cleared.clone(),
             instance: a.instance.clone(),
             daemon_zid: a.daemon_zid.clone(),
+            evidence: a
+                .evidence
+                .iter()
+                .map(|e| EvidenceJson {
+                    indicator: e.indicator.clone(),
+                    level: lv(e.level),
+                    value: finite(e.value),
+                    alert: finite(e.alert),
+                    danger: finite(e.danger),
+                    over_alert_db: finite(e.over_alert_db),
+                })
+                .collect(),
+            score: finite(a.score),
+            explanation: a.explanation.clone(),
         }
     }
 }
@@ -241,6 +275,22 @@ impl TryFrom<&AlarmJson> for Alarm {
             cleared: j.cleared.clone(),
             instance: j.instance.clone(),
             daemon_zid: j.daemon_zid.clone(),
+            evidence: j
+                .evidence
+                .iter()
+                .map(|e| {
+                    Ok(Evidence {
+                        indicator: e.indicator.clone(),
+                        level: parse_level("evidence.level", &e.level)? as i32,
+                        value: e.value.unwrap_or(f64::NAN),
+                        alert: e.alert.unwrap_or(f64::NAN),
+                        danger: e.danger.unwrap_or(f64::NAN),
+                        over_alert_db: e.over_alert_db.unwrap_or(f64::NAN),
+                    })
+                })
+                .collect::<Result<_, JsonFormError>>()?,
+            score: j.score.unwrap_or(f64::NAN),
+            explanation: j.explanation.clone(),
         })
     }
 }
@@ -290,6 +340,12 @@ pub struct StatusJson {
     /// older daemons).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub state: Option<StateInfoJson>,
+    /// The component alarms raised now, worst first (absent from older daemons).
+    #[serde(default)]
+    pub raised_components: Vec<String>,
+    /// What the configuration cannot judge, one sentence each (absent from older daemons).
+    #[serde(default)]
+    pub warnings: Vec<String>,
 }
 
 /// The JSON form of a [`StateInfo`] (the same keys).
@@ -427,6 +483,8 @@ impl From<&Status> for StatusJson {
             streams: s.streams.iter().map(StreamStatusJson::from).collect(),
             daemon_zid: s.daemon_zid.clone(),
             state: s.state.as_ref().map(StateInfoJson::from),
+            raised_components: s.raised_components.clone(),
+            warnings: s.warnings.clone(),
         }
     }
 }
@@ -474,6 +532,8 @@ impl TryFrom<&StatusJson> for Status {
             streams: j.streams.iter().map(StreamStatus::from).collect(),
             daemon_zid: j.daemon_zid.clone(),
             state: j.state.as_ref().map(StateInfo::from),
+            raised_components: j.raised_components.clone(),
+            warnings: j.warnings.clone(),
         })
     }
 }
@@ -534,8 +594,24 @@ impl Alarm {
                 "-".to_string()
             }
         };
+        // A component alarm: its score and evidence, and why several suspects remain.
+        let mut evidence = String::new();
+        if self.score.is_finite() {
+            evidence.push_str(&format!(" score={:+.1}dB", self.score));
+        }
+        if !self.evidence.is_empty() {
+            let e: Vec<String> = self
+                .evidence
+                .iter()
+                .map(|e| format!("{}{:+.1}dB", e.indicator, e.over_alert_db))
+                .collect();
+            evidence.push_str(&format!(" evidence={}", e.join(",")));
+        }
+        if !self.explanation.is_empty() {
+            evidence.push_str(&format!(" why={:?}", self.explanation));
+        }
         format!(
-            "{time} {machine} {indicator} {prev} -> {lv} order={order:.4} value={value} alert={alert} danger={danger} speed={speed}Hz torque={torque}N·m cal={cal}{suspects}{reason}",
+            "{time} {machine} {indicator} {prev} -> {lv} order={order:.4} value={value} alert={alert} danger={danger} speed={speed}Hz torque={torque}N·m cal={cal}{suspects}{evidence}{reason}",
             order = self.order,
             value = num(self.value),
             alert = num(self.alert),
@@ -658,6 +734,9 @@ mod tests {
             cleared: Vec::new(),
             instance: "default".into(),
             daemon_zid: "a1b2c3".into(),
+            evidence: Vec::new(),
+            score: f64::NAN,
+            explanation: String::new(),
         }
     }
 

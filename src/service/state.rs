@@ -369,6 +369,9 @@ mod tests {
             latched: true,
             operator: String::new(),
             cleared: vec![],
+            evidence: vec![],
+            score: None,
+            explanation: String::new(),
         };
         MachineState {
             machine: "m1".into(),

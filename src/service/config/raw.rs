@@ -166,6 +166,9 @@ pub struct RawMachine {
     /// `[machines.ID.efficiency]`: efficiency monitoring (off when absent).
     #[serde(default)]
     pub efficiency: Option<RawEfficiencyMonitor>,
+    /// The resonance the envelope indicators demodulate around [Hz] (default: the model's).
+    #[serde(default)]
+    pub resonance_hz: Option<f64>,
 }
 
 /// `[machines.ID.efficiency]` as written; defaults in `monitor::efficiency`.

@@ -506,6 +506,9 @@ fn validate_machine(
     }
     let discs = drive.as_ref().map_or(1, |d| d.discs as u64);
     let pin_fault_discs = c.range_u64(&key("pin_fault_discs"), m.pin_fault_discs, 1, discs);
+    let resonance_hz = m
+        .resonance_hz
+        .map(|f| c.range_f64(&key("resonance_hz"), f, 0.0, 1e6, false));
     let calibration = m.calibration.as_ref().and_then(|p| {
         let path = resolve(base_dir, p);
         let file = crate::monitor::CalibrationFile::read(&path).and_then(|f| match &drive {
@@ -560,6 +563,7 @@ fn validate_machine(
         }
     };
     Some(MachineSettings {
+        resonance_hz,
         pin_fault_discs: pin_fault_discs as usize,
         amplitude_scale,
         id: id.to_string(),

@@ -426,6 +426,10 @@ fn build_pipelines(settings: &Settings) -> Result<Vec<MachinePipeline>, DaemonEr
             machine: m.id.clone(),
             source,
         })?;
+        // What it cannot judge (also in its status): it judges the rest.
+        for w in p.warnings() {
+            tracing::warn!(machine = %m.id, "{w}");
+        }
         pipelines.push(p);
     }
     Ok(pipelines)
