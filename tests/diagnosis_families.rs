@@ -211,7 +211,8 @@ fn lobe_and_roller_faults_name_both_with_the_reason_and_nothing_else() {
 fn a_healthy_drive_raises_nothing() {
     let mut p = MachinePipeline::new(settings()).expect("pipeline");
     let out = run(&mut p, &mut demo_sim(None, 7), 900.0);
-    assert!(out.blocks.len() > 90, "blocks: {}", out.blocks.len());
+    // 900 s at 4 Hz: 3600 revolutions, blocks of 87 with half overlap.
+    assert!(out.blocks.len() >= 75, "blocks: {}", out.blocks.len());
     let r = raised(&out);
     assert!(r.is_empty(), "healthy drive raised {r:#?}");
     // Every family indicator judged, under its alert limit.

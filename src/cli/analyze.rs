@@ -25,8 +25,8 @@ use std::ops::Bound::{Excluded, Included, Unbounded};
 use std::path::{Path, PathBuf};
 
 use cyclomon::drive::families::FamilyPlan;
+use cyclomon::drive::orders::CharacteristicOrder;
 use cyclomon::drive::orders::IndicatorKind;
-use cyclomon::drive::orders::{CharacteristicOrder, OrderOptions};
 use cyclomon::dsp::angle::{AngleUnit, unwrap_all};
 use cyclomon::dsp::frequency::frequency_spectrum;
 use cyclomon::dsp::indicators::{IndicatorBank, IndicatorValue, overall_rms};
@@ -620,10 +620,6 @@ pub fn run(args: Args) -> Result<(), CliError> {
             drive.discs
         )));
     }
-    let orders = drive.characteristic_orders(&OrderOptions {
-        pin_fault_discs,
-        ..OrderOptions::default()
-    });
     let mut analysis = settings.analysis.clone();
     // A calibration file: its drive must be this one, its analysis settings apply.
     let cal_file = match &args.calibration {

@@ -14,7 +14,8 @@
 //!    window would itself modulate the envelope);
 //! 2. the **analytic signal of the band** `[lo, hi]` orders: the positive-order bins in
 //!    the band doubled, every other bin zero, inverse FFT;
-//! 3. its magnitude is the envelope; the mean is removed;
+//! 3. its magnitude is the envelope; divided by its mean, less 1, it is the modulation
+//!    depth (dimensionless);
 //! 4. the envelope's RMS order spectrum with the block's window
 //!    ([`OrderSpectrumAnalyzer`]), on the same bins and resolution 1/R as the order
 //!    spectrum.
@@ -27,9 +28,9 @@
 //! speed, so it follows the resonance as the speed changes.
 //!
 //! For an AM signal `A(1 + m·cos 2π f_m θ)·cos 2π f_c θ` (θ in revolutions) with the
-//! band holding `f_c ± f_m`, the envelope is `A(1 + m·cos 2π f_m θ)` and its spectrum
-//! reads `A·m/√2` at order f_m (RMS convention of [`super::spectrum`]); the unit tests
-//! check exactly that.
+//! band holding `f_c ± f_m`, the envelope is `A(1 + m·cos 2π f_m θ)`, its depth
+//! `m·cos 2π f_m θ`, and the spectrum reads `m/√2` at order f_m (RMS convention of
+//! [`super::spectrum`]); the unit tests check exactly that.
 
 use std::sync::Arc;
 
@@ -166,7 +167,15 @@ impl EnvelopeAnalyzer {
             mean += *e;
         }
         mean /= n as f64;
-        self.envelope.iter_mut().for_each(|e| *e -= mean);
+        // The modulation depth: the envelope over its mean, less 1. A fault that only
+        // scales what the healthy drive already does (a pin struck at the rotation's
+        // angle) leaves it unchanged, as it leaves the noise's share; a new strike train
+        // raises it.
+        if mean > 0.0 {
+            self.envelope.iter_mut().for_each(|e| *e = *e / mean - 1.0);
+        } else {
+            self.envelope.iter_mut().for_each(|e| *e = 0.0);
+        }
         self.spectrum.process(&self.envelope, out);
     }
 }
@@ -188,6 +197,7 @@ mod tests {
 
     #[test]
     fn am_signal_reads_its_modulation_depth() {
+        // Whatever the carrier's amplitude.
         // The FCA 25 case: R = 87 (both 30/29 lines on bin 90), carrier at the
         // resonance order 35 (140 Hz at 4 Hz), modulated at the lobe order 30/29.
         let (k, r) = (128, 87);
@@ -197,7 +207,7 @@ mod tests {
         let mut out = Vec::new();
         e.process(&x, EnvelopeBand::around(35.0, 5.0), &mut out);
         assert_eq!(out.len(), e.bins());
-        let want = a * m / SQRT_2;
+        let want = m / SQRT_2;
         assert!((out[90] / want - 1.0).abs() < 1e-6, "{} vs {want}", out[90]);
         // Nothing at the rotation order or at the carrier: the envelope is a pure tone.
         assert!(out[87] < 1e-3 * want, "{}", out[87]);
