@@ -218,6 +218,9 @@ pub fn status_message(s: &StatusRecord, instance: &str, time_ns: i64) -> proto::
         state: None,
         raised_components: s.findings.iter().map(|f| f.component.to_string()).collect(),
         warnings: s.warnings.clone(),
+        // Set by the worker, which keeps the commissioning and hears of refused reloads.
+        commissioning: None,
+        reload_refused: String::new(),
     }
 }
 
