@@ -234,12 +234,12 @@ mod tests {
         let mut t0 = 0.0;
         while t0 < r as f64 {
             let q0 = (t0 * k as f64).round() as usize;
-            for q in q0..n {
-                let dt = (q - q0) as f64 / k as f64;
+            for (j, xq) in x.iter_mut().skip(q0).enumerate() {
+                let dt = j as f64 / k as f64;
                 if dt > 0.6 {
                     break;
                 }
-                x[q] += (-dt * 12.0).exp() * (TAU * 35.0 * dt).sin();
+                *xq += (-dt * 12.0).exp() * (TAU * 35.0 * dt).sin();
             }
             t0 += spacing;
         }
