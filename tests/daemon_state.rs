@@ -312,16 +312,26 @@ async fn sigkill_while_alarms_are_raised_loses_nothing_and_sigterm_neither() {
     assert_eq!(info.restored_sequence, h2.len() as u64);
     assert!(info.file.ends_with("drive1.state"), "{info:?}");
     let levels = last_levels(&h2);
+    // The history holds component alarms (issue 11): a component's level is the highest
+    // held level of its family indicators (`comb_<name>`, `env_<name>`) in the status.
     for (name, level) in &levels {
-        let i = st
+        let family: Vec<_> = st
             .indicators
             .iter()
-            .find(|i| i.indicator == *name)
-            .unwrap_or_else(|| panic!("{name} in the status {st:?}"));
-        assert_eq!(
-            i.held_level, *level,
-            "{name} before the kill and after: {i:?}"
+            .filter(|i| {
+                i.indicator == format!("comb_{name}") || i.indicator == format!("env_{name}")
+            })
+            .collect();
+        assert!(
+            !family.is_empty(),
+            "{name}'s indicators in the status {st:?}"
         );
+        let held = family
+            .iter()
+            .map(|i| i.held_level)
+            .max()
+            .unwrap_or_default();
+        assert_eq!(held, *level, "{name} before the kill and after: {family:?}");
     }
     let raised_names: Vec<String> = levels
         .iter()
@@ -342,9 +352,15 @@ async fn sigkill_while_alarms_are_raised_loses_nothing_and_sigterm_neither() {
         (!l.is_empty()).then_some(l)
     })
     .await;
+    // The alarm topic and history carry component alarms (issue 11): the latched
+    // indicators are the evidence of the raised components, which stay raised with them.
+    let st = client.status().await.expect("status");
     assert!(
-        latched.iter().all(|l| raised_names.contains(l)),
-        "{latched:?} ⊄ {raised_names:?}"
+        raised_names
+            .iter()
+            .all(|n| st.raised_components.contains(n)),
+        "latched {latched:?}: components {:?} ⊉ {raised_names:?}",
+        st.raised_components
     );
     // The operator acknowledges: the latches fall, numbered on from the file.
     let before_ack = client.history().await.expect("history").len();
