@@ -584,7 +584,12 @@ fn judge_summary(
                 value: i.amplitude_rms,
                 alert: t.alert,
                 danger: t.danger,
-                healthy: t.alert / alert_factor,
+                // The level the limits stand on: a file's healthy median where its
+                // limits come from data, else the alert over its factor.
+                healthy: match calibration.limit_source(&o.name) {
+                    LimitSource::Data => calibration.baseline(&o.name).unwrap_or(f64::NAN),
+                    LimitSource::Model => t.alert / alert_factor,
+                },
             })
         })
         .collect();
@@ -924,9 +929,8 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let orders = ps.orders.clone();
     let mut pipeline = MachinePipeline::new(ps.clone())
         .map_err(|e| CliError::usage(format!("the analysis settings: {e}")))?;
-    for w in ps.unresolved(Some(fs)) {
-        eprintln!("cyclomon analyze: warning: {w}");
-    }
+    // Said once the record gave blocks: bad input stays one message (reference.md §2).
+    let unresolved = ps.unresolved(Some(fs));
     let channel = machine.accel_channels[0].clone();
     let source = feed.source;
     let mut feed = feed;
@@ -953,6 +957,9 @@ pub fn run(args: Args) -> Result<(), CliError> {
              of the shaft, a block needs {r} whole revolutions in one direction \
              (lower --revs-per-block)"
         )));
+    }
+    for w in &unresolved {
+        eprintln!("cyclomon analyze: warning: {w}");
     }
 
     // The record as a whole: the linear average of every block's own spectrum.
