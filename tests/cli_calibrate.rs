@@ -187,7 +187,9 @@ fn table3_calibrated_on_healthy_recordings_judges_healthy_ok_and_a_pin_fault_ale
             .as_array()
             .unwrap()
             .iter()
-            .any(|s| s == "housing_pin")
+            .any(|s| s == "housing_pin"),
+        "{}",
+        jf["diagnosis"]
     );
 
     // Bad input: a recording at a speed no bin covers.
