@@ -80,12 +80,19 @@ fn compare_with_encoder(
     assert_eq!(tl["input"]["angle_source"], "tacholess");
     let (a, b) = (lines(&enc), lines(&tl));
     assert_eq!(a.len(), b.len());
-    let top = a.iter().map(|x| x.1).fold(0.0, f64::max);
+    // The per-order lines are compared; the family combs and envelopes (issue 11: sums over
+    // up to ~200 harmonics, most at the noise) are printed, not judged.
+    let family = |n: &str| n.starts_with("comb_") || n.starts_with("env_");
+    let top = a
+        .iter()
+        .filter(|x| !family(&x.0))
+        .map(|x| x.1)
+        .fold(0.0, f64::max);
     let mut worst = 0.0f64;
     for ((name, x), (_, y)) in a.iter().zip(&b) {
         let db = 20.0 * (y / x).log10();
         eprintln!("  {name:14} encoder {x:.4e}  tacholess {y:.4e}  {db:+.2} dB");
-        if *x > 0.05 * top && !(skip_reference && name.starts_with("mesh_")) {
+        if !family(name) && *x > 0.05 * top && !(skip_reference && name.starts_with("mesh_")) {
             worst = worst.max(db.abs());
         }
     }
