@@ -7,20 +7,29 @@
 //! FFT, window and FFT of the envelope) and every indicator (lines, combs, envelope
 //! combs) of the FCA 25's family plan. Elements = block samples (K·R = 44 544).
 //!
+//! The `outputs` group times analyze's order tracks (three orders, frames of 8
+//! revolutions) and the frequency × speed map on the same 82 s.
+//! Also the synchronous averages of docs/localisation.md (average, residual, locate).
+//!
 //! `cargo bench --bench dsp -- --warm-up-time 1 --measurement-time 3`
 
 use std::f64::consts::TAU;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use cyclomon::drive::DriveGeometry;
+use cyclomon::drive::FaultKind;
 use cyclomon::drive::families::FamilyPlan;
 use cyclomon::drive::orders::OrderOptions;
 use cyclomon::dsp::envelope::{EnvelopeAnalyzer, EnvelopeBand};
 use cyclomon::dsp::indicators::IndicatorBank;
+use cyclomon::dsp::ordertrack::order_tracks;
 use cyclomon::dsp::plan::{default_revs_per_block, default_samples_per_rev};
+use cyclomon::dsp::rpmmap::rpm_freq_map;
 use cyclomon::dsp::spectrum::OrderSpectrumAnalyzer;
 use cyclomon::dsp::tracker::{OrderTracker, TrackerSettings};
+use cyclomon::dsp::tsa::{Healthy, SyncAverager, residual};
 use cyclomon::dsp::window::WindowKind;
+use cyclomon::monitor::localise::{LocaliseSettings, locate, ring_order};
 
 fn bench(c: &mut Criterion) {
     let fs = 25_600.0;
@@ -104,6 +113,77 @@ fn bench(c: &mut Criterion) {
         b.iter(|| {
             analyzer.process(&block, &mut spectrum);
             spectrum[90]
+        })
+    });
+    g.finish();
+
+    let unwrapped: Vec<f64> = (0..n).map(|i| TAU * speed * i as f64 / fs).collect();
+    let mut g = c.benchmark_group("outputs");
+    g.throughput(Throughput::Elements(n as u64));
+    g.sample_size(10);
+    g.bench_function("order_tracks_3_orders", |b| {
+        b.iter(|| {
+            order_tracks(&accel, &unwrapped, fs, 0.0, &[1.0, 30.0 / 29.0, 60.0], 8.0)
+                .map(|t| t.frames.len())
+        })
+    });
+    g.bench_function("rpm_freq_map", |b| {
+        b.iter(|| rpm_freq_map(&accel, &unwrapped, fs, 4096, 40).map(|m| m.rows.len()))
+    });
+    g.finish();
+    tsa(c);
+}
+
+/// Synchronous averaging (docs/localisation.md): 1000 revolutions at K = 512 into the
+/// 1- and 29-revolution averages, then each family's residual and located part.
+/// Elements = angle-domain samples averaged.
+fn tsa(c: &mut Criterion) {
+    let k = 512;
+    let revs = 1000i64;
+    let drive = DriveGeometry::fca25g29();
+    let rev: Vec<Vec<f64>> = (0..revs)
+        .map(|r| {
+            (0..k)
+                .map(|q| {
+                    let a = TAU * (r as f64 + q as f64 / k as f64);
+                    (35.0 * a).sin() + 0.3 * (1234.5 * a).sin()
+                })
+                .collect()
+        })
+        .collect();
+    let mut g = c.benchmark_group("synchronous_average");
+    g.throughput(Throughput::Elements(revs as u64 * k as u64));
+    g.sample_size(10);
+    g.bench_function("average_1_and_29_rev_k512_1000rev", |b| {
+        b.iter(|| {
+            let mut one = SyncAverager::new(k, 1).unwrap();
+            let mut lobe = SyncAverager::new(k, 29).unwrap();
+            for (r, x) in rev.iter().enumerate() {
+                one.push_rev(r as i64, x);
+                lobe.push_rev(r as i64, x);
+            }
+            (one.finish().unwrap(), lobe.finish().unwrap())
+        })
+    });
+    let mut lobe = SyncAverager::new(k, 29).unwrap();
+    for (r, x) in rev.iter().enumerate() {
+        lobe.push_rev(r as i64, x);
+    }
+    let avg = lobe.finish().unwrap();
+    g.throughput(Throughput::Elements(avg.mean.len() as u64));
+    g.bench_function("residual_and_locate_lobe_29rev_k512", |b| {
+        b.iter(|| {
+            let res = residual(&avg, Healthy::RevolutionPart, 1e-3).unwrap();
+            locate(
+                &drive,
+                FaultKind::DiscLobe,
+                &res.samples,
+                &res.noise,
+                ring_order(&avg.mean, 29),
+                k,
+                29,
+                &LocaliseSettings::default(),
+            )
         })
     });
     g.finish();

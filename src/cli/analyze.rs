@@ -25,13 +25,15 @@ use std::ops::Bound::{Excluded, Included, Unbounded};
 use std::path::{Path, PathBuf};
 
 use cyclomon::drive::families::FamilyPlan;
-use cyclomon::drive::orders::CharacteristicOrder;
-use cyclomon::drive::orders::IndicatorKind;
+use cyclomon::drive::orders::{CharacteristicOrder, IndicatorKind, OrderOptions};
+use cyclomon::drive::{DriveGeometry, FaultKind};
 use cyclomon::dsp::angle::{AngleUnit, unwrap_all};
 use cyclomon::dsp::frequency::frequency_spectrum;
 use cyclomon::dsp::indicators::{IndicatorBank, IndicatorValue, overall_rms};
 use cyclomon::dsp::ordermap::{OrderMap, OrderMapRow};
+use cyclomon::dsp::ordertrack::{OrderTracks, order_tracks, unresolved_pairs};
 use cyclomon::dsp::peaks::largest_peaks;
+use cyclomon::dsp::rpmmap::rpm_freq_map;
 use cyclomon::dsp::spectrum::{Averaging, SpectrumAverager};
 use cyclomon::dsp::tacho::{angle_from_pulses, pulse_times, smooth_count_angle};
 use cyclomon::dsp::tacholess::{
@@ -40,16 +42,22 @@ use cyclomon::dsp::tacholess::{
 use cyclomon::dsp::tracker::SpeedStats;
 use cyclomon::dsp::window::{Window, WindowKind};
 use cyclomon::error::CliError;
-use cyclomon::io::heatmap::write_order_map;
-use cyclomon::io::plot::{Chart, Marker, SeriesStyle, write_chart};
+use cyclomon::io::heatmap::{write_order_map, write_rpm_map};
+use cyclomon::io::plot::{Chart, Marker, SeriesStyle, write_chart, write_panels};
 use cyclomon::io::read::read_recording_with;
 use cyclomon::io::recording::{AccelChannel, Recording};
+use cyclomon::model::simulator::FaultSpec;
 use cyclomon::monitor::diagnosis::{FamilyReading, Finding, diagnose_components};
 use cyclomon::monitor::efficiency::{EfficiencyEstimate, EfficiencySettings};
+use cyclomon::monitor::localise::{LocaliseSettings, check_pin_offset, event_angles};
 use cyclomon::monitor::{
     Calibration, CalibrationFile, Level, LimitSource, OperatingPoint, ScaleMode, Thresholds,
 };
 use cyclomon::pipeline::feed::MAX_TACHO_PPR;
+use cyclomon::pipeline::localisation::{
+    LocalisationReport, LocalisationSettings, RecordAverages, average_record, localise_record,
+    periods,
+};
 use cyclomon::pipeline::{
     AngleSource, BlockRecord, MachinePipeline, MachineSettings, PipelineSettings, TorqueSource,
 };
@@ -59,6 +67,7 @@ use cyclomon::service::proto::BlockJson;
 use serde_json::json;
 
 use super::flags;
+use super::progress::Progress;
 
 #[derive(Debug, clap::Args)]
 pub struct Args {
@@ -267,10 +276,144 @@ pub struct Args {
     /// Write the frequency spectrum as PNG.
     #[arg(long, value_name = "PNG")]
     frequency: Option<PathBuf>,
+    /// Locate the damaged pin, lobe and roller from synchronous averages in the angle
+    /// domain (docs/localisation.md): `localisation` in the JSON and the summary. Implied
+    /// by --tsa-reference, --tsa-png and --pin-offset-deg.
+    #[arg(long)]
+    localise: bool,
+    /// Encoder angle [deg] at which disc 1's eccentricity points at housing pin 1, the
+    /// reference the located pin, lobe and roller are counted from (−360 < DEG < 360);
+    /// default: the machine's `pin_offset_deg` (0, the simulator's).
+    #[arg(long, value_name = "DEG", allow_negative_numbers = true, value_parser = flags::finite())]
+    pin_offset_deg: Option<f64>,
+    /// A healthy recording at the same speed profile (same columns): its synchronous
+    /// averages are the healthy ones the record's are compared with. Without it, the
+    /// lobe and roller families are compared with the part of their own average that
+    /// repeats every revolution, and the pin family is not tested.
+    #[arg(long, value_name = "FILE")]
+    tsa_reference: Option<PathBuf>,
+    /// False-alarm probability of each family's synchronous-average residual test
+    /// (0 < P < 0.5).
+    #[arg(
+        long,
+        value_name = "P",
+        default_value_t = 1e-3,
+        value_parser = flags::real(Excluded(0.0), Excluded(0.5))
+    )]
+    tsa_false_alarm: f64,
+    /// Write each tested family's synchronous average and residual as PNG, the located
+    /// part's events marked.
+    #[arg(long, value_name = "PNG")]
+    tsa_png: Option<PathBuf>,
     /// Write the input-shaft speed against time as PNG (for --tacholess, with its
     /// uncertainty band).
     #[arg(long, value_name = "PNG")]
     speed_png: Option<PathBuf>,
+    /// Order range of --plot, --map and --rpm-map's order lines, `LO:HI` (default: all).
+    #[arg(long, value_name = "LO:HI", value_parser = flags::span())]
+    orders: Option<(f64, f64)>,
+    /// Frequency range [Hz] of --frequency and --rpm-map, `LO:HI` (default: 0 to fs/2).
+    #[arg(long, value_name = "LO:HI", value_parser = flags::span())]
+    freq: Option<(f64, f64)>,
+    /// Amplitudes of --plot, --frequency and --track-png in dB re 1 (of the sensor's
+    /// unit, RMS) on a linear axis, instead of a logarithmic axis.
+    #[arg(long)]
+    db: bool,
+    /// Orders to track against time and speed (MATLAB `ordertrack`): numbers, or the
+    /// drive's characteristic orders by name, e.g. `1,30,mesh_1`; in --json as `tracks`.
+    #[arg(long, value_name = "LIST", value_delimiter = ',')]
+    track: Option<Vec<String>>,
+    /// With --track: revolutions of shaft travel per frame (default 8: the frames
+    /// separate orders 2/8 = 0.25 apart); frames hop by half.
+    #[arg(
+        long,
+        requires = "track",
+        allow_negative_numbers = true,
+        value_name = "N",
+        value_parser = flags::real(Included(1.0), Included(100_000.0))
+    )]
+    track_revs: Option<f64>,
+    /// With --track: write the tracks as PNG, amplitude against time and against speed.
+    #[arg(long, value_name = "PNG", requires = "track")]
+    track_png: Option<PathBuf>,
+    /// Write the frequency × speed map (MATLAB `rpmfreqmap`) as PNG, with the drive's
+    /// characteristic orders as lines f = order × speed.
+    #[arg(long, value_name = "PNG")]
+    rpm_map: Option<PathBuf>,
+}
+
+/// Revolutions per order-track frame by default.
+const TRACK_REVS: f64 = 8.0;
+
+/// The orders of `--track`: numbers or characteristic order names.
+fn track_orders(list: &[String], orders: &[CharacteristicOrder]) -> Result<Vec<f64>, CliError> {
+    list.iter()
+        .map(|item| {
+            let t = item.trim();
+            if let Ok(v) = t.parse::<f64>() {
+                return if v.is_finite() && v > 0.0 {
+                    Ok(v)
+                } else {
+                    Err(CliError::usage(format!(
+                        "--track `{t}`: an order is a positive number"
+                    )))
+                };
+            }
+            orders
+                .iter()
+                .find(|o| o.name == t)
+                .map(|o| o.order)
+                .ok_or_else(|| {
+                    CliError::usage(format!(
+                        "--track `{t}`: neither a number nor one of the drive's orders ({})",
+                        orders
+                            .iter()
+                            .map(|o| o.name.as_str())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ))
+                })
+        })
+        .collect()
+}
+
+/// Frame length of the frequency × speed map: about fs/4096 Hz resolution, shorter
+/// for a short record (at least 8 frames), a power of two from 256.
+fn rpm_segment(samples: usize) -> usize {
+    let mut n = 4096;
+    while n > 256 && samples < 8 * n {
+        n /= 2;
+    }
+    n
+}
+
+/// `tracks` of analyze's JSON (docs/reference.md §4).
+fn tracks_json(t: &OrderTracks) -> serde_json::Value {
+    let num = |x: f64| if x.is_finite() { json!(x) } else { json!(null) };
+    json!({
+        "revs_per_frame": t.revs_per_frame,
+        "resolution": t.resolution(),
+        "orders": t.orders,
+        "frames": t.frames.iter().map(|f| json!({
+            "time_s": f.time_s,
+            "start_s": f.start_s,
+            "end_s": f.end_s,
+            "speed_hz": f.speed_hz,
+            "reversing": f.reversing,
+            "amplitude_rms": f.amplitude_rms.iter().map(|&a| num(a)).collect::<Vec<_>>(),
+        })).collect::<Vec<_>>(),
+    })
+}
+
+/// The plotted amplitudes: as they are for a log axis, or in dB re 1 with `--db`.
+fn to_axis(y: Vec<f64>, db: bool) -> Vec<f64> {
+    if db {
+        y.into_iter()
+            .map(|v| if v > 0.0 { 20.0 * v.log10() } else { f64::NAN })
+            .collect()
+    } else {
+        y
+    }
 }
 
 /// Reduces a spectrum to at most `max_points` (keeping the largest value of each
@@ -369,6 +512,8 @@ pub(crate) struct Feed {
     pub(crate) torque_stream: bool,
     /// The shaft angle fed [rad] (also for a tacho record: from its pulses).
     pub(crate) angle: Vec<f64>,
+    /// The recording's sample that `angle[0]` belongs to (the first tacho pulse, …).
+    pub(crate) first: usize,
     /// Samples fed, and the speed profile of the angle (from the tacho's pulses for a
     /// tacho record): mean, min and max [Hz] ([`speed_profile`]).
     pub(crate) samples: usize,
@@ -468,6 +613,7 @@ pub(crate) fn prepare(
         tacho_ppr: use_tacho.then(|| tacho_ppr.unwrap_or(1)),
         torque_stream,
         angle,
+        first,
         samples: usable,
         speed,
         source,
@@ -524,7 +670,8 @@ pub(crate) fn run_pipeline(
     run_jobs: bool,
     who: &str,
 ) -> Result<Vec<BlockRecord>, CliError> {
-    Ok(cyclomon::pipeline::offline::run_recording(
+    let mut progress = Progress::new(who);
+    let blocks = cyclomon::pipeline::offline::run_recording_with_progress(
         pipeline,
         feed.recording,
         feed.tacho_ppr,
@@ -532,7 +679,10 @@ pub(crate) fn run_pipeline(
         channel,
         run_jobs,
         &mut |n| eprintln!("cyclomon {who}: note: {n}"),
-    )?)
+        &mut |f| progress.update(f),
+    );
+    progress.finish();
+    Ok(blocks?)
 }
 
 /// The record's summary judged against one calibration.
@@ -726,6 +876,12 @@ pub fn run(args: Args) -> Result<(), CliError> {
             drive.discs
         )));
     }
+    let pin_offset_deg = match args.pin_offset_deg {
+        Some(d) => {
+            check_pin_offset(d).map_err(|e| CliError::usage(format!("--pin-offset-deg {e}")))?
+        }
+        None => template.pin_offset_deg,
+    };
     let mut analysis = settings.analysis.clone();
     // A calibration file: its drive must be this one, its analysis settings apply.
     let cal_file = match &args.calibration {
@@ -933,6 +1089,40 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let unresolved = ps.unresolved(Some(fs));
     let channel = machine.accel_channels[0].clone();
     let source = feed.source;
+    // A healthy reference is read first: both go through the same resampler (the same
+    // lowest speed), so that their synchronous parts cancel.
+    let localise = args.localise
+        || args.tsa_reference.is_some()
+        || args.tsa_png.is_some()
+        || args.pin_offset_deg.is_some();
+    let reference = match &args.tsa_reference {
+        Some(p) => Some(read_reference(p, &args, &accel.name, machine.drive.pins)?),
+        None => None,
+    };
+    let loc_settings = LocalisationSettings {
+        samples_per_rev: k,
+        min_speed_hz: reference.as_ref().map_or(machine.speed_min_hz, |r| {
+            r.min_speed_hz.min(machine.speed_min_hz)
+        }),
+        pin_offset_deg,
+        pin_discs: pin_fault_discs,
+        roller_discs: OrderOptions::default().roller_fault_discs,
+        kinematics: OrderOptions::default().kinematics,
+        roller_defect: OrderOptions::default().roller_defect,
+        false_alarm: args.tsa_false_alarm,
+    };
+    // The angle fed starts at the recording's sample `feed.first` (a tacho's first pulse).
+    let record_avg = if localise {
+        Some(record_averages(
+            &machine.drive,
+            &accel.values[feed.first..],
+            &feed.angle,
+            fs,
+            &loc_settings,
+        )?)
+    } else {
+        None
+    };
     let mut feed = feed;
     let tacholess = feed.tacholess.take();
     let feed_start_s = feed.recording.start_s;
@@ -940,17 +1130,54 @@ pub fn run(args: Args) -> Result<(), CliError> {
         .speed_png
         .as_ref()
         .map(|_| speed_against_time(&feed.angle, fs, feed.recording.start_s));
-    // The Welch spectrum of the whole record needs none of the pipeline's results: it runs
-    // on a second core while the pipeline runs on this one.
-    let (blocks, fspec) = std::thread::scope(|s| {
-        let welch = s.spawn(|| frequency_spectrum(&accel.values, fs, 1 << 18, window));
+    // Order tracks and the frequency × speed map read the vibration against the angle fed.
+    let track = match &args.track {
+        Some(list) => {
+            let o = track_orders(list, &orders)?;
+            let revs = args.track_revs.unwrap_or(TRACK_REVS);
+            for (a, b) in unresolved_pairs(&o, revs) {
+                eprintln!(
+                    "cyclomon analyze: warning: --track: orders {a} and {b} are closer than \
+                     the frames resolve ({:.3} orders with --track-revs {revs}); each track \
+                     holds some of the other (raise --track-revs)",
+                    2.0 / revs
+                );
+            }
+            Some((o, revs))
+        }
+        None => None,
+    };
+    let angle = std::mem::take(&mut feed.angle);
+    let first = feed.first;
+    let aligned = &accel.values[first..(first + angle.len()).min(accel.values.len())];
+    let angle = &angle[..aligned.len()];
+    // The Welch spectrum of the whole record, the tracks and the map need none of the
+    // pipeline's results: they run on a second core while the pipeline runs on this one.
+    let (blocks, side) = std::thread::scope(|s| {
+        let side = s.spawn(|| {
+            let fspec = frequency_spectrum(&accel.values, fs, 1 << 18, window);
+            let tracks = track
+                .as_ref()
+                .map(|(o, revs)| order_tracks(aligned, angle, fs, feed_start_s, o, *revs));
+            let rpm = args
+                .rpm_map
+                .as_ref()
+                .map(|_| rpm_freq_map(aligned, angle, fs, rpm_segment(aligned.len()), 40));
+            (fspec, tracks, rpm)
+        });
         let blocks = run_pipeline(&mut pipeline, feed, &channel, true, "analyze");
-        let fspec = welch
+        let side = side
             .join()
             .map_err(|_| CliError::runtime("the frequency spectrum's thread failed"));
-        (blocks, fspec)
+        (blocks, side)
     });
-    let (blocks, fspec) = (blocks?, fspec?);
+    let (blocks, (fspec, tracks, rpm)) = (blocks?, side?);
+    let tracks = tracks
+        .transpose()
+        .map_err(|e| CliError::data(format!("{input}: --track: {e}")))?;
+    let rpm = rpm
+        .transpose()
+        .map_err(|e| CliError::data(format!("{input}: --rpm-map: {e}")))?;
     if blocks.is_empty() {
         return Err(CliError::data(format!(
             "{input}: fewer samples than one block: the record holds {revs_total:.1} revolutions \
@@ -1065,6 +1292,25 @@ pub fn run(args: Args) -> Result<(), CliError> {
         )
     });
     let max_order = (amp.len() - 1) as f64 * resolution;
+    let reference_averages = match (&reference, &args.tsa_reference) {
+        (Some(r), Some(p)) => Some(
+            record_averages(&machine.drive, &r.accel, &r.angle, r.fs, &loc_settings)
+                .map_err(|e| CliError::data(format!("--tsa-reference {}: {e}", p.display())))?,
+        ),
+        _ => None,
+    };
+    let localisation = record_avg.as_ref().map(|avg| {
+        localise_record(
+            &machine.drive,
+            avg,
+            reference_averages.as_ref(),
+            &loc_settings,
+            mean_hz,
+        )
+    });
+    for (_, why) in localisation.iter().flat_map(|l| &l.skipped) {
+        eprintln!("cyclomon analyze: warning: localisation: {why}");
+    }
 
     let mut text = String::new();
     if args.json {
@@ -1097,6 +1343,12 @@ pub fn run(args: Args) -> Result<(), CliError> {
             "indicators": indicators_json(&indicators, judged.as_ref()),
             "blocks": blocks_json(&blocks),
         });
+        if let Some(l) = &localisation {
+            out["localisation"] = localisation_json(l);
+        }
+        if let Some(t) = &tracks {
+            out["tracks"] = tracks_json(t);
+        }
         if let Some((mean, model, judged, skipped)) = efficiency_summary(&blocks) {
             let num = |x: f64| if x.is_finite() { json!(x) } else { json!(null) };
             out["efficiency"] = json!({
@@ -1285,6 +1537,9 @@ pub fn run(args: Args) -> Result<(), CliError> {
                 }
             }
         }
+        if let Some(l) = &localisation {
+            localisation_text(&mut text, l);
+        }
         if let Some(f) = &fspec {
             let _ = writeln!(
                 text,
@@ -1303,6 +1558,8 @@ pub fn run(args: Args) -> Result<(), CliError> {
 
     super::emit(&text)?;
 
+    // One marker per distinct order (coinciding orders share it: `rotation_1/housing_pin`);
+    // the charts stack labels in rows so that none overlaps another.
     let markers: Vec<Marker> = {
         let mut m: Vec<Marker> = Vec::new();
         for o in &orders {
@@ -1314,36 +1571,57 @@ pub fn run(args: Args) -> Result<(), CliError> {
                 }),
             }
         }
-        // Keep labels apart: a marker within 2 % of the range of a labelled one
-        // keeps its line but loses its label.
         m.sort_by(|a, b| a.x.total_cmp(&b.x));
-        let mut last = f64::NEG_INFINITY;
-        for x in &mut m {
-            if x.x - last < 0.02 * max_order {
-                x.label.clear();
-            } else {
-                last = x.x;
-            }
-        }
         m
     };
+    let unit = accel_unit(&args.input);
+    let db = args.db;
+    let y_label = if db {
+        format!("amplitude [dB re 1 {unit} RMS]")
+    } else {
+        format!("amplitude [{unit} RMS]")
+    };
+    let order_range = args.orders.map(|(lo, hi)| (lo, hi.min(max_order)));
+    if let Some((lo, hi)) = order_range.filter(|(lo, hi)| lo >= hi) {
+        return Err(CliError::usage(format!(
+            "--orders {lo}:{hi}: the spectrum ends at order {max_order:.2}"
+        )));
+    }
+    let spectrum_chart = |title: String, x_label: &str, amp: &[f64], res: f64| {
+        let (x, y) = for_plot(amp, res, 2400, 1e-6);
+        let mut chart = Chart::new(title, x_label, y_label.as_str()).series(
+            "",
+            x,
+            to_axis(y, db),
+            SeriesStyle::Stems,
+        );
+        chart.y_log = !db;
+        chart.y_db = db;
+        chart
+    };
     if let Some(path) = &args.plot {
-        let mut chart = Chart::new(
+        // Only the range shown is thinned for the plot (a narrow range keeps every bin).
+        let (lo_bin, hi_bin) = order_range.map_or((0, amp.len()), |(lo, hi)| {
+            (
+                ((lo / resolution).floor() as usize).min(amp.len()),
+                ((hi / resolution).ceil() as usize + 1).min(amp.len()),
+            )
+        });
+        let mut chart = spectrum_chart(
             format!(
                 "Order spectrum ({} blocks of {r} rev, {} window, mean speed {mean_hz:.2} Hz)",
                 blocks.len(),
                 window
             ),
             "order [cycles per input revolution]",
-            "amplitude [RMS, input units]",
-        )
-        .series(
-            "",
-            for_plot(&amp, resolution, 2400, 1e-6).0,
-            for_plot(&amp, resolution, 2400, 1e-6).1,
-            SeriesStyle::Stems,
+            &amp[lo_bin..hi_bin],
+            resolution,
         );
-        chart.y_log = true;
+        for s in &mut chart.series {
+            s.x.iter_mut()
+                .for_each(|x| *x += lo_bin as f64 * resolution);
+        }
+        chart.x_range = order_range;
         chart.markers = markers.clone();
         write_chart(path, &chart)?;
     }
@@ -1351,7 +1629,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
         write_order_map(
             path,
             &map,
-            max_order,
+            order_range.unwrap_or((0.0, max_order)),
             &markers,
             &format!(
                 "Order map of {} (amplitude RMS, dB re maximum)",
@@ -1401,36 +1679,386 @@ pub fn run(args: Args) -> Result<(), CliError> {
         }
         write_chart(path, &chart)?;
     }
+    let nyquist = 0.5 * fs;
+    let freq_range = args.freq.map(|(lo, hi)| (lo, hi.min(nyquist)));
+    if let Some((lo, hi)) = freq_range.filter(|(lo, hi)| lo >= hi) {
+        return Err(CliError::usage(format!(
+            "--freq {lo}:{hi}: the spectrum ends at fs/2 = {nyquist} Hz"
+        )));
+    }
     if let Some(path) = &args.frequency {
         let f = fspec.as_ref().ok_or_else(|| {
             CliError::data(format!("{input}: too short for a frequency spectrum"))
         })?;
-        let mut chart = Chart::new(
+        let (lo_bin, hi_bin) = freq_range.map_or((0, f.amplitude_rms.len()), |(lo, hi)| {
+            let n = f.amplitude_rms.len();
+            (
+                ((lo / f.resolution_hz).floor() as usize).min(n),
+                ((hi / f.resolution_hz).ceil() as usize + 1).min(n),
+            )
+        });
+        let mut chart = spectrum_chart(
             format!(
                 "Frequency spectrum ({} segments, {:.4} Hz resolution)",
                 f.segments, f.resolution_hz
             ),
             "frequency [Hz]",
-            "amplitude [RMS, input units]",
-        )
-        .series(
-            "",
-            for_plot(&f.amplitude_rms, f.resolution_hz, 2400, 1e-6).0,
-            for_plot(&f.amplitude_rms, f.resolution_hz, 2400, 1e-6).1,
-            SeriesStyle::Stems,
+            &f.amplitude_rms[lo_bin..hi_bin],
+            f.resolution_hz,
         );
-        chart.y_log = true;
+        for s in &mut chart.series {
+            s.x.iter_mut()
+                .for_each(|x| *x += lo_bin as f64 * f.resolution_hz);
+        }
+        chart.x_range = freq_range;
         chart.markers = markers
             .iter()
             .map(|m| Marker {
                 x: m.x * mean_hz,
                 label: m.label.clone(),
             })
-            .filter(|m| m.x <= 0.5 * fs)
+            .filter(|m| m.x <= nyquist)
             .collect();
         write_chart(path, &chart)?;
     }
+    if let (Some(path), Some(t)) = (&args.track_png, &tracks) {
+        let label = |o: f64| {
+            orders
+                .iter()
+                .filter(|c| (c.order - o).abs() < 1e-9)
+                .map(|c| c.name.as_str())
+                .collect::<Vec<_>>()
+                .join("/")
+        };
+        let name = |o: f64| match label(o) {
+            l if l.is_empty() => format!("order {o}"),
+            l => format!("order {o} ({l})"),
+        };
+        let mut by_time = Chart::new(
+            format!(
+                "Order tracks against time (frames of {} revolutions of travel)",
+                t.revs_per_frame
+            ),
+            "time [s]",
+            y_label.as_str(),
+        );
+        let mut by_speed = Chart::new(
+            "Order tracks against speed (negative: backwards)",
+            "input-shaft speed [Hz]",
+            y_label.as_str(),
+        );
+        for (k, &o) in t.orders.iter().enumerate() {
+            let amp: Vec<f64> = t.frames.iter().map(|f| f.amplitude_rms[k]).collect();
+            let y = to_axis(amp, db);
+            by_time = by_time.series(
+                name(o),
+                t.frames.iter().map(|f| f.time_s).collect(),
+                y.clone(),
+                SeriesStyle::LinePoints,
+            );
+            // Against speed: sorted by speed, so the line reads as a curve.
+            let mut pts: Vec<(f64, f64)> = t
+                .frames
+                .iter()
+                .map(|f| f.speed_hz)
+                .zip(y)
+                .filter(|(_, y)| y.is_finite())
+                .collect();
+            pts.sort_by(|a, b| a.0.total_cmp(&b.0));
+            by_speed = by_speed.series(
+                name(o),
+                pts.iter().map(|p| p.0).collect(),
+                pts.iter().map(|p| p.1).collect(),
+                SeriesStyle::LinePoints,
+            );
+        }
+        for c in [&mut by_time, &mut by_speed] {
+            c.y_log = !db;
+            c.y_db = db;
+        }
+        write_panels(
+            path,
+            &format!("Order tracks of {}", args.input.display()),
+            &[by_time, by_speed],
+            (1200, 1100),
+        )?;
+    }
+    if let (Some(path), Some(m)) = (&args.rpm_map, &rpm) {
+        let lines: Vec<Marker> = markers
+            .iter()
+            .filter(|m| order_range.is_none_or(|(lo, hi)| m.x >= lo && m.x <= hi))
+            .cloned()
+            .collect();
+        write_rpm_map(
+            path,
+            m,
+            freq_range.unwrap_or((0.0, nyquist)),
+            &lines,
+            &format!(
+                "Frequency × speed map of {} ({:.2} Hz resolution; dB re maximum)",
+                args.input.display(),
+                m.resolution_hz
+            ),
+            60.0,
+        )?;
+    }
+    if let (Some(path), Some(l)) = (&args.tsa_png, &localisation) {
+        write_tsa_png(path, l, &machine.drive, &loc_settings)?;
+    }
     Ok(())
+}
+
+/// A healthy reference recording, as `prepare` feeds it.
+struct Reference {
+    accel: Vec<f64>,
+    angle: Vec<f64>,
+    fs: f64,
+    min_speed_hz: f64,
+}
+
+fn read_reference(
+    path: &Path,
+    args: &Args,
+    channel: &str,
+    drive_pins: u32,
+) -> Result<Reference, CliError> {
+    let rec = read_recording_with(
+        path,
+        args.fs,
+        args.channels.as_deref(),
+        &args.layout.layout(),
+    )?;
+    let accel = rec
+        .accel
+        .iter()
+        .find(|c| c.name == channel)
+        .or_else(|| (rec.accel.len() == 1).then(|| &rec.accel[0]))
+        .ok_or_else(|| {
+            CliError::usage(format!(
+                "--tsa-reference {}: no channel `{channel}` (it has {})",
+                path.display(),
+                rec.accel
+                    .iter()
+                    .map(|c| c.column_name())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ))
+        })?;
+    let feed = prepare(
+        path,
+        args.tacho_ppr,
+        args.counts_per_rev,
+        args.layout.layout().angle_counts_per_rev().is_some(),
+        &rec,
+        accel,
+        false,
+        args.speed_hint.map(|hint| TacholessSettings {
+            speed_hint_hz: hint,
+            ref_order: args.ref_order.unwrap_or(f64::from(drive_pins)),
+            tolerance: args.speed_tolerance.unwrap_or(DEFAULT_TOLERANCE),
+        }),
+    )?;
+    let (mean, min, _) = feed.speed;
+    if !(mean.is_finite() && mean > 0.0) {
+        return Err(CliError::data(format!(
+            "--tsa-reference {}: the shaft angle never advances",
+            path.display()
+        )));
+    }
+    Ok(Reference {
+        fs: rec.sample_rate_hz,
+        min_speed_hz: min.max(mean / 8.0),
+        accel: feed.recording.accel[0].values.clone(),
+        angle: feed.angle,
+    })
+}
+
+/// The synchronous averages of a record over every period the families need.
+fn record_averages(
+    drive: &DriveGeometry,
+    accel: &[f64],
+    angle: &[f64],
+    fs: f64,
+    s: &LocalisationSettings,
+) -> Result<RecordAverages, CliError> {
+    let mut ps: Vec<usize> = periods(drive, s)
+        .into_iter()
+        .filter_map(|(_, p)| p.map(|p| p as usize))
+        .collect();
+    ps.sort_unstable();
+    ps.dedup();
+    average_record(accel, angle, fs, s.samples_per_rev, s.min_speed_hz, &ps)
+        .map_err(|e| CliError::data(format!("synchronous averages: {e}")))
+}
+
+/// `localisation` of docs/reference.md §4: one object per tested family.
+fn localisation_json(r: &LocalisationReport) -> serde_json::Value {
+    let mut out = serde_json::Map::new();
+    for f in &r.families {
+        let res = &f.residual;
+        let loc = f.location.as_ref();
+        out.insert(
+            f.family.as_str().to_owned(),
+            json!({
+                "index": loc.map(|l| l.index),
+                "candidates": loc.map(|l| l.candidates.clone()),
+                "angle_deg": loc.map(|l| l.angle_deg),
+                "confidence": loc.map(|l| l.confidence),
+                "period_revs": f.period_revs,
+                "averages": res.averages,
+                "healthy": f.healthy,
+                "energy_ratio": res.energy_ratio,
+                "energy_limit": res.limit,
+                "statistic": loc.map(|l| l.statistic),
+                "limit": loc.map(|l| l.limit),
+                "false_alarm": res.false_alarm,
+                "residual_kurtosis": res.kurtosis,
+                "significant": f.significant(),
+            }),
+        );
+    }
+    serde_json::Value::Object(out)
+}
+
+fn localisation_text(text: &mut String, r: &LocalisationReport) {
+    if r.families.is_empty() {
+        return;
+    }
+    let _ = writeln!(
+        text,
+        "synchronous averages ({} forward revolutions), the located part's innovation statistic against its limit:",
+        r.revolutions
+    );
+    for f in &r.families {
+        let res = &f.residual;
+        let part = FaultSpec::position_key(f.family);
+        let _ = write!(
+            text,
+            "  {:<14} period {:>3} rev  {:>4} averages  vs {:<15}  statistic {:>9.3}  limit {:>6.3}  energy {:>8.3}  kurtosis {:>6.2}",
+            f.family.as_str(),
+            f.period_revs,
+            res.averages,
+            f.healthy,
+            f.location.as_ref().map_or(f64::NAN, |l| l.statistic),
+            f.location.as_ref().map_or(f64::NAN, |l| l.limit),
+            res.energy_ratio,
+            res.kurtosis
+        );
+        match (&f.location, f.significant()) {
+            (Some(l), true) => {
+                let others = if l.candidates.len() > 1 {
+                    format!(
+                        " (or {}: same events)",
+                        l.candidates[1..]
+                            .iter()
+                            .map(|c| c.to_string())
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    )
+                } else {
+                    String::new()
+                };
+                let _ = writeln!(
+                    text,
+                    "  significant: {part} {}{others} at {:.1}°, confidence {:.2}",
+                    l.index, l.angle_deg, l.confidence
+                );
+            }
+            _ => {
+                let _ = writeln!(text, "  not significant");
+            }
+        }
+    }
+}
+
+/// The tested families' averages and residuals, one panel each, the located part's
+/// events marked.
+fn write_tsa_png(
+    path: &Path,
+    r: &LocalisationReport,
+    drive: &DriveGeometry,
+    s: &LocalisationSettings,
+) -> Result<(), CliError> {
+    if r.families.is_empty() {
+        return Err(CliError::data(format!(
+            "--tsa-png {}: no family could be tested (see the warnings)",
+            path.display()
+        )));
+    }
+    let mut charts = Vec::new();
+    for f in &r.families {
+        let k = s.samples_per_rev as f64;
+        let x: Vec<f64> = (0..f.average.len()).map(|q| q as f64 / k * 360.0).collect();
+        let mut title = format!(
+            "{}: synchronous average over {} rev ({} averages) and residual vs {}",
+            f.family.as_str(),
+            f.period_revs,
+            f.residual.averages,
+            f.healthy
+        );
+        let mut markers = Vec::new();
+        if let Some(l) = &f.location {
+            let ls = LocaliseSettings {
+                pin_offset_deg: s.pin_offset_deg,
+                discs: if f.family == FaultKind::OutputRoller {
+                    s.roller_discs
+                } else if f.family == FaultKind::HousingPin {
+                    s.pin_discs
+                } else {
+                    1
+                },
+                kinematics: s.kinematics,
+                roller_defect: s.roller_defect,
+                false_alarm: s.false_alarm,
+            };
+            let label = format!("{} {}", FaultSpec::position_key(f.family), l.index);
+            for (i, a) in event_angles(drive, f.family, l.index, f.period_revs, &ls)
+                .iter()
+                .enumerate()
+            {
+                markers.push(Marker {
+                    x: a.to_degrees(),
+                    label: if i == 0 { label.clone() } else { String::new() },
+                });
+            }
+            let _ = write!(
+                title,
+                "; {label}{}",
+                if f.significant() {
+                    ""
+                } else {
+                    " (not significant)"
+                }
+            );
+        }
+        let mut chart = Chart::new(
+            title,
+            "input angle in the period [deg]",
+            "acceleration [input units]",
+        )
+        .series("average", x.clone(), f.average.clone(), SeriesStyle::Line)
+        .series("residual", x, f.residual.samples.clone(), SeriesStyle::Line);
+        chart.markers = markers;
+        charts.push(chart);
+    }
+    let height = 420 * charts.len() as u32 + 60;
+    write_panels(
+        path,
+        "Synchronous averages in the angle domain and the located part",
+        &charts,
+        (1400, height),
+    )?;
+    Ok(())
+}
+
+/// The unit the accelerometer's values are in: m/s² for CSV and MAT (the readers
+/// convert g and mV with `--sensitivity`); a WAV's own units (m/s² in the float WAV
+/// `simulate` writes, full scale in an integer one).
+fn accel_unit(input: &Path) -> &'static str {
+    let wav = input
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("wav"));
+    if wav { "WAV units" } else { "m/s²" }
 }
 
 /// `indicators[]` of docs/reference.md §4, with `alert`, `danger` and `level` when judged.

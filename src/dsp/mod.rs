@@ -14,9 +14,12 @@
 //! | spectrum | [`spectrum`] | one block → RMS order spectrum; linear or exponential averaging |
 //! | envelope | [`envelope`] | one block → envelope order spectrum of the band around the resonance |
 //! | order map | [`ordermap`] | order spectra of successive blocks with time and speed (Figure 10) |
+//! | order tracks | [`ordertrack`] | chosen orders' amplitude against time and speed, frames over the distance travelled (MATLAB `ordertrack`) |
+//! | rpm map | [`rpmmap`] | frequency spectra sorted by shaft speed (MATLAB `rpmfreqmap`) |
 //! | frequency | [`frequency`] | Welch frequency spectrum for constant-speed records (Figure 8) |
 //! | peaks | [`peaks`] | largest local maxima of a spectrum |
 //! | indicators | [`indicators`] | band RMS at the drive's characteristic orders, band RMS between orders, overall RMS |
+//! | synchronous average | [`tsa`] | angle-domain average over a family's period of P revolutions, residual against a healthy average, energy-ratio test |
 //! | chain | [`analysis`] | tracker → spectrum → averager → indicators in one place (`analyze` and the model baseline) |
 //!
 //! ## Conventions
@@ -51,13 +54,16 @@ pub mod envelope;
 pub mod frequency;
 pub mod indicators;
 pub mod ordermap;
+pub mod ordertrack;
 pub mod peaks;
 pub mod plan;
 pub mod resample;
+pub mod rpmmap;
 pub mod spectrum;
 pub mod tacho;
 pub mod tacholess;
 pub mod tracker;
+pub mod tsa;
 pub mod window;
 
 use crate::error::{Classify, ExitCode};

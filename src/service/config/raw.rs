@@ -10,13 +10,14 @@ use serde::Deserialize;
 use crate::monitor::FactorRepr;
 
 /// Sections of the top level.
-pub(super) const SECTIONS: [&str; 10] = [
+pub(super) const SECTIONS: [&str; 11] = [
     "zenoh",
     "ingest",
     "analysis",
     "thresholds",
     "alarms",
     "queues",
+    "publish",
     "metrics",
     "logging",
     "state",
@@ -89,6 +90,14 @@ pub struct RawQueues {
     pub alarm: u64,
 }
 
+/// `[publish]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPublish {
+    pub alarm_cache: u64,
+    pub alarm_heartbeat_s: f64,
+}
+
 /// `[metrics]` as written.
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -156,6 +165,9 @@ pub struct RawMachine {
     pub speed_max_hz: f64,
     #[serde(default = "default_pin_fault_discs")]
     pub pin_fault_discs: u64,
+    /// Encoder angle [deg] at which disc 1's eccentricity points at pin 1 (localisation).
+    #[serde(default)]
+    pub pin_offset_deg: f64,
     #[serde(default = "default_amplitude_scale")]
     pub amplitude_scale: String,
     #[serde(default = "default_learn_blocks")]
@@ -202,6 +214,7 @@ pub struct RawConfig {
     pub thresholds: RawThresholds,
     pub alarms: RawAlarms,
     pub queues: RawQueues,
+    pub publish: RawPublish,
     pub metrics: RawMetrics,
     pub logging: RawLogging,
     pub state: RawState,
@@ -238,5 +251,6 @@ torque_nm = 20.0"#;
             Some(m.amplitude_scale.as_str())
         );
         assert_eq!(ex["learn_blocks"].as_integer(), Some(m.learn_blocks as i64));
+        assert_eq!(ex["pin_offset_deg"].as_float(), Some(m.pin_offset_deg));
     }
 }

@@ -16,12 +16,12 @@ use crate::pipeline::settings::{
 
 use super::Problem;
 use super::raw::{
-    RawAlarms, RawAnalysis, RawConfig, RawIngest, RawLogging, RawMachine, RawMetrics, RawQueues,
-    RawState, RawThresholds, RawZenoh,
+    RawAlarms, RawAnalysis, RawConfig, RawIngest, RawLogging, RawMachine, RawMetrics, RawPublish,
+    RawQueues, RawState, RawThresholds, RawZenoh,
 };
 use super::settings::{
-    AlarmEncoding, IngestSettings, LoggingSettings, MetricsSettings, QueueSettings, Settings,
-    StateDir, StateSettings, ZenohMode, ZenohSettings,
+    AlarmEncoding, IngestSettings, LoggingSettings, MetricsSettings, PublishSettings,
+    QueueSettings, Settings, StateDir, StateSettings, ZenohMode, ZenohSettings,
 };
 
 /// Checks every value of a raw configuration; all problems, or the settings.
@@ -33,6 +33,7 @@ pub fn validate(raw: &RawConfig) -> Result<Settings, Vec<Problem>> {
     let thresholds = validate_thresholds(&raw.thresholds, &mut c);
     let alarms = validate_alarms(&raw.alarms, &mut c);
     let queues = validate_queues(&raw.queues, &mut c);
+    let publish = validate_publish(&raw.publish, &mut c);
     let metrics = validate_metrics(&raw.metrics, &mut c);
     let logging = validate_logging(&raw.logging, &mut c);
     let state = validate_state(&raw.state, &raw.base_dir, &mut c);
@@ -56,6 +57,7 @@ pub fn validate(raw: &RawConfig) -> Result<Settings, Vec<Problem>> {
         thresholds,
         alarms,
         queues,
+        publish,
         metrics,
         logging,
         state,
@@ -339,6 +341,19 @@ fn validate_queues(q: &RawQueues, c: &mut Checker) -> QueueSettings {
     }
 }
 
+fn validate_publish(p: &RawPublish, c: &mut Checker) -> PublishSettings {
+    PublishSettings {
+        alarm_cache: c.range_u64("publish.alarm_cache", p.alarm_cache, 1, 1_000_000) as usize,
+        alarm_heartbeat_s: c.range_f64(
+            "publish.alarm_heartbeat_s",
+            p.alarm_heartbeat_s,
+            0.1,
+            3600.0,
+            true,
+        ),
+    }
+}
+
 fn validate_metrics(m: &RawMetrics, c: &mut Checker) -> MetricsSettings {
     let bind = match m.bind.parse::<SocketAddr>() {
         Ok(b) => b,
@@ -509,6 +524,9 @@ fn validate_machine(
     let resonance_hz = m
         .resonance_hz
         .map(|f| c.range_f64(&key("resonance_hz"), f, 0.0, 1e6, false));
+    if let Err(e) = crate::monitor::localise::check_pin_offset(m.pin_offset_deg) {
+        c.push(key("pin_offset_deg"), e);
+    }
     let calibration = m.calibration.as_ref().and_then(|p| {
         let path = resolve(base_dir, p);
         let shown = path.display().to_string();
@@ -576,6 +594,7 @@ fn validate_machine(
     Some(MachineSettings {
         resonance_hz,
         pin_fault_discs: pin_fault_discs as usize,
+        pin_offset_deg: m.pin_offset_deg,
         amplitude_scale,
         id: id.to_string(),
         drive_name: m.drive.clone(),
