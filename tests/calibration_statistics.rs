@@ -58,7 +58,11 @@ fn sim(seed: u64, faults: Vec<FaultSpec>, sigma: Option<f64>, snr: Option<f64>) 
         seed,
         ..SimConfig::table2()
     };
-    let mut s = Simulator::new(&cyclomon::drive::DriveGeometry::fca25g29(), &cfg).expect("sim");
+    // A drive that has been running (the daemon joins a running machine): started at
+    // rest, the table-2 resonance (ζ = 5e-4, τ = 2.3 s) rings freely at order 17.5 for
+    // the first ~10 s, between the lines, where the lobe/roller combs read it.
+    let mut s =
+        Simulator::new_running(&cyclomon::drive::DriveGeometry::fca25g29(), &cfg).expect("sim");
     if let Some(sig) = sigma {
         s.set_noise_sigma(sig);
     }

@@ -161,7 +161,9 @@ pub fn run(args: Args) -> Result<(), CliError> {
         seed: args.seed,
         ..SimConfig::table2()
     };
-    let sim = Simulator::new(&drive, &cfg).map_err(|e| {
+    // The demo's drive has been running: the stream starts in the structure's steady
+    // state, not with the resonance's free decay of a drive started at rest.
+    let sim = Simulator::new_running(&drive, &cfg).map_err(|e| {
         CliError::usage(format!("simulator: {} = {}: {}", e.key, e.value, e.allowed))
     })?;
     let limit = args.seconds.map(|s| (s * FS).round() as u64);

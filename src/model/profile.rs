@@ -325,15 +325,21 @@ impl MotionProfile {
 
     /// `out[b] = turns((first + b)/fs_hz)`: the revolutions at consecutive sample times.
     pub fn fill_turns(&self, first: u64, fs_hz: f64, out: &mut [f64]) {
+        self.fill_turns_at(first as i64, fs_hz, out);
+    }
+
+    /// [`MotionProfile::fill_turns`] from a sample index that may be negative (the time
+    /// before t = 0, where the profile holds its first speed).
+    pub fn fill_turns_at(&self, first: i64, fs_hz: f64, out: &mut [f64]) {
         match self {
             Self::Constant { speed_hz } => {
                 for (b, o) in out.iter_mut().enumerate() {
-                    *o = speed_hz * ((first + b as u64) as f64 / fs_hz);
+                    *o = speed_hz * ((first + b as i64) as f64 / fs_hz);
                 }
             }
             _ => {
                 for (b, o) in out.iter_mut().enumerate() {
-                    *o = self.turns((first + b as u64) as f64 / fs_hz);
+                    *o = self.turns((first + b as i64) as f64 / fs_hz);
                 }
             }
         }

@@ -468,6 +468,9 @@ pub struct Simulator {
     z: Complex64,
     /// Index of the next sample to emit.
     next: u64,
+    /// Time of sample `next` is `(next + shift)/fs`: negative while a running start
+    /// ([`Simulator::new_running`]) plays the time before sample 0, else 0.
+    shift: i64,
     /// Angle of sample `next` [rev].
     turns_next: f64,
     /// Weight already placed on sample `next` and its exact-time input.
@@ -497,12 +500,66 @@ impl Simulator {
         Ok(sim)
     }
 
+    /// A stream of a drive that **has been running** before sample 0: the structure is
+    /// in the steady state of its excitation, not at rest. [`Simulator::new`] starts the
+    /// SDOF at rest (as the paper's records do), so its first seconds carry the free
+    /// decay of the resonance: with the table-2 ζ = 5e-4 (τ = 1/(ζ·ω_n) = 2.3 s) a
+    /// ringing at f_n that, at a speed where f_n/speed is not an integer order, lies
+    /// between the drive's lines for about five time constants. Here the time before
+    /// sample 0 is played first (the profile held at its start, faults present from
+    /// the start included) until that free response is under 1e-9 of its start
+    /// ([`Simulator::settle_samples`]), without noise; the stream then starts at t = 0
+    /// with the same angles, events and noise as [`Simulator::new`]'s.
+    pub fn new_running(drive: &DriveGeometry, cfg: &SimConfig) -> Result<Self, InvalidValue> {
+        cfg.validate(drive)?;
+        let mut sim = Self::build_running(drive, cfg);
+        if let Some(snr) = cfg.snr_db {
+            let mut clean = Self::build_running(drive, cfg);
+            let ms = clean.mean_square(cfg.samples as usize);
+            sim.noise_sigma = (ms / 10f64.powf(snr / 10.0)).sqrt();
+        }
+        Ok(sim)
+    }
+
+    /// Samples after which the SDOF's free response has decayed to 1e-9 of its start
+    /// (|ρ|^n ≤ 1e-9), at most 2^24.
+    pub fn settle_samples(cfg: &SimConfig) -> u64 {
+        let r = cfg.sdof.pole_step(cfg.fs_hz).norm();
+        if !(r > 0.0 && r < 1.0) {
+            return 1 << 24;
+        }
+        ((1e-9f64).ln() / r.ln())
+            .ceil()
+            .clamp(0.0, (1u64 << 24) as f64) as u64
+    }
+
+    fn build_running(drive: &DriveGeometry, cfg: &SimConfig) -> Self {
+        let p = Self::settle_samples(cfg);
+        let mut sim = Self::build_at(drive, cfg, -(p as i64));
+        let mut x = vec![0.0; 8192];
+        let mut a = vec![0.0; 8192];
+        let mut left = p;
+        while left > 0 {
+            let m = (left as usize).min(x.len());
+            sim.next_batch(m, &mut x[..m], &mut a[..m]);
+            left -= m as u64;
+        }
+        sim.next = 0;
+        sim.shift = 0;
+        sim
+    }
+
     fn build(drive: &DriveGeometry, cfg: &SimConfig) -> Self {
+        Self::build_at(drive, cfg, 0)
+    }
+
+    /// A stream whose sample 0 is at time `shift/fs` (shift ≤ 0).
+    fn build_at(drive: &DriveGeometry, cfg: &SimConfig, shift: i64) -> Self {
         let (trains, sources) = sources(drive, cfg);
         let mut scanner = EventScanner::new(trains);
         let g = cfg.sdof.residue();
         let pole_dt = cfg.sdof.pole() / cfg.fs_hz;
-        let turns0 = cfg.profile.turns(0.0);
+        let turns0 = cfg.profile.turns(shift as f64 / cfg.fs_hz);
         let full_loads = (cfg.weighting == LoadWeighting::Full).then(|| drive.clone());
         let torque = cfg.torque_nm;
         let mut start = Placed::default();
@@ -532,6 +589,7 @@ impl Simulator {
             },
             z: Complex64::new(0.0, 0.0),
             next: 0,
+            shift,
             turns_next: turns0,
             carry: start.at_end,
             carry_exact: start.exact,
@@ -630,8 +688,11 @@ impl Simulator {
     fn fill_skeleton(&mut self, n: usize, out_angle: &mut [f64]) {
         let exact = self.timing == EventTiming::Exact;
         self.turns_buf.resize(n, 0.0);
-        self.profile
-            .fill_turns(self.next + 1, self.fs_hz, &mut self.turns_buf[..n]);
+        self.profile.fill_turns_at(
+            self.next as i64 + self.shift + 1,
+            self.fs_hz,
+            &mut self.turns_buf[..n],
+        );
         self.end_buf.clear();
         self.end_buf.resize(n + 1, 0.0);
         self.end_buf[0] = self.carry;
@@ -645,6 +706,7 @@ impl Simulator {
         let (g, pole_dt, timing) = (self.g, self.pole_dt, self.timing);
         let fs = self.fs_hz;
         let first = self.next;
+        let shift = self.shift;
         let sources = &self.sources;
         let full = self.full_loads.as_ref();
         let torque = self.torque_nm;
@@ -653,7 +715,9 @@ impl Simulator {
         self.scanner.scan_batch(&self.turns_buf[..n], |b, e| {
             let s = &sources[e.train];
             // Interval (t_i, t_{i+1}] with i = first + b.
-            if s.onset_s > 0.0 && ((first + b as u64) as f64 + e.frac) / fs < s.onset_s {
+            if s.onset_s > 0.0
+                && (((first + b as u64) as i64 + shift) as f64 + e.frac) / fs < s.onset_s
+            {
                 return;
             }
             let w = event_weight(full, torque, s, &e);
@@ -922,6 +986,70 @@ mod tests {
         let kernel = cfg.sdof.samples(cfg.fs_hz, 700);
         let d = super::super::convolve::direct_convolution(&x, &kernel);
         assert!(rel(&sim.accel, &d) < 1e-9);
+    }
+
+    /// The running start (issue 11, the first blocks' false alarms): at 8 Hz the table-2
+    /// resonance (140 Hz, ζ = 5e-4) is order 17.5, between the lines. Started at rest,
+    /// the first second carries the resonance's free decay (τ = 2.3 s); started running,
+    /// it is the steady state: its energy equals a later second's, and the angles, the
+    /// events and the noise are those of the stream started at rest.
+    #[test]
+    fn a_running_start_is_in_the_steady_state_from_sample_0() {
+        let fs = 5120.0;
+        let cfg = SimConfig {
+            fs_hz: fs,
+            samples: (60.0 * fs) as u64,
+            profile: MotionProfile::Constant { speed_hz: 8.0 },
+            snr_db: None,
+            ..SimConfig::table2()
+        };
+        let second = |sim: &mut Simulator| {
+            let n = fs as usize;
+            let (mut x, mut a) = (vec![0.0; n], vec![0.0; n]);
+            let mut ms = Vec::new();
+            for _ in 0..40 {
+                sim.next_batch(n, &mut x, &mut a);
+                ms.push(x.iter().map(|v| v * v).sum::<f64>() / n as f64);
+            }
+            ms
+        };
+        let rest = second(&mut Simulator::new(&drive(), &cfg).unwrap());
+        let run = second(&mut Simulator::new_running(&drive(), &cfg).unwrap());
+        let steady = run[39];
+        assert!(
+            rest[0] > 1.5 * steady,
+            "at rest: {:.3e} vs steady {steady:.3e}",
+            rest[0]
+        );
+        for (k, m) in run.iter().enumerate() {
+            assert!(
+                (m / steady - 1.0).abs() < 1e-3,
+                "second {k}: {m:.4e} vs {steady:.4e}"
+            );
+        }
+        // After the free decay both starts agree; the angles and the noise always do.
+        assert!((rest[39] / steady - 1.0).abs() < 1e-6);
+        let noisy = SimConfig {
+            snr_db: Some(10.0),
+            samples: 5000,
+            ..cfg.clone()
+        };
+        let (mut a, mut b) = (
+            Simulator::new(&drive(), &noisy).unwrap(),
+            Simulator::new_running(&drive(), &noisy).unwrap(),
+        );
+        let (mut xa, mut aa, mut xb, mut ab) = (
+            vec![0.0; 5000],
+            vec![0.0; 5000],
+            vec![0.0; 5000],
+            vec![0.0; 5000],
+        );
+        a.next_batch(5000, &mut xa, &mut aa);
+        b.next_batch(5000, &mut xb, &mut ab);
+        assert_eq!(aa, ab);
+        assert_eq!(b.position(), 5000);
+        // σ is set on the steady signal: lower than on one that starts ringing.
+        assert!(b.noise_sigma() > 0.0 && b.noise_sigma() < a.noise_sigma());
     }
 
     #[test]
