@@ -182,12 +182,10 @@ fn table3_calibrated_on_healthy_recordings_judges_healthy_ok_and_a_pin_fault_ale
     );
     let level = jf["diagnosis"]["level"].as_str().unwrap();
     assert!(level == "alert" || level == "danger", "{level}");
-    assert!(
-        jf["diagnosis"]["suspects"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .any(|s| s == "housing_pin"),
+    // The first suspect is the pin (issue 11): at R = 4 it has no comb of its own, so the
+    // crank's lines cannot tell it from the eccentric, which is named second.
+    assert_eq!(
+        jf["diagnosis"]["suspects"][0], "housing_pin",
         "{}",
         jf["diagnosis"]
     );

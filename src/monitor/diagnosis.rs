@@ -213,6 +213,12 @@ pub const EXPLAINED_RISE_FRACTION: f64 = 0.5;
 ///    not named: a pin fault
 ///    on one disc raises the rotation lines, a lobe or roller fault the mesh lines; an
 ///    unbalanced crank raises the rotation lines alone, and is named;
+/// 2b. a local family raised by its envelope alone, whose comb rose under half as much
+///    as another local family's comb, which rose at least as much as that envelope, is
+///    not named (the other's strikes modulate the resonance band at every order);
+/// 2c. a raised healthy family struck along by a local family of the same fundamental
+///    that has no reading of its own (no comb at this block length) is one finding with
+///    it, the local fault first, with that reason;
 /// 3. raised local families that strike at the same angles (the same fundamental) are
 ///    one finding: no spectrum can tell them apart, so both are named, ranked by score
 ///    (ties in the fixed order of [`SUSPECTS`]), with that reason;
@@ -255,6 +261,42 @@ pub fn diagnose_components(
             evidence,
         });
     }
+    // 1b. A local family raised by its envelope alone, while another local family's comb
+    // rose at least as much and its own comb rose under half of that, reads the other's
+    // strikes: a strike train that starts, stops or changes within a block modulates the
+    // resonance band at every order, its own and the others' (a strong pin fault's onset
+    // lifted env_disc_lobe before the pin's alarm came, tests/daemon_zenoh.rs).
+    let rise_ind = |name: &str| {
+        readings
+            .iter()
+            .filter(|r| r.indicator == name && r.value.is_finite() && r.healthy > 0.0)
+            .map(|r| 20.0 * (r.value / r.healthy).log10())
+            .fold(f64::NEG_INFINITY, f64::max)
+    };
+    raised.retain(|s| {
+        let Some(x) = plan.family(s.component).filter(|f| f.local) else {
+            return true;
+        };
+        let comb = x.comb_name();
+        if s.evidence.iter().any(|e| e.indicator == comb) {
+            return true;
+        }
+        let env_rise = s
+            .evidence
+            .iter()
+            .map(|e| rise_ind(&e.indicator))
+            .fold(f64::NEG_INFINITY, f64::max);
+        let own = rise_ind(&comb);
+        !plan.families.iter().any(|y| {
+            let ry = rise_ind(&y.comb_name());
+            y.local
+                && y.component != x.component
+                && !plan.same_train(y.component, x.component)
+                && ry > 0.0
+                && ry >= env_rise
+                && own < EXPLAINED_RISE_FRACTION * ry
+        })
+    });
     // 2. Explained rises: a local family that covers the lines and rose along with them
     // (at least EXPLAINED_RISE_FRACTION of their rise, raised or about to be).
     let locals: Vec<(&'static str, f64)> = plan
@@ -269,6 +311,39 @@ pub fn diagnose_components(
             plan.explains(l, s.component) && *r > 0.0 && *r >= EXPLAINED_RISE_FRACTION * rise
         })
     });
+    // 2b. A raised healthy family that a local family with the same fundamental strikes
+    // along with (a pin on one or two discs: once per input revolution, at the crank's
+    // angles), where that local family has no reading of its own in this configuration
+    // (a block too short for its comb to keep a line: every harmonic shares a band with
+    // another family's), cannot be told from it: both are named, with the same evidence,
+    // the local fault first (ties rank in the order of SUSPECTS).
+    let mut twins: Vec<(&'static str, &'static str)> = Vec::new();
+    let healthy_raised: Vec<Suspect> = raised
+        .iter()
+        .filter(|s| plan.family(s.component).is_some_and(|f| !f.local))
+        .cloned()
+        .collect();
+    for h in &healthy_raised {
+        let Some(hf) = plan.family(h.component) else {
+            continue;
+        };
+        for l in plan.families.iter().filter(|f| f.local) {
+            let same = (l.fundamental - hf.fundamental).abs() <= 1e-9;
+            let unread = rise_of(l.component) == f64::NEG_INFINITY;
+            if same && unread && !raised.iter().any(|s| s.component == l.component) {
+                twins.push((l.component, h.component));
+                raised.push(Suspect {
+                    component: l.component,
+                    ..h.clone()
+                });
+            }
+        }
+    }
+    let twin = |a: &str, b: &str| {
+        twins
+            .iter()
+            .any(|&(l, h)| (l, h) == (a, b) || (h, l) == (a, b))
+    };
     // 3. Same trains.
     let mut findings: Vec<Finding> = Vec::new();
     let mut taken = vec![false; raised.len()];
@@ -278,7 +353,8 @@ pub fn diagnose_components(
         }
         let mut group = vec![raised[i].clone()];
         for j in i + 1..raised.len() {
-            if !taken[j] && plan.same_train(raised[i].component, raised[j].component) {
+            let (a, b) = (raised[i].component, raised[j].component);
+            if !taken[j] && (plan.same_train(a, b) || twin(a, b)) {
                 taken[j] = true;
                 group.push(raised[j].clone());
             }
@@ -288,7 +364,19 @@ pub fn diagnose_components(
                 .total_cmp(&a.score)
                 .then(rank(a.component).cmp(&rank(b.component)))
         });
-        let reason = if group.len() > 1 {
+        let twin_pair = group
+            .iter()
+            .flat_map(|a| group.iter().map(move |b| (a.component, b.component)))
+            .find(|&(a, b)| twins.contains(&(a, b)));
+        let reason = if let Some((l, h)) = twin_pair {
+            let order = plan.family(h).map_or(f64::NAN, |f| f.fundamental);
+            format!(
+                "{l} strikes at the {h}'s angles on this drive (order {order:.4} per input \
+                 revolution) and has no line of its own at this block length (each of its \
+                 harmonics shares a band with another family's): the {h}'s lines cannot tell \
+                 them apart; a longer block (analysis.revs_per_block) gives it its comb"
+            )
+        } else if group.len() > 1 {
             let names: Vec<&str> = group.iter().map(|s| s.component).collect();
             let order = plan
                 .family(group[0].component)
@@ -577,6 +665,79 @@ mod tests {
             // A true mesh fault (no local comb raised) is named.
             let f = diagnose_components(&p, &[reading("comb_mesh", "mesh", 1.5)]);
             assert_eq!(f[0].component, "mesh");
+        }
+
+        /// tests/daemon_zenoh.rs: a strong pin fault's onset lifts the lobe's envelope
+        /// comb (a strike train that starts within a block modulates the resonance band
+        /// at every order) before the pin's alarm: the pin is named, not the lobe.
+        #[test]
+        fn an_envelope_rise_under_another_familys_comb_is_not_named() {
+            let p = plan();
+            let r = [
+                reading("comb_housing_pin", "housing_pin", 1.9),
+                reading("env_disc_lobe", "disc_lobe", 1.1),
+                reading("comb_disc_lobe", "disc_lobe", 0.5),
+            ];
+            let f = diagnose_components(&p, &r);
+            let names: Vec<&str> = f.iter().map(|f| f.component).collect();
+            assert_eq!(names, ["housing_pin"], "{f:?}");
+            // The pin's comb over its alert but not announced yet (its on-delay runs):
+            // nothing is named until it is.
+            let r = [
+                FamilyReading {
+                    level: Level::Ok,
+                    ..reading("comb_housing_pin", "housing_pin", 1.9)
+                },
+                reading("env_disc_lobe", "disc_lobe", 1.1),
+            ];
+            assert!(diagnose_components(&p, &r).is_empty());
+            // A lobe fault (its envelope first, the pin's comb at its healthy level) is named.
+            let r = [
+                reading("comb_housing_pin", "housing_pin", 0.52),
+                reading("env_disc_lobe", "disc_lobe", 1.5),
+                reading("comb_disc_lobe", "disc_lobe", 0.8),
+            ];
+            let f = diagnose_components(&p, &r);
+            assert_eq!(f[0].component, "disc_lobe", "{f:?}");
+        }
+
+        /// tests/cli_calibrate.rs: at R = 4 the one-disc pin comb keeps no harmonic (each
+        /// is within a band of a lobe harmonic) and the pin strikes at the crank's angle:
+        /// the rotation lines cannot tell them apart, so both are named, the pin first.
+        #[test]
+        fn a_pin_without_a_comb_of_its_own_is_named_with_the_rotation_lines() {
+            let p = FamilyPlan::new(
+                &DriveGeometry::fca25g29(),
+                &OrderOptions::default(),
+                512,
+                4,
+                2.0,
+                1,
+            );
+            assert!(p.family("housing_pin").unwrap().comb.is_empty());
+            let r = [
+                reading("comb_eccentric", "eccentric", 1.5),
+                reading("comb_mesh", "mesh", 0.5),
+            ];
+            let f = diagnose_components(&p, &r);
+            assert_eq!(f.len(), 1, "{f:?}");
+            assert_eq!(f[0].component, "housing_pin");
+            let names: Vec<&str> = f[0].suspects.iter().map(|s| s.component).collect();
+            assert_eq!(names, ["housing_pin", "eccentric"]);
+            assert!(
+                f[0].reason.contains("no line of its own"),
+                "{}",
+                f[0].reason
+            );
+            assert_eq!(f[0].top().unwrap().indicator, "comb_eccentric");
+            // With its comb (R = 87) at the healthy level: the crank alone.
+            let r = [
+                reading("comb_housing_pin", "housing_pin", 0.5),
+                reading("comb_eccentric", "eccentric", 1.5),
+            ];
+            let f = diagnose_components(&plan(), &r);
+            let names: Vec<&str> = f[0].suspects.iter().map(|s| s.component).collect();
+            assert_eq!(names, ["eccentric"]);
         }
 
         #[test]
