@@ -760,8 +760,13 @@ fn judge_summary(
 
 /// `diagnosis` of docs/reference.md §4: the level, the suspects (all findings' in
 /// rank order), per suspect its score and evidence, per finding why several suspects
-/// remain, and `location` (null: no localisation yet).
-fn diagnosis_json(level: Level, findings: &[Finding]) -> serde_json::Value {
+/// remain, and `location`: per suspect whose family `--localise` found significant,
+/// the located part's index (e.g. `{"housing_pin": 7}`); null when there is none.
+fn diagnosis_json(
+    level: Level,
+    findings: &[Finding],
+    localisation: Option<&LocalisationReport>,
+) -> serde_json::Value {
     let num = |x: f64| if x.is_finite() { json!(x) } else { json!(null) };
     let suspects: Vec<&str> = findings
         .iter()
@@ -799,13 +804,22 @@ fn diagnosis_json(level: Level, findings: &[Finding]) -> serde_json::Value {
             })
         })
         .collect();
+    let mut location = serde_json::Map::new();
+    for r in localisation.iter().flat_map(|l| &l.families) {
+        let name = r.family.as_str();
+        if let Some(l) = r.location.as_ref().filter(|l| l.significant)
+            && suspects.contains(&name)
+        {
+            location.insert(name.to_owned(), json!(l.index));
+        }
+    }
     json!({
         "level": level,
         "suspects": suspects,
         "score": score,
         "evidence": evidence,
         "findings": alarms,
-        "location": null,
+        "location": if location.is_empty() { json!(null) } else { json!(location) },
     })
 }
 
@@ -1360,7 +1374,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
             });
         }
         if let Some(j) = &judged {
-            out["diagnosis"] = diagnosis_json(j.level, &j.findings);
+            out["diagnosis"] = diagnosis_json(j.level, &j.findings, localisation.as_ref());
             out["calibration"] = json!({
                 "id": j.calibration.id,
                 "scale": j.calibration.scale.as_str(),
