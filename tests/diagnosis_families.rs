@@ -53,6 +53,7 @@ fn demo_sim(fault: Option<FaultKind>, seed: u64) -> Simulator {
                 discs: 1,
                 severity: 20.0,
                 onset_s: 120.0,
+                position: 1,
             })
             .into_iter()
             .collect(),

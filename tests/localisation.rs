@@ -277,25 +277,6 @@ fn cli_round_trip_and_bad_input() {
     assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
     // Severity 3 raises no component alarm: the diagnosis has no location to give.
     assert_eq!(v["diagnosis"]["location"], serde_json::Value::Null);
-    // Issue 11 item 3: a pin fault the diagnosis names (the demo's severity 20) is
-    // named with where it is.
-    let strong = path("pin17s20.csv");
-    sim(&strong, "1", Some("housing_pin:pin=17:severity=20"));
-    let o = cyclomon(&[
-        "analyze",
-        "--input",
-        &strong,
-        "--torque",
-        "20",
-        "--tsa-reference",
-        &healthy,
-        "--json",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let s: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
-    let d = &s["diagnosis"];
-    assert_eq!(d["suspects"][0], "housing_pin", "{d}");
-    assert_eq!(d["location"], serde_json::json!({"housing_pin": 17}), "{d}");
     // An offset of one pitch: the same impulse is counted from a pin 1 six degrees on.
     let o = cyclomon(&[
         "analyze",

@@ -804,23 +804,42 @@ fn diagnosis_json(
             })
         })
         .collect();
-    let mut location = serde_json::Map::new();
-    for r in localisation.iter().flat_map(|l| &l.families) {
-        let name = r.family.as_str();
-        if let Some(l) = r.location.as_ref().filter(|l| l.significant)
-            && suspects.contains(&name)
-        {
-            location.insert(name.to_owned(), json!(l.index));
-        }
-    }
+    let located = localisation
+        .iter()
+        .flat_map(|l| &l.families)
+        .filter_map(|r| {
+            r.location
+                .as_ref()
+                .map(|l| (r.family.as_str(), l.index, l.significant))
+        });
+    let location = location_json(&suspects, located);
     json!({
         "level": level,
         "suspects": suspects,
         "score": score,
         "evidence": evidence,
         "findings": alarms,
-        "location": if location.is_empty() { json!(null) } else { json!(location) },
+        "location": location,
     })
+}
+
+/// `diagnosis.location`: per suspect, the index of its family's located part where that
+/// localisation is significant (`(family, index, significant)`); null when none is.
+fn location_json<'a>(
+    suspects: &[&str],
+    located: impl Iterator<Item = (&'a str, u32, bool)>,
+) -> serde_json::Value {
+    let mut location = serde_json::Map::new();
+    for (family, index, significant) in located {
+        if significant && suspects.contains(&family) {
+            location.insert(family.to_owned(), json!(index));
+        }
+    }
+    if location.is_empty() {
+        json!(null)
+    } else {
+        json!(location)
+    }
 }
 
 /// `blocks[]` of docs/reference.md §4: the same JSON as `watch --indicators --json`
@@ -2103,6 +2122,23 @@ fn indicators_json(indicators: &[IndicatorValue], judged: Option<&Judged>) -> se
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Issue 11 item 3: a suspect's location where its family's localisation is
+    /// significant, and only then.
+    #[test]
+    fn the_location_names_significant_suspects_only() {
+        let located = [
+            ("housing_pin", 7, true),
+            ("disc_lobe", 3, false),
+            ("output_roller", 12, true),
+        ];
+        let l = location_json(&["housing_pin", "disc_lobe"], located.into_iter());
+        assert_eq!(l, json!({"housing_pin": 7}));
+        assert_eq!(
+            location_json(&["eccentric"], located.into_iter()),
+            json!(null)
+        );
+    }
 
     #[test]
     fn a_constant_speed_has_its_mean_at_its_min_and_max() {

@@ -202,27 +202,28 @@ fn rank(s: &str) -> usize {
 /// raises the low lines alone, and the local comb stays at its healthy level (0 dB).
 pub const EXPLAINED_RISE_FRACTION: f64 = 0.5;
 
-/// The findings of one block from the family indicators (docs/alarms.md):
+/// The findings of one block from the family indicators (docs/alarms.md, whose rule
+/// numbers these follow):
 ///
 /// 1. a component is raised when one of its family indicators is (`alert`/`danger`,
 ///    announced); its level is the highest, its score the largest dB over the alert
 ///    limit;
-/// 2. a raised healthy family (`eccentric`, `mesh`) whose lines are all harmonics of a
-///    local fault that rose along with them (by at least [`EXPLAINED_RISE_FRACTION`] of
-///    their rise in dB over the healthy level, raised or not yet) is explained by it and
-///    not named: a pin fault
-///    on one disc raises the rotation lines, a lobe or roller fault the mesh lines; an
-///    unbalanced crank raises the rotation lines alone, and is named;
-/// 2b. a local family raised by its envelope alone, whose comb rose under half as much
+/// 2. a local family raised by its envelope alone, whose comb rose under half as much
 ///    as another local family's comb, which rose at least as much as that envelope, is
 ///    not named (the other's strikes modulate the resonance band at every order);
-/// 2c. a raised healthy family struck along by a local family of the same fundamental
+/// 3. a raised healthy family (`eccentric`, `mesh`) whose lines are all harmonics of a
+///    local fault that rose along with them (by at least [`EXPLAINED_RISE_FRACTION`] of
+///    their rise in dB over the healthy level, raised or not yet) is explained by it and
+///    not named: a pin fault on one disc raises the rotation lines, a lobe or roller
+///    fault the mesh lines; an unbalanced crank raises the rotation lines alone, and is
+///    named;
+/// 4. a raised healthy family struck along by a local family of the same fundamental
 ///    that has no reading of its own (no comb at this block length) is one finding with
 ///    it, the local fault first, with that reason;
-/// 3. raised local families that strike at the same angles (the same fundamental) are
+/// 5. raised local families that strike at the same angles (the same fundamental) are
 ///    one finding: no spectrum can tell them apart, so both are named, ranked by score
 ///    (ties in the fixed order of [`SUSPECTS`]), with that reason;
-/// 4. findings are ordered by level, then score.
+/// 6. findings are ordered by level, then score.
 pub fn diagnose_components(
     plan: &crate::drive::families::FamilyPlan,
     readings: &[FamilyReading<'_>],
