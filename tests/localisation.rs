@@ -275,6 +275,8 @@ fn cli_round_trip_and_bad_input() {
     assert_eq!(pin["healthy"], "reference");
     assert!(pin["averages"].as_u64().unwrap() >= 100, "{pin}");
     assert!(std::fs::read(&png).unwrap().starts_with(b"\x89PNG"));
+    // Severity 3 raises no component alarm: the diagnosis has no location to give.
+    assert_eq!(v["diagnosis"]["location"], serde_json::Value::Null);
     // An offset of one pitch: the same impulse is counted from a pin 1 six degrees on.
     let o = cyclomon(&[
         "analyze",

@@ -455,6 +455,9 @@ fn test_alarm(seq: u64) -> cyclomon::service::proto::Alarm {
         cleared: Vec::new(),
         instance: String::new(),
         daemon_zid: String::new(),
+        evidence: Vec::new(),
+        score: 0.0,
+        explanation: String::new(),
     }
 }
 

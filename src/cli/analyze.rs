@@ -24,7 +24,8 @@ use std::fmt::Write as _;
 use std::ops::Bound::{Excluded, Included, Unbounded};
 use std::path::{Path, PathBuf};
 
-use cyclomon::drive::orders::{CharacteristicOrder, OrderOptions};
+use cyclomon::drive::families::FamilyPlan;
+use cyclomon::drive::orders::{CharacteristicOrder, IndicatorKind, OrderOptions};
 use cyclomon::drive::{DriveGeometry, FaultKind};
 use cyclomon::dsp::angle::{AngleUnit, unwrap_all};
 use cyclomon::dsp::frequency::frequency_spectrum;
@@ -44,12 +45,11 @@ use cyclomon::io::plot::{Chart, Marker, SeriesStyle, write_chart, write_panels};
 use cyclomon::io::read::read_recording_with;
 use cyclomon::io::recording::{AccelChannel, Recording};
 use cyclomon::model::simulator::FaultSpec;
-use cyclomon::monitor::diagnosis::diagnose_orders;
+use cyclomon::monitor::diagnosis::{FamilyReading, Finding, diagnose_components};
 use cyclomon::monitor::efficiency::{EfficiencyEstimate, EfficiencySettings};
 use cyclomon::monitor::localise::{LocaliseSettings, check_pin_offset, event_angles};
 use cyclomon::monitor::{
-    Calibration, CalibrationFile, Diagnosis, Level, LimitSource, OperatingPoint, ScaleMode,
-    Thresholds,
+    Calibration, CalibrationFile, Level, LimitSource, OperatingPoint, ScaleMode, Thresholds,
 };
 use cyclomon::pipeline::feed::MAX_TACHO_PPR;
 use cyclomon::pipeline::localisation::{
@@ -183,6 +183,15 @@ pub struct Args {
         value_parser = flags::int::<u32>(1, 1_000)
     )]
     pin_fault_discs: Option<u32>,
+    /// The resonance [Hz] the envelope indicators demodulate around (the band
+    /// f_n/speed ± H orders); default: the machine's `resonance_hz`, else the model's f_n.
+    #[arg(
+        long,
+        allow_negative_numbers = true,
+        value_name = "HZ",
+        value_parser = flags::real(Excluded(0.0), Included(1e6))
+    )]
+    resonance_hz: Option<f64>,
     /// Input torque [N·m] for the model-calibrated thresholds; default: the `torque_nm`
     /// column, fed as the machine's torque stream (without either, no thresholds).
     #[arg(long, value_name = "NM", allow_negative_numbers = true, value_parser = flags::finite())]
@@ -650,15 +659,19 @@ struct Judged {
     limits: Vec<Option<(Thresholds, Level)>>,
     /// Per indicator (in order): the model baseline and the record's noise floor.
     baselines: Vec<(f64, f64)>,
-    diagnosis: Diagnosis,
+    /// The worst component level (`not_ok` when no family indicator has limits).
+    level: Level,
+    /// One per suspected component, worst first ([`diagnose_components`]).
+    findings: Vec<Finding>,
 }
 
 fn judge_summary(
     calibration: Calibration,
     orders: &[CharacteristicOrder],
+    plan: &FamilyPlan,
+    alert_factor: f64,
     indicators: &[IndicatorValue],
     noise_floor: &[f64],
-    tolerance: f64,
 ) -> Judged {
     let baselines: Vec<(f64, f64)> = indicators
         .iter()
@@ -674,15 +687,125 @@ fn judge_summary(
                 .map(|t| (t, t.level_of(i.amplitude_rms)))
         })
         .collect();
-    let levels: Vec<Level> = limits
+    // The component diagnosis of the daemon's alarms, on the record's average.
+    let readings: Vec<FamilyReading<'_>> = orders
         .iter()
-        .map(|l| l.map_or(Level::NotOk, |(_, level)| level))
+        .zip(indicators)
+        .zip(&limits)
+        .filter(|((o, _), _)| !matches!(o.kind, IndicatorKind::Line))
+        .filter_map(|((o, i), l)| {
+            l.map(|(t, level)| FamilyReading {
+                indicator: &o.name,
+                component: o.suspect,
+                level,
+                value: i.amplitude_rms,
+                alert: t.alert,
+                danger: t.danger,
+                // The level the limits stand on: a file's healthy median where its
+                // limits come from data, else the alert over its factor.
+                healthy: match calibration.limit_source(&o.name) {
+                    LimitSource::Data => calibration.baseline(&o.name).unwrap_or(f64::NAN),
+                    LimitSource::Model => t.alert / alert_factor,
+                },
+            })
+        })
         .collect();
+    let findings = diagnose_components(plan, &readings);
+    let level = if readings.is_empty() {
+        Level::NotOk
+    } else {
+        findings.first().map_or(Level::Ok, |f| f.level)
+    };
     Judged {
-        diagnosis: diagnose_orders(orders, &levels, tolerance),
+        level,
+        findings,
         calibration,
         limits,
         baselines,
+    }
+}
+
+/// `diagnosis` of docs/reference.md §4: the level, the suspects (all findings' in
+/// rank order), per suspect its score and evidence, per finding why several suspects
+/// remain, and `location`: per suspect whose family `--localise` found significant,
+/// the located part's index (e.g. `{"housing_pin": 7}`); null when there is none.
+fn diagnosis_json(
+    level: Level,
+    findings: &[Finding],
+    localisation: Option<&LocalisationReport>,
+) -> serde_json::Value {
+    let num = |x: f64| if x.is_finite() { json!(x) } else { json!(null) };
+    let suspects: Vec<&str> = findings
+        .iter()
+        .flat_map(|f| f.suspects.iter().map(|s| s.component))
+        .collect();
+    let mut score = serde_json::Map::new();
+    let mut evidence = serde_json::Map::new();
+    for s in findings.iter().flat_map(|f| &f.suspects) {
+        score.insert(s.component.to_owned(), num(s.score));
+        evidence.insert(
+            s.component.to_owned(),
+            s.evidence
+                .iter()
+                .map(|e| {
+                    json!({
+                        "indicator": e.indicator,
+                        "level": e.level,
+                        "value": num(e.value),
+                        "alert": num(e.alert),
+                        "danger": num(e.danger),
+                        "over_alert_db": num(e.over_alert_db),
+                    })
+                })
+                .collect(),
+        );
+    }
+    let alarms: Vec<serde_json::Value> = findings
+        .iter()
+        .map(|f| {
+            json!({
+                "component": f.component,
+                "level": f.level,
+                "suspects": f.suspects.iter().map(|s| s.component).collect::<Vec<_>>(),
+                "reason": f.reason,
+            })
+        })
+        .collect();
+    let located = localisation
+        .iter()
+        .flat_map(|l| &l.families)
+        .filter_map(|r| {
+            r.location
+                .as_ref()
+                .map(|l| (r.family.as_str(), l.index, l.significant))
+        });
+    let location = location_json(&suspects, located);
+    json!({
+        "level": level,
+        "suspects": suspects,
+        "score": score,
+        "evidence": evidence,
+        "findings": alarms,
+        "location": location,
+    })
+}
+
+/// `diagnosis.location`: per suspect, the index of its family's located part where that
+/// localisation is significant (`(family, index, significant)`); null when none is.
+fn location_json<'a>(
+    suspects: &[&str],
+    located: impl Iterator<Item = (&'a str, u32, bool)>,
+) -> serde_json::Value {
+    let mut location = serde_json::Map::new();
+    for (family, index, significant) in located {
+        if significant && suspects.contains(&family) {
+            location.insert(family.to_owned(), json!(index));
+        }
+    }
+    if location.is_empty() {
+        json!(null)
+    } else {
+        json!(location)
     }
 }
 
@@ -761,10 +884,6 @@ pub fn run(args: Args) -> Result<(), CliError> {
         }
         None => template.pin_offset_deg,
     };
-    let orders = drive.characteristic_orders(&OrderOptions {
-        pin_fault_discs,
-        ..OrderOptions::default()
-    });
     let mut analysis = settings.analysis.clone();
     // A calibration file: its drive must be this one, its analysis settings apply.
     let cal_file = match &args.calibration {
@@ -889,6 +1008,9 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let mut machine = template.clone();
     machine.drive = drive;
     machine.pin_fault_discs = pin_fault_discs as usize;
+    if let Some(f) = args.resonance_hz {
+        machine.resonance_hz = Some(f);
+    }
     machine.accel_channels = vec![if accel.name.is_empty() {
         "accel".to_string()
     } else {
@@ -957,8 +1079,12 @@ pub fn run(args: Args) -> Result<(), CliError> {
         };
         ps.cache.file = Some(std::sync::Arc::clone(f));
     }
+    // The indicators judged: the order lines and the family combs.
+    let orders = ps.orders.clone();
     let mut pipeline = MachinePipeline::new(ps.clone())
         .map_err(|e| CliError::usage(format!("the analysis settings: {e}")))?;
+    // Said once the record gave blocks: bad input stays one message (reference.md §2).
+    let unresolved = ps.unresolved(Some(fs));
     let channel = machine.accel_channels[0].clone();
     let source = feed.source;
     // A healthy reference is read first: both go through the same resampler (the same
@@ -1057,17 +1183,28 @@ pub fn run(args: Args) -> Result<(), CliError> {
              (lower --revs-per-block)"
         )));
     }
+    for w in &unresolved {
+        eprintln!("cyclomon analyze: warning: {w}");
+    }
 
     // The record as a whole: the linear average of every block's own spectrum.
     let resolution = 1.0 / r as f64;
     let mut averager =
         SpectrumAverager::new(Averaging::Linear).map_err(|e| CliError::runtime(e.to_string()))?;
     let mut map = OrderMap::new(resolution);
+    // The envelope spectra of the blocks whose resonance band fitted.
+    let mut env_averager =
+        SpectrumAverager::new(Averaging::Linear).map_err(|e| CliError::runtime(e.to_string()))?;
     for b in &blocks {
         let Some((_, spectrum)) = b.block_spectra.first() else {
             continue;
         };
         averager.add(spectrum);
+        if let Some((_, e)) = b.block_envelopes.first()
+            && !e.is_empty()
+        {
+            env_averager.add(e);
+        }
         if args.map.is_some() {
             let s = |ns: i64| (ns - b.origin_ns) as f64 * 1e-9;
             map.rows.push(OrderMapRow {
@@ -1093,11 +1230,12 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let amp = averager.amplitude_rms();
     let enbw = Window::new(window, k * r).enbw_bins();
     let bank = IndicatorBank::new(orders.clone(), analysis.band_bins, resolution, enbw);
+    let env = env_averager.amplitude_rms();
     let mut indicators = Vec::new();
-    bank.compute(&amp, &mut indicators);
+    bank.compute_with_envelope(&amp, &env, &mut indicators);
     // The record's own noise at each order, over ± half an order (at least 8 bins).
     let floor_half_width = cyclomon::dsp::analysis::floor_half_width_bins(resolution);
-    let noise_floor = bank.noise_floor(&amp, floor_half_width);
+    let noise_floor = bank.noise_floor_with_envelope(&amp, &env, floor_half_width);
     let judged = match (&cal_file, torque) {
         (Some((path, f)), t) => {
             let point = OperatingPoint::new(mean_hz, t.unwrap_or(0.0));
@@ -1113,9 +1251,10 @@ pub fn run(args: Args) -> Result<(), CliError> {
             Some(judge_summary(
                 calibration,
                 &orders,
+                &ps.families,
+                ps.cache.factors.alert(),
                 &indicators,
                 &noise_floor,
-                ps.tolerance(),
             ))
         }
         (None, Some(t)) => {
@@ -1135,9 +1274,10 @@ pub fn run(args: Args) -> Result<(), CliError> {
             Some(judge_summary(
                 calibration,
                 &orders,
+                &ps.families,
+                ps.cache.factors.alert(),
                 &indicators,
                 &noise_floor,
-                ps.tolerance(),
             ))
         }
         (None, None) => None,
@@ -1220,8 +1360,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
             });
         }
         if let Some(j) = &judged {
-            out["diagnosis"] =
-                json!({"level": j.diagnosis.level, "suspects": j.diagnosis.suspects});
+            out["diagnosis"] = diagnosis_json(j.level, &j.findings, localisation.as_ref());
             out["calibration"] = json!({
                 "id": j.calibration.id,
                 "scale": j.calibration.scale.as_str(),
@@ -1313,16 +1452,27 @@ pub fn run(args: Args) -> Result<(), CliError> {
         }
         match &judged {
             Some(j) => {
-                let _ = writeln!(
-                    text,
-                    "diagnosis: {}{}",
-                    j.diagnosis.level,
-                    if j.diagnosis.suspects.is_empty() {
-                        String::new()
-                    } else {
-                        format!(" (suspects: {})", j.diagnosis.suspects.join(", "))
+                let _ = writeln!(text, "diagnosis: {}", j.level);
+                for f in &j.findings {
+                    let names: Vec<String> = f
+                        .suspects
+                        .iter()
+                        .map(|s| format!("{} ({:+.1} dB)", s.component, s.score))
+                        .collect();
+                    let _ = writeln!(text, "  {}: {}", f.level, names.join(", "));
+                    for s in &f.suspects {
+                        for e in &s.evidence {
+                            let _ = writeln!(
+                                text,
+                                "    {} {:.4e} over alert {:.4e} by {:+.1} dB ({})",
+                                e.indicator, e.value, e.alert, e.over_alert_db, e.level
+                            );
+                        }
                     }
-                );
+                    if !f.reason.is_empty() {
+                        let _ = writeln!(text, "    why several: {}", f.reason);
+                    }
+                }
                 match &cal_file {
                     Some((path, f)) => {
                         let data = j
@@ -1946,6 +2096,23 @@ fn indicators_json(indicators: &[IndicatorValue], judged: Option<&Judged>) -> se
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Issue 11 item 3: a suspect's location where its family's localisation is
+    /// significant, and only then.
+    #[test]
+    fn the_location_names_significant_suspects_only() {
+        let located = [
+            ("housing_pin", 7, true),
+            ("disc_lobe", 3, false),
+            ("output_roller", 12, true),
+        ];
+        let l = location_json(&["housing_pin", "disc_lobe"], located.into_iter());
+        assert_eq!(l, json!({"housing_pin": 7}));
+        assert_eq!(
+            location_json(&["eccentric"], located.into_iter()),
+            json!(null)
+        );
+    }
 
     #[test]
     fn a_constant_speed_has_its_mean_at_its_min_and_max() {

@@ -12,6 +12,7 @@
 //! | streaming | [`tracker`] | [`OrderTracker`](tracker::OrderTracker): batches of any size → blocks of R whole revolutions |
 //! | window | [`window`] | Hann (default), flat-top, rectangular; ENBW and main-lobe width |
 //! | spectrum | [`spectrum`] | one block → RMS order spectrum; linear or exponential averaging |
+//! | envelope | [`envelope`] | one block → envelope order spectrum of the band around the resonance |
 //! | order map | [`ordermap`] | order spectra of successive blocks with time and speed (Figure 10) |
 //! | order tracks | [`ordertrack`] | chosen orders' amplitude against time and speed, frames over the distance travelled (MATLAB `ordertrack`) |
 //! | rpm map | [`rpmmap`] | frequency spectra sorted by shaft speed (MATLAB `rpmfreqmap`) |
@@ -49,6 +50,7 @@
 
 pub mod analysis;
 pub mod angle;
+pub mod envelope;
 pub mod frequency;
 pub mod indicators;
 pub mod ordermap;

@@ -181,6 +181,9 @@ pub struct RawMachine {
     /// `machines.ID.learn`: commissioning in the daemon (off when absent).
     #[serde(default)]
     pub learn: Option<RawLearn>,
+    /// The resonance the envelope indicators demodulate around [Hz] (default: the model's).
+    #[serde(default)]
+    pub resonance_hz: Option<f64>,
 }
 
 /// `machines.ID.learn = { hours = H, min_blocks_per_bin = N, pfa = P }` as written.

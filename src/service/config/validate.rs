@@ -521,6 +521,9 @@ fn validate_machine(
     }
     let discs = drive.as_ref().map_or(1, |d| d.discs as u64);
     let pin_fault_discs = c.range_u64(&key("pin_fault_discs"), m.pin_fault_discs, 1, discs);
+    let resonance_hz = m
+        .resonance_hz
+        .map(|f| c.range_f64(&key("resonance_hz"), f, 0.0, 1e6, false));
     if let Err(e) = crate::monitor::localise::check_pin_offset(m.pin_offset_deg) {
         c.push(key("pin_offset_deg"), e);
     }
@@ -589,6 +592,7 @@ fn validate_machine(
         }
     };
     Some(MachineSettings {
+        resonance_hz,
         pin_fault_discs: pin_fault_discs as usize,
         pin_offset_deg: m.pin_offset_deg,
         amplitude_scale,
