@@ -440,17 +440,9 @@ fn assert_json_close(
     }
 }
 
-/// `simulate --out x.mat` and `--out x.csv` of one seed analyse to the same JSON (the MAT
-/// holds the doubles themselves, the CSV their shortest decimals, which read back exactly:
-/// only the sample rate differs, derived from `time_s` for the CSV); a MATLAB-style file
-/// (a compressed `double` stored as `int16`, other names, a sample rate as `Fs`) reads
-/// through `--column`; and the bad ones exit 65 or 64 naming the variable or the flag.
-#[test]
-fn simulated_mat_analyses_like_its_csv() {
-    let dir = tempfile::tempdir().unwrap();
-    let p = |n: &str| dir.path().join(n).to_str().unwrap().to_owned();
-    let (csv, mat) = (p("x.csv"), p("x.mat"));
-    for out in [&csv, &mat] {
+/// `simulate` of one seed (10 Hz, 20 s, SNR 20 dB, 20 N·m) written to `csv` and to `other`.
+fn simulate_both(csv: &str, other: &str) {
+    for out in [csv, other] {
         let (code, _, err) = cyclomon(&[
             "simulate",
             "--speed",
@@ -467,13 +459,20 @@ fn simulated_mat_analyses_like_its_csv() {
         ]);
         assert_eq!(code, 0, "{err}");
     }
-    let json = |args: &[&str]| -> serde_json::Value {
-        let (code, out, err) = cyclomon(args);
-        assert_eq!(code, 0, "{args:?}: {err}");
-        serde_json::from_str(&out).unwrap()
-    };
-    let a = json(&["analyze", "--input", &csv, "--json"]);
-    let b = json(&["analyze", "--input", &mat, "--json"]);
+}
+
+/// `analyze --json` of `args`, which must succeed.
+fn json(args: &[&str]) -> serde_json::Value {
+    let (code, out, err) = cyclomon(args);
+    assert_eq!(code, 0, "{args:?}: {err}");
+    serde_json::from_str(&out).unwrap()
+}
+
+/// `other` analyses as `csv` does, within 1e-9 in every number (judged, two blocks at
+/// least); returns `other`'s JSON.
+fn analyze_alike(csv: &str, other: &str) -> serde_json::Value {
+    let a = json(&["analyze", "--input", csv, "--json"]);
+    let b = json(&["analyze", "--input", other, "--json"]);
     assert!(a["order_spectrum"]["blocks"].as_u64().unwrap() >= 2);
     assert!(
         a["calibration"]["id"].is_string(),
@@ -481,6 +480,21 @@ fn simulated_mat_analyses_like_its_csv() {
         a["calibration"]
     );
     assert_json_close(&a, &b, 1e-9, "", &["file"]);
+    b
+}
+
+/// `simulate --out x.mat` and `--out x.csv` of one seed analyse to the same JSON (the MAT
+/// holds the doubles themselves, the CSV their shortest decimals, which read back exactly:
+/// only the sample rate differs, derived from `time_s` for the CSV); a MATLAB-style file
+/// (a compressed `double` stored as `int16`, other names, a sample rate as `Fs`) reads
+/// through `--column`; and the bad ones exit 65 or 64 naming the variable or the flag.
+#[test]
+fn simulated_mat_analyses_like_its_csv() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).to_str().unwrap().to_owned();
+    let (csv, mat) = (p("x.csv"), p("x.mat"));
+    simulate_both(&csv, &mat);
+    let b = analyze_alike(&csv, &mat);
     // Through the column map, by the file's own names.
     let c = json(&[
         "analyze",
@@ -633,37 +647,8 @@ fn simulated_tdms_analyses_like_its_csv() {
     let dir = tempfile::tempdir().unwrap();
     let p = |n: &str| dir.path().join(n).to_str().unwrap().to_owned();
     let (csv, tdms) = (p("x.csv"), p("x.tdms"));
-    for out in [&csv, &tdms] {
-        let (code, _, err) = cyclomon(&[
-            "simulate",
-            "--speed",
-            "10",
-            "--seconds",
-            "20",
-            "--snr-db",
-            "20",
-            "--torque",
-            "20",
-            "--quiet",
-            "--out",
-            out,
-        ]);
-        assert_eq!(code, 0, "{err}");
-    }
-    let json = |args: &[&str]| -> serde_json::Value {
-        let (code, out, err) = cyclomon(args);
-        assert_eq!(code, 0, "{args:?}: {err}");
-        serde_json::from_str(&out).unwrap()
-    };
-    let a = json(&["analyze", "--input", &csv, "--json"]);
-    let b = json(&["analyze", "--input", &tdms, "--json"]);
-    assert!(a["order_spectrum"]["blocks"].as_u64().unwrap() >= 2);
-    assert!(
-        a["calibration"]["id"].is_string(),
-        "judged: {}",
-        a["calibration"]
-    );
-    assert_json_close(&a, &b, 1e-9, "", &["file"]);
+    simulate_both(&csv, &tdms);
+    let b = analyze_alike(&csv, &tdms);
     // Through the column map: by group and channel, and by the channel's name alone.
     let c = json(&[
         "analyze",
