@@ -35,7 +35,7 @@ use std::io::{Read, Write};
 use std::path::Path;
 
 use super::layout::{ColumnMap, ColumnRole, CsvLayout};
-use super::read::{MAX_ABS_VALUE, ReadError, TimeFault, check_fs_flag, uniform_rate};
+use super::read::{MAX_ABS_VALUE, ReadError, check_fs_flag, uniform_rate};
 use super::recording::{AccelChannel, Recording};
 
 /// Most bytes one variable may inflate to (a `miCOMPRESSED` element) [bytes]: 2 GiB, 250
@@ -641,23 +641,8 @@ pub fn parse_mat_limited(
     let (sample_rate_hz, start_s) = match (&time, fs) {
         (Some((t, _)), Some(f)) => (f, t[0]),
         (Some((t, name)), None) => {
-            let rate = uniform_rate(t).map_err(|fault| {
-                fmt(format!(
-                    "time variable `{name}`: {}",
-                    match fault {
-                        TimeFault::TooShort => "one sample only: the sample rate cannot be \
-                                                derived (give --fs)"
-                            .to_owned(),
-                        TimeFault::NotIncreasing { first, last } => {
-                            format!("time does not increase ({first} → {last})")
-                        }
-                        TimeFault::Rate { message } => message.replace(" rows:", " values:"),
-                        TimeFault::NonUniform { index, message } => {
-                            format!("value {}: {message}", index + 1)
-                        }
-                    }
-                ))
-            })?;
+            let rate = uniform_rate(t)
+                .map_err(|fault| fmt(format!("time variable `{name}`: {}", fault.of_values())))?;
             (rate, t[0])
         }
         (None, f) => {

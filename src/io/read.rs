@@ -713,6 +713,22 @@ pub(crate) enum TimeFault {
     NonUniform { index: usize, message: String },
 }
 
+impl TimeFault {
+    /// The fault of a time vector of a file with values rather than rows (MAT, TDMS).
+    pub(crate) fn of_values(self) -> String {
+        match self {
+            Self::TooShort => {
+                "one sample only: the sample rate cannot be derived (give --fs)".to_owned()
+            }
+            Self::NotIncreasing { first, last } => {
+                format!("time does not increase ({first} → {last})")
+            }
+            Self::Rate { message } => message.replace(" rows:", " values:"),
+            Self::NonUniform { index, message } => format!("value {}: {message}", index + 1),
+        }
+    }
+}
+
 /// The sample rate of a uniformly sampled time vector [Hz]: (n − 1) / span, every sample
 /// within a quarter of a period of the uniform grid from the first (CSV and MAT readers).
 pub(crate) fn uniform_rate(t: &[f64]) -> Result<f64, TimeFault> {

@@ -54,7 +54,7 @@ use std::io::Write;
 use std::path::Path;
 
 use super::layout::{ColumnMap, ColumnRole, CsvLayout, Unit};
-use super::read::{MAX_ABS_VALUE, ReadError, TimeFault, check_fs_flag, rate_ok, uniform_rate};
+use super::read::{MAX_ABS_VALUE, ReadError, check_fs_flag, rate_ok, uniform_rate};
 use super::recording::{AccelChannel, Recording};
 
 const LEAD_IN: usize = 28;
@@ -851,23 +851,8 @@ pub fn parse_tdms(
     let (sample_rate_hz, start_s) = match (&time, fs) {
         (Some((t, _)), Some(f)) => (f, t[0]),
         (Some((t, name)), None) => {
-            let rate = uniform_rate(t).map_err(|fault| {
-                fmt(format!(
-                    "time channel {name}: {}",
-                    match fault {
-                        TimeFault::TooShort => "one sample only: the sample rate cannot be \
-                                                derived (give --fs)"
-                            .to_owned(),
-                        TimeFault::NotIncreasing { first, last } => {
-                            format!("time does not increase ({first} → {last})")
-                        }
-                        TimeFault::Rate { message } => message.replace(" rows:", " values:"),
-                        TimeFault::NonUniform { index, message } => {
-                            format!("value {}: {message}", index + 1)
-                        }
-                    }
-                ))
-            })?;
+            let rate = uniform_rate(t)
+                .map_err(|fault| fmt(format!("time channel {name}: {}", fault.of_values())))?;
             (rate, t[0])
         }
         (None, Some(f)) => (f, start.unwrap_or(0.0)),
