@@ -35,7 +35,7 @@ use std::io::{Read, Write};
 use std::path::Path;
 
 use super::layout::{ColumnMap, ColumnRole, CsvLayout};
-use super::read::{MAX_ABS_VALUE, ReadError, check_fs_flag, uniform_rate};
+use super::read::{MAX_ABS_VALUE, ReadError, check_fs_flag, default_role, uniform_rate};
 use super::recording::{AccelChannel, Recording};
 
 /// Most bytes one variable may inflate to (a `miCOMPRESSED` element) [bytes]: 2 GiB, 250
@@ -509,16 +509,8 @@ pub fn parse_mat_limited(
         chosen.push((m.role.clone(), v, Some(m)));
     }
     for v in &vars {
-        let role = match v.name.as_str() {
-            "time_s" => ColumnRole::Time,
-            "angle_rad" => ColumnRole::Angle,
-            "tacho_v" => ColumnRole::Tacho,
-            "torque_nm" => ColumnRole::Torque,
-            "accel_m_s2" => ColumnRole::Accel(String::new()),
-            n if n.starts_with("accel_") && n.ends_with("_m_s2") && n.len() > 11 => {
-                ColumnRole::Accel(n[6..n.len() - 5].to_owned())
-            }
-            _ => continue,
+        let Some(role) = default_role(&v.name) else {
+            continue;
         };
         let taken = chosen
             .iter()

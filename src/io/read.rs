@@ -458,7 +458,15 @@ fn role_of(name: &str, layout: &CsvLayout) -> Option<ColumnRole> {
     if let Some(m) = layout.columns.iter().find(|m| m.name == name) {
         return Some(m.role.clone());
     }
-    let role = match name {
+    let role = default_role(name)?;
+    layout.map_of(&role).is_none().then_some(role)
+}
+
+/// The role of a column, variable or channel by cyclomon's own name (`time_s`,
+/// `angle_rad`, `tacho_v`, `torque_nm`, `accel_m_s2`, `accel_<ch>_m_s2`), the names
+/// `simulate` writes in every format.
+pub(crate) fn default_role(name: &str) -> Option<ColumnRole> {
+    Some(match name {
         "time_s" => ColumnRole::Time,
         "angle_rad" => ColumnRole::Angle,
         "tacho_v" => ColumnRole::Tacho,
@@ -468,8 +476,7 @@ fn role_of(name: &str, layout: &CsvLayout) -> Option<ColumnRole> {
             ColumnRole::Accel(n[6..n.len() - 5].to_owned())
         }
         _ => return None,
-    };
-    layout.map_of(&role).is_none().then_some(role)
+    })
 }
 
 /// A header cell: trimmed, without surrounding double quotes.

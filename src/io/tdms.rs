@@ -54,7 +54,7 @@ use std::io::Write;
 use std::path::Path;
 
 use super::layout::{ColumnMap, ColumnRole, CsvLayout, Unit};
-use super::read::{MAX_ABS_VALUE, ReadError, check_fs_flag, rate_ok, uniform_rate};
+use super::read::{MAX_ABS_VALUE, ReadError, check_fs_flag, default_role, rate_ok, uniform_rate};
 use super::recording::{AccelChannel, Recording};
 
 const LEAD_IN: usize = 28;
@@ -684,16 +684,8 @@ pub fn parse_tdms(
     }
     for o in &channels {
         let name = o.channel.as_deref().unwrap_or("");
-        let role = match name {
-            "time_s" => ColumnRole::Time,
-            "angle_rad" => ColumnRole::Angle,
-            "tacho_v" => ColumnRole::Tacho,
-            "torque_nm" => ColumnRole::Torque,
-            "accel_m_s2" => ColumnRole::Accel(String::new()),
-            n if n.starts_with("accel_") && n.ends_with("_m_s2") && n.len() > 11 => {
-                ColumnRole::Accel(n[6..n.len() - 5].to_owned())
-            }
-            _ => continue,
+        let Some(role) = default_role(name) else {
+            continue;
         };
         let unique = channels
             .iter()
