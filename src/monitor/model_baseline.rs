@@ -130,7 +130,10 @@ impl ModelBaseline {
         let mut sim = Simulator::new(&self.drive, &cfg).map_err(|e| fail(e.to_string()))?;
         let mut chain = self.chain.clone();
         chain.tracker.sample_rate_hz = fs;
-        chain.tracker.min_speed_hz = speed / 8.0;
+        // The model turns at exactly |speed|: the dense grid needs to serve that speed
+        // only (a margin of 10 % for the start of the first revolution). A lower minimum
+        // would only multiply the dense points (×8 for speed / 8) for the same numbers.
+        chain.tracker.min_speed_hz = 0.9 * speed;
         chain.tracker.start_time_s = 0.0;
         let mut analysis =
             OrderAnalysis::new(&chain, &self.orders).map_err(|e| fail(e.to_string()))?;
