@@ -130,6 +130,17 @@ struct ParsedChunk {
 /// `bounded[c]`: column `c` holds data, whose magnitude must not exceed [`MAX_ABS_VALUE`],
 /// and is kept; the other columns are checked to be finite numbers and dropped.
 fn parse_chunk(data: &[u8], bounded: &[bool], marks: Marks) -> Result<ParsedChunk, ChunkError> {
+    parse_chunk_with(data, bounded, marks, marks.decimal == b'.')
+}
+
+/// [`parse_chunk`], with the fast path for rows of plain numbers (`fast`, needs the
+/// decimal point) or without (the general path alone: the tests compare the two).
+fn parse_chunk_with(
+    data: &[u8],
+    bounded: &[bool],
+    marks: Marks,
+    fast: bool,
+) -> Result<ParsedChunk, ChunkError> {
     let mut buf = Vec::new();
     let ncols = bounded.len();
     // A row takes at least two bytes a cell, so this is never more than the bytes present
@@ -141,7 +152,21 @@ fn parse_chunk(data: &[u8], bounded: &[bool], marks: Marks) -> Result<ParsedChun
         .collect();
     let mut pos = 0;
     let mut line_no = 0;
+    // Rows of plain numbers (a file as cyclomon and most tools write it) take the fast
+    // path; every other row, and every row with a decimal comma, the general one below,
+    // which reads the same rows to the same values and names what is wrong.
+    let mut row = vec![0.0; ncols];
     while pos < data.len() {
+        if fast && let Some(next) = fast_row(data, pos, bounded, marks.delimiter, &mut row) {
+            for ((col, &keep), &v) in cols.iter_mut().zip(bounded).zip(&row) {
+                if keep {
+                    col.push(v);
+                }
+            }
+            line_no += 1;
+            pos = next;
+            continue;
+        }
         let end = memchr::memchr(b'\n', &data[pos..]).map_or(data.len(), |e| pos + e);
         let line = &data[pos..end];
         let err = |column: usize, message: String| ChunkError {
@@ -204,6 +229,43 @@ fn parse_chunk(data: &[u8], bounded: &[bool], marks: Marks) -> Result<ParsedChun
         cols,
         lines: line_no,
     })
+}
+
+/// The fast path of one row from `data[pos..]`: every cell a number that the delimiter
+/// (the last one the line end, `\r\n` too, or the end of the data) follows directly, finite
+/// and, in a `bounded` column, within [`MAX_ABS_VALUE`]. Fills `row` and returns where the
+/// next row starts; `None` for anything else (blanks, an empty cell, too few or too many
+/// cells, a bad or out-of-range value), which the general path then reads or names.
+///
+/// The same values as the general path: `fast_float2::parse` of a cell is its
+/// `parse_partial` when the number ends where the cell does, and no delimiter (`,` `;`
+/// `|` tab) or line end can continue a number.
+#[inline]
+fn fast_row(
+    data: &[u8],
+    pos: usize,
+    bounded: &[bool],
+    delimiter: u8,
+    row: &mut [f64],
+) -> Option<usize> {
+    let mut p = pos;
+    let last = bounded.len().checked_sub(1)?;
+    for (c, (&keep, slot)) in bounded.iter().zip(row.iter_mut()).enumerate() {
+        let (v, n) = fast_float2::parse_partial::<f64, _>(data.get(p..)?).ok()?;
+        if !v.is_finite() || (keep && v.abs() > MAX_ABS_VALUE) {
+            return None;
+        }
+        *slot = v;
+        p += n;
+        match data.get(p) {
+            Some(&b) if c < last && b == delimiter => p += 1,
+            None if c == last => return Some(p),
+            Some(b'\n') if c == last => return Some(p + 1),
+            Some(b'\r') if c == last && data.get(p + 1) == Some(&b'\n') => return Some(p + 2),
+            _ => return None,
+        }
+    }
+    None
 }
 
 /// Bytes of body the reader hands to a parser at a time (cut at the last line end).
@@ -1326,6 +1388,62 @@ pub fn reference_parse_number(cell: &[u8]) -> Option<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The fast path reads every row to the values and errors of the general path.
+    #[test]
+    fn the_fast_row_path_reads_as_the_general_one() {
+        let rows = [
+            "1,2,3\n4,5,6\n",
+            "1,2,3",
+            "1,2,3\r\n4,5,6\r\n",
+            "\n\n1,2,3\n \n",
+            " 1,2 ,3 \n",
+            "1,2\n",
+            "1,2,3,4\n",
+            "1,,3\n",
+            "nan,1,2\n",
+            "1,inf,2\n",
+            "1e400,1,2\n",
+            "1e-400,1,2\n",
+            "+1.5,-0,.5\n",
+            "1.,2,3\n",
+            "1.5x,2,3\n",
+            "1e,2,3\n",
+            "-,1,2\n",
+            "0.12345678901234567890123456789,1,2\n",
+            "1e13,1,2\n",
+            "1,2,1e300\n",
+            "1,2,3\r",
+            "1,2,3\r\r\n",
+            "-0.00011230471844146142,0.0012566370614359172,9.0\n",
+        ];
+        let bounded = [true, true, false];
+        for delimiter in [b',', b';', b'\t', b'|'] {
+            for row in rows {
+                let data: Vec<u8> = row
+                    .bytes()
+                    .map(|b| if b == b',' { delimiter } else { b })
+                    .collect();
+                let marks = Marks {
+                    delimiter,
+                    decimal: b'.',
+                };
+                let show = |r: Result<ParsedChunk, ChunkError>| match r {
+                    Ok(p) => Ok((
+                        p.cols
+                            .iter()
+                            .map(|c| c.iter().map(|v| v.to_bits()).collect::<Vec<_>>())
+                            .collect::<Vec<_>>(),
+                        p.lines,
+                    )),
+                    Err(e) => Err((e.line, e.column, e.message)),
+                };
+                let fast = show(parse_chunk_with(&data, &bounded, marks, true));
+                let general = show(parse_chunk_with(&data, &bounded, marks, false));
+                assert_eq!(fast, general, "{row:?} with {:?}", delimiter as char);
+            }
+        }
+    }
 
     #[test]
     fn numbers() {
