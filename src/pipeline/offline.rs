@@ -7,7 +7,11 @@
 use super::feed::{self, DEFAULT_BATCH_S, FeedError, RecordingSource, SampleSource};
 use super::machine::{MachinePipeline, Outbox};
 use super::record::BlockRecord;
+use super::settings::TorqueSource;
 use crate::io::recording::Recording;
+use crate::monitor::calibration::{BaselineSource, CalibrationOutcome};
+use crate::monitor::error::CalibrationError;
+use crate::monitor::operating_point::OperatingPoint;
 
 /// Runs `recording` (one accelerometer channel named `channel`; the tacho with
 /// `tacho_ppr` pulses per revolution when given, else the angle; the torque column as
@@ -48,8 +52,37 @@ pub fn run_recording_with_progress(
     note: &mut dyn FnMut(String),
     progress: &mut dyn FnMut(f64),
 ) -> Result<Vec<BlockRecord>, FeedError> {
+    run(
+        pipeline,
+        recording,
+        (tacho_ppr, torque_stream, channel),
+        run_jobs,
+        true,
+        note,
+        progress,
+    )
+    .map(|(blocks, _)| blocks)
+}
+
+/// The loop of [`run_recording_with_progress`]; `ahead`: run the first block's model
+/// baseline on another core ([`Ahead`]; the tests compare it with the job run here).
+/// Also says whether a job took the baseline run ahead.
+fn run(
+    pipeline: &mut MachinePipeline,
+    recording: Recording,
+    (tacho_ppr, torque_stream, channel): (Option<u32>, bool, &str),
+    run_jobs: bool,
+    ahead: bool,
+    note: &mut dyn FnMut(String),
+    progress: &mut dyn FnMut(f64),
+) -> Result<(Vec<BlockRecord>, bool), FeedError> {
     let fs = recording.sample_rate_hz;
     let total = recording.len().max(1) as f64;
+    let mut ahead = if run_jobs && ahead {
+        Ahead::start(pipeline, &recording, torque_stream)
+    } else {
+        None
+    };
     let mut source = RecordingSource::new(recording, false)?;
     if let Some(ppr) = tacho_ppr {
         source = source.with_tacho(ppr)?;
@@ -58,6 +91,7 @@ pub fn run_recording_with_progress(
     let n = ((DEFAULT_BATCH_S * fs).round() as usize).max(1);
     let mut out = Outbox::default();
     let mut blocks = Vec::new();
+    let mut took_ahead = false;
     let (mut sequence, mut index) = (0u64, 0u64);
     while let Some(block) = source.next_block(n) {
         let end = index + block.len() as u64;
@@ -68,7 +102,19 @@ pub fn run_recording_with_progress(
                 if !run_jobs {
                     continue;
                 }
-                let outcome = job.run(src.as_ref());
+                let outcome = match ahead.take_if(|a| a.centre == job.centre) {
+                    Some(a) => {
+                        took_ahead = true;
+                        CalibrationOutcome {
+                            result: a
+                                .result
+                                .recv()
+                                .unwrap_or_else(|_| src.baseline(&job.centre)),
+                            job,
+                        }
+                    }
+                    None => job.run(src.as_ref()),
+                };
                 if let Err(e) = &outcome.result {
                     note(format!("calibration failed: {e}"));
                 }
@@ -86,5 +132,180 @@ pub fn run_recording_with_progress(
         index = end;
         progress((index as f64 / total).min(1.0));
     }
-    Ok(blocks)
+    Ok((blocks, took_ahead))
+}
+
+/// The model baseline of the bin that the record's first block will most likely fall in,
+/// computed on another core while this one runs the record through the pipeline (in
+/// `cyclomon analyze` the model costs about as much as the record itself). The baseline
+/// is a pure function of the model settings and the bin centre, so a block is judged
+/// exactly as when the job runs here; a wrong guess costs the other core's time only.
+struct Ahead {
+    centre: OperatingPoint,
+    result: std::sync::mpsc::Receiver<Result<Vec<(String, f64)>, CalibrationError>>,
+}
+
+impl Ahead {
+    /// Starts the baseline of the first block's likely bin (`None` when the pipeline
+    /// would not ask the model: a calibration file, or no guess from the record).
+    fn start(pipeline: &MachinePipeline, rec: &Recording, torque_stream: bool) -> Option<Self> {
+        let settings = pipeline.settings();
+        if settings.cache.file.is_some() {
+            return None;
+        }
+        let fs = rec.sample_rate_hz;
+        let point = first_block_point(
+            rec,
+            settings.revs_per_block,
+            match settings.machine.torque {
+                TorqueSource::Fixed { nm } => Some(nm),
+                TorqueSource::Stream { .. } if torque_stream => None,
+                TorqueSource::Stream { initial_nm } => Some(initial_nm),
+            },
+            ((DEFAULT_BATCH_S * fs).round() as usize).max(1),
+        )?;
+        let bins = &settings.cache.bins;
+        let centre = bins.centre(&bins.bin_of(&point)?);
+        let source = settings.baseline(fs);
+        let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        std::thread::Builder::new()
+            .name("baseline-ahead".into())
+            .spawn(move || {
+                let _ = tx.send(source.baseline(&centre));
+            })
+            .ok()?;
+        Some(Self { centre, result: rx })
+    }
+}
+
+/// The likely operating point of a record's first block of `revs` revolutions: the mean
+/// speed (signed) over the record's revolutions 1 to `revs` + 1 of its encoder angle, and
+/// the torque (`fixed`, else the mean of the torque column over the batch of `batch`
+/// samples in which the block ends). `None` without an encoder angle or so many turns.
+fn first_block_point(
+    rec: &Recording,
+    revs: usize,
+    fixed: Option<f64>,
+    batch: usize,
+) -> Option<OperatingPoint> {
+    let angle = rec.angle_rad.as_deref()?;
+    let a0 = *angle.first()?;
+    let rev = std::f64::consts::TAU;
+    let reach = |r: f64| angle.iter().position(|a| (a - a0).abs() >= r * rev);
+    let (i, j) = (reach(1.0)?, reach(revs as f64 + 1.0)?);
+    let speed = (angle[j] - angle[i]) / rev * rec.sample_rate_hz / (j - i) as f64;
+    let torque = match fixed {
+        Some(nm) => nm,
+        None => {
+            let col = rec.torque_nm.as_deref()?;
+            let from = j / batch * batch;
+            let part = col.get(from..(from + batch).min(col.len()))?;
+            // The pipeline receives the torque as f32, as the daemon does.
+            part.iter().map(|&v| f64::from(v as f32)).sum::<f64>() / part.len().max(1) as f64
+        }
+    };
+    Some(OperatingPoint::new(speed, torque))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::io::recording::AccelChannel;
+    use crate::model::profile::MotionProfile;
+    use crate::model::simulator::{SimConfig, Simulator};
+    use crate::pipeline::{AngleSource, PipelineSettings};
+    use crate::service::config::Settings;
+
+    fn record(speed_hz: f64, seconds: f64) -> Recording {
+        let fs = 5120.0;
+        let cfg = SimConfig {
+            fs_hz: fs,
+            samples: (seconds * fs) as u64,
+            profile: MotionProfile::Constant { speed_hz },
+            torque_nm: 9.0,
+            snr_db: Some(20.0),
+            ..SimConfig::table2()
+        };
+        let drive = crate::drive::DriveGeometry::fca25g29();
+        let mut s = Simulator::new(&drive, &cfg).expect("simulator");
+        let n = cfg.samples as usize;
+        let (mut x, mut a) = (vec![0.0; n], vec![0.0; n]);
+        s.next_batch(n, &mut x, &mut a);
+        Recording {
+            sample_rate_hz: fs,
+            start_s: 0.0,
+            accel: vec![AccelChannel {
+                name: "accel".into(),
+                values: x,
+            }],
+            angle_rad: Some(a),
+            tacho_v: None,
+            torque_nm: Some(vec![9.0; n]),
+        }
+    }
+
+    fn pipeline() -> MachinePipeline {
+        let s = Settings::defaults().expect("defaults");
+        let mut m = s.machines[0].clone();
+        m.accel_channels = vec!["accel".into()];
+        m.angle_source = AngleSource::Encoder;
+        m.torque = TorqueSource::Stream { initial_nm: 9.0 };
+        m.speed_min_hz = 2.0;
+        let mut a = s.analysis.clone();
+        a.revs_per_block = 16;
+        let ps = PipelineSettings::new(&a, &s.thresholds, &s.alarms, &m).expect("settings");
+        MachinePipeline::new(ps).expect("pipeline")
+    }
+
+    #[test]
+    fn the_first_block_point_is_the_records_speed_and_torque() {
+        let rec = record(-4.0, 6.0);
+        let p = first_block_point(&rec, 16, None, 512).expect("a point");
+        assert!((p.speed_hz + 4.0).abs() < 1e-3, "{p:?}");
+        assert_eq!(p.torque_nm, 9.0);
+        let p = first_block_point(&rec, 16, Some(3.0), 512).expect("a point");
+        assert_eq!(p.torque_nm, 3.0);
+        // Fewer turns than a block, or no encoder: no guess.
+        assert!(first_block_point(&rec, 40, None, 512).is_none());
+        let tacho = Recording {
+            angle_rad: None,
+            ..rec
+        };
+        assert!(first_block_point(&tacho, 16, None, 512).is_none());
+    }
+
+    /// The baseline run ahead judges every block as the job run in line does.
+    #[test]
+    fn the_baseline_run_ahead_judges_as_the_job_in_line() {
+        let go = |ahead: bool| {
+            let mut p = pipeline();
+            let mut notes = Vec::new();
+            let (blocks, took) = run(
+                &mut p,
+                record(4.0, 16.0),
+                (None, true, "accel"),
+                true,
+                ahead,
+                &mut |n| notes.push(n),
+                &mut |_| {},
+            )
+            .expect("run");
+            assert_eq!(took, ahead, "the first block's bin was guessed");
+            // Every field, floats to the bit (Debug prints the shortest exact form).
+            (format!("{blocks:?}"), blocks, notes)
+        };
+        let (text, inline, notes) = go(false);
+        assert!(notes.is_empty(), "{notes:?}");
+        assert!(inline.len() >= 3, "{} blocks", inline.len());
+        // Judged with the model's limits from the second block on.
+        assert!(
+            inline[1..]
+                .iter()
+                .all(|b| b.indicators.iter().all(|i| i.alert.is_finite())),
+            "{:?}",
+            inline[1].indicators
+        );
+        let (ahead_text, _, ahead_notes) = go(true);
+        assert_eq!((ahead_text, ahead_notes), (text, notes));
+    }
 }
