@@ -19,6 +19,7 @@
 //! | [`offline`] | a whole recording through a pipeline (`analyze`, `calibrate`) |
 //! | [`calibrate`] | healthy blocks → a calibration file: the one builder of `calibrate` and the daemon's commissioning |
 //! | [`localisation`] | a whole recording's synchronous averages per fault family and the located part (`analyze`) |
+//! | [`power`] | the measured diagnostic power: simulated faulty and healthy runs judged, counted (docs/diagnostic-power.md) |
 //!
 //! Plain synchronous Rust: no I/O, no clock (the caller passes `now_ns`), no async. The
 //! daemon (`service`) runs one pipeline per machine on a worker thread and converts what
@@ -30,6 +31,7 @@ pub mod feed;
 pub mod localisation;
 pub mod machine;
 pub mod offline;
+pub mod power;
 pub mod record;
 pub mod settings;
 

@@ -1,0 +1,771 @@
+//! The measured diagnostic power of cyclomon's component alarms (issue 11 item 4;
+//! docs/diagnostic-power.md): detection probability, right-suspect rate and located part
+//! against fault severity, per fault family, at SNR 0, 10 and 20 dB at variable speed,
+//! against the old per-order alarms on the same runs, and the false alarms of long healthy
+//! runs. The work is in `cyclomon::pipeline::power`; this is its command line and its
+//! outputs.
+//!
+//! ```sh
+//! cargo run --release --example diagnostic_power -- [--quick] [--out DIR] [--runs N]
+//!     [--healthy-blocks N] [--threads N] [--families a,b] [--no-localise]
+//! ```
+//!
+//! Writes into DIR (default `target/diagnostic-power`): `points.csv` (one row per family ×
+//! SNR × severity), `trials.csv` (every run), `six_db.csv` (the +6 dB severities),
+//! `healthy.json` (the false-alarm count with its 95 % Clopper–Pearson interval), `table.md`
+//! and the plots `diagnostic-power-detection.png` and `diagnostic-power-suspect.png`.
+
+use std::fmt::Write as _;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Instant;
+
+use cyclomon::io::plot::{Chart, SeriesStyle, write_panels};
+use cyclomon::model::profile::MotionProfile;
+use cyclomon::pipeline::power::{
+    Family, HealthyRun, PowerSettings, SixDb, Trial, TrialSpec, healthy_level, rate, run_healthy,
+    run_parallel, run_trial, six_db_of,
+};
+use cyclomon::service::config::Settings;
+
+const SNRS_DB: [f64; 3] = [0.0, 10.0, 20.0];
+
+struct Args {
+    quick: bool,
+    out: PathBuf,
+    runs: usize,
+    healthy_blocks: u64,
+    threads: usize,
+    families: Vec<Family>,
+    localise: bool,
+    fs_hz: f64,
+    speed_depth: f64,
+    speed_period_s: f64,
+}
+
+const USAGE: &str = "usage: diagnostic_power [--quick] [--out DIR] [--runs N] \
+    [--healthy-blocks N] [--threads N] [--families housing_pin_1disc,housing_pin_alldiscs,disc_lobe,output_roller] \
+    [--no-localise] [--fs HZ] [--speed-depth-percent P] [--speed-period-s S]";
+
+fn parse() -> Result<Args, String> {
+    let mut a = Args {
+        quick: false,
+        out: PathBuf::from("target/diagnostic-power"),
+        runs: 0,
+        healthy_blocks: 0,
+        threads: std::thread::available_parallelism().map_or(2, |n| n.get()),
+        families: Family::ALL.to_vec(),
+        localise: true,
+        fs_hz: 5120.0,
+        speed_depth: 0.2,
+        speed_period_s: 8.0,
+    };
+    let mut it = std::env::args().skip(1);
+    let num = |flag: &str, v: Option<String>| -> Result<u64, String> {
+        let v = v.ok_or_else(|| format!("{flag} needs a value; {USAGE}"))?;
+        v.parse::<u64>()
+            .ok()
+            .filter(|&n| n > 0)
+            .ok_or_else(|| format!("{flag} {v}: must be a whole number > 0"))
+    };
+    while let Some(flag) = it.next() {
+        match flag.as_str() {
+            "--quick" => a.quick = true,
+            "--no-localise" => a.localise = false,
+            "--out" => {
+                a.out = it
+                    .next()
+                    .map(PathBuf::from)
+                    .ok_or_else(|| format!("--out needs a directory; {USAGE}"))?
+            }
+            "--fs" => a.fs_hz = num("--fs", it.next())? as f64,
+            "--speed-period-s" => a.speed_period_s = num("--speed-period-s", it.next())? as f64,
+            "--speed-depth-percent" => {
+                let v = it
+                    .next()
+                    .ok_or_else(|| format!("--speed-depth-percent needs a value; {USAGE}"))?;
+                a.speed_depth = v
+                    .parse::<f64>()
+                    .ok()
+                    .filter(|d| (0.0..=50.0).contains(d))
+                    .ok_or_else(|| format!("--speed-depth-percent {v}: must be 0 to 50"))?
+                    / 100.0;
+            }
+            "--runs" => a.runs = num("--runs", it.next())? as usize,
+            "--healthy-blocks" => a.healthy_blocks = num("--healthy-blocks", it.next())?,
+            "--threads" => a.threads = num("--threads", it.next())? as usize,
+            "--families" => {
+                let v = it
+                    .next()
+                    .ok_or_else(|| format!("--families needs a list; {USAGE}"))?;
+                a.families = v
+                    .split(',')
+                    .map(|f| f.trim().parse::<Family>())
+                    .collect::<Result<_, _>>()
+                    .map_err(|e| format!("--families: {e}"))?;
+            }
+            "-h" | "--help" => {
+                println!("{USAGE}");
+                std::process::exit(0);
+            }
+            other => return Err(format!("unknown argument `{other}`; {USAGE}")),
+        }
+    }
+    if a.runs == 0 {
+        a.runs = if a.quick { 4 } else { 20 };
+    }
+    if a.healthy_blocks == 0 {
+        a.healthy_blocks = if a.quick { 400 } else { 10_000 };
+    }
+    Ok(a)
+}
+
+/// The study's settings: the daemon's embedded default machine (FCA 25 at 4 Hz, 20 N·m,
+/// model-calibrated limits, R = 87), streamed at `--fs` (5120 Hz) with the speed swinging
+/// ±`--speed-depth-percent` (20 %) around 4 Hz every `--speed-period-s` (8 s).
+fn settings(a: &Args) -> Result<PowerSettings, String> {
+    let s = Settings::defaults().map_err(|e| e.to_string())?;
+    Ok(PowerSettings {
+        analysis: s.analysis.clone(),
+        thresholds: s.thresholds.clone(),
+        alarms: s.alarms.clone(),
+        machine: s.machines[0].clone(),
+        fs_hz: a.fs_hz,
+        profile: if a.speed_depth > 0.0 {
+            MotionProfile::Sine {
+                mean_hz: MEAN_HZ,
+                amplitude_hz: a.speed_depth * MEAN_HZ,
+                frequency_hz: 1.0 / a.speed_period_s,
+            }
+        } else {
+            MotionProfile::Constant { speed_hz: MEAN_HZ }
+        },
+        mean_speed_hz: MEAN_HZ,
+        warmup_blocks: 4,
+        window_blocks: 10,
+        localise: a.localise,
+        localise_false_alarm: 1e-3,
+    })
+}
+
+const MEAN_HZ: f64 = 4.0;
+
+/// Severity offsets [dB of severity, 20·log10] around the +6 dB severity at SNR 10 dB.
+fn ladder(quick: bool) -> Vec<f64> {
+    if quick {
+        vec![-12.0, 0.0, 12.0]
+    } else {
+        vec![-18.0, -12.0, -6.0, 0.0, 6.0, 12.0, 18.0]
+    }
+}
+
+struct Point {
+    family: Family,
+    snr_db: f64,
+    severity: f64,
+    offset_db: f64,
+    trials: Vec<Trial>,
+}
+
+impl Point {
+    fn n(&self) -> u64 {
+        self.trials.len() as u64
+    }
+    fn count(&self, f: impl Fn(&Trial) -> bool) -> u64 {
+        self.trials.iter().filter(|t| f(t)).count() as u64
+    }
+    fn p_detect(&self) -> f64 {
+        self.count(Trial::detected) as f64 / self.n() as f64
+    }
+    fn p_old(&self) -> f64 {
+        self.count(Trial::old_detected) as f64 / self.n() as f64
+    }
+    /// Right first suspect among the detected runs (NaN with none).
+    fn right_first(&self) -> f64 {
+        let d = self.count(Trial::detected);
+        self.count(Trial::right_first) as f64 / d as f64
+    }
+    fn right_named(&self) -> f64 {
+        let d = self.count(Trial::detected);
+        self.count(Trial::right_named) as f64 / d as f64
+    }
+    /// Located right among the runs the localisation could test.
+    fn located(&self) -> (u64, f64) {
+        let tested = self.count(|t| t.location.is_some());
+        let right = self.count(|t| t.located_right() == Some(true));
+        (tested, right as f64 / tested as f64)
+    }
+    fn mean_detect_block(&self) -> f64 {
+        let b: Vec<f64> = self
+            .trials
+            .iter()
+            .filter_map(|t| t.detected_block.map(|b| b as f64))
+            .collect();
+        b.iter().sum::<f64>() / b.len() as f64
+    }
+    fn mean_rise_db(&self) -> f64 {
+        let v: Vec<f64> = self
+            .trials
+            .iter()
+            .map(|t| t.order_rise_db)
+            .filter(|v| v.is_finite())
+            .collect();
+        v.iter().sum::<f64>() / v.len() as f64
+    }
+}
+
+fn f3(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.3}")
+    } else {
+        "–".into()
+    }
+}
+
+fn f2(v: f64) -> String {
+    if v.is_finite() {
+        format!("{v:.2}")
+    } else {
+        "–".into()
+    }
+}
+
+fn main() -> ExitCode {
+    match run() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err((code, e)) => {
+            eprintln!("diagnostic_power: {e}");
+            ExitCode::from(code)
+        }
+    }
+}
+
+fn run() -> Result<(), (u8, String)> {
+    let args = parse().map_err(|e| (64, e))?;
+    let fail = |e: String| (70u8, e);
+    std::fs::create_dir_all(&args.out)
+        .map_err(|e| (73, format!("--out {}: {e}", args.out.display())))?;
+    let t0 = Instant::now();
+    let s = settings(&args).map_err(fail)?;
+    let sigmas: Vec<f64> = SNRS_DB
+        .iter()
+        .map(|&snr| s.noise_sigma(snr))
+        .collect::<Result<_, _>>()
+        .map_err(fail)?;
+    eprintln!(
+        "diagnostic_power: {} Hz, speed {MEAN_HZ} Hz ± {} % every {} s, R = {}, \
+         {} runs per point, {} healthy blocks, {} threads; noise σ {:?} for SNR {:?} dB",
+        args.fs_hz,
+        args.speed_depth * 100.0,
+        args.speed_period_s,
+        s.analysis.revs_per_block,
+        args.runs,
+        args.healthy_blocks,
+        args.threads,
+        sigmas,
+        SNRS_DB
+    );
+
+    // The +6 dB severities: healthy levels at each SNR, then the noise-free ladder.
+    let level_jobs: Vec<(Family, usize)> = args
+        .families
+        .iter()
+        .flat_map(|&f| (0..SNRS_DB.len()).map(move |k| (f, k)))
+        .collect();
+    let levels = run_parallel(
+        &level_jobs,
+        args.threads,
+        &|&(f, k)| healthy_level(&s, f, sigmas[k], 20),
+        &|_, _| {},
+    );
+    let mut six: Vec<(Family, Vec<SixDb>)> = Vec::new();
+    let fams: Vec<(Family, Vec<f64>)> = args
+        .families
+        .iter()
+        .map(|&f| {
+            let h: Result<Vec<f64>, String> = level_jobs
+                .iter()
+                .zip(&levels)
+                .filter(|((g, _), _)| *g == f)
+                .map(|(_, l)| l.clone())
+                .collect();
+            h.map(|h| (f, h))
+        })
+        .collect::<Result<_, _>>()
+        .map_err(fail)?;
+    let sixes = run_parallel(
+        &fams,
+        args.threads,
+        &|(f, h)| six_db_of(&s, *f, h),
+        &|_, _| {},
+    );
+    for ((f, _), r) in fams.iter().zip(sixes) {
+        let r = r.map_err(|e| fail(format!("{}: {e}", f.as_str())))?;
+        eprintln!(
+            "diagnostic_power: {}: +6 dB severity {:?} at SNR {:?} dB",
+            f.as_str(),
+            r.iter().map(|x| x.severity).collect::<Vec<_>>(),
+            SNRS_DB
+        );
+        six.push((*f, r));
+    }
+    eprintln!(
+        "diagnostic_power: +6 dB severities in {:.0} s",
+        t0.elapsed().as_secs_f64()
+    );
+
+    // The trials.
+    let offsets = ladder(args.quick);
+    let mut specs = Vec::new();
+    let mut points = Vec::new();
+    for (f, sx) in &six {
+        let s10 = sx[1].severity;
+        for (k, &snr) in SNRS_DB.iter().enumerate() {
+            for &off in &offsets {
+                let severity = s10 * 10f64.powf(off / 20.0);
+                points.push(Point {
+                    family: *f,
+                    snr_db: snr,
+                    severity,
+                    offset_db: off,
+                    trials: Vec::new(),
+                });
+                for run in 0..args.runs {
+                    specs.push(TrialSpec {
+                        family: *f,
+                        snr_db: snr,
+                        sigma: sigmas[k],
+                        severity,
+                        seed: 1000 + run as u64,
+                        // The localisation costs twice a trial: run where the targets are.
+                        localise: args.localise && snr == 10.0,
+                    });
+                }
+            }
+        }
+    }
+    let t1 = Instant::now();
+    let step = (specs.len() / 20).max(1);
+    let trials = run_parallel(&specs, args.threads, &|sp| run_trial(&s, *sp), &|d, n| {
+        if d % step == 0 || d == n {
+            eprintln!(
+                "diagnostic_power: trials {d}/{n} ({:.0} s)",
+                t1.elapsed().as_secs_f64()
+            );
+        }
+    });
+    let trials_s = t1.elapsed().as_secs_f64();
+    for t in trials {
+        let t = t.map_err(fail)?;
+        let p = points
+            .iter_mut()
+            .find(|p| {
+                p.family == t.spec.family
+                    && p.snr_db == t.spec.snr_db
+                    && p.severity == t.spec.severity
+            })
+            .expect("a point per trial");
+        p.trials.push(t);
+    }
+
+    // The healthy runs: SNR 10 dB, runs of at most 500 blocks, one seed each.
+    let t2 = Instant::now();
+    let per_run = 500u64.min(args.healthy_blocks);
+    let hruns: Vec<(u64, u64)> = (0..args.healthy_blocks.div_ceil(per_run))
+        .map(|i| (5000 + i, per_run.min(args.healthy_blocks - i * per_run)))
+        .collect();
+    let healthy: Vec<HealthyRun> = run_parallel(
+        &hruns,
+        args.threads,
+        &|&(seed, n)| run_healthy(&s, sigmas[1], seed, n),
+        &|d, n| {
+            eprintln!(
+                "diagnostic_power: healthy runs {d}/{n} ({:.0} s)",
+                t2.elapsed().as_secs_f64()
+            )
+        },
+    )
+    .into_iter()
+    .collect::<Result<_, _>>()
+    .map_err(fail)?;
+    let healthy_s = t2.elapsed().as_secs_f64();
+
+    write_outputs(
+        &args,
+        &s,
+        &six,
+        &points,
+        &healthy,
+        (t0.elapsed().as_secs_f64(), trials_s, healthy_s),
+    )
+    .map_err(|e| (73, e))?;
+    eprintln!(
+        "diagnostic_power: done in {:.0} s; outputs in {}",
+        t0.elapsed().as_secs_f64(),
+        args.out.display()
+    );
+    Ok(())
+}
+
+fn write_outputs(
+    args: &Args,
+    s: &PowerSettings,
+    six: &[(Family, Vec<SixDb>)],
+    points: &[Point],
+    healthy: &[HealthyRun],
+    times: (f64, f64, f64),
+) -> Result<(), String> {
+    let write = |name: &str, text: &str| {
+        let p = args.out.join(name);
+        std::fs::write(&p, text).map_err(|e| format!("{}: {e}", p.display()))
+    };
+    // six_db.csv
+    let mut csv = String::from("family,snr_db,healthy_noise_free,healthy,target,severity\n");
+    for (f, sx) in six {
+        for (snr, x) in SNRS_DB.iter().zip(sx) {
+            let _ = writeln!(
+                csv,
+                "{},{snr},{:.6e},{:.6e},{:.6e},{:.6e}",
+                f.as_str(),
+                x.healthy_noise_free,
+                x.healthy,
+                x.target,
+                x.severity
+            );
+        }
+    }
+    write("six_db.csv", &csv)?;
+    // points.csv
+    let mut csv = String::from(
+        "family,snr_db,severity,severity_db_re_6db,runs,detected,p_detect,p_detect_lo,p_detect_hi,\
+         right_first_given_detected,right_named_given_detected,old_detected,p_old,\
+         located_tested,located_right,mean_detect_block,mean_order_rise_db,alarms_before_onset\n",
+    );
+    for p in points {
+        let d = p.count(Trial::detected);
+        let (_, lo, hi) = rate(d, p.n());
+        let (lt, lr) = p.located();
+        let _ = writeln!(
+            csv,
+            "{},{},{:.6e},{},{},{d},{:.4},{:.4},{:.4},{},{},{},{:.4},{lt},{},{},{},{}",
+            p.family.as_str(),
+            p.snr_db,
+            p.severity,
+            p.offset_db,
+            p.n(),
+            p.p_detect(),
+            lo,
+            hi,
+            f3(p.right_first()),
+            f3(p.right_named()),
+            p.count(Trial::old_detected),
+            p.p_old(),
+            f3(lr),
+            f2(p.mean_detect_block()),
+            f2(p.mean_rise_db()),
+            p.count(|t| t.alarm_before_onset),
+        );
+    }
+    write("points.csv", &csv)?;
+    // trials.csv
+    let mut csv = String::from(
+        "family,snr_db,severity,seed,position,detected_block,suspects,old_detected_block,\
+         order_rise_db,located_significant,located_index,alarm_before_onset\n",
+    );
+    for p in points {
+        for t in &p.trials {
+            let _ = writeln!(
+                csv,
+                "{},{},{:.6e},{},{},{},{},{},{:.3},{},{},{}",
+                p.family.as_str(),
+                p.snr_db,
+                p.severity,
+                t.spec.seed,
+                t.position,
+                t.detected_block.map_or(String::new(), |b| b.to_string()),
+                t.suspects.join("+"),
+                t.old_detected_block
+                    .map_or(String::new(), |b| b.to_string()),
+                t.order_rise_db,
+                t.location.map_or(String::new(), |l| l.0.to_string()),
+                t.location.map_or(String::new(), |l| l.1.to_string()),
+                t.alarm_before_onset,
+            );
+        }
+    }
+    write("trials.csv", &csv)?;
+    // healthy.json
+    let n: u64 = healthy.iter().map(|h| h.judged_blocks).sum();
+    let k: u64 = healthy.iter().map(|h| h.alarm_blocks).sum();
+    let alarms: u64 = healthy.iter().map(|h| h.alarms).sum();
+    let old: u64 = healthy.iter().map(|h| h.old_alarms).sum();
+    let (r, lo, hi) = rate(alarms, n);
+    let (ro, loo, hio) = rate(old, n);
+    let closest_family = healthy
+        .iter()
+        .map(|h| h.closest_family_db)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let closest_order = healthy
+        .iter()
+        .map(|h| h.closest_order_db)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let mut components: Vec<String> = healthy
+        .iter()
+        .flat_map(|h| h.alarm_components.clone())
+        .collect();
+    components.sort();
+    let hj = serde_json::json!({
+        "snr_db": SNRS_DB[1],
+        "runs": healthy.len(),
+        "judged_blocks": n,
+        "false_alarms": alarms,
+        "blocks_with_an_alarm_raised": k,
+        "false_alarm_rate_per_block": r,
+        "rate_95_lo": lo,
+        "rate_95_hi": hi,
+        "components": components,
+        "old_per_order_false_alarms": old,
+        "old_rate_per_block": ro,
+        "old_rate_95_lo": loo,
+        "old_rate_95_hi": hio,
+        "closest_family_indicator_db_re_alert": closest_family,
+        "closest_fault_order_indicator_db_re_alert": closest_order,
+        "runs_detail": healthy.iter().map(|h| serde_json::json!({
+            "seed": h.seed, "judged_blocks": h.judged_blocks, "false_alarms": h.alarms,
+            "old_false_alarms": h.old_alarms, "closest_family_db": h.closest_family_db,
+            "closest_order_db": h.closest_order_db,
+        })).collect::<Vec<_>>(),
+    });
+    write(
+        "healthy.json",
+        &(serde_json::to_string_pretty(&hj).map_err(|e| e.to_string())? + "\n"),
+    )?;
+    // table.md
+    let mut md = String::new();
+    let _ = writeln!(
+        md,
+        "Written by `cargo run --release --example diagnostic_power{}` ({} runs per point, \
+         {} healthy blocks; {:.0} s in all: trials {:.0} s, healthy runs {:.0} s, on {} threads).\n",
+        if args.quick { " -- --quick" } else { "" },
+        args.runs,
+        n,
+        times.0,
+        times.1,
+        times.2,
+        args.threads
+    );
+    let _ = writeln!(
+        md,
+        "**Targets** (SNR 10 dB, the +6 dB severity; detection within {} blocks):\n",
+        s.window_blocks
+    );
+    let _ = writeln!(
+        md,
+        "| family | +6 dB severity | P(detect) [95 % CI] | target ≥ 0.95 | right first | target ≥ 0.9 | index right | target ≥ 0.9 | per-order P(detect) |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
+    let met = |ok: bool| if ok { "met" } else { "**not met**" };
+    for p in points
+        .iter()
+        .filter(|p| p.snr_db == 10.0 && p.offset_db == 0.0)
+    {
+        let (_, lo, hi) = rate(p.count(Trial::detected), p.n());
+        let (lt, lr) = p.located();
+        let loc = if lt == 0 {
+            ("not tested".to_string(), "—".to_string())
+        } else {
+            (f2(lr), met(lr >= 0.9).to_string())
+        };
+        let _ = writeln!(
+            md,
+            "| {} | {:.3} | {:.2} [{:.2}, {:.2}] | {} | {} | {} | {} | {} | {:.2} |",
+            p.family.as_str(),
+            p.severity,
+            p.p_detect(),
+            lo,
+            hi,
+            met(p.p_detect() >= 0.95),
+            f2(p.right_first()),
+            met(p.right_first() >= 0.9),
+            loc.0,
+            loc.1,
+            p.p_old()
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\n**False alarms** (healthy, SNR 10 dB): {alarms} component alarms in {n} judged blocks, \
+         {:.2e} per block [95 % CI {:.2e}, {:.2e}] (target: none in 10 000: {}); the old per-order \
+         rule (the three fault orders): {old} [{:.2e}, {:.2e}]. Closest approach to an alert limit: \
+         family indicators {:.2} dB, fault-order indicators {:.2} dB.\n",
+        r,
+        lo,
+        hi,
+        met(alarms == 0 && n >= 10_000),
+        loo,
+        hio,
+        closest_family,
+        closest_order
+    );
+    let _ = ro;
+    let _ = writeln!(
+        md,
+        "**Smallest severity detected** (P(detect) ≥ 0.95 within {} blocks, on the ladder; — none):\n",
+        s.window_blocks
+    );
+    let _ = writeln!(
+        md,
+        "| family | SNR [dB] | +6 dB severity at this SNR | component alarms | per-order alarm |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|");
+    for (f, sx) in six {
+        for (k, &snr) in SNRS_DB.iter().enumerate() {
+            let here: Vec<&Point> = points
+                .iter()
+                .filter(|p| p.family == *f && p.snr_db == snr)
+                .collect();
+            let smallest = |g: &dyn Fn(&Point) -> f64| {
+                here.iter()
+                    .filter(|p| g(p) >= 0.95)
+                    .map(|p| p.severity)
+                    .fold(f64::INFINITY, f64::min)
+            };
+            let show = |v: f64| {
+                if v.is_finite() {
+                    format!("{v:.3}")
+                } else {
+                    "—".into()
+                }
+            };
+            let _ = writeln!(
+                md,
+                "| {} | {snr} | {:.3} | {} | {} |",
+                f.as_str(),
+                sx[k].severity,
+                show(smallest(&|p| p.p_detect())),
+                show(smallest(&|p| p.p_old()))
+            );
+        }
+    }
+    let _ = writeln!(
+        md,
+        "\n**Every point** (right first / named: among the detected runs; index right: among the runs the localisation tested; rise: the family's own order in the last block over its healthy warm-up level):\n"
+    );
+    let _ = writeln!(
+        md,
+        "| family | SNR [dB] | severity | re +6 dB [dB] | P(detect) | per-order P(detect) | mean block | right first | right named | index right | rise [dB] |"
+    );
+    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|");
+    for p in points {
+        let (lt, lr) = p.located();
+        let _ = writeln!(
+            md,
+            "| {} | {} | {:.3} | {:+} | {:.2} | {:.2} | {} | {} | {} | {} | {} |",
+            p.family.as_str(),
+            p.snr_db,
+            p.severity,
+            p.offset_db,
+            p.p_detect(),
+            p.p_old(),
+            f2(p.mean_detect_block()),
+            f2(p.right_first()),
+            f2(p.right_named()),
+            if lt == 0 { "—".into() } else { f2(lr) },
+            f2(p.mean_rise_db())
+        );
+    }
+    write("table.md", &md)?;
+    // Plots: one panel per family, a line per SNR (component alarms) and per SNR (per-order).
+    let panel = |f: Family, y_label: &str, what: &dyn Fn(&Point) -> Vec<(String, f64)>| {
+        let mut c = Chart::new(
+            format!("{} (+6 dB severity at SNR 10 dB = 0 dB)", f.as_str()),
+            "severity re the +6 dB severity at SNR 10 dB [dB]",
+            y_label,
+        );
+        let ps: Vec<&Point> = points.iter().filter(|p| p.family == f).collect();
+        let mut labels: Vec<String> = Vec::new();
+        for p in &ps {
+            for (l, _) in what(p) {
+                if !labels.contains(&l) {
+                    labels.push(l);
+                }
+            }
+        }
+        for l in labels {
+            let (x, y): (Vec<f64>, Vec<f64>) = ps
+                .iter()
+                .filter_map(|p| {
+                    what(p)
+                        .into_iter()
+                        .find(|(m, _)| *m == l)
+                        .map(|(_, v)| (p.offset_db, v))
+                })
+                .filter(|(_, v)| v.is_finite())
+                .unzip();
+            if !x.is_empty() {
+                c = c.series(l, x, y, SeriesStyle::LinePoints);
+            }
+        }
+        c
+    };
+    let fams: Vec<Family> = six.iter().map(|(f, _)| *f).collect();
+    let detection: Vec<Chart> = fams
+        .iter()
+        .map(|&f| {
+            panel(f, "P(detected within 10 blocks)", &|p| {
+                vec![
+                    (
+                        format!("component alarm, SNR {} dB", p.snr_db),
+                        p.p_detect(),
+                    ),
+                    (format!("per-order alarm, SNR {} dB", p.snr_db), p.p_old()),
+                ]
+            })
+        })
+        .collect();
+    let size = (1200, 450 * fams.len() as u32);
+    let title = format!(
+        "Detection probability, FCA 25 at {MEAN_HZ} Hz ± {} %, {} runs per point",
+        args.speed_depth * 100.0,
+        args.runs
+    );
+    write_panels(
+        &args.out.join("diagnostic-power-detection.png"),
+        &title,
+        &detection,
+        size,
+    )
+    .map_err(|e| e.to_string())?;
+    let suspect: Vec<Chart> = fams
+        .iter()
+        .map(|&f| {
+            panel(f, "rate", &|p| {
+                let mut v = vec![(
+                    format!("right first suspect (of detected), SNR {} dB", p.snr_db),
+                    p.right_first(),
+                )];
+                let (lt, lr) = p.located();
+                if lt > 0 {
+                    v.push((
+                        format!("index right (localisation), SNR {} dB", p.snr_db),
+                        lr,
+                    ));
+                }
+                v
+            })
+        })
+        .collect();
+    let title = format!(
+        "Right suspect and located part, FCA 25 at {MEAN_HZ} Hz ± {} %, {} runs per point",
+        args.speed_depth * 100.0,
+        args.runs
+    );
+    write_panels(
+        &args.out.join("diagnostic-power-suspect.png"),
+        &title,
+        &suspect,
+        size,
+    )
+    .map_err(|e| e.to_string())?;
+    Ok(())
+}
