@@ -723,19 +723,21 @@ fn write_outputs(
             })
         })
         .collect();
-    let size = (1200, 450 * fams.len() as u32);
-    let title = format!(
-        "Detection probability, FCA 25 at {MEAN_HZ} Hz ± {} %, {} runs per point",
-        args.speed_depth * 100.0,
-        args.runs
-    );
-    write_panels(
-        &args.out.join("diagnostic-power-detection.png"),
-        &title,
+    // One figure: its panels, one per family, under a title naming the runs.
+    let figure = |file: &str, what: &str, charts: &[Chart]| {
+        let title = format!(
+            "{what}, FCA 25 at {MEAN_HZ} Hz ± {} %, {} runs per point",
+            args.speed_depth * 100.0,
+            args.runs
+        );
+        let size = (1200, 450 * fams.len() as u32);
+        write_panels(&args.out.join(file), &title, charts, size).map_err(|e| e.to_string())
+    };
+    figure(
+        "diagnostic-power-detection.png",
+        "Detection probability",
         &detection,
-        size,
-    )
-    .map_err(|e| e.to_string())?;
+    )?;
     let suspect: Vec<Chart> = fams
         .iter()
         .map(|&f| {
@@ -755,17 +757,9 @@ fn write_outputs(
             })
         })
         .collect();
-    let title = format!(
-        "Right suspect and located part, FCA 25 at {MEAN_HZ} Hz ± {} %, {} runs per point",
-        args.speed_depth * 100.0,
-        args.runs
-    );
-    write_panels(
-        &args.out.join("diagnostic-power-suspect.png"),
-        &title,
+    figure(
+        "diagnostic-power-suspect.png",
+        "Right suspect and located part",
         &suspect,
-        size,
     )
-    .map_err(|e| e.to_string())?;
-    Ok(())
 }
