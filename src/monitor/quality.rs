@@ -51,13 +51,16 @@ pub enum NotOkReason {
     EncoderStalled,
     /// No encoder stream.
     EncoderMissing,
+    /// A tacholess machine's estimator finds no reference line (or a speed outside its
+    /// hint ± tolerance) for longer than allowed: no angle, so nothing is judged.
+    SpeedLost,
     /// The machine's analysis failed (a panic in its pipeline): the daemon restarted it,
     /// or gave up on it after repeated failures.
     InternalError,
 }
 
 impl NotOkReason {
-    pub const ALL: [NotOkReason; 8] = [
+    pub const ALL: [NotOkReason; 9] = [
         NotOkReason::NoData,
         NotOkReason::Gap,
         NotOkReason::Nan,
@@ -65,6 +68,7 @@ impl NotOkReason {
         NotOkReason::FlatLine,
         NotOkReason::EncoderStalled,
         NotOkReason::EncoderMissing,
+        NotOkReason::SpeedLost,
         NotOkReason::InternalError,
     ];
 
@@ -78,6 +82,7 @@ impl NotOkReason {
             NotOkReason::FlatLine => "flat_line",
             NotOkReason::EncoderStalled => "encoder_stalled",
             NotOkReason::EncoderMissing => "encoder_missing",
+            NotOkReason::SpeedLost => "speed_lost",
             NotOkReason::InternalError => "internal_error",
         }
     }
@@ -670,6 +675,7 @@ mod tests {
                 "flat_line",
                 "encoder_stalled",
                 "encoder_missing",
+                "speed_lost",
                 "internal_error"
             ]
         );

@@ -52,6 +52,7 @@ use super::record::{
     StatusRecord,
 };
 use super::settings::{AngleSource, PipelineSettings, TorqueSource};
+use super::tacholess::{TacholessOutput, TacholessStatus, TacholessTracker};
 use crate::drive::orders::IndicatorKind;
 use crate::dsp::analysis::{BlockReport, OrderAnalysis, floor_half_width_bins};
 use crate::dsp::angle::AngleUnwrapper;
@@ -261,6 +262,13 @@ pub struct MachinePipeline {
     pending_findings: VecDeque<Option<Finding>>,
     /// What this configuration cannot judge ([`PipelineSettings::unresolved`]).
     warnings: Vec<String>,
+    /// `angle_source = "tacholess"`: the estimator, made at the first batch of channel 0
+    /// (it needs the sample rate), and its counts across resets.
+    tacholess: Option<TacholessTracker>,
+    tacholess_status: TacholessStatus,
+    /// Accelerometer samples dropped from a channel's backlog that waited too long for
+    /// the angle, since start.
+    backlog_dropped: u64,
 }
 
 impl MachinePipeline {
@@ -341,7 +349,41 @@ impl MachinePipeline {
             suspects,
             transitions: Vec::new(),
             alarm_sequence: 0,
+            tacholess: None,
+            tacholess_status: TacholessStatus {
+                speed_hz: f64::NAN,
+                speed_sd_hz: f64::NAN,
+                angle_sd_rad: f64::NAN,
+                line_snr_db: f64::NAN,
+                overlap_misfit_rad: f64::NAN,
+                ..TacholessStatus::default()
+            },
+            backlog_dropped: 0,
         })
+    }
+
+    /// A tacholess machine's estimator state (`None` for an encoder or tacho machine).
+    pub fn tacholess_status(&self) -> Option<&TacholessStatus> {
+        matches!(
+            self.settings.machine.angle_source,
+            AngleSource::Tacholess(_)
+        )
+        .then_some(&self.tacholess_status)
+    }
+
+    /// Accelerometer samples dropped since start because the angle did not cover them
+    /// within the longest wait.
+    pub fn backlog_dropped(&self) -> u64 {
+        self.backlog_dropped
+    }
+
+    /// Longest a channel's samples wait for the angle [s]: for a tacholess machine at
+    /// least two of its estimator's windows.
+    fn max_wait_s(&self) -> f64 {
+        match &self.tacholess {
+            Some(t) => MAX_WAIT_S.max(2.0 * t.window_s()),
+            None => MAX_WAIT_S,
+        }
     }
 
     pub fn id(&self) -> &str {
@@ -412,10 +454,30 @@ impl MachinePipeline {
             return;
         };
         let timeout = self.settings.no_data_timeout_ns;
-        let stale = |t: Option<i64>| now_ns.saturating_sub(t.unwrap_or(started)) > timeout;
-        let reason = match (stale(self.last_accel_ns), stale(self.last_angle_ns)) {
-            (true, true) => Some(NotOkReason::NoData),
-            (false, true) => Some(NotOkReason::EncoderMissing),
+        let stale = |t: Option<i64>, extra_s: f64| {
+            now_ns.saturating_sub(t.unwrap_or(started))
+                > timeout.saturating_add((extra_s * 1e9) as i64)
+        };
+        // A tacholess angle comes a window at a time, after a window's wait: it is
+        // missing once no window has given one for the timeout on top of that.
+        let (wait_s, missing) = match &self.tacholess {
+            // The first angle comes after two windows (the second confirms the first).
+            Some(t) => (2.0 * t.window_s(), NotOkReason::SpeedLost),
+            None if matches!(
+                self.settings.machine.angle_source,
+                AngleSource::Tacholess(_)
+            ) =>
+            {
+                (f64::INFINITY, NotOkReason::SpeedLost)
+            }
+            None => (0.0, NotOkReason::EncoderMissing),
+        };
+        let reason = match (
+            stale(self.last_accel_ns, 0.0),
+            stale(self.last_angle_ns, wait_s),
+        ) {
+            (true, _) if stale(self.last_angle_ns, 0.0) => Some(NotOkReason::NoData),
+            (false, true) => Some(missing),
             _ => None,
         };
         if let Some(r) = reason
@@ -866,6 +928,9 @@ impl MachinePipeline {
 
     fn reset_streams(&mut self) {
         self.angle = None;
+        if let Some(t) = self.tacholess.as_mut() {
+            t.reset();
+        }
         for c in &mut self.channels {
             c.reset();
         }
@@ -921,18 +986,93 @@ impl MachinePipeline {
         }
         let n = b.values.len().max(1) as f64;
         ch.last_rms = (b.values.iter().map(|&x| f64::from(x).powi(2)).sum::<f64>() / n).sqrt();
+        let batch_first = ch.next + ch.pending.len() as u64;
+        let ch_start_ns = ch.start_ns;
         ch.pending.extend(b.values.iter().map(|&x| f64::from(x)));
-        // Bound the backlog (no angle for a long time): keep the newest MAX_WAIT_S.
-        let cap = (MAX_WAIT_S * rate).ceil() as usize;
+        if channel == 0
+            && let AngleSource::Tacholess(s) = self.settings.machine.angle_source
+        {
+            self.tacholess_angle(s, batch_first, ch_start_ns, rate, &b.values, now_ns, out);
+        }
+        // Bound the backlog (no angle for a long time): keep the newest max_wait_s.
+        let cap = (self.max_wait_s() * rate).ceil() as usize;
+        let ch = &mut self.channels[channel];
         if ch.pending.len() > cap {
             let drop = ch.pending.len() - cap;
             ch.pending.drain(..drop);
             ch.next += drop as u64;
+            self.backlog_dropped += drop as u64;
         }
         if self.baseline.is_none() {
             self.baseline = Some((rate, Arc::new(self.settings.baseline(rate))));
         }
         self.drain(now_ns, out);
+    }
+
+    /// A tacholess machine's channel 0 sent `values` (segment indices `first ..` of a
+    /// channel whose sample 0 is at `start_ns`): the estimator's windows that are now
+    /// full become the machine's angle series.
+    #[allow(clippy::too_many_arguments)]
+    fn tacholess_angle(
+        &mut self,
+        s: crate::dsp::tacholess::TacholessSettings,
+        first: u64,
+        start_ns: i64,
+        rate: f64,
+        values: &[f32],
+        now_ns: i64,
+        out: &mut Outbox,
+    ) {
+        let t = self
+            .tacholess
+            .get_or_insert_with(|| TacholessTracker::new(s, rate));
+        let x: Vec<f64> = values.iter().map(|&v| f64::from(v)).collect();
+        let mut results = Vec::new();
+        t.push(first, &x, &mut results);
+        let was_locked = self.tacholess_status.locked;
+        for r in results {
+            match r {
+                TacholessOutput::Angle {
+                    first,
+                    values,
+                    restart,
+                } => {
+                    if restart || self.angle.is_none() {
+                        let mut a = AngleSeries::new(start_ns, rate);
+                        a.first = first;
+                        self.angle = Some(a);
+                    }
+                    self.angle_arrived(start_ns, rate, now_ns);
+                    if matches!(self.reported, Some(NotOkReason::SpeedLost)) {
+                        self.reported = None;
+                    }
+                    if let Some(a) = self.angle.as_mut() {
+                        a.values.extend(values);
+                    }
+                }
+                TacholessOutput::Held => {}
+                TacholessOutput::Failed(why) => {
+                    // No angle for these samples: the next good window starts anew.
+                    self.angle = None;
+                    if was_locked || self.tacholess_status.failures == 0 {
+                        out.notes.push(format!(
+                            "machine {}: tacholess: no angle: {why}",
+                            self.settings.machine.id
+                        ));
+                    }
+                }
+            }
+        }
+        if let Some(t) = &self.tacholess {
+            let st = t.status().clone();
+            if st.locked && !was_locked && st.estimates > 1 && st.failures > 0 {
+                out.notes.push(format!(
+                    "machine {}: tacholess: the reference line is back ({:.3} Hz)",
+                    self.settings.machine.id, st.speed_hz
+                ));
+            }
+            self.tacholess_status = st;
+        }
     }
 
     /// An angle batch (encoder or tacho) arrived: the angle stream is alive again; a
@@ -941,7 +1081,7 @@ impl MachinePipeline {
         self.last_angle_ns = Some(now_ns);
         if matches!(
             self.reported,
-            Some(NotOkReason::EncoderMissing | NotOkReason::NoData)
+            Some(NotOkReason::EncoderMissing | NotOkReason::NoData | NotOkReason::SpeedLost)
         ) {
             self.reported = None;
         }
@@ -1150,10 +1290,11 @@ impl MachinePipeline {
                 );
             }
         }
+        let max_wait_s = self.max_wait_s();
         if let Some(a) = self.angle.as_mut() {
             a.trim(keep_from);
             // Bound the angle backlog when a channel is silent.
-            let cap = (MAX_WAIT_S * a.rate).ceil() as usize;
+            let cap = (max_wait_s * a.rate).ceil() as usize;
             if a.values.len() > cap {
                 let end = a.end();
                 a.trim(end - cap as u64);

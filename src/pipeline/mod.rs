@@ -18,6 +18,7 @@
 //! | [`feed`] | the simulator or a recording cut into the batches sensors would send |
 //! | [`offline`] | a whole recording through a pipeline (`analyze`, `calibrate`) |
 //! | [`calibrate`] | healthy blocks → a calibration file: the one builder of `calibrate` and the daemon's commissioning |
+//! | [`tacholess`] | a tacholess machine's angle, estimated window by window from its accelerometer |
 //! | [`localisation`] | a whole recording's synchronous averages per fault family and the located part (`analyze`) |
 //!
 //! Plain synchronous Rust: no I/O, no clock (the caller passes `now_ns`), no async. The
@@ -32,6 +33,7 @@ pub mod machine;
 pub mod offline;
 pub mod record;
 pub mod settings;
+pub mod tacholess;
 
 pub use event::{
     AngleBatch, BatchHeader, GapCause, PulseBatch, SampleBatch, SensorEvent, StreamId,

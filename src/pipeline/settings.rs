@@ -61,12 +61,26 @@ pub struct AlarmSettings {
 }
 
 /// Where a machine's shaft angle comes from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum AngleSource {
     /// `{prefix}/{machine}/encoder`, `AngleBatch`.
     Encoder,
     /// `{prefix}/{machine}/tacho`, `PulseBatch`.
     Tacho { pulses_per_rev: u32 },
+    /// No angle stream: estimated from the first accelerometer channel
+    /// (`machines.ID.tacholess`, [`crate::dsp::tacholess`]).
+    Tacholess(crate::dsp::tacholess::TacholessSettings),
+}
+
+impl AngleSource {
+    /// The name in the configuration (`machines.ID.angle_source`) and in status.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Encoder => "encoder",
+            Self::Tacho { .. } => "tacho",
+            Self::Tacholess(_) => "tacholess",
+        }
+    }
 }
 
 /// Where a machine's torque comes from.

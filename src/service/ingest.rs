@@ -438,6 +438,15 @@ impl RejectLog {
     }
 }
 
+/// Where a machine's angle comes from, for a rejection's detail.
+fn angle_from(a: &AngleSource) -> &'static str {
+    match a {
+        AngleSource::Encoder => "an encoder",
+        AngleSource::Tacho { .. } => "a tacho",
+        AngleSource::Tacholess(_) => "its accelerometer (angle_source = \"tacholess\")",
+    }
+}
+
 /// The receiving end of one machine's queue.
 pub struct MachineQueue {
     pub machine: String,
@@ -464,10 +473,12 @@ impl Ingest {
         for m in &settings.machines {
             let (tx, rx) = sync_channel(settings.queues.ingest);
             let mut streams = vec!["accel"];
-            streams.push(match m.angle_source {
-                AngleSource::Encoder => "encoder",
-                AngleSource::Tacho { .. } => "tacho",
-            });
+            // A tacholess machine's angle comes from its accelerometer: no angle stream.
+            match m.angle_source {
+                AngleSource::Encoder => streams.push("encoder"),
+                AngleSource::Tacho { .. } => streams.push("tacho"),
+                AngleSource::Tacholess(_) => {}
+            }
             let torque_stream = matches!(m.torque, TorqueSource::Stream { .. });
             if torque_stream {
                 streams.push("torque");
@@ -613,7 +624,11 @@ impl Ingest {
                 if m.angle_source != AngleSource::Encoder {
                     return Err(reject(
                         RejectReason::UnexpectedStream,
-                        format!("machine {} takes its angle from a tacho", m.id),
+                        format!(
+                            "machine {} takes its angle from {}",
+                            m.id,
+                            angle_from(&m.angle_source)
+                        ),
                     ));
                 }
                 let b: proto::AngleBatch = decode_protobuf(encoding, names::ANGLE_BATCH, payload)?;
@@ -632,7 +647,11 @@ impl Ingest {
                 let AngleSource::Tacho { pulses_per_rev } = m.angle_source else {
                     return Err(reject(
                         RejectReason::UnexpectedStream,
-                        format!("machine {} takes its angle from an encoder", m.id),
+                        format!(
+                            "machine {} takes its angle from {}",
+                            m.id,
+                            angle_from(&m.angle_source)
+                        ),
                     ));
                 };
                 let b: proto::PulseBatch = decode_protobuf(encoding, names::PULSE_BATCH, payload)?;

@@ -184,6 +184,19 @@ pub struct RawMachine {
     /// The resonance the envelope indicators demodulate around [Hz] (default: the model's).
     #[serde(default)]
     pub resonance_hz: Option<f64>,
+    /// `[machines.ID.tacholess]`: the estimator of `angle_source = "tacholess"`.
+    #[serde(default)]
+    pub tacholess: Option<RawTacholess>,
+}
+
+/// `[machines.ID.tacholess]` as written; defaults in `dsp::tacholess` (the reference
+/// order: the drive's mesh order, its number of housing pins).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawTacholess {
+    pub speed_hint_hz: Option<f64>,
+    pub ref_order: Option<f64>,
+    pub speed_tolerance: Option<f64>,
 }
 
 /// `machines.ID.learn = { hours = H, min_blocks_per_bin = N, pfa = P }` as written.

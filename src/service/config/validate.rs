@@ -448,14 +448,37 @@ fn validate_machine(
                 pulses_per_rev: ppr as u32,
             }
         }
+        "tacholess" => match &m.tacholess {
+            Some(t) => validate_tacholess(c, id, t, drive.as_ref(), m),
+            None => {
+                c.push(
+                    key("tacholess"),
+                    "missing: angle_source = \"tacholess\" needs [machines.ID.tacholess] with \
+                     speed_hint_hz = the input shaft's approximate speed [Hz] (optional: \
+                     ref_order, speed_tolerance)",
+                );
+                AngleSource::Encoder
+            }
+        },
         other => {
             c.push(
                 key("angle_source"),
-                format!("\"{other}\": allowed values are \"encoder\", \"tacho\""),
+                format!("\"{other}\": allowed values are \"encoder\", \"tacho\", \"tacholess\""),
             );
             AngleSource::Encoder
         }
     };
+    if m.tacholess.is_some() && m.angle_source != "tacholess" {
+        c.push(
+            key("tacholess"),
+            format!(
+                "given with angle_source = \"{}\": the angle comes from one source; set \
+                 angle_source = \"tacholess\" to estimate it from the vibration, or remove \
+                 [machines.{id}.tacholess]",
+                m.angle_source
+            ),
+        );
+    }
     let torque = match (m.torque_stream, m.torque_nm) {
         (true, t) => {
             let t = t.unwrap_or(0.0);
@@ -607,6 +630,79 @@ fn validate_machine(
         calibration: calibration.map(|(_, f)| f),
         efficiency,
         learn,
+    })
+}
+
+/// `[machines.ID.tacholess]`: `speed_hint_hz` required, > 0 and inside the machine's
+/// speed window; `ref_order` > 0 (default: the drive's mesh order, its housing pins), at
+/// most 1000; `speed_tolerance` in (0, 0.9) (default 0.2).
+fn validate_tacholess(
+    c: &mut Checker,
+    id: &str,
+    t: &super::raw::RawTacholess,
+    drive: Option<&DriveGeometry>,
+    m: &RawMachine,
+) -> AngleSource {
+    use crate::dsp::tacholess::{DEFAULT_TOLERANCE, TacholessSettings};
+    let key = |k: &str| format!("machines.{id}.tacholess.{k}");
+    let hint = match t.speed_hint_hz {
+        None => {
+            c.push(
+                key("speed_hint_hz"),
+                "missing: the input shaft's approximate speed [Hz] is required (allowed above \
+                 0, within speed_min_hz to speed_max_hz)",
+            );
+            f64::NAN
+        }
+        Some(h) if !(h.is_finite() && h > 0.0) => {
+            c.push(
+                key("speed_hint_hz"),
+                format!("{h}: allowed a speed above 0 Hz (the input shaft's approximate speed)"),
+            );
+            h
+        }
+        Some(h) if h < m.speed_min_hz || h > m.speed_max_hz => {
+            c.push(
+                key("speed_hint_hz"),
+                format!(
+                    "{h} Hz is outside the monitored window {} to {} Hz: give the speed the \
+                     machine runs at, or widen speed_min_hz / speed_max_hz",
+                    m.speed_min_hz, m.speed_max_hz
+                ),
+            );
+            h
+        }
+        Some(h) => h,
+    };
+    let pins = drive.map_or(f64::NAN, |d| f64::from(d.pins));
+    let ref_order = match t.ref_order {
+        Some(n) if !(n.is_finite() && n > 0.0 && n <= 1000.0) => {
+            c.push(
+                key("ref_order"),
+                format!(
+                    "{n}: allowed an order above 0, up to 1000 (a strong line always present; \
+                     default: the drive's mesh order {pins})"
+                ),
+            );
+            n
+        }
+        Some(n) => n,
+        None => pins,
+    };
+    let tolerance = t.speed_tolerance.unwrap_or(DEFAULT_TOLERANCE);
+    if !(tolerance.is_finite() && tolerance > 0.0 && tolerance < 0.9) {
+        c.push(
+            key("speed_tolerance"),
+            format!(
+                "{tolerance}: allowed a fraction 0 < value < 0.9 (the search band around \
+                 speed_hint_hz; default {DEFAULT_TOLERANCE})"
+            ),
+        );
+    }
+    AngleSource::Tacholess(TacholessSettings {
+        speed_hint_hz: hint,
+        ref_order,
+        tolerance,
     })
 }
 
