@@ -345,3 +345,34 @@ fn the_tacholess_keys_are_checked_with_messages_that_name_them() {
         "{outside}"
     );
 }
+
+/// `cyclomon validate` names a tacholess machine as such, and refuses a bad hint with
+/// exit 64 and the key.
+#[test]
+fn validate_says_tacholess_and_refuses_a_bad_hint_with_64() {
+    let dir = std::env::temp_dir().join(format!("cyclomon-tl-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let machine = "[machines.drive1]\ndrive = \"fca25g29\"\naccel_channels = [\"a1\"]\n\
+                   torque_nm = 20.0\nangle_source = \"tacholess\"\n[machines.drive1.tacholess]\n";
+    let run = |hint: &str| {
+        let p = dir.join(format!("c{hint}.toml"));
+        std::fs::write(&p, format!("{machine}speed_hint_hz = {hint}\n")).expect("write");
+        std::process::Command::new(env!("CARGO_BIN_EXE_cyclomon"))
+            .args(["validate", "--config"])
+            .arg(&p)
+            .output()
+            .expect("run")
+    };
+    let ok = run("4.0");
+    assert_eq!(ok.status.code(), Some(0));
+    let text = String::from_utf8_lossy(&ok.stdout);
+    assert!(text.contains("tacholess: order 60 near 4 Hz"), "{text}");
+    let bad = run("-1.0");
+    assert_eq!(bad.status.code(), Some(64));
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        err.contains("machines.drive1.tacholess.speed_hint_hz"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

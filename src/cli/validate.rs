@@ -23,7 +23,22 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let machines: Vec<String> = settings
         .machines
         .iter()
-        .map(|m| format!("{} ({} accel channel(s))", m.id, m.accel_channels.len()))
+        .map(|m| {
+            let angle = match m.angle_source {
+                config::AngleSource::Tacholess(t) => format!(
+                    ", tacholess: order {} near {} Hz ± {} %",
+                    t.ref_order,
+                    t.speed_hint_hz,
+                    100.0 * t.tolerance
+                ),
+                a => format!(", {}", a.name()),
+            };
+            format!(
+                "{} ({} accel channel(s){angle})",
+                m.id,
+                m.accel_channels.len()
+            )
+        })
         .collect();
     super::emit(&format!(
         "{origin}: ok; prefix {}, {} machine(s): {}; metrics on {}\n",
