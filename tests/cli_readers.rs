@@ -3,6 +3,8 @@
 //! success or a message that blames the shaft; and a WAV that `simulate` writes names its
 //! own channels.
 
+mod common;
+
 use std::fmt::Write as _;
 use std::path::Path;
 use std::process::Command;
@@ -536,6 +538,65 @@ fn simulated_mat_analyses_like_its_csv() {
     ]);
     assert_eq!(code, 64, "{err}");
     assert!(err.contains("unit `furlong`"), "{err}");
+}
+
+/// A MAT-file of version 7.3 (HDF5 behind MATLAB's 512-byte header) written by an outside
+/// writer, Python's `hdf5storage` through libhdf5 (chunked, deflate-compressed N×1
+/// doubles, as MATLAB's `save -v7.3` stores them), analyses exactly as `simulate`'s own
+/// level-5 MAT-file of the same doubles; a variable that is not there and a char one given
+/// as the accelerometer exit 65 naming it.
+#[test]
+fn a_matlab_7_3_file_from_libhdf5_analyses_like_the_level_5_one() {
+    let Some(python) = common::zenoh_python() else {
+        eprintln!(
+            "NOTE: no test Python (CYCLOMON_TEST_PYTHON unset, no cached virtualenv): the \
+             MAT v7.3 check against libhdf5 is left out; scripts/test runs it"
+        );
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).to_str().unwrap().to_owned();
+    let (csv, mat5, mat73) = (p("x.csv"), p("x.mat"), p("x73.mat"));
+    simulate_both(&csv, &mat5);
+    // The CSV holds each double's shortest decimals, which Python reads back exactly.
+    let script = r#"
+import sys, numpy as np, hdf5storage
+src, out = sys.argv[1], sys.argv[2]
+d = np.loadtxt(src, delimiter=",", skiprows=1)
+col = lambda i: d[:, i].reshape(-1, 1)
+hdf5storage.savemat(out, {
+    "accel_m_s2": col(1), "angle_rad": col(2), "torque_nm": col(3),
+    "sample_rate_hz": np.float64(1.0 / (d[1, 0] - d[0, 0])), "start_s": np.float64(0.0),
+    "label": "bench run",
+}, format="7.3", matlab_compatible=True)
+"#;
+    let out = Command::new(&python)
+        .args(["-c", script, &csv, &mat73])
+        .output()
+        .expect("run the test Python");
+    assert!(
+        out.status.success(),
+        "hdf5storage (scripts/test installs it into the test virtualenv): {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let head = std::fs::read(&mat73).unwrap();
+    assert!(head.starts_with(b"MATLAB 7.3 MAT-file"), "not a v7.3 file");
+    let a = json(&["analyze", "--input", &mat5, "--json"]);
+    let b = json(&["analyze", "--input", &mat73, "--json"]);
+    assert!(a["order_spectrum"]["blocks"].as_u64().unwrap() >= 2);
+    // The rate is 1/Δt of the CSV's times here, the simulator's own in the level-5 file.
+    assert_json_close(&a, &b, 1e-9, "", &["file"]);
+    let (code, _, err) = cyclomon(&["analyze", "--input", &mat73, "--column", "accel=Data1"]);
+    assert_eq!(code, 65, "{err}");
+    assert!(
+        err.contains("no variable `Data1`")
+            && err.contains("accel_m_s2 (double 400000×1)")
+            && err.contains("label (char array 1×9)"),
+        "{err}"
+    );
+    let (code, _, err) = cyclomon(&["analyze", "--input", &mat73, "--column", "accel=label"]);
+    assert_eq!(code, 65, "{err}");
+    assert!(err.contains("not a real numeric array"), "{err}");
 }
 
 /// A MAT-file as MATLAB saves it with `-v7`: compressed variables, an acceleration in g

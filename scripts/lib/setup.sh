@@ -5,7 +5,8 @@
 #   * Debian's `prometheus` package: prometheus and promtool;
 #   * Debian's `systemd` package when systemd-analyze is missing (harmless in
 #     a container: it brings the tools, it does not become init), and strace;
-#   * a Python virtualenv in $CYCLOMON_CACHE/venv with eclipse-zenoh;
+#   * a Python virtualenv in $CYCLOMON_CACHE/venv with eclipse-zenoh and
+#     hdf5storage (MATLAB v7.3 files written through libhdf5);
 #   * zenohd with `cargo install zenohd --locked`, into
 #     $CYCLOMON_CACHE/zenohd, the same minor version as the zenoh crate in
 #     Cargo.lock (about 7.5 min cold on 2 cores; skipped once installed);
@@ -147,6 +148,12 @@ setup_python() {
         fi
         "$venv/bin/python" -m pip install -q --disable-pip-version-check --no-input "eclipse-zenoh~=$minor.0"
         have="$("$venv/bin/python" -c 'import importlib.metadata as m; print(m.version("eclipse-zenoh"))')"
+    fi
+    # hdf5storage (with h5py and numpy) writes MATLAB v7.3 files through libhdf5: the
+    # outside writer the MAT-file reader is tested against (tests/cli_readers.rs).
+    if ! "$venv/bin/python" -c 'import hdf5storage' >/dev/null 2>&1; then
+        echo "setup: installing hdf5storage into $venv"
+        "$venv/bin/python" -m pip install -q --disable-pip-version-check --no-input "hdf5storage~=0.2"
     fi
     CYCLOMON_TEST_PYTHON="$venv/bin/python"
     export CYCLOMON_TEST_PYTHON

@@ -23,8 +23,9 @@
 //! Errors name the file and the variable: a variable that is not there lists those that are;
 //! a char, cell, struct, sparse or complex variable, a matrix where a vector is needed,
 //! channels of different lengths, a non-finite value: exit 65. `--delimiter`/`--decimal`
-//! with a MAT file are usage errors (exit 64). MAT v7.3 files are HDF5 and are refused
-//! with the advice to save with `-v7`; level-4 files too.
+//! with a MAT file are usage errors (exit 64). MAT v7.3 files are HDF5: their variables
+//! are listed by [`super::mat73`] and then chosen and checked here as level-5 ones;
+//! level-4 files are refused.
 //!
 //! **Writing** ([`write_mat_to`]): level 5, little-endian, uncompressed, one double N×1
 //! variable per channel under its CSV name (`accel_m_s2`, `angle_rad` unwrapped, `tacho_v`,
@@ -137,6 +138,15 @@ enum Body<'a> {
     Plain(&'a [u8]),
     /// The `miCOMPRESSED` element's zlib bytes.
     Compressed(&'a [u8]),
+    /// A dataset of a version 7.3 (HDF5) file, read by name.
+    Hdf5,
+}
+
+/// Where the variables' values are: a level-5 file's bytes in its byte order, or a
+/// version 7.3 file opened as HDF5.
+enum Store {
+    Level5(Endian),
+    Hdf5(hdf5_pure::File),
 }
 
 impl Variable<'_> {
@@ -315,7 +325,24 @@ fn inflate<'o>(z: &[u8], limit: u64, out: &'o mut Vec<u8>) -> Result<&'o [u8], S
 fn variables<'a>(
     data: &'a [u8],
     fmt: &dyn Fn(String) -> ReadError,
-) -> Result<(Endian, Vec<Variable<'a>>), ReadError> {
+) -> Result<(Store, Vec<Variable<'a>>), ReadError> {
+    // Version 7.3: HDF5 after a 512-byte header (the signature may also sit at 0, a plain
+    // HDF5 file).
+    if hdf5_pure::is_hdf5_bytes(data) {
+        let (file, heads) = super::mat73::variables(data).map_err(fmt)?;
+        let vars = heads
+            .into_iter()
+            .map(|h| Variable {
+                name: h.name,
+                class: h.class,
+                logical: h.logical,
+                complex: h.complex,
+                dims: h.dims,
+                body: Body::Hdf5,
+            })
+            .collect();
+        return Ok((Store::Hdf5(file), vars));
+    }
     if data.len() < 128 {
         return Err(fmt(format!(
             "not a MAT-file: {} bytes, a MAT-file of level 5 starts with a 128-byte header",
@@ -328,20 +355,21 @@ fn variables<'a>(
         b"MI" => Endian::Big,
         _ => {
             return Err(fmt(if text.starts_with("MATLAB 7.3") {
-                "a MAT-file of version 7.3 (HDF5), which cyclomon does not read: save it with \
-                 `save(file, '-v7')` (or -v6)"
+                "a MAT-file of version 7.3 whose HDF5 part is missing (no HDF5 signature at \
+                 byte 512): the file is cut short or not what its header says"
                     .into()
             } else {
-                "not a MAT-file of level 5 (no `MATLAB 5.0 MAT-file` header with its endian \
-                 mark): save it with `save(file, '-v7')`"
+                "not a MAT-file (no `MATLAB 5.0 MAT-file` header with its endian mark, and \
+                 not HDF5 as version 7.3 is): save it with `save(file, '-v7')` or \
+                 `save(file, '-v7.3')`"
                     .into()
             }));
         }
     };
     if text.starts_with("MATLAB 7.3") {
         return Err(fmt(
-            "a MAT-file of version 7.3 (HDF5), which cyclomon does not read: save it with \
-             `save(file, '-v7')` (or -v6)"
+            "a MAT-file of version 7.3 whose HDF5 part is missing (no HDF5 signature at byte \
+             512): the file is cut short or not what its header says"
                 .into(),
         ));
     }
@@ -385,13 +413,18 @@ fn variables<'a>(
             body,
         });
     }
-    Ok((e, vars))
+    Ok((Store::Level5(e), vars))
 }
 
 /// The values of a numeric variable (its real part), as f64.
-fn values(v: &Variable<'_>, e: Endian, limit: usize) -> Result<Vec<f64>, String> {
+fn values(v: &Variable<'_>, store: &Store, limit: usize) -> Result<Vec<f64>, String> {
+    let e = match store {
+        Store::Level5(e) => *e,
+        Store::Hdf5(file) => return super::mat73::values(file, &v.name, v.elements(), limit),
+    };
     let mut all = Vec::new();
     let m: &[u8] = match v.body {
+        Body::Hdf5 => return Err("a level-5 file holds no HDF5 dataset".into()),
         Body::Plain(m) => m,
         Body::Compressed(z) => {
             let all = inflate(z, limit as u64 + 1, &mut all)?;
@@ -492,7 +525,7 @@ pub fn parse_mat_limited(
         path: path.to_owned(),
         message,
     };
-    let (e, vars) = variables(data, &fmt)?;
+    let (store, vars) = variables(data, &fmt)?;
     let find = |name: &str| vars.iter().find(|v| v.name == name);
     // Each role: the mapped variable (which must be there), else the default name.
     let mut chosen: Vec<(ColumnRole, &Variable<'_>, Option<&ColumnMap>)> = Vec::new();
@@ -568,7 +601,7 @@ pub fn parse_mat_limited(
             None => len = Some((n, v.name.clone())),
             _ => {}
         }
-        let mut x = values(v, e, limit).map_err(|m| fmt(format!("{what}: {m}")))?;
+        let mut x = values(v, &store, limit).map_err(|m| fmt(format!("{what}: {m}")))?;
         let bounded = *role != ColumnRole::Time;
         if let Some(i) = x
             .iter()
@@ -612,7 +645,9 @@ pub fn parse_mat_limited(
             return Ok(None);
         };
         let x = if v.numeric() && v.elements() == 1 {
-            values(v, e, limit).ok().and_then(|x| x.first().copied())
+            values(v, &store, limit)
+                .ok()
+                .and_then(|x| x.first().copied())
         } else {
             None
         };
@@ -1040,7 +1075,11 @@ mod tests {
         assert!(e(b"short").contains("128-byte header"));
         let mut h73 = b"MATLAB 7.3 MAT-file, Platform: GLNXA64, HDF5 schema 1.00".to_vec();
         h73.resize(128, b' ');
-        assert!(e(&h73).contains("7.3 (HDF5)") && e(&h73).contains("-v7"));
+        assert!(
+            e(&h73).contains("version 7.3 whose HDF5 part is missing"),
+            "{}",
+            e(&h73)
+        );
         let mut f = header(false);
         f.extend(array(
             MX_DOUBLE,
@@ -1111,5 +1150,106 @@ mod tests {
         .to_string();
         assert!(m.contains("more than 1000 bytes"), "{m}");
         assert!(parse(&g, Some(10.0), &[]).is_ok());
+    }
+
+    /// A version 7.3 file as MATLAB lays it out (512-byte header, `MATLAB_class`, N×1
+    /// columns stored as HDF5 `[1, N]`), written by the HDF5 crate's own MAT writer.
+    fn mat73(deflate: bool, fill: impl FnOnce(&mut hdf5_pure::mat::MatBuilder)) -> Vec<u8> {
+        use hdf5_pure::mat::{Compression, MatBuilder, Options};
+        let mut o = Options::default();
+        if deflate {
+            o.compression = Compression::Deflate {
+                level: 6,
+                shuffle: true,
+            };
+            // The crate's chunked layout needs the HDF5 1.10 format (MATLAB R2021b on).
+            o.libver = hdf5_pure::LibVer::V110;
+        }
+        let mut b = MatBuilder::new(o);
+        fill(&mut b);
+        b.finish().unwrap()
+    }
+
+    #[test]
+    fn version_7_3_files_read_as_level_5_ones() {
+        let n = 5000;
+        let accel: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).sin() * 3.5e-3).collect();
+        let angle: Vec<f64> = (0..n).map(|i| i as f64 * 1e-3 + 0.1).collect();
+        let torque: Vec<f32> = (0..n).map(|i| 9.0 + (i % 7) as f32 * 0.25).collect();
+        for deflate in [false, true] {
+            let bytes = mat73(deflate, |b| {
+                b.write_f64("accel_m_s2", &[n, 1], &accel).unwrap();
+                b.write_f64("angle_rad", &[1, n], &angle).unwrap();
+                b.write_f32("torque_nm", &[n, 1], &torque).unwrap();
+                b.write_scalar_f64("sample_rate_hz", 2000.0).unwrap();
+                b.write_scalar_f64("start_s", 1.5).unwrap();
+                b.write_char("note", "run 7").unwrap();
+            });
+            assert!(bytes.starts_with(b"MATLAB 7.3 MAT-file"));
+            let r = parse(&bytes, None, &[]).unwrap();
+            assert_eq!(r.sample_rate_hz, 2000.0);
+            assert_eq!(r.start_s, 1.5);
+            assert_eq!(r.accel.len(), 1);
+            // Doubles bit for bit, singles converted exactly.
+            assert_eq!(r.accel[0].values, accel, "deflate {deflate}");
+            assert_eq!(r.angle_rad.as_deref(), Some(angle.as_slice()));
+            let t: Vec<f64> = torque.iter().map(|&x| f64::from(x)).collect();
+            assert_eq!(r.torque_nm.as_deref(), Some(t.as_slice()));
+            // Chosen by name, with a unit, as for level 5.
+            let g = parse(&bytes, None, &["accel=angle_rad:g"]).unwrap();
+            assert_eq!(g.accel[0].values[1], angle[1] * 9.80665);
+        }
+    }
+
+    #[test]
+    fn version_7_3_errors_name_the_variable() {
+        let bytes = mat73(false, |b| {
+            b.write_f64("Data1", &[4, 1], &[1.0, 2.0, 3.0, 4.0])
+                .unwrap();
+            b.write_f64("M", &[2, 3], &[0.0; 6]).unwrap();
+            b.write_char("label", "pump").unwrap();
+            b.write_i16("counts", &[1, 4], &[1, 2, 3, 4]).unwrap();
+            b.struct_("meta", |s| {
+                s.write_scalar_f64("fs", 10.0)?;
+                Ok(())
+            })
+            .unwrap();
+        });
+        let e = |cols: &[&str]| parse(&bytes, Some(10.0), cols).unwrap_err().to_string();
+        let m = e(&["accel=nope"]);
+        assert!(m.contains("no variable `nope`"), "{m}");
+        for listed in [
+            "Data1 (double 4×1)",
+            "M (double 2×3)",
+            "label (char array 1×4)",
+            "counts (int16 1×4)",
+            "meta (struct 1×1)",
+        ] {
+            assert!(m.contains(listed), "{listed} not in: {m}");
+        }
+        assert!(e(&["accel=label"]).contains("not a real numeric array"));
+        assert!(e(&["accel=meta"]).contains("not a real numeric array"));
+        assert!(e(&["accel=M"]).contains("not a vector"));
+        // Two numeric vectors: no single one to take as the accelerometer.
+        assert!(e(&[]).contains("no accelerometer"), "{}", e(&[]));
+        let r = parse(&bytes, Some(10.0), &["accel=counts"]).unwrap();
+        assert_eq!(r.accel[0].values, [1.0, 2.0, 3.0, 4.0]);
+        // A v7.3 header whose HDF5 part is cut off.
+        let m = parse(&bytes[..600], Some(10.0), &[])
+            .unwrap_err()
+            .to_string();
+        assert!(m.contains("r.mat"), "{m}");
+    }
+
+    #[test]
+    fn a_plain_hdf5_file_reads_its_single_vector() {
+        let mut b = hdf5_pure::FileBuilder::new();
+        b.create_dataset("Ch1")
+            .with_f64_data(&[0.5, -0.25, 0.125])
+            .with_shape(&[3]);
+        let bytes = b.finish().unwrap();
+        let r = parse(&bytes, Some(100.0), &[]).unwrap();
+        assert_eq!(r.accel[0].values, [0.5, -0.25, 0.125]);
+        assert_eq!(r.sample_rate_hz, 100.0);
     }
 }

@@ -9,6 +9,7 @@
 pub mod heatmap;
 pub mod layout;
 pub mod mat;
+mod mat73;
 pub mod plot;
 pub mod read;
 pub mod recording;
