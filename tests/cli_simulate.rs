@@ -125,6 +125,10 @@ fn bad_input_exits_64_with_a_message_naming_the_key_and_range() {
         (vec!["--snr-db", "loud"], vec!["--snr-db", "inf"]),
         (vec!["--fault", "gear"], vec!["--fault", "housing_pin"]),
         (
+            vec!["--fault", "none", "--fault", "housing_pin"],
+            vec!["--fault none", "no other fault"],
+        ),
+        (
             vec!["--fault", "disc_lobe:discs=9"],
             vec!["discs=9", "1 to 3"],
         ),
@@ -257,4 +261,41 @@ fn help_lists_the_flags() {
     ] {
         assert!(h.contains(f), "{f}");
     }
+}
+
+/// `--fault none` is a healthy drive, as `demo --fault none`, also over a scenario's
+/// faults: the same bytes as no fault at all.
+#[test]
+fn fault_none_is_the_healthy_drive() {
+    let dir = tempfile::tempdir().unwrap();
+    let p = |n: &str| dir.path().join(n).to_str().unwrap().to_owned();
+    let scenario = p("faulty.toml");
+    std::fs::write(
+        &scenario,
+        "[[faults]]\nkind = \"housing_pin\"\nseverity = 5.0\n",
+    )
+    .unwrap();
+    let sim = |out: &str, extra: &[&str]| {
+        let mut a = vec![
+            "simulate",
+            "--seconds",
+            "2",
+            "--seed",
+            "7",
+            "--snr-db",
+            "20",
+        ];
+        a.extend_from_slice(extra);
+        a.extend(["--out", out, "--quiet"]);
+        let o = run(&a);
+        assert_eq!(o.status.code(), Some(0), "{extra:?}: {}", stderr(&o));
+        std::fs::read(out).unwrap()
+    };
+    let healthy = sim(&p("h.csv"), &[]);
+    assert_eq!(sim(&p("n.csv"), &["--fault", "none"]), healthy);
+    assert_eq!(
+        sim(&p("s.csv"), &["--scenario", &scenario, "--fault", "none"]),
+        healthy
+    );
+    assert_ne!(sim(&p("f.csv"), &["--scenario", &scenario]), healthy);
 }

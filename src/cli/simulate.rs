@@ -72,7 +72,8 @@ pub struct Args {
     /// A fault, repeatable: KIND[:discs=N][:severity=X][:onset=S][:pin=N|:lobe=N|:roller=N],
     /// KIND one of housing_pin, disc_lobe, output_roller. Severity 1 = the largest
     /// contact force. pin/lobe/roller: which part is damaged (1-based; at input angle 0
-    /// disc 1's eccentricity points at pin 1, docs/localisation.md); default 1.
+    /// disc 1's eccentricity points at pin 1, docs/localisation.md); default 1. `none`
+    /// (alone): a healthy drive, also over a scenario's faults (as `demo --fault none`).
     #[arg(long, value_name = "SPEC")]
     fault: Vec<String>,
     /// Natural frequency f_n of the SDOF kernel [Hz].
@@ -404,7 +405,17 @@ fn resolve(args: &Args) -> Result<Resolved, CliError> {
     if let Some(e) = args.engine {
         cfg.engine = e;
     }
-    for spec in &args.fault {
+    if args.fault.iter().any(|f| f == "none") {
+        if args.fault.len() > 1 {
+            return Err(CliError::usage(format!(
+                "--fault none: a healthy drive has no other fault (given: {}); drop `none` or \
+                 the others",
+                args.fault.join(", ")
+            )));
+        }
+        cfg.faults.clear();
+    }
+    for spec in args.fault.iter().filter(|f| *f != "none") {
         cfg.faults.push(parse_fault(spec, &drive)?);
     }
     cfg.validate(&drive).map_err(|e| {
