@@ -476,8 +476,10 @@ pub(crate) struct Feed {
     pub(crate) recording: Recording,
     pub(crate) tacho_ppr: Option<u32>,
     pub(crate) torque_stream: bool,
-    /// The shaft angle fed [rad] (also for a tacho record: from its pulses).
-    pub(crate) angle: Vec<f64>,
+    /// The shaft angle fed [rad] for a tacho record (from its pulses); empty where the
+    /// recording fed carries it as `angle_rad` (one copy, not two): read it with
+    /// [`Feed::angle`].
+    angle: Vec<f64>,
     /// The recording's sample that `angle[0]` belongs to (the first tacho pulse, …).
     pub(crate) first: usize,
     /// Samples fed, and the speed profile of the angle (from the tacho's pulses for a
@@ -487,6 +489,13 @@ pub(crate) struct Feed {
     pub(crate) source: &'static str,
     /// The tacholess estimate the angle came from (with `--tacholess`).
     pub(crate) tacholess: Option<(TacholessSettings, TacholessEstimate)>,
+}
+
+impl Feed {
+    /// The shaft angle fed [rad].
+    pub(crate) fn angle(&self) -> &[f64] {
+        self.recording.angle_rad.as_deref().unwrap_or(&self.angle)
+    }
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -563,7 +572,7 @@ pub(crate) fn prepare(
             name: accel.name.clone(),
             values: cut(&accel.values),
         }],
-        angle_rad: is_encoder.then(|| angle.clone()),
+        angle_rad: None,
         tacho_v: if use_tacho {
             rec.tacho_v.as_deref().map(cut)
         } else {
@@ -574,6 +583,13 @@ pub(crate) fn prepare(
         } else {
             None
         },
+    };
+    let mut recording = recording;
+    let angle = if is_encoder {
+        recording.angle_rad = Some(angle);
+        Vec::new()
+    } else {
+        angle
     };
     Ok(Feed {
         recording,
@@ -1114,7 +1130,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
         Some(record_averages(
             &machine.drive,
             &accel.values[feed.first..],
-            &feed.angle,
+            feed.angle(),
             fs,
             &loc_settings,
         )?)
@@ -1127,7 +1143,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let speed_series = args
         .speed_png
         .as_ref()
-        .map(|_| speed_against_time(&feed.angle, fs, feed.recording.start_s));
+        .map(|_| speed_against_time(feed.angle(), fs, feed.recording.start_s));
     // Order tracks and the frequency × speed map read the vibration against the angle fed.
     let track = match &args.track {
         Some(list) => {
@@ -1145,7 +1161,13 @@ pub fn run(args: Args) -> Result<(), CliError> {
         }
         None => None,
     };
-    let angle = std::mem::take(&mut feed.angle);
+    // The side thread reads the angle while the pipeline owns the recording: a copy, made
+    // only for the outputs that need it.
+    let angle = if track.is_some() || args.rpm_map.is_some() {
+        feed.angle().to_vec()
+    } else {
+        Vec::new()
+    };
     let first = feed.first;
     let aligned = &accel.values[first..(first + angle.len()).min(accel.values.len())];
     let angle = &angle[..aligned.len()];
@@ -1875,8 +1897,8 @@ fn read_reference(
     Ok(Reference {
         fs: rec.sample_rate_hz,
         min_speed_hz: min.max(mean / 8.0),
+        angle: feed.angle().to_vec(),
         accel: feed.recording.accel[0].values.clone(),
-        angle: feed.angle,
     })
 }
 

@@ -232,7 +232,8 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let mut fits = Vec::new();
     for p in &prepared {
         let torque = p.torque.unwrap_or(NOMINAL_TORQUE_NM);
-        let (x, events) = healthy_skeleton(&machine.drive, &p.feed.angle, Torque::Constant(torque));
+        let (x, events) =
+            healthy_skeleton(&machine.drive, p.feed.angle(), Torque::Constant(torque));
         let vibration = &p.feed.recording.accel[0].values;
         let n = vibration.len().min(x.len());
         let mut identifier = Identifier::new(n, fs)

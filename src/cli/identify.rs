@@ -140,7 +140,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
     )?;
     let (first, usable, angle_source) = (feed.first, feed.samples, feed.source);
     let vibration = &feed.recording.accel[0].values[..usable];
-    let angle = &feed.angle[..usable];
+    let angle = &feed.angle()[..usable];
     let (torque, torque_label) = match (args.torque, rec.torque_nm.as_deref()) {
         (Some(t), _) => (Torque::Constant(t), format!("{t} N·m (--torque)")),
         (None, Some(col)) => {
