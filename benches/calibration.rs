@@ -1,7 +1,8 @@
 //! Time to calibrate one operating-point bin: the healthy model (Table 2 drive,
 //! f_s = 20 kHz, 4 Hz, 10 N·m, noise-free) streamed through the shared dsp chain
 //! at the daemon's default analysis (K = 512, R = 64, overlap 0.5, Hann, ±2 bins),
-//! two blocks averaged after a 3-time-constant warm-up.
+//! two blocks averaged after a 3-time-constant warm-up; and the same bin for a block
+//! whose speed swings ±20 % every 8 s, the model along that block's speed trace.
 //!
 //! And the statistics of `cyclomon calibrate` (and of the daemon's commissioning, which
 //! calls the same builder): `calibration_file::build` on 3 runs × 2000 healthy blocks of
@@ -18,13 +19,16 @@ use cyclomon::dsp::analysis::ChainSettings;
 use cyclomon::dsp::spectrum::Averaging;
 use cyclomon::dsp::tracker::TrackerSettings;
 use cyclomon::dsp::window::WindowKind;
+use cyclomon::model::profile::MotionProfile;
 use cyclomon::model::simulator::SimConfig;
 use cyclomon::monitor::calibration_file::{
     self, AnalysisInfo, BuildInput, HealthyBlock, ModelInfo, SourceInfo, TorqueCoverage,
 };
 use cyclomon::monitor::{
-    BaselineSource, BinSpec, Factor, ModelBaseline, OperatingPoint, ThresholdFactors,
+    BaselineSource, BinSpec, Factor, ModelBaseline, ModelRun, OperatingPoint, SpeedTrace,
+    ThresholdFactors,
 };
+use std::sync::Arc;
 
 fn bench(c: &mut Criterion) {
     let drive = DriveGeometry::fca25g29();
@@ -48,6 +52,32 @@ fn bench(c: &mut Criterion) {
     let p = OperatingPoint::new(4.0, 10.0);
     c.bench_function("model_baseline_one_bin_4hz_k512_r64", |b| {
         b.iter(|| black_box(src.baseline(black_box(&p)).map(|v| v.len())))
+    });
+    // The same bin for a block whose speed swings ±20 % every 8 s: the model along the
+    // block's trace (one knot per revolution, 64 revolutions), played back and forth.
+    let sine = MotionProfile::Sine {
+        mean_hz: 4.0,
+        amplitude_hz: 0.8,
+        frequency_hz: 1.0 / 8.0,
+    };
+    let mut knots = Vec::new();
+    let (mut t, mut turns) = (0.0, 0.0);
+    while turns < 64.0 {
+        knots.push((t, sine.speed_hz(t)));
+        // Next revolution at the local speed (the bench needs a realistic trace, not an
+        // exact one).
+        let dt = 1.0 / sine.speed_hz(t);
+        t += dt;
+        turns += 1.0;
+    }
+    let run = ModelRun {
+        speed_hz: 4.0,
+        torque_nm: 10.0,
+        swing_percent: 20,
+        trace: Some(Arc::new(SpeedTrace::new(knots).expect("trace"))),
+    };
+    c.bench_function("model_baseline_one_bin_4hz_swing20_k512_r64", |b| {
+        b.iter(|| black_box(src.baseline_along(black_box(&run)).map(|v| v.len())))
     });
     let input = statistics_input();
     let model = |_: &OperatingPoint| Ok(vec![1e-3; 9]);

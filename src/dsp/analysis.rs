@@ -16,7 +16,7 @@ use super::DspError;
 use super::envelope::{EnvelopeAnalyzer, EnvelopeBand};
 use super::indicators::{IndicatorBank, IndicatorValue};
 use super::spectrum::{Averaging, OrderSpectrumAnalyzer, SpectrumAverager};
-use super::tracker::{OrderTracker, RevBlock, SpeedStats, TrackerSettings};
+use super::tracker::{OrderTracker, RevBlock, RevMotion, SpeedStats, TrackerSettings};
 use super::window::WindowKind;
 use crate::drive::orders::{CharacteristicOrder, IndicatorKind};
 
@@ -90,6 +90,8 @@ pub struct BlockReport {
     pub envelope_rms: Vec<f64>,
     /// This block's own envelope spectrum (empty unless asked for, as `block_rms`).
     pub block_envelope: Vec<f64>,
+    /// The block's revolutions one by one: its speed trace ([`RevMotion`]).
+    pub revs: Vec<RevMotion>,
 }
 
 /// Half-width [bins] of the neighbourhood the noise floor is read over: ± half an
@@ -209,6 +211,7 @@ impl OrderAnalysis {
                 noise_floor,
                 envelope_rms,
                 block_envelope,
+                revs: b.revs.clone(),
             });
         });
     }

@@ -158,6 +158,20 @@ pub struct SpeedStats {
     pub reversals: u32,
 }
 
+/// How the shaft made one revolution of a block (the block's speed trace, one entry per
+/// revolution: what the model baseline follows, docs/calibration.md).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct RevMotion {
+    /// When the shaft passed the revolution's first angle [s, the tracker's clock].
+    pub start_time_s: f64,
+    /// Time the shaft moved during the revolution [s].
+    pub moving_s: f64,
+    /// Time at standstill within the revolution [s] (see [`STANDSTILL_HZ`]).
+    pub standstill_s: f64,
+    /// +1 forward, −1 backward: the direction of most of the revolution's samples.
+    pub direction: i8,
+}
+
 /// R whole revolutions of acceleration sampled at K points per revolution.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RevBlock {
@@ -174,6 +188,8 @@ pub struct RevBlock {
     pub end_time_s: f64,
     /// Speed from the durations of the block's revolutions.
     pub speed: SpeedStats,
+    /// The block's R revolutions one by one (its speed trace).
+    pub revs: Vec<RevMotion>,
 }
 
 #[derive(Debug, Clone)]
@@ -195,6 +211,7 @@ struct BlockAssembler {
     still_after_s: f64,
     run: Option<(i64, i64)>, // (first rev of the run, next expected angle index)
     pool: Vec<Vec<f64>>,
+    rev_pool: Vec<Vec<RevMotion>>,
     emitted: u64,
 }
 
@@ -268,9 +285,20 @@ impl BlockAssembler {
         let mut min_dt = f64::INFINITY;
         let mut max_dt = 0.0f64;
         let (mut moving, mut still, mut signed, mut flips) = (0.0, 0.0, 0i64, 0u32);
+        let mut revs = self
+            .rev_pool
+            .pop()
+            .unwrap_or_else(|| Vec::with_capacity(self.r));
+        revs.clear();
         for q in first..end_rev {
             let s = slot(q);
             let dt = self.rev_moving[s];
+            revs.push(RevMotion {
+                start_time_s: self.rev_times[s],
+                moving_s: dt,
+                standstill_s: self.rev_still[s],
+                direction: if self.rev_signed[s] < 0 { -1 } else { 1 },
+            });
             min_dt = min_dt.min(dt);
             max_dt = max_dt.max(dt);
             moving += dt;
@@ -293,6 +321,7 @@ impl BlockAssembler {
                 standstill_s: still,
                 reversals: flips,
             },
+            revs,
         });
         self.emitted += 1;
     }
@@ -339,6 +368,7 @@ impl OrderTracker {
                 still_after_s: 1.0 / (k as f64 * STANDSTILL_HZ),
                 run: None,
                 pool: Vec::new(),
+                rev_pool: Vec::new(),
                 emitted: 0,
             },
             dt: 1.0 / settings.sample_rate_hz,
@@ -365,6 +395,9 @@ impl OrderTracker {
         for b in blocks {
             if b.samples.capacity() >= self.blocks.k * self.blocks.r && self.blocks.pool.len() < 8 {
                 self.blocks.pool.push(b.samples);
+            }
+            if b.revs.capacity() >= self.blocks.r && self.blocks.rev_pool.len() < 8 {
+                self.blocks.rev_pool.push(b.revs);
             }
         }
     }

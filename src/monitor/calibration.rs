@@ -41,6 +41,7 @@ use std::sync::Arc;
 use super::calibration_file::CalibrationFile;
 
 use super::error::{CalibrationError, SettingsError};
+use super::motion::ModelRun;
 use super::operating_point::{BinKey, BinSpec, OperatingPoint};
 use super::threshold::{ThresholdFactors, ThresholdSet, Thresholds};
 
@@ -52,6 +53,12 @@ pub trait BaselineSource {
     /// `(indicator name, healthy RMS amplitude)` for every indicator, at `bin_centre`.
     fn baseline(&self, bin_centre: &OperatingPoint)
     -> Result<Vec<(String, f64)>, CalibrationError>;
+
+    /// The same for a model that runs as `run` says (a block's measured speed, or its
+    /// speed trace: [`ModelRun`]). By default: constant speed at `run`'s point.
+    fn baseline_along(&self, run: &ModelRun) -> Result<Vec<(String, f64)>, CalibrationError> {
+        self.baseline(&run.point())
+    }
 }
 
 /// The drive part of a calibration id: the drive's name in lower case, keeping
@@ -137,8 +144,13 @@ pub struct Calibration {
     /// Stable id, cited in every alarm: `fca25g29-s4.0-t10.0-v1`.
     pub id: String,
     pub bin: BinKey,
-    /// Where the model was run.
+    /// The bin's centre.
     pub centre: OperatingPoint,
+    /// Where the model was run: its (mean) speed [Hz] — the triggering block's measured
+    /// speed, or the bin centre's when no block said — and whether it followed that
+    /// block's speed trace (a varying bin, `bin.swing_percent` > 0).
+    pub model_speed_hz: f64,
+    pub model_traced: bool,
     /// The model's healthy amplitudes (after the floor), in model units.
     pub model_baselines: Vec<(String, f64)>,
     /// The baselines the thresholds are made from: `scale × model_baselines`.
@@ -275,7 +287,10 @@ impl CacheConfig {
 pub struct CalibrationJob {
     pub id: String,
     pub bin: BinKey,
+    /// The bin's centre.
     pub centre: OperatingPoint,
+    /// How the model runs: the triggering block's speed or trace at the bin's torque.
+    pub model: ModelRun,
     version: u32,
 }
 
@@ -284,7 +299,7 @@ impl CalibrationJob {
     pub fn run(&self, source: &dyn BaselineSource) -> CalibrationOutcome {
         CalibrationOutcome {
             job: self.clone(),
-            result: source.baseline(&self.centre),
+            result: source.baseline_along(&self.model),
         }
     }
 }
@@ -369,7 +384,14 @@ impl CalibrationCache {
 
     /// Answers at once; the first request for a bin returns the job to run (with a
     /// calibration file: the file's calibration, or why the file does not cover the bin).
+    /// The model runs at the bin centre, at constant speed.
     pub fn request(&mut self, bin: BinKey) -> Lookup<'_> {
+        self.request_with(bin, None)
+    }
+
+    /// [`Self::request`] with the model of a new bin's job: `model` (the triggering
+    /// block's speed or trace, [`ModelRun::for_block`]), or the bin centre when `None`.
+    pub fn request_with(&mut self, bin: BinKey, model: Option<ModelRun>) -> Lookup<'_> {
         if let Some(file) = &self.cfg.file
             && !self.entries.contains_key(&bin)
         {
@@ -385,10 +407,12 @@ impl CalibrationCache {
         }
         if let std::collections::hash_map::Entry::Vacant(slot) = self.entries.entry(bin) {
             slot.insert(Entry::Pending);
+            let centre = self.cfg.bins.centre(&bin);
             return Lookup::Start(CalibrationJob {
                 id: self.id_of(&bin),
                 bin,
-                centre: self.cfg.bins.centre(&bin),
+                centre,
+                model: model.unwrap_or_else(|| ModelRun::steady(centre)),
                 version: self.version,
             });
         }
@@ -397,6 +421,11 @@ impl CalibrationCache {
             Some(Entry::Failed(e)) => Lookup::Failed(e),
             _ => Lookup::Pending,
         }
+    }
+
+    /// Whether the bin has an entry (pending, found or failed).
+    pub fn knows(&self, bin: &BinKey) -> bool {
+        self.entries.contains_key(bin)
     }
 
     /// The calibration of a bin, if there is one (ready or learning).
@@ -507,6 +536,8 @@ impl CalibrationCache {
             id,
             bin: job.bin,
             centre: job.centre,
+            model_speed_hz: job.model.speed_hz,
+            model_traced: job.model.trace.is_some(),
             model_baselines: model,
             baselines: Vec::new(),
             scale,
@@ -715,6 +746,75 @@ mod tests {
         let hp = cal.baseline("housing_pin").unwrap();
         assert!((hp - 1e-3 * 0.32).abs() < 1e-15, "{hp}");
         assert_eq!(src.calls.load(Ordering::SeqCst), 1);
+    }
+
+    /// A job runs the model the block asked for (its speed, its trace) and the id and the
+    /// calibration say which variation it serves; without a block, the bin centre.
+    #[test]
+    fn a_job_runs_the_model_of_the_block_that_opened_the_bin() {
+        use crate::monitor::motion::{ModelRun, SpeedTrace};
+        /// Remembers the speed and whether a trace came.
+        struct Seen(std::sync::Mutex<Vec<(f64, bool)>>);
+        impl BaselineSource for Seen {
+            fn baseline(&self, _: &OperatingPoint) -> Result<Vec<(String, f64)>, CalibrationError> {
+                unreachable!("the cache asks for the model run")
+            }
+            fn baseline_along(
+                &self,
+                run: &ModelRun,
+            ) -> Result<Vec<(String, f64)>, CalibrationError> {
+                self.0
+                    .lock()
+                    .unwrap()
+                    .push((run.speed_hz, run.trace.is_some()));
+                Ok(vec![
+                    ("rotation_1".into(), 0.1),
+                    ("mesh_1".into(), 0.2),
+                    ("housing_pin".into(), 0.0),
+                ])
+            }
+        }
+        let src = Seen(std::sync::Mutex::new(Vec::new()));
+        let mut c = cache(ScaleMode::ModelUnits);
+        let steady = bin(&c, 4.05, 20.0);
+        let Lookup::Start(j) = c.request_with(
+            steady,
+            Some(ModelRun::steady(OperatingPoint::new(4.05, 20.0))),
+        ) else {
+            panic!()
+        };
+        assert_eq!(j.id, "fca25g29-s4.0-t20.0-v1");
+        c.complete(j.run(&src)).unwrap();
+        let cal = c.get(&steady).unwrap();
+        assert_eq!((cal.model_speed_hz, cal.model_traced), (4.05, false));
+        assert_eq!(cal.centre, OperatingPoint::new(4.0, 20.0));
+        let swinging = BinKey {
+            swing_percent: 20,
+            ..steady
+        };
+        let trace = SpeedTrace::new(vec![(0.0, 3.2), (4.0, 4.8), (8.0, 3.2)]).unwrap();
+        let run = ModelRun {
+            speed_hz: 4.0,
+            torque_nm: 20.0,
+            swing_percent: 20,
+            trace: Some(Arc::new(trace)),
+        };
+        let Lookup::Start(j) = c.request_with(swinging, Some(run)) else {
+            panic!("a swinging bin is a bin of its own")
+        };
+        assert_eq!(j.id, "fca25g29-s4.0-t20.0-w20-v1");
+        c.complete(j.run(&src)).unwrap();
+        assert!(c.get(&swinging).unwrap().model_traced);
+        // No block: the bin centre, steady.
+        let other = bin(&c, 6.0, 20.0);
+        let Lookup::Start(j) = c.request(other) else {
+            panic!()
+        };
+        c.complete(j.run(&src)).unwrap();
+        assert_eq!(
+            *src.0.lock().unwrap(),
+            vec![(4.05, false), (4.0, true), (6.0, false)]
+        );
     }
 
     #[test]

@@ -428,6 +428,8 @@ impl CalibrationFile {
             id: format!("{}-{}", self.id, b.label),
             bin: *key,
             centre: OperatingPoint::new(b.speed_hz, b.torque_nm),
+            model_speed_hz: b.speed_hz,
+            model_traced: false,
             model_baselines: b
                 .indicator
                 .iter()

@@ -31,6 +31,7 @@ use super::calibration::{
 use super::diagnosis::Diagnosis;
 use super::error::{CalibrationError, SettingsError};
 use super::level::Level;
+use super::motion::{BlockMotion, ModelRun};
 use super::operating_point::{BinKey, BinTracker};
 use crate::drive::orders::CharacteristicOrder;
 
@@ -69,10 +70,25 @@ impl MachineMonitor {
     }
 
     /// Judges one block, appends its transitions to `out`, and returns a calibration
-    /// job to run when the block entered a bin never seen before.
+    /// job to run when the block entered a bin never seen before (its model at the bin
+    /// centre, steady: see [`Self::process_block_with_motion`]).
     pub fn process_block(
         &mut self,
         block: &BlockInput<'_>,
+        out: &mut Vec<Transition>,
+    ) -> Option<CalibrationJob> {
+        self.process_block_with_motion(block, None, out)
+    }
+
+    /// [`Self::process_block`] for a block whose shaft moved as `motion` says: its
+    /// speed spread picks the bin's swing class, and a new bin's job runs the model at
+    /// the block's measured speed (steady) or along its speed trace (varying), at the
+    /// bin's torque ([`ModelRun::for_block`]). With a calibration file the bins are
+    /// the file's (speed × torque, no swing class).
+    pub fn process_block_with_motion(
+        &mut self,
+        block: &BlockInput<'_>,
+        motion: Option<&BlockMotion<'_>>,
         out: &mut Vec<Transition>,
     ) -> Option<CalibrationJob> {
         // No calibration for a point that cannot be judged: a stopped drive must not
@@ -87,8 +103,15 @@ impl MachineMonitor {
         let judgeable = block.quality.is_good()
             && point.is_finite()
             && w.contains(point.speed_hz, w.hysteresis_hz);
+        // Calibration files bin by speed and torque alone.
+        let spread = match motion {
+            Some(m) if self.cache.config().file.is_none() => m.spread,
+            _ => 0.0,
+        };
         let key = if judgeable {
-            self.tracker.update(&point).map(|u| u.key)
+            self.tracker
+                .update_with_swing(&point, spread)
+                .map(|u| u.key)
         } else {
             None
         };
@@ -100,7 +123,12 @@ impl MachineMonitor {
             self.alarms.process_block(block, None, out);
             return None;
         }
-        let (job, learning) = match self.cache.request(key) {
+        // The model of a new bin only (a trace is built once, not every block).
+        let model = motion.filter(|_| !self.cache.knows(&key)).map(|m| {
+            let torque = self.cache.bins().centre(&key).torque_nm;
+            ModelRun::for_block(m, key.swing_percent, torque)
+        });
+        let (job, learning) = match self.cache.request_with(key, model) {
             Lookup::Start(job) => {
                 self.alarms.process_block(block, None, out);
                 (Some(job), false)

@@ -14,7 +14,7 @@
 //! |---|---|
 //! | [`level`] | `Level::{Ok, Alert, Danger, NotOk, Inactive}`, urgency ordering, metric values |
 //! | [`threshold`] | factors (ratio or amplitude dB), validated `danger > alert > 1`, `Thresholds` per indicator |
-//! | [`operating_point`] | speed × torque bins centred on band multiples, reversal apart, a tracker with hysteresis |
+//! | [`operating_point`] | speed × torque (× swing class) bins centred on band multiples, reversal apart, a tracker with hysteresis |
 //! | [`calibration`] | the per-bin cache of model baselines; jobs run off the ingestion path; learned scale |
 //! | [`calibration_file`] | limits per bin from healthy recordings (`cyclomon calibrate`), the file format |
 //! | [`learning`] | commissioning in the daemon: healthy blocks per bin, progress, when it is done |
@@ -24,7 +24,8 @@
 //! | [`diagnosis`] | worst level and suspects, naming every family on a shared order |
 //! | [`localise`] | which pin, lobe or roller: a synchronous-average residual's impact angles matched to each part's events |
 //! | [`efficiency`] | the running efficiency per block from the torques, against the model's η (the `efficiency` indicator) |
-//! | [`model_baseline`] | the healthy model at a bin centre, analysed by the shared dsp chain |
+//! | [`model_baseline`] | the healthy model at a block's speed or along its speed trace, analysed by the shared dsp chain |
+//! | [`motion`] | a block's speed spread and trace, the swing classes of the bins, where a calibration's model runs |
 //! | [`machine`] | the three wired together per machine, as the daemon and `analyze` use them |
 //!
 //! Conventions: indicator values and thresholds are RMS amplitudes (a sinusoid of
@@ -50,6 +51,7 @@ pub mod level;
 pub mod localise;
 pub mod machine;
 pub mod model_baseline;
+pub mod motion;
 pub mod operating_point;
 pub mod quality;
 pub mod threshold;
@@ -67,6 +69,7 @@ pub use error::{CalibrationError, SettingsError};
 pub use level::Level;
 pub use machine::MachineMonitor;
 pub use model_baseline::ModelBaseline;
+pub use motion::{BlockMotion, ModelRun, SpeedTrace, SwingSpec};
 pub use operating_point::{BinKey, BinSpec, BinTracker, OperatingPoint};
 pub use quality::{NotOkReason, QualityConfig, QualityVerdict};
 pub use threshold::{Factor, FactorRepr, ThresholdFactors, ThresholdSet, Thresholds};

@@ -62,6 +62,15 @@ pub struct BinKey {
     pub speed_index: u32,
     /// Torque index: centre `torque = torque_index × torque_band_nm`.
     pub torque_index: i32,
+    /// The swing class [%] of the blocks the bin serves ([`super::motion::SwingSpec`]):
+    /// 0 for steady blocks (and always for calibration files, which bin by speed and
+    /// torque alone). Left out of files when 0, so keys written before still read.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub swing_percent: u32,
+}
+
+fn is_zero(v: &u32) -> bool {
+    *v == 0
 }
 
 /// How operating points are binned: band widths and the hysteresis.
@@ -153,6 +162,7 @@ impl BinSpec {
             reverse: p.speed_hz < 0.0,
             speed_index: m as u32,
             torque_index: n as i32,
+            swing_percent: 0,
         })
     }
 
@@ -191,7 +201,8 @@ impl BinSpec {
             && p.torque_nm <= t_hi + mt
     }
 
-    /// A short label of a bin's centre, e.g. `s4.0-t9.0` (reverse: `s-4.0-t9.0`).
+    /// A short label of a bin's centre, e.g. `s4.0-t9.0` (reverse: `s-4.0-t9.0`), with the
+    /// swing class of a varying bin: `s4.0-t9.0-w20`.
     pub fn label(&self, key: &BinKey) -> String {
         let c = self.centre(key);
         let s = if key.reverse && key.speed_index == 0 {
@@ -199,7 +210,12 @@ impl BinSpec {
         } else {
             short(c.speed_hz)
         };
-        format!("s{s}-t{}", short(c.torque_nm))
+        let w = if key.swing_percent > 0 {
+            format!("-w{}", key.swing_percent)
+        } else {
+            String::new()
+        };
+        format!("s{s}-t{}{w}", short(c.torque_nm))
     }
 }
 
@@ -215,7 +231,11 @@ fn short(x: f64) -> String {
 impl fmt::Display for BinKey {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         let dir = if self.reverse { "rev" } else { "fwd" };
-        write!(f, "{dir}/s{}/t{}", self.speed_index, self.torque_index)
+        write!(f, "{dir}/s{}/t{}", self.speed_index, self.torque_index)?;
+        if self.swing_percent > 0 {
+            write!(f, "/w{}", self.swing_percent)?;
+        }
+        Ok(())
     }
 }
 
@@ -260,16 +280,28 @@ impl BinTracker {
 
     /// Moves to the point's bin unless the current bin still holds it (with the
     /// hysteresis). `None` for a non-finite point; the current bin is kept then.
+    /// The swing class is 0 (steady).
     pub fn update(&mut self, p: &OperatingPoint) -> Option<BinUpdate> {
-        if let Some(cur) = self.current {
-            if self.spec.holds(&cur, p) {
-                return Some(BinUpdate {
-                    key: cur,
-                    changed: false,
-                });
+        self.update_with_swing(p, 0.0)
+    }
+
+    /// [`Self::update`] for a block whose relative speed spread is `spread`
+    /// ([`super::motion::BlockMotion::spread`]): the speed and torque move with their
+    /// hysteresis, the swing class with its own ([`super::motion::SwingSpec`]). A spread
+    /// that is not finite keeps the current class (0 for the first block).
+    pub fn update_with_swing(&mut self, p: &OperatingPoint, spread: f64) -> Option<BinUpdate> {
+        use super::motion::SwingSpec;
+        let swing = match self.current {
+            Some(cur) if !spread.is_finite() || SwingSpec::holds(cur.swing_percent, spread) => {
+                cur.swing_percent
             }
-        }
-        let key = self.spec.bin_of(p)?;
+            _ => SwingSpec::class_of(spread).unwrap_or(0),
+        };
+        let mut key = match self.current {
+            Some(cur) if self.spec.holds(&cur, p) => cur,
+            _ => self.spec.bin_of(p)?,
+        };
+        key.swing_percent = swing;
         let changed = self.current != Some(key);
         self.current = Some(key);
         Some(BinUpdate { key, changed })
@@ -299,7 +331,8 @@ mod tests {
             BinKey {
                 reverse: false,
                 speed_index: 8,
-                torque_index: 1
+                torque_index: 1,
+                swing_percent: 0
             }
         );
         assert_eq!(s.centre(&k), op(4.0, 10.0));
@@ -412,12 +445,58 @@ mod tests {
             BinKey {
                 reverse: true,
                 speed_index: 4,
-                torque_index: 3
+                torque_index: 3,
+                swing_percent: 0
             }
         );
         // A NaN point changes nothing.
         assert!(t.update(&op(f64::NAN, 0.0)).is_none());
         assert_eq!(t.current(), Some(far.key));
+    }
+
+    /// A swinging block's bin is its own (`-w20`), its speed bin kept with the speed's
+    /// hysteresis; the class moves only beyond its own hysteresis.
+    #[test]
+    fn the_swing_class_is_part_of_the_bin() {
+        let s = spec();
+        let mut t = BinTracker::new(s);
+        let steady = t.update_with_swing(&op(4.0, 20.0), 0.001).unwrap().key;
+        assert_eq!(steady.swing_percent, 0);
+        assert_eq!(s.label(&steady), "s4.0-t20.0");
+        // 4.29 Hz is held by the 4.0 Hz bin; a spread of 20 % is a new bin.
+        let u = t.update_with_swing(&op(4.29, 20.0), 0.2).unwrap();
+        assert!(u.changed);
+        assert_eq!(u.key.speed_index, 8);
+        assert_eq!(u.key.swing_percent, 20);
+        assert_eq!(s.label(&u.key), "s4.0-t20.0-w20");
+        assert_eq!(u.key.to_string(), "fwd/s8/t2/w20");
+        // 17 % and 23 % stay in class 20; 16 % moves to 15.
+        for w in [0.17, 0.23, 0.21] {
+            assert!(!t.update_with_swing(&op(4.0, 20.0), w).unwrap().changed);
+        }
+        assert_eq!(
+            t.update_with_swing(&op(4.0, 20.0), 0.16)
+                .unwrap()
+                .key
+                .swing_percent,
+            15
+        );
+        // A spread that cannot be measured keeps the class.
+        assert_eq!(
+            t.update_with_swing(&op(4.0, 20.0), f64::NAN)
+                .unwrap()
+                .key
+                .swing_percent,
+            15
+        );
+        // Keys written before the swing class read as steady ones.
+        let old: BinKey =
+            serde_json::from_str(r#"{"reverse":false,"speed_index":8,"torque_index":2}"#).unwrap();
+        assert_eq!(old, steady);
+        assert_eq!(
+            serde_json::to_string(&steady).unwrap(),
+            r#"{"reverse":false,"speed_index":8,"torque_index":2}"#
+        );
     }
 
     #[test]

@@ -36,7 +36,9 @@
 //!   stopped and the machine is `inactive`. No angle for `no_data_timeout` while the
 //!   accelerometer streams is `encoder_missing`; no data at all is `no_data`.
 //! * **Thresholds** come from the model calibration of the block's operating-point bin
-//!   ([`MachineMonitor`], [`crate::monitor::ModelBaseline`]); each limit stands on the
+//!   (speed × torque × swing class), whose model ran at the measured speed of the block
+//!   that opened the bin, or along its speed trace when it varied
+//!   ([`MachineMonitor`], [`crate::monitor::ModelBaseline`], [`crate::monitor::motion`]); each limit stands on the
 //!   power sum of the model baseline and the channel's own noise floor at that order
 //!   (as `cyclomon analyze` does).
 //!
@@ -64,8 +66,8 @@ use crate::monitor::efficiency::{self, EfficiencyMonitor};
 use crate::monitor::quality::{NotOkReason, QualityVerdict, check_samples};
 use crate::monitor::threshold::Thresholds;
 use crate::monitor::{
-    CalibrationError, Level, MachineMonitor, ModelBaseline, OperatingPoint, SettingsError,
-    Transition,
+    BlockMotion, CalibrationError, Level, MachineMonitor, ModelBaseline, OperatingPoint,
+    SettingsError, Transition,
 };
 
 /// Longest accelerometer backlog kept per channel while waiting for the angle [s].
@@ -1376,7 +1378,11 @@ impl MachinePipeline {
             values: &values,
             noise_floor: &floors,
         };
-        if let Some(job) = self.monitor.process_block(&block, &mut self.transitions)
+        // How the shaft moved: the swing class of the bin, and where a new bin's model runs.
+        let motion = BlockMotion::new(speed_hz, &r.revs);
+        if let Some(job) =
+            self.monitor
+                .process_block_with_motion(&block, Some(&motion), &mut self.transitions)
             && let Some((_, src)) = &self.baseline
         {
             out.jobs.push((job, Arc::clone(src)));

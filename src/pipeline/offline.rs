@@ -11,6 +11,7 @@ use super::settings::TorqueSource;
 use crate::io::recording::Recording;
 use crate::monitor::calibration::{BaselineSource, CalibrationOutcome};
 use crate::monitor::error::CalibrationError;
+use crate::monitor::motion::{ModelRun, round_model_speed};
 use crate::monitor::operating_point::OperatingPoint;
 
 /// Runs `recording` (one accelerometer channel named `channel`; the tacho with
@@ -102,14 +103,14 @@ fn run(
                 if !run_jobs {
                     continue;
                 }
-                let outcome = match ahead.take_if(|a| a.centre == job.centre) {
+                let outcome = match ahead.take_if(|a| a.model == job.model) {
                     Some(a) => {
                         took_ahead = true;
                         CalibrationOutcome {
                             result: a
                                 .result
                                 .recv()
-                                .unwrap_or_else(|_| src.baseline(&job.centre)),
+                                .unwrap_or_else(|_| src.baseline_along(&job.model)),
                             job,
                         }
                     }
@@ -138,10 +139,14 @@ fn run(
 /// The model baseline of the bin that the record's first block will most likely fall in,
 /// computed on another core while this one runs the record through the pipeline (in
 /// `cyclomon analyze` the model costs about as much as the record itself). The baseline
-/// is a pure function of the model settings and the bin centre, so a block is judged
-/// exactly as when the job runs here; a wrong guess costs the other core's time only.
+/// is a pure function of the model settings and the job's model run — for a steady first
+/// block its speed on the 1 mHz grid at the bin's torque, which the record's angle tells
+/// in advance — so a block is judged exactly as when the job runs here; a wrong guess (a
+/// first block that swings asks for the model along its own trace) costs the other
+/// core's time only.
 struct Ahead {
-    centre: OperatingPoint,
+    /// The guessed model: a steady first block at its speed, at its bin's torque.
+    model: ModelRun,
     result: std::sync::mpsc::Receiver<Result<Vec<(String, f64)>, CalibrationError>>,
 }
 
@@ -166,15 +171,20 @@ impl Ahead {
         )?;
         let bins = &settings.cache.bins;
         let centre = bins.centre(&bins.bin_of(&point)?);
+        let model = ModelRun::steady(OperatingPoint::new(
+            round_model_speed(point.speed_hz),
+            centre.torque_nm,
+        ));
         let source = settings.baseline(fs);
         let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        let run = model.clone();
         std::thread::Builder::new()
             .name("baseline-ahead".into())
             .spawn(move || {
-                let _ = tx.send(source.baseline(&centre));
+                let _ = tx.send(source.baseline_along(&run));
             })
             .ok()?;
-        Some(Self { centre, result: rx })
+        Some(Self { model, result: rx })
     }
 }
 

@@ -112,8 +112,10 @@ fn run(
             Ok(_) => tracing::info!(
                 machine,
                 calibration_id = %outcome.job.id,
-                speed_hz = outcome.job.centre.speed_hz,
-                torque_nm = outcome.job.centre.torque_nm,
+                speed_hz = outcome.job.model.speed_hz,
+                torque_nm = outcome.job.model.torque_nm,
+                swing_percent = outcome.job.model.swing_percent,
+                traced = outcome.job.model.trace.is_some(),
                 seconds = t.elapsed().as_secs_f64(),
                 "Model calibration done."
             ),
