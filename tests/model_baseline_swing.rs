@@ -175,3 +175,79 @@ fn at_variable_speed_a_healthy_drive_raises_nothing_and_a_strong_pin_fault_is_de
         // pin comb does not rise over its limit, docs/diagnostic-power.md).
     }
 }
+
+/// The trace is played backwards, then forwards, …: the speed is continuous at every
+/// turn, the body (from the warm-up's end) starts with the trace itself, and the warm-up
+/// ends on the trace's first seconds played backwards.
+#[test]
+fn the_trace_is_played_back_and_forth_with_a_continuous_speed() {
+    use cyclomon::monitor::model_baseline::along_trace;
+    let trace = SpeedTrace::new(vec![(0.0, 3.0), (2.0, 5.0), (5.0, 4.0)]).expect("trace");
+    let p = along_trace(&trace, 7.0, 12.0).expect("profile");
+    let at = |t: f64| p.speed_hz(t);
+    // Body: the trace itself from 7 s, then backwards from 12 s.
+    for (t, want) in [
+        (7.0, 3.0),
+        (8.0, 4.0),
+        (9.0, 5.0),
+        (12.0, 4.0),
+        (15.0, 5.0),
+        (17.0, 3.0),
+    ] {
+        assert!((at(t) - want).abs() < 1e-9, "{t} s: {} Hz", at(t));
+    }
+    // Warm-up: backwards over the last 5 s before the body, forwards before that.
+    for (t, want) in [(5.0, 5.0), (2.0, 4.0), (-1.0, 5.0)] {
+        assert!((at(t) - want).abs() < 1e-9, "{t} s: {} Hz", at(t));
+    }
+    // No jump anywhere: the speed changes at most at the trace's steepest slope.
+    let mut prev = at(0.0);
+    for k in 1..=19_000 {
+        let v = at(k as f64 * 1e-3);
+        assert!(
+            (v - prev).abs() <= 1e-3 + 1e-9,
+            "jump at {} s",
+            k as f64 * 1e-3
+        );
+        prev = v;
+    }
+}
+
+/// A block that reverses and stands still: the model follows it (through zero and back)
+/// and gives finite baselines; a backward block's trace runs mirrored.
+#[test]
+fn a_reversing_trace_with_a_standstill_is_followed() {
+    let ps = power(swing()).pipeline(None).expect("settings");
+    let src = ps.baseline(FS);
+    // 6 s forward at up to 5 Hz, through zero, 2 s back at −2 Hz, a 0.5 s stop, forward again.
+    let pts = vec![
+        (0.0, 4.0),
+        (3.0, 5.0),
+        (6.0, 4.0),
+        (7.0, -2.0),
+        (9.0, -2.0),
+        (9.5, 0.0),
+        (10.0, 0.0),
+        (11.0, 4.0),
+        (14.0, 4.5),
+    ];
+    let run = |speed: f64, pts: Vec<(f64, f64)>| ModelRun {
+        speed_hz: speed,
+        torque_nm: 20.0,
+        swing_percent: 100,
+        trace: Some(Arc::new(SpeedTrace::new(pts).expect("trace"))),
+    };
+    let (_, fwd) = src
+        .analyse_run(&run(3.0, pts.clone()))
+        .expect("reversing trace");
+    assert!(
+        fwd.iter().all(|(_, v)| v.is_finite() && *v >= 0.0),
+        "{fwd:?}"
+    );
+    assert!(value(&fwd, "mesh_1") > 0.0);
+    let mirrored: Vec<(f64, f64)> = pts.iter().map(|&(t, v)| (t, -v)).collect();
+    let (_, back) = src
+        .analyse_run(&run(-3.0, mirrored))
+        .expect("backward block");
+    assert_eq!(back, fwd, "a backward block's model is the forward one's");
+}
