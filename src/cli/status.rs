@@ -320,6 +320,9 @@ fn print_status(text: &mut String, s: &Status) {
     if let Some(c) = &s.commissioning {
         print_commissioning(text, c);
     }
+    if let Some(t) = &s.tacholess {
+        print_tacholess(text, t);
+    }
     if !s.reload_refused.is_empty() {
         let _ = writeln!(
             text,
@@ -401,6 +404,33 @@ fn state_line(st: Option<&cyclomon::service::proto::StateInfo>) -> Option<String
         "; not written yet".to_string()
     };
     Some(format!("state {}: {start}{write}", st.file))
+}
+
+/// A tacholess machine's estimator, one line.
+fn print_tacholess(text: &mut String, t: &cyclomon::service::proto::TacholessStatus) {
+    use std::fmt::Write as _;
+    let state = if t.locked {
+        format!(
+            "locked at {:.4} Hz (± {:.1e} Hz), line SNR {:.1} dB, misfit {:.2} rad",
+            t.speed_hz, t.speed_sd_hz, t.line_snr_db, t.overlap_misfit_rad
+        )
+    } else if t.estimates == 0 {
+        "no window estimated yet".to_string()
+    } else if t.last_error.is_empty() {
+        "waiting for the next window to confirm the angle".to_string()
+    } else {
+        format!("not locked: {}", t.last_error)
+    };
+    let _ = writeln!(
+        text,
+        "  tacholess: order {} near {} Hz ± {:.0} % on {}: {state}; {} windows, {} failed",
+        t.ref_order,
+        t.speed_hint_hz,
+        100.0 * t.speed_tolerance,
+        t.channel,
+        t.estimates,
+        t.failures
+    );
 }
 
 /// The commissioning lines: state, time and blocks, then one line per bin while learning.

@@ -49,7 +49,7 @@ use std::sync::Arc;
 use super::event::{AngleBatch, PulseBatch, SampleBatch, SensorEvent};
 use super::record::{
     AckRecord, AlarmRecord, BlockRecord, IndicatorRecord, IndicatorStatusRecord, ScaleState,
-    StatusRecord,
+    StatusRecord, TacholessStatusRecord,
 };
 use super::settings::{AngleSource, PipelineSettings, TorqueSource};
 use super::tacholess::{TacholessOutput, TacholessStatus, TacholessTracker};
@@ -879,6 +879,18 @@ impl MachinePipeline {
                 Vec::new()
             },
             warnings: self.warnings.clone(),
+            tacholess: match self.settings.machine.angle_source {
+                AngleSource::Tacholess(settings) => Some(TacholessStatusRecord {
+                    settings,
+                    channel: self
+                        .channels
+                        .first()
+                        .map(|c| c.name.clone())
+                        .unwrap_or_default(),
+                    status: self.tacholess_status.clone(),
+                }),
+                _ => None,
+            },
         }
     }
 

@@ -43,7 +43,7 @@ pub use event::{
 pub use machine::{MachinePipeline, Outbox};
 pub use record::{
     AckRecord, AlarmRecord, BlockRecord, IndicatorRecord, IndicatorStatusRecord, ScaleState,
-    StatusRecord,
+    StatusRecord, TacholessStatusRecord,
 };
 pub use settings::{
     AlarmSettings, AnalysisSettings, AngleSource, MachineSettings, PipelineSettings,

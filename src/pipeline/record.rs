@@ -16,6 +16,7 @@ use crate::monitor::calibration::{CalibrationState, ScaleMode};
 use crate::monitor::diagnosis::{Evidence, Finding};
 use crate::monitor::efficiency::EfficiencyEstimate;
 use crate::monitor::{Level, NotOkReason};
+use crate::pipeline::tacholess::TacholessStatus;
 
 /// The scale that amplitudes and limits are in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -209,4 +210,15 @@ pub struct StatusRecord {
     /// outside the spectrum or the sample rate, a calibration file without the family
     /// indicators), one sentence each.
     pub warnings: Vec<String>,
+    /// A tacholess machine's estimator (`None` for an encoder or tacho machine).
+    pub tacholess: Option<TacholessStatusRecord>,
+}
+
+/// A tacholess machine's estimator in its status: the configuration and how it does.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TacholessStatusRecord {
+    pub settings: crate::dsp::tacholess::TacholessSettings,
+    /// The accelerometer channel whose line is tracked.
+    pub channel: String,
+    pub status: TacholessStatus,
 }

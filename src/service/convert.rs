@@ -221,6 +221,21 @@ pub fn status_message(s: &StatusRecord, instance: &str, time_ns: i64) -> proto::
         // Set by the worker, which keeps the commissioning and hears of refused reloads.
         commissioning: None,
         reload_refused: String::new(),
+        tacholess: s.tacholess.as_ref().map(|t| proto::TacholessStatus {
+            speed_hint_hz: t.settings.speed_hint_hz,
+            ref_order: t.settings.ref_order,
+            speed_tolerance: t.settings.tolerance,
+            channel: t.channel.clone(),
+            estimates: t.status.estimates,
+            failures: t.status.failures,
+            locked: t.status.locked,
+            speed_hz: t.status.speed_hz,
+            speed_sd_hz: t.status.speed_sd_hz,
+            angle_sd_rad: t.status.angle_sd_rad,
+            line_snr_db: t.status.line_snr_db,
+            overlap_misfit_rad: t.status.overlap_misfit_rad,
+            last_error: t.status.last_error.clone(),
+        }),
     }
 }
 

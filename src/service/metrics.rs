@@ -59,6 +59,17 @@ pub struct Metrics {
     pub learning_progress: GaugeVec,
     pub learning_blocks: GaugeVec,
     pub learning_completed: IntCounterVec,
+    /// Accelerometer samples dropped while waiting for the angle.
+    pub backlog_dropped: IntCounterVec,
+    /// Tacholess machines' estimators (`angle_source = "tacholess"`).
+    pub tacholess_estimates: IntCounterVec,
+    pub tacholess_failures: IntCounterVec,
+    pub tacholess_locked: GaugeVec,
+    pub tacholess_speed: GaugeVec,
+    pub tacholess_speed_sd: GaugeVec,
+    pub tacholess_angle_sd: GaugeVec,
+    pub tacholess_line_snr: GaugeVec,
+    pub tacholess_misfit: GaugeVec,
 }
 
 /// Building a family failed (a name clash: a programming error, reported, not panicked on).
@@ -289,6 +300,60 @@ impl Metrics {
                 "Commissionings finished: the learned calibration file was written and the machine switched to it.",
                 &["machine"],
             )?,
+            backlog_dropped: counter(
+                r,
+                "cyclomon_backlog_dropped_samples_total",
+                "Accelerometer samples dropped because the angle (encoder, tacho or tacholess estimate) did not cover them within the longest wait.",
+                &["machine"],
+            )?,
+            tacholess_estimates: counter(
+                r,
+                "cyclomon_tacholess_estimates_total",
+                "Windows a tacholess machine's angle estimator ran.",
+                &["machine"],
+            )?,
+            tacholess_failures: counter(
+                r,
+                "cyclomon_tacholess_failures_total",
+                "Estimator windows that gave no angle (no line, a speed outside hint +- tolerance, an angle that does not continue the previous window's).",
+                &["machine"],
+            )?,
+            tacholess_locked: gauge(
+                r,
+                "cyclomon_tacholess_locked",
+                "1 while the last estimator window gave an angle, 0 otherwise.",
+                &["machine"],
+            )?,
+            tacholess_speed: gauge(
+                r,
+                "cyclomon_tacholess_speed_hertz",
+                "Mean input-shaft speed of the last good estimator window [Hz] (NaN before the first).",
+                &["machine"],
+            )?,
+            tacholess_speed_sd: gauge(
+                r,
+                "cyclomon_tacholess_speed_sd_hertz",
+                "One standard deviation of that mean speed [Hz].",
+                &["machine"],
+            )?,
+            tacholess_angle_sd: gauge(
+                r,
+                "cyclomon_tacholess_angle_sd_radians",
+                "One standard deviation of the last good window's shaft angle [rad].",
+                &["machine"],
+            )?,
+            tacholess_line_snr: gauge(
+                r,
+                "cyclomon_tacholess_line_snr_decibels",
+                "Signal-to-noise ratio of the tracked reference line in the last good window [dB].",
+                &["machine"],
+            )?,
+            tacholess_misfit: gauge(
+                r,
+                "cyclomon_tacholess_overlap_misfit_radians",
+                "Phase misfit of the reference line between the last two windows over their overlap [rad RMS]; above 1 a window is refused.",
+                &["machine"],
+            )?,
             registry,
         })
     }
@@ -315,7 +380,60 @@ impl Metrics {
         for outcome in ["ok", "failed"] {
             self.state_writes.with_label_values(&[machine, outcome]);
         }
+        self.backlog_dropped.with_label_values(&[machine]);
         self.set_machine_state(machine, "starting");
+    }
+
+    /// Creates a tacholess machine's estimator series: counters at 0, not locked, the
+    /// estimates NaN until the first good window.
+    pub fn register_tacholess(&self, machine: &str) {
+        self.tacholess_estimates.with_label_values(&[machine]);
+        self.tacholess_failures.with_label_values(&[machine]);
+        self.tacholess_locked.with_label_values(&[machine]).set(0.0);
+        for g in [
+            &self.tacholess_speed,
+            &self.tacholess_speed_sd,
+            &self.tacholess_angle_sd,
+            &self.tacholess_line_snr,
+            &self.tacholess_misfit,
+        ] {
+            g.with_label_values(&[machine]).set(f64::NAN);
+        }
+    }
+
+    /// Sets a tacholess machine's estimator gauges from its status; the counters are
+    /// raised to its totals (they only grow).
+    pub fn set_tacholess(&self, machine: &str, t: &crate::pipeline::tacholess::TacholessStatus) {
+        let raise = |c: &IntCounterVec, total: u64| {
+            let c = c.with_label_values(&[machine]);
+            let now = c.get();
+            if total > now {
+                c.inc_by(total - now);
+            }
+        };
+        raise(&self.tacholess_estimates, t.estimates);
+        raise(&self.tacholess_failures, t.failures);
+        self.tacholess_locked
+            .with_label_values(&[machine])
+            .set(if t.locked { 1.0 } else { 0.0 });
+        for (g, v) in [
+            (&self.tacholess_speed, t.speed_hz),
+            (&self.tacholess_speed_sd, t.speed_sd_hz),
+            (&self.tacholess_angle_sd, t.angle_sd_rad),
+            (&self.tacholess_line_snr, t.line_snr_db),
+            (&self.tacholess_misfit, t.overlap_misfit_rad),
+        ] {
+            g.with_label_values(&[machine]).set(v);
+        }
+    }
+
+    /// Raises `cyclomon_backlog_dropped_samples_total{machine}` to `total`.
+    pub fn set_backlog_dropped(&self, machine: &str, total: u64) {
+        let c = self.backlog_dropped.with_label_values(&[machine]);
+        let now = c.get();
+        if total > now {
+            c.inc_by(total - now);
+        }
     }
 
     /// Sets `cyclomon_machine_state{machine, state}` to 1 for `state`, 0 for the others.
@@ -446,7 +564,38 @@ mod tests {
             .with_label_values(&["drive1", "s4.0-t20.0"])
             .set(3.0);
         m.learning_completed.with_label_values(&["drive1"]);
+        m.register_tacholess("drive1");
+        m.set_backlog_dropped("drive1", 7);
         let text = m.render();
+        assert!(text.contains("cyclomon_tacholess_locked{machine=\"drive1\"} 0"));
+        assert!(text.contains("cyclomon_tacholess_speed_hertz{machine=\"drive1\"} NaN"));
+        m.set_tacholess(
+            "drive1",
+            &crate::pipeline::tacholess::TacholessStatus {
+                estimates: 5,
+                failures: 2,
+                locked: true,
+                speed_hz: 4.0,
+                speed_sd_hz: 1e-4,
+                angle_sd_rad: 0.006,
+                line_snr_db: 6.5,
+                overlap_misfit_rad: 0.05,
+                last_error: String::new(),
+            },
+        );
+        // Counters follow the totals and never go back.
+        m.set_tacholess(
+            "drive1",
+            &crate::pipeline::tacholess::TacholessStatus {
+                estimates: 3,
+                ..Default::default()
+            },
+        );
+        m.set_backlog_dropped("drive1", 5);
+        let after = m.render();
+        assert!(after.contains("cyclomon_tacholess_estimates_total{machine=\"drive1\"} 5"));
+        assert!(after.contains("cyclomon_tacholess_failures_total{machine=\"drive1\"} 2"));
+        assert!(after.contains("cyclomon_backlog_dropped_samples_total{machine=\"drive1\"} 7"));
         for family in [
             "cyclomon_build_info",
             "cyclomon_samples_received_total",
@@ -472,6 +621,15 @@ mod tests {
             "cyclomon_learning_progress_ratio",
             "cyclomon_learning_blocks",
             "cyclomon_learning_completed_total",
+            "cyclomon_backlog_dropped_samples_total",
+            "cyclomon_tacholess_estimates_total",
+            "cyclomon_tacholess_failures_total",
+            "cyclomon_tacholess_locked",
+            "cyclomon_tacholess_speed_hertz",
+            "cyclomon_tacholess_speed_sd_hertz",
+            "cyclomon_tacholess_angle_sd_radians",
+            "cyclomon_tacholess_line_snr_decibels",
+            "cyclomon_tacholess_overlap_misfit_radians",
         ] {
             assert!(
                 text.contains(&format!("# HELP {family} ")),

@@ -352,6 +352,68 @@ pub struct StatusJson {
     /// What the configuration cannot judge, one sentence each (absent from older daemons).
     #[serde(default)]
     pub warnings: Vec<String>,
+    /// A tacholess machine's estimator (absent for encoder and tacho machines, and from
+    /// older daemons).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tacholess: Option<TacholessStatusJson>,
+}
+
+/// The JSON form of a [`TacholessStatus`] (the same keys; `null` for NaN).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TacholessStatusJson {
+    pub speed_hint_hz: f64,
+    pub ref_order: f64,
+    pub speed_tolerance: f64,
+    pub channel: String,
+    pub estimates: u64,
+    pub failures: u64,
+    pub locked: bool,
+    pub speed_hz: Option<f64>,
+    pub speed_sd_hz: Option<f64>,
+    pub angle_sd_rad: Option<f64>,
+    pub line_snr_db: Option<f64>,
+    pub overlap_misfit_rad: Option<f64>,
+    pub last_error: String,
+}
+
+impl From<&TacholessStatus> for TacholessStatusJson {
+    fn from(t: &TacholessStatus) -> Self {
+        Self {
+            speed_hint_hz: t.speed_hint_hz,
+            ref_order: t.ref_order,
+            speed_tolerance: t.speed_tolerance,
+            channel: t.channel.clone(),
+            estimates: t.estimates,
+            failures: t.failures,
+            locked: t.locked,
+            speed_hz: finite(t.speed_hz),
+            speed_sd_hz: finite(t.speed_sd_hz),
+            angle_sd_rad: finite(t.angle_sd_rad),
+            line_snr_db: finite(t.line_snr_db),
+            overlap_misfit_rad: finite(t.overlap_misfit_rad),
+            last_error: t.last_error.clone(),
+        }
+    }
+}
+
+impl From<&TacholessStatusJson> for TacholessStatus {
+    fn from(t: &TacholessStatusJson) -> Self {
+        Self {
+            speed_hint_hz: t.speed_hint_hz,
+            ref_order: t.ref_order,
+            speed_tolerance: t.speed_tolerance,
+            channel: t.channel.clone(),
+            estimates: t.estimates,
+            failures: t.failures,
+            locked: t.locked,
+            speed_hz: t.speed_hz.unwrap_or(f64::NAN),
+            speed_sd_hz: t.speed_sd_hz.unwrap_or(f64::NAN),
+            angle_sd_rad: t.angle_sd_rad.unwrap_or(f64::NAN),
+            line_snr_db: t.line_snr_db.unwrap_or(f64::NAN),
+            overlap_misfit_rad: t.overlap_misfit_rad.unwrap_or(f64::NAN),
+            last_error: t.last_error.clone(),
+        }
+    }
 }
 
 /// The JSON form of a [`Commissioning`] (the same keys; `bins` as `{bin, blocks, need}`).
@@ -581,6 +643,7 @@ impl From<&Status> for StatusJson {
             warnings: s.warnings.clone(),
             commissioning: s.commissioning.as_ref().map(CommissioningJson::from),
             reload_refused: s.reload_refused.clone(),
+            tacholess: s.tacholess.as_ref().map(TacholessStatusJson::from),
         }
     }
 }
@@ -632,6 +695,7 @@ impl TryFrom<&StatusJson> for Status {
             warnings: j.warnings.clone(),
             commissioning: j.commissioning.as_ref().map(Commissioning::from),
             reload_refused: j.reload_refused.clone(),
+            tacholess: j.tacholess.as_ref().map(TacholessStatus::from),
         })
     }
 }

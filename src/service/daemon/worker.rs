@@ -182,6 +182,9 @@ impl MachineHandle {
         let (ctl_tx, ctl_rx) = sync_channel(CONTROL_QUEUE);
         let metrics = &ctx.metrics;
         metrics.register_machine(&id, &["accel", "encoder", "tacho", "torque"]);
+        if pipeline.tacholess_status().is_some() {
+            metrics.register_tacholess(&id);
+        }
         let state_error = |source: std::io::Error| DaemonError::State {
             machine: id.clone(),
             dir: ctx.state_dir.clone().unwrap_or_default(),
@@ -223,6 +226,7 @@ impl MachineHandle {
             persist,
             commission,
             reload_refused: String::new(),
+            seen: Seen::default(),
         };
         for a in restore.republish {
             worker.queue_alarm(a, Instant::now());
@@ -238,6 +242,30 @@ impl MachineHandle {
             shared,
             thread: Some(thread),
         })
+    }
+}
+
+/// A pipeline's running counts (estimator windows, failed ones, backlog samples
+/// dropped) as last seen, and their totals since start: a rebuilt pipeline counts from 0
+/// again, the metrics go on.
+#[derive(Debug, Default)]
+struct Seen {
+    last: [u64; 3],
+    total: [u64; 3],
+}
+
+impl Seen {
+    /// Takes the pipeline's counts now; whether any changed.
+    fn update(&mut self, now: [u64; 3]) -> bool {
+        let mut changed = false;
+        for ((n, last), total) in now.iter().zip(&mut self.last).zip(&mut self.total) {
+            // Fewer than before: a rebuilt pipeline, counting from 0.
+            let base = if *n < *last { 0 } else { *last };
+            changed |= *n != *last;
+            *total += n - base;
+            *last = *n;
+        }
+        changed
     }
 }
 
@@ -258,6 +286,8 @@ struct Worker {
     persist: Persist,
     /// Commissioning (`machines.ID.learn`), if configured.
     commission: Option<Commissioning>,
+    /// The pipeline's running counts as last put in the metrics.
+    seen: Seen,
     /// The last refused reload's reason (empty once a reload is applied).
     reload_refused: String,
 }
@@ -506,6 +536,7 @@ impl Worker {
 
     /// Publishes and records what the pipeline produced.
     fn flush(&mut self, out: &mut Outbox, caused_at: Instant) {
+        self.sync_estimator();
         if out.is_empty() {
             return;
         }
@@ -709,6 +740,33 @@ impl Worker {
                 .with_label_values(&[&id, "alarm"])
                 .inc();
             tracing::error!(machine = %id, error = %e, "Alarm queue full: alarm not published (it is in the history).");
+        }
+    }
+
+    /// A tacholess machine's estimator ran a window: its metrics, and the status (which
+    /// otherwise changes only with blocks and alarms). Also the backlog drop counter.
+    fn sync_estimator(&mut self) {
+        let t = self.pipeline.tacholess_status();
+        let now = [
+            t.map_or(0, |t| t.estimates),
+            t.map_or(0, |t| t.failures),
+            self.pipeline.backlog_dropped(),
+        ];
+        let estimated = now[0] != self.seen.last[0];
+        if !self.seen.update(now) {
+            return;
+        }
+        let id = self.pipeline.id().to_string();
+        let m = &self.ctx.metrics;
+        m.set_backlog_dropped(&id, self.seen.total[2]);
+        if let Some(t) = t.filter(|_| estimated) {
+            let totals = crate::pipeline::tacholess::TacholessStatus {
+                estimates: self.seen.total[0],
+                failures: self.seen.total[1],
+                ..t.clone()
+            };
+            m.set_tacholess(&id, &totals);
+            self.publish_status(now_ns());
         }
     }
 
