@@ -352,14 +352,7 @@ impl MachinePipeline {
             transitions: Vec::new(),
             alarm_sequence: 0,
             tacholess: None,
-            tacholess_status: TacholessStatus {
-                speed_hz: f64::NAN,
-                speed_sd_hz: f64::NAN,
-                angle_sd_rad: f64::NAN,
-                line_snr_db: f64::NAN,
-                overlap_misfit_rad: f64::NAN,
-                ..TacholessStatus::default()
-            },
+            tacholess_status: TacholessStatus::default(),
             backlog_dropped: 0,
         })
     }

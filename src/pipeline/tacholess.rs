@@ -23,7 +23,7 @@
 //! angle is 0 at its own first sample). A window that fails (no ridge, a line too weak,
 //! a speed outside hint ± tolerance) emits nothing and breaks the continuity: the next
 //! good window starts a new angle (the order tracker sees it as a new segment, as after a
-//! gap). Every run costs one estimate over W samples for H new ones (W / H = 1.5).
+//! gap). Every run costs one estimate over W samples for H new ones (W / H = 7/4).
 //!
 //! The buffer holds at most W samples (a run empties it down to W − H): bounded without
 //! drops. An accelerometer sample gets its angle at most W samples after it arrived;
@@ -62,8 +62,9 @@ pub enum TacholessOutput {
     Held,
 }
 
-/// How the estimator does (status and metrics).
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+/// How the estimator does (status and metrics). Its default is the state before the
+/// first window: nothing estimated, the measurements NaN (not known, rather than 0).
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct TacholessStatus {
     /// Windows estimated, and of them failed, since start.
     pub estimates: u64,
@@ -82,6 +83,22 @@ pub struct TacholessStatus {
     pub overlap_misfit_rad: f64,
     /// Why the last window failed (empty while locked).
     pub last_error: String,
+}
+
+impl Default for TacholessStatus {
+    fn default() -> Self {
+        Self {
+            estimates: 0,
+            failures: 0,
+            locked: false,
+            speed_hz: f64::NAN,
+            speed_sd_hz: f64::NAN,
+            angle_sd_rad: f64::NAN,
+            line_snr_db: f64::NAN,
+            overlap_misfit_rad: f64::NAN,
+            last_error: String::new(),
+        }
+    }
 }
 
 /// The windowed estimator of one machine.
@@ -131,14 +148,7 @@ impl TacholessTracker {
             emitted_end: None,
             tail: VecDeque::new(),
             held: None,
-            status: TacholessStatus {
-                speed_hz: f64::NAN,
-                speed_sd_hz: f64::NAN,
-                angle_sd_rad: f64::NAN,
-                line_snr_db: f64::NAN,
-                overlap_misfit_rad: f64::NAN,
-                ..TacholessStatus::default()
-            },
+            status: TacholessStatus::default(),
         }
     }
 
