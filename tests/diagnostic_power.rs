@@ -123,3 +123,59 @@ fn parallel_results_keep_their_order() {
     let r = run_parallel(&items, 3, &|&i| i * i, &|_, _| {});
     assert_eq!(r, items.iter().map(|i| i * i).collect::<Vec<_>>());
 }
+
+/// At ±20 % every 8 s a pin fault's strikes ring the resonance at every order between its
+/// harmonics: a noise floor read from each block rises with the fault and lifts the pin
+/// comb's limits with it, and the rotation lines (below the resonance, over a floor that
+/// does not move) were what rose over their limits, so the alarm named `eccentric`. With
+/// the bin's healthy floor frozen (`thresholds.noise_floor_blocks`, the default 3) the same
+/// runs name the pin; with `noise_floor_blocks = 0` (each block's own floor) they do not.
+#[test]
+fn under_a_swinging_speed_a_pin_fault_is_named_only_with_the_frozen_healthy_floor() {
+    let mut s = settings();
+    s.profile = MotionProfile::Sine {
+        mean_hz: 4.0,
+        amplitude_hz: 0.8,
+        frequency_hz: 1.0 / 8.0,
+    };
+    s.localise = false;
+    assert_eq!(s.thresholds.noise_floor_blocks, 3, "the default");
+    let sigma = s.noise_sigma(10.0).expect("sigma");
+    // Severity 53: +12 dB over the one-disc pin's +6 dB severity at SNR 10 dB
+    // (docs/diagnostic-power.md), on two pins.
+    let specs: Vec<TrialSpec> = [1001, 1002]
+        .into_iter()
+        .map(|seed| TrialSpec {
+            family: Family::PinOneDisc,
+            snr_db: 10.0,
+            sigma,
+            severity: 53.0,
+            seed,
+            localise: false,
+        })
+        .collect();
+    let run = |s: &PowerSettings| -> Vec<_> {
+        run_parallel(&specs, 2, &|sp| run_trial(s, *sp), &|_, _| {})
+            .into_iter()
+            .map(|t| t.expect("trial"))
+            .collect()
+    };
+    for t in run(&s) {
+        assert!(t.detected(), "{t:#?}");
+        assert!(!t.alarm_before_onset, "{t:#?}");
+        assert_eq!(
+            t.suspects.first().map(String::as_str),
+            Some("housing_pin"),
+            "frozen floor: {t:#?}"
+        );
+    }
+    let mut per_block = s.clone();
+    per_block.thresholds.noise_floor_blocks = 0;
+    for t in run(&per_block) {
+        assert_ne!(
+            t.suspects.first().map(String::as_str),
+            Some("housing_pin"),
+            "per-block floor (the landed rule) was expected to miss the pin: {t:#?}"
+        );
+    }
+}

@@ -163,6 +163,11 @@ pub struct Calibration {
     pub thresholds: ThresholdSet,
     /// Indicators whose limits come from data (a calibration file); any other is `model`.
     pub limit_sources: Vec<(String, LimitSource)>,
+    /// The healthy noise floor of each indicator, frozen: per indicator the median of
+    /// the measured floors of the bin's first [`CacheConfig::floor_blocks`] healthy
+    /// blocks ([`CalibrationCache::observe_floor`]). Empty until then, and with
+    /// `floor_blocks = 0`: each block's own floor is used ([`Self::limits_with_floor`]).
+    pub noise_floors: Vec<(String, f64)>,
 }
 
 impl Calibration {
@@ -194,10 +199,22 @@ impl Calibration {
             .map(|(_, b)| *b)
     }
 
+    /// The frozen healthy noise floor of an indicator, once the bin has learned it.
+    pub fn frozen_floor(&self, indicator: &str) -> Option<f64> {
+        self.noise_floors
+            .iter()
+            .find(|(n, _)| n == indicator)
+            .map(|(_, f)| *f)
+    }
+
     /// The limits of an indicator measured with the noise floor `floor` in its band: the
     /// limits stand on the power sum of the model baseline and the floor (both raised by
     /// the same factor), so that an order the healthy model leaves empty is not judged
-    /// against limits below the measurement's own noise (docs/calibration.md). A floor
+    /// against limits below the measurement's own noise (docs/calibration.md). Once the
+    /// bin's healthy floor is frozen ([`Self::frozen_floor`]) the limits stand on the
+    /// lower of the two: a fault that lifts the noise around its own orders (the smeared
+    /// comb of impacts ringing the resonance under a swinging speed) must not lift its
+    /// own limits with it, while a quieter measurement still gets its lower limits. A floor
     /// that is not finite and > 0 leaves the limits as calibrated. `None` while learning
     /// or for an unknown indicator.
     pub fn limits_with_floor(&self, indicator: &str, floor: f64) -> Option<Thresholds> {
@@ -205,6 +222,10 @@ impl Calibration {
         if self.limit_source(indicator) == LimitSource::Data {
             return Some(t);
         }
+        let floor = match self.frozen_floor(indicator) {
+            Some(f) if !(floor.is_finite() && floor > 0.0 && floor < f) => f,
+            _ => floor,
+        };
         match self.baseline(indicator) {
             Some(b) if floor.is_finite() && floor > 0.0 && b > 0.0 => {
                 let s = b.hypot(floor) / b;
@@ -234,6 +255,9 @@ pub struct CacheConfig {
     /// model runs; a bin it does not cover fails with the reason. Its path is in
     /// `scale` (`ScaleMode::File`).
     pub file: Option<Arc<CalibrationFile>>,
+    /// Healthy blocks whose measured noise floors are frozen as the bin's reference
+    /// (`thresholds.noise_floor_blocks`; 0: every block's own floor, as before).
+    pub floor_blocks: u32,
 }
 
 impl CacheConfig {
@@ -247,6 +271,7 @@ impl CacheConfig {
             baseline_floor_ratio: 1e-3,
             indicators,
             file: None,
+            floor_blocks: 3,
         }
     }
 
@@ -332,10 +357,13 @@ enum Entry {
     Failed(CalibrationError),
 }
 
-/// Per-block scale estimates while learning.
+/// Per-block scale estimates while learning, and the healthy floors until frozen.
 #[derive(Debug, Default)]
 struct Learner {
     estimates: Vec<f64>,
+    /// Blocks whose floors were taken, and per indicator the finite floors seen.
+    floor_blocks: u32,
+    floors: Vec<(String, Vec<f64>)>,
 }
 
 /// Calibrations per bin of one machine (the learned scale is a property of the
@@ -545,6 +573,7 @@ impl CalibrationCache {
             state,
             thresholds: ThresholdSet::new(),
             limit_sources: Vec::new(),
+            noise_floors: Vec::new(),
         };
         if state == CalibrationState::Ready {
             apply_scale(&mut cal, scale_factor, &self.cfg.factors)?;
@@ -591,6 +620,46 @@ impl CalibrationCache {
         }
         cal.state = CalibrationState::Ready;
         Some(cal.state)
+    }
+
+    /// Feeds one healthy block's measured noise floors (`(indicator, floor)`, the
+    /// block's own, [`crate::dsp::IndicatorBank::noise_floor`]) to a bin whose floor is
+    /// not frozen yet. After [`CacheConfig::floor_blocks`] blocks the median of each
+    /// indicator's finite floors is frozen as [`Calibration::noise_floors`] (an
+    /// indicator with none keeps the block's own). Returns true when this block froze
+    /// them; false otherwise (frozen already, `floor_blocks = 0`, or no calibration).
+    pub fn observe_floor(&mut self, bin: &BinKey, floors: &[(&str, f64)]) -> bool {
+        let need = self.cfg.floor_blocks;
+        let Some(Entry::Found(cal, learner)) = self.entries.get_mut(bin) else {
+            return false;
+        };
+        if need == 0 || !cal.noise_floors.is_empty() || learner.floor_blocks >= need {
+            return false;
+        }
+        for (name, f) in floors {
+            let slot = match learner.floors.iter().position(|(n, _)| n == name) {
+                Some(i) => i,
+                None => {
+                    learner.floors.push(((*name).to_string(), Vec::new()));
+                    learner.floors.len() - 1
+                }
+            };
+            if f.is_finite() && *f > 0.0 {
+                learner.floors[slot].1.push(*f);
+            }
+        }
+        learner.floor_blocks += 1;
+        if learner.floor_blocks < need {
+            return false;
+        }
+        cal.noise_floors = learner
+            .floors
+            .iter_mut()
+            .filter(|(_, v)| !v.is_empty())
+            .map(|(n, v)| (n.clone(), median(v)))
+            .collect();
+        learner.floors.clear();
+        true
     }
 
     /// Lets a failed bin be tried again at its next request.
@@ -846,6 +915,83 @@ mod tests {
             panic!()
         };
         assert_eq!(j.id, "fca25g29-s2.0-t0.0-v2");
+    }
+
+    #[test]
+    fn the_healthy_floor_is_frozen_and_a_risen_floor_does_not_lift_the_limits() {
+        let src = toy();
+        let mut c = cache(ScaleMode::ModelUnits);
+        let b = bin(&c, 4.0, 0.0);
+        let Lookup::Start(j) = c.request(b) else {
+            panic!()
+        };
+        c.complete(j.run(&src)).unwrap();
+        let cal = c.get(&b).unwrap();
+        // housing_pin: the model leaves it empty, its baseline is the −60 dB floor.
+        let base = cal.baseline("housing_pin").unwrap();
+        let t = cal.thresholds_for("housing_pin").unwrap();
+        let at =
+            |cal: &Calibration, floor: f64| cal.limits_with_floor("housing_pin", floor).unwrap();
+        // Before freezing, each block's floor: power sum with the baseline.
+        let s = base.hypot(0.05) / base;
+        assert!((at(cal, 0.05).alert / (t.alert * s) - 1.0).abs() < 1e-12);
+        assert!(
+            (at(cal, 5.0).alert / at(cal, 0.05).alert - 5.0f64.hypot(base) / 0.05f64.hypot(base))
+                .abs()
+                < 1e-9
+        );
+        // Three healthy blocks (the default), one odd: the median is frozen.
+        for (k, f) in [0.05, 0.07, 0.06].into_iter().enumerate() {
+            let froze = c.observe_floor(&b, &[("rotation_1", f64::NAN), ("housing_pin", f)]);
+            assert_eq!(froze, k == 2, "block {k}");
+        }
+        assert!(!c.observe_floor(&b, &[("housing_pin", 9.0)]), "frozen once");
+        let cal = c.get(&b).unwrap();
+        assert_eq!(cal.frozen_floor("housing_pin"), Some(0.06));
+        assert_eq!(
+            cal.frozen_floor("rotation_1"),
+            None,
+            "no finite floor: none frozen"
+        );
+        let frozen = at(cal, 0.06);
+        // A fault that lifts the block's floor 20 dB does not lift the limits...
+        assert_eq!(at(cal, 0.6), frozen);
+        assert_eq!(at(cal, f64::NAN), frozen);
+        // ...a quieter block still gets its lower limits.
+        assert!(at(cal, 0.03).alert < frozen.alert);
+        assert_eq!(at(cal, 0.03), {
+            let s = base.hypot(0.03) / base;
+            Thresholds {
+                alert: t.alert * s,
+                danger: t.danger * s,
+            }
+        });
+        // Indicators without a frozen floor keep the block's own.
+        let r = cal.thresholds_for("rotation_1").unwrap();
+        let rb = cal.baseline("rotation_1").unwrap();
+        let got = cal.limits_with_floor("rotation_1", 1.0).unwrap();
+        assert!((got.alert / (r.alert * rb.hypot(1.0) / rb) - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_zero_floor_blocks_setting_keeps_each_blocks_own_floor() {
+        let src = toy();
+        let mut cfg = CacheConfig::new("fca25g29", names());
+        cfg.floor_blocks = 0;
+        let mut c = CalibrationCache::new(cfg).unwrap();
+        let b = bin(&c, 4.0, 0.0);
+        let Lookup::Start(j) = c.request(b) else {
+            panic!()
+        };
+        c.complete(j.run(&src)).unwrap();
+        for _ in 0..10 {
+            assert!(!c.observe_floor(&b, &[("housing_pin", 0.05)]));
+        }
+        let cal = c.get(&b).unwrap();
+        assert!(cal.noise_floors.is_empty());
+        let lo = cal.limits_with_floor("housing_pin", 0.05).unwrap();
+        let hi = cal.limits_with_floor("housing_pin", 0.5).unwrap();
+        assert!(hi.alert > 9.0 * lo.alert);
     }
 
     #[test]

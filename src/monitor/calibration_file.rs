@@ -447,6 +447,7 @@ impl CalibrationFile {
             state: CalibrationState::Ready,
             thresholds,
             limit_sources: sources,
+            noise_floors: Vec::new(),
         })
     }
 }

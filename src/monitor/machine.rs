@@ -13,7 +13,9 @@
 //!    ingestion goes on;
 //! 3. judges the block with [`MachineAlarms`] against the bin's calibration;
 //! 4. while the calibration learns its scale, feeds the block to it — only a block
-//!    of good quality on an active machine counts as a healthy block.
+//!    of good quality on an active machine counts as a healthy block; and until the
+//!    bin's healthy noise floor is frozen, feeds it the block's measured floors
+//!    ([`CalibrationCache::observe_floor`]).
 //!
 //! While the machine learns its calibration ([`MachineMonitor::set_judging`] false) step
 //! 2–4 are left out: the block is passed to the alarm state without a calibration.
@@ -128,23 +130,33 @@ impl MachineMonitor {
             let torque = self.cache.bins().centre(&key).torque_nm;
             ModelRun::for_block(m, key.swing_percent, torque)
         });
-        let (job, learning) = match self.cache.request_with(key, model) {
+        let (job, learning, found) = match self.cache.request_with(key, model) {
             Lookup::Start(job) => {
                 self.alarms.process_block(block, None, out);
-                (Some(job), false)
+                (Some(job), false, false)
             }
             Lookup::Found(cal) => {
                 let learning = !cal.is_ready();
                 self.alarms.process_block(block, Some(cal), out);
-                (None, learning)
+                (None, learning, true)
             }
             Lookup::Pending | Lookup::Failed(_) => {
                 self.alarms.process_block(block, None, out);
-                (None, false)
+                (None, false, false)
             }
         };
-        if learning && block.quality.is_good() && self.alarms.machine_level() == Level::Ok {
+        let healthy = block.quality.is_good() && self.alarms.machine_level() == Level::Ok;
+        if learning && healthy {
             self.learn(&key, block.values);
+        }
+        if found && healthy && !block.noise_floor.is_empty() {
+            let named: Vec<(&str, f64)> = self
+                .names
+                .iter()
+                .map(String::as_str)
+                .zip(block.noise_floor.iter().copied())
+                .collect();
+            self.cache.observe_floor(&key, &named);
         }
         job
     }

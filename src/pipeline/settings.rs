@@ -47,6 +47,8 @@ pub struct ThresholdSettings {
     pub danger_factor: f64,
     pub speed_bin_hz: f64,
     pub torque_bin_nm: f64,
+    /// Healthy blocks per bin whose noise floors are frozen as its reference (0: none).
+    pub noise_floor_blocks: u32,
 }
 
 /// `[alarms]`, validated.
@@ -217,6 +219,7 @@ impl PipelineSettings {
             factors,
             scale: machine.amplitude_scale.clone(),
             file: machine.calibration.clone(),
+            floor_blocks: t.noise_floor_blocks,
             ..CacheConfig::new(
                 drive_slug(&machine.drive.name),
                 orders.iter().map(|o| o.name.clone()).collect(),

@@ -754,6 +754,21 @@ mod tests {
     }
 
     #[test]
+    fn noise_floor_blocks_defaults_to_three_and_is_checked() {
+        let s = load_text("", &[]).expect("defaults");
+        assert_eq!(s.thresholds.noise_floor_blocks, 3);
+        let s = load_text("[thresholds]\nnoise_floor_blocks = 0\n", &[]).expect("0 is allowed");
+        assert_eq!(s.thresholds.noise_floor_blocks, 0);
+        let problems =
+            load_text("[thresholds]\nnoise_floor_blocks = 5000\n", &[]).expect_err("too many");
+        let m = problem_of(&problems, "thresholds.noise_floor_blocks");
+        assert!(m.contains("allowed 0 to 1000"), "{m}");
+        let problems =
+            load_text("[thresholds]\nnoise_floor_blocks = -1\n", &[]).expect_err("negative");
+        assert!(problem_of(&problems, "thresholds.noise_floor_blocks").contains("integer"));
+    }
+
+    #[test]
     fn environment_values_are_parsed_as_the_keys_type() {
         let s = load_text(
             "",

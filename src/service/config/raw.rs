@@ -67,6 +67,7 @@ pub struct RawThresholds {
     pub danger: FactorRepr,
     pub speed_bin_hz: f64,
     pub torque_bin_nm: f64,
+    pub noise_floor_blocks: u64,
 }
 
 /// `[alarms]` as written.

@@ -279,11 +279,18 @@ fn validate_thresholds(t: &RawThresholds, c: &mut Checker) -> ThresholdSettings 
         100_000.0,
         true,
     );
+    let noise_floor_blocks = c.range_u64(
+        "thresholds.noise_floor_blocks",
+        t.noise_floor_blocks,
+        0,
+        1000,
+    ) as u32;
     ThresholdSettings {
         alert_factor: alert.unwrap_or(2.0),
         danger_factor: danger.unwrap_or(4.0),
         speed_bin_hz,
         torque_bin_nm,
+        noise_floor_blocks,
     }
 }
 
