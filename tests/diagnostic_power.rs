@@ -124,14 +124,16 @@ fn parallel_results_keep_their_order() {
     assert_eq!(r, items.iter().map(|i| i * i).collect::<Vec<_>>());
 }
 
-/// At ±20 % every 8 s a pin fault's strikes ring the resonance at every order between its
-/// harmonics: a noise floor read from each block rises with the fault and lifts the pin
-/// comb's limits with it, and the rotation lines (below the resonance, over a floor that
-/// does not move) were what rose over their limits, so the alarm named `eccentric`. With
-/// the bin's healthy floor frozen (`thresholds.noise_floor_blocks`, the default 3) the same
-/// runs name the pin; with `noise_floor_blocks = 0` (each block's own floor) they do not.
+/// At ±20 % every 8 s a local fault's strikes ring the resonance at every order it sweeps
+/// (29–44 here): that energy lands between every comb's lines alike, and above the band a
+/// local fault's lines are attenuated. A swinging block's local combs therefore leave out
+/// the orders from the resonance at the block's top speed up
+/// (`dsp::analysis::swept_orders`). With whole combs the same runs named the pin
+/// `eccentric` and the lobe `mesh` (docs/diagnostic-power.md); with the cut, a strong pin
+/// fault is named `housing_pin` and a strong lobe fault `disc_lobe`, with the default
+/// per-block floor and with the healthy floor frozen (`thresholds.noise_floor_blocks`).
 #[test]
-fn under_a_swinging_speed_a_pin_fault_is_named_only_with_the_frozen_healthy_floor() {
+fn under_a_swinging_speed_pin_and_lobe_faults_are_named_by_the_combs_under_the_resonance() {
     let mut s = settings();
     s.profile = MotionProfile::Sine {
         mean_hz: 4.0,
@@ -139,19 +141,21 @@ fn under_a_swinging_speed_a_pin_fault_is_named_only_with_the_frozen_healthy_floo
         frequency_hz: 1.0 / 8.0,
     };
     s.localise = false;
-    assert_eq!(s.thresholds.noise_floor_blocks, 3, "the default");
+    assert_eq!(s.thresholds.noise_floor_blocks, 0, "the default");
     let sigma = s.noise_sigma(10.0).expect("sigma");
-    // Severity 53: +12 dB over the one-disc pin's +6 dB severity at SNR 10 dB
-    // (docs/diagnostic-power.md), on two pins.
-    let specs: Vec<TrialSpec> = [1001, 1002]
+    // +12 dB over each family's +6 dB severity at SNR 10 dB (docs/diagnostic-power.md),
+    // two positions each.
+    let specs: Vec<TrialSpec> = [(Family::PinOneDisc, 53.0), (Family::DiscLobe, 36.0)]
         .into_iter()
-        .map(|seed| TrialSpec {
-            family: Family::PinOneDisc,
-            snr_db: 10.0,
-            sigma,
-            severity: 53.0,
-            seed,
-            localise: false,
+        .flat_map(|(family, severity)| {
+            [1001, 1002].into_iter().map(move |seed| TrialSpec {
+                family,
+                snr_db: 10.0,
+                sigma,
+                severity,
+                seed,
+                localise: false,
+            })
         })
         .collect();
     let run = |s: &PowerSettings| -> Vec<_> {
@@ -160,22 +164,11 @@ fn under_a_swinging_speed_a_pin_fault_is_named_only_with_the_frozen_healthy_floo
             .map(|t| t.expect("trial"))
             .collect()
     };
-    for t in run(&s) {
+    let mut frozen = s.clone();
+    frozen.thresholds.noise_floor_blocks = 3;
+    for t in run(&s).into_iter().chain(run(&frozen)) {
         assert!(t.detected(), "{t:#?}");
         assert!(!t.alarm_before_onset, "{t:#?}");
-        assert_eq!(
-            t.suspects.first().map(String::as_str),
-            Some("housing_pin"),
-            "frozen floor: {t:#?}"
-        );
-    }
-    let mut per_block = s.clone();
-    per_block.thresholds.noise_floor_blocks = 0;
-    for t in run(&per_block) {
-        assert_ne!(
-            t.suspects.first().map(String::as_str),
-            Some("housing_pin"),
-            "per-block floor (the landed rule) was expected to miss the pin: {t:#?}"
-        );
+        assert!(t.right_first(), "{t:#?}");
     }
 }

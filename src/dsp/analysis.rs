@@ -92,6 +92,52 @@ pub struct BlockReport {
     pub block_envelope: Vec<f64>,
     /// The block's revolutions one by one: its speed trace ([`RevMotion`]).
     pub revs: Vec<RevMotion>,
+    /// The orders the resonance swept in this block, left out of its combs
+    /// ([`swept_orders`]); `None` for a steady block or without a resonance.
+    pub swept: Option<(f64, f64)>,
+}
+
+/// The least relative speed spread `(max − min) / (2·|mean|)` over a block's revolutions
+/// at which [`swept_orders`] leaves the swept band out of the combs: the lowest spread a
+/// block of a swinging calibration bin can have (class 5 % less its hysteresis,
+/// [`crate::monitor::motion`]), so that every block judged against a swinging bin's
+/// calibration reads its combs as that calibration's model did.
+pub const SWEPT_MIN_SPREAD: f64 = 0.015;
+
+/// Relative margin each side of the swept band, for the resonance's own width and the
+/// window's main lobe.
+pub const SWEPT_MARGIN: f64 = 0.1;
+
+/// The orders a swinging block's combs leave out: from the lowest order the resonance
+/// `resonance_hz` reached in a block of mean speed `mean_hz` whose revolutions are `revs`,
+/// less a margin, up: `[f_n / (v_max·(1 + m)), ∞)`; `None` for a block steadier than
+/// [`SWEPT_MIN_SPREAD`] (at a steady speed the harmonics at the resonance are lines, and
+/// the strongest evidence of a local fault). Within the swept band the strikes' ringing
+/// lands between the lines of every comb alike; above it a local fault's lines are
+/// attenuated (the SDOF is mass-controlled there) and add mostly noise to a comb: with
+/// them the pin comb of a ±20 % pin fault rose less than the rotation lines
+/// (docs/diagnostic-power.md).
+pub fn swept_orders(resonance_hz: f64, mean_hz: f64, revs: &[RevMotion]) -> Option<(f64, f64)> {
+    let mean = mean_hz.abs();
+    if !(resonance_hz.is_finite() && resonance_hz > 0.0 && mean.is_finite() && mean > 0.0) {
+        return None;
+    }
+    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+    for r in revs {
+        let v = 1.0 / r.moving_s;
+        if v.is_finite() {
+            lo = lo.min(v);
+            hi = hi.max(v);
+        }
+        // A stop or a reversal within the block sweeps the resonance to any order.
+        if r.standstill_s > 0.0 || r.direction != revs[0].direction {
+            lo = 0.0;
+        }
+    }
+    if !(hi > 0.0 && hi >= lo) || (hi - lo) / (2.0 * mean) < SWEPT_MIN_SPREAD {
+        return None;
+    }
+    Some((resonance_hz / (hi * (1.0 + SWEPT_MARGIN)), f64::INFINITY))
 }
 
 /// Half-width [bins] of the neighbourhood the noise floor is read over: ± half an
@@ -114,6 +160,9 @@ pub struct OrderAnalysis {
     envelope_spectrum: Vec<f64>,
     speed_min_hz: f64,
     speed_max_hz: f64,
+    /// The swept band of the latest block ([`swept_orders`]): what
+    /// [`Self::indicators_of`] and [`Self::noise_floor_of`] leave out of the combs.
+    swept: Option<(f64, f64)>,
 }
 
 impl OrderAnalysis {
@@ -152,6 +201,7 @@ impl OrderAnalysis {
             envelope_spectrum: Vec::new(),
             speed_min_hz: f64::INFINITY,
             speed_max_hz: 0.0,
+            swept: None,
         })
     }
 
@@ -178,7 +228,9 @@ impl OrderAnalysis {
         keep_block: bool,
         out: &mut Vec<BlockReport>,
     ) {
+        let resonance_hz = self.envelope.as_ref().map(|(e, _, _)| e.resonance_hz);
         self.each_block(accel, angle, |b, spectrum, averager, bank, env| {
+            let swept = resonance_hz.and_then(|f| swept_orders(f, b.speed.mean_hz, &b.revs));
             let averaged = averager.amplitude_rms();
             let (envelope_rms, block_envelope) = match env {
                 Some((avg, block)) => (
@@ -192,9 +244,9 @@ impl OrderAnalysis {
                 None => (Vec::new(), Vec::new()),
             };
             let mut indicators = Vec::with_capacity(bank.orders().len());
-            bank.compute_with_envelope(&averaged, &envelope_rms, &mut indicators);
+            bank.compute_outside(&averaged, &envelope_rms, swept, &mut indicators);
             let noise_floor =
-                bank.noise_floor_with_envelope(&averaged, &envelope_rms, floor_half_width_bins);
+                bank.noise_floor_outside(&averaged, &envelope_rms, floor_half_width_bins, swept);
             out.push(BlockReport {
                 index: b.index,
                 start_time_s: b.start_time_s,
@@ -212,6 +264,7 @@ impl OrderAnalysis {
                 envelope_rms,
                 block_envelope,
                 revs: b.revs.clone(),
+                swept,
             });
         });
     }
@@ -234,7 +287,9 @@ impl OrderAnalysis {
         ),
     ) {
         self.tracker.push(accel, angle, &mut self.blocks);
+        let resonance_hz = self.envelope.as_ref().map(|(e, _, _)| e.resonance_hz);
         for b in &self.blocks {
+            self.swept = resonance_hz.and_then(|f| swept_orders(f, b.speed.mean_hz, &b.revs));
             self.analyzer.process(&b.samples, &mut self.spectrum);
             self.averager.add(&self.spectrum);
             self.speed_min_hz = self.speed_min_hz.min(b.speed.min_hz);
@@ -296,8 +351,12 @@ impl OrderAnalysis {
     /// The noise-only band RMS at each characteristic order, estimated from the
     /// spectrum over ± `half_width_bins` ([`IndicatorBank::noise_floor`]).
     pub fn noise_floor_of(&self, amplitude_rms: &[f64], half_width_bins: usize) -> Vec<f64> {
-        self.bank
-            .noise_floor_with_envelope(amplitude_rms, &self.envelope_rms(), half_width_bins)
+        self.bank.noise_floor_outside(
+            amplitude_rms,
+            &self.envelope_rms(),
+            half_width_bins,
+            self.swept,
+        )
     }
 
     /// The averaged envelope RMS order spectrum (empty without envelope indicators,
@@ -309,11 +368,92 @@ impl OrderAnalysis {
     }
 
     /// The indicators of an averaged spectrum, in the order of the characteristic
-    /// orders; envelope indicators from the envelope average as it is now.
+    /// orders; envelope indicators from the envelope average as it is now; the combs
+    /// without the latest block's swept band ([`swept_orders`]).
     pub fn indicators_of(&self, amplitude_rms: &[f64]) -> Vec<IndicatorValue> {
         let mut out = Vec::new();
         self.bank
-            .compute_with_envelope(amplitude_rms, &self.envelope_rms(), &mut out);
+            .compute_outside(amplitude_rms, &self.envelope_rms(), self.swept, &mut out);
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::drive::orders::IndicatorKind;
+
+    fn revs(speeds: &[f64]) -> Vec<RevMotion> {
+        speeds
+            .iter()
+            .map(|&v| RevMotion {
+                start_time_s: 0.0,
+                moving_s: 1.0 / v,
+                standstill_s: 0.0,
+                direction: 1,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_swept_band_starts_under_the_resonance_at_the_highest_speed() {
+        // ±20 % around 4 Hz: the resonance at 140 Hz reaches order 140/4.8 = 29.17.
+        let r = revs(&[3.2, 4.0, 4.8, 4.0]);
+        let (lo, hi) = swept_orders(140.0, 4.0, &r).expect("a swinging block");
+        assert!((lo - 140.0 / (4.8 * 1.1)).abs() < 1e-12, "{lo}");
+        assert_eq!(hi, f64::INFINITY);
+        // A steady block (±1 %) keeps its combs whole, as does a block with no
+        // resonance or no speed.
+        let steady = revs(&[3.96, 4.0, 4.04]);
+        assert_eq!(swept_orders(140.0, 4.0, &steady), None);
+        assert_eq!(swept_orders(f64::NAN, 4.0, &r), None);
+        assert_eq!(swept_orders(140.0, 0.0, &r), None);
+        assert_eq!(swept_orders(140.0, 4.0, &[]), None);
+        // 1.5 % is the least spread that a swinging bin's block can have.
+        let edge = revs(&[4.0 * (1.0 - 0.0151), 4.0 * (1.0 + 0.0151)]);
+        assert!(swept_orders(140.0, 4.0, &edge).is_some());
+        let under = revs(&[4.0 * (1.0 - 0.0149), 4.0 * (1.0 + 0.0149)]);
+        assert_eq!(swept_orders(140.0, 4.0, &under), None);
+        // A stop within the block: swept down from the top speed, whatever the spread.
+        let mut stop = revs(&[4.0, 4.01]);
+        stop[1].standstill_s = 0.5;
+        assert!(swept_orders(140.0, 4.0, &stop).is_some());
+    }
+
+    #[test]
+    fn local_combs_leave_the_swept_band_out_healthy_ones_do_not() {
+        let comb = |name: &str, suspect: &'static str, harmonics: Vec<f64>| CharacteristicOrder {
+            name: name.into(),
+            family: suspect,
+            order: harmonics[0],
+            suspect,
+            kind: IndicatorKind::Comb { harmonics },
+        };
+        let orders = vec![
+            comb("comb_housing_pin", "housing_pin", vec![4.0, 5.0, 40.0]),
+            comb("comb_mesh", "mesh", vec![60.0]),
+            comb("comb_disc_lobe", "disc_lobe", vec![40.0]),
+        ];
+        // Resolution 1 order per bin, ± 0 bins, ENBW 1: each line reads its own bin.
+        let bank = IndicatorBank::new(orders, 0, 1.0, 1.0);
+        let mut amp = vec![0.0; 100];
+        amp[4] = 3.0;
+        amp[5] = 4.0;
+        amp[40] = 12.0;
+        amp[60] = 7.0;
+        let mut whole = Vec::new();
+        bank.compute_outside(&amp, &[], None, &mut whole);
+        assert_eq!(whole[0].amplitude_rms, 13.0);
+        let mut cut = Vec::new();
+        bank.compute_outside(&amp, &[], Some((26.5, f64::INFINITY)), &mut cut);
+        assert_eq!(cut[0].amplitude_rms, 5.0, "harmonic 40 left out");
+        assert_eq!(cut[1].amplitude_rms, 7.0, "the mesh comb is whole");
+        assert!(
+            cut[2].amplitude_rms.is_nan(),
+            "no harmonic left: not judged"
+        );
+        let floors = bank.noise_floor_outside(&amp, &[], 2, Some((26.5, f64::INFINITY)));
+        assert!(floors[2].is_nan());
+        assert!(floors[0].is_finite() && floors[1].is_finite());
     }
 }

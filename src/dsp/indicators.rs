@@ -9,7 +9,7 @@
 
 use serde::Serialize;
 
-use crate::drive::orders::{CharacteristicOrder, IndicatorKind};
+use crate::drive::orders::{CharacteristicOrder, FaultKind, IndicatorKind};
 
 /// One indicator value (docs/reference.md §4 `indicators`).
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -102,14 +102,22 @@ impl IndicatorBank {
     /// The power sum of the bands at `orders` (a comb): √Σ line². NaN when any
     /// harmonic lies above the spectrum, or for an empty spectrum.
     fn comb(&self, amplitude: &[f64], orders: &[f64]) -> f64 {
-        if orders.is_empty() {
-            return f64::NAN;
-        }
-        orders
+        self.comb_outside(amplitude, orders, None)
+    }
+
+    /// [`Self::comb`] over the harmonics outside `swept` (`[lo, hi]` orders, see
+    /// [`Self::compute_outside`]); NaN when none is left.
+    fn comb_outside(&self, amplitude: &[f64], orders: &[f64], swept: Option<(f64, f64)>) -> f64 {
+        let mut n = 0usize;
+        let p = orders
             .iter()
-            .map(|&o| self.line(amplitude, o).powi(2))
-            .sum::<f64>()
-            .sqrt()
+            .filter(|&&o| !in_band(o, swept))
+            .map(|&o| {
+                n += 1;
+                self.line(amplitude, o).powi(2)
+            })
+            .sum::<f64>();
+        if n == 0 { f64::NAN } else { p.sqrt() }
     }
 
     /// Evaluates every indicator into `out` (cleared first): lines and combs on the
@@ -121,11 +129,29 @@ impl IndicatorBank {
         envelope: &[f64],
         out: &mut Vec<IndicatorValue>,
     ) {
+        self.compute_outside(amplitude, envelope, None, out);
+    }
+
+    /// [`Self::compute_with_envelope`] for a block whose speed swung: the local fault
+    /// families' combs of the order spectrum leave out their harmonics within `swept` (`[lo, hi]` orders, the
+    /// band the resonance swept, [`crate::dsp::analysis::swept_orders`]). There a
+    /// strike rings the resonance at a frequency, not at an order, and under a
+    /// swinging speed its energy lands between every comb's lines alike; the lines
+    /// outside stay lines. Line and envelope indicators are as without.
+    pub fn compute_outside(
+        &self,
+        amplitude: &[f64],
+        envelope: &[f64],
+        swept: Option<(f64, f64)>,
+        out: &mut Vec<IndicatorValue>,
+    ) {
         out.clear();
         for o in &self.orders {
             let value = match &o.kind {
                 IndicatorKind::Line => self.line(amplitude, o.order),
-                IndicatorKind::Comb { harmonics } => self.comb(amplitude, harmonics),
+                IndicatorKind::Comb { harmonics } => {
+                    self.comb_outside(amplitude, harmonics, local(o, swept))
+                }
                 IndicatorKind::Envelope { harmonics } => self.comb(envelope, harmonics),
             };
             out.push(IndicatorValue {
@@ -159,6 +185,18 @@ impl IndicatorBank {
         envelope: &[f64],
         half_width_bins: usize,
     ) -> Vec<f64> {
+        self.noise_floor_outside(amplitude, envelope, half_width_bins, None)
+    }
+
+    /// [`Self::noise_floor_with_envelope`] with the combs' harmonics within `swept`
+    /// left out, as [`Self::compute_outside`] leaves them out of the values.
+    pub fn noise_floor_outside(
+        &self,
+        amplitude: &[f64],
+        envelope: &[f64],
+        half_width_bins: usize,
+        swept: Option<(f64, f64)>,
+    ) -> Vec<f64> {
         let mut powers = Vec::with_capacity(2 * half_width_bins + 1);
         let mut floor_at = |spectrum: &[f64], order: f64| -> f64 {
             let c = (order / self.resolution).round();
@@ -186,18 +224,37 @@ impl IndicatorBank {
                     } else {
                         envelope
                     };
-                    if harmonics.is_empty() {
-                        return f64::NAN;
-                    }
-                    harmonics
+                    let skip = if matches!(o.kind, IndicatorKind::Comb { .. }) {
+                        local(o, swept)
+                    } else {
+                        None
+                    };
+                    let mut n = 0usize;
+                    let p = harmonics
                         .iter()
-                        .map(|&h| floor_at(spectrum, h).powi(2))
-                        .sum::<f64>()
-                        .sqrt()
+                        .filter(|&&h| !in_band(h, skip))
+                        .map(|&h| {
+                            n += 1;
+                            floor_at(spectrum, h).powi(2)
+                        })
+                        .sum::<f64>();
+                    if n == 0 { f64::NAN } else { p.sqrt() }
                 }
             })
             .collect()
     }
+}
+
+/// `swept` for the comb of a local fault family (a housing pin, a disc lobe, an output
+/// roller), `None` for any other indicator: the healthy families' combs (the rotation
+/// lines 1–3, the mesh harmonics) are lines of the drive's own motion, read whole.
+fn local(o: &CharacteristicOrder, swept: Option<(f64, f64)>) -> Option<(f64, f64)> {
+    swept.filter(|_| FaultKind::ALL.iter().any(|k| k.as_str() == o.suspect))
+}
+
+/// Whether `order` lies within `band` (`[lo, hi]`, inclusive); never for `None`.
+fn in_band(order: f64, band: Option<(f64, f64)>) -> bool {
+    band.is_some_and(|(lo, hi)| order >= lo && order <= hi)
 }
 
 #[cfg(test)]

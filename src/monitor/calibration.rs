@@ -256,7 +256,7 @@ pub struct CacheConfig {
     /// `scale` (`ScaleMode::File`).
     pub file: Option<Arc<CalibrationFile>>,
     /// Healthy blocks whose measured noise floors are frozen as the bin's reference
-    /// (`thresholds.noise_floor_blocks`; 0: every block's own floor, as before).
+    /// (`thresholds.noise_floor_blocks`; 0, the default: every block's own floor).
     pub floor_blocks: u32,
 }
 
@@ -271,7 +271,7 @@ impl CacheConfig {
             baseline_floor_ratio: 1e-3,
             indicators,
             file: None,
-            floor_blocks: 3,
+            floor_blocks: 0,
         }
     }
 
@@ -920,7 +920,10 @@ mod tests {
     #[test]
     fn the_healthy_floor_is_frozen_and_a_risen_floor_does_not_lift_the_limits() {
         let src = toy();
-        let mut c = cache(ScaleMode::ModelUnits);
+        let mut cfg = CacheConfig::new("fca25g29", names());
+        cfg.factors = ThresholdFactors::new(Factor::Ratio(2.0), Factor::Ratio(4.0)).unwrap();
+        cfg.floor_blocks = 3;
+        let mut c = CalibrationCache::new(cfg).unwrap();
         let b = bin(&c, 4.0, 0.0);
         let Lookup::Start(j) = c.request(b) else {
             panic!()
@@ -940,7 +943,7 @@ mod tests {
                 .abs()
                 < 1e-9
         );
-        // Three healthy blocks (the default), one odd: the median is frozen.
+        // Three healthy blocks, one odd: the median is frozen.
         for (k, f) in [0.05, 0.07, 0.06].into_iter().enumerate() {
             let froze = c.observe_floor(&b, &[("rotation_1", f64::NAN), ("housing_pin", f)]);
             assert_eq!(froze, k == 2, "block {k}");

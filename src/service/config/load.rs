@@ -754,11 +754,11 @@ mod tests {
     }
 
     #[test]
-    fn noise_floor_blocks_defaults_to_three_and_is_checked() {
+    fn noise_floor_blocks_defaults_to_off_and_is_checked() {
         let s = load_text("", &[]).expect("defaults");
-        assert_eq!(s.thresholds.noise_floor_blocks, 3);
-        let s = load_text("[thresholds]\nnoise_floor_blocks = 0\n", &[]).expect("0 is allowed");
         assert_eq!(s.thresholds.noise_floor_blocks, 0);
+        let s = load_text("[thresholds]\nnoise_floor_blocks = 3\n", &[]).expect("3 is allowed");
+        assert_eq!(s.thresholds.noise_floor_blocks, 3);
         let problems =
             load_text("[thresholds]\nnoise_floor_blocks = 5000\n", &[]).expect_err("too many");
         let m = problem_of(&problems, "thresholds.noise_floor_blocks");
