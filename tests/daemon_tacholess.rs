@@ -346,6 +346,100 @@ fn the_tacholess_keys_are_checked_with_messages_that_name_them() {
     );
 }
 
+/// `[machines.ID.tacholess] channel`: which of the machine's accelerometer channels the
+/// estimator tracks (default the first); an unknown name is an error that names the key
+/// and lists the channels.
+#[test]
+fn the_tacholess_channel_is_one_of_the_machines_accel_channels() {
+    let machine = |extra: &str| {
+        format!(
+            "[machines.drive1]\ndrive = \"fca25g29\"\naccel_channels = [\"a1\", \"a2\"]\n\
+             torque_nm = 20.0\nangle_source = \"tacholess\"\n[machines.drive1.tacholess]\n\
+             speed_hint_hz = 4.0\n{extra}"
+        )
+    };
+    let first = load(&machine("")).expect("valid");
+    assert_eq!(first.machines[0].tacholess_channel, 0);
+    let second = load(&machine("channel = \"a2\"\n")).expect("valid");
+    assert_eq!(second.machines[0].tacholess_channel, 1);
+    let bad = load(&machine("channel = \"a3\"\n")).expect_err("invalid");
+    assert!(
+        bad.contains("machines.drive1.tacholess.channel")
+            && bad.contains("\"a3\"")
+            && bad.contains("\"a1\", \"a2\""),
+        "{bad}"
+    );
+}
+
+/// A machine whose line is on its second channel (the first carries noise only) locks on
+/// `channel = "a2"` and gives blocks for both channels at the truth; the status names the
+/// channel.
+#[test]
+fn the_estimate_follows_the_configured_channel() {
+    let text = "[machines.drive1]\ndrive = \"fca25g29\"\naccel_channels = [\"a1\", \"a2\"]\n\
+                torque_nm = 20.0\nangle_source = \"tacholess\"\n[machines.drive1.tacholess]\n\
+                speed_hint_hz = 4.2\nchannel = \"a2\"\n";
+    let s = load(text).expect("valid");
+    let mut p =
+        MachinePipeline::new(s.pipeline(&s.machines[0]).expect("pipeline")).expect("pipeline");
+    let mut sim = sim(vec![], 15.0, 5);
+    let mut x = vec![0.0; BATCH];
+    let mut a = vec![0.0; BATCH];
+    let mut rng = 0x2545_f491_4f6c_dd1du64;
+    let mut blocks = Vec::new();
+    for seq in 0..(45.0 * FS / BATCH as f64) as u64 {
+        let index = seq * BATCH as u64;
+        let t_ns = T0_NS + (index as f64 * 1e9 / FS).round() as i64;
+        let now = t_ns + (BATCH as f64 * 1e9 / FS) as i64;
+        sim.next_batch(BATCH, &mut x, &mut a);
+        let noise: Vec<f32> = (0..BATCH)
+            .map(|_| {
+                rng = rng
+                    .wrapping_mul(6_364_136_223_846_793_005)
+                    .wrapping_add(1_442_695_040_888_963_407);
+                ((rng >> 11) as f64 / (1u64 << 53) as f64 - 0.5) as f32
+            })
+            .collect();
+        let mut out = Outbox::default();
+        for (channel, (id, values)) in
+            [("a1", noise), ("a2", x.iter().map(|&v| v as f32).collect())]
+                .into_iter()
+                .enumerate()
+        {
+            let batch = SampleBatch {
+                sensor_id: format!("sim-accel-{id}"),
+                sequence: seq,
+                first_sample_ns: t_ns,
+                sample_rate_hz: FS,
+                quantity: Quantity::AccelerationMS2 as i32,
+                values,
+            };
+            p.handle(
+                SensorEvent::Accel {
+                    channel,
+                    batch: batch.into(),
+                },
+                now,
+                &mut out,
+            );
+        }
+        p.tick(now, &mut out);
+        for (job, src) in out.jobs.drain(..) {
+            p.complete(job.run(src.as_ref())).expect("calibration");
+        }
+        blocks.append(&mut out.blocks);
+    }
+    let st = p.tacholess_status().expect("status");
+    assert!(st.locked && st.failures == 0, "{st:?}");
+    assert!(!blocks.is_empty(), "no block");
+    for b in &blocks {
+        assert!((b.speed_hz - SPEED).abs() < 1e-3 * SPEED, "{}", b.speed_hz);
+        assert_eq!(b.spectra.len(), 2, "both channels analysed");
+    }
+    let rec = p.status_record();
+    assert_eq!(rec.tacholess.expect("tacholess").channel, "a2");
+}
+
 /// `cyclomon validate` names a tacholess machine as such, and refuses a bad hint with
 /// exit 64 and the key.
 #[test]
@@ -355,7 +449,11 @@ fn validate_says_tacholess_and_refuses_a_bad_hint_with_64() {
     let machine = "[machines.drive1]\ndrive = \"fca25g29\"\naccel_channels = [\"a1\"]\n\
                    torque_nm = 20.0\nangle_source = \"tacholess\"\n[machines.drive1.tacholess]\n";
     let run = |hint: &str| {
-        let p = dir.join(format!("c{hint}.toml"));
+        let name: String = hint
+            .chars()
+            .map(|c| if c.is_ascii_alphanumeric() { c } else { '_' })
+            .collect();
+        let p = dir.join(format!("c{name}.toml"));
         std::fs::write(&p, format!("{machine}speed_hint_hz = {hint}\n")).expect("write");
         std::process::Command::new(env!("CARGO_BIN_EXE_cyclomon"))
             .args(["validate", "--config"])
@@ -366,12 +464,22 @@ fn validate_says_tacholess_and_refuses_a_bad_hint_with_64() {
     let ok = run("4.0");
     assert_eq!(ok.status.code(), Some(0));
     let text = String::from_utf8_lossy(&ok.stdout);
-    assert!(text.contains("tacholess: order 60 near 4 Hz"), "{text}");
+    assert!(
+        text.contains("tacholess: order 60 near 4 Hz ± 20 % on a1"),
+        "{text}"
+    );
     let bad = run("-1.0");
     assert_eq!(bad.status.code(), Some(64));
     let err = String::from_utf8_lossy(&bad.stderr);
     assert!(
         err.contains("machines.drive1.tacholess.speed_hint_hz"),
+        "{err}"
+    );
+    let unknown = run("4.0\nchannel = \"b7\"");
+    assert_eq!(unknown.status.code(), Some(64));
+    let err = String::from_utf8_lossy(&unknown.stderr);
+    assert!(
+        err.contains("machines.drive1.tacholess.channel") && err.contains("\"a1\""),
         "{err}"
     );
     let _ = std::fs::remove_dir_all(&dir);

@@ -26,10 +26,13 @@ pub fn run(args: Args) -> Result<(), CliError> {
         .map(|m| {
             let angle = match m.angle_source {
                 config::AngleSource::Tacholess(t) => format!(
-                    ", tacholess: order {} near {} Hz ± {} %",
+                    ", tacholess: order {} near {} Hz ± {} % on {}",
                     t.ref_order,
                     t.speed_hint_hz,
-                    100.0 * t.tolerance
+                    100.0 * t.tolerance,
+                    m.accel_channels
+                        .get(m.tacholess_channel)
+                        .map_or("?", String::as_str)
                 ),
                 a => format!(", {}", a.name()),
             };

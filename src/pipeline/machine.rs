@@ -264,7 +264,7 @@ pub struct MachinePipeline {
     pending_findings: VecDeque<Option<Finding>>,
     /// What this configuration cannot judge ([`PipelineSettings::unresolved`]).
     warnings: Vec<String>,
-    /// `angle_source = "tacholess"`: the estimator, made at the first batch of channel 0
+    /// `angle_source = "tacholess"`: the estimator, made at the first batch of its channel
     /// (it needs the sample rate), and its counts across resets.
     tacholess: Option<TacholessTracker>,
     tacholess_status: TacholessStatus,
@@ -879,7 +879,7 @@ impl MachinePipeline {
                     settings,
                     channel: self
                         .channels
-                        .first()
+                        .get(self.settings.machine.tacholess_channel)
                         .map(|c| c.name.clone())
                         .unwrap_or_default(),
                     status: self.tacholess_status.clone(),
@@ -996,7 +996,7 @@ impl MachinePipeline {
         let batch_first = ch.next + ch.pending.len() as u64;
         let ch_start_ns = ch.start_ns;
         ch.pending.extend(b.values.iter().map(|&x| f64::from(x)));
-        if channel == 0
+        if channel == self.settings.machine.tacholess_channel
             && let AngleSource::Tacholess(s) = self.settings.machine.angle_source
         {
             self.tacholess_angle(s, batch_first, ch_start_ns, rate, &b.values, now_ns, out);
@@ -1016,7 +1016,7 @@ impl MachinePipeline {
         self.drain(now_ns, out);
     }
 
-    /// A tacholess machine's channel 0 sent `values` (segment indices `first ..` of a
+    /// A tacholess machine's tracked channel sent `values` (segment indices `first ..` of a
     /// channel whose sample 0 is at `start_ns`): the estimator's windows that are now
     /// full become the machine's angle series.
     #[allow(clippy::too_many_arguments)]

@@ -67,8 +67,9 @@ pub enum AngleSource {
     Encoder,
     /// `{prefix}/{machine}/tacho`, `PulseBatch`.
     Tacho { pulses_per_rev: u32 },
-    /// No angle stream: estimated from the first accelerometer channel
-    /// (`machines.ID.tacholess`, [`crate::dsp::tacholess`]).
+    /// No angle stream: estimated from one accelerometer channel
+    /// ([`MachineSettings::tacholess_channel`]; `machines.ID.tacholess`,
+    /// [`crate::dsp::tacholess`]).
     Tacholess(crate::dsp::tacholess::TacholessSettings),
 }
 
@@ -111,6 +112,9 @@ pub struct MachineSettings {
     pub drive: DriveGeometry,
     pub accel_channels: Vec<String>,
     pub angle_source: AngleSource,
+    /// The index in `accel_channels` of the channel a tacholess angle is estimated from
+    /// (`machines.ID.tacholess.channel`; 0, the first, otherwise).
+    pub tacholess_channel: usize,
     pub torque: TorqueSource,
     pub speed_min_hz: f64,
     pub speed_max_hz: f64,

@@ -4,8 +4,8 @@
 //!
 //! The estimator ([`crate::dsp::tacholess::estimate_angle`]) works on a whole record: a
 //! time–frequency ridge, a phase refinement by zero-phase filters, an angle whose zero is
-//! the record's first sample. Made streaming, it runs on **overlapping windows** of the
-//! first accelerometer channel:
+//! the record's first sample. Made streaming, it runs on **overlapping windows** of one
+//! accelerometer channel (`machines.ID.tacholess.channel`, default the first):
 //!
 //! ```text
 //!  window k      |M|  A  |        H         |M|

@@ -197,6 +197,8 @@ pub struct RawTacholess {
     pub speed_hint_hz: Option<f64>,
     pub ref_order: Option<f64>,
     pub speed_tolerance: Option<f64>,
+    /// Which of the machine's `accel_channels` carries the tracked line (default the first).
+    pub channel: Option<String>,
 }
 
 /// `machines.ID.learn = { hours = H, min_blocks_per_bin = N, pfa = P }` as written.

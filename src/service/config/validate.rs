@@ -440,6 +440,7 @@ fn validate_machine(
         }
     };
     check_channels(c, id, &m.accel_channels);
+    let mut tacholess_channel = 0;
     let angle_source = match m.angle_source.as_str() {
         "encoder" => AngleSource::Encoder,
         "tacho" => {
@@ -449,7 +450,10 @@ fn validate_machine(
             }
         }
         "tacholess" => match &m.tacholess {
-            Some(t) => validate_tacholess(c, id, t, drive.as_ref(), m),
+            Some(t) => {
+                tacholess_channel = tacholess_channel_index(c, id, t, &m.accel_channels);
+                validate_tacholess(c, id, t, drive.as_ref(), m)
+            }
             None => {
                 c.push(
                     key("tacholess"),
@@ -624,6 +628,7 @@ fn validate_machine(
         drive: drive?,
         accel_channels: m.accel_channels.clone(),
         angle_source,
+        tacholess_channel,
         torque,
         speed_min_hz: smin,
         speed_max_hz: smax,
@@ -704,6 +709,37 @@ fn validate_tacholess(
         ref_order,
         tolerance,
     })
+}
+
+/// `machines.ID.tacholess.channel`: the index in `accel_channels` of the channel whose
+/// line the estimator tracks; absent, the first.
+fn tacholess_channel_index(
+    c: &mut Checker,
+    id: &str,
+    t: &super::raw::RawTacholess,
+    channels: &[String],
+) -> usize {
+    let Some(name) = &t.channel else {
+        return 0;
+    };
+    match channels.iter().position(|ch| ch == name) {
+        Some(i) => i,
+        None => {
+            let list = channels
+                .iter()
+                .map(|ch| format!("\"{ch}\""))
+                .collect::<Vec<_>>()
+                .join(", ");
+            c.push(
+                format!("machines.{id}.tacholess.channel"),
+                format!(
+                    "\"{name}\" is not one of the machine's accel_channels: allowed {list} \
+                     (default the first)"
+                ),
+            );
+            0
+        }
+    }
 }
 
 /// `machines.ID.learn`: `hours` in (0, 8760], `min_blocks_per_bin` in 1 to 5000 (default
