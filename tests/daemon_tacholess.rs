@@ -7,7 +7,8 @@
 //! * a housing-pin fault that the encoder-fed pipeline raises is raised with the same
 //!   first suspect;
 //! * a signal without the reference line makes the machine `not_ok`/`speed_lost`, with
-//!   the failures counted, and it goes on when the line comes back;
+//!   the failures counted, and it gives blocks again within a bound after the line
+//!   comes back;
 //! * the configuration's tacholess keys are checked, with messages that name the key.
 
 use cyclomon::drive::DriveGeometry;
@@ -247,6 +248,10 @@ fn a_housing_pin_fault_raises_the_same_first_suspect_without_an_encoder() {
     }
 }
 
+/// The bound on the time from the reference line's return to the end of the first block
+/// made of it [s]: two block lengths at 4 Hz (21.75 s each).
+const RELOCK_BOUND_S: f64 = 45.0;
+
 #[test]
 fn a_lost_reference_line_is_speed_lost_and_the_machine_goes_on_when_it_returns() {
     let mut tl = MachinePipeline::new(settings(Some(tacholess()))).expect("pipeline");
@@ -271,9 +276,28 @@ fn a_lost_reference_line_is_speed_lost_and_the_machine_goes_on_when_it_returns()
         (rec.level, rec.reason),
         (Level::NotOk, Some(NotOkReason::SpeedLost))
     );
-    let (_, r3) = run(None, &mut tl, &mut s, 70.0, n1 + n2, |_| false);
-    // Open: blocks after the return are not asserted yet (in this run none came
-    // within 70 s although the estimator locked again; see the branch's report).
+    let (_, r3) = run(None, &mut tl, &mut s, 90.0, n1 + n2, |_| false);
+    // Blocks come back: the first block made of the returned line ends (in the data's
+    // time) within RELOCK_BOUND_S of the return. A block needs 87 revolutions (21.75 s
+    // at 4 Hz) of continuous angle, so one block length is the least possible (it is
+    // emitted up to two estimator windows later, once the window after the return is
+    // confirmed); at this line SNR (≈ 5 dB in the estimator's pass band) a window can
+    // still fail and start the angle again, which costs another block length
+    // (docs/order-analysis.md, "After the line was lost"). Measured: 22.1 s.
+    let back_ns = T0_NS + 80_000_000_000;
+    let first = r3
+        .blocks
+        .iter()
+        .find(|b| b.block_start_ns >= back_ns)
+        .unwrap_or_else(|| {
+            panic!(
+                "no block within 90 s of the line's return: {:?}",
+                tl.tacholess_status()
+            )
+        });
+    let after_s = (first.block_end_ns - back_ns) as f64 * 1e-9;
+    eprintln!("the first block after the return ends {after_s:.1} s after it");
+    assert!(after_s < RELOCK_BOUND_S, "{after_s:.1} s");
     assert!(tl.tacholess_status().expect("status").locked);
     assert!(
         r3.notes

@@ -372,3 +372,46 @@ fn identify_tacholess_finds_the_resonance_of_a_sweep() {
     );
     assert!((b / a - 1.0).abs() < 1e-3, "f_n {b} vs the encoder's {a}");
 }
+
+/// A line at order 20 whose neighbour at order 21, half as strong elsewhere, stands
+/// BOOST × the line (6 dB louder) for a second in the middle of the record (a neighbour
+/// briefly louder, as a load change or a resonance crossing makes one): the ridge stays
+/// on the reference order, and the angle follows the truth to a small fraction of a
+/// revolution. A ridge that jumps to the neighbour for that second loses the line's
+/// phase there and slips by whole line cycles (2π/20 = 0.31 rad of the shaft each): the
+/// ridge with a cost on its step, before the cost on its change of step, did so on all
+/// three seeds (2.2 rad); this one stays within 0.02 rad.
+#[test]
+fn a_neighbour_briefly_louder_does_not_capture_the_ridge() {
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+    use std::f64::consts::TAU;
+    const BOOST: f64 = 2.0;
+    let (fs, speed) = (10_000.0, 7.0);
+    let n = (20.0 * fs) as usize;
+    for seed in [1u64, 2, 3] {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let noise = Normal::new(0.0, 1.0).expect("normal");
+        let theta: Vec<f64> = (0..n).map(|i| TAU * speed * i as f64 / fs).collect();
+        let x: Vec<f64> = theta
+            .iter()
+            .enumerate()
+            .map(|(i, &t)| {
+                let b = if (9.0..10.0).contains(&(i as f64 / fs)) {
+                    BOOST
+                } else {
+                    0.5
+                };
+                (20.0 * t + 0.3).cos() + b * (21.0 * t).cos() + noise.sample(&mut rng)
+            })
+            .collect();
+        let s = cyclomon::dsp::tacholess::TacholessSettings::new(speed, 20.0);
+        let e = cyclomon::dsp::tacholess::estimate_angle(&x, fs, &s).expect("estimate");
+        let off = e.angle_rad[n / 10] - theta[n / 10];
+        let worst = (n / 10..9 * n / 10)
+            .map(|i| (e.angle_rad[i] - theta[i] - off).abs())
+            .fold(0.0, f64::max);
+        eprintln!("seed {seed}: worst angle error {worst:.4} rad");
+        assert!(worst < 0.1, "seed {seed}: angle error {worst} rad");
+    }
+}

@@ -8,12 +8,16 @@
 //! 1. **Ridge.** A short-time Fourier transform (Hann, zero-padded ×2) whose bins are
 //!    a quarter of the lowest hinted speed apart, so that the reference line is told
 //!    from its neighbours one order away. In the band `N·hint·(1 ± tolerance)` the
-//!    ridge is the path through the frames that maximises the summed log power with a
-//!    quadratic penalty on its jumps (dynamic programming, a Viterbi search: one noisy
-//!    frame cannot pull the ridge away). A sweeping line smears over many bins of a
-//!    long frame, so each frame is then de-chirped at the ridge's local rate and its
-//!    peak taken again near the ridge, refined between bins by a parabola through the
-//!    log power of three bins.
+//!    ridge is the path through the frames that maximises the summed log power less a
+//!    quadratic cost on the *change* of its step from hop to hop (the step is the
+//!    shaft's acceleration, its change a change of acceleration; dynamic programming
+//!    over (bin, step), a Viterbi search): a steady sweep costs nothing, a path that
+//!    chases noise or a briefly louder neighbour order
+//!    must turn and turn back and pays for each turn. A sweeping line smears over many
+//!    bins of a long frame, so each frame is then de-chirped at the ridge's local rate
+//!    and its peak taken again within a quarter of the neighbour spacing of the ridge,
+//!    refined between bins by a parabola through the log power of three bins. The
+//!    ridge's SNR is its power along the path over the band's median.
 //! 2. **Coarse angle.** The ridge's frequency / N is the speed at the frame centres;
 //!    interpolated linearly (held before the first and after the last centre) and
 //!    integrated, it is a first shaft angle θ₀(t).
@@ -130,7 +134,8 @@ pub struct TacholessEstimate {
     pub mean_speed_sd_hz: f64,
     /// One standard deviation of the angle [rad].
     pub angle_sd_rad: f64,
-    /// Median over frames of the ridge's power over the band's median power [dB].
+    /// Median over frames of the ridge's power (along its path) over the band's median
+    /// power [dB].
     pub ridge_snr_db: f64,
     /// The reference line's signal-to-noise ratio in the refinement's pass band [dB].
     pub line_snr_db: f64,
@@ -278,7 +283,7 @@ fn ridge(x: &[f64], fs: f64, frame: usize, s: &TacholessSettings) -> Result<Ridg
     let frames = (x.len() - frame) / hop + 1;
     // Log power in the band, frame by frame.
     let mut logp = vec![0.0; frames * width];
-    let mut snr = Vec::with_capacity(frames);
+    let mut log_median = Vec::with_capacity(frames);
     let mut band = vec![0.0; width];
     for f in 0..frames {
         let seg = &x[f * hop..f * hop + frame];
@@ -299,47 +304,16 @@ fn ridge(x: &[f64], fs: f64, frame: usize, s: &TacholessSettings) -> Result<Ridg
         for (j, b) in band.iter().enumerate() {
             logp[f * width + j] = (b + floor).ln();
         }
-        let peak = band.iter().copied().fold(0.0, f64::max);
         let mut sorted = band.clone();
         sorted.sort_by(f64::total_cmp);
-        let median = sorted[width / 2].max(floor);
-        snr.push(10.0 * (peak / median).log10());
+        log_median.push(sorted[width / 2].max(floor).ln());
     }
-    // Viterbi: maximise Σ log power − λ·(jump / J)² with jumps ≤ J bins per hop.
-    // J: a 2 % change of the line per hop (≈ half a revolution), at least 2 bins.
-    let jmax = ((0.02 * centre / df).ceil() as usize).max(2);
-    let lambda = 1.0;
-    let mut score = logp[..width].to_vec();
-    let mut from = vec![0u32; frames * width];
-    let mut next = vec![0.0; width];
-    for f in 1..frames {
-        for j in 0..width {
-            let (a, b) = (j.saturating_sub(jmax), (j + jmax).min(width - 1));
-            let mut best = (f64::NEG_INFINITY, j);
-            for (k, &sc) in score.iter().enumerate().take(b + 1).skip(a) {
-                let d = (k as f64 - j as f64) / jmax as f64;
-                let v = sc - lambda * d * d;
-                if v > best.0 {
-                    best = (v, k);
-                }
-            }
-            next[j] = best.0 + logp[f * width + j];
-            from[f * width + j] = best.1 as u32;
-        }
-        std::mem::swap(&mut score, &mut next);
-    }
-    let mut j = score
-        .iter()
-        .enumerate()
-        .max_by(|a, b| a.1.total_cmp(b.1))
-        .map_or(0, |(i, _)| i);
-    let mut path = vec![0usize; frames];
-    for f in (0..frames).rev() {
-        path[f] = j;
-        if f > 0 {
-            j = from[f * width + j] as usize;
-        }
-    }
+    // Viterbi over (bin, step): maximise Σ log power − TURN_COST·(change of step)², steps
+    // of at most J bins per hop. J: a 2 % change of the line per hop (≈ half a
+    // revolution), at least 2 bins.
+    // At most MAX_STEP_BINS: the ridge keeps (bins × steps) states per frame.
+    let jmax = ((0.02 * centre / df).ceil() as usize).clamp(2, MAX_STEP_BINS);
+    let path = slope_ridge(&logp, frames, width, jmax);
     let mut time_s = Vec::with_capacity(frames);
     let mut freq_hz = Vec::with_capacity(frames);
     for (f, &j) in path.iter().enumerate() {
@@ -358,20 +332,23 @@ fn ridge(x: &[f64], fs: f64, frame: usize, s: &TacholessSettings) -> Result<Ridg
         time_s.push((f * hop) as f64 / fs + 0.5 * frame as f64 / fs);
         freq_hz.push((lo as f64 + j as f64 + delta) * df);
     }
+    // The ridge's power over the band's median along the path, frame by frame (not the
+    // frame's largest bin: every frame of plain noise has a bin ≈ 10 dB over its median,
+    // but a smooth path through noise stays ≈ 5 dB over it).
+    let mut snr: Vec<f64> = path
+        .iter()
+        .enumerate()
+        .map(|(f, &j)| 10.0 / std::f64::consts::LN_10 * (logp[f * width + j] - log_median[f]))
+        .collect();
     snr.sort_by(f64::total_cmp);
     // Second pass: a line that sweeps smears over many bins of a long frame. Each
     // frame is de-chirped at the ridge's local rate before its FFT, which gathers the
-    // line back into its main lobe, and the peak is taken again within ± J bins.
-    let freq_hz = dechirped_peaks(
-        x,
-        fs,
-        frame,
-        hop,
-        &window,
-        &time_s,
-        &freq_hz,
-        jmax as f64 * df,
-    );
+    // line back into its main lobe, and the peak is taken again near the ridge: within a
+    // quarter of the spacing to the neighbouring orders at the slowest speed (at least
+    // 2 bins), so that a frame alone cannot move onto a neighbour or a noise peak.
+    let slowest = s.speed_hint_hz * (1.0 - s.tolerance);
+    let reach = (0.25 * slowest / df).max(2.0).min(jmax as f64);
+    let freq_hz = dechirped_peaks(x, fs, frame, hop, &window, &time_s, &freq_hz, reach * df);
     let at_edge = path.iter().filter(|&&j| j == 0 || j + 1 == width).count();
     Ok(Ridge {
         time_s,
@@ -379,6 +356,75 @@ fn ridge(x: &[f64], fs: f64, frame: usize, s: &TacholessSettings) -> Result<Ridg
         snr_db: snr[snr.len() / 2],
         at_edge,
     })
+}
+
+/// Cost of a change of the ridge's step by one bin per hop, in units of log power.
+const TURN_COST: f64 = 1.0;
+/// Largest change of the ridge's step per hop [bins].
+const MAX_TURN_BINS: usize = 2;
+/// Largest step of the ridge per hop [bins] (17 for the mesh order 60 at 20 kHz; a
+/// reference order above ≈ 100 reaches it, and the ridge then follows less than a 2 %
+/// change of speed per hop).
+const MAX_STEP_BINS: usize = 31;
+
+/// The ridge through `frames` rows of `width` log powers: the path that maximises the
+/// sum of its log powers minus [`TURN_COST`]·(change of step)², with steps within
+/// ± `jmax` bins per hop and changes of step within ± [`MAX_TURN_BINS`] (dynamic
+/// programming over the state (bin, step into it)).
+///
+/// The cost is on the change of the line's slope (the slope is the shaft's
+/// acceleration), not on the slope: a steady sweep costs nothing, while a path that chases noise or jumps to a
+/// neighbouring order must turn and turn back, and pays for each turn. (A cost on the
+/// step itself, with a step cap below the neighbour spacing, also stops the jumps but
+/// lags behind a sweep.)
+fn slope_ridge(logp: &[f64], frames: usize, width: usize, jmax: usize) -> Vec<usize> {
+    let slopes = 2 * jmax + 1;
+    let turn = MAX_TURN_BINS;
+    // score[j·slopes + k]: the best path ending in bin j with step k − J into it.
+    let mut score: Vec<f64> = (0..width * slopes).map(|i| logp[i / slopes]).collect();
+    let mut next = vec![f64::NEG_INFINITY; width * slopes];
+    // The previous state's step index, per (frame, bin, step).
+    let mut from = vec![0u8; frames * width * slopes];
+    for f in 1..frames {
+        let row = &logp[f * width..(f + 1) * width];
+        for (j, &lp) in row.iter().enumerate() {
+            for k in 0..slopes {
+                let idx = j * slopes + k;
+                // The bin the step k − J came from.
+                let Some(p) = (j + jmax).checked_sub(k).filter(|&p| p < width) else {
+                    next[idx] = f64::NEG_INFINITY;
+                    continue;
+                };
+                let (lo, hi) = (k.saturating_sub(turn), (k + turn).min(slopes - 1));
+                let mut best = (f64::NEG_INFINITY, k);
+                for q in lo..=hi {
+                    let d = q as f64 - k as f64;
+                    let v = score[p * slopes + q] - TURN_COST * d * d;
+                    if v > best.0 {
+                        best = (v, q);
+                    }
+                }
+                next[idx] = best.0 + lp;
+                from[(f * width + j) * slopes + k] = best.1 as u8;
+            }
+        }
+        std::mem::swap(&mut score, &mut next);
+    }
+    let mut state = score
+        .iter()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(b.1))
+        .map_or(0, |(i, _)| i);
+    let mut path = vec![0usize; frames];
+    for f in (0..frames).rev() {
+        let (j, k) = (state / slopes, state % slopes);
+        path[f] = j;
+        if f > 0 {
+            let q = from[(f * width + j) * slopes + k] as usize;
+            state = (j + jmax - k) * slopes + q;
+        }
+    }
+    path
 }
 
 /// The peak of each frame after de-chirping it at the rate of the first-pass ridge
