@@ -3,10 +3,15 @@
 //!
 //! * **CSV**: one header row (`time_s`, `accel_m_s2` or `accel_<ch>_m_s2`…,
 //!   `angle_rad`, `tacho_v`, `torque_nm`; other columns are ignored), then one row
-//!   per sample. The parser works on the raw bytes without allocating per cell; a file
-//!   is read in a stream of 1 MiB chunks of whole lines, parsed by one thread per core
-//!   and collected in file order (bounded channels; `parse_body`). Numbers are decimal
-//!   (`-1.25e-3`), converted correctly rounded by `fast-float2` ([`parse_number`]).
+//!   per sample. The parser works on the raw bytes without allocating per cell. A
+//!   regular file is memory-mapped and parsed in place: cut into pieces of whole lines,
+//!   whose lines are counted first so that one thread per core parses each piece
+//!   straight into its place in columns allocated once (`parse_body_whole`). A pipe or
+//!   another file that cannot be mapped is read in a stream of 1 MiB chunks of whole
+//!   lines, parsed by one thread per core and collected in file order (bounded channels;
+//!   `parse_body`). Both read the same values and name the same first bad cell. Numbers
+//!   are decimal (`-1.25e-3`), converted correctly rounded by `fast-float2`
+//!   ([`parse_number`]).
 //! * Errors name the file, the line (1-based, the header is line 1) and the column.
 //!   NaN and infinite cells are errors; the time column must be uniform (within a
 //!   quarter of a sample period) unless `--fs` overrides it.
@@ -126,6 +131,12 @@ struct ParsedChunk {
     lines: usize,
 }
 
+/// Lines in `data` as the parser numbers them: one per line end, and the last line when
+/// it has none.
+fn count_lines(data: &[u8]) -> usize {
+    memchr::memchr_iter(b'\n', data).count() + usize::from(data.last().is_some_and(|&b| b != b'\n'))
+}
+
 /// Parses the rows in `data` (whole lines) into one vector per column.
 /// `bounded[c]`: column `c` holds data, whose magnitude must not exceed [`MAX_ABS_VALUE`],
 /// and is kept; the other columns are checked to be finite numbers and dropped.
@@ -141,15 +152,34 @@ fn parse_chunk_with(
     marks: Marks,
     fast: bool,
 ) -> Result<ParsedChunk, ChunkError> {
-    let mut buf = Vec::new();
-    let ncols = bounded.len();
-    // A row takes at least two bytes a cell, so this is never more than the bytes present
-    // (8 bytes a value): `ncols * rows_guess * 8 <= data.len() + 8 * ncols`.
-    let rows_guess = data.len() / (ncols * 8).max(1) + 1;
+    // A row per line at most: the columns are sized once, from a count of the line ends.
+    let lines = count_lines(data);
     let mut cols: Vec<Vec<f64>> = bounded
         .iter()
-        .map(|&keep| Vec::with_capacity(if keep { rows_guess } else { 0 }))
+        .map(|&keep| if keep { vec![0.0; lines] } else { Vec::new() })
         .collect();
+    let mut out: Vec<&mut [f64]> = cols.iter_mut().map(Vec::as_mut_slice).collect();
+    let (rows, lines) = parse_rows(data, bounded, marks, fast, &mut out)?;
+    for c in &mut cols {
+        c.truncate(rows);
+    }
+    Ok(ParsedChunk { cols, lines })
+}
+
+/// The parser's kernel: the rows in `data` (whole lines) into `out[c][row]` for every
+/// kept column `c` (`bounded[c]`; `out[c]` holds a value for every line of `data`, and is
+/// empty for the other columns, which are checked and dropped). Returns the rows read and
+/// the lines seen (blank ones too); rows of plain numbers take the fast path (`fast`).
+fn parse_rows(
+    data: &[u8],
+    bounded: &[bool],
+    marks: Marks,
+    fast: bool,
+    out: &mut [&mut [f64]],
+) -> Result<(usize, usize), ChunkError> {
+    let mut buf = Vec::new();
+    let ncols = bounded.len();
+    let mut rows = 0;
     let mut pos = 0;
     let mut line_no = 0;
     // Rows of plain numbers (a file as cyclomon and most tools write it) take the fast
@@ -158,11 +188,12 @@ fn parse_chunk_with(
     let mut row = vec![0.0; ncols];
     while pos < data.len() {
         if fast && let Some(next) = fast_row(data, pos, bounded, marks.delimiter, &mut row) {
-            for ((col, &keep), &v) in cols.iter_mut().zip(bounded).zip(&row) {
+            for ((col, &keep), &v) in out.iter_mut().zip(bounded).zip(&row) {
                 if keep {
-                    col.push(v);
+                    col[rows] = v;
                 }
             }
+            rows += 1;
             line_no += 1;
             pos = next;
             continue;
@@ -192,7 +223,7 @@ fn parse_chunk_with(
                 match number {
                     Some(v) if v.is_finite() && !(bounded[c] && v.abs() > MAX_ABS_VALUE) => {
                         if bounded[c] {
-                            cols[c].push(v);
+                            out[c][rows] = v;
                         }
                     }
                     Some(v) if v.is_finite() => {
@@ -221,14 +252,12 @@ fn parse_chunk_with(
                     format!("missing cell: the row has {c} of {ncols} cells"),
                 ));
             }
+            rows += 1;
         }
         line_no += 1;
         pos = end + 1;
     }
-    Ok(ParsedChunk {
-        cols,
-        lines: line_no,
-    })
+    Ok((rows, line_no))
 }
 
 /// The fast path of one row from `data[pos..]`: every cell a number that the delimiter
@@ -432,6 +461,10 @@ fn parse_body<R: std::io::Read + Send>(
         }
         drop(part_tx);
         drop(recycle_tx);
+        // The parsers hold the only handles on the chunks' receiver: when they stop at
+        // an error, the reader's next send fails and it ends (it waited for ever on a
+        // full channel while this handle lived: the collector's join never returned).
+        drop(chunk_rx);
         // Collect in file order; chunks that come early wait here (at most those in flight).
         let mut waiting = std::collections::BTreeMap::new();
         let mut want = 1usize;
@@ -469,6 +502,121 @@ fn parse_body<R: std::io::Read + Send>(
     })
 }
 
+/// Bytes of a piece of a whole body ([`parse_body_whole`]) at least: below twice this a
+/// body is parsed on the calling thread alone.
+const PIECE_MIN_BYTES: usize = 256 << 10;
+
+/// Runs `job(i)` for `i` in `0..n` on `workers` threads (this one among them), each
+/// taking the next `i` as it gets free; the results in the order of `i`.
+fn in_parallel<T: Send>(n: usize, workers: usize, job: &(dyn Fn(usize) -> T + Sync)) -> Vec<T> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let next = AtomicUsize::new(0);
+    let work = || {
+        let mut done = Vec::new();
+        loop {
+            let i = next.fetch_add(1, Ordering::Relaxed);
+            if i >= n {
+                return done;
+            }
+            done.push((i, job(i)));
+        }
+    };
+    let mut all: Vec<(usize, T)> = std::thread::scope(|s| {
+        let others: Vec<_> = (1..workers.min(n)).map(|_| s.spawn(work)).collect();
+        let mut all = work();
+        for h in others {
+            // A job that panicked is a bug; its panic goes on here.
+            all.extend(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
+        }
+        all
+    });
+    all.sort_unstable_by_key(|(i, _)| *i);
+    all.into_iter().map(|(_, t)| t).collect()
+}
+
+/// Parses a body that is in memory as a whole (a memory-mapped file, or bytes): cut into
+/// pieces of whole lines, the lines of every piece counted (in parallel), which gives
+/// each piece its place in the columns; then every piece parsed straight into its place
+/// in the final columns (in parallel, one thread per core), which are allocated once.
+/// Blank lines make a piece hold fewer rows than lines: its rows then move down once.
+/// The first bad cell in file order is the one named, as in the stream.
+fn parse_body_whole(
+    body: &[u8],
+    bounded: &[bool],
+    marks: Marks,
+) -> Result<Vec<Vec<f64>>, ChunkError> {
+    let fast = marks.decimal == b'.';
+    let workers = std::thread::available_parallelism().map_or(1, |n| n.get().min(8));
+    // Pieces of about an eighth of a worker's share (so that the workers end together),
+    // cut at the next line end.
+    let piece = (body.len() / (8 * workers)).clamp(PIECE_MIN_BYTES, CHUNK_BYTES);
+    let mut pieces = Vec::new();
+    let mut start = 0;
+    while start < body.len() {
+        let mut end = (start + piece).min(body.len());
+        if body.len() - end < PIECE_MIN_BYTES / 2 {
+            end = body.len();
+        }
+        if end < body.len() {
+            end = memchr::memchr(b'\n', &body[end..]).map_or(body.len(), |i| end + i + 1);
+        }
+        pieces.push(&body[start..end]);
+        start = end;
+    }
+    let lines: Vec<usize> = if pieces.len() > 1 {
+        in_parallel(pieces.len(), workers, &|i| count_lines(pieces[i]))
+    } else {
+        pieces.iter().map(|p| count_lines(p)).collect()
+    };
+    let total: usize = lines.iter().sum();
+    let mut cols: Vec<Vec<f64>> = bounded
+        .iter()
+        .map(|&keep| if keep { vec![0.0; total] } else { Vec::new() })
+        .collect();
+    // Every piece's place in every kept column: disjoint slices, one lock per piece.
+    let mut places: Vec<Vec<&mut [f64]>> = (0..pieces.len()).map(|_| Vec::new()).collect();
+    for col in &mut cols {
+        let mut rest: &mut [f64] = col.as_mut_slice();
+        for (place, &n) in places.iter_mut().zip(&lines) {
+            let k = n.min(rest.len());
+            let (mine, after) = std::mem::take(&mut rest).split_at_mut(k);
+            place.push(mine);
+            rest = after;
+        }
+    }
+    let places: Vec<std::sync::Mutex<Vec<&mut [f64]>>> =
+        places.into_iter().map(std::sync::Mutex::new).collect();
+    let parse = |i: usize| {
+        let mut out = places[i].lock().unwrap_or_else(|p| p.into_inner());
+        parse_rows(pieces[i], bounded, marks, fast, &mut out).map(|(rows, _)| rows)
+    };
+    let rows: Vec<Result<usize, ChunkError>> = if pieces.len() > 1 {
+        in_parallel(pieces.len(), workers, &parse)
+    } else {
+        (0..pieces.len()).map(parse).collect()
+    };
+    drop(places);
+    // In file order: the first error, else the rows moved down over the blank lines.
+    let (mut line0, mut row0) = (0, 0);
+    for (r, &n) in rows.into_iter().zip(&lines) {
+        let r = r.map_err(|mut e| {
+            e.line += line0;
+            e
+        })?;
+        if row0 < line0 {
+            for col in cols.iter_mut().filter(|c| !c.is_empty()) {
+                col.copy_within(line0..line0 + r, row0);
+            }
+        }
+        line0 += n;
+        row0 += r;
+    }
+    for col in &mut cols {
+        col.truncate(row0);
+    }
+    Ok(cols)
+}
+
 /// Reads a CSV recording. `fs` overrides the sample rate (then `time_s` may be absent).
 pub fn read_csv(path: &Path, fs: Option<f64>) -> Result<Recording, ReadError> {
     read_csv_with(path, fs, &CsvLayout::default())
@@ -490,7 +638,19 @@ pub fn read_csv_with(
         source,
     };
     let mut file = std::fs::File::open(path).map_err(io)?;
-    let size = file.metadata().map_or(0, |m| m.len() as usize);
+    let meta = file.metadata().ok();
+    let size = meta.as_ref().map_or(0, |m| m.len() as usize);
+    // A regular file is mapped and parsed in place (no read copy, no reader thread);
+    // a pipe, a device or a file that cannot be mapped is read in a stream.
+    if meta.is_some_and(|m| m.is_file()) && size > 0 {
+        // SAFETY: the map is read only and lives until the parse returns. As with any
+        // reader of a memory map, a file truncated by another process while it is read
+        // ends this one with SIGBUS (docs/operations.md); a file written meanwhile may be
+        // read half old, half new, as a read(2) in chunks could be.
+        if let Ok(map) = unsafe { memmap2::MmapOptions::new().populate().map(&file) } {
+            return parse_csv_stream(&map, None::<std::fs::File>, size, path, fs, layout);
+        }
+    }
     // The head: enough for the header and the first row (their marks are detected there).
     let mut head = Vec::new();
     let mut limit = 64 << 10;
@@ -505,7 +665,7 @@ pub fn read_csv_with(
         }
         limit *= 2;
     }
-    parse_csv_stream(&head, file, size, path, fs, layout)
+    parse_csv_stream(&head, Some(file), size, path, fs, layout)
 }
 
 /// Parses CSV bytes (see [`read_csv`]); `path` only names the source in errors.
@@ -557,15 +717,16 @@ pub fn parse_csv_with(
     fs: Option<f64>,
     layout: &CsvLayout,
 ) -> Result<Recording, ReadError> {
-    parse_csv_stream(data, std::io::empty(), data.len(), path, fs, layout)
+    parse_csv_stream(data, None::<std::io::Empty>, data.len(), path, fs, layout)
 }
 
 /// Parses a CSV whose first bytes are `data` (the header and, for the detection of the
 /// decimal mark, the first row) and whose other bytes come from `rest`; `size` is the
-/// whole file's length (it sizes the columns).
+/// whole file's length (it sizes the columns). Without `rest`, `data` is the whole
+/// file, parsed in place ([`parse_body_whole`]).
 fn parse_csv_stream<R: std::io::Read + Send>(
     data: &[u8],
-    rest: R,
+    rest: Option<R>,
     size: usize,
     path: &Path,
     fs: Option<f64>,
@@ -669,8 +830,14 @@ fn parse_csv_stream<R: std::io::Read + Send>(
     let body_start = (header_end + 1).min(data.len());
     let ncols = names.len();
     let bounded: Vec<bool> = roles.iter().map(|r| *r != Role::Ignore).collect();
-    let body = std::io::Read::chain(&data[body_start..], rest);
-    let mut cols = parse_body(body, size, &bounded, marks).map_err(|e| match e {
+    let cols = match rest {
+        Some(rest) => {
+            let body = std::io::Read::chain(&data[body_start..], rest);
+            parse_body(body, size, &bounded, marks)
+        }
+        None => parse_body_whole(&data[body_start..], &bounded, marks).map_err(BodyError::Cell),
+    };
+    let mut cols = cols.map_err(|e| match e {
         BodyError::Io(source) => ReadError::Io { path: p(), source },
         BodyError::Cell(e) => ReadError::Cell {
             path: p(),
@@ -1443,6 +1610,141 @@ mod tests {
                 assert_eq!(fast, general, "{row:?} with {:?}", delimiter as char);
             }
         }
+    }
+
+    /// A body of `rows` rows of plain numbers (4 columns, 15–17 digits), with blank lines,
+    /// a `\r\n` and a row with blanks here and there (the general path), and optionally
+    /// a bad cell at row `bad`.
+    fn big_body(rows: usize, bad: Option<usize>) -> Vec<u8> {
+        let mut b = Vec::new();
+        for i in 0..rows {
+            let x = (i as f64 * 0.37).sin() / 3.0;
+            match i % 997 {
+                0 => b.extend_from_slice(b"\n"),
+                1 => b.extend_from_slice(format!(" {x} , 1,2,3\r\n").as_bytes()),
+                _ => {}
+            }
+            if Some(i) == bad {
+                b.extend_from_slice(b"1,2,x3,4\n");
+            } else {
+                let line = format!("{},{x},{},9.0\n", i as f64 * 5e-5, i as f64 * 1.25e-3);
+                b.extend_from_slice(line.as_bytes());
+            }
+        }
+        b
+    }
+
+    /// The whole body parsed in place, in parallel pieces, gives the stream's columns
+    /// and names the stream's first bad cell (blank lines and all).
+    #[test]
+    fn the_in_place_parse_reads_as_the_stream() {
+        let marks = Marks {
+            delimiter: b',',
+            decimal: b'.',
+        };
+        let bounded = [true, true, false, true];
+        let show_cols = |c: Vec<Vec<f64>>| {
+            c.iter()
+                .map(|c| c.iter().map(|v| v.to_bits()).collect::<Vec<_>>())
+                .collect::<Vec<_>>()
+        };
+        // 3 MB: pieces of 256 KiB on every machine; and one small enough for one piece.
+        for (rows, bad) in [
+            (60_000, None),
+            (60_000, Some(55_555)),
+            (60_000, Some(3)),
+            (500, None),
+        ] {
+            let body = big_body(rows, bad);
+            let whole = parse_body_whole(&body, &bounded, marks)
+                .map(show_cols)
+                .map_err(|e| (e.line, e.column, e.message));
+            let stream = match parse_body(&body[..], body.len(), &bounded, marks) {
+                Ok(c) => Ok(show_cols(c)),
+                Err(BodyError::Cell(e)) => Err((e.line, e.column, e.message)),
+                Err(BodyError::Io(e)) => panic!("{e}"),
+            };
+            assert_eq!(whole, stream, "{rows} rows, bad row {bad:?}");
+            match (&whole, bad) {
+                (Ok(c), None) => {
+                    assert_eq!(c[0].len(), rows + rows.div_ceil(997));
+                    assert!(c[2].is_empty());
+                }
+                (Err((line, column, _)), Some(b)) => {
+                    // Blank lines before it count: they are lines of the file.
+                    assert_eq!(*line, b + 2 * (b / 997 + 1), "{whole:?}");
+                    assert_eq!(*column, 3);
+                }
+                _ => panic!("{rows} rows, bad row {bad:?}: {whole:?}"),
+            }
+        }
+    }
+
+    /// A file on disk (memory-mapped) reads as its bytes do, errors included.
+    #[test]
+    fn a_mapped_file_reads_as_its_bytes() {
+        let dir = tempfile::tempdir().unwrap();
+        for bad in [None, Some(40_000)] {
+            let mut csv = b"time_s,accel_m_s2,extra,torque_nm\n".to_vec();
+            csv.extend_from_slice(&big_body(50_000, bad));
+            let path = dir.path().join("r.csv");
+            std::fs::write(&path, &csv).unwrap();
+            let from_file = read_csv(&path, Some(20_000.0)).map_err(|e| e.to_string());
+            let from_bytes = parse_csv(&csv, &path, Some(20_000.0)).map_err(|e| e.to_string());
+            assert_eq!(from_file, from_bytes);
+            if bad.is_some() {
+                let e = from_file.unwrap_err();
+                assert!(e.contains("line 40084, column 3 (`extra`)"), "{e}");
+            }
+        }
+    }
+
+    /// A pipe (not mapped: read in a stream) reads as the file's bytes do.
+    #[cfg(unix)]
+    #[test]
+    fn a_pipe_reads_in_a_stream_as_its_bytes() {
+        use std::os::unix::ffi::OsStrExt;
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("p.csv");
+        let name = std::ffi::CString::new(fifo.as_os_str().as_bytes()).unwrap();
+        // SAFETY: a NUL-terminated path that lives across the call.
+        assert_eq!(unsafe { libc::mkfifo(name.as_ptr(), 0o600) }, 0);
+        let mut csv = b"time_s,accel_m_s2,extra,torque_nm\n".to_vec();
+        csv.extend_from_slice(&big_body(50_000, None));
+        let writer = {
+            let (fifo, csv) = (fifo.clone(), csv.clone());
+            std::thread::spawn(move || std::fs::write(fifo, csv))
+        };
+        let from_pipe = read_csv(&fifo, Some(20_000.0)).map_err(|e| e.to_string());
+        writer.join().unwrap().unwrap();
+        let from_bytes = parse_csv(&csv, &fifo, Some(20_000.0)).map_err(|e| e.to_string());
+        assert_eq!(from_pipe, from_bytes);
+        assert_eq!(from_pipe.unwrap().accel[0].values.len(), 50_000 + 51);
+    }
+
+    /// A bad cell early in a long stream ends the read with its error: the reader, with
+    /// many chunks still to send, stops too (it once waited for ever on a full channel).
+    #[test]
+    fn a_bad_cell_early_in_a_long_stream_ends_the_read() {
+        let body = big_body(300_000, Some(40_000));
+        assert!(body.len() > 8 * CHUNK_BYTES, "{} bytes", body.len());
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let marks = Marks {
+                delimiter: b',',
+                decimal: b'.',
+            };
+            let r = parse_body(&body[..], body.len(), &[true, true, false, true], marks);
+            let _ = tx.send(match r {
+                Err(BodyError::Cell(e)) => Ok((e.line, e.column)),
+                Err(BodyError::Io(e)) => Err(e.to_string()),
+                Ok(_) => Err("no error".into()),
+            });
+        });
+        let got = rx
+            .recv_timeout(std::time::Duration::from_secs(60))
+            .expect("the stream's parse ended within 60 s");
+        assert_eq!(got, Ok((40_000 + 2 * 41, 3)));
     }
 
     #[test]
