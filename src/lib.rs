@@ -17,6 +17,7 @@
 //! | [`monitor`] | thresholds, calibration cache, alarm state machine, data quality, diagnosis |       |
 //! | [`pipeline`] | one machine: sensor batches → order analysis → judged blocks and alarm records |  |
 //! | [`service`] | the async edges: protobuf messages, config, Zenoh session, ingest, metrics HTTP |  |
+//! | [`huge_pages`] | the binary's allocator: large blocks on transparent huge pages (fewer page faults) |  |
 //!
 //! ## Conventions
 //!
@@ -31,6 +32,7 @@
 pub mod drive;
 pub mod dsp;
 pub mod error;
+pub mod huge_pages;
 pub mod io;
 pub mod model;
 pub mod monitor;
