@@ -18,13 +18,12 @@
 mod common;
 
 use std::fs;
-use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use common::{ChildGuard, DAEMON_WAIT, WAIT, free_port, loopback};
+use common::{ChildGuard, DAEMON_WAIT, WAIT, free_port, http_get, loopback};
 use cyclomon::drive::DriveGeometry;
 use cyclomon::model::profile::MotionProfile;
 use cyclomon::model::simulator::{SimConfig, Simulator};
@@ -79,20 +78,6 @@ fn spawn(dir: &Path, name: &str, cmd: &mut Command) -> ChildGuard {
 fn stderr_tail(dir: &Path, name: &str) -> String {
     let text = fs::read(dir.join(format!("{name}.err"))).unwrap_or_default();
     String::from_utf8_lossy(&text[text.len().saturating_sub(3000)..]).into_owned()
-}
-
-fn http_get(port: u16, path: &str) -> Option<(u16, String)> {
-    let mut s = TcpStream::connect(("127.0.0.1", port)).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
-    write!(s, "GET {path} HTTP/1.0\r\nHost: 127.0.0.1:{port}\r\n\r\n").ok()?;
-    let mut buf = Vec::new();
-    s.read_to_end(&mut buf).ok()?;
-    let text = String::from_utf8_lossy(&buf).into_owned();
-    let (head, body) = text.split_once("\r\n\r\n")?;
-    Some((
-        head.split_whitespace().nth(1)?.parse().ok()?,
-        body.to_string(),
-    ))
 }
 
 /// The value of the sample of `metric` whose labels contain every one of `labels`.

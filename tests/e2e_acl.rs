@@ -35,14 +35,15 @@
 mod common;
 
 use std::fs;
-use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-use common::{ChildGuard, DAEMON_WAIT, WAIT, close, free_port, wait_until, wait_until_async};
+use common::{
+    ChildGuard, DAEMON_WAIT, WAIT, close, free_port, http_get, wait_until, wait_until_async,
+};
 use cyclomon::service::codec::protobuf_encoding;
 use cyclomon::service::proto::{
     Acknowledgement, AcknowledgementResult, Alarm, AlarmHistory, Level, Status, names,
@@ -444,21 +445,6 @@ torque_nm = 20.0
             &["reason=\"unknown_machine\""],
         )
     }
-}
-
-/// `GET path` on 127.0.0.1:port (HTTP/1.0): (status, body).
-fn http_get(port: u16, path: &str) -> Option<(u16, String)> {
-    let mut s = TcpStream::connect(("127.0.0.1", port)).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
-    write!(s, "GET {path} HTTP/1.0\r\nHost: 127.0.0.1\r\n\r\n").ok()?;
-    let mut buf = Vec::new();
-    s.read_to_end(&mut buf).ok()?;
-    let text = String::from_utf8_lossy(&buf).into_owned();
-    let (head, body) = text.split_once("\r\n\r\n")?;
-    Some((
-        head.split_whitespace().nth(1)?.parse().ok()?,
-        body.to_string(),
-    ))
 }
 
 /// Every sample a subscriber got: (key, payload).

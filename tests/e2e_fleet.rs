@@ -20,13 +20,12 @@
 mod common;
 
 use std::fs;
-use std::io::{Read, Write};
 use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitStatus, Stdio};
 use std::time::Duration;
 
-use common::{ChildGuard, DAEMON_WAIT, WAIT, free_port};
+use common::{ChildGuard, DAEMON_WAIT, WAIT, free_port, http_get};
 use serde_json::Value;
 
 const CYCLOMON: &str = env!("CARGO_BIN_EXE_cyclomon");
@@ -146,20 +145,6 @@ impl Drop for Children {
     fn drop(&mut self) {
         while self.procs.pop().is_some() {}
     }
-}
-
-fn http_get(port: u16, path: &str) -> Option<(u16, String)> {
-    let mut s = TcpStream::connect(("127.0.0.1", port)).ok()?;
-    s.set_read_timeout(Some(Duration::from_secs(5))).ok()?;
-    write!(s, "GET {path} HTTP/1.0\r\nHost: 127.0.0.1:{port}\r\n\r\n").ok()?;
-    let mut buf = Vec::new();
-    s.read_to_end(&mut buf).ok()?;
-    let text = String::from_utf8_lossy(&buf).into_owned();
-    let (head, body) = text.split_once("\r\n\r\n")?;
-    Some((
-        head.split_whitespace().nth(1)?.parse().ok()?,
-        body.to_string(),
-    ))
 }
 
 /// A router on `port`, connecting to `peer_router` (if any): no scouting, no plugins.
