@@ -108,16 +108,7 @@ impl IndicatorBank {
     /// [`Self::comb`] over the harmonics outside `swept` (`[lo, hi]` orders, see
     /// [`Self::compute_outside`]); NaN when none is left.
     fn comb_outside(&self, amplitude: &[f64], orders: &[f64], swept: Option<(f64, f64)>) -> f64 {
-        let mut n = 0usize;
-        let p = orders
-            .iter()
-            .filter(|&&o| !in_band(o, swept))
-            .map(|&o| {
-                n += 1;
-                self.line(amplitude, o).powi(2)
-            })
-            .sum::<f64>();
-        if n == 0 { f64::NAN } else { p.sqrt() }
+        power_sum_outside(orders, swept, |o| self.line(amplitude, o))
     }
 
     /// Evaluates every indicator into `out` (cleared first): lines and combs on the
@@ -133,8 +124,9 @@ impl IndicatorBank {
     }
 
     /// [`Self::compute_with_envelope`] for a block whose speed swung: the local fault
-    /// families' combs of the order spectrum leave out their harmonics within `swept` (`[lo, hi]` orders, the
-    /// band the resonance swept, [`crate::dsp::analysis::swept_orders`]). There a
+    /// families' combs of the order spectrum leave out their harmonics within `swept`
+    /// (`[lo, hi]` orders, the band the resonance swept,
+    /// [`crate::dsp::analysis::swept_orders`]). There a
     /// strike rings the resonance at a frequency, not at an order, and under a
     /// swinging speed its energy lands between every comb's lines alike; the lines
     /// outside stay lines. Line and envelope indicators are as without.
@@ -229,16 +221,7 @@ impl IndicatorBank {
                     } else {
                         None
                     };
-                    let mut n = 0usize;
-                    let p = harmonics
-                        .iter()
-                        .filter(|&&h| !in_band(h, skip))
-                        .map(|&h| {
-                            n += 1;
-                            floor_at(spectrum, h).powi(2)
-                        })
-                        .sum::<f64>();
-                    if n == 0 { f64::NAN } else { p.sqrt() }
+                    power_sum_outside(harmonics, skip, |h| floor_at(spectrum, h))
                 }
             })
             .collect()
@@ -252,9 +235,22 @@ fn local(o: &CharacteristicOrder, swept: Option<(f64, f64)>) -> Option<(f64, f64
     swept.filter(|_| FaultKind::ALL.iter().any(|k| k.as_str() == o.suspect))
 }
 
-/// Whether `order` lies within `band` (`[lo, hi]`, inclusive); never for `None`.
-fn in_band(order: f64, band: Option<(f64, f64)>) -> bool {
-    band.is_some_and(|(lo, hi)| order >= lo && order <= hi)
+/// √Σ value(o)² over the `orders` outside `band` (`[lo, hi]`, inclusive; none left out
+/// for `None`); NaN when no order is left.
+fn power_sum_outside(
+    orders: &[f64],
+    band: Option<(f64, f64)>,
+    mut value: impl FnMut(f64) -> f64,
+) -> f64 {
+    let kept = orders
+        .iter()
+        .filter(|&&o| !band.is_some_and(|(lo, hi)| o >= lo && o <= hi));
+    let (mut n, mut p) = (0usize, 0.0);
+    for &o in kept {
+        n += 1;
+        p += value(o).powi(2);
+    }
+    if n == 0 { f64::NAN } else { p.sqrt() }
 }
 
 #[cfg(test)]

@@ -150,24 +150,14 @@ impl MachineMonitor {
             self.learn(&key, block.values);
         }
         if found && healthy && !block.noise_floor.is_empty() {
-            let named: Vec<(&str, f64)> = self
-                .names
-                .iter()
-                .map(String::as_str)
-                .zip(block.noise_floor.iter().copied())
-                .collect();
+            let named = named(&self.names, block.noise_floor);
             self.cache.observe_floor(&key, &named);
         }
         job
     }
 
     fn learn(&mut self, key: &BinKey, values: &[f64]) {
-        let named: Vec<(&str, f64)> = self
-            .names
-            .iter()
-            .map(String::as_str)
-            .zip(values.iter().copied())
-            .collect();
+        let named = named(&self.names, values);
         self.cache.observe(key, &named);
     }
 
@@ -303,4 +293,13 @@ impl MachineMonitor {
     pub fn reload(&mut self, cache: Option<CacheConfig>) -> Result<(), SettingsError> {
         self.cache.reload(cache)
     }
+}
+
+/// Per-indicator values (in the indicators' order) with their names.
+fn named<'a>(names: &'a [String], values: &[f64]) -> Vec<(&'a str, f64)> {
+    names
+        .iter()
+        .map(String::as_str)
+        .zip(values.iter().copied())
+        .collect()
 }
