@@ -119,6 +119,19 @@ fn full_alarm(seq: u64) -> Alarm {
         ],
         score: 7.958800173440752,
         explanation: "disc_lobe and output_roller strike at the same angles".into(),
+        locations: vec![cyclomon::service::proto::Location {
+            family: "housing_pin".into(),
+            index: 7,
+            candidates: vec![7, 27, 300],
+            angle_deg: 36.5,
+            confidence: f64::INFINITY,
+            statistic: 48.25,
+            limit: 12.6,
+            false_alarm: 1e-3,
+            averages: 435,
+            period_revs: 1,
+            healthy: "reference".into(),
+        }],
     }
 }
 

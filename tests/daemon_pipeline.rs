@@ -615,3 +615,69 @@ fn a_learned_scale_judges_a_sensor_in_other_units() {
         "the fault is raised on the learned scale"
     );
 }
+
+/// A rising pin, lobe or roller alarm carries the part the machine's synchronous
+/// averages locate (docs/localisation.md, "In the daemon"): the healthy reference is
+/// learned in the bin's first judged blocks, the fault's revolutions are averaged over
+/// the recent window, and the alarm names the index the simulator damaged — at the
+/// demo's severity 20, SNR 10 dB, constant 4 Hz. The lobe and the roller strike at the
+/// same angles on the FCA 25, so their one alarm carries a lobe and a roller index; the
+/// damaged family's must be right.
+#[test]
+fn a_raised_pin_lobe_or_roller_alarm_names_the_damaged_part() {
+    let drive = DriveGeometry::fca25g29();
+    let onset = 150.0;
+    for (kind, position, severity) in [
+        (FaultKind::HousingPin, 7, 20.0),
+        (FaultKind::DiscLobe, 13, 20.0),
+        (FaultKind::OutputRoller, 5, 20.0),
+    ] {
+        let mut p = MachinePipeline::new(settings()).expect("pipeline");
+        let faults = vec![FaultSpec {
+            kind,
+            discs: 1,
+            severity,
+            onset_s: onset,
+            position,
+        }];
+        let mut sim = Simulator::new(&drive, &sim_config(faults, 31)).expect("sim");
+        let r = run(&mut p, &mut sim, onset + 200.0, 0, |_, a| a);
+        let raised = r
+            .out
+            .alarms
+            .iter()
+            .find(|t| t.level.is_raised() && t.suspects.iter().any(|s| s == kind.as_str()));
+        let Some(t) = raised else {
+            panic!("{kind:?} {position} (severity {severity}) never raised");
+        };
+        for a in &r.out.alarms {
+            let parts: Vec<_> = a.locations.iter().map(|l| (&l.family, l.index)).collect();
+            eprintln!(
+                "  {} {} -> {} {:?} located {parts:?}",
+                a.indicator, a.previous_level, a.level, a.suspects
+            );
+        }
+        eprintln!(
+            "{kind:?} {position}: alarm {} suspects {:?}, locations {:?}; outcomes {:?}",
+            t.indicator,
+            t.suspects,
+            t.locations,
+            p.locations()
+        );
+        // Each located suspect under its own family's hypothesis; the damaged family's
+        // entry names the damaged part.
+        for l in &t.locations {
+            assert!(t.suspects.contains(&l.family), "{l:?} is not a suspect");
+        }
+        let Some(loc) = t.locations.iter().find(|l| l.family == kind.as_str()) else {
+            panic!(
+                "{kind:?} {position}: the alarm does not locate its family: {:?}",
+                p.locations()
+            );
+        };
+        assert!(
+            loc.candidates.contains(&position) && loc.statistic > loc.limit,
+            "{kind:?} {position}: located {loc:?}"
+        );
+    }
+}

@@ -458,6 +458,7 @@ fn test_alarm(seq: u64) -> cyclomon::service::proto::Alarm {
         evidence: Vec::new(),
         score: 0.0,
         explanation: String::new(),
+        locations: Vec::new(),
     }
 }
 

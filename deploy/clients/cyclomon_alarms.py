@@ -30,7 +30,9 @@ operating_point, scale, reason, alarm_sequence, latched, operator, cleared
 (who acknowledged, on the records an acknowledgement made), and for a component
 alarm (indicator housing_pin, disc_lobe, output_roller, eccentric, mesh) its
 evidence (the family indicators that rose, by how much over their alert limit),
-score and explanation (why several suspects remain). Levels are ok, alert,
+score and explanation (why several suspects remain), and for a rising pin, lobe or
+roller alarm location ({"housing_pin": 7}, null when none) and locations (each
+located part with its test's figures). Levels are ok, alert,
 danger, not_ok, inactive (null if unset); a NaN value is null. A JSON alarm
 is printed as received; missing keys are reported on stderr, the line is
 still printed. `--format text` prints a short sentence instead.
@@ -267,6 +269,7 @@ ALARM_FIELDS = {
     25: ("evidence", LEN, lambda n, v: decode_evidence(v)),
     26: ("score", FIXED64, lambda n, v: as_double(v)),
     27: ("explanation", LEN, as_string),
+    28: ("locations", LEN, lambda n, v: decode_location(v)),
 }
 
 # Evidence (a component alarm's indicators that rose): field number -> (key, wire, converter).
@@ -301,6 +304,55 @@ def decode_evidence(buf):
         "danger": finite(raw["danger"]),
         "over_alert_db": finite(raw["over_alert_db"]),
     }
+# Location (the part a pin, lobe or roller alarm points at): number -> (key, wire, converter).
+# `candidates` (3) is a repeated uint32: packed (length-delimited) or one varint per value.
+LOCATION_FIELDS = {
+    1: ("family", LEN, as_string),
+    2: ("index", VARINT, lambda n, v: v),
+    4: ("angle_deg", FIXED64, lambda n, v: as_double(v)),
+    5: ("confidence", FIXED64, lambda n, v: as_double(v)),
+    6: ("statistic", FIXED64, lambda n, v: as_double(v)),
+    7: ("limit", FIXED64, lambda n, v: as_double(v)),
+    8: ("false_alarm", FIXED64, lambda n, v: as_double(v)),
+    9: ("averages", VARINT, lambda n, v: v),
+    10: ("period_revs", VARINT, lambda n, v: v),
+    11: ("healthy", LEN, as_string),
+}
+
+
+def decode_location(buf):
+    """One `cyclomon.v1.Location` -> its JSON object (the form `cyclomon watch --json` prints)."""
+    raw = {"family": "", "index": 0, "candidates": [], "angle_deg": 0.0, "confidence": 0.0,
+           "statistic": 0.0, "limit": 0.0, "false_alarm": 0.0, "averages": 0,
+           "period_revs": 0, "healthy": ""}
+    for number, wire, value in records(bytes(buf)):
+        if number == 3:
+            if wire == VARINT:
+                raw["candidates"].append(value)
+            elif wire == LEN:
+                packed = bytes(value)
+                pos = 0
+                while pos < len(packed):
+                    v, pos = read_varint(packed, pos, len(packed))
+                    raw["candidates"].append(v)
+            else:
+                raise DecodeError(f"location field 3 (candidates): {WIRE_NAMES.get(wire, wire)} "
+                                  "record, expected varint or length-delimited")
+            continue
+        spec = LOCATION_FIELDS.get(number)
+        if spec is None:
+            continue
+        key, want, convert = spec
+        if wire != want:
+            raise DecodeError(f"location field {number} ({key}): {WIRE_NAMES.get(wire, wire)} "
+                              f"record, expected {WIRE_NAMES[want]}")
+        raw[key] = convert(number, value)
+    out = dict(raw)
+    for key in ("angle_deg", "confidence", "statistic", "limit", "false_alarm"):
+        out[key] = finite(raw[key])
+    return out
+
+
 WIRE_NAMES = {VARINT: "varint", FIXED64: "64-bit", LEN: "length-delimited", FIXED32: "32-bit"}
 
 
@@ -312,7 +364,7 @@ def decode_alarm_message(buf):
         "torque_nm": 0.0, "operating_point": "", "block_start_ns": 0, "block_end_ns": 0,
         "calibration_id": "", "scale": 0, "time_ns": 0, "reason": "", "alarm_sequence": 0,
         "latched": False, "operator": "", "cleared": [], "instance": "", "daemon_zid": "",
-        "evidence": [], "score": 0.0, "explanation": "",
+        "evidence": [], "score": 0.0, "explanation": "", "locations": [],
     }
     for number, wire, value in records(buf):
         spec = ALARM_FIELDS.get(number)
@@ -322,7 +374,7 @@ def decode_alarm_message(buf):
         if wire != want:
             raise DecodeError(f"field {number} ({key}): {WIRE_NAMES.get(wire, wire)} record, "
                               f"expected {WIRE_NAMES[want]}")
-        if key in ("suspects", "cleared", "evidence"):
+        if key in ("suspects", "cleared", "evidence", "locations"):
             raw[key].append(convert(number, value))
         else:
             raw[key] = convert(number, value)
@@ -364,6 +416,9 @@ def alarm_json(raw):
         "evidence": list(raw["evidence"]),
         "score": finite(raw["score"]),
         "explanation": raw["explanation"],
+        "location": ({l["family"]: l["index"] for l in raw["locations"]}
+                     if raw["locations"] else None),
+        "locations": list(raw["locations"]),
     }
 
 
@@ -600,6 +655,8 @@ def text_line(alarm):
             for e in alarm["evidence"] if isinstance(e.get("over_alert_db"), (int, float)))
            if alarm.get("evidence") else "")
         + (f" ({alarm['explanation']})" if alarm.get("explanation") else "")
+        + (", at " + ", ".join(f"{family} {index}" for family, index in alarm["location"].items())
+           if isinstance(alarm.get("location"), dict) else "")
         + (f", reason {alarm['reason']}" if alarm.get("reason") else "")
     )
 

@@ -47,6 +47,10 @@ pub struct Args {
     /// The fault: housing_pin, disc_lobe, output_roller, or none.
     #[arg(long, value_name = "KIND", default_value = "housing_pin")]
     fault: String,
+    /// The damaged part: the pin, lobe or roller number (1 to the drive's count of them,
+    /// counted as in docs/localisation.md); the alarm names it when located.
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    position: u32,
     /// Impact force of the fault as a fraction of the reference force (see `simulate`).
     #[arg(
         long,
@@ -137,13 +141,25 @@ pub fn run(args: Args) -> Result<(), CliError> {
     };
     logging::init(filter, false);
     let drive = DriveGeometry::fca25g29();
+    if let Some(kind) = fault {
+        let parts = drive.part_count(kind);
+        if !(1..=parts).contains(&args.position) {
+            return Err(CliError::usage(format!(
+                "--position {}: allowed 1 to {parts} (the {}'s {} {}s)",
+                args.position,
+                drive.name,
+                parts,
+                FaultSpec::position_key(kind)
+            )));
+        }
+    }
     let faults = fault
         .map(|kind| FaultSpec {
             kind,
             discs: 1,
             severity: args.severity,
             onset_s: args.fault_after,
-            position: 1,
+            position: args.position,
         })
         .into_iter()
         .collect();
@@ -184,9 +200,11 @@ pub fn run(args: Args) -> Result<(), CliError> {
         let daemon = Daemon::start(settings.clone(), DaemonOptions::default()).await?;
         let mut alarms = daemon.subscribe_alarms();
         let printer = tokio::spawn(async move {
-            // indicator → (level, suspects) as last announced, and the count.
+            // indicator → (level, suspects) as last announced, the parts the rises
+            // located, and the count.
             let mut last: std::collections::BTreeMap<String, (String, Vec<String>)> =
                 std::collections::BTreeMap::new();
+            let mut located: Vec<String> = Vec::new();
             let mut count = 0u64;
             loop {
                 match alarms.recv().await {
@@ -196,6 +214,12 @@ pub fn run(args: Args) -> Result<(), CliError> {
                             .map_or("unspecified", |l| l.name())
                             .to_string();
                         last.insert(a.indicator.clone(), (level, a.suspects.clone()));
+                        for l in &a.locations {
+                            let part = format!("{} {}", l.family, l.index);
+                            if !located.contains(&part) {
+                                located.push(part);
+                            }
+                        }
                         let line = if json {
                             serde_json::to_string(&AlarmJson::from(&a)).unwrap_or_default()
                         } else {
@@ -211,7 +235,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
                     Err(_) => break,
                 }
             }
-            (count, last)
+            (count, last, located)
         });
         let metrics = daemon
             .metrics_addr()
@@ -225,8 +249,10 @@ pub fn run(args: Args) -> Result<(), CliError> {
             args.snr_db,
             match fault {
                 Some(k) => format!(
-                    "{} fault (severity {}) from {} s",
+                    "{} fault at {} {} (severity {}) from {} s",
                     k.as_str(),
+                    FaultSpec::position_key(k),
+                    args.position,
                     args.severity,
                     args.fault_after
                 ),
@@ -256,7 +282,9 @@ pub fn run(args: Args) -> Result<(), CliError> {
         };
         let result =
             super::daemon_loop::serve_until(daemon, None, Duration::from_secs(10), done).await;
-        if let Ok(Ok((count, last))) = tokio::time::timeout(Duration::from_secs(2), printer).await {
+        if let Ok(Ok((count, last, located))) =
+            tokio::time::timeout(Duration::from_secs(2), printer).await
+        {
             let raised: Vec<String> = last
                 .iter()
                 .filter(|(_, (l, _))| l == "alert" || l == "danger" || l == "not_ok")
@@ -273,7 +301,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
                 }
             }
             eprintln!(
-                "cyclomon demo: {count} alarm(s); at the end: {}{}",
+                "cyclomon demo: {count} alarm(s); at the end: {}{}{}",
                 if raised.is_empty() {
                     "every indicator ok".to_string()
                 } else {
@@ -283,6 +311,11 @@ pub fn run(args: Args) -> Result<(), CliError> {
                     String::new()
                 } else {
                     format!("; suspects: {}", suspects.join(", "))
+                },
+                if located.is_empty() {
+                    String::new()
+                } else {
+                    format!("; located: {}", located.join(", "))
                 }
             );
         }

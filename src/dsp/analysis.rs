@@ -228,8 +228,23 @@ impl OrderAnalysis {
         keep_block: bool,
         out: &mut Vec<BlockReport>,
     ) {
+        self.push_reports_with(accel, angle, floor_half_width_bins, keep_block, out, |_| {});
+    }
+
+    /// [`OrderAnalysis::push_reports`], and `on_block` sees each finished block's
+    /// angle-domain samples (the synchronous averages of the daemon's localisation).
+    pub fn push_reports_with(
+        &mut self,
+        accel: &[f64],
+        angle: &[f64],
+        floor_half_width_bins: usize,
+        keep_block: bool,
+        out: &mut Vec<BlockReport>,
+        mut on_block: impl FnMut(&RevBlock),
+    ) {
         let resonance_hz = self.envelope.as_ref().map(|(e, _, _)| e.resonance_hz);
         self.each_block(accel, angle, |b, spectrum, averager, bank, env| {
+            on_block(b);
             let swept = resonance_hz.and_then(|f| swept_orders(f, b.speed.mean_hz, &b.revs));
             let averaged = averager.amplitude_rms();
             let (envelope_rms, block_envelope) = match env {

@@ -141,6 +141,28 @@ impl SyncAverager {
         true
     }
 
+    /// Revolutions added so far (every slot and parity).
+    pub fn revolutions(&self) -> u64 {
+        self.count.iter().flatten().sum()
+    }
+
+    /// Adds everything `other` holds (same K and P; otherwise nothing and `false`): the
+    /// average of both sets of revolutions.
+    pub fn merge(&mut self, other: &SyncAverager) -> bool {
+        if other.k != self.k || other.period != self.period {
+            return false;
+        }
+        for parity in 0..2 {
+            for (d, s) in self.sum[parity].iter_mut().zip(&other.sum[parity]) {
+                *d += s;
+            }
+            for (d, s) in self.count[parity].iter_mut().zip(&other.count[parity]) {
+                *d += s;
+            }
+        }
+        true
+    }
+
     /// The average, or `None` while a slot lacks an average of either parity (the
     /// noise cannot be estimated from fewer than two periods).
     pub fn finish(&self) -> Option<SyncAverage> {
@@ -555,5 +577,33 @@ mod tests {
         let e = residual(&avg, Healthy::Reference(&one), 1e-3).unwrap_err();
         assert!(e.to_string().contains("over 1 revolutions"), "{e}");
         assert!(SyncAverager::new(K, 0).is_err());
+    }
+
+    #[test]
+    fn merged_averagers_equal_one_fed_every_revolution() {
+        let (k, p) = (8, 3);
+        let rev = |r: i64| -> Vec<f64> {
+            (0..k)
+                .map(|q| (r * 31 + q as i64 * 7) as f64 % 13.0)
+                .collect()
+        };
+        let mut whole = SyncAverager::new(k, p).expect("averager");
+        let mut a = SyncAverager::new(k, p).expect("averager");
+        let mut b = SyncAverager::new(k, p).expect("averager");
+        for r in 0..24 {
+            whole.push_rev(r, &rev(r));
+            if r < 10 {
+                a.push_rev(r, &rev(r));
+            } else {
+                b.push_rev(r, &rev(r));
+            }
+        }
+        assert!(a.merge(&b));
+        assert_eq!(a.revolutions(), 24);
+        assert_eq!(a.finish(), whole.finish());
+        assert!(
+            !a.merge(&SyncAverager::new(k, p + 1).expect("averager")),
+            "another period"
+        );
     }
 }

@@ -49,13 +49,15 @@ use std::collections::VecDeque;
 use std::sync::Arc;
 
 use super::event::{AngleBatch, PulseBatch, SampleBatch, SensorEvent};
+use super::localisation::{LocalisationSettings, LocateOutcome, StreamLocaliser};
 use super::record::{
-    AckRecord, AlarmRecord, BlockRecord, IndicatorRecord, IndicatorStatusRecord, ScaleState,
-    StatusRecord, TacholessStatusRecord,
+    AckRecord, AlarmRecord, BlockRecord, IndicatorRecord, IndicatorStatusRecord, LocationRecord,
+    ScaleState, StatusRecord, TacholessStatusRecord,
 };
 use super::settings::{AngleSource, PipelineSettings, TorqueSource};
 use super::tacholess::{TacholessOutput, TacholessStatus, TacholessTracker};
-use crate::drive::orders::IndicatorKind;
+use crate::drive::FaultKind;
+use crate::drive::orders::{IndicatorKind, OrderOptions};
 use crate::dsp::analysis::{BlockReport, OrderAnalysis, floor_half_width_bins};
 use crate::dsp::angle::AngleUnwrapper;
 use crate::dsp::tacho::TachoAngle;
@@ -223,6 +225,9 @@ struct PendingBlock {
     parts: Vec<ChannelBlock>,
 }
 
+/// False-alarm probability of the daemon's localisation test per rising alarm.
+pub const LOCATION_FALSE_ALARM: f64 = 1e-3;
+
 /// One machine, from ingest events to transitions.
 #[derive(Debug)]
 pub struct MachinePipeline {
@@ -260,8 +265,13 @@ pub struct MachinePipeline {
     components: Vec<(&'static str, f64, Level)>,
     /// The findings of the last judged block, worst first.
     findings: Vec<Finding>,
-    /// The finding of each component transition in `transitions`, in order (`None`: a fall).
-    pending_findings: VecDeque<Option<Finding>>,
+    /// The finding of each component transition in `transitions`, in order (`None`: a
+    /// fall), and the part located for it (a rise of a pin, lobe or roller alarm).
+    pending_findings: VecDeque<(Option<Finding>, Vec<LocationRecord>)>,
+    /// The synchronous averages that locate a pin, lobe or roller (`None` for a
+    /// tacholess machine: its angle has no fixed zero), and the last outcome per family.
+    localiser: Option<StreamLocaliser>,
+    locations: Vec<(&'static str, LocateOutcome)>,
     /// What this configuration cannot judge ([`PipelineSettings::unresolved`]).
     warnings: Vec<String>,
     /// `angle_source = "tacholess"`: the estimator, made at the first batch of its channel
@@ -324,7 +334,26 @@ impl MachinePipeline {
             .map(|f| (f.component, f.fundamental, Level::Ok))
             .collect();
         let warnings = settings.unresolved(None);
+        let localiser = match settings.machine.angle_source {
+            AngleSource::Tacholess(_) => None,
+            _ => Some(StreamLocaliser::new(
+                &settings.machine.drive,
+                LocalisationSettings {
+                    samples_per_rev: settings.samples_per_rev,
+                    min_speed_hz: settings.machine.speed_min_hz,
+                    pin_offset_deg: settings.machine.pin_offset_deg,
+                    pin_discs: settings.machine.pin_fault_discs as u32,
+                    roller_discs: OrderOptions::default().roller_fault_discs,
+                    kinematics: OrderOptions::default().kinematics,
+                    roller_defect: OrderOptions::default().roller_defect,
+                    false_alarm: LOCATION_FALSE_ALARM,
+                },
+                settings.revs_per_block,
+            )),
+        };
         Ok(Self {
+            localiser,
+            locations: Vec::new(),
             components,
             findings: Vec::new(),
             pending_findings: VecDeque::new(),
@@ -583,6 +612,7 @@ impl MachinePipeline {
             evidence: Vec::new(),
             score: f64::NAN,
             explanation: String::new(),
+            locations: Vec::new(),
         });
         Ok(cleared)
     }
@@ -643,7 +673,15 @@ impl MachinePipeline {
                         (i.value, i.alert, i.danger)
                     }),
             };
-            self.pending_findings.push_back(finding.cloned());
+            let locations = match finding {
+                Some(f) if level.is_raised() && level > previous => {
+                    let names: Vec<&'static str> = f.suspects.iter().map(|s| s.component).collect();
+                    self.locate(&names, st.speed_hz)
+                }
+                _ => Vec::new(),
+            };
+            self.pending_findings
+                .push_back((finding.cloned(), locations));
             self.transitions.push(Transition {
                 machine: st.machine.clone(),
                 indicator: name.to_owned(),
@@ -664,6 +702,37 @@ impl MachinePipeline {
             });
         }
         self.findings = findings;
+    }
+
+    /// Locates the parts of a rising alarm's suspects that are pins, lobes or rollers,
+    /// on the machine's synchronous averages: the significant ones, in the suspects'
+    /// order. Every outcome, located or not and why, is kept for the status
+    /// ([`Self::locations`]).
+    fn locate(&mut self, suspects: &[&'static str], speed_hz: f64) -> Vec<LocationRecord> {
+        let kinds: Vec<FaultKind> = suspects
+            .iter()
+            .filter_map(|c| FaultKind::ALL.into_iter().find(|k| k.as_str() == *c))
+            .collect();
+        let Some(localiser) = self.localiser.as_ref() else {
+            return Vec::new();
+        };
+        if kinds.is_empty() {
+            return Vec::new();
+        }
+        let mut located = Vec::new();
+        for (kind, outcome) in localiser.locate(&kinds, speed_hz) {
+            if let LocateOutcome::Located(l) = &outcome {
+                located.push(l.clone());
+            }
+            self.locations.retain(|(c, _)| *c != kind.as_str());
+            self.locations.push((kind.as_str(), outcome));
+        }
+        located
+    }
+
+    /// What the last rise of each pin, lobe or roller alarm located (or why not).
+    pub fn locations(&self) -> &[(&'static str, LocateOutcome)] {
+        &self.locations
     }
 
     /// The component alarms raised now, worst first.
@@ -728,6 +797,7 @@ impl MachinePipeline {
             evidence: Vec::new(),
             score: f64::NAN,
             explanation: String::new(),
+            locations: Vec::new(),
         }
     }
 
@@ -742,10 +812,10 @@ impl MachinePipeline {
         for t in std::mem::take(&mut self.transitions) {
             self.alarm_sequence += 1;
             let component = self.components.iter().any(|c| c.0 == t.indicator);
-            let finding = if component {
-                self.pending_findings.pop_front().flatten()
+            let (finding, locations) = if component {
+                self.pending_findings.pop_front().unwrap_or_default()
             } else {
-                None
+                (None, Vec::new())
             };
             let suspects = match &finding {
                 Some(f) => f.suspects.iter().map(|s| s.component.to_owned()).collect(),
@@ -788,6 +858,7 @@ impl MachinePipeline {
                 time_ns: t.time_ns,
                 reason: t.reason,
                 acknowledgement: None,
+                locations,
             });
         }
     }
@@ -1225,7 +1296,17 @@ impl MachinePipeline {
         let origin = self.origin_ns.unwrap_or(angle.start_ns);
         let floor_hw = floor_half_width_bins(1.0 / self.settings.revs_per_block.max(1) as f64);
         let mut keep_from = angle.end();
-        for ch in &mut self.channels {
+        // The localiser learns a bin's healthy reference only from judged blocks with no
+        // component alarm standing.
+        let healthy = self.localiser.is_some()
+            && self.monitor.last_block_judged()
+            && self.components.iter().all(|c| c.2 == Level::Ok);
+        let bin = if self.localiser.is_some() {
+            self.operating_point()
+        } else {
+            String::new()
+        };
+        for (ci, ch) in self.channels.iter_mut().enumerate() {
             if !ch.rate.is_finite() || ch.pending.is_empty() {
                 continue;
             }
@@ -1288,12 +1369,19 @@ impl MachinePipeline {
             }
             ch.chain_next = Some(first_idx + ch.scratch_x.len() as u64);
             if let Some(c) = ch.chain.as_mut() {
-                c.push_reports(
+                // The first channel's revolutions feed the synchronous averages.
+                let mut localiser = self.localiser.as_mut().filter(|_| ci == 0);
+                c.push_reports_with(
                     &ch.scratch_x,
                     &ch.scratch_a,
                     floor_hw,
                     self.settings.keep_block_spectra,
                     &mut ch.reports,
+                    |b| {
+                        if let Some(l) = localiser.as_deref_mut() {
+                            l.push_block(b, &bin, healthy);
+                        }
+                    },
                 );
             }
         }

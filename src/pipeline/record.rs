@@ -95,6 +95,38 @@ pub struct AlarmRecord {
     pub score: f64,
     /// Why several suspects remain (empty with one).
     pub explanation: String,
+    /// A rising component alarm: per suspect that is a pin, lobe or roller, in the
+    /// suspects' order, the part the machine's synchronous averages locate under that
+    /// family's hypothesis, where the test is significant (docs/localisation.md, "In
+    /// the daemon").
+    pub locations: Vec<LocationRecord>,
+}
+
+/// Which part a component alarm points at: the machine's synchronous averages of the
+/// family's period against the bin's healthy reference ([`crate::pipeline::localisation`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct LocationRecord {
+    /// `housing_pin`, `disc_lobe` or `output_roller`.
+    pub family: String,
+    /// 1-based index of the part (pin, lobe or roller), counted from the reference of
+    /// docs/localisation.md and moved by the machine's `pin_offset_deg`.
+    pub index: u32,
+    /// Every part that the angle domain cannot tell from it (the index alone when unique).
+    pub candidates: Vec<u32>,
+    /// The measured impact angle [deg of input] within the family's period.
+    pub angle_deg: f64,
+    /// (best − median)/(second − median) of the candidates' scores.
+    pub confidence: f64,
+    /// The located part's statistic and its limit at the false-alarm rate.
+    pub statistic: f64,
+    pub limit: f64,
+    pub false_alarm: f64,
+    /// Periods averaged, and the period [revolutions].
+    pub averages: u64,
+    pub period_revs: usize,
+    /// What the average was compared with: `reference` (the bin's healthy average) or
+    /// `revolution_part` (its own once-per-revolution part).
+    pub healthy: String,
 }
 
 /// What an acknowledgement did, on the records it made: the acknowledgement event itself

@@ -173,6 +173,23 @@ impl From<&AlarmRecord> for proto::Alarm {
                 .collect(),
             score: a.score,
             explanation: a.explanation.clone(),
+            locations: a
+                .locations
+                .iter()
+                .map(|l| proto::Location {
+                    family: l.family.clone(),
+                    index: l.index,
+                    candidates: l.candidates.clone(),
+                    angle_deg: l.angle_deg,
+                    confidence: l.confidence,
+                    statistic: l.statistic,
+                    limit: l.limit,
+                    false_alarm: l.false_alarm,
+                    averages: l.averages,
+                    period_revs: u32::try_from(l.period_revs).unwrap_or(u32::MAX),
+                    healthy: l.healthy.clone(),
+                })
+                .collect(),
         }
     }
 }

@@ -173,6 +173,65 @@ pub struct AlarmJson {
     /// Why several suspects remain (empty with one).
     #[serde(default)]
     pub explanation: String,
+    /// A rising component alarm: per located suspect, the part's index
+    /// (`{"housing_pin": 7}`, as `analyze --json`'s `diagnosis.location`); null when none.
+    #[serde(default)]
+    pub location: Option<std::collections::BTreeMap<String, u32>>,
+    /// The same, with each test's figures, in the suspects' order.
+    #[serde(default)]
+    pub locations: Vec<LocationJson>,
+}
+
+/// JSON form of one [`Location`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LocationJson {
+    pub family: String,
+    pub index: u32,
+    pub candidates: Vec<u32>,
+    pub angle_deg: Option<f64>,
+    pub confidence: Option<f64>,
+    pub statistic: Option<f64>,
+    pub limit: Option<f64>,
+    pub false_alarm: Option<f64>,
+    pub averages: u64,
+    pub period_revs: u32,
+    pub healthy: String,
+}
+
+impl From<&Location> for LocationJson {
+    fn from(l: &Location) -> Self {
+        Self {
+            family: l.family.clone(),
+            index: l.index,
+            candidates: l.candidates.clone(),
+            angle_deg: finite(l.angle_deg),
+            confidence: finite(l.confidence),
+            statistic: finite(l.statistic),
+            limit: finite(l.limit),
+            false_alarm: finite(l.false_alarm),
+            averages: l.averages,
+            period_revs: l.period_revs,
+            healthy: l.healthy.clone(),
+        }
+    }
+}
+
+impl From<&LocationJson> for Location {
+    fn from(j: &LocationJson) -> Self {
+        Self {
+            family: j.family.clone(),
+            index: j.index,
+            candidates: j.candidates.clone(),
+            angle_deg: j.angle_deg.unwrap_or(f64::NAN),
+            confidence: j.confidence.unwrap_or(f64::NAN),
+            statistic: j.statistic.unwrap_or(f64::NAN),
+            limit: j.limit.unwrap_or(f64::NAN),
+            false_alarm: j.false_alarm.unwrap_or(f64::NAN),
+            averages: j.averages,
+            period_revs: j.period_revs,
+            healthy: j.healthy.clone(),
+        }
+    }
 }
 
 /// JSON form of one [`Evidence`].
@@ -235,6 +294,13 @@ impl From<&Alarm> for AlarmJson {
                 .collect(),
             score: finite(a.score),
             explanation: a.explanation.clone(),
+            location: (!a.locations.is_empty()).then(|| {
+                a.locations
+                    .iter()
+                    .map(|l| (l.family.clone(), l.index))
+                    .collect()
+            }),
+            locations: a.locations.iter().map(LocationJson::from).collect(),
         }
     }
 }
@@ -291,6 +357,7 @@ impl TryFrom<&AlarmJson> for Alarm {
                 .collect::<Result<_, JsonFormError>>()?,
             score: j.score.unwrap_or(f64::NAN),
             explanation: j.explanation.clone(),
+            locations: j.locations.iter().map(Location::from).collect(),
         })
     }
 }
@@ -772,6 +839,16 @@ impl Alarm {
         if !self.explanation.is_empty() {
             evidence.push_str(&format!(" why={:?}", self.explanation));
         }
+        for l in &self.locations {
+            // `location=housing_pin:7`, or `location=housing_pin:7|27|47` where the angle
+            // domain cannot tell parts apart.
+            let c: Vec<String> = if l.candidates.len() > 1 {
+                l.candidates.iter().map(u32::to_string).collect()
+            } else {
+                vec![l.index.to_string()]
+            };
+            evidence.push_str(&format!(" location={}:{}", l.family, c.join("|")));
+        }
         format!(
             "{time} {machine} {indicator} {prev} -> {lv} order={order:.4} value={value} alert={alert} danger={danger} speed={speed}Hz torque={torque}N·m cal={cal}{suspects}{evidence}{reason}",
             order = self.order,
@@ -899,6 +976,7 @@ mod tests {
             evidence: Vec::new(),
             score: f64::NAN,
             explanation: String::new(),
+            locations: Vec::new(),
         }
     }
 

@@ -378,6 +378,8 @@ mod tests {
             evidence: vec![],
             score: None,
             explanation: String::new(),
+            location: None,
+            locations: Vec::new(),
         };
         MachineState {
             machine: "m1".into(),
