@@ -371,6 +371,26 @@ async fn a_fault_is_alarmed_with_its_suspect_in_status_and_history_despite_bad_i
     assert!(is_raised(ind.level), "{ind:?}");
     assert!(ind.suspects.iter().any(|s| s == "housing_pin"), "{ind:?}");
     assert!(is_raised(st.level), "machine level {:?}", level(st.level));
+    // The fault came 60 s in, before the bin's healthy reference (4 blocks of 87
+    // revolutions after the first judged one) was complete: a pin cannot be located
+    // without it, the alarm carries no location and the status says why.
+    assert!(raised.locations.is_empty(), "{:?}", raised.locations);
+    let loc = st
+        .localisation
+        .as_ref()
+        .expect("an encoder machine has a localisation");
+    assert_eq!(loc.reference_needed, 4 * 87, "{loc:?}");
+    assert!(loc.reference_revolutions < loc.reference_needed, "{loc:?}");
+    let pin = loc
+        .families
+        .iter()
+        .find(|f| f.family == "housing_pin")
+        .unwrap_or_else(|| panic!("the rise tested the pin: {loc:?}"));
+    assert_eq!(pin.outcome, "not_tested", "{pin:?}");
+    assert!(
+        pin.reason.contains("healthy reference") && pin.reason.contains("of its 348 revolutions"),
+        "{pin:?}"
+    );
 
     // Bad input has been flowing all along: counted, no harm done.
     let _ = bad_stop.send(());

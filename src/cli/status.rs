@@ -323,6 +323,9 @@ fn print_status(text: &mut String, s: &Status) {
     if let Some(t) = &s.tacholess {
         print_tacholess(text, t);
     }
+    if let Some(l) = &s.localisation {
+        print_localisation(text, l);
+    }
     if !s.reload_refused.is_empty() {
         let _ = writeln!(
             text,
@@ -407,6 +410,27 @@ fn state_line(st: Option<&cyclomon::service::proto::StateInfo>) -> Option<String
 }
 
 /// A tacholess machine's estimator, one line.
+/// The localisation line: the reference's progress, then each family's last outcome.
+fn print_localisation(text: &mut String, l: &cyclomon::service::proto::LocalisationStatus) {
+    use std::fmt::Write as _;
+    let mut line = format!(
+        "  localisation: healthy reference {}/{} revolutions, recent window {}",
+        l.reference_revolutions, l.reference_needed, l.recent_revolutions
+    );
+    for f in &l.families {
+        let what = match (f.outcome.as_str(), &f.location) {
+            ("located", Some(p)) => format!("located at {} {}", p.family, p.index),
+            ("not_significant", _) => format!(
+                "not significant ({:.1} under its limit {:.1})",
+                f.statistic, f.limit
+            ),
+            _ => format!("not tested: {}", f.reason),
+        };
+        let _ = write!(line, "; {}: {what}", f.family);
+    }
+    let _ = writeln!(text, "{line}");
+}
+
 fn print_tacholess(text: &mut String, t: &cyclomon::service::proto::TacholessStatus) {
     use std::fmt::Write as _;
     let state = if t.locked {

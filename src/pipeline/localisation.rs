@@ -412,6 +412,14 @@ impl StreamLocaliser {
         (have, self.reference_revs)
     }
 
+    /// The current bin's reference (revolutions learned, wanted) and the revolutions of
+    /// the recent window.
+    pub fn progress(&self) -> (u64, u64, u64) {
+        let (have, want) = self.reference_progress(&self.bin);
+        let recent = self.current.revs + self.previous.as_ref().map_or(0, |p| p.revs);
+        (have, want, recent)
+    }
+
     /// Adds a block's new forward revolutions; `healthy`: the machine is judged and no
     /// component alarm stands, so they may teach the bin's reference.
     pub fn push_block(&mut self, b: &RevBlock, bin: &str, healthy: bool) {

@@ -51,8 +51,8 @@ use std::sync::Arc;
 use super::event::{AngleBatch, PulseBatch, SampleBatch, SensorEvent};
 use super::localisation::{LocalisationSettings, LocateOutcome, StreamLocaliser};
 use super::record::{
-    AckRecord, AlarmRecord, BlockRecord, IndicatorRecord, IndicatorStatusRecord, LocationRecord,
-    ScaleState, StatusRecord, TacholessStatusRecord,
+    AckRecord, AlarmRecord, BlockRecord, IndicatorRecord, IndicatorStatusRecord,
+    LocalisationStatusRecord, LocationRecord, ScaleState, StatusRecord, TacholessStatusRecord,
 };
 use super::settings::{AngleSource, PipelineSettings, TorqueSource};
 use super::tacholess::{TacholessOutput, TacholessStatus, TacholessTracker};
@@ -351,6 +351,10 @@ impl MachinePipeline {
                 settings.revs_per_block,
             )),
         };
+        let mut warnings = warnings;
+        for (_, why) in localiser.iter().flat_map(StreamLocaliser::untestable) {
+            warnings.push(format!("localisation: {why}"));
+        }
         Ok(Self {
             localiser,
             locations: Vec::new(),
@@ -945,6 +949,19 @@ impl MachinePipeline {
                 Vec::new()
             },
             warnings: self.warnings.clone(),
+            localisation: self.localiser.as_ref().map(|l| {
+                let (have, want, recent) = l.progress();
+                LocalisationStatusRecord {
+                    reference_revolutions: have,
+                    reference_needed: want,
+                    recent_revolutions: recent,
+                    families: self
+                        .locations
+                        .iter()
+                        .map(|(f, o)| ((*f).to_owned(), o.clone()))
+                        .collect(),
+                }
+            }),
             tacholess: match self.settings.machine.angle_source {
                 AngleSource::Tacholess(settings) => Some(TacholessStatusRecord {
                     settings,

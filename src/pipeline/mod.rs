@@ -42,8 +42,8 @@ pub use event::{
 };
 pub use machine::{MachinePipeline, Outbox};
 pub use record::{
-    AckRecord, AlarmRecord, BlockRecord, IndicatorRecord, IndicatorStatusRecord, LocationRecord,
-    ScaleState, StatusRecord, TacholessStatusRecord,
+    AckRecord, AlarmRecord, BlockRecord, IndicatorRecord, IndicatorStatusRecord,
+    LocalisationStatusRecord, LocationRecord, ScaleState, StatusRecord, TacholessStatusRecord,
 };
 pub use settings::{
     AlarmSettings, AnalysisSettings, AngleSource, MachineSettings, PipelineSettings,

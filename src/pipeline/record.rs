@@ -244,6 +244,20 @@ pub struct StatusRecord {
     pub warnings: Vec<String>,
     /// A tacholess machine's estimator (`None` for an encoder or tacho machine).
     pub tacholess: Option<TacholessStatusRecord>,
+    /// The localisation's averages and last outcomes (`None` for a tacholess machine).
+    pub localisation: Option<LocalisationStatusRecord>,
+}
+
+/// A machine's localisation in its status.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LocalisationStatusRecord {
+    /// The current bin's healthy reference: revolutions learned, and wanted.
+    pub reference_revolutions: u64,
+    pub reference_needed: u64,
+    /// Revolutions in the recent window.
+    pub recent_revolutions: u64,
+    /// Per family tested at an alarm's rise, the last outcome.
+    pub families: Vec<(String, crate::pipeline::localisation::LocateOutcome)>,
 }
 
 /// A tacholess machine's estimator in its status: the configuration and how it does.

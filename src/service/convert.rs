@@ -173,23 +173,7 @@ impl From<&AlarmRecord> for proto::Alarm {
                 .collect(),
             score: a.score,
             explanation: a.explanation.clone(),
-            locations: a
-                .locations
-                .iter()
-                .map(|l| proto::Location {
-                    family: l.family.clone(),
-                    index: l.index,
-                    candidates: l.candidates.clone(),
-                    angle_deg: l.angle_deg,
-                    confidence: l.confidence,
-                    statistic: l.statistic,
-                    limit: l.limit,
-                    false_alarm: l.false_alarm,
-                    averages: l.averages,
-                    period_revs: u32::try_from(l.period_revs).unwrap_or(u32::MAX),
-                    healthy: l.healthy.clone(),
-                })
-                .collect(),
+            locations: a.locations.iter().map(location).collect(),
         }
     }
 }
@@ -253,6 +237,67 @@ pub fn status_message(s: &StatusRecord, instance: &str, time_ns: i64) -> proto::
             overlap_misfit_rad: t.status.overlap_misfit_rad,
             last_error: t.status.last_error.clone(),
         }),
+        localisation: s.localisation.as_ref().map(|l| proto::LocalisationStatus {
+            reference_revolutions: l.reference_revolutions,
+            reference_needed: l.reference_needed,
+            recent_revolutions: l.recent_revolutions,
+            families: l
+                .families
+                .iter()
+                .map(|(family, o)| family_location(family, o))
+                .collect(),
+        }),
+    }
+}
+
+/// The protobuf form of a located part.
+fn location(l: &crate::pipeline::LocationRecord) -> proto::Location {
+    proto::Location {
+        family: l.family.clone(),
+        index: l.index,
+        candidates: l.candidates.clone(),
+        angle_deg: l.angle_deg,
+        confidence: l.confidence,
+        statistic: l.statistic,
+        limit: l.limit,
+        false_alarm: l.false_alarm,
+        averages: l.averages,
+        period_revs: u32::try_from(l.period_revs).unwrap_or(u32::MAX),
+        healthy: l.healthy.clone(),
+    }
+}
+
+/// The protobuf form of a family's last localisation outcome.
+fn family_location(
+    family: &str,
+    o: &crate::pipeline::localisation::LocateOutcome,
+) -> proto::FamilyLocation {
+    use crate::pipeline::localisation::LocateOutcome;
+    let base = proto::FamilyLocation {
+        family: family.to_owned(),
+        statistic: f64::NAN,
+        limit: f64::NAN,
+        ..Default::default()
+    };
+    match o {
+        LocateOutcome::Located(l) => proto::FamilyLocation {
+            outcome: "located".into(),
+            location: Some(location(l)),
+            statistic: l.statistic,
+            limit: l.limit,
+            ..base
+        },
+        LocateOutcome::NotSignificant { statistic, limit } => proto::FamilyLocation {
+            outcome: "not_significant".into(),
+            statistic: *statistic,
+            limit: *limit,
+            ..base
+        },
+        LocateOutcome::NotTested(why) => proto::FamilyLocation {
+            outcome: "not_tested".into(),
+            reason: why.clone(),
+            ..base
+        },
     }
 }
 

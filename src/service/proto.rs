@@ -423,6 +423,74 @@ pub struct StatusJson {
     /// older daemons).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub tacholess: Option<TacholessStatusJson>,
+    /// The localisation's averages and last outcomes (absent for a tacholess machine
+    /// and from older daemons).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub localisation: Option<LocalisationStatusJson>,
+}
+
+/// The JSON form of a [`LocalisationStatus`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct LocalisationStatusJson {
+    pub reference_revolutions: u64,
+    pub reference_needed: u64,
+    pub recent_revolutions: u64,
+    pub families: Vec<FamilyLocationJson>,
+}
+
+/// The JSON form of a [`FamilyLocation`] (`location` null unless located).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FamilyLocationJson {
+    pub family: String,
+    pub outcome: String,
+    pub location: Option<LocationJson>,
+    pub statistic: Option<f64>,
+    pub limit: Option<f64>,
+    pub reason: String,
+}
+
+impl From<&LocalisationStatus> for LocalisationStatusJson {
+    fn from(l: &LocalisationStatus) -> Self {
+        Self {
+            reference_revolutions: l.reference_revolutions,
+            reference_needed: l.reference_needed,
+            recent_revolutions: l.recent_revolutions,
+            families: l
+                .families
+                .iter()
+                .map(|f| FamilyLocationJson {
+                    family: f.family.clone(),
+                    outcome: f.outcome.clone(),
+                    location: f.location.as_ref().map(LocationJson::from),
+                    statistic: finite(f.statistic),
+                    limit: finite(f.limit),
+                    reason: f.reason.clone(),
+                })
+                .collect(),
+        }
+    }
+}
+
+impl From<&LocalisationStatusJson> for LocalisationStatus {
+    fn from(l: &LocalisationStatusJson) -> Self {
+        Self {
+            reference_revolutions: l.reference_revolutions,
+            reference_needed: l.reference_needed,
+            recent_revolutions: l.recent_revolutions,
+            families: l
+                .families
+                .iter()
+                .map(|f| FamilyLocation {
+                    family: f.family.clone(),
+                    outcome: f.outcome.clone(),
+                    location: f.location.as_ref().map(Location::from),
+                    statistic: f.statistic.unwrap_or(f64::NAN),
+                    limit: f.limit.unwrap_or(f64::NAN),
+                    reason: f.reason.clone(),
+                })
+                .collect(),
+        }
+    }
 }
 
 /// The JSON form of a [`TacholessStatus`] (the same keys; `null` for NaN).
@@ -711,6 +779,7 @@ impl From<&Status> for StatusJson {
             commissioning: s.commissioning.as_ref().map(CommissioningJson::from),
             reload_refused: s.reload_refused.clone(),
             tacholess: s.tacholess.as_ref().map(TacholessStatusJson::from),
+            localisation: s.localisation.as_ref().map(LocalisationStatusJson::from),
         }
     }
 }
@@ -763,6 +832,7 @@ impl TryFrom<&StatusJson> for Status {
             commissioning: j.commissioning.as_ref().map(Commissioning::from),
             reload_refused: j.reload_refused.clone(),
             tacholess: j.tacholess.as_ref().map(TacholessStatus::from),
+            localisation: j.localisation.as_ref().map(LocalisationStatus::from),
         })
     }
 }
