@@ -24,7 +24,7 @@ use cyclomon::io::plot::{Chart, SeriesStyle, write_panels};
 use cyclomon::model::profile::MotionProfile;
 use cyclomon::pipeline::power::{
     Family, HealthyRun, PowerSettings, SixDb, Trial, TrialSpec, healthy_level, rate, run_healthy,
-    run_parallel, run_trial, six_db_of,
+    run_localisation_trial, run_parallel, run_trial, six_db_of,
 };
 use cyclomon::service::config::Settings;
 
@@ -38,6 +38,8 @@ struct Args {
     threads: usize,
     families: Vec<Family>,
     localise: bool,
+    localise_only: bool,
+    healthy_locations: usize,
     fs_hz: f64,
     speed_depth: f64,
     speed_period_s: f64,
@@ -45,7 +47,8 @@ struct Args {
 
 const USAGE: &str = "usage: diagnostic_power [--quick] [--out DIR] [--runs N] \
     [--healthy-blocks N] [--threads N] [--families housing_pin_1disc,housing_pin_alldiscs,disc_lobe,output_roller] \
-    [--no-localise] [--fs HZ] [--speed-depth-percent P] [--speed-period-s S]";
+    [--no-localise] [--localise-only] [--healthy-locations N] [--fs HZ] \
+    [--speed-depth-percent P] [--speed-period-s S]";
 
 fn parse() -> Result<Args, String> {
     let mut a = Args {
@@ -56,6 +59,8 @@ fn parse() -> Result<Args, String> {
         threads: std::thread::available_parallelism().map_or(2, |n| n.get()),
         families: Family::ALL.to_vec(),
         localise: true,
+        localise_only: false,
+        healthy_locations: 0,
         fs_hz: 5120.0,
         speed_depth: 0.2,
         speed_period_s: 8.0,
@@ -72,6 +77,10 @@ fn parse() -> Result<Args, String> {
         match flag.as_str() {
             "--quick" => a.quick = true,
             "--no-localise" => a.localise = false,
+            "--localise-only" => a.localise_only = true,
+            "--healthy-locations" => {
+                a.healthy_locations = num("--healthy-locations", it.next())? as usize
+            }
             "--out" => {
                 a.out = it
                     .next()
@@ -113,6 +122,14 @@ fn parse() -> Result<Args, String> {
     }
     if a.runs == 0 {
         a.runs = if a.quick { 4 } else { 20 };
+    }
+    if a.localise_only && !a.localise {
+        return Err(format!(
+            "--localise-only and --no-localise exclude each other; {USAGE}"
+        ));
+    }
+    if a.healthy_locations == 0 {
+        a.healthy_locations = a.runs;
     }
     if a.healthy_blocks == 0 {
         a.healthy_blocks = if a.quick { 400 } else { 10_000 };
@@ -314,6 +331,10 @@ fn run() -> Result<(), (u8, String)> {
         t0.elapsed().as_secs_f64()
     );
 
+    if args.localise_only {
+        return localise_only(&args, &s, &six, sigmas[1]);
+    }
+
     // The trials.
     let offsets = ladder(args.quick);
     let mut specs = Vec::new();
@@ -403,6 +424,122 @@ fn run() -> Result<(), (u8, String)> {
         "diagnostic_power: done in {:.0} s; outputs in {}",
         t0.elapsed().as_secs_f64(),
         args.out.display()
+    );
+    Ok(())
+}
+
+/// `--localise-only`: the localisation of every family at SNR 10 dB on the ladder
+/// (`--runs` parts and seeds per point, as the trials), and `--healthy-locations`
+/// healthy runs per family (seeds 5000…) for its false alarms; `localisation.csv` and a
+/// table on standard output.
+fn localise_only(
+    args: &Args,
+    s: &PowerSettings,
+    six: &[(Family, Vec<SixDb>)],
+    sigma: f64,
+) -> Result<(), (u8, String)> {
+    let mut specs = Vec::new();
+    for (f, sx) in six {
+        let s10 = sx[1].severity;
+        for &off in &ladder(args.quick) {
+            for run in 0..args.runs {
+                specs.push((
+                    off,
+                    TrialSpec {
+                        family: *f,
+                        snr_db: 10.0,
+                        sigma,
+                        severity: s10 * 10f64.powf(off / 20.0),
+                        seed: 1000 + run as u64,
+                        localise: true,
+                    },
+                ));
+            }
+        }
+        for run in 0..args.healthy_locations {
+            specs.push((
+                f64::NAN,
+                TrialSpec {
+                    family: *f,
+                    snr_db: 10.0,
+                    sigma,
+                    severity: 0.0,
+                    seed: 5000 + run as u64,
+                    localise: true,
+                },
+            ));
+        }
+    }
+    let t = Instant::now();
+    let step = (specs.len() / 20).max(1);
+    let trials = run_parallel(
+        &specs,
+        args.threads,
+        &|(_, sp)| run_localisation_trial(s, *sp),
+        &|d, n| {
+            if d % step == 0 || d == n {
+                eprintln!(
+                    "diagnostic_power: localisation trials {d}/{n} ({:.0} s)",
+                    t.elapsed().as_secs_f64()
+                );
+            }
+        },
+    );
+    let mut csv =
+        String::from("family,offset_db,severity,seed,position,significant,located_index\n");
+    let mut rows: Vec<(Family, f64, u64, u64, u64)> = Vec::new();
+    for ((off, _), tr) in specs.iter().zip(trials) {
+        let tr = tr.map_err(|e| (70, e))?;
+        let (sig, idx) = tr.location.unwrap_or((false, 0));
+        let _ = writeln!(
+            csv,
+            "{},{},{},{},{},{sig},{idx}",
+            tr.spec.family.as_str(),
+            if off.is_nan() {
+                "healthy".into()
+            } else {
+                format!("{off}")
+            },
+            tr.spec.severity,
+            tr.spec.seed,
+            tr.position,
+        );
+        let key = if off.is_nan() { f64::INFINITY } else { *off };
+        let row = match rows
+            .iter_mut()
+            .find(|r| r.0 == tr.spec.family && r.1 == key)
+        {
+            Some(r) => r,
+            None => {
+                rows.push((tr.spec.family, key, 0, 0, 0));
+                rows.last_mut().expect("pushed")
+            }
+        };
+        row.2 += 1;
+        row.3 += u64::from(sig);
+        row.4 += u64::from(sig && tr.located_right() == Some(true));
+    }
+    std::fs::write(args.out.join("localisation.csv"), csv)
+        .map_err(|e| (73, format!("{}: {e}", args.out.display())))?;
+    println!("| family | re +6 dB | runs | significant | index right |");
+    println!("|---|---|---|---|---|");
+    for (f, off, n, sig, right) in rows {
+        let off = if off.is_infinite() {
+            "healthy".to_owned()
+        } else {
+            format!("{off:+.0} dB")
+        };
+        let right = if off == "healthy" {
+            "–".to_owned()
+        } else {
+            format!("{:.2}", right as f64 / n as f64)
+        };
+        println!("| {} | {off} | {n} | {sig} | {right} |", f.as_str());
+    }
+    eprintln!(
+        "diagnostic_power: localisation in {:.0} s; {}",
+        t.elapsed().as_secs_f64(),
+        args.out.join("localisation.csv").display()
     );
     Ok(())
 }

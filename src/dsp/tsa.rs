@@ -344,6 +344,89 @@ pub fn residual(
     })
 }
 
+/// The record with its resonance's ringing cancelled: the two poles of a one-mode
+/// structure at `f_n_hz` met by two zeros at e^{±iω_n/f_s},
+/// `y[t] = x[t] − 2·cos(ω_n/f_s)·x[t−1] + x[t−2]` (the first two outputs are 0): an
+/// impulse at sample t comes back at t and t + 1.
+///
+/// Why: an impact rings the resonance at a fixed *frequency* f_n, so in the angle domain
+/// at a varying speed its ring runs at an order f_n/v that changes from one event to the
+/// next, and the synchronous average of the rings smears. A structure with one mode
+/// turns an impulse train Σ a_e·δ(t − t_e) into Σ a_e·h(t − t_e) with
+/// h = Re(g·ρ^t), ρ = e^{(−ζ + i√(1−ζ²))ω_n/f_s}; the filter (1 − ρz⁻¹)(1 − ρ̄z⁻¹)
+/// returns a two-sample pulse per impact, at the impact, whatever the speed. With the
+/// zeros on the unit circle (ζ taken as 0) a true ζ leaves a ring of relative energy
+/// about (ζω_n/f_s)²/(2ζω_n/f_s) = ζω_n/(2f_s): 4e-5 for the paper's ζ = 5e-4 at
+/// 140 Hz and 5120 Hz, 4e-3 for ζ = 0.05; an f_n off by δ leaves (2πδ/f_s)²/(2ζω_n/f_s),
+/// 1e-3 for δ = 0.5 Hz. The gain is 2|cos ω − cos ω_n| (0 at f_n, small below it: the
+/// rotation lines fall; under 1 up to f_s/6).
+pub fn cancel_resonance(x: &[f64], fs_hz: f64, f_n_hz: f64) -> Vec<f64> {
+    let n = x.len();
+    if n < 3 || fs_hz.is_nan() || fs_hz <= 0.0 {
+        return vec![0.0; n];
+    }
+    let c = 2.0 * (std::f64::consts::TAU * f_n_hz / fs_hz).cos();
+    let mut y = vec![0.0; n];
+    for t in 2..n {
+        y[t] = x[t] - c * x[t - 1] + x[t - 2];
+    }
+    y
+}
+
+/// The frequency [Hz] of the strongest peak of the record's spectrum between `lo_hz` and
+/// `hi_hz`: its periodogram smoothed over ±`smooth_hz`, the peak refined by a parabola.
+/// `None` for an empty range or a zero record. For the resonance a record's impacts ring.
+pub fn spectral_peak_hz(
+    x: &[f64],
+    fs_hz: f64,
+    lo_hz: f64,
+    hi_hz: f64,
+    smooth_hz: f64,
+) -> Option<f64> {
+    let n = x.len();
+    if n < 16 || fs_hz.is_nan() || fs_hz <= 0.0 {
+        return None;
+    }
+    let m = n.next_power_of_two();
+    let mut z: Vec<Complex64> = Vec::with_capacity(m);
+    z.extend(x.iter().map(|&v| Complex64::new(v, 0.0)));
+    z.resize(m, Complex64::new(0.0, 0.0));
+    FftPlanner::new().plan_fft_forward(m).process(&mut z);
+    let df = fs_hz / m as f64;
+    let half = m / 2;
+    let lo = ((lo_hz / df).ceil().max(1.0) as usize).min(half);
+    let hi = ((hi_hz / df).floor().max(0.0) as usize).min(half - 1);
+    if hi <= lo + 2 {
+        return None;
+    }
+    let w = (smooth_hz / df).round() as usize;
+    let mut pre = vec![0.0; half + 1];
+    for f in 0..half {
+        pre[f + 1] = pre[f] + z[f].norm_sqr();
+    }
+    let smooth = |f: usize| {
+        let (a, b) = (f.saturating_sub(w), (f + w + 1).min(half));
+        (pre[b] - pre[a]) / (b - a) as f64
+    };
+    let p: Vec<f64> = (lo..=hi).map(smooth).collect();
+    let (i, &top) = p.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1))?;
+    if top.is_nan() || top <= 0.0 {
+        return None;
+    }
+    let frac = if i > 0 && i + 1 < p.len() {
+        let (l, c, r) = (p[i - 1], p[i], p[i + 1]);
+        let d = l - 2.0 * c + r;
+        if d.abs() > 0.0 {
+            (0.5 * (l - r) / d).clamp(-0.5, 0.5)
+        } else {
+            0.0
+        }
+    } else {
+        0.0
+    };
+    Some((lo as f64 + i as f64 + frac) * df)
+}
+
 /// The standard normal quantile Φ⁻¹(q), 0 < q < 1 (Acklam's rational approximation,
 /// relative error below 1.2e-9).
 pub fn normal_quantile(q: f64) -> f64 {
@@ -555,5 +638,48 @@ mod tests {
         let e = residual(&avg, Healthy::Reference(&one), 1e-3).unwrap_err();
         assert!(e.to_string().contains("over 1 revolutions"), "{e}");
         assert!(SyncAverager::new(K, 0).is_err());
+    }
+
+    /// An impulse train through a one-mode structure (ζ = 5e-4 at 140 Hz, f_s 5120 Hz:
+    /// rings of 2.3 s) comes back as a two-sample pulse per impulse, at the impulse: the
+    /// rest holds under 1e-3 of the energy (the analytic ζω_n/(2f_s) = 4e-5, and the
+    /// ring started before the record's first sample).
+    #[test]
+    fn cancelling_the_resonance_returns_the_impulses() {
+        let (fs, f_n, zeta) = (5120.0, 140.0, 5e-4);
+        let w = std::f64::consts::TAU * f_n / fs;
+        let rho = Complex64::from_polar((-zeta * w).exp(), w * (1.0 - zeta * zeta).sqrt());
+        let g = Complex64::new(0.3, -0.8);
+        let n = 20_000;
+        let at = [1000usize, 4321, 9000, 15_555];
+        let mut z = Complex64::new(0.0, 0.0);
+        let x: Vec<f64> = (0..n)
+            .map(|t| {
+                z = rho * z
+                    + if at.contains(&t) {
+                        g
+                    } else {
+                        Complex64::new(0.0, 0.0)
+                    };
+                z.re
+            })
+            .collect();
+        let y = cancel_resonance(&x, fs, f_n);
+        let total: f64 = y.iter().map(|v| v * v).sum();
+        let near: f64 = at.iter().map(|&t| y[t] * y[t] + y[t + 1] * y[t + 1]).sum();
+        assert!(1.0 - near / total < 1e-3, "{}", 1.0 - near / total);
+        // The pulse is at the impulse and the one sample after it.
+        let e = |t: usize| y[t] * y[t];
+        assert!(
+            e(1000) + e(1001) > 1e6 * (e(999) + e(1002)),
+            "{} {}",
+            e(999),
+            e(1002)
+        );
+        // The strongest peak above 12 Hz is the resonance.
+        let f = spectral_peak_hz(&x, fs, 12.0, 0.4 * fs, 0.5).unwrap();
+        assert!((f - f_n).abs() < 0.3, "{f}");
+        assert!(spectral_peak_hz(&x[..8], fs, 12.0, 100.0, 0.5).is_none());
+        assert_eq!(cancel_resonance(&[1.0, 2.0], fs, f_n), vec![0.0, 0.0]);
     }
 }

@@ -346,6 +346,28 @@ pub fn locate(
         }
     }
     let (best, scores) = chosen?;
+    Some(finish(
+        kind,
+        &sets,
+        best,
+        scores,
+        DECAY_PER_REV.len(),
+        s.false_alarm,
+    ))
+}
+
+/// The located part from every candidate's score (Exp(1) for noise alone) and the best:
+/// the candidates sharing its event set, the limit ln(C·G/p) over the C distinct sets
+/// and G fits tried, the confidence.
+fn finish(
+    kind: FaultKind,
+    sets: &[Vec<f64>],
+    best: usize,
+    scores: Vec<f64>,
+    fits: usize,
+    false_alarm: f64,
+) -> Location {
+    let parts = sets.len();
     let same = |c: usize| {
         sets[c].len() == sets[best].len()
             && sets[c]
@@ -357,8 +379,8 @@ pub fn locate(
         .filter(|&c| same(c))
         .map(|c| c as u32 + 1)
         .collect();
-    let distinct = (parts as usize / candidates.len().max(1)).max(1);
-    let limit = ((distinct * DECAY_PER_REV.len()) as f64 / s.false_alarm).ln();
+    let distinct = (parts / candidates.len().max(1)).max(1);
+    let limit = ((distinct * fits) as f64 / false_alarm).ln();
     let mut sorted = scores.clone();
     sorted.sort_by(f64::total_cmp);
     let median = sorted[sorted.len() / 2];
@@ -371,7 +393,7 @@ pub fn locate(
     } else {
         1e6
     };
-    Some(Location {
+    Location {
         family: kind,
         index: candidates[0],
         candidates,
@@ -381,7 +403,105 @@ pub fn locate(
         limit,
         significant: scores[best] > limit,
         scores,
-    })
+    }
+}
+
+/// Locates the damaged part of `kind` from the residual of a synchronous average of the
+/// record **with its resonance's ringing cancelled** ([`crate::dsp::tsa::cancel_resonance`]:
+/// a short pulse per impact at the impact's angle, whatever the speed), and tests it. The
+/// arguments are [`locate`]'s without the ring order.
+///
+/// **A matched fit of pulses.** Candidate c's model is a pulse at each of its events s_e,
+/// of an unknown two-sample shape (the structure's numerator and the first sample after
+/// the event make the pulse two samples long, of either sign):
+/// span{Σ_e δ(j − s_e), Σ_e δ(j − s_e − 1)}. The residual is fitted to it by generalised
+/// least squares, weighted by the inverse of the noise's spectrum λ_f (the smoothed
+/// periodogram of the noise realisation: the cancelled resonance leaves the noise
+/// coloured, low near f_n/v, and the weights put the fit where the pulses stand out);
+/// c's score is half the fit's χ²₂, about Exp(1) for noise alone as [`locate`]'s, and the best
+/// of C distinct candidates is significant above ln(C/p) (one fit per candidate; the
+/// caller adds the fits of another locator it compares it with).
+#[allow(clippy::too_many_arguments)]
+pub fn locate_pulses(
+    drive: &DriveGeometry,
+    kind: FaultKind,
+    residual: &[f64],
+    noise: &[f64],
+    samples_per_rev: usize,
+    period_revs: usize,
+    s: &LocaliseSettings,
+) -> Option<Location> {
+    let n = residual.len();
+    if n < 2
+        || n != samples_per_rev * period_revs
+        || noise.len() != n
+        || residual.iter().all(|x| *x == 0.0)
+    {
+        return None;
+    }
+    // Generalised least squares in the frequency domain: weights 1/λ_f (the noise's
+    // smoothed spectrum, floored at 1e-6 of its largest value).
+    let lambda = noise_spectrum(noise);
+    let top = lambda.iter().copied().fold(0.0, f64::max);
+    if top.is_nan() || top <= 0.0 {
+        return None;
+    }
+    let w: Vec<f64> = lambda.iter().map(|l| 1.0 / l.max(1e-6 * top)).collect();
+    let mut planner = FftPlanner::new();
+    let fft = planner.plan_fft_forward(n);
+    let spectrum = |x: &[f64]| -> Vec<Complex64> {
+        let mut z: Vec<Complex64> = x.iter().map(|&v| Complex64::new(v, 0.0)).collect();
+        fft.process(&mut z);
+        z
+    };
+    let r = spectrum(residual);
+    let parts = drive.part_count(kind);
+    let sets: Vec<Vec<f64>> = (1..=parts)
+        .map(|c| event_angles(drive, kind, c, period_revs, s))
+        .collect();
+    let per_rad = samples_per_rev as f64 / TAU;
+    let at = |a: f64| ((a * per_rad).round() as i64).rem_euclid(n as i64) as usize;
+    // One sample later: ×e^{−i2πf/n}.
+    let shift: Vec<Complex64> = (0..n)
+        .map(|f| Complex64::from_polar(1.0, -TAU * f as f64 / n as f64))
+        .collect();
+    let scores: Vec<f64> = sets
+        .iter()
+        .map(|set| {
+            let mut u = vec![0.0; n];
+            for &a in set {
+                u[at(a)] += 1.0;
+            }
+            let uf = spectrum(&u);
+            // <a, b>_w = Σ_f Re(conj(A_f)·B_f)·w_f / n.
+            let (mut uu, mut uv, mut ur, mut vr) = (0.0, 0.0, 0.0, 0.0);
+            for f in 0..n {
+                let (a, v) = (uf[f], uf[f] * shift[f]);
+                uu += a.norm_sqr() * w[f];
+                uv += (a.conj() * v).re * w[f];
+                ur += (a.conj() * r[f]).re * w[f];
+                vr += (v.conj() * r[f]).re * w[f];
+            }
+            let (uu, uv, ur, vr) = (uu / n as f64, uv / n as f64, ur / n as f64, vr / n as f64);
+            // |V_f| = |U_f|: <v, v> = <u, u>.
+            let det = uu * uu - uv * uv;
+            let chi2 = if det > 1e-12 * uu * uu {
+                (uu * ur * ur - 2.0 * uv * ur * vr + uu * vr * vr) / det
+            } else if uu > 0.0 {
+                ur * ur / uu
+            } else {
+                0.0
+            };
+            // χ²₂ for noise alone: half of it is Exp(1).
+            0.5 * chi2
+        })
+        .collect();
+    let (best, _) = scores
+        .iter()
+        .copied()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(&b.1))?;
+    Some(finish(kind, &sets, best, scores, 1, s.false_alarm))
 }
 
 #[cfg(test)]
@@ -572,5 +692,92 @@ mod tests {
         for e in envelope_energy(&x) {
             assert!((e - 4.0).abs() < 1e-9, "{e}");
         }
+    }
+
+    /// Two-sample pulses (of either sign) at every part's events, in coloured noise
+    /// (a moving average: its spectrum |1 + 0.5·e^{iω}|², 2.25 at order 0 to 0.25 at the
+    /// top), are found at every pin, lobe and roller; the offset moves the index.
+    #[test]
+    fn pulses_at_every_part_are_found() {
+        let d = DriveGeometry::fca25g29();
+        for (kind, period, discs) in [
+            (FaultKind::HousingPin, 1, 1),
+            (FaultKind::HousingPin, 1, 2),
+            (FaultKind::DiscLobe, 29, 1),
+            (FaultKind::OutputRoller, 29, 1),
+        ] {
+            let s = LocaliseSettings {
+                discs,
+                ..LocaliseSettings::default()
+            };
+            for c in 1..=d.part_count(kind) {
+                let n = K * period;
+                let mut x = vec![0.0; n];
+                for a in event_angles(&d, kind, c, period, &s) {
+                    let e = (a / TAU * K as f64).round() as usize % n;
+                    x[e] += 1.0;
+                    x[(e + 1) % n] -= 0.5;
+                }
+                let diff = |v: Vec<f64>| -> Vec<f64> {
+                    (0..n).map(|i| v[i] + 0.5 * v[(i + 1) % n]).collect()
+                };
+                let a = diff(noise(n, 0.05, u64::from(c) + 77));
+                let nz = diff(noise(n, 0.05, u64::from(c) + 7777));
+                let y: Vec<f64> = x.iter().zip(&a).map(|(x, a)| x + a).collect();
+                let loc = locate_pulses(&d, kind, &y, &nz, K, period, &s).unwrap();
+                assert!(
+                    loc.significant,
+                    "{kind} {c}: {} ≤ {}",
+                    loc.statistic, loc.limit
+                );
+                assert_eq!(loc.index, c, "{kind} {c} discs {discs}");
+            }
+        }
+        let mut x = vec![0.0; K];
+        x[(50.0 / 360.0 * K as f64).round() as usize] = 1.0;
+        let nz = noise(K, 0.01, 3);
+        let y: Vec<f64> = x
+            .iter()
+            .zip(noise(K, 0.01, 4))
+            .map(|(x, a)| x + a)
+            .collect();
+        let s = LocaliseSettings {
+            pin_offset_deg: 50.0,
+            ..LocaliseSettings::default()
+        };
+        let loc = locate_pulses(&d, FaultKind::HousingPin, &y, &nz, K, 1, &s).unwrap();
+        assert_eq!(loc.index, 1);
+        assert!(locate_pulses(&d, FaultKind::HousingPin, &vec![0.0; K], &nz, K, 1, &s).is_none());
+    }
+
+    /// Noise alone (the coloured noise above): the best of 60 pins and of 58 lobes stays
+    /// under its limit at 1e-3 (400 realisations see at most a few), and each score is
+    /// about Exp(1).
+    #[test]
+    fn noise_alone_is_rarely_significant_for_the_pulses() {
+        let d = DriveGeometry::fca25g29();
+        let s = LocaliseSettings::default();
+        let diff = |v: Vec<f64>| -> Vec<f64> {
+            let n = v.len();
+            (0..n).map(|i| v[i] + 0.5 * v[(i + 1) % n]).collect()
+        };
+        let mut over = 0;
+        let mut mean = 0.0;
+        for seed in 0..400u64 {
+            let (kind, period) = if seed % 4 == 0 {
+                (FaultKind::DiscLobe, 29)
+            } else {
+                (FaultKind::HousingPin, 1)
+            };
+            let n = K * period;
+            let x = diff(noise(n, 1.0, 2 * seed + 11));
+            let nz = diff(noise(n, 1.0, 2 * seed + 12));
+            let l = locate_pulses(&d, kind, &x, &nz, K, period, &s).unwrap();
+            over += usize::from(l.significant);
+            mean += l.scores.iter().sum::<f64>() / l.scores.len() as f64 / 400.0;
+        }
+        assert!(over <= 3, "{over} of 400");
+        // Each score is about Exp(1): mean 1.
+        assert!((mean - 1.0).abs() < 0.15, "{mean}");
     }
 }

@@ -11,7 +11,9 @@ use crate::drive::{DriveGeometry, FaultKind, FaultKinematics, RollerDefect};
 use crate::dsp::DspError;
 use crate::dsp::tracker::{OrderTracker, RevBlock, TrackerSettings};
 use crate::dsp::tsa::{self, Healthy, MIN_AVERAGES, Residual, SyncAverage, SyncAverager};
-use crate::monitor::localise::{LocaliseSettings, Location, locate, ring_order};
+use crate::monitor::localise::{
+    DECAY_PER_REV, LocaliseSettings, Location, locate, locate_pulses, ring_order,
+};
 
 /// Which families to test and how their events are placed.
 #[derive(Debug, Clone, PartialEq)]
@@ -39,6 +41,8 @@ pub struct FamilyResult {
     pub residual: Residual,
     /// The record's average (for plots).
     pub average: Vec<f64>,
+    /// The residual of the deringed average (`None` without a resonance).
+    pub deringed_residual: Option<Residual>,
     pub location: Option<Location>,
 }
 
@@ -65,12 +69,19 @@ pub struct LocalisationReport {
 #[derive(Debug, Clone)]
 pub struct RecordAverages {
     pub by_period: BTreeMap<usize, Option<SyncAverage>>,
+    /// The same periods' averages of the record with its resonance's ringing cancelled
+    /// ([`tsa::cancel_resonance`]): a pulse per impact at its angle, whatever the speed;
+    /// empty when no resonance was found.
+    pub deringed: BTreeMap<usize, Option<SyncAverage>>,
+    /// The resonance [Hz] cancelled in `deringed`.
+    pub resonance_hz: Option<f64>,
     pub revolutions: u64,
     pub backward_revolutions: u64,
 }
 
 /// Resamples `accel` (at `angle` [rad], `fs` Hz) to K samples per revolution and
-/// averages every forward revolution over each period of `periods`.
+/// averages every forward revolution over each period of `periods`; the same for the
+/// record with its resonance's ringing cancelled ([`resonance_hz`]).
 pub fn average_record(
     accel: &[f64],
     angle: &[f64],
@@ -79,6 +90,77 @@ pub fn average_record(
     min_speed_hz: f64,
     periods: &[usize],
 ) -> Result<RecordAverages, DspError> {
+    let f_n = resonance_hz(accel, angle, fs);
+    average_record_with_resonance(
+        accel,
+        angle,
+        fs,
+        samples_per_rev,
+        min_speed_hz,
+        periods,
+        f_n,
+    )
+}
+
+/// The resonance the drive's impacts ring [Hz]: the strongest peak of the record's
+/// spectrum (smoothed over ±0.5 Hz) above 3 × its mean speed (the rotation lines below
+/// it left out) and below 0.4·f_s. `None` for a record without one.
+pub fn resonance_hz(accel: &[f64], angle: &[f64], fs: f64) -> Option<f64> {
+    let n = accel.len().min(angle.len());
+    if n < 16 {
+        return None;
+    }
+    let speed_hz = (angle[n - 1] - angle[0]).abs() / std::f64::consts::TAU / (n as f64 / fs);
+    let lo = (3.0 * speed_hz).max(1.0);
+    tsa::spectral_peak_hz(&accel[..n], fs, lo, 0.4 * fs, 0.5)
+}
+
+/// [`average_record`] with a given resonance (`None`: no deringed averages), so that a
+/// record and its healthy reference are treated alike.
+pub fn average_record_with_resonance(
+    accel: &[f64],
+    angle: &[f64],
+    fs: f64,
+    samples_per_rev: usize,
+    min_speed_hz: f64,
+    periods: &[usize],
+    resonance: Option<f64>,
+) -> Result<RecordAverages, DspError> {
+    let n = accel.len().min(angle.len());
+    let plain = average_angle_domain(
+        &accel[..n],
+        &angle[..n],
+        fs,
+        samples_per_rev,
+        min_speed_hz,
+        periods,
+    )?;
+    let deringed = match resonance {
+        Some(f_n) => {
+            let y = tsa::cancel_resonance(&accel[..n], fs, f_n);
+            average_angle_domain(&y, &angle[..n], fs, samples_per_rev, min_speed_hz, periods)?.0
+        }
+        None => BTreeMap::new(),
+    };
+    Ok(RecordAverages {
+        by_period: plain.0,
+        deringed,
+        resonance_hz: resonance,
+        revolutions: plain.1,
+        backward_revolutions: plain.2,
+    })
+}
+
+type Averages = (BTreeMap<usize, Option<SyncAverage>>, u64, u64);
+
+fn average_angle_domain(
+    accel: &[f64],
+    angle: &[f64],
+    fs: f64,
+    samples_per_rev: usize,
+    min_speed_hz: f64,
+    periods: &[usize],
+) -> Result<Averages, DspError> {
     let mut ts = TrackerSettings::new(fs, samples_per_rev, 1);
     ts.min_speed_hz = min_speed_hz;
     let mut tracker = OrderTracker::new(ts)?;
@@ -107,11 +189,11 @@ pub fn average_record(
         tracker.recycle(blocks.drain(..));
         start = end;
     }
-    Ok(RecordAverages {
-        by_period: avgs.into_iter().map(|(p, a)| (p, a.finish())).collect(),
-        revolutions: forward,
-        backward_revolutions: backward,
-    })
+    Ok((
+        avgs.into_iter().map(|(p, a)| (p, a.finish())).collect(),
+        forward,
+        backward,
+    ))
 }
 
 /// The families tested, with the discs each spans.
@@ -225,7 +307,7 @@ pub fn localise_record(
             roller_defect: s.roller_defect,
             false_alarm: s.false_alarm,
         };
-        let location = locate(
+        let ring = locate(
             drive,
             kind,
             &res.samples,
@@ -235,14 +317,57 @@ pub fn localise_record(
             p,
             &ls,
         );
+        let deringed_healthy = match healthy {
+            Healthy::Reference(_) => reference
+                .and_then(|r| r.deringed.get(&p))
+                .and_then(Option::as_ref)
+                .map(Healthy::Reference),
+            Healthy::RevolutionPart => Some(Healthy::RevolutionPart),
+        };
+        let deringed_residual = match (
+            record.deringed.get(&p).and_then(Option::as_ref),
+            deringed_healthy,
+        ) {
+            (Some(e), Some(h)) => tsa::residual(e, h, s.false_alarm).ok(),
+            _ => None,
+        };
+        let pulses = deringed_residual.as_ref().and_then(|r| {
+            locate_pulses(drive, kind, &r.samples, &r.noise, s.samples_per_rev, p, &ls)
+        });
+        let location = best_of(ring, pulses);
         report.families.push(FamilyResult {
             family: kind,
             period_revs: p,
             healthy: healthy.as_str(),
             residual: res,
             average: avg.mean.clone(),
+            deringed_residual,
             location,
         });
     }
     report
+}
+
+/// The better located part of the two fits, [`locate`]'s rings on the plain average
+/// (G = 5 decays) and [`locate_pulses`]' pulses on the deringed one (one fit): the
+/// higher statistic (both Exp(1) for noise alone), tested at ln(C·(G + 1)/p), the
+/// Bonferroni limit over every fit of both. At a steady or slowly varying speed the
+/// rings add coherently and the ring fit is the stronger; at a speed swinging within the
+/// average the rings smear and the pulses, which stand at their angles whatever the
+/// speed, are (docs/localisation.md, Measured).
+fn best_of(ring: Option<Location>, pulses: Option<Location>) -> Option<Location> {
+    let g = DECAY_PER_REV.len() as f64;
+    let raise = |mut l: Location, by: f64| {
+        l.limit += by.ln();
+        l.significant = l.statistic > l.limit;
+        l
+    };
+    match (ring, pulses) {
+        (Some(r), Some(p)) => Some(if p.statistic > r.statistic {
+            raise(p, g + 1.0)
+        } else {
+            raise(r, (g + 1.0) / g)
+        }),
+        (r, p) => r.or(p),
+    }
 }

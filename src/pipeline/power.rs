@@ -41,12 +41,15 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use super::feed::{Batcher, Block, DEFAULT_BATCH_S};
-use super::localisation::{LocalisationSettings, average_record, localise_record, periods};
+use super::localisation::{
+    LocalisationSettings, average_record_with_resonance, localise_record, periods, resonance_hz,
+};
 use super::machine::{MachinePipeline, Outbox};
 use super::record::BlockRecord;
 use super::settings::{
     AlarmSettings, AnalysisSettings, MachineSettings, PipelineSettings, ThresholdSettings,
 };
+use crate::drive::DriveGeometry;
 use crate::drive::orders::{FaultKind, OrderOptions};
 use crate::model::profile::MotionProfile;
 use crate::model::simulator::{FaultSpec, SimConfig, Simulator};
@@ -322,6 +325,10 @@ pub struct Trial {
     /// The localisation's verdict for the family: `None` when it did not run or could not
     /// test the family; else (significant, located index).
     pub location: Option<(bool, u32)>,
+    /// Every index the localisation could not tell from the located one (a pin on all
+    /// three discs of the FCA 25: the pin and the pins 20 and 40 on); the damaged part
+    /// among them is a right index.
+    pub location_candidates: Vec<u32>,
 }
 
 impl Trial {
@@ -344,7 +351,9 @@ impl Trial {
     }
     /// The localisation named the damaged part, significantly.
     pub fn located_right(&self) -> Option<bool> {
-        self.location.map(|(sig, i)| sig && i == self.position)
+        self.location.map(|(sig, i)| {
+            sig && (i == self.position || self.location_candidates.contains(&self.position))
+        })
     }
 }
 
@@ -388,6 +397,7 @@ pub fn run_trial(s: &PowerSettings, spec: TrialSpec) -> Result<Trial, String> {
         alarm_before_onset: false,
         order_rise_db: f64::NAN,
         location: None,
+        location_candidates: Vec::new(),
     };
     let (mut warm_sum, mut warm_n, mut last_value) = (0.0, 0usize, f64::NAN);
     // Bounded: the window's blocks take about `blocks_s` of the stream; a stream that
@@ -447,45 +457,138 @@ pub fn run_trial(s: &PowerSettings, spec: TrialSpec) -> Result<Trial, String> {
         trial.order_rise_db = 20.0 * (last_value / (warm_sum / warm_n as f64)).log10();
     }
     if let Some((x, a)) = stream.kept.take() {
-        let cut = ((onset_s * s.fs_hz).round() as usize).min(x.len());
-        let ls = LocalisationSettings {
+        let pin_offset_deg = stream.pipeline.settings().machine.pin_offset_deg;
+        let r = RecordSettings {
             samples_per_rev,
             min_speed_hz,
-            pin_offset_deg: stream.pipeline.settings().machine.pin_offset_deg,
+            pin_offset_deg,
             pin_discs,
-            roller_discs: OrderOptions::default().roller_fault_discs,
-            kinematics: OrderOptions::default().kinematics,
-            roller_defect: OrderOptions::default().roller_defect,
-            false_alarm: s.localise_false_alarm,
         };
-        let mut ps: Vec<usize> = periods(&drive, &ls)
-            .into_iter()
-            .filter_map(|(_, p)| p.map(|p| p as usize))
-            .collect();
-        ps.sort_unstable();
-        ps.dedup();
-        let avg = |from: usize, to: usize| {
-            average_record(
-                &x[from..to],
-                &a[from..to],
-                s.fs_hz,
-                samples_per_rev,
-                min_speed_hz,
-                &ps,
-            )
-            .map_err(|e| format!("synchronous averages: {e}"))
-        };
-        let reference = avg(0, cut)?;
-        let record = avg(cut, x.len())?;
-        let report = localise_record(&drive, &record, Some(&reference), &ls, s.mean_speed_hz);
-        trial.location = report
-            .families
-            .iter()
-            .find(|f| f.family == family.kind())
-            .and_then(|f| f.location.as_ref())
-            .map(|l| (l.significant, l.index));
+        let (location, candidates) = locate_in_record(s, &drive, family, &r, &x, &a, onset_s)?;
+        trial.location = location;
+        trial.location_candidates = candidates;
     }
     Ok(trial)
+}
+
+/// What the localisation of a trial's record needs of its pipeline's settings.
+struct RecordSettings {
+    samples_per_rev: usize,
+    min_speed_hz: f64,
+    pin_offset_deg: f64,
+    pin_discs: u32,
+}
+
+/// A trial's localisation: (significant, located index), and the candidates.
+type Located = (Option<(bool, u32)>, Vec<u32>);
+
+/// The localisation of a trial's record: the samples after the onset averaged against
+/// those before it (the run's healthy warm-up), the family's verdict.
+fn locate_in_record(
+    s: &PowerSettings,
+    drive: &DriveGeometry,
+    family: Family,
+    r: &RecordSettings,
+    x: &[f64],
+    a: &[f64],
+    onset_s: f64,
+) -> Result<Located, String> {
+    let cut = ((onset_s * s.fs_hz).round() as usize).min(x.len());
+    let ls = LocalisationSettings {
+        samples_per_rev: r.samples_per_rev,
+        min_speed_hz: r.min_speed_hz,
+        pin_offset_deg: r.pin_offset_deg,
+        pin_discs: r.pin_discs,
+        roller_discs: OrderOptions::default().roller_fault_discs,
+        kinematics: OrderOptions::default().kinematics,
+        roller_defect: OrderOptions::default().roller_defect,
+        false_alarm: s.localise_false_alarm,
+    };
+    let mut ps: Vec<usize> = periods(drive, &ls)
+        .into_iter()
+        .filter_map(|(_, p)| p.map(|p| p as usize))
+        .collect();
+    ps.sort_unstable();
+    ps.dedup();
+    // The reference's resonance for both: a record and its reference treated alike.
+    let f_n = resonance_hz(&x[..cut], &a[..cut], s.fs_hz);
+    let avg = |from: usize, to: usize| {
+        average_record_with_resonance(
+            &x[from..to],
+            &a[from..to],
+            s.fs_hz,
+            r.samples_per_rev,
+            r.min_speed_hz,
+            &ps,
+            f_n,
+        )
+        .map_err(|e| format!("synchronous averages: {e}"))
+    };
+    let reference = avg(0, cut)?;
+    let record = avg(cut, x.len())?;
+    let report = localise_record(drive, &record, Some(&reference), &ls, s.mean_speed_hz);
+    let l = report
+        .families
+        .iter()
+        .find(|f| f.family == family.kind())
+        .and_then(|f| f.location.as_ref());
+    Ok((
+        l.map(|l| (l.significant, l.index)),
+        l.map_or_else(Vec::new, |l| l.candidates.clone()),
+    ))
+}
+
+/// The localisation alone of one trial (`diagnostic_power --localise-only`): the same
+/// simulated stream as [`run_trial`]'s (the same seed, batches and length: the warm-up
+/// and the window's blocks), averaged as there, without the block pipeline, so its
+/// detection fields are empty. A severity of 0 is a healthy run: then `location` says
+/// whether the family's test was (falsely) significant.
+pub fn run_localisation_trial(s: &PowerSettings, spec: TrialSpec) -> Result<Trial, String> {
+    let ps = s.pipeline(Some(spec.family)).map_err(|e| e.to_string())?;
+    let family = spec.family;
+    let position = position_of(spec.seed, family.parts(&s.machine));
+    let onset_s = s.onset_s();
+    let faults = if spec.severity > 0.0 {
+        vec![FaultSpec {
+            kind: family.kind(),
+            discs: family.discs(s.machine.drive.discs),
+            severity: spec.severity,
+            onset_s,
+            position,
+        }]
+    } else {
+        Vec::new()
+    };
+    let drive = ps.machine.drive.clone();
+    let cfg = s.sim_config(&ps, faults, spec.seed);
+    let mut sim = Simulator::new_running(&drive, &cfg).map_err(|e| e.to_string())?;
+    sim.set_noise_sigma(spec.sigma);
+    // The trial's stream ends with the batch that completes the window's last block.
+    let batch = ((DEFAULT_BATCH_S * s.fs_hz).round() as usize).max(1);
+    let total_s = s.blocks_s(s.warmup_blocks + s.window_blocks);
+    let batches = ((total_s * s.fs_hz) / batch as f64).ceil() as usize;
+    let (mut x, mut a) = (vec![0.0; batches * batch], vec![0.0; batches * batch]);
+    for (xb, ab) in x.chunks_mut(batch).zip(a.chunks_mut(batch)) {
+        sim.next_batch(batch, xb, ab);
+    }
+    let r = RecordSettings {
+        samples_per_rev: ps.samples_per_rev,
+        min_speed_hz: ps.machine.speed_min_hz,
+        pin_offset_deg: ps.machine.pin_offset_deg,
+        pin_discs: ps.machine.pin_fault_discs as u32,
+    };
+    let (location, location_candidates) = locate_in_record(s, &drive, family, &r, &x, &a, onset_s)?;
+    Ok(Trial {
+        spec,
+        position,
+        detected_block: None,
+        suspects: Vec::new(),
+        old_detected_block: None,
+        alarm_before_onset: false,
+        order_rise_db: f64::NAN,
+        location,
+        location_candidates,
+    })
 }
 
 /// What a long healthy run gave.
