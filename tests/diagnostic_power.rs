@@ -11,7 +11,8 @@
 
 use cyclomon::model::profile::MotionProfile;
 use cyclomon::pipeline::power::{
-    Family, PowerSettings, TrialSpec, run_healthy, run_parallel, run_trial, six_db_severity,
+    Family, PowerSettings, TrialSpec, run_healthy, run_localisation_trial, run_parallel, run_trial,
+    six_db_severity,
 };
 use cyclomon::service::config::Settings;
 
@@ -170,5 +171,50 @@ fn under_a_swinging_speed_pin_and_lobe_faults_are_named_by_the_combs_under_the_r
         assert!(t.detected(), "{t:#?}");
         assert!(!t.alarm_before_onset, "{t:#?}");
         assert!(t.right_first(), "{t:#?}");
+    }
+}
+
+/// The localisation under the study's swing (±20 % around 4 Hz every 8 s), alone
+/// (`--localise-only`): at the +6 dB severity of each family at SNR 10 dB
+/// (docs/diagnostic-power.md: 13.3, 3.8, 9.0, 3.35) the part is located on two seeds each,
+/// the all-disc pin among its three look-alikes; a healthy run per family is not
+/// significant. The ring fit alone located none of the one-disc pins and lobes of the
+/// quick study's seeds 1000…1003 at this point (docs/localisation.md, step 6).
+#[test]
+fn under_a_swinging_speed_the_part_is_located_and_a_healthy_drive_is_quiet() {
+    let mut s = settings();
+    s.profile = MotionProfile::Sine {
+        mean_hz: 4.0,
+        amplitude_hz: 0.8,
+        frequency_hz: 1.0 / 8.0,
+    };
+    let sigma = s.noise_sigma(10.0).expect("sigma");
+    let mut specs = Vec::new();
+    for (family, severity) in [
+        (Family::PinOneDisc, 13.3),
+        (Family::PinAllDiscs, 3.8),
+        (Family::DiscLobe, 9.0),
+        (Family::OutputRoller, 3.35),
+    ] {
+        for (seed, severity) in [(1000, severity), (1001, severity), (5000, 0.0)] {
+            specs.push(TrialSpec {
+                family,
+                snr_db: 10.0,
+                sigma,
+                severity,
+                seed,
+                localise: true,
+            });
+        }
+    }
+    let trials = run_parallel(&specs, 2, &|sp| run_localisation_trial(&s, *sp), &|_, _| {});
+    for t in trials.into_iter().map(|t| t.expect("trial")) {
+        let (significant, _) = t.location.expect("tested");
+        if t.spec.severity > 0.0 {
+            assert_eq!(t.located_right(), Some(true), "{t:#?}");
+        } else {
+            assert!(!significant, "healthy: {t:#?}");
+        }
+        assert!(t.detected_block.is_none(), "no block pipeline: {t:#?}");
     }
 }

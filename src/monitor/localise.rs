@@ -19,6 +19,11 @@
 //! above ln(C·G/p). Candidates with the same event set cannot be told apart by any
 //! angle-domain method — a pin spanning all three discs of the FCA 25 repeats every
 //! 120° = 20 pins — and are all listed.
+//!
+//! **Under a swinging speed** the rings of an event run at an order f_n/v that changes
+//! with the speed and smear in the average; [`locate_pulses`] fits the average of the
+//! record with its resonance cancelled ([`crate::dsp::tsa::cancel_resonance`]), where
+//! each impact is a pulse at its angle whatever the speed (docs/localisation.md, step 6).
 
 use std::f64::consts::TAU;
 
