@@ -27,9 +27,9 @@ use cyclomon::dsp::plan::{default_revs_per_block, default_samples_per_rev};
 use cyclomon::dsp::rpmmap::rpm_freq_map;
 use cyclomon::dsp::spectrum::OrderSpectrumAnalyzer;
 use cyclomon::dsp::tracker::{OrderTracker, TrackerSettings};
-use cyclomon::dsp::tsa::{Healthy, SyncAverager, residual};
+use cyclomon::dsp::tsa::{Healthy, SyncAverager, cancel_resonance, residual, spectral_peak_hz};
 use cyclomon::dsp::window::WindowKind;
-use cyclomon::monitor::localise::{LocaliseSettings, locate, ring_order};
+use cyclomon::monitor::localise::{LocaliseSettings, locate, locate_pulses, ring_order};
 
 fn bench(c: &mut Criterion) {
     let fs = 25_600.0;
@@ -185,6 +185,36 @@ fn tsa(c: &mut Criterion) {
                 &LocaliseSettings::default(),
             )
         })
+    });
+    g.bench_function("residual_and_locate_pulses_lobe_29rev_k512", |b| {
+        b.iter(|| {
+            let res = residual(&avg, Healthy::RevolutionPart, 1e-3).unwrap();
+            locate_pulses(
+                &drive,
+                FaultKind::DiscLobe,
+                &res.samples,
+                &res.noise,
+                k,
+                29,
+                &LocaliseSettings::default(),
+            )
+        })
+    });
+    // The deringing pass and the resonance's estimate over a 163 s record at 5120 Hz
+    // (the diagnostic-power study's trial). Elements = time samples.
+    let fs = 5120.0;
+    let x: Vec<f64> = (0..(163.0 * fs) as usize)
+        .map(|i| {
+            let t = i as f64 / fs;
+            (TAU * 140.0 * t).sin() + 0.1 * (TAU * 917.0 * t).sin()
+        })
+        .collect();
+    g.throughput(Throughput::Elements(x.len() as u64));
+    g.bench_function("cancel_resonance_163s_5120hz", |b| {
+        b.iter(|| cancel_resonance(&x, fs, 140.0))
+    });
+    g.bench_function("spectral_peak_163s_5120hz", |b| {
+        b.iter(|| spectral_peak_hz(&x, fs, 12.0, 0.4 * fs, 0.5))
     });
     g.finish();
 }
