@@ -642,6 +642,52 @@ mod tests {
     }
 
     #[test]
+    fn the_localisation_line_gives_the_reference_and_each_familys_outcome() {
+        use cyclomon::service::proto::{FamilyLocation, LocalisationStatus, Location};
+        let mut s = status();
+        s.localisation = Some(LocalisationStatus {
+            reference_revolutions: 348,
+            reference_needed: 348,
+            recent_revolutions: 522,
+            families: vec![
+                FamilyLocation {
+                    family: "housing_pin".into(),
+                    outcome: "located".into(),
+                    location: Some(Location {
+                        family: "housing_pin".into(),
+                        index: 7,
+                        ..Default::default()
+                    }),
+                    ..Default::default()
+                },
+                FamilyLocation {
+                    family: "disc_lobe".into(),
+                    outcome: "not_significant".into(),
+                    statistic: 3.06,
+                    limit: 12.58,
+                    ..Default::default()
+                },
+                FamilyLocation {
+                    family: "output_roller".into(),
+                    outcome: "not_tested".into(),
+                    reason: "too few averages".into(),
+                    ..Default::default()
+                },
+            ],
+        });
+        let mut text = String::new();
+        print_status(&mut text, &s);
+        assert!(
+            text.contains(
+                "  localisation: healthy reference 348/348 revolutions, recent window 522; \
+                 housing_pin: located at housing_pin 7; disc_lobe: not significant (3.1 under \
+                 its limit 12.6); output_roller: not tested: too few averages"
+            ),
+            "{text}"
+        );
+    }
+
+    #[test]
     fn a_learning_machine_shows_its_progress_per_bin_and_a_refused_reload() {
         use cyclomon::service::proto::{Commissioning, LearningBin};
         let mut s = status();
