@@ -7,11 +7,13 @@
 //!
 //! ```sh
 //! cargo run --release --example diagnostic_power -- [--quick] [--out DIR] [--runs N]
-//!     [--healthy-blocks N] [--threads N] [--families a,b] [--no-localise]
+//!     [--snrs 0,10,20] [--healthy-blocks N] [--threads N] [--families a,b] [--no-localise]
 //! ```
 //!
-//! Writes into DIR (default `target/diagnostic-power`): `points.csv` (one row per family ×
-//! SNR × severity), `trials.csv` (every run), `six_db.csv` (the +6 dB severities),
+//! Every run's severity ladder stands on its own damaged part's +6 dB severity at SNR
+//! 10 dB (`pipeline::power::six_db_per_position`). Writes into DIR (default
+//! `target/diagnostic-power`): `points.csv` (one row per family × SNR × ladder step),
+//! `trials.csv` (every run), `six_db.csv` (the +6 dB severities per part),
 //! `healthy.json` (the false-alarm count with its 95 % Clopper–Pearson interval), `table.md`
 //! and the plots `diagnostic-power-detection.png` and `diagnostic-power-suspect.png`.
 
@@ -23,18 +25,26 @@ use std::time::Instant;
 use cyclomon::io::plot::{Chart, SeriesStyle, write_panels};
 use cyclomon::model::profile::MotionProfile;
 use cyclomon::pipeline::power::{
-    Family, HealthyRun, PowerSettings, SixDb, Trial, TrialSpec, healthy_level, rate, run_healthy,
-    run_localisation_trial, run_parallel, run_trial, six_db_of,
+    Family, HealthyRun, PowerSettings, SixDbFamily, Trial, TrialSpec, healthy_level, rate,
+    run_healthy, run_localisation_trial, run_parallel, run_trial, six_db_per_position,
+    trial_position,
 };
 use cyclomon::service::config::Settings;
 
+/// The SNRs studied by default [dB].
 const SNRS_DB: [f64; 3] = [0.0, 10.0, 20.0];
+
+/// The SNR of the targets, of the healthy runs and of the localisation, and whose +6 dB
+/// severity every ladder stands on [dB].
+const TARGET_SNR_DB: f64 = 10.0;
 
 struct Args {
     quick: bool,
     out: PathBuf,
     runs: usize,
-    healthy_blocks: u64,
+    /// `None`: the default (10 000, 400 with `--quick`); 0: no healthy runs.
+    healthy_blocks: Option<u64>,
+    snrs: Vec<f64>,
     threads: usize,
     families: Vec<Family>,
     localise: bool,
@@ -46,7 +56,7 @@ struct Args {
 }
 
 const USAGE: &str = "usage: diagnostic_power [--quick] [--out DIR] [--runs N] \
-    [--healthy-blocks N] [--threads N] [--families housing_pin_1disc,housing_pin_alldiscs,disc_lobe,output_roller] \
+    [--snrs 0,10,20] [--healthy-blocks N (0: none)] [--threads N] [--families housing_pin_1disc,housing_pin_alldiscs,disc_lobe,output_roller] \
     [--no-localise] [--localise-only] [--healthy-locations N] [--fs HZ] \
     [--speed-depth-percent P] [--speed-period-s S]";
 
@@ -55,7 +65,8 @@ fn parse() -> Result<Args, String> {
         quick: false,
         out: PathBuf::from("target/diagnostic-power"),
         runs: 0,
-        healthy_blocks: 0,
+        healthy_blocks: None,
+        snrs: SNRS_DB.to_vec(),
         threads: std::thread::available_parallelism().map_or(2, |n| n.get()),
         families: Family::ALL.to_vec(),
         localise: true,
@@ -101,7 +112,20 @@ fn parse() -> Result<Args, String> {
                     / 100.0;
             }
             "--runs" => a.runs = num("--runs", it.next())? as usize,
-            "--healthy-blocks" => a.healthy_blocks = num("--healthy-blocks", it.next())?,
+            "--healthy-blocks" => {
+                let v = it
+                    .next()
+                    .ok_or_else(|| format!("--healthy-blocks needs a value; {USAGE}"))?;
+                a.healthy_blocks = Some(v.parse::<u64>().map_err(|_| {
+                    format!("--healthy-blocks {v}: must be a whole number (0: no healthy runs)")
+                })?);
+            }
+            "--snrs" => {
+                let v = it
+                    .next()
+                    .ok_or_else(|| format!("--snrs needs a list of dB, e.g. 0,10,20; {USAGE}"))?;
+                a.snrs = parse_snrs(&v)?;
+            }
             "--threads" => a.threads = num("--threads", it.next())? as usize,
             "--families" => {
                 let v = it
@@ -131,10 +155,29 @@ fn parse() -> Result<Args, String> {
     if a.healthy_locations == 0 {
         a.healthy_locations = a.runs;
     }
-    if a.healthy_blocks == 0 {
-        a.healthy_blocks = if a.quick { 400 } else { 10_000 };
+    if a.healthy_blocks.is_none() {
+        a.healthy_blocks = Some(if a.quick { 400 } else { 10_000 });
     }
     Ok(a)
+}
+
+/// `--snrs`: comma-separated SNRs [dB], each from −20 to 60, sorted, repeats dropped.
+fn parse_snrs(v: &str) -> Result<Vec<f64>, String> {
+    let mut snrs = v
+        .split(',')
+        .map(|x| {
+            x.trim()
+                .parse::<f64>()
+                .ok()
+                .filter(|d| (-20.0..=60.0).contains(d))
+                .ok_or_else(|| {
+                    format!("--snrs {v}: `{}` is not an SNR from -20 to 60 dB", x.trim())
+                })
+        })
+        .collect::<Result<Vec<f64>, String>>()?;
+    snrs.sort_by(f64::total_cmp);
+    snrs.dedup();
+    Ok(snrs)
 }
 
 /// The study's settings: the daemon's embedded default machine (FCA 25 at 4 Hz, 20 N·m,
@@ -176,15 +219,24 @@ fn ladder(quick: bool) -> Vec<f64> {
     }
 }
 
+/// One family × SNR × ladder step: its runs, each at its own part's severity.
 struct Point {
     family: Family,
     snr_db: f64,
-    severity: f64,
     offset_db: f64,
     trials: Vec<Trial>,
 }
 
 impl Point {
+    /// The smallest and the largest severity of its runs.
+    fn severities(&self) -> (f64, f64) {
+        self.trials
+            .iter()
+            .map(|t| t.spec.severity)
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+                (lo.min(v), hi.max(v))
+            })
+    }
     fn n(&self) -> u64 {
         self.trials.len() as u64
     }
@@ -239,6 +291,17 @@ fn f3(v: f64) -> String {
     }
 }
 
+/// A range of severities: one figure when it is one value.
+fn range3(lo: f64, hi: f64) -> String {
+    if !(lo.is_finite() && hi.is_finite()) {
+        "—".into()
+    } else if hi <= lo * 1.0005 {
+        format!("{lo:.3}")
+    } else {
+        format!("{lo:.3}–{hi:.3}")
+    }
+}
+
 fn f2(v: f64) -> String {
     if v.is_finite() {
         format!("{v:.2}")
@@ -264,11 +327,29 @@ fn run() -> Result<(), (u8, String)> {
         .map_err(|e| (73, format!("--out {}: {e}", args.out.display())))?;
     let t0 = Instant::now();
     let s = settings(&args).map_err(fail)?;
-    let sigmas: Vec<f64> = SNRS_DB
+    // The SNRs searched: those studied and the target's, on whose +6 dB severity the
+    // ladders stand.
+    let mut search_snrs = args.snrs.clone();
+    if !search_snrs.contains(&TARGET_SNR_DB) {
+        search_snrs.push(TARGET_SNR_DB);
+        search_snrs.sort_by(f64::total_cmp);
+    }
+    let ref_k = search_snrs
+        .iter()
+        .position(|&x| x == TARGET_SNR_DB)
+        .expect("the target SNR is searched");
+    let sigmas: Vec<f64> = search_snrs
         .iter()
         .map(|&snr| s.noise_sigma(snr))
         .collect::<Result<_, _>>()
         .map_err(fail)?;
+    let sigma_of = |snr: f64| {
+        sigmas[search_snrs
+            .iter()
+            .position(|&x| x == snr)
+            .expect("searched")]
+    };
+    let healthy_blocks = args.healthy_blocks.unwrap_or(0);
     eprintln!(
         "diagnostic_power: {} Hz, speed {MEAN_HZ} Hz ± {} % every {} s, R = {}, \
          {} runs per point, {} healthy blocks, {} threads; noise σ {:?} for SNR {:?} dB",
@@ -277,17 +358,18 @@ fn run() -> Result<(), (u8, String)> {
         args.speed_period_s,
         s.analysis.revs_per_block,
         args.runs,
-        args.healthy_blocks,
+        healthy_blocks,
         args.threads,
         sigmas,
-        SNRS_DB
+        search_snrs
     );
 
-    // The +6 dB severities: healthy levels at each SNR, then the noise-free ladder.
+    // The +6 dB severities: healthy levels at each SNR, then the noise-free search per
+    // damaged part, for the parts the runs draw.
     let level_jobs: Vec<(Family, usize)> = args
         .families
         .iter()
-        .flat_map(|&f| (0..SNRS_DB.len()).map(move |k| (f, k)))
+        .flat_map(|&f| (0..search_snrs.len()).map(move |k| (f, k)))
         .collect();
     let levels = run_parallel(
         &level_jobs,
@@ -295,72 +377,81 @@ fn run() -> Result<(), (u8, String)> {
         &|&(f, k)| healthy_level(&s, f, sigmas[k], 20),
         &|_, _| {},
     );
-    let mut six: Vec<(Family, Vec<SixDb>)> = Vec::new();
-    let fams: Vec<(Family, Vec<f64>)> = args
-        .families
-        .iter()
-        .map(|&f| {
-            let h: Result<Vec<f64>, String> = level_jobs
-                .iter()
-                .zip(&levels)
-                .filter(|((g, _), _)| *g == f)
-                .map(|(_, l)| l.clone())
-                .collect();
-            h.map(|h| (f, h))
-        })
-        .collect::<Result<_, _>>()
-        .map_err(fail)?;
-    let sixes = run_parallel(
-        &fams,
-        args.threads,
-        &|(f, h)| six_db_of(&s, *f, h),
-        &|_, _| {},
-    );
-    for ((f, _), r) in fams.iter().zip(sixes) {
-        let r = r.map_err(|e| fail(format!("{}: {e}", f.as_str())))?;
+    let mut six: Vec<SixDbFamily> = Vec::new();
+    for &f in &args.families {
+        let h: Vec<f64> = level_jobs
+            .iter()
+            .zip(&levels)
+            .filter(|((g, _), _)| *g == f)
+            .map(|(_, l)| l.clone())
+            .collect::<Result<_, _>>()
+            .map_err(|e| fail(format!("{}: {e}", f.as_str())))?;
+        let parts: Vec<u32> = (0..args.runs)
+            .map(|run| trial_position(&s, f, 1000 + run as u64))
+            .collect();
+        let t = Instant::now();
+        let r = six_db_per_position(&s, f, &h, &parts, args.threads).map_err(fail)?;
+        for (k, snr) in search_snrs.iter().enumerate() {
+            let (lo, hi) = r.range(k);
+            eprintln!(
+                "diagnostic_power: {}: +6 dB severity {} at SNR {snr} dB over {} parts{}",
+                f.as_str(),
+                range3(lo, hi),
+                r.positions.len(),
+                if r.position_dependent {
+                    ""
+                } else {
+                    " (the part does not change it: one search)"
+                }
+            );
+        }
         eprintln!(
-            "diagnostic_power: {}: +6 dB severity {:?} at SNR {:?} dB",
+            "diagnostic_power: {}: searched in {:.0} s",
             f.as_str(),
-            r.iter().map(|x| x.severity).collect::<Vec<_>>(),
-            SNRS_DB
+            t.elapsed().as_secs_f64()
         );
-        six.push((*f, r));
+        six.push(r);
     }
     eprintln!(
         "diagnostic_power: +6 dB severities in {:.0} s",
         t0.elapsed().as_secs_f64()
     );
+    let own_severity = |f: &SixDbFamily, seed: u64| -> f64 {
+        f.at(trial_position(&s, f.family, seed))
+            .expect("every drawn part searched")[ref_k]
+            .severity
+    };
 
     if args.localise_only {
-        return localise_only(&args, &s, &six, sigmas[1]);
+        return localise_only(&args, &s, &six, &own_severity, sigma_of(TARGET_SNR_DB));
     }
 
-    // The trials.
+    // The trials: each run's ladder stands on its own part's +6 dB severity at the target SNR.
     let offsets = ladder(args.quick);
     let mut specs = Vec::new();
+    let mut point_of = Vec::new();
     let mut points = Vec::new();
-    for (f, sx) in &six {
-        let s10 = sx[1].severity;
-        for (k, &snr) in SNRS_DB.iter().enumerate() {
+    for f in &six {
+        for &snr in &args.snrs {
             for &off in &offsets {
-                let severity = s10 * 10f64.powf(off / 20.0);
                 points.push(Point {
-                    family: *f,
+                    family: f.family,
                     snr_db: snr,
-                    severity,
                     offset_db: off,
                     trials: Vec::new(),
                 });
                 for run in 0..args.runs {
+                    let seed = 1000 + run as u64;
                     specs.push(TrialSpec {
-                        family: *f,
+                        family: f.family,
                         snr_db: snr,
-                        sigma: sigmas[k],
-                        severity,
-                        seed: 1000 + run as u64,
+                        sigma: sigma_of(snr),
+                        severity: own_severity(f, seed) * 10f64.powf(off / 20.0),
+                        seed,
                         // The localisation costs twice a trial: run where the targets are.
-                        localise: args.localise && snr == 10.0,
+                        localise: args.localise && snr == TARGET_SNR_DB,
                     });
+                    point_of.push(points.len() - 1);
                 }
             }
         }
@@ -376,29 +467,20 @@ fn run() -> Result<(), (u8, String)> {
         }
     });
     let trials_s = t1.elapsed().as_secs_f64();
-    for t in trials {
-        let t = t.map_err(fail)?;
-        let p = points
-            .iter_mut()
-            .find(|p| {
-                p.family == t.spec.family
-                    && p.snr_db == t.spec.snr_db
-                    && p.severity == t.spec.severity
-            })
-            .expect("a point per trial");
-        p.trials.push(t);
+    for (t, &k) in trials.into_iter().zip(&point_of) {
+        points[k].trials.push(t.map_err(fail)?);
     }
 
     // The healthy runs: SNR 10 dB, runs of at most 500 blocks, one seed each.
     let t2 = Instant::now();
-    let per_run = 500u64.min(args.healthy_blocks);
-    let hruns: Vec<(u64, u64)> = (0..args.healthy_blocks.div_ceil(per_run))
-        .map(|i| (5000 + i, per_run.min(args.healthy_blocks - i * per_run)))
+    let per_run = 500u64.min(healthy_blocks).max(1);
+    let hruns: Vec<(u64, u64)> = (0..healthy_blocks.div_ceil(per_run))
+        .map(|i| (5000 + i, per_run.min(healthy_blocks - i * per_run)))
         .collect();
     let healthy: Vec<HealthyRun> = run_parallel(
         &hruns,
         args.threads,
-        &|&(seed, n)| run_healthy(&s, sigmas[1], seed, n),
+        &|&(seed, n)| run_healthy(&s, sigma_of(TARGET_SNR_DB), seed, n),
         &|d, n| {
             eprintln!(
                 "diagnostic_power: healthy runs {d}/{n} ({:.0} s)",
@@ -414,7 +496,7 @@ fn run() -> Result<(), (u8, String)> {
     write_outputs(
         &args,
         &s,
-        &six,
+        (&search_snrs, &six),
         &points,
         &healthy,
         (t0.elapsed().as_secs_f64(), trials_s, healthy_s),
@@ -435,22 +517,23 @@ fn run() -> Result<(), (u8, String)> {
 fn localise_only(
     args: &Args,
     s: &PowerSettings,
-    six: &[(Family, Vec<SixDb>)],
+    six: &[SixDbFamily],
+    own_severity: &dyn Fn(&SixDbFamily, u64) -> f64,
     sigma: f64,
 ) -> Result<(), (u8, String)> {
     let mut specs = Vec::new();
-    for (f, sx) in six {
-        let s10 = sx[1].severity;
+    for f in six {
         for &off in &ladder(args.quick) {
             for run in 0..args.runs {
+                let seed = 1000 + run as u64;
                 specs.push((
                     off,
                     TrialSpec {
-                        family: *f,
-                        snr_db: 10.0,
+                        family: f.family,
+                        snr_db: TARGET_SNR_DB,
                         sigma,
-                        severity: s10 * 10f64.powf(off / 20.0),
-                        seed: 1000 + run as u64,
+                        severity: own_severity(f, seed) * 10f64.powf(off / 20.0),
+                        seed,
                         localise: true,
                     },
                 ));
@@ -460,8 +543,8 @@ fn localise_only(
             specs.push((
                 f64::NAN,
                 TrialSpec {
-                    family: *f,
-                    snr_db: 10.0,
+                    family: f.family,
+                    snr_db: TARGET_SNR_DB,
                     sigma,
                     severity: 0.0,
                     seed: 5000 + run as u64,
@@ -547,7 +630,7 @@ fn localise_only(
 fn write_outputs(
     args: &Args,
     s: &PowerSettings,
-    six: &[(Family, Vec<SixDb>)],
+    (search_snrs, six): (&[f64], &[SixDbFamily]),
     points: &[Point],
     healthy: &[HealthyRun],
     times: (f64, f64, f64),
@@ -557,24 +640,27 @@ fn write_outputs(
         std::fs::write(&p, text).map_err(|e| format!("{}: {e}", p.display()))
     };
     // six_db.csv
-    let mut csv = String::from("family,snr_db,healthy_noise_free,healthy,target,severity\n");
-    for (f, sx) in six {
-        for (snr, x) in SNRS_DB.iter().zip(sx) {
-            let _ = writeln!(
-                csv,
-                "{},{snr},{:.6e},{:.6e},{:.6e},{:.6e}",
-                f.as_str(),
-                x.healthy_noise_free,
-                x.healthy,
-                x.target,
-                x.severity
-            );
+    let mut csv =
+        String::from("family,position,snr_db,healthy_noise_free,healthy,target,severity\n");
+    for f in six {
+        for (position, sx) in &f.positions {
+            for (snr, x) in search_snrs.iter().zip(sx) {
+                let _ = writeln!(
+                    csv,
+                    "{},{position},{snr},{:.6e},{:.6e},{:.6e},{:.6e}",
+                    f.family.as_str(),
+                    x.healthy_noise_free,
+                    x.healthy,
+                    x.target,
+                    x.severity
+                );
+            }
         }
     }
     write("six_db.csv", &csv)?;
     // points.csv
     let mut csv = String::from(
-        "family,snr_db,severity,severity_db_re_6db,runs,detected,p_detect,p_detect_lo,p_detect_hi,\
+        "family,snr_db,severity_min,severity_max,severity_db_re_6db,runs,detected,p_detect,p_detect_lo,p_detect_hi,\
          right_first_given_detected,right_named_given_detected,old_detected,p_old,\
          located_tested,located_right,mean_detect_block,mean_order_rise_db,alarms_before_onset\n",
     );
@@ -582,12 +668,12 @@ fn write_outputs(
         let d = p.count(Trial::detected);
         let (_, lo, hi) = rate(d, p.n());
         let (lt, lr) = p.located();
+        let (smin, smax) = p.severities();
         let _ = writeln!(
             csv,
-            "{},{},{:.6e},{},{},{d},{:.4},{:.4},{:.4},{},{},{},{:.4},{lt},{},{},{},{}",
+            "{},{},{smin:.6e},{smax:.6e},{},{},{d},{:.4},{:.4},{:.4},{},{},{},{:.4},{lt},{},{},{},{}",
             p.family.as_str(),
             p.snr_db,
-            p.severity,
             p.offset_db,
             p.n(),
             p.p_detect(),
@@ -606,17 +692,19 @@ fn write_outputs(
     write("points.csv", &csv)?;
     // trials.csv
     let mut csv = String::from(
-        "family,snr_db,severity,seed,position,detected_block,suspects,old_detected_block,\
-         order_rise_db,located_significant,located_index,alarm_before_onset\n",
+        "family,snr_db,severity,severity_db_re_6db,seed,position,detected_block,suspects,old_detected_block,\
+         order_rise_db,located_significant,located_index,alarm_before_onset,\
+         closest_indicator,closest_db,closest_blocks_over\n",
     );
     for p in points {
         for t in &p.trials {
             let _ = writeln!(
                 csv,
-                "{},{},{:.6e},{},{},{},{},{},{:.3},{},{},{}",
+                "{},{},{:.6e},{},{},{},{},{},{},{:.3},{},{},{},{},{:.2},{}",
                 p.family.as_str(),
                 p.snr_db,
-                p.severity,
+                t.spec.severity,
+                p.offset_db,
                 t.spec.seed,
                 t.position,
                 t.detected_block.map_or(String::new(), |b| b.to_string()),
@@ -627,6 +715,9 @@ fn write_outputs(
                 t.location.map_or(String::new(), |l| l.0.to_string()),
                 t.location.map_or(String::new(), |l| l.1.to_string()),
                 t.alarm_before_onset,
+                t.closest_indicator,
+                t.closest_db,
+                t.closest_blocks_over,
             );
         }
     }
@@ -637,7 +728,7 @@ fn write_outputs(
     let alarms: u64 = healthy.iter().map(|h| h.alarms).sum();
     let old: u64 = healthy.iter().map(|h| h.old_alarms).sum();
     let (r, lo, hi) = rate(alarms, n);
-    let (ro, loo, hio) = rate(old, n);
+    let (_, loo, hio) = rate(old, n);
     let closest_family = healthy
         .iter()
         .map(|h| h.closest_family_db)
@@ -646,141 +737,215 @@ fn write_outputs(
         .iter()
         .map(|h| h.closest_order_db)
         .fold(f64::NEG_INFINITY, f64::max);
-    let mut components: Vec<String> = healthy
-        .iter()
-        .flat_map(|h| h.alarm_components.clone())
-        .collect();
-    components.sort();
-    let hj = serde_json::json!({
-        "snr_db": SNRS_DB[1],
-        "runs": healthy.len(),
-        "judged_blocks": n,
-        "false_alarms": alarms,
-        "blocks_with_an_alarm_raised": k,
-        "false_alarm_rate_per_block": r,
-        "rate_95_lo": lo,
-        "rate_95_hi": hi,
-        "components": components,
-        "old_per_order_false_alarms": old,
-        "old_rate_per_block": ro,
-        "old_rate_95_lo": loo,
-        "old_rate_95_hi": hio,
-        "closest_family_indicator_db_re_alert": closest_family,
-        "closest_fault_order_indicator_db_re_alert": closest_order,
-        "runs_detail": healthy.iter().map(|h| serde_json::json!({
-            "seed": h.seed, "judged_blocks": h.judged_blocks, "false_alarms": h.alarms,
-            "old_false_alarms": h.old_alarms, "closest_family_db": h.closest_family_db,
-            "closest_order_db": h.closest_order_db,
-        })).collect::<Vec<_>>(),
-    });
-    write(
-        "healthy.json",
-        &(serde_json::to_string_pretty(&hj).map_err(|e| e.to_string())? + "\n"),
-    )?;
+    if !healthy.is_empty() {
+        let mut components: Vec<String> = healthy
+            .iter()
+            .flat_map(|h| h.alarm_components.clone())
+            .collect();
+        components.sort();
+        let ro = if n > 0 {
+            old as f64 / n as f64
+        } else {
+            f64::NAN
+        };
+        let hj = serde_json::json!({
+            "snr_db": TARGET_SNR_DB,
+            "runs": healthy.len(),
+            "judged_blocks": n,
+            "false_alarms": alarms,
+            "blocks_with_an_alarm_raised": k,
+            "false_alarm_rate_per_block": r,
+            "rate_95_lo": lo,
+            "rate_95_hi": hi,
+            "components": components,
+            "old_per_order_false_alarms": old,
+            "old_rate_per_block": ro,
+            "old_rate_95_lo": loo,
+            "old_rate_95_hi": hio,
+            "closest_family_indicator_db_re_alert": closest_family,
+            "closest_fault_order_indicator_db_re_alert": closest_order,
+            "runs_detail": healthy.iter().map(|h| serde_json::json!({
+                "seed": h.seed, "judged_blocks": h.judged_blocks, "false_alarms": h.alarms,
+                "old_false_alarms": h.old_alarms, "closest_family_db": h.closest_family_db,
+                "closest_order_db": h.closest_order_db,
+            })).collect::<Vec<_>>(),
+        });
+        write(
+            "healthy.json",
+            &(serde_json::to_string_pretty(&hj).map_err(|e| e.to_string())? + "\n"),
+        )?;
+    }
     // table.md
     let mut md = String::new();
-    let _ = writeln!(
-        md,
-        "Written by `cargo run --release --example diagnostic_power{}` ({} runs per point, \
-         {} healthy blocks; {:.0} s in all: trials {:.0} s, healthy runs {:.0} s, on {} threads).\n",
-        if args.quick { " -- --quick" } else { "" },
+    let mut command = String::from("cargo run --release --example diagnostic_power --");
+    if args.quick {
+        command.push_str(" --quick");
+    }
+    let _ = write!(
+        command,
+        " --runs {} --snrs {}",
         args.runs,
-        n,
-        times.0,
-        times.1,
-        times.2,
-        args.threads
+        args.snrs
+            .iter()
+            .map(|x| x.to_string())
+            .collect::<Vec<_>>()
+            .join(",")
     );
+    if healthy.is_empty() {
+        command.push_str(" --healthy-blocks 0");
+    }
     let _ = writeln!(
         md,
-        "**Targets** (SNR 10 dB, the +6 dB severity; detection within {} blocks):\n",
-        s.window_blocks
+        "Written by `{command}` ({} runs per point, {} healthy blocks; {:.0} s in all: trials {:.0} s, \
+         healthy runs {:.0} s, on {} threads). Every run's ladder stands on its own damaged part's \
+         +6 dB severity at SNR {TARGET_SNR_DB} dB.\n",
+        args.runs, n, times.0, times.1, times.2, args.threads
     );
-    let _ = writeln!(
-        md,
-        "| family | +6 dB severity | P(detect) [95 % CI] | target ≥ 0.95 | right first | target ≥ 0.9 | index right | target ≥ 0.9 | per-order P(detect) |"
-    );
-    let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
     let met = |ok: bool| if ok { "met" } else { "**not met**" };
-    for p in points
+    let targets: Vec<&Point> = points
         .iter()
-        .filter(|p| p.snr_db == 10.0 && p.offset_db == 0.0)
-    {
-        let (_, lo, hi) = rate(p.count(Trial::detected), p.n());
-        let (lt, lr) = p.located();
-        let loc = if lt == 0 {
-            ("not tested".to_string(), "—".to_string())
-        } else {
-            (f2(lr), met(lr >= 0.9).to_string())
-        };
+        .filter(|p| p.snr_db == TARGET_SNR_DB && p.offset_db == 0.0)
+        .collect();
+    if !targets.is_empty() {
         let _ = writeln!(
             md,
-            "| {} | {:.3} | {:.2} [{:.2}, {:.2}] | {} | {} | {} | {} | {} | {:.2} |",
-            p.family.as_str(),
-            p.severity,
-            p.p_detect(),
+            "**Targets** (SNR 10 dB, each run at its own part's +6 dB severity; detection within {} blocks):\n",
+            s.window_blocks
+        );
+        let _ = writeln!(
+            md,
+            "| family | +6 dB severity (over the parts) | P(detect) [95 % CI] | target ≥ 0.95 | right first | target ≥ 0.9 | right named | index right | target ≥ 0.9 | per-order P(detect) |"
+        );
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|");
+        for p in &targets {
+            let (_, lo, hi) = rate(p.count(Trial::detected), p.n());
+            let (lt, lr) = p.located();
+            let loc = if lt == 0 {
+                ("not tested".to_string(), "—".to_string())
+            } else {
+                (f2(lr), met(lr >= 0.9).to_string())
+            };
+            let (smin, smax) = p.severities();
+            let _ = writeln!(
+                md,
+                "| {} | {} | {:.2} [{:.2}, {:.2}] | {} | {} | {} | {} | {} | {} | {:.2} |",
+                p.family.as_str(),
+                range3(smin, smax),
+                p.p_detect(),
+                lo,
+                hi,
+                met(p.p_detect() >= 0.95),
+                f2(p.right_first()),
+                met(p.right_first() >= 0.9),
+                f2(p.right_named()),
+                loc.0,
+                loc.1,
+                p.p_old()
+            );
+        }
+        let _ = writeln!(
+            md,
+            "\n**The runs not detected at the target point** (rise: the family's own order in the last \
+             block over its warm-up level; closest: the family indicator nearest its alert limit in the \
+             window, its peak over alert and its longest run of blocks over it — an alarm needs {}):\n",
+            s.alarms.on_delay_blocks
+        );
+        let _ = writeln!(
+            md,
+            "| family | seed | part | severity | rise [dB] | closest | peak re alert [dB] | blocks over in a row | per-order detected |"
+        );
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
+        let mut none = true;
+        for p in &targets {
+            for t in p.trials.iter().filter(|t| !t.detected()) {
+                none = false;
+                let _ = writeln!(
+                    md,
+                    "| {} | {} | {} | {:.3} | {:.2} | {} | {:.2} | {} | {} |",
+                    p.family.as_str(),
+                    t.spec.seed,
+                    t.position,
+                    t.spec.severity,
+                    t.order_rise_db,
+                    if t.closest_indicator.is_empty() {
+                        "—"
+                    } else {
+                        &t.closest_indicator
+                    },
+                    t.closest_db,
+                    t.closest_blocks_over,
+                    if t.old_detected() { "yes" } else { "no" }
+                );
+            }
+        }
+        if none {
+            let _ = writeln!(md, "| (none) | | | | | | | | |");
+        }
+        let _ = writeln!(md);
+    }
+    if healthy.is_empty() {
+        let _ = writeln!(
+            md,
+            "**False alarms**: no healthy runs in this run (`--healthy-blocks 0`).\n"
+        );
+    } else {
+        let _ = writeln!(
+            md,
+            "**False alarms** (healthy, SNR 10 dB): {alarms} component alarms in {n} judged blocks, \
+             {:.2e} per block [95 % CI {:.2e}, {:.2e}] (target: none in 10 000: {}); the old per-order \
+             rule (the three fault orders): {old} [{:.2e}, {:.2e}]. Closest approach to an alert limit: \
+             family indicators {:.2} dB, fault-order indicators {:.2} dB.\n",
+            r,
             lo,
             hi,
-            met(p.p_detect() >= 0.95),
-            f2(p.right_first()),
-            met(p.right_first() >= 0.9),
-            loc.0,
-            loc.1,
-            p.p_old()
+            met(alarms == 0 && n >= 10_000),
+            loo,
+            hio,
+            closest_family,
+            closest_order
         );
     }
     let _ = writeln!(
         md,
-        "\n**False alarms** (healthy, SNR 10 dB): {alarms} component alarms in {n} judged blocks, \
-         {:.2e} per block [95 % CI {:.2e}, {:.2e}] (target: none in 10 000: {}); the old per-order \
-         rule (the three fault orders): {old} [{:.2e}, {:.2e}]. Closest approach to an alert limit: \
-         family indicators {:.2} dB, fault-order indicators {:.2} dB.\n",
-        r,
-        lo,
-        hi,
-        met(alarms == 0 && n >= 10_000),
-        loo,
-        hio,
-        closest_family,
-        closest_order
-    );
-    let _ = ro;
-    let _ = writeln!(
-        md,
-        "**Smallest severity detected** (P(detect) ≥ 0.95 within {} blocks, on the ladder; — none):\n",
+        "**Smallest severity detected** (the lowest ladder step with P(detect) ≥ 0.95 within {} blocks, \
+         in dB re each run's own +6 dB severity at SNR 10 dB, and its severities over the parts; — none):\n",
         s.window_blocks
     );
     let _ = writeln!(
         md,
-        "| family | SNR [dB] | +6 dB severity at this SNR | component alarms | per-order alarm |"
+        "| family | SNR [dB] | +6 dB severity at this SNR (over the parts) | component alarms | per-order alarm |"
     );
     let _ = writeln!(md, "|---|---|---|---|---|");
-    for (f, sx) in six {
-        for (k, &snr) in SNRS_DB.iter().enumerate() {
+    for f in six {
+        for &snr in &args.snrs {
+            let k = search_snrs
+                .iter()
+                .position(|&x| x == snr)
+                .expect("searched");
             let here: Vec<&Point> = points
                 .iter()
-                .filter(|p| p.family == *f && p.snr_db == snr)
+                .filter(|p| p.family == f.family && p.snr_db == snr)
                 .collect();
             let smallest = |g: &dyn Fn(&Point) -> f64| {
                 here.iter()
                     .filter(|p| g(p) >= 0.95)
-                    .map(|p| p.severity)
-                    .fold(f64::INFINITY, f64::min)
+                    .min_by(|a, b| a.offset_db.total_cmp(&b.offset_db))
+                    .map_or_else(
+                        || "—".to_string(),
+                        |p| {
+                            let (lo, hi) = p.severities();
+                            format!("{:+} dB: {}", p.offset_db, range3(lo, hi))
+                        },
+                    )
             };
-            let show = |v: f64| {
-                if v.is_finite() {
-                    format!("{v:.3}")
-                } else {
-                    "—".into()
-                }
-            };
+            let (lo, hi) = f.range(k);
             let _ = writeln!(
                 md,
-                "| {} | {snr} | {:.3} | {} | {} |",
-                f.as_str(),
-                sx[k].severity,
-                show(smallest(&|p| p.p_detect())),
-                show(smallest(&|p| p.p_old()))
+                "| {} | {snr} | {} | {} | {} |",
+                f.family.as_str(),
+                range3(lo, hi),
+                smallest(&|p| p.p_detect()),
+                smallest(&|p| p.p_old())
             );
         }
     }
@@ -790,17 +955,18 @@ fn write_outputs(
     );
     let _ = writeln!(
         md,
-        "| family | SNR [dB] | severity | re +6 dB [dB] | P(detect) | per-order P(detect) | mean block | right first | right named | index right | rise [dB] |"
+        "| family | SNR [dB] | severity (over the parts) | re +6 dB [dB] | P(detect) | per-order P(detect) | mean block | right first | right named | index right | rise [dB] |"
     );
     let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|");
     for p in points {
         let (lt, lr) = p.located();
+        let (smin, smax) = p.severities();
         let _ = writeln!(
             md,
-            "| {} | {} | {:.3} | {:+} | {:.2} | {:.2} | {} | {} | {} | {} | {} |",
+            "| {} | {} | {} | {:+} | {:.2} | {:.2} | {} | {} | {} | {} | {} |",
             p.family.as_str(),
             p.snr_db,
-            p.severity,
+            range3(smin, smax),
             p.offset_db,
             p.p_detect(),
             p.p_old(),
@@ -815,8 +981,11 @@ fn write_outputs(
     // Plots: one panel per family, a line per SNR (component alarms) and per SNR (per-order).
     let panel = |f: Family, y_label: &str, what: &dyn Fn(&Point) -> Vec<(String, f64)>| {
         let mut c = Chart::new(
-            format!("{} (+6 dB severity at SNR 10 dB = 0 dB)", f.as_str()),
-            "severity re the +6 dB severity at SNR 10 dB [dB]",
+            format!(
+                "{} (each run's own +6 dB severity at SNR 10 dB = 0 dB)",
+                f.as_str()
+            ),
+            "severity re the run's own +6 dB severity at SNR 10 dB [dB]",
             y_label,
         );
         let ps: Vec<&Point> = points.iter().filter(|p| p.family == f).collect();
@@ -845,7 +1014,7 @@ fn write_outputs(
         }
         c
     };
-    let fams: Vec<Family> = six.iter().map(|(f, _)| *f).collect();
+    let fams: Vec<Family> = six.iter().map(|f| f.family).collect();
     let detection: Vec<Chart> = fams
         .iter()
         .map(|&f| {

@@ -11,8 +11,9 @@
 
 use cyclomon::model::profile::MotionProfile;
 use cyclomon::pipeline::power::{
-    Family, PowerSettings, TrialSpec, run_healthy, run_localisation_trial, run_parallel, run_trial,
-    six_db_severity,
+    Family, PowerSettings, SIX_DB_TOLERANCE, TrialSpec, noise_free_value, run_healthy,
+    run_localisation_trial, run_parallel, run_trial, six_db_per_position, six_db_severity,
+    trial_position,
 };
 use cyclomon::service::config::Settings;
 
@@ -91,20 +92,131 @@ fn six_db_severity_solves_the_power_sum() {
         Ok((h0 * h0 + (a * s) * (a * s)).sqrt())
     };
     let healthy = [2e-3, 3e-3, 1e-2];
-    let r = six_db_severity(&mut v, &healthy).expect("solved");
+    let r = six_db_severity(&mut v, &healthy, 10.0).expect("solved");
     for (x, h) in r.iter().zip(healthy) {
         let want = 3f64.sqrt() * h / a;
         assert!(
-            (x.severity / want - 1.0).abs() < 0.01,
+            (x.severity / want - 1.0).abs() < 1e-6,
             "{} vs {want}",
             x.severity
         );
         assert!((x.target - (3.0 * h * h + h0 * h0).sqrt()).abs() < 1e-15);
     }
-    assert!(calls < 80, "{calls} evaluations");
+    // 0, the probe, twice the probe, and one check per target.
+    assert_eq!(calls, 6, "{calls} evaluations");
     // A fault that never gets there is an error naming the target.
-    let e = six_db_severity(&mut |_| Ok(1e-3), &[1.0]).unwrap_err();
+    let e = six_db_severity(&mut |_| Ok(1e-3), &[1.0], 10.0).unwrap_err();
     assert!(e.contains("lifts the order"), "{e}");
+}
+
+/// A pin fault's line adds as a phasor to the healthy line at the pin's phase φ:
+/// v(s)² = v0² + 2·v0·a·s·cos φ + a²·s². Against the phase (cos φ < 0) the line first
+/// drops, so a rise of +6 dB needs more severity than in phase; the root of
+/// a²s² + 2·v0·a·cos φ·s + v0² − T² = 0 is known. Three values fix the quadratic and one
+/// more confirms each root, at every phase.
+#[test]
+fn six_db_severity_finds_the_phasor_root_at_every_phase() {
+    let (v0, a) = (1.5e-3, 2.5e-4);
+    let healthy = [3.2e-3, 1.8e-3, 1.55e-3];
+    for phi_deg in [0.0, 60.0, 90.0, 135.0, 180.0] {
+        let c = f64::cos(phi_deg * std::f64::consts::PI / 180.0);
+        let mut calls = 0;
+        let mut v = |s: f64| {
+            calls += 1;
+            Ok((v0 * v0 + 2.0 * v0 * a * s * c + a * a * s * s).sqrt())
+        };
+        let r = six_db_severity(&mut v, &healthy, 10.0).expect("solved");
+        for (x, h) in r.iter().zip(healthy) {
+            let t2 = 3.0 * h * h + v0 * v0;
+            let want = (-v0 * c + (v0 * v0 * c * c - v0 * v0 + t2).sqrt()) / a;
+            assert!(
+                (x.severity / want - 1.0).abs() < 1e-6,
+                "φ {phi_deg}°: {} vs {want}",
+                x.severity
+            );
+        }
+        assert_eq!(calls, 6, "φ {phi_deg}°: {calls} evaluations");
+    }
+    // In phase a smaller severity suffices than against it.
+    let at = |c: f64| {
+        six_db_severity(
+            &mut |s| Ok((v0 * v0 + 2.0 * v0 * a * s * c + a * a * s * s).sqrt()),
+            &[1.8e-3],
+            10.0,
+        )
+        .expect("solved")[0]
+            .severity
+    };
+    assert!(at(1.0) < at(0.0) && at(0.0) < at(-1.0));
+}
+
+/// A value that is not a quadratic in the severity's power (an amplitude average of
+/// blocks, say: v = v0 + a·s^1.5) is still solved to the tolerance: the quadratic is
+/// fitted again through the values nearest the target, and the root checked.
+#[test]
+fn six_db_severity_converges_when_the_power_is_not_a_quadratic() {
+    let (v0, a) = (1e-3, 1e-5);
+    let f = |s: f64| v0 + a * s.powf(1.5);
+    let healthy = [2e-3];
+    let mut calls = 0;
+    let r = six_db_severity(
+        &mut |s| {
+            calls += 1;
+            Ok(f(s))
+        },
+        &healthy,
+        10.0,
+    )
+    .expect("solved");
+    // Refitted, not the grid's last resort (33 values and more).
+    assert!(calls <= 9, "{calls} evaluations");
+    let target = (3.0 * 4e-6 + v0 * v0).sqrt();
+    let want = ((target - v0) / a).powf(1.0 / 1.5);
+    assert!(
+        (f(r[0].severity) / target - 1.0).abs() <= 1e-3,
+        "{} vs {want}",
+        r[0].severity
+    );
+    assert!((r[0].severity / want - 1.0).abs() < 3e-3);
+    assert!(six_db_severity(&mut |s| Ok(f(s)), &healthy, 0.0).is_err());
+}
+
+/// On the simulator under the study's swing, the +6 dB severity is found per damaged
+/// part: the parts the seeds 1000 and 1001 draw (pins 1 and 15) need severities apart by
+/// more than 2 dB (the pin's line adds to the rotation line at its own phase), and at
+/// each the noise-free per-order value stands on the target.
+#[test]
+fn the_six_db_severity_is_found_per_part_on_the_simulator() {
+    let mut s = settings();
+    s.profile = MotionProfile::Sine {
+        mean_hz: 4.0,
+        amplitude_hz: 0.8,
+        frequency_hz: 1.0 / 8.0,
+    };
+    let parts: Vec<u32> = [1000, 1001]
+        .iter()
+        .map(|&seed| trial_position(&s, Family::PinOneDisc, seed))
+        .collect();
+    assert_eq!(parts, [1, 15], "the parts the study's first seeds draw");
+    // A healthy level with noise 1 dB over the noise-free one.
+    let v0 = noise_free_value(&s, Family::PinOneDisc, 0.0, 1, 5).expect("healthy");
+    let h = v0 * 10f64.powf(1.0 / 20.0);
+    let r = six_db_per_position(&s, Family::PinOneDisc, &[h], &parts, 2).expect("searched");
+    assert!(r.position_dependent, "{r:#?}");
+    assert_eq!(r.positions.len(), 2);
+    for &p in &parts {
+        let x = r.at(p).expect("searched part")[0];
+        assert!((x.target - (3.0 * h * h + v0 * v0).sqrt()).abs() < 1e-12 * x.target);
+        let v = noise_free_value(&s, Family::PinOneDisc, x.severity, p, 5).expect("value");
+        assert!(
+            (v / x.target - 1.0).abs() <= SIX_DB_TOLERANCE,
+            "part {p}: {v} against {}",
+            x.target
+        );
+    }
+    let (lo, hi) = r.range(0);
+    assert!(20.0 * (hi / lo).log10() > 2.0, "{lo} .. {hi}");
+    assert!(r.at(7).is_none());
 }
 
 #[test]

@@ -30,7 +30,9 @@
 //! 6 dB over its healthy level ([`six_db_severity`]) is found on the noise-free model:
 //! the healthy level at an SNR is the per-order indicator's mean over healthy blocks,
 //! the share of noise in it is that mean's power less the noise-free one, and the fault
-//! lifts the noise-free value until the power sum is twice the healthy level.
+//! lifts the noise-free value until the power sum is twice the healthy level. It is
+//! found per damaged part ([`six_db_per_position`]): a pin fault's lines add to the
+//! healthy rotation and mesh lines at a phase that depends on the pin.
 //!
 //! Plain synchronous Rust; [`run_parallel`] spreads independent runs over threads.
 
@@ -329,6 +331,13 @@ pub struct Trial {
     /// three discs of the FCA 25: the pin and the pins 20 and 40 on); the damaged part
     /// among them is a right index.
     pub location_candidates: Vec<u32>,
+    /// The family indicator (`comb_*`, `env_*`: the evidence of the component alarms)
+    /// that came closest to its alert limit in the window's blocks, its largest
+    /// 20·log10(value/alert) [dB], and its longest run of consecutive blocks over alert
+    /// (an alarm needs `on_delay` of them); empty, −∞ and 0 without such a reading.
+    pub closest_indicator: String,
+    pub closest_db: f64,
+    pub closest_blocks_over: usize,
 }
 
 impl Trial {
@@ -361,6 +370,13 @@ impl Trial {
 fn position_of(seed: u64, parts: u32) -> u32 {
     let mut r = ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9_7f4a_7c15);
     r.random_range(1..=parts.max(1))
+}
+
+/// The part (1-based pin, lobe or roller) the trial of `family` with `seed` damages:
+/// what [`run_trial`] and [`run_localisation_trial`] draw, so that its own +6 dB
+/// severity ([`six_db_per_position`]) can be found before the run.
+pub fn trial_position(s: &PowerSettings, family: Family, seed: u64) -> u32 {
+    position_of(seed, family.parts(&s.machine))
 }
 
 /// Runs one trial.
@@ -398,8 +414,13 @@ pub fn run_trial(s: &PowerSettings, spec: TrialSpec) -> Result<Trial, String> {
         order_rise_db: f64::NAN,
         location: None,
         location_candidates: Vec::new(),
+        closest_indicator: String::new(),
+        closest_db: f64::NEG_INFINITY,
+        closest_blocks_over: 0,
     };
     let (mut warm_sum, mut warm_n, mut last_value) = (0.0, 0usize, f64::NAN);
+    // Per family indicator over the window: (largest dB re alert, run over alert, longest run).
+    let mut evidence: Vec<(String, f64, usize, usize)> = Vec::new();
     // Bounded: the window's blocks take about `blocks_s` of the stream; a stream that
     // stops giving blocks (it should not) ends after three times that.
     let limit_s = 3.0 * s.blocks_s(s.warmup_blocks + s.window_blocks + 1);
@@ -425,6 +446,26 @@ pub fn run_trial(s: &PowerSettings, spec: TrialSpec) -> Result<Trial, String> {
             after += 1;
             if after > s.window_blocks {
                 continue;
+            }
+            for i in b
+                .indicators
+                .iter()
+                .filter(|i| i.name.starts_with("comb_") || i.name.starts_with("env_"))
+            {
+                let db = 20.0 * (i.value / i.alert).log10();
+                if !db.is_finite() {
+                    continue;
+                }
+                let e = match evidence.iter_mut().find(|e| e.0 == i.name) {
+                    Some(e) => e,
+                    None => {
+                        evidence.push((i.name.clone(), f64::NEG_INFINITY, 0, 0));
+                        evidence.last_mut().expect("pushed")
+                    }
+                };
+                e.1 = e.1.max(db);
+                e.2 = if i.value > i.alert { e.2 + 1 } else { 0 };
+                e.3 = e.3.max(e.2);
             }
             if let Some(i) = own {
                 last_value = i.value;
@@ -455,6 +496,13 @@ pub fn run_trial(s: &PowerSettings, spec: TrialSpec) -> Result<Trial, String> {
     }
     if warm_n > 0 {
         trial.order_rise_db = 20.0 * (last_value / (warm_sum / warm_n as f64)).log10();
+    }
+    if let Some(e) = evidence.into_iter().max_by(|a, b| a.1.total_cmp(&b.1)) {
+        (
+            trial.closest_indicator,
+            trial.closest_db,
+            trial.closest_blocks_over,
+        ) = (e.0, e.1, e.3);
     }
     if let Some((x, a)) = stream.kept.take() {
         let pin_offset_deg = stream.pipeline.settings().machine.pin_offset_deg;
@@ -588,6 +636,9 @@ pub fn run_localisation_trial(s: &PowerSettings, spec: TrialSpec) -> Result<Tria
         order_rise_db: f64::NAN,
         location,
         location_candidates,
+        closest_indicator: String::new(),
+        closest_db: f64::NEG_INFINITY,
+        closest_blocks_over: 0,
     })
 }
 
@@ -690,12 +741,14 @@ pub fn run_healthy(
     Ok(run)
 }
 
-/// The family's per-order indicator, noise-free at `severity` (from the onset at 0 s):
-/// its value in the last of `blocks` blocks after the first (uncalibrated) one.
-fn noise_free_value(
+/// The family's per-order indicator, noise-free at `severity` (from the onset at 0 s) on
+/// part `position`: its value in the last of `blocks` blocks after the first
+/// (uncalibrated) one.
+pub fn noise_free_value(
     s: &PowerSettings,
     family: Family,
     severity: f64,
+    position: u32,
     blocks: usize,
 ) -> Result<f64, String> {
     let ps = s.pipeline(Some(family)).map_err(|e| e.to_string())?;
@@ -705,7 +758,7 @@ fn noise_free_value(
             discs: family.discs(s.machine.drive.discs),
             severity,
             onset_s: 0.0,
-            position: 1,
+            position,
         }]
     } else {
         Vec::new()
@@ -785,54 +838,230 @@ pub struct SixDb {
     pub severity: f64,
 }
 
+/// Relative tolerance on the noise-free value at a +6 dB root.
+pub const SIX_DB_TOLERANCE: f64 = 1e-3;
+
+/// The first probe severity of [`six_db_severity`] on the simulator (the study's +6 dB
+/// severities are 1 to 30).
+pub const SIX_DB_PROBE: f64 = 10.0;
+
+/// The smallest positive s with c0 + c1·s + c2·s² = w, the quadratic through (0, c0) and
+/// the two points `p` and `q` (severity, value²); `None` when it has no positive root.
+fn quadratic_root(c0: f64, p: (f64, f64), q: (f64, f64), w: f64) -> Option<f64> {
+    let (d1, d2) = ((p.1 - c0) / p.0, (q.1 - c0) / q.0); // c1 + c2·s at p and q
+    let c2 = (d2 - d1) / (q.0 - p.0);
+    let c1 = d1 - c2 * p.0;
+    let k = c0 - w;
+    if !(c1.is_finite() && c2.is_finite()) {
+        return None;
+    }
+    if c2.abs() <= 1e-12 * c1.abs() {
+        return Some(-k / c1).filter(|r| *r > 0.0 && r.is_finite());
+    }
+    let disc = c1 * c1 - 4.0 * c2 * k;
+    if disc < 0.0 {
+        return None;
+    }
+    // The stable pair of roots: q/c2 and k/q.
+    let qq = -0.5 * (c1 + c1.signum() * disc.sqrt());
+    [qq / c2, if qq != 0.0 { k / qq } else { f64::NAN }]
+        .into_iter()
+        .filter(|r| *r > 0.0 && r.is_finite())
+        .min_by(f64::total_cmp)
+}
+
 /// The smallest severity whose noise-free per-order value reaches the +6 dB target of
-/// each healthy level in `healthy` (one per SNR): a log grid from 1e-3 to 1e5, refined
-/// by bisection between the grid points around the first crossing. `value(severity)`
-/// is the noise-free indicator.
+/// each healthy level in `healthy` (one per SNR); `value(severity)` is the noise-free
+/// indicator.
+///
+/// The fault's lines add as phasors to the healthy lines in the indicator's band, so its
+/// power is a quadratic in the severity: value² = v0² + 2·v0·a·s·cos φ + a²·s² (exactly,
+/// for a model linear in the severity read through a power spectrum). Three values — at
+/// 0, `probe` and 2·`probe` — fix it; its positive root at each target is then checked
+/// with one more value, and accepted within [`SIX_DB_TOLERANCE`] of the target; if not, the
+/// quadratic through the two values nearest the target is solved again (at most six
+/// times), and as a last resort a log grid from 1e-3 to 1e5 is refined by bisection.
+/// The values at 0 and `probe` are asked for first, so a caller can serve them from a cache.
 pub fn six_db_severity(
     value: &mut dyn FnMut(f64) -> Result<f64, String>,
     healthy: &[f64],
+    probe: f64,
 ) -> Result<Vec<SixDb>, String> {
-    let v0 = value(0.0)?;
-    let grid: Vec<f64> = (0..=32)
-        .map(|k| 10f64.powf(-3.0 + k as f64 * 0.25))
-        .collect();
-    let mut values = Vec::with_capacity(grid.len());
-    for &g in &grid {
-        values.push(value(g)?);
+    if !(probe > 0.0 && probe.is_finite()) {
+        return Err(format!("the probe severity {probe} must be > 0"));
     }
-    let mut out = Vec::new();
+    let v0 = value(0.0)?;
+    let c0 = v0 * v0;
+    let mut points = vec![(probe, value(probe)?.powi(2))];
+    points.push((2.0 * probe, value(2.0 * probe)?.powi(2)));
+    let mut out = Vec::with_capacity(healthy.len());
     for &h in healthy {
         let target = (3.0 * h * h + v0 * v0).sqrt();
-        let Some(k) = values.iter().position(|&v| v >= target) else {
-            return Err(format!(
-                "no severity up to {:.0e} lifts the order to {target:.3e} (healthy {h:.3e})",
-                grid[grid.len() - 1]
-            ));
-        };
-        let (mut lo, mut hi) = (if k == 0 { 0.0 } else { grid[k - 1] }, grid[k]);
-        for _ in 0..8 {
-            let mid = if lo > 0.0 { (lo * hi).sqrt() } else { hi / 2.0 };
-            if value(mid)? >= target {
-                hi = mid;
-            } else {
-                lo = mid;
+        let w = target * target;
+        let mut found = None;
+        for _ in 0..6 {
+            // The two values nearest the target (distinct severities).
+            points.sort_by(|a, b| (a.1 / w).ln().abs().total_cmp(&(b.1 / w).ln().abs()));
+            let p = points[0];
+            let Some(&q) = points.iter().find(|q| q.0 != p.0) else {
+                break;
+            };
+            let Some(r) = quadratic_root(c0, p, q, w) else {
+                break;
+            };
+            let v = value(r)?;
+            points.push((r, v * v));
+            if (v / target - 1.0).abs() <= SIX_DB_TOLERANCE {
+                found = Some(r);
+                break;
             }
         }
+        let severity = match found {
+            Some(r) => r,
+            None => six_db_on_grid(value, target, h)?,
+        };
         out.push(SixDb {
             healthy_noise_free: v0,
             healthy: h,
             target,
-            severity: hi,
+            severity,
         });
     }
     Ok(out)
 }
 
-/// [`six_db_severity`] on the simulator: `family`'s per-order indicator, noise-free, the
-/// last of 5 blocks.
-pub fn six_db_of(s: &PowerSettings, family: Family, healthy: &[f64]) -> Result<Vec<SixDb>, String> {
-    six_db_severity(&mut |sev| noise_free_value(s, family, sev, 5), healthy)
+/// The last resort of [`six_db_severity`]: the first point of a log grid from 1e-3 to
+/// 1e5 whose value reaches `target`, refined by bisection to 0.2 % of severity.
+fn six_db_on_grid(
+    value: &mut dyn FnMut(f64) -> Result<f64, String>,
+    target: f64,
+    healthy: f64,
+) -> Result<f64, String> {
+    let grid: Vec<f64> = (0..=32)
+        .map(|k| 10f64.powf(-3.0 + k as f64 * 0.25))
+        .collect();
+    let mut k = None;
+    for (i, &g) in grid.iter().enumerate() {
+        if value(g)? >= target {
+            k = Some(i);
+            break;
+        }
+    }
+    let Some(k) = k else {
+        return Err(format!(
+            "no severity up to {:.0e} lifts the order to {target:.3e} (healthy {healthy:.3e})",
+            grid[grid.len() - 1]
+        ));
+    };
+    let (mut lo, mut hi) = (if k == 0 { 0.0 } else { grid[k - 1] }, grid[k]);
+    for _ in 0..8 {
+        let mid = if lo > 0.0 { (lo * hi).sqrt() } else { hi / 2.0 };
+        if value(mid)? >= target {
+            hi = mid;
+        } else {
+            lo = mid;
+        }
+    }
+    Ok(hi)
+}
+
+/// The +6 dB severities of one family, per damaged part.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SixDbFamily {
+    pub family: Family,
+    /// Whether the noise-free value at the probe severity differed between the parts
+    /// (by more than 10⁻⁶): if not, one search served them all.
+    pub position_dependent: bool,
+    /// Per part (1-based), one [`SixDb`] per healthy level given.
+    pub positions: Vec<(u32, Vec<SixDb>)>,
+}
+
+impl SixDbFamily {
+    /// The +6 dB severities of `position` (one per healthy level).
+    pub fn at(&self, position: u32) -> Option<&[SixDb]> {
+        self.positions
+            .iter()
+            .find(|(p, _)| *p == position)
+            .map(|(_, x)| x.as_slice())
+    }
+
+    /// The smallest and largest +6 dB severity over the parts at healthy level `k`.
+    pub fn range(&self, k: usize) -> (f64, f64) {
+        self.positions
+            .iter()
+            .map(|(_, x)| x[k].severity)
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+                (lo.min(v), hi.max(v))
+            })
+    }
+}
+
+/// [`six_db_severity`] on the simulator for each part in `positions` (the damaged pin,
+/// lobe or roller; [`trial_position`] gives a trial's): `family`'s per-order indicator,
+/// noise-free, the last of 5 blocks. A pin fault's lines add to the healthy rotation and
+/// mesh lines at a phase that depends on the pin, so each part has its own +6 dB severity.
+/// The healthy value is computed once; each part's value at [`SIX_DB_PROBE`] first (in
+/// parallel on `threads`); if they all agree the part does not matter and one search
+/// serves them all, else each part is searched (about four more values each).
+pub fn six_db_per_position(
+    s: &PowerSettings,
+    family: Family,
+    healthy: &[f64],
+    positions: &[u32],
+    threads: usize,
+) -> Result<SixDbFamily, String> {
+    const BLOCKS: usize = 5;
+    let mut parts: Vec<u32> = positions.to_vec();
+    parts.sort_unstable();
+    parts.dedup();
+    if parts.is_empty() {
+        return Err(format!("{}: no part to search", family.as_str()));
+    }
+    let v0 = noise_free_value(s, family, 0.0, parts[0], BLOCKS)?;
+    let probes: Vec<f64> = run_parallel(
+        &parts,
+        threads,
+        &|&p| noise_free_value(s, family, SIX_DB_PROBE, p, BLOCKS),
+        &|_, _| {},
+    )
+    .into_iter()
+    .collect::<Result<_, _>>()?;
+    let (lo, hi) = probes
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &v| {
+            (lo.min(v), hi.max(v))
+        });
+    let position_dependent = hi > lo * (1.0 + 1e-6);
+    let search = |k: usize| -> Result<Vec<SixDb>, String> {
+        let (p, vp) = (parts[k], probes[k]);
+        six_db_severity(
+            &mut |sev| {
+                if sev == 0.0 {
+                    Ok(v0)
+                } else if sev == SIX_DB_PROBE {
+                    Ok(vp)
+                } else {
+                    noise_free_value(s, family, sev, p, BLOCKS)
+                }
+            },
+            healthy,
+            SIX_DB_PROBE,
+        )
+        .map_err(|e| format!("{} at part {p}: {e}", family.as_str()))
+    };
+    let found: Vec<Vec<SixDb>> = if position_dependent {
+        let ks: Vec<usize> = (0..parts.len()).collect();
+        run_parallel(&ks, threads, &|&k| search(k), &|_, _| {})
+            .into_iter()
+            .collect::<Result<_, _>>()?
+    } else {
+        vec![search(0)?; parts.len()]
+    };
+    Ok(SixDbFamily {
+        family,
+        position_dependent,
+        positions: parts.into_iter().zip(found).collect(),
+    })
 }
 
 /// `f` over `items` on `threads` threads, results in the order of `items`;
