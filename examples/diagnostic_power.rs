@@ -694,13 +694,13 @@ fn write_outputs(
     let mut csv = String::from(
         "family,snr_db,severity,severity_db_re_6db,seed,position,detected_block,suspects,old_detected_block,\
          order_rise_db,located_significant,located_index,alarm_before_onset,\
-         closest_indicator,closest_db,closest_blocks_over\n",
+         closest_indicator,closest_db,closest_blocks_over,comb_peak_db,comb_rise_db\n",
     );
     for p in points {
         for t in &p.trials {
             let _ = writeln!(
                 csv,
-                "{},{},{:.6e},{},{},{},{},{},{},{:.3},{},{},{},{},{:.2},{}",
+                "{},{},{:.6e},{},{},{},{},{},{},{:.3},{},{},{},{},{:.2},{},{:.2},{:.2}",
                 p.family.as_str(),
                 p.snr_db,
                 t.spec.severity,
@@ -718,6 +718,8 @@ fn write_outputs(
                 t.closest_indicator,
                 t.closest_db,
                 t.closest_blocks_over,
+                t.comb_peak_db,
+                t.comb_rise_db,
             );
         }
     }
@@ -847,21 +849,22 @@ fn write_outputs(
             md,
             "\n**The runs not detected at the target point** (rise: the family's own order in the last \
              block over its warm-up level; closest: the family indicator nearest its alert limit in the \
-             window, its peak over alert and its longest run of blocks over it — an alarm needs {}):\n",
+             window, its peak over alert and its longest run of blocks over it — an alarm needs {}; own comb: \
+             the family's comb, its peak re alert and its last block's rise over the warm-up):\n",
             s.alarms.on_delay_blocks
         );
         let _ = writeln!(
             md,
-            "| family | seed | part | severity | rise [dB] | closest | peak re alert [dB] | blocks over in a row | per-order detected |"
+            "| family | seed | part | severity | rise [dB] | closest | peak re alert [dB] | blocks over in a row | own comb peak re alert [dB] | own comb rise [dB] | per-order detected |"
         );
-        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|");
+        let _ = writeln!(md, "|---|---|---|---|---|---|---|---|---|---|---|");
         let mut none = true;
         for p in &targets {
             for t in p.trials.iter().filter(|t| !t.detected()) {
                 none = false;
                 let _ = writeln!(
                     md,
-                    "| {} | {} | {} | {:.3} | {:.2} | {} | {:.2} | {} | {} |",
+                    "| {} | {} | {} | {:.3} | {:.2} | {} | {:.2} | {} | {:.2} | {:.2} | {} |",
                     p.family.as_str(),
                     t.spec.seed,
                     t.position,
@@ -874,12 +877,14 @@ fn write_outputs(
                     },
                     t.closest_db,
                     t.closest_blocks_over,
+                    t.comb_peak_db,
+                    t.comb_rise_db,
                     if t.old_detected() { "yes" } else { "no" }
                 );
             }
         }
         if none {
-            let _ = writeln!(md, "| (none) | | | | | | | | |");
+            let _ = writeln!(md, "| (none) | | | | | | | | | | |");
         }
         let _ = writeln!(md);
     }

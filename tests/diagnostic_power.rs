@@ -56,6 +56,12 @@ fn a_strong_fault_is_found_and_named_a_weak_one_and_a_healthy_drive_raise_nothin
         assert!(t.detected_block.unwrap() <= 10, "{t:#?}");
         assert!(t.right_first(), "strong fault: suspects {:?}", t.suspects);
         assert!(t.order_rise_db > 6.0, "{t:#?}");
+        // The pin comb over its alert, risen over the warm-up.
+        assert!(t.comb_peak_db > 0.0 && t.comb_rise_db > 6.0, "{t:#?}");
+        assert!(
+            t.closest_db >= t.comb_peak_db && t.closest_blocks_over >= 3,
+            "{t:#?}"
+        );
         assert!(!t.alarm_before_onset, "{t:#?}");
         assert!((1..=60).contains(&t.position), "{t:#?}");
         assert_eq!(t.located_right(), Some(true), "{t:#?}");
@@ -69,6 +75,8 @@ fn a_strong_fault_is_found_and_named_a_weak_one_and_a_healthy_drive_raise_nothin
             "weak fault raised the per-order alarm: {t:#?}"
         );
         assert!(t.order_rise_db.abs() < 3.0, "{t:#?}");
+        assert!(t.comb_peak_db < 0.0 && t.comb_rise_db.abs() < 3.0, "{t:#?}");
+        assert!(t.closest_db < 0.0 && t.closest_blocks_over == 0, "{t:#?}");
     }
     let h = run_healthy(&s, sigma, 9, 20).expect("healthy run");
     assert_eq!(h.judged_blocks, 20);

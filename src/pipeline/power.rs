@@ -338,6 +338,11 @@ pub struct Trial {
     pub closest_indicator: String,
     pub closest_db: f64,
     pub closest_blocks_over: usize,
+    /// The family's own comb (`comb_housing_pin`, `comb_disc_lobe`, `comb_output_roller`):
+    /// its largest 20·log10(value/alert) in the window [dB], and its last block's value over
+    /// its mean in the judged warm-up blocks [dB]; NaN without a reading.
+    pub comb_peak_db: f64,
+    pub comb_rise_db: f64,
 }
 
 impl Trial {
@@ -417,8 +422,12 @@ pub fn run_trial(s: &PowerSettings, spec: TrialSpec) -> Result<Trial, String> {
         closest_indicator: String::new(),
         closest_db: f64::NEG_INFINITY,
         closest_blocks_over: 0,
+        comb_peak_db: f64::NAN,
+        comb_rise_db: f64::NAN,
     };
     let (mut warm_sum, mut warm_n, mut last_value) = (0.0, 0usize, f64::NAN);
+    let comb = format!("comb_{component}");
+    let (mut comb_warm_sum, mut comb_warm_n, mut comb_last) = (0.0, 0usize, f64::NAN);
     // Per family indicator over the window: (largest dB re alert, run over alert, longest run).
     let mut evidence: Vec<(String, f64, usize, usize)> = Vec::new();
     // Bounded: the window's blocks take about `blocks_s` of the stream; a stream that
@@ -434,12 +443,19 @@ pub fn run_trial(s: &PowerSettings, spec: TrialSpec) -> Result<Trial, String> {
         stream.step(&mut out)?;
         for b in out.blocks.drain(..) {
             let own = b.indicators.iter().find(|i| i.name == component);
+            let own_comb = b.indicators.iter().find(|i| i.name == comb);
             if b.block_end_ns <= onset_ns {
                 if judged(&b)
                     && let Some(i) = own
                 {
                     warm_sum += i.value;
                     warm_n += 1;
+                }
+                if judged(&b)
+                    && let Some(i) = own_comb
+                {
+                    comb_warm_sum += i.value;
+                    comb_warm_n += 1;
                 }
                 continue;
             }
@@ -466,6 +482,14 @@ pub fn run_trial(s: &PowerSettings, spec: TrialSpec) -> Result<Trial, String> {
                 e.1 = e.1.max(db);
                 e.2 = if i.value > i.alert { e.2 + 1 } else { 0 };
                 e.3 = e.3.max(e.2);
+            }
+            if let Some(i) = own_comb {
+                comb_last = i.value;
+                let db = 20.0 * (i.value / i.alert).log10();
+                if db.is_finite() {
+                    // NaN.max(db) is db: the first reading starts the peak.
+                    trial.comb_peak_db = trial.comb_peak_db.max(db);
+                }
             }
             if let Some(i) = own {
                 last_value = i.value;
@@ -496,6 +520,9 @@ pub fn run_trial(s: &PowerSettings, spec: TrialSpec) -> Result<Trial, String> {
     }
     if warm_n > 0 {
         trial.order_rise_db = 20.0 * (last_value / (warm_sum / warm_n as f64)).log10();
+    }
+    if comb_warm_n > 0 {
+        trial.comb_rise_db = 20.0 * (comb_last / (comb_warm_sum / comb_warm_n as f64)).log10();
     }
     if let Some(e) = evidence.into_iter().max_by(|a, b| a.1.total_cmp(&b.1)) {
         (
@@ -639,6 +666,8 @@ pub fn run_localisation_trial(s: &PowerSettings, spec: TrialSpec) -> Result<Tria
         closest_indicator: String::new(),
         closest_db: f64::NEG_INFINITY,
         closest_blocks_over: 0,
+        comb_peak_db: f64::NAN,
+        comb_rise_db: f64::NAN,
     })
 }
 
