@@ -357,6 +357,8 @@ impl PipelineSettings {
         };
         if lo > 0.0 && !(env.fits(lo, top) && env.fits(hi, top)) {
             let (a, b) = env.speed_range_hz(top);
+            // The window of `analyze` is the record's own speed range: four digits say it.
+            let (lo, hi) = (round_sig(lo, 4), round_sig(hi, 4));
             out.push(format!(
                 "the envelope indicators are judged only between {a:.2} and {b:.2} Hz of the \
                  monitored {lo} to {hi} Hz: their band around the resonance ({f_n} Hz, ± {half} \
@@ -418,5 +420,30 @@ impl PipelineSettings {
     /// Shared-order tolerance of the diagnosis: half a bin, at least 0.01 orders.
     pub fn tolerance(&self) -> f64 {
         DEFAULT_TOLERANCE.max(0.5 / self.revs_per_block.max(1) as f64)
+    }
+}
+
+/// `x` rounded to `digits` significant digits (for messages: `3.999999833` → `4`).
+fn round_sig(x: f64, digits: i32) -> f64 {
+    if x == 0.0 || !x.is_finite() {
+        return x;
+    }
+    let scale = 10f64.powi(digits - 1 - x.abs().log10().floor() as i32);
+    (x * scale).round() / scale
+}
+
+#[cfg(test)]
+mod tests {
+    use super::round_sig;
+
+    #[test]
+    fn a_record_speed_reads_with_four_digits() {
+        assert_eq!(round_sig(3.999999833034393, 4), 4.0);
+        assert_eq!(round_sig(3.9999999999994795, 4), 4.0);
+        assert_eq!(round_sig(0.5, 4), 0.5);
+        assert_eq!(round_sig(12.3456, 4), 12.35);
+        assert_eq!(round_sig(0.0123456, 4), 0.01235);
+        assert_eq!(round_sig(0.0, 4), 0.0);
+        assert!(round_sig(f64::NAN, 4).is_nan());
     }
 }
