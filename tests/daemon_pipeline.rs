@@ -681,3 +681,62 @@ fn a_raised_pin_lobe_or_roller_alarm_names_the_damaged_part() {
         );
     }
 }
+
+/// Issue 11 item 5: a pin fault is named a pin wherever the pin sits. At pins 2 and 60 the
+/// strikes fall where the pin comb hardly rises over the crank's own impulse, so the
+/// spectra alone named the rotation lines (`eccentric`); at pin 7 the resonance band's
+/// envelope rose at the lobe's orders before the pin's (`disc_lobe`). The synchronous
+/// average decides (docs/alarms.md, rule 6): every alarm names the pin, first and alone,
+/// and locates it.
+#[test]
+fn a_pin_fault_is_named_the_pin_wherever_it_sits() {
+    let drive = DriveGeometry::fca25g29();
+    let onset = 150.0;
+    for position in [2, 7, 60] {
+        let mut p = MachinePipeline::new(settings()).expect("pipeline");
+        let faults = vec![FaultSpec {
+            kind: FaultKind::HousingPin,
+            discs: 1,
+            severity: 20.0,
+            onset_s: onset,
+            position,
+        }];
+        let mut sim = Simulator::new(&drive, &sim_config(faults, 31)).expect("sim");
+        let r = run(&mut p, &mut sim, onset + 200.0, 0, |_, a| a);
+        let raised: Vec<_> = r
+            .out
+            .alarms
+            .iter()
+            .filter(|a| a.level.is_raised())
+            .collect();
+        for a in &raised {
+            eprintln!(
+                "pin {position}: {} {} -> {} {:?} {:?} located {:?}",
+                a.indicator,
+                a.previous_level,
+                a.level,
+                a.suspects,
+                a.explanation,
+                a.locations
+                    .iter()
+                    .map(|l| (&l.family, l.index))
+                    .collect::<Vec<_>>()
+            );
+        }
+        assert!(!raised.is_empty(), "pin {position}: never raised");
+        for a in &raised {
+            assert_eq!(a.indicator, "housing_pin", "pin {position}: {a:?}");
+            assert_eq!(a.suspects, ["housing_pin"], "pin {position}: {a:?}");
+        }
+        let first = raised[0];
+        let loc = first
+            .locations
+            .iter()
+            .find(|l| l.family == "housing_pin")
+            .unwrap_or_else(|| panic!("pin {position}: not located: {first:?}"));
+        assert!(
+            loc.candidates.contains(&position) && loc.statistic > loc.limit,
+            "pin {position}: located {loc:?}"
+        );
+    }
+}

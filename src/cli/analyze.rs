@@ -45,7 +45,10 @@ use cyclomon::io::plot::{Chart, Marker, SeriesStyle, write_chart, write_panels};
 use cyclomon::io::read::read_recording_with;
 use cyclomon::io::recording::{AccelChannel, Recording};
 use cyclomon::model::simulator::FaultSpec;
-use cyclomon::monitor::diagnosis::{FamilyReading, Finding, diagnose_components};
+use cyclomon::monitor::diagnosis::{
+    FamilyReading, Finding, Synchronous, confirm_by_synchronous_average, diagnose_components,
+    located_account,
+};
 use cyclomon::monitor::efficiency::{EfficiencyEstimate, EfficiencySettings};
 use cyclomon::monitor::localise::{LocaliseSettings, check_pin_offset, event_angles};
 use cyclomon::monitor::{
@@ -53,8 +56,8 @@ use cyclomon::monitor::{
 };
 use cyclomon::pipeline::feed::MAX_TACHO_PPR;
 use cyclomon::pipeline::localisation::{
-    LocalisationReport, LocalisationSettings, RecordAverages, average_record, localise_record,
-    periods,
+    FamilyResult, LocalisationReport, LocalisationSettings, RecordAverages, average_record,
+    localise_record, periods,
 };
 use cyclomon::pipeline::{
     AngleSource, BlockRecord, MachinePipeline, MachineSettings, PipelineSettings, TorqueSource,
@@ -1258,7 +1261,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
     // The record's own noise at each order, over ± half an order (at least 8 bins).
     let floor_half_width = cyclomon::dsp::analysis::floor_half_width_bins(resolution);
     let noise_floor = bank.noise_floor_with_envelope(&amp, &env, floor_half_width);
-    let judged = match (&cal_file, torque) {
+    let mut judged = match (&cal_file, torque) {
         (Some((path, f)), t) => {
             let point = OperatingPoint::new(mean_hz, t.unwrap_or(0.0));
             let bin = f.bin_of(&point).ok_or_else(|| {
@@ -1332,6 +1335,30 @@ pub fn run(args: Args) -> Result<(), CliError> {
     });
     for (_, why) in localisation.iter().flat_map(|l| &l.skipped) {
         eprintln!("cyclomon analyze: warning: localisation: {why}");
+    }
+    // Rule 6 of docs/alarms.md: where the spectra leave the part ambiguous, the
+    // synchronous average decides, as in the daemon.
+    if let (Some(j), Some(l)) = (judged.as_mut(), localisation.as_ref()) {
+        let findings = std::mem::take(&mut j.findings);
+        j.findings = confirm_by_synchronous_average(&ps.families, findings, &mut |c| match l
+            .families
+            .iter()
+            .find(|f| f.family.as_str() == c)
+        {
+            Some(FamilyResult {
+                location: Some(loc),
+                ..
+            }) if loc.significant => Synchronous::Located(located_account(
+                c,
+                loc.index,
+                &loc.candidates,
+                loc.statistic,
+                loc.limit,
+                loc_settings.false_alarm,
+            )),
+            Some(_) => Synchronous::NotSignificant,
+            None => Synchronous::Untested,
+        });
     }
 
     let mut text = String::new();
@@ -1492,7 +1519,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
                         }
                     }
                     if !f.reason.is_empty() {
-                        let _ = writeln!(text, "    why several: {}", f.reason);
+                        let _ = writeln!(text, "    why: {}", f.reason);
                     }
                 }
                 match &cal_file {

@@ -166,14 +166,15 @@ pub struct Suspect {
 }
 
 /// One alarm's worth of diagnosis: the component it is named after, its level, the
-/// suspects ranked (one, or the few the evidence cannot separate) and why several.
+/// suspects ranked (one, or the few the evidence cannot separate) and why (several suspects, or the part the synchronous average located).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Finding {
     /// The alarm name: the first suspect's component.
     pub component: &'static str,
     pub level: Level,
     pub suspects: Vec<Suspect>,
-    /// Why more than one suspect remains (empty with one).
+    /// Why more than one suspect remains, or why the synchronous average named this one
+    /// (rule 6); empty otherwise.
     pub reason: String,
 }
 
@@ -397,13 +398,214 @@ pub fn diagnose_components(
             reason,
         });
     }
+    sort_findings(&mut findings);
+    findings
+}
+
+/// What a local family's synchronous-average test says at a block (docs/alarms.md, rule 6;
+/// `pipeline::localisation`): an impulse at one of its parts' angles, significant at the
+/// test's false-alarm rate, with a one-line account of it; tested and not significant; or
+/// not tested (no reference yet, too few revolutions, no angle).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Synchronous {
+    Located(String),
+    NotSignificant,
+    Untested,
+}
+
+/// One line on a located part, for a finding's reason: `pin 7 (statistic 1.20e6 over its
+/// limit 12.61 at a false-alarm rate of 1e-3)`, `pin 7|27|47` when the angle cannot tell
+/// those apart.
+pub fn located_account(
+    family: &str,
+    index: u32,
+    candidates: &[u32],
+    statistic: f64,
+    limit: f64,
+    false_alarm: f64,
+) -> String {
+    let part = match family {
+        "housing_pin" => "pin",
+        "disc_lobe" => "lobe",
+        "output_roller" => "roller",
+        other => other,
+    };
+    let index = if candidates.len() > 1 {
+        candidates
+            .iter()
+            .map(u32::to_string)
+            .collect::<Vec<_>>()
+            .join("|")
+    } else {
+        index.to_string()
+    };
+    let num = |x: f64| {
+        if x.abs() >= 1e4 || (x != 0.0 && x.abs() < 1e-2) {
+            format!("{x:.2e}")
+        } else {
+            format!("{x:.2}")
+        }
+    };
+    format!(
+        "{part} {index} (statistic {} over its limit {} at a false-alarm rate of {false_alarm:.0e})",
+        num(statistic),
+        num(limit)
+    )
+}
+
+/// Findings worst first: level, then score, then the fixed order of [`SUSPECTS`].
+fn sort_findings(findings: &mut [Finding]) {
     findings.sort_by(|a, b| {
         b.level
             .cmp(&a.level)
             .then(b.score().total_cmp(&a.score()))
             .then(rank(a.component).cmp(&rank(b.component)))
     });
-    findings
+}
+
+/// Rule 6 of docs/alarms.md: where the spectra leave the part ambiguous, the synchronous
+/// average decides. `test(family)` runs (or recalls) the synchronous test of a local
+/// family; it is asked only for the findings below, each family at most once.
+///
+/// * A finding named after a healthy family (`eccentric`, `mesh`) whose lines are all
+///   harmonics of a local family ([`FamilyPlan::explains`]): when that family's test
+///   locates an impulse, the finding is that family's — the strikes of a part at fixed
+///   angles raise those lines (a pin on one disc, once per revolution: the rotation
+///   lines), while an unbalance or a mesh change leaves no impulse in the average. The
+///   finding keeps its evidence and level, and says why in its reason.
+/// * A finding whose suspects are all local families raised by their envelopes alone
+///   (no comb of theirs over its limit): when none of its own families' tests locates
+///   an impulse and another local family's does, the envelope reads that family's
+///   strikes (a train at one angle modulates the resonance band at every order): the
+///   finding is dropped when that family has a finding of its own, and is renamed to it
+///   otherwise.
+///
+/// Every other finding is kept as it is, and so is every finding when no test locates
+/// anything (before the reference is learned, or an unbalance).
+///
+/// [`FamilyPlan::explains`]: crate::drive::families::FamilyPlan::explains
+pub fn confirm_by_synchronous_average(
+    plan: &crate::drive::families::FamilyPlan,
+    findings: Vec<Finding>,
+    test: &mut dyn FnMut(&'static str) -> Synchronous,
+) -> Vec<Finding> {
+    let mut asked: Vec<(&'static str, Synchronous)> = Vec::new();
+    let mut outcome = |family: &'static str| -> Synchronous {
+        if let Some((_, s)) = asked.iter().find(|(f, _)| *f == family) {
+            return s.clone();
+        }
+        let s = test(family);
+        asked.push((family, s.clone()));
+        s
+    };
+    let locals: Vec<&'static str> = plan
+        .families
+        .iter()
+        .filter(|f| f.local)
+        .map(|f| f.component)
+        .collect();
+    let raised: Vec<&'static str> = findings
+        .iter()
+        .flat_map(|f| f.suspects.iter().map(|s| s.component))
+        .collect();
+    let mut out: Vec<Finding> = Vec::with_capacity(findings.len());
+    for f in findings {
+        let healthy = plan.family(f.component).is_some_and(|x| !x.local);
+        if healthy {
+            let by = locals
+                .iter()
+                .copied()
+                .filter(|l| plan.explains(l, f.component))
+                .find_map(|l| match outcome(l) {
+                    Synchronous::Located(why) => Some((l, why)),
+                    _ => None,
+                });
+            match by {
+                Some((l, why)) => out.push(renamed(f, l, &why, false)),
+                None => out.push(f),
+            }
+            continue;
+        }
+        let local = f
+            .suspects
+            .iter()
+            .all(|s| plan.family(s.component).is_some_and(|x| x.local));
+        let envelope_only = local
+            && f.suspects.iter().all(|s| {
+                let comb = format!("comb_{}", s.component);
+                !s.evidence.iter().any(|e| e.indicator == comb)
+            });
+        if !envelope_only {
+            out.push(f);
+            continue;
+        }
+        let own: Vec<&'static str> = f.suspects.iter().map(|s| s.component).collect();
+        if own
+            .iter()
+            .any(|c| matches!(outcome(c), Synchronous::Located(_)))
+        {
+            out.push(f);
+            continue;
+        }
+        let other = locals
+            .iter()
+            .copied()
+            .filter(|l| !own.contains(l) && own.iter().all(|c| !plan.same_train(c, l)))
+            .find_map(|l| match outcome(l) {
+                Synchronous::Located(why) => Some((l, why)),
+                _ => None,
+            });
+        match other {
+            Some((l, _)) if raised.contains(&l) => {}
+            Some((l, why)) => out.push(renamed(f, l, &why, true)),
+            None => out.push(f),
+        }
+    }
+    sort_findings(&mut out);
+    out
+}
+
+/// `f` named after local family `by`, with its evidence and level, and the reason:
+/// `envelope` when `f` was raised by local families' envelopes alone, else by a healthy
+/// family's lines.
+fn renamed(f: Finding, by: &'static str, why: &str, envelope: bool) -> Finding {
+    let lines: Vec<&str> = f
+        .suspects
+        .iter()
+        .flat_map(|s| s.evidence.iter().map(|e| e.indicator.as_str()))
+        .collect();
+    let names: Vec<&str> = f.suspects.iter().map(|s| s.component).collect();
+    let reason = if envelope {
+        format!(
+            "the synchronous average locates {by} at {why} and no {}: {} read its strikes \
+             (a train of strikes at one angle modulates the resonance band at every order)",
+            names.join(" or "),
+            lines.join(", ")
+        )
+    } else {
+        format!(
+            "the synchronous average locates {by} at {why}: {} rose with its strikes, and {} \
+             alone would leave no impulse in the average",
+            lines.join(", "),
+            names.join(" or ")
+        )
+    };
+    let evidence: Vec<Evidence> = f.suspects.iter().flat_map(|s| s.evidence.clone()).collect();
+    let score = evidence
+        .iter()
+        .map(|e| e.over_alert_db)
+        .fold(f64::NEG_INFINITY, f64::max);
+    Finding {
+        component: by,
+        level: f.level,
+        suspects: vec![Suspect {
+            component: by,
+            level: f.level,
+            score,
+            evidence,
+        }],
+        reason,
+    }
 }
 
 #[cfg(test)]
@@ -636,6 +838,134 @@ mod tests {
             assert_eq!(e[0].indicator, "comb_housing_pin");
             assert!((f[0].score() - 20.0 * 3f64.log10()).abs() < 1e-12);
             assert_eq!(e.len(), 2);
+        }
+
+        fn tested<'a>(
+            located: &'static [&'static str],
+            asked: &'a mut Vec<&'static str>,
+        ) -> impl FnMut(&'static str) -> Synchronous + 'a {
+            move |family| {
+                asked.push(family);
+                if located.contains(&family) {
+                    Synchronous::Located(format!("{family} 2"))
+                } else {
+                    Synchronous::NotSignificant
+                }
+            }
+        }
+
+        #[test]
+        fn rotation_lines_with_a_located_pin_are_the_pin() {
+            // A pin on one disc struck away from the crank's impulse: the rotation lines
+            // rise, the pin comb hardly (docs/alarms.md, rule 6).
+            let p = plan();
+            let r = [
+                reading("comb_housing_pin", "housing_pin", 0.6),
+                reading("comb_eccentric", "eccentric", 1.5),
+            ];
+            let f = diagnose_components(&p, &r);
+            assert_eq!(f[0].component, "eccentric");
+            let mut asked = Vec::new();
+            let c =
+                confirm_by_synchronous_average(&p, f, &mut tested(&["housing_pin"], &mut asked));
+            assert_eq!(
+                asked,
+                ["housing_pin"],
+                "only the family whose harmonics they are"
+            );
+            assert_eq!(c.len(), 1, "{c:?}");
+            assert_eq!(c[0].component, "housing_pin");
+            assert_eq!(c[0].level, Level::Alert);
+            assert_eq!(c[0].suspects.len(), 1);
+            assert_eq!(c[0].suspects[0].evidence[0].indicator, "comb_eccentric");
+            assert!(c[0].reason.contains("housing_pin 2"), "{}", c[0].reason);
+            assert!(c[0].reason.contains("comb_eccentric"), "{}", c[0].reason);
+        }
+
+        #[test]
+        fn rotation_lines_without_an_impulse_stay_the_eccentric() {
+            let p = plan();
+            let r = [
+                reading("comb_housing_pin", "housing_pin", 0.55),
+                reading("comb_eccentric", "eccentric", 1.5),
+            ];
+            let f = diagnose_components(&p, &r);
+            let mut asked = Vec::new();
+            let c = confirm_by_synchronous_average(&p, f.clone(), &mut tested(&[], &mut asked));
+            assert_eq!(c, f);
+            let untested =
+                confirm_by_synchronous_average(&p, f.clone(), &mut |_| Synchronous::Untested);
+            assert_eq!(untested, f);
+        }
+
+        #[test]
+        fn an_envelope_alone_with_another_family_located_is_that_family() {
+            // A pin struck between the crank's impulses modulates the resonance band at
+            // the lobe's orders too: env_disc_lobe and env_housing_pin both rise, no comb.
+            let p = plan();
+            let r = [
+                reading("env_disc_lobe", "disc_lobe", 1.8),
+                reading("env_output_roller", "output_roller", 1.8),
+                reading("env_housing_pin", "housing_pin", 1.05),
+                reading("comb_housing_pin", "housing_pin", 0.5),
+                reading("comb_disc_lobe", "disc_lobe", 0.5),
+            ];
+            let f = diagnose_components(&p, &r);
+            assert_eq!(f.len(), 2, "{f:?}");
+            assert_eq!(f[0].component, "disc_lobe");
+            let mut asked = Vec::new();
+            let c = confirm_by_synchronous_average(
+                &p,
+                f.clone(),
+                &mut tested(&["housing_pin"], &mut asked),
+            );
+            assert_eq!(c.len(), 1, "{c:?}");
+            assert_eq!(c[0].component, "housing_pin");
+            assert!(
+                c[0].reason.is_empty(),
+                "the pin's own finding is kept as it was"
+            );
+            // Without the pin's own finding, the lobe's is renamed to the pin.
+            let alone: Vec<Finding> = f
+                .iter()
+                .filter(|x| x.component != "housing_pin")
+                .cloned()
+                .collect();
+            let mut asked = Vec::new();
+            let c = confirm_by_synchronous_average(
+                &p,
+                alone,
+                &mut tested(&["housing_pin"], &mut asked),
+            );
+            assert_eq!(c.len(), 1);
+            assert_eq!(c[0].component, "housing_pin");
+            assert!(c[0].reason.contains("env_disc_lobe"), "{}", c[0].reason);
+            // The lobe located itself: kept.
+            let mut asked = Vec::new();
+            let c = confirm_by_synchronous_average(
+                &p,
+                f.clone(),
+                &mut tested(&["disc_lobe", "housing_pin"], &mut asked),
+            );
+            assert_eq!(c, f);
+        }
+
+        #[test]
+        fn a_comb_over_its_limit_is_not_put_to_the_test() {
+            let p = plan();
+            let r = [
+                reading("comb_disc_lobe", "disc_lobe", 1.5),
+                reading("comb_output_roller", "output_roller", 1.5),
+            ];
+            let f = diagnose_components(&p, &r);
+            let mut asked = Vec::new();
+            let c = confirm_by_synchronous_average(
+                &p,
+                f.clone(),
+                &mut tested(&["housing_pin"], &mut asked),
+            );
+            assert_eq!(c, f);
+            assert!(asked.is_empty(), "{asked:?}");
         }
 
         #[test]

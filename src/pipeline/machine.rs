@@ -63,7 +63,10 @@ use crate::dsp::angle::AngleUnwrapper;
 use crate::dsp::tacho::TachoAngle;
 use crate::monitor::alarm::{BlockInput, MachineStatus, Restored, SavedAlarms, UnknownIndicator};
 use crate::monitor::calibration::{CalibrationJob, CalibrationOutcome};
-use crate::monitor::diagnosis::{FamilyReading, Finding, SUSPECTS, diagnose_components};
+use crate::monitor::diagnosis::{
+    FamilyReading, Finding, SUSPECTS, Synchronous, confirm_by_synchronous_average,
+    diagnose_components, located_account,
+};
 use crate::monitor::efficiency::{self, EfficiencyMonitor};
 use crate::monitor::quality::{NotOkReason, QualityVerdict, check_samples};
 use crate::monitor::threshold::Thresholds;
@@ -272,6 +275,10 @@ pub struct MachinePipeline {
     /// tacholess machine: its angle has no fixed zero), and the last outcome per family.
     localiser: Option<StreamLocaliser>,
     locations: Vec<(&'static str, LocateOutcome)>,
+    /// The local families the synchronous average located for a finding of the last
+    /// judged block (docs/alarms.md, rule 6), and the account of it: kept while a finding
+    /// asks for them, so that an attribution does not flap from block to block.
+    confirmed: Vec<(&'static str, String)>,
     /// What this configuration cannot judge ([`PipelineSettings::unresolved`]).
     warnings: Vec<String>,
     /// `angle_source = "tacholess"`: the estimator, made at the first batch of its channel
@@ -358,6 +365,7 @@ impl MachinePipeline {
         Ok(Self {
             localiser,
             locations: Vec::new(),
+            confirmed: Vec::new(),
             components,
             findings: Vec::new(),
             pending_findings: VecDeque::new(),
@@ -656,6 +664,44 @@ impl MachinePipeline {
             })
             .collect();
         let findings = diagnose_components(&self.settings.families, &readings);
+        let findings = match self.localiser.as_ref() {
+            Some(localiser) => {
+                let previous = std::mem::take(&mut self.confirmed);
+                let (confirmed, locations) = (&mut self.confirmed, &mut self.locations);
+                confirm_by_synchronous_average(&self.settings.families, findings, &mut |c| {
+                    if let Some((_, why)) = previous.iter().find(|(f, _)| *f == c) {
+                        confirmed.push((c, why.clone()));
+                        return Synchronous::Located(why.clone());
+                    }
+                    let Some(kind) = FaultKind::ALL.into_iter().find(|k| k.as_str() == c) else {
+                        return Synchronous::Untested;
+                    };
+                    let mut answer = Synchronous::Untested;
+                    for (kind, outcome) in localiser.locate(&[kind], st.speed_hz) {
+                        answer = match &outcome {
+                            LocateOutcome::Located(l) => {
+                                let why = located_account(
+                                    &l.family,
+                                    l.index,
+                                    &l.candidates,
+                                    l.statistic,
+                                    l.limit,
+                                    l.false_alarm,
+                                );
+                                confirmed.push((c, why.clone()));
+                                Synchronous::Located(why)
+                            }
+                            LocateOutcome::NotSignificant { .. } => Synchronous::NotSignificant,
+                            LocateOutcome::NotTested(_) => Synchronous::Untested,
+                        };
+                        locations.retain(|(f, _)| *f != kind.as_str());
+                        locations.push((kind.as_str(), outcome));
+                    }
+                    answer
+                })
+            }
+            None => findings,
+        };
         for c in 0..self.components.len() {
             let (name, order, previous) = self.components[c];
             let finding = findings.iter().find(|f| f.component == name);

@@ -170,7 +170,7 @@ pub struct AlarmJson {
     /// A component alarm: the first suspect's score [dB over its alert limit].
     #[serde(default)]
     pub score: Option<f64>,
-    /// Why several suspects remain (empty with one).
+    /// Why several suspects remain, or why the synchronous average named this one.
     #[serde(default)]
     pub explanation: String,
     /// A rising component alarm: per located suspect, the part's index
