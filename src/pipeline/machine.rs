@@ -231,6 +231,12 @@ struct PendingBlock {
 /// False-alarm probability of the daemon's localisation test per rising alarm.
 pub const LOCATION_FALSE_ALARM: f64 = 1e-3;
 
+/// Blocks before a local family that the synchronous average did not locate for a
+/// lasting finding is tested again (docs/alarms.md, rule 6): the test costs about as much
+/// as a block's spectra, and a finding that does not go (an unbalanced crank's, a false
+/// envelope alert) would otherwise pay it on every block.
+pub const RETEST_BLOCKS: u64 = 4;
+
 /// One machine, from ingest events to transitions.
 #[derive(Debug)]
 pub struct MachinePipeline {
@@ -279,6 +285,9 @@ pub struct MachinePipeline {
     /// judged block (docs/alarms.md, rule 6), and the account of it: kept while a finding
     /// asks for them, so that an attribution does not flap from block to block.
     confirmed: Vec<(&'static str, String)>,
+    /// The local families the synchronous average did not locate for a finding, and the
+    /// block ([`Self::blocks`]) of that test: not tested again for [`RETEST_BLOCKS`].
+    unlocated: Vec<(&'static str, u64)>,
     /// What this configuration cannot judge ([`PipelineSettings::unresolved`]).
     warnings: Vec<String>,
     /// `angle_source = "tacholess"`: the estimator, made at the first batch of its channel
@@ -366,6 +375,7 @@ impl MachinePipeline {
             localiser,
             locations: Vec::new(),
             confirmed: Vec::new(),
+            unlocated: Vec::new(),
             components,
             findings: Vec::new(),
             pending_findings: VecDeque::new(),
@@ -667,36 +677,69 @@ impl MachinePipeline {
         let findings = match self.localiser.as_ref() {
             Some(localiser) => {
                 let previous = std::mem::take(&mut self.confirmed);
-                let (confirmed, locations) = (&mut self.confirmed, &mut self.locations);
+                let unlocated = std::mem::take(&mut self.unlocated);
+                let (confirmed, locations, still) = (
+                    &mut self.confirmed,
+                    &mut self.locations,
+                    &mut self.unlocated,
+                );
+                let block = self.blocks;
+                // One test per block at most: every local family of the drive is tested
+                // at the first ask (the averages and the reference are shared), and the
+                // others' asks read its outcomes.
+                let mut report: Option<Vec<(FaultKind, LocateOutcome)>> = None;
+                let locals: Vec<FaultKind> = FaultKind::ALL
+                    .into_iter()
+                    .filter(|k| {
+                        self.settings
+                            .families
+                            .family(k.as_str())
+                            .is_some_and(|f| f.local)
+                    })
+                    .collect();
                 confirm_by_synchronous_average(&self.settings.families, findings, &mut |c| {
                     if let Some((_, why)) = previous.iter().find(|(f, _)| *f == c) {
                         confirmed.push((c, why.clone()));
                         return Synchronous::Located(why.clone());
                     }
-                    let Some(kind) = FaultKind::ALL.into_iter().find(|k| k.as_str() == c) else {
+                    // Not located at its last test, fewer than RETEST_BLOCKS ago: the
+                    // same answer, without the test's cost on every block of a lasting
+                    // finding (an unbalanced crank's, for one).
+                    if let Some(&(_, at)) = unlocated.iter().find(|(f, _)| *f == c)
+                        && block.saturating_sub(at) < RETEST_BLOCKS
+                    {
+                        still.push((c, at));
+                        return Synchronous::NotSignificant;
+                    }
+                    let Some(kind) = locals.iter().copied().find(|k| k.as_str() == c) else {
                         return Synchronous::Untested;
                     };
-                    let mut answer = Synchronous::Untested;
-                    for (kind, outcome) in localiser.locate(&[kind], st.speed_hz) {
-                        answer = match &outcome {
-                            LocateOutcome::Located(l) => {
-                                let why = located_account(
-                                    &l.family,
-                                    l.index,
-                                    &l.candidates,
-                                    l.statistic,
-                                    l.limit,
-                                    l.false_alarm,
-                                );
-                                confirmed.push((c, why.clone()));
-                                Synchronous::Located(why)
-                            }
-                            LocateOutcome::NotSignificant { .. } => Synchronous::NotSignificant,
-                            LocateOutcome::NotTested(_) => Synchronous::Untested,
-                        };
-                        locations.retain(|(f, _)| *f != kind.as_str());
-                        locations.push((kind.as_str(), outcome));
-                    }
+                    let outcomes =
+                        report.get_or_insert_with(|| localiser.locate(&locals, st.speed_hz));
+                    let Some((_, outcome)) = outcomes.iter().find(|(k, _)| *k == kind) else {
+                        return Synchronous::Untested;
+                    };
+                    let answer = match outcome {
+                        LocateOutcome::Located(l) => {
+                            let why = located_account(
+                                &l.family,
+                                l.index,
+                                &l.candidates,
+                                l.statistic,
+                                l.limit,
+                                l.false_alarm,
+                            );
+                            confirmed.push((c, why.clone()));
+                            Synchronous::Located(why)
+                        }
+                        LocateOutcome::NotSignificant { .. } => {
+                            still.push((c, block));
+                            Synchronous::NotSignificant
+                        }
+                        LocateOutcome::NotTested(_) => Synchronous::Untested,
+                    };
+                    locations.retain(|(f, _)| *f != kind.as_str());
+                    locations.push((kind.as_str(), outcome.clone()));
                     answer
                 })
             }
