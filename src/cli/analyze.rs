@@ -56,6 +56,7 @@ use cyclomon::pipeline::localisation::{
     LocalisationReport, LocalisationSettings, RecordAverages, average_record, localise_record,
     periods,
 };
+use cyclomon::pipeline::offline;
 use cyclomon::pipeline::{
     AngleSource, BlockRecord, MachinePipeline, MachineSettings, PipelineSettings, TorqueSource,
 };
@@ -509,6 +510,60 @@ pub(crate) fn prepare(
     torque_stream: bool,
     tacholess: Option<TacholessSettings>,
 ) -> Result<Feed, CliError> {
+    let angle = (tacho_ppr, counts_per_rev, counted_column, tacholess);
+    prepare_from(input_path, angle, rec, accel, torque_stream, true).map(|(feed, _)| feed)
+}
+
+/// [`prepare`], taking the vibration (channel `channel` of `rec`) and the torque columns
+/// out of `rec` instead of copying them when the feed starts at sample 0 and holds every
+/// sample (an encoder record: the common case), so the record stays in memory once.
+/// Says whether it took them: then `rec.accel[channel].values` is empty (and
+/// `rec.torque_nm` `None` with the torque stream), and the feed holds them.
+#[allow(clippy::too_many_arguments)]
+fn prepare_taking(
+    input_path: &Path,
+    tacho_ppr: Option<u32>,
+    counts_per_rev: Option<f64>,
+    counted_column: bool,
+    rec: &mut Recording,
+    channel: usize,
+    torque_stream: bool,
+    tacholess: Option<TacholessSettings>,
+) -> Result<(Feed, bool), CliError> {
+    let angle = (tacho_ppr, counts_per_rev, counted_column, tacholess);
+    let (mut feed, whole) = prepare_from(
+        input_path,
+        angle,
+        rec,
+        &rec.accel[channel],
+        torque_stream,
+        false,
+    )?;
+    if whole {
+        feed.recording.accel[0].values = std::mem::take(&mut rec.accel[channel].values);
+        if torque_stream {
+            feed.recording.torque_nm = rec.torque_nm.take();
+        }
+    }
+    Ok((feed, whole))
+}
+
+/// [`prepare`]; with `copy_whole` false, a feed of every sample from sample 0 on is
+/// returned without its vibration and torque columns (empty) and `true`, for the caller
+/// to move them in ([`prepare_taking`]).
+fn prepare_from(
+    input_path: &Path,
+    (tacho_ppr, counts_per_rev, counted_column, tacholess): (
+        Option<u32>,
+        Option<f64>,
+        bool,
+        Option<TacholessSettings>,
+    ),
+    rec: &Recording,
+    accel: &AccelChannel,
+    torque_stream: bool,
+    copy_whole: bool,
+) -> Result<(Feed, bool), CliError> {
     let fs = rec.sample_rate_hz;
     let input = input_path.display();
     let use_tacho = tacholess.is_none() && (tacho_ppr.is_some() || rec.angle_rad.is_none());
@@ -564,13 +619,22 @@ pub(crate) fn prepare(
     let mut angle = angle;
     angle.truncate(usable);
     let speed = speed_profile(&angle, fs);
+    // Every sample from sample 0 on, in columns of one length: the caller may move them.
+    let whole = !copy_whole
+        && first == 0
+        && usable == accel.values.len()
+        && rec.torque_nm.as_ref().is_none_or(|t| t.len() == usable);
     let cut = |v: &[f64]| v[first..first + usable].to_vec();
     let recording = Recording {
         sample_rate_hz: fs,
         start_s: rec.start_s + first as f64 / fs,
         accel: vec![AccelChannel {
             name: accel.name.clone(),
-            values: cut(&accel.values),
+            values: if whole {
+                Vec::new()
+            } else {
+                cut(&accel.values)
+            },
         }],
         angle_rad: None,
         tacho_v: if use_tacho {
@@ -578,7 +642,7 @@ pub(crate) fn prepare(
         } else {
             None
         },
-        torque_nm: if torque_stream {
+        torque_nm: if torque_stream && !whole {
             rec.torque_nm.as_deref().map(cut)
         } else {
             None
@@ -591,7 +655,7 @@ pub(crate) fn prepare(
     } else {
         angle
     };
-    Ok(Feed {
+    let feed = Feed {
         recording,
         tacho_ppr: use_tacho.then(|| tacho_ppr.unwrap_or(1)),
         torque_stream,
@@ -601,7 +665,8 @@ pub(crate) fn prepare(
         speed,
         source,
         tacholess: estimate,
-    })
+    };
+    Ok((feed, whole))
 }
 
 /// The speed against time from an unwrapped angle [rad]: mean speed over windows of
@@ -661,6 +726,30 @@ pub(crate) fn run_pipeline(
         feed.torque_stream,
         channel,
         run_jobs,
+        &mut |n| eprintln!("cyclomon {who}: note: {n}"),
+        &mut |f| progress.update(f),
+    );
+    progress.finish();
+    Ok(blocks?)
+}
+
+/// [`run_pipeline`] with every calibration run, the first block's baseline by `ahead`
+/// (computed by the caller on another thread, [`offline::AheadJob::split`]).
+fn run_pipeline_ahead(
+    pipeline: &mut MachinePipeline,
+    feed: &Feed,
+    channel: &str,
+    ahead: Option<offline::Ahead>,
+    who: &str,
+) -> Result<Vec<BlockRecord>, CliError> {
+    let mut progress = Progress::new(who);
+    let blocks = offline::run_recording_ahead(
+        pipeline,
+        &feed.recording,
+        feed.tacho_ppr,
+        feed.torque_stream,
+        channel,
+        ahead,
         &mut |n| eprintln!("cyclomon {who}: note: {n}"),
         &mut |f| progress.update(f),
     );
@@ -944,7 +1033,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
         thresholds.danger_factor = ratio(db);
     }
 
-    let rec = read_recording_with(
+    let mut rec = read_recording_with(
         &args.input,
         args.fs,
         args.channels.as_deref(),
@@ -952,34 +1041,47 @@ pub fn run(args: Args) -> Result<(), CliError> {
     )?;
     let fs = rec.sample_rate_hz;
     let input = args.input.display();
-    let accel = match &args.channel {
-        None => &rec.accel[0],
-        Some(name) => rec.accel.iter().find(|c| &c.name == name).ok_or_else(|| {
-            CliError::usage(format!(
-                "--channel {name}: {input} has the channels {}",
-                rec.accel
-                    .iter()
-                    .map(|c| c.column_name())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            ))
-        })?,
+    let channel_index = match &args.channel {
+        None => 0,
+        Some(name) => rec
+            .accel
+            .iter()
+            .position(|c| &c.name == name)
+            .ok_or_else(|| {
+                CliError::usage(format!(
+                    "--channel {name}: {input} has the channels {}",
+                    rec.accel
+                        .iter()
+                        .map(|c| c.column_name())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ))
+            })?,
     };
     // The torque column is the machine's torque stream, unless a torque is given or the
     // configured machine takes a fixed one.
     let torque_stream = args.torque.is_none()
         && rec.torque_nm.is_some()
         && (args.config.is_none() || matches!(template.torque, TorqueSource::Stream { .. }));
-    let feed = prepare(
+    // The record's size as read (the feed may take its columns: `rec` keeps the rest).
+    let (rec_samples, rec_duration_s) = (rec.len(), rec.duration_s());
+    let (mut feed, taken) = prepare_taking(
         &args.input,
         args.tacho_ppr,
         args.counts_per_rev,
         args.layout.layout().angle_counts_per_rev().is_some(),
-        &rec,
-        accel,
+        &mut rec,
+        channel_index,
         torque_stream,
         args.tacholess.settings(f64::from(drive.pins)),
     )?;
+    let accel = &rec.accel[channel_index];
+    // The whole vibration column, wherever it is now.
+    let accel_values: &[f64] = if taken {
+        &feed.recording.accel[0].values
+    } else {
+        &accel.values
+    };
     let samples = feed.samples;
     let feed_torque = feed.torque_stream;
     let (mean_hz, chunk_min, chunk_max) = feed.speed;
@@ -1014,7 +1116,11 @@ pub fn run(args: Args) -> Result<(), CliError> {
     // The machine as the daemon would run it. With --config its speed window is the
     // configured one (anti-aliasing holds down to its minimum); without, the record's own
     // slowest stretch (at least an eighth of its mean speed) sets the minimum.
-    let torque = match (args.torque, rec.torque_nm.as_deref()) {
+    let torque_column = rec
+        .torque_nm
+        .as_deref()
+        .or(feed.recording.torque_nm.as_deref());
+    let torque = match (args.torque, torque_column) {
         (Some(t), _) => Some(t),
         (None, Some(col)) if feed_torque && !col.is_empty() => {
             Some(col.iter().sum::<f64>() / col.len() as f64)
@@ -1129,7 +1235,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
     let record_avg = if localise {
         Some(record_averages(
             &machine.drive,
-            &accel.values[feed.first..],
+            &accel_values[feed.first..],
             feed.angle(),
             fs,
             &loc_settings,
@@ -1137,7 +1243,6 @@ pub fn run(args: Args) -> Result<(), CliError> {
     } else {
         None
     };
-    let mut feed = feed;
     let tacholess = feed.tacholess.take();
     let feed_start_s = feed.recording.start_s;
     let speed_series = args
@@ -1161,21 +1266,30 @@ pub fn run(args: Args) -> Result<(), CliError> {
         }
         None => None,
     };
-    // The side thread reads the angle while the pipeline owns the recording: a copy, made
-    // only for the outputs that need it.
-    let angle = if track.is_some() || args.rpm_map.is_some() {
-        feed.angle().to_vec()
+    // The side thread reads the angle while the pipeline reads the recording (both
+    // borrow it), for the outputs that need it.
+    let angle: &[f64] = if track.is_some() || args.rpm_map.is_some() {
+        feed.angle()
     } else {
-        Vec::new()
+        &[]
     };
     let first = feed.first;
-    let aligned = &accel.values[first..(first + angle.len()).min(accel.values.len())];
+    let aligned = &accel_values[first..(first + angle.len()).min(accel_values.len())];
     let angle = &angle[..aligned.len()];
     // The Welch spectrum of the whole record, the tracks and the map need none of the
-    // pipeline's results: they run on a second core while the pipeline runs on this one.
+    // pipeline's results: they run on a second core while the pipeline runs on this one,
+    // after the model baseline of the first block's likely bin, which the pipeline waits
+    // for when its first block is complete (so it must not share that core with them).
+    let (ahead, ahead_work) =
+        offline::AheadJob::guess(&pipeline, &feed.recording, feed.torque_stream)
+            .map(offline::AheadJob::split)
+            .unzip();
     let (blocks, side) = std::thread::scope(|s| {
         let side = s.spawn(|| {
-            let fspec = frequency_spectrum(&accel.values, fs, 1 << 18, window);
+            if let Some(work) = ahead_work {
+                work();
+            }
+            let fspec = frequency_spectrum(accel_values, fs, 1 << 18, window);
             let tracks = track
                 .as_ref()
                 .map(|(o, revs)| order_tracks(aligned, angle, fs, feed_start_s, o, *revs));
@@ -1185,7 +1299,7 @@ pub fn run(args: Args) -> Result<(), CliError> {
                 .map(|_| rpm_freq_map(aligned, angle, fs, rpm_segment(aligned.len()), 40));
             (fspec, tracks, rpm)
         });
-        let blocks = run_pipeline(&mut pipeline, feed, &channel, true, "analyze");
+        let blocks = run_pipeline_ahead(&mut pipeline, &feed, &channel, ahead, "analyze");
         let side = side
             .join()
             .map_err(|_| CliError::runtime("the frequency spectrum's thread failed"));
@@ -1339,9 +1453,9 @@ pub fn run(args: Args) -> Result<(), CliError> {
         let mut out = json!({
             "input": {
                 "file": args.input.display().to_string(),
-                "samples": rec.len(),
+                "samples": rec_samples,
                 "sample_rate_hz": fs,
-                "duration_s": rec.duration_s(),
+                "duration_s": rec_duration_s,
                 "angle_source": source,
                 "channel": accel.column_name(),
             },
@@ -1402,8 +1516,8 @@ pub fn run(args: Args) -> Result<(), CliError> {
         let _ = writeln!(
             text,
             "{input}: {} samples at {fs} Hz ({:.3} s), angle from the {}",
-            rec.len(),
-            rec.duration_s(),
+            rec_samples,
+            rec_duration_s,
             if source == "tacholess" {
                 "vibration (tacholess)"
             } else {
@@ -2159,5 +2273,74 @@ mod tests {
         let (mean, min, max) = speed_profile(&angle, fs);
         assert!(min <= mean && mean <= max, "{min} ≤ {mean} ≤ {max}");
         assert!(min >= 0.0);
+    }
+
+    /// Issue 14 item 5: the feed of an encoder record takes the record's columns instead
+    /// of copying them, and is the feed `prepare` copies, to the bit; a tacho record
+    /// (whose feed starts at the first pulse) is copied and the record left whole.
+    #[test]
+    fn the_feed_takes_the_whole_columns_and_copies_a_cut() {
+        let fs = 1000.0;
+        let n = 4000;
+        let wrapped = |i: usize| (TAU * 3.0 * i as f64 / fs).rem_euclid(TAU);
+        let record = |angle: bool| Recording {
+            sample_rate_hz: fs,
+            start_s: 0.5,
+            accel: vec![
+                AccelChannel {
+                    name: "a".into(),
+                    values: (0..n).map(|i| (i as f64 * 0.1).sin()).collect(),
+                },
+                AccelChannel {
+                    name: "b".into(),
+                    values: (0..n).map(|i| (i as f64 * 0.3).cos()).collect(),
+                },
+            ],
+            angle_rad: angle.then(|| (0..n).map(wrapped).collect()),
+            tacho_v: (!angle).then(|| {
+                (0..n)
+                    .map(|i| {
+                        if (1.0..1.1).contains(&wrapped(i)) {
+                            5.0
+                        } else {
+                            0.0
+                        }
+                    })
+                    .collect()
+            }),
+            torque_nm: Some((0..n).map(|i| 10.0 + i as f64 * 1e-3).collect()),
+        };
+        let path = Path::new("r.csv");
+        for angle in [true, false] {
+            let original = record(angle);
+            let copied = prepare(
+                path,
+                None,
+                None,
+                false,
+                &original,
+                &original.accel[1],
+                true,
+                None,
+            )
+            .expect("a feed");
+            let mut rec = record(angle);
+            let (taken, whole) =
+                prepare_taking(path, None, None, false, &mut rec, 1, true, None).expect("a feed");
+            assert_eq!(whole, angle, "an encoder feed holds every sample");
+            assert_eq!(taken.recording, copied.recording);
+            assert_eq!(taken.angle(), copied.angle());
+            assert_eq!(
+                (taken.first, taken.samples, taken.speed, taken.source),
+                (copied.first, copied.samples, copied.speed, copied.source)
+            );
+            if whole {
+                assert!(rec.accel[1].values.is_empty() && rec.torque_nm.is_none());
+                assert_eq!(rec.accel[0], original.accel[0], "the other channel stays");
+            } else {
+                assert!(copied.first > 0, "the tacho feed starts at its first pulse");
+                assert_eq!(rec, original, "nothing taken");
+            }
+        }
     }
 }

@@ -25,6 +25,8 @@
 //! shifted by the batching. Looping gives the same edges in every pass (an edge across
 //! the seam, low at the end and high at the start, is missed).
 
+use std::borrow::Borrow;
+
 use super::event::{AngleBatch, BatchHeader, PulseBatch, SampleBatch, SensorEvent};
 use crate::dsp::tacho::pulse_times;
 use crate::io::recording::Recording;
@@ -174,9 +176,11 @@ impl SampleSource for SimSource {
 }
 
 /// A recording, once or in a loop (the sample index, and so time, goes on across loops).
+/// It owns the recording, or borrows it (`RecordingSource<&Recording>`: `cyclomon
+/// analyze` reads the columns on other threads while the pipeline runs, without a copy).
 #[derive(Debug)]
-pub struct RecordingSource {
-    rec: Recording,
+pub struct RecordingSource<R: Borrow<Recording> = Recording> {
+    rec: R,
     pos: usize,
     looping: bool,
     /// With [`RecordingSource::with_tacho`]: pulses per revolution and the sample index of
@@ -184,9 +188,10 @@ pub struct RecordingSource {
     tacho: Option<(u32, Vec<usize>)>,
 }
 
-impl RecordingSource {
+impl<R: Borrow<Recording>> RecordingSource<R> {
     /// Refuses an empty recording, one without a usable sample rate or with ragged channels.
-    pub fn new(rec: Recording, looping: bool) -> Result<Self, FeedError> {
+    pub fn new(owned_or_borrowed: R, looping: bool) -> Result<Self, FeedError> {
+        let rec = owned_or_borrowed.borrow();
         let n = rec.len();
         if n == 0 {
             return Err(FeedError::Recording("it holds no sample".into()));
@@ -205,7 +210,7 @@ impl RecordingSource {
             return Err(FeedError::Recording("its channels differ in length".into()));
         }
         Ok(Self {
-            rec,
+            rec: owned_or_borrowed,
             pos: 0,
             looping,
             tacho: None,
@@ -223,7 +228,7 @@ impl RecordingSource {
                 allowed: format!("allowed 1 to {MAX_TACHO_PPR} pulses per revolution"),
             });
         }
-        let Some(tacho) = self.rec.tacho_v.as_deref() else {
+        let Some(tacho) = self.rec.borrow().tacho_v.as_deref() else {
             return Err(FeedError::Config {
                 what: "--tacho-ppr",
                 value: pulses_per_rev.to_string(),
@@ -253,22 +258,35 @@ impl RecordingSource {
 
     /// The recording's accelerometer channel names (empty for the single `accel_m_s2`).
     pub fn channel_names(&self) -> Vec<String> {
-        self.rec.accel.iter().map(|c| c.name.clone()).collect()
+        self.rec
+            .borrow()
+            .accel
+            .iter()
+            .map(|c| c.name.clone())
+            .collect()
     }
 }
 
-impl SampleSource for RecordingSource {
+impl<R: Borrow<Recording> + Send + 'static> SampleSource for RecordingSource<R> {
     fn sample_rate_hz(&self) -> f64 {
-        self.rec.sample_rate_hz
+        self.rec.borrow().sample_rate_hz
     }
     fn accel_channels(&self) -> usize {
-        self.rec.accel.len()
+        self.rec.borrow().accel.len()
     }
     fn remaining(&self) -> Option<u64> {
-        (!self.looping).then(|| self.rec.len().saturating_sub(self.pos) as u64)
+        (!self.looping).then(|| self.rec.borrow().len().saturating_sub(self.pos) as u64)
     }
     fn next_block(&mut self, n: usize) -> Option<Block> {
-        let len = self.rec.len();
+        self.read_block(n)
+    }
+}
+
+impl<R: Borrow<Recording>> RecordingSource<R> {
+    /// [`SampleSource::next_block`], also for a borrowed recording.
+    pub fn read_block(&mut self, n: usize) -> Option<Block> {
+        let rec = self.rec.borrow();
+        let len = rec.len();
         if self.pos >= len {
             if !self.looping {
                 return None;
@@ -293,17 +311,16 @@ impl SampleSource for RecordingSource {
         let angle_rad = if pulses.is_some() {
             None
         } else {
-            self.rec.angle_rad.as_ref().map(|v| v[r.clone()].to_vec())
+            rec.angle_rad.as_ref().map(|v| v[r.clone()].to_vec())
         };
         Some(Block {
-            accel: self
-                .rec
+            accel: rec
                 .accel
                 .iter()
                 .map(|c| c.values[r.clone()].to_vec())
                 .collect(),
             angle_rad,
-            torque_nm: self.rec.torque_nm.as_ref().map(|v| v[r.clone()].to_vec()),
+            torque_nm: rec.torque_nm.as_ref().map(|v| v[r.clone()].to_vec()),
             pulses,
         })
     }

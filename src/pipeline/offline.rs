@@ -3,25 +3,39 @@
 //! have sent ([`super::feed`]), every calibration job runs as soon as a block asks for it
 //! (in the daemon it runs on another thread, so the first block of a bin is judged
 //! without limits in both), and the judged blocks come back in order.
+//!
+//! Two threads share the work: a feeder cuts the recording into batches (copies and the
+//! f32 conversion the daemon's wire format implies) and hands them over a bounded queue
+//! of [`FEED_ROUNDS`] rounds (it waits when the queue is full: offline nothing is
+//! dropped), while the calling thread runs them through the pipeline in order — so the
+//! blocks are the same, to the bit, as when one thread does both.
 
-use super::feed::{self, DEFAULT_BATCH_S, FeedError, RecordingSource, SampleSource};
+use std::borrow::Borrow;
+
+use super::feed::{self, DEFAULT_BATCH_S, FeedError, RecordingSource};
 use super::machine::{MachinePipeline, Outbox};
 use super::record::BlockRecord;
 use super::settings::TorqueSource;
 use crate::io::recording::Recording;
+use crate::monitor::ModelBaseline;
 use crate::monitor::calibration::{BaselineSource, CalibrationOutcome};
 use crate::monitor::error::CalibrationError;
 use crate::monitor::motion::{ModelRun, round_model_speed};
 use crate::monitor::operating_point::OperatingPoint;
+use crate::pipeline::event::SensorEvent;
 
-/// Runs `recording` (one accelerometer channel named `channel`; the tacho with
+/// Rounds of batches (one per [`DEFAULT_BATCH_S`] of record) the feeder may hold ready
+/// for the pipeline: enough to keep it busy, little memory (4 × 0.1 s of record).
+pub const FEED_ROUNDS: usize = 4;
+
+/// Runs `recording` (owned or borrowed; one accelerometer channel named `channel`; the tacho with
 /// `tacho_ppr` pulses per revolution when given, else the angle; the torque column as
 /// the torque stream when `torque_stream`) through `pipeline`. Notes (failed
 /// calibrations, rate changes) go to `note`. With `run_jobs` false the calibration
 /// jobs are dropped (the caller wants the values, not the model's limits).
-pub fn run_recording(
+pub fn run_recording<R: Borrow<Recording> + Send>(
     pipeline: &mut MachinePipeline,
-    recording: Recording,
+    recording: R,
     tacho_ppr: Option<u32>,
     torque_stream: bool,
     channel: &str,
@@ -43,9 +57,9 @@ pub fn run_recording(
 /// [`run_recording`], telling `progress` the fraction of the record fed so far (0 to 1)
 /// after every batch.
 #[allow(clippy::too_many_arguments)]
-pub fn run_recording_with_progress(
+pub fn run_recording_with_progress<R: Borrow<Recording> + Send>(
     pipeline: &mut MachinePipeline,
-    recording: Recording,
+    recording: R,
     tacho_ppr: Option<u32>,
     torque_stream: bool,
     channel: &str,
@@ -53,37 +67,72 @@ pub fn run_recording_with_progress(
     note: &mut dyn FnMut(String),
     progress: &mut dyn FnMut(f64),
 ) -> Result<Vec<BlockRecord>, FeedError> {
+    let ahead = if run_jobs {
+        AheadJob::guess(pipeline, recording.borrow(), torque_stream).and_then(AheadJob::spawn)
+    } else {
+        None
+    };
     run(
         pipeline,
         recording,
         (tacho_ppr, torque_stream, channel),
         run_jobs,
-        true,
+        ahead,
         note,
         progress,
     )
     .map(|(blocks, _)| blocks)
 }
 
-/// The loop of [`run_recording_with_progress`]; `ahead`: run the first block's model
-/// baseline on another core ([`Ahead`]; the tests compare it with the job run here).
-/// Also says whether a job took the baseline run ahead.
-fn run(
+/// [`run_recording_with_progress`] over a borrowed recording (the caller reads it on other
+/// threads meanwhile), with the first block's model baseline computed by the caller ([`AheadJob::split`]: `cyclomon analyze` runs it on its second core before its
+/// other side work), or none (`None`: every job runs here when a block asks).
+#[allow(clippy::too_many_arguments)]
+pub fn run_recording_ahead(
     pipeline: &mut MachinePipeline,
-    recording: Recording,
+    recording: &Recording,
+    tacho_ppr: Option<u32>,
+    torque_stream: bool,
+    channel: &str,
+    ahead: Option<Ahead>,
+    note: &mut dyn FnMut(String),
+    progress: &mut dyn FnMut(f64),
+) -> Result<Vec<BlockRecord>, FeedError> {
+    run(
+        pipeline,
+        recording,
+        (tacho_ppr, torque_stream, channel),
+        true,
+        ahead,
+        note,
+        progress,
+    )
+    .map(|(blocks, _)| blocks)
+}
+
+/// One round of the feeder: the batches of one [`DEFAULT_BATCH_S`] slice of the record,
+/// the stamp of its end (the pipeline's `now`) and the index of the sample after it.
+struct Round {
+    events: Vec<SensorEvent>,
+    now_ns: i64,
+    end: u64,
+}
+
+/// The loop of [`run_recording_with_progress`]; `ahead`: the first block's model
+/// baseline run elsewhere ([`Ahead`]; the tests compare it with the job run here).
+/// Also says whether a job took the baseline run ahead.
+fn run<R: Borrow<Recording> + Send>(
+    pipeline: &mut MachinePipeline,
+    recording: R,
     (tacho_ppr, torque_stream, channel): (Option<u32>, bool, &str),
     run_jobs: bool,
-    ahead: bool,
+    ahead: Option<Ahead>,
     note: &mut dyn FnMut(String),
     progress: &mut dyn FnMut(f64),
 ) -> Result<(Vec<BlockRecord>, bool), FeedError> {
-    let fs = recording.sample_rate_hz;
-    let total = recording.len().max(1) as f64;
-    let mut ahead = if run_jobs && ahead {
-        Ahead::start(pipeline, &recording, torque_stream)
-    } else {
-        None
-    };
+    let fs = recording.borrow().sample_rate_hz;
+    let total = recording.borrow().len().max(1) as f64;
+    let mut ahead = ahead.filter(|_| run_jobs);
     let mut source = RecordingSource::new(recording, false)?;
     if let Some(ppr) = tacho_ppr {
         source = source.with_tacho(ppr)?;
@@ -93,46 +142,63 @@ fn run(
     let mut out = Outbox::default();
     let mut blocks = Vec::new();
     let mut took_ahead = false;
-    let (mut sequence, mut index) = (0u64, 0u64);
-    while let Some(block) = source.next_block(n) {
-        let end = index + block.len() as u64;
-        let now = batcher.sample_ns(end);
-        for ev in batcher.batches(sequence, index, &block) {
-            pipeline.handle(ev, now, &mut out);
-            for (job, src) in out.jobs.drain(..) {
-                if !run_jobs {
-                    continue;
-                }
-                let outcome = match ahead.take_if(|a| a.model == job.model) {
-                    Some(a) => {
-                        took_ahead = true;
-                        CalibrationOutcome {
-                            result: a
-                                .result
-                                .recv()
-                                .unwrap_or_else(|_| src.baseline_along(&job.model)),
-                            job,
-                        }
-                    }
-                    None => job.run(src.as_ref()),
+    std::thread::scope(|s| {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Round>(FEED_ROUNDS);
+        // The feeder: the batches the sensors would have sent, in order. It ends when
+        // the record does, or when this thread stops taking (its receiver dropped).
+        s.spawn(move || {
+            let (mut sequence, mut index) = (0u64, 0u64);
+            while let Some(block) = source.read_block(n) {
+                let end = index + block.len() as u64;
+                let round = Round {
+                    now_ns: batcher.sample_ns(end),
+                    events: batcher.batches(sequence, index, &block),
+                    end,
                 };
-                if let Err(e) = &outcome.result {
-                    note(format!("calibration failed: {e}"));
+                if tx.send(round).is_err() {
+                    return;
                 }
-                if let Err(e) = pipeline.complete(outcome) {
-                    note(format!("calibration not used: {e}"));
+                sequence += 1;
+                index = end;
+            }
+        });
+        for round in rx {
+            let now = round.now_ns;
+            for ev in round.events {
+                pipeline.handle(ev, now, &mut out);
+                for (job, src) in out.jobs.drain(..) {
+                    if !run_jobs {
+                        continue;
+                    }
+                    let outcome = match ahead.take_if(|a| a.model == job.model) {
+                        Some(a) => {
+                            took_ahead = true;
+                            CalibrationOutcome {
+                                result: a
+                                    .result
+                                    .recv()
+                                    .unwrap_or_else(|_| src.baseline_along(&job.model)),
+                                job,
+                            }
+                        }
+                        None => job.run(src.as_ref()),
+                    };
+                    if let Err(e) = &outcome.result {
+                        note(format!("calibration failed: {e}"));
+                    }
+                    if let Err(e) = pipeline.complete(outcome) {
+                        note(format!("calibration not used: {e}"));
+                    }
                 }
+                for n in out.notes.drain(..) {
+                    note(n);
+                }
+                blocks.append(&mut out.blocks);
+                out.alarms.clear();
             }
-            for n in out.notes.drain(..) {
-                note(n);
-            }
-            blocks.append(&mut out.blocks);
-            out.alarms.clear();
+            progress((round.end as f64 / total).min(1.0));
         }
-        sequence += 1;
-        index = end;
-        progress((index as f64 / total).min(1.0));
-    }
+    });
     Ok((blocks, took_ahead))
 }
 
@@ -143,17 +209,24 @@ fn run(
 /// block its speed on the 1 mHz grid at the bin's torque, which the record's angle tells
 /// in advance — so a block is judged exactly as when the job runs here; a wrong guess (a
 /// first block that swings asks for the model along its own trace) costs the other
-/// core's time only.
-struct Ahead {
+/// core's time only. [`AheadJob`] makes one; the pipeline waits for its result when the
+/// first block asks (and runs the job itself if it never comes).
+pub struct Ahead {
     /// The guessed model: a steady first block at its speed, at its bin's torque.
     model: ModelRun,
     result: std::sync::mpsc::Receiver<Result<Vec<(String, f64)>, CalibrationError>>,
 }
 
-impl Ahead {
-    /// Starts the baseline of the first block's likely bin (`None` when the pipeline
-    /// would not ask the model: a calibration file, or no guess from the record).
-    fn start(pipeline: &MachinePipeline, rec: &Recording, torque_stream: bool) -> Option<Self> {
+/// The work of an [`Ahead`]: the guessed model run and the model that computes it.
+pub struct AheadJob {
+    model: ModelRun,
+    source: ModelBaseline,
+}
+
+impl AheadJob {
+    /// The baseline of the first block's likely bin (`None` when the pipeline would not
+    /// ask the model: a calibration file, or no guess from the record).
+    pub fn guess(pipeline: &MachinePipeline, rec: &Recording, torque_stream: bool) -> Option<Self> {
         let settings = pipeline.settings();
         if settings.cache.file.is_some() {
             return None;
@@ -175,16 +248,32 @@ impl Ahead {
             round_model_speed(point.speed_hz),
             centre.torque_nm,
         ));
-        let source = settings.baseline(fs);
+        Some(Self {
+            model,
+            source: settings.baseline(fs),
+        })
+    }
+
+    /// The handle for [`run_recording_ahead`] and the work that fills it, to run on any
+    /// thread (plain computation; dropped unrun, the pipeline runs the job itself).
+    pub fn split(self) -> (Ahead, impl FnOnce() + Send + 'static) {
         let (tx, rx) = std::sync::mpsc::sync_channel(1);
+        let Self { model, source } = self;
         let run = model.clone();
+        let work = move || {
+            let _ = tx.send(source.baseline_along(&run));
+        };
+        (Ahead { model, result: rx }, work)
+    }
+
+    /// [`AheadJob::split`] with the work on a thread of its own.
+    fn spawn(self) -> Option<Ahead> {
+        let (ahead, work) = self.split();
         std::thread::Builder::new()
             .name("baseline-ahead".into())
-            .spawn(move || {
-                let _ = tx.send(source.baseline_along(&run));
-            })
+            .spawn(work)
             .ok()?;
-        Some(Self { model, result: rx })
+        Some(ahead)
     }
 }
 
@@ -290,12 +379,14 @@ mod tests {
         let go = |ahead: bool| {
             let mut p = pipeline();
             let mut notes = Vec::new();
+            let rec = record(4.0, 16.0);
+            let job = ahead.then(|| AheadJob::guess(&p, &rec, true).expect("a guess"));
             let (blocks, took) = run(
                 &mut p,
-                record(4.0, 16.0),
+                rec,
                 (None, true, "accel"),
                 true,
-                ahead,
+                job.and_then(AheadJob::spawn),
                 &mut |n| notes.push(n),
                 &mut |_| {},
             )
