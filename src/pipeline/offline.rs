@@ -4,11 +4,10 @@
 //! (in the daemon it runs on another thread, so the first block of a bin is judged
 //! without limits in both), and the judged blocks come back in order.
 //!
-//! Two threads share the work: a feeder cuts the recording into batches (copies and the
-//! f32 conversion the daemon's wire format implies) and hands them over a bounded queue
-//! of [`FEED_ROUNDS`] rounds (it waits when the queue is full: offline nothing is
-//! dropped), while the calling thread runs them through the pipeline in order — so the
-//! blocks are the same, to the bit, as when one thread does both.
+//! The recording may be owned or borrowed (`cyclomon analyze` reads its columns on another
+//! thread meanwhile). One thread makes the batches and handles them: a feeder thread that
+//! made them over a bounded queue was measured slower on the shared 2-core machine
+//! (docs/operations.md, "analyze speed").
 
 use std::borrow::Borrow;
 
@@ -22,18 +21,13 @@ use crate::monitor::calibration::{BaselineSource, CalibrationOutcome};
 use crate::monitor::error::CalibrationError;
 use crate::monitor::motion::{ModelRun, round_model_speed};
 use crate::monitor::operating_point::OperatingPoint;
-use crate::pipeline::event::SensorEvent;
-
-/// Rounds of batches (one per [`DEFAULT_BATCH_S`] of record) the feeder may hold ready
-/// for the pipeline: enough to keep it busy, little memory (4 × 0.1 s of record).
-pub const FEED_ROUNDS: usize = 4;
 
 /// Runs `recording` (owned or borrowed; one accelerometer channel named `channel`; the tacho with
 /// `tacho_ppr` pulses per revolution when given, else the angle; the torque column as
 /// the torque stream when `torque_stream`) through `pipeline`. Notes (failed
 /// calibrations, rate changes) go to `note`. With `run_jobs` false the calibration
 /// jobs are dropped (the caller wants the values, not the model's limits).
-pub fn run_recording<R: Borrow<Recording> + Send>(
+pub fn run_recording<R: Borrow<Recording>>(
     pipeline: &mut MachinePipeline,
     recording: R,
     tacho_ppr: Option<u32>,
@@ -57,7 +51,7 @@ pub fn run_recording<R: Borrow<Recording> + Send>(
 /// [`run_recording`], telling `progress` the fraction of the record fed so far (0 to 1)
 /// after every batch.
 #[allow(clippy::too_many_arguments)]
-pub fn run_recording_with_progress<R: Borrow<Recording> + Send>(
+pub fn run_recording_with_progress<R: Borrow<Recording>>(
     pipeline: &mut MachinePipeline,
     recording: R,
     tacho_ppr: Option<u32>,
@@ -110,18 +104,10 @@ pub fn run_recording_ahead(
     .map(|(blocks, _)| blocks)
 }
 
-/// One round of the feeder: the batches of one [`DEFAULT_BATCH_S`] slice of the record,
-/// the stamp of its end (the pipeline's `now`) and the index of the sample after it.
-struct Round {
-    events: Vec<SensorEvent>,
-    now_ns: i64,
-    end: u64,
-}
-
 /// The loop of [`run_recording_with_progress`]; `ahead`: the first block's model
 /// baseline run elsewhere ([`Ahead`]; the tests compare it with the job run here).
 /// Also says whether a job took the baseline run ahead.
-fn run<R: Borrow<Recording> + Send>(
+fn run<R: Borrow<Recording>>(
     pipeline: &mut MachinePipeline,
     recording: R,
     (tacho_ppr, torque_stream, channel): (Option<u32>, bool, &str),
@@ -142,63 +128,46 @@ fn run<R: Borrow<Recording> + Send>(
     let mut out = Outbox::default();
     let mut blocks = Vec::new();
     let mut took_ahead = false;
-    std::thread::scope(|s| {
-        let (tx, rx) = std::sync::mpsc::sync_channel::<Round>(FEED_ROUNDS);
-        // The feeder: the batches the sensors would have sent, in order. It ends when
-        // the record does, or when this thread stops taking (its receiver dropped).
-        s.spawn(move || {
-            let (mut sequence, mut index) = (0u64, 0u64);
-            while let Some(block) = source.read_block(n) {
-                let end = index + block.len() as u64;
-                let round = Round {
-                    now_ns: batcher.sample_ns(end),
-                    events: batcher.batches(sequence, index, &block),
-                    end,
-                };
-                if tx.send(round).is_err() {
-                    return;
+    let (mut sequence, mut index) = (0u64, 0u64);
+    while let Some(block) = source.read_block(n) {
+        let end = index + block.len() as u64;
+        let now = batcher.sample_ns(end);
+        for ev in batcher.batches(sequence, index, &block) {
+            pipeline.handle(ev, now, &mut out);
+            for (job, src) in out.jobs.drain(..) {
+                if !run_jobs {
+                    continue;
                 }
-                sequence += 1;
-                index = end;
-            }
-        });
-        for round in rx {
-            let now = round.now_ns;
-            for ev in round.events {
-                pipeline.handle(ev, now, &mut out);
-                for (job, src) in out.jobs.drain(..) {
-                    if !run_jobs {
-                        continue;
-                    }
-                    let outcome = match ahead.take_if(|a| a.model == job.model) {
-                        Some(a) => {
-                            took_ahead = true;
-                            CalibrationOutcome {
-                                result: a
-                                    .result
-                                    .recv()
-                                    .unwrap_or_else(|_| src.baseline_along(&job.model)),
-                                job,
-                            }
+                let outcome = match ahead.take_if(|a| a.model == job.model) {
+                    Some(a) => {
+                        took_ahead = true;
+                        CalibrationOutcome {
+                            result: a
+                                .result
+                                .recv()
+                                .unwrap_or_else(|_| src.baseline_along(&job.model)),
+                            job,
                         }
-                        None => job.run(src.as_ref()),
-                    };
-                    if let Err(e) = &outcome.result {
-                        note(format!("calibration failed: {e}"));
                     }
-                    if let Err(e) = pipeline.complete(outcome) {
-                        note(format!("calibration not used: {e}"));
-                    }
+                    None => job.run(src.as_ref()),
+                };
+                if let Err(e) = &outcome.result {
+                    note(format!("calibration failed: {e}"));
                 }
-                for n in out.notes.drain(..) {
-                    note(n);
+                if let Err(e) = pipeline.complete(outcome) {
+                    note(format!("calibration not used: {e}"));
                 }
-                blocks.append(&mut out.blocks);
-                out.alarms.clear();
             }
-            progress((round.end as f64 / total).min(1.0));
+            for n in out.notes.drain(..) {
+                note(n);
+            }
+            blocks.append(&mut out.blocks);
+            out.alarms.clear();
         }
-    });
+        sequence += 1;
+        index = end;
+        progress((index as f64 / total).min(1.0));
+    }
     Ok((blocks, took_ahead))
 }
 
