@@ -1,13 +1,17 @@
 //! The offline pipeline of `cyclomon analyze` without the model: a 30 s record at 20 kHz
 //! (4 Hz, encoder, torque stream) cut into the daemon's 0.1 s batches and run through one
-//! [`MachinePipeline`] (alignment, order tracking, block spectra, indicators, judging).
+//! [`MachinePipeline`] (alignment, order tracking, block spectra, indicators, judging) —
+//! the part of `analyze` that runs on one core after the parse.
 //!
-//! * `one_thread`: the batches made and handled on one thread, as before the feeder;
-//! * `feeder_thread`: [`offline::run_recording`], the batches made on a second thread and
-//!   handed over a bounded queue (what `analyze` runs).
+//! * `borrowed`: [`offline::run_recording`] over the borrowed record (what `analyze` runs);
+//! * `copied_first`: the same after a copy of the record's columns (what `analyze` did
+//!   before: `prepare` copied vibration and torque, the pipeline took the copy);
+//! * `feeder_thread`: the batches made on a second thread and handed over a bounded queue
+//!   of 4 rounds, the pipeline handling them on this one (tried for `analyze` and not
+//!   kept: in the whole process, alternating with `borrowed`, no faster and more CPU on
+//!   the 2-core machine, whose second core the side work of `analyze` already uses).
 //!
-//! Both give the same blocks (the bench checks it once). On a machine with one core the
-//! second is the first plus a little hand-over.
+//! All three give the same blocks (the bench checks it once).
 //!
 //! `cargo bench --bench offline -- --warm-up-time 1 --measurement-time 5`
 
@@ -19,7 +23,7 @@ use cyclomon::model::simulator::{SimConfig, Simulator};
 use cyclomon::pipeline::feed::{Batcher, DEFAULT_BATCH_S, RecordingSource};
 use cyclomon::pipeline::offline;
 use cyclomon::pipeline::{
-    AngleSource, BlockRecord, MachinePipeline, Outbox, PipelineSettings, TorqueSource,
+    AngleSource, BlockRecord, MachinePipeline, Outbox, PipelineSettings, SensorEvent, TorqueSource,
 };
 use cyclomon::service::config::Settings;
 
@@ -65,49 +69,71 @@ fn pipeline() -> MachinePipeline {
     MachinePipeline::new(ps).expect("pipeline")
 }
 
-/// The loop as it ran on one thread: make a round of batches, handle it, repeat.
-fn one_thread(rec: &Recording) -> Vec<BlockRecord> {
-    let mut p = pipeline();
-    let mut source = RecordingSource::new(rec, false).expect("source");
-    let batcher = Batcher::new(&["accel".to_string()], "offline", true, FS, 0);
-    let n = (DEFAULT_BATCH_S * FS).round() as usize;
-    let (mut out, mut blocks) = (Outbox::default(), Vec::new());
-    let (mut sequence, mut index) = (0u64, 0u64);
-    while let Some(block) = source.read_block(n) {
-        let end = index + block.len() as u64;
-        let now = batcher.sample_ns(end);
-        for ev in batcher.batches(sequence, index, &block) {
-            p.handle(ev, now, &mut out);
-            out.jobs.clear();
-            out.notes.clear();
-            out.alarms.clear();
-            blocks.append(&mut out.blocks);
-        }
-        sequence += 1;
-        index = end;
-    }
-    blocks
-}
-
-fn feeder_thread(rec: &Recording) -> Vec<BlockRecord> {
+fn borrowed(rec: &Recording) -> Vec<BlockRecord> {
     let mut p = pipeline();
     offline::run_recording(&mut p, rec, None, true, "accel", false, &mut |_| {}).expect("run")
 }
 
+fn copied_first(rec: &Recording) -> Vec<BlockRecord> {
+    let mut p = pipeline();
+    let copy = rec.clone();
+    offline::run_recording(&mut p, copy, None, true, "accel", false, &mut |_| {}).expect("run")
+}
+
+/// A feeder thread makes the rounds of batches; this one handles them.
+fn feeder_thread(rec: &Recording) -> Vec<BlockRecord> {
+    let mut p = pipeline();
+    let (mut out, mut blocks) = (Outbox::default(), Vec::new());
+    std::thread::scope(|s| {
+        let (tx, rx) = std::sync::mpsc::sync_channel::<(Vec<SensorEvent>, i64)>(4);
+        s.spawn(move || {
+            let mut source = RecordingSource::new(rec, false).expect("source");
+            let batcher = Batcher::new(&["accel".to_string()], "offline", true, FS, 0);
+            let n = (DEFAULT_BATCH_S * FS).round() as usize;
+            let (mut sequence, mut index) = (0u64, 0u64);
+            while let Some(block) = source.read_block(n) {
+                let end = index + block.len() as u64;
+                let round = (
+                    batcher.batches(sequence, index, &block),
+                    batcher.sample_ns(end),
+                );
+                if tx.send(round).is_err() {
+                    return;
+                }
+                sequence += 1;
+                index = end;
+            }
+        });
+        for (events, now) in rx {
+            for ev in events {
+                p.handle(ev, now, &mut out);
+                out.jobs.clear();
+                out.notes.clear();
+                out.alarms.clear();
+                blocks.append(&mut out.blocks);
+            }
+        }
+    });
+    blocks
+}
+
 fn offline_pipeline(c: &mut Criterion) {
     let rec = record();
-    let (a, b) = (one_thread(&rec), feeder_thread(&rec));
+    let a = borrowed(&rec);
     assert!(!a.is_empty(), "the record gives blocks");
+    let same = format!("{a:?}");
+    assert_eq!(format!("{:?}", copied_first(&rec)), same, "the same blocks");
     assert_eq!(
-        format!("{a:?}"),
-        format!("{b:?}"),
-        "the same blocks, to the bit"
+        format!("{:?}", feeder_thread(&rec)),
+        same,
+        "the same blocks"
     );
     let mut g = c.benchmark_group("offline_pipeline_30s_20kHz");
-    g.sample_size(10);
+    g.sample_size(20);
     g.throughput(Throughput::Elements(rec.len() as u64));
-    g.bench_function("one_thread", |bch| bch.iter(|| one_thread(&rec)));
-    g.bench_function("feeder_thread", |bch| bch.iter(|| feeder_thread(&rec)));
+    g.bench_function("borrowed", |b| b.iter(|| borrowed(&rec)));
+    g.bench_function("copied_first", |b| b.iter(|| copied_first(&rec)));
+    g.bench_function("feeder_thread", |b| b.iter(|| feeder_thread(&rec)));
     g.finish();
 }
 
