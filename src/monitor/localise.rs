@@ -175,28 +175,28 @@ pub fn ring_order(average: &[f64], period_revs: usize) -> f64 {
     (m as f64 + frac) / period_revs as f64
 }
 
-/// The model of one candidate's response: Σ over its events e of z^((j − s_e) mod n),
-/// z = e^{p}, p = −α + iβ per sample: the steady, periodic sum of every ring its
-/// impacts start (exact at constant speed for a one-mode structure). O(n) by the
-/// recursion b[j] = z·b[j−1] + (1 − zⁿ)·count[j].
-fn ring_basis(events: &[usize], n: usize, z: Complex64) -> Vec<Complex64> {
-    let mut count = vec![0.0; n];
-    for &e in events {
-        count[e % n] += 1.0;
-    }
+/// The spectra of the real and imaginary parts of the ring kernel h[j] = z^j, j = 0…n−1:
+/// a candidate's model (Σ over its events e of z^((j − s_e) mod n), z = e^{p}, p = −α + iβ
+/// per sample: the steady, periodic sum of every ring its impacts start, exact at constant
+/// speed for a one-mode structure) is its event count circularly convolved with h, so its
+/// spectrum is the count's spectrum times these. In closed form, with w = e^{−i2πf/n}:
+/// H_f = (1 − zⁿ)/(1 − z·w) (|z| < 1, so never singular), and the spectra of Re h and
+/// Im h are (H_f + conj H_{−f})/2 and (H_f − conj H_{−f})/2i.
+fn ring_kernel_spectra(n: usize, z: Complex64) -> (Vec<Complex64>, Vec<Complex64>) {
     let one = Complex64::new(1.0, 0.0);
     let zn = z.powu(n as u32);
-    let mut b0 = Complex64::new(0.0, 0.0);
-    for &e in events {
-        b0 += z.powu(((n - e % n) % n) as u32);
+    let h: Vec<Complex64> = (0..n)
+        .map(|f| (one - zn) / (one - z * Complex64::from_polar(1.0, -TAU * f as f64 / n as f64)))
+        .collect();
+    let two_i = Complex64::new(0.0, 2.0);
+    let mut re = Vec::with_capacity(n);
+    let mut im = Vec::with_capacity(n);
+    for f in 0..n {
+        let m = h[(n - f) % n].conj();
+        re.push((h[f] + m) * 0.5);
+        im.push((h[f] - m) / two_i);
     }
-    let mut b = Vec::with_capacity(n);
-    b.push(b0);
-    for j in 1..n {
-        let prev = b[j - 1];
-        b.push(z * prev + (one - zn) * count[j]);
-    }
-    b
+    (re, im)
 }
 
 /// Half-width [bins] of the smoothing of the noise's periodogram.
@@ -220,58 +220,136 @@ fn noise_spectrum(noise: &[f64]) -> Vec<f64> {
         .collect()
 }
 
-/// E[energy of the projection of the noise on span{Re b, Im b}] = tr(P·Σ): the two
-/// orthonormal basis vectors' Σ_f λ_f |Q_f|²/n.
-fn expected_noise_energy(b: &[Complex64], lambda: &[f64], fft: &dyn rustfft::Fft<f64>) -> f64 {
-    let n = b.len();
-    let u: Vec<f64> = b.iter().map(|c| c.re).collect();
-    let mut v: Vec<f64> = b.iter().map(|c| c.im).collect();
-    let uu: f64 = u.iter().map(|x| x * x).sum();
-    let mut basis = Vec::new();
-    if uu > 0.0 {
-        let uv: f64 = u.iter().zip(&v).map(|(a, b)| a * b).sum();
-        for (vi, ui) in v.iter_mut().zip(&u) {
-            *vi -= uv / uu * ui;
-        }
-        basis.push(u);
-    }
-    let vv: f64 = v.iter().map(|x| x * x).sum();
-    if vv > 1e-9 * uu.max(f64::MIN_POSITIVE) {
-        basis.push(v);
-    }
-    basis
-        .iter()
-        .map(|q| {
-            let norm: f64 = q.iter().map(|x| x * x).sum();
-            let mut z: Vec<Complex64> = q.iter().map(|&x| Complex64::new(x, 0.0)).collect();
-            fft.process(&mut z);
-            z.iter()
-                .zip(lambda)
-                .map(|(c, l)| l * c.norm_sqr())
-                .sum::<f64>()
-                / (n as f64 * norm)
-        })
-        .sum()
+/// The inner products of one candidate's model u = Re b, v = Im b with itself, with the
+/// residual x, and under the noise's covariance Σ, all from spectra (Parseval:
+/// ⟨a, b⟩ = Σ_f Re(conj A_f·B_f)/n; q^T·Σ·q = Σ_f λ_f·|Q_f|²/n).
+#[derive(Debug, Clone, Copy, Default)]
+struct Products {
+    uu: f64,
+    vv: f64,
+    uv: f64,
+    xu: f64,
+    xv: f64,
+    /// u^T·Σ·u, v^T·Σ·v, u^T·Σ·v.
+    su: f64,
+    sv: f64,
+    suv: f64,
 }
 
-/// Energy of the least-squares projection of `x` on span{Re b, Im b}.
-fn projected_energy(x: &[f64], b: &[Complex64]) -> f64 {
-    let (mut uu, mut vv, mut uv, mut xu, mut xv) = (0.0, 0.0, 0.0, 0.0, 0.0);
-    for (&xi, bi) in x.iter().zip(b) {
-        uu += bi.re * bi.re;
-        vv += bi.im * bi.im;
-        uv += bi.re * bi.im;
-        xu += xi * bi.re;
-        xv += xi * bi.im;
+impl Products {
+    /// Energy of the least-squares projection of x on span{u, v}.
+    fn projected_energy(&self) -> f64 {
+        let Self {
+            uu, vv, uv, xu, xv, ..
+        } = *self;
+        let det = uu * vv - uv * uv;
+        if det > 1e-9 * uu * vv && det > 0.0 {
+            (vv * xu * xu - 2.0 * uv * xu * xv + uu * xv * xv) / det
+        } else if uu > 0.0 {
+            xu * xu / uu
+        } else {
+            0.0
+        }
     }
-    let det = uu * vv - uv * uv;
-    if det > 1e-9 * uu * vv && det > 0.0 {
-        (vv * xu * xu - 2.0 * uv * xu * xv + uu * xv * xv) / det
-    } else if uu > 0.0 {
-        xu * xu / uu
-    } else {
-        0.0
+
+    /// E[energy of the projection of the noise on span{u, v}] = tr(P·Σ): over the
+    /// orthogonal basis u, v − (⟨u, v⟩/⟨u, u⟩)·u, each vector's q^T·Σ·q/|q|².
+    fn expected_noise_energy(&self) -> f64 {
+        let Self {
+            uu,
+            vv,
+            uv,
+            su,
+            sv,
+            suv,
+            ..
+        } = *self;
+        let mut e = 0.0;
+        let (mut ww, mut sw) = (vv, sv);
+        if uu > 0.0 {
+            e += su / uu;
+            let r = uv / uu;
+            ww = vv - r * uv;
+            sw = sv - 2.0 * r * suv + r * r * su;
+        }
+        if ww > 1e-9 * uu.max(f64::MIN_POSITIVE) {
+            e += sw / ww;
+        }
+        e
     }
+}
+
+/// [`Products`] of every candidate (its event count's spectrum `counts[c]`) for each ring
+/// kernel of `kernels` (`(hu, hv)` of [`ring_kernel_spectra`]), given the residual's
+/// spectrum `x` and the noise's `lambda`: O(n) per candidate and kernel, no transform.
+/// Every summand is even in f (the signals are real and λ is even), so the sums run over
+/// f = 0…n/2 with the bins in between counted twice. Result: `[candidate][kernel]`.
+fn products(
+    counts: &[Vec<Complex64>],
+    x: &[Complex64],
+    lambda: &[f64],
+    kernels: &[(Vec<Complex64>, Vec<Complex64>)],
+) -> Vec<Vec<Products>> {
+    let n = x.len();
+    let half = n / 2 + 1;
+    let weight = |f: usize| if f == 0 || 2 * f == n { 1.0 } else { 2.0 };
+    // The candidate-independent part of each bin, once per kernel: |Hu|², |Hv|²,
+    // Re(conj Hu·Hv), the same times λ, and Hu, Hv — all with the bin's weight.
+    let per_bin: Vec<Vec<([f64; 6], Complex64, Complex64)>> = kernels
+        .iter()
+        .map(|(hu, hv)| {
+            (0..half)
+                .map(|f| {
+                    let w = weight(f);
+                    let (a, b, c) = (
+                        hu[f].norm_sqr(),
+                        hv[f].norm_sqr(),
+                        (hu[f].conj() * hv[f]).re,
+                    );
+                    let l = lambda[f];
+                    (
+                        [w * a, w * b, w * c, w * l * a, w * l * b, w * l * c],
+                        hu[f] * w,
+                        hv[f] * w,
+                    )
+                })
+                .collect()
+        })
+        .collect();
+    let m = 1.0 / n as f64;
+    counts
+        .iter()
+        .map(|cf| {
+            let mut acc = vec![Products::default(); kernels.len()];
+            for f in 0..half {
+                let s = cf[f].norm_sqr();
+                let q = x[f].conj() * cf[f];
+                for (p, bins) in acc.iter_mut().zip(&per_bin) {
+                    let (k, hu, hv) = &bins[f];
+                    p.uu += s * k[0];
+                    p.vv += s * k[1];
+                    p.uv += s * k[2];
+                    p.su += s * k[3];
+                    p.sv += s * k[4];
+                    p.suv += s * k[5];
+                    p.xu += q.re * hu.re - q.im * hu.im;
+                    p.xv += q.re * hv.re - q.im * hv.im;
+                }
+            }
+            acc.iter()
+                .map(|p| Products {
+                    uu: p.uu * m,
+                    vv: p.vv * m,
+                    uv: p.uv * m,
+                    xu: p.xu * m,
+                    xv: p.xv * m,
+                    su: p.su * m,
+                    sv: p.sv * m,
+                    suv: p.suv * m,
+                })
+                .collect()
+        })
+        .collect()
 }
 
 /// Locates the damaged part of `kind` from a residual of K samples per revolution over
@@ -320,26 +398,49 @@ pub fn locate(
     let at = |x: f64| ((x * per_rad).round() as i64).rem_euclid(n as i64) as usize;
     let beta = TAU * ring_order.max(0.0) / samples_per_rev as f64;
     let lambda = noise_spectrum(noise);
-    let mut planner = FftPlanner::new();
-    let fft = planner.plan_fft_forward(n);
+    let fft = FftPlanner::new().plan_fft_forward(n);
+    let spectrum = |x: &mut dyn Iterator<Item = f64>| -> Vec<Complex64> {
+        let mut z: Vec<Complex64> = x.map(|v| Complex64::new(v, 0.0)).collect();
+        fft.process(&mut z);
+        z
+    };
+    let x = spectrum(&mut residual.iter().copied());
+    // Each candidate's event count and its spectrum, once for every decay.
+    let counts: Vec<Vec<Complex64>> = sets
+        .iter()
+        .map(|set| {
+            let mut count = vec![0.0; n];
+            for &a in set {
+                count[at(a)] += 1.0;
+            }
+            spectrum(&mut count.into_iter())
+        })
+        .collect();
+    // An unknown amplitude and phase: the resampler's filters and the averaging at a
+    // varying speed move the phase of the ring's start.
+    let kernels: Vec<_> = DECAY_PER_REV
+        .iter()
+        .map(|&f| {
+            let alpha = -f.ln() / samples_per_rev as f64;
+            ring_kernel_spectra(n, Complex64::from_polar((-alpha).exp(), beta))
+        })
+        .collect();
+    let fits = products(&counts, &x, &lambda, &kernels);
     let mut chosen: Option<(usize, Vec<f64>)> = None;
     let mut best_val = f64::NEG_INFINITY;
-    for &f in &DECAY_PER_REV {
-        let alpha = -f.ln() / samples_per_rev as f64;
-        let z = Complex64::from_polar((-alpha).exp(), beta);
-        let mut scores = Vec::with_capacity(sets.len());
-        for set in &sets {
-            let ev: Vec<usize> = set.iter().map(|&x| at(x)).collect();
-            // An unknown amplitude and phase: the resampler's filters and the averaging
-            // at a varying speed move the phase of the ring's start.
-            let b = ring_basis(&ev, n, z);
-            let expected = expected_noise_energy(&b, &lambda, fft.as_ref());
-            scores.push(if expected > 0.0 {
-                projected_energy(residual, &b) / expected
-            } else {
-                0.0
-            });
-        }
+    for g in 0..kernels.len() {
+        let scores: Vec<f64> = fits
+            .iter()
+            .map(|per_kernel| {
+                let p = &per_kernel[g];
+                let expected = p.expected_noise_energy();
+                if expected > 0.0 {
+                    p.projected_energy() / expected
+                } else {
+                    0.0
+                }
+            })
+            .collect();
         let (c, v) = scores
             .iter()
             .copied()
@@ -583,6 +684,131 @@ mod tests {
                 assert_eq!(loc.candidates, vec![c]);
             }
         }
+    }
+
+    /// The time-domain form of the ring fit, the definition [`products`] computes from
+    /// spectra: the model b_c[j] = Σ_e z^((j − s_e) mod n) built sample by sample, its
+    /// projection and its expected noise energy by direct sums (Σ applied through the
+    /// noise's spectrum).
+    fn time_domain_score(events: &[usize], x: &[f64], lambda: &[f64], z: Complex64) -> f64 {
+        let n = x.len();
+        let b: Vec<Complex64> = (0..n)
+            .map(|j| {
+                events
+                    .iter()
+                    .map(|&e| z.powu(((j + n - e) % n) as u32))
+                    .sum::<Complex64>()
+            })
+            .collect();
+        let u: Vec<f64> = b.iter().map(|c| c.re).collect();
+        let v: Vec<f64> = b.iter().map(|c| c.im).collect();
+        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
+        let fft = FftPlanner::new().plan_fft_forward(n);
+        // q^T·Σ·q by applying Σ (circulant, eigenvalues λ) to q.
+        let quad = |q: &[f64]| {
+            let mut z: Vec<Complex64> = q.iter().map(|&v| Complex64::new(v, 0.0)).collect();
+            fft.process(&mut z);
+            z.iter()
+                .zip(lambda)
+                .map(|(c, l)| l * c.norm_sqr())
+                .sum::<f64>()
+                / n as f64
+        };
+        let (uu, vv, uv, xu, xv) = (
+            dot(&u, &u),
+            dot(&v, &v),
+            dot(&u, &v),
+            dot(x, &u),
+            dot(x, &v),
+        );
+        let det = uu * vv - uv * uv;
+        let energy = if det > 1e-9 * uu * vv && det > 0.0 {
+            (vv * xu * xu - 2.0 * uv * xu * xv + uu * xv * xv) / det
+        } else {
+            xu * xu / uu
+        };
+        let w: Vec<f64> = v.iter().zip(&u).map(|(v, u)| v - uv / uu * u).collect();
+        let mut expected = quad(&u) / uu;
+        let ww = dot(&w, &w);
+        if ww > 1e-9 * uu {
+            expected += quad(&w) / ww;
+        }
+        energy / expected
+    }
+
+    /// The fit from spectra gives every candidate the score of its definition, to
+    /// rounding, for each decay: a lobe residual of 29 revolutions at K = 64 (bursts at
+    /// lobe 11's events in coloured noise).
+    #[test]
+    fn the_fit_from_spectra_is_the_time_domain_fit() {
+        let d = DriveGeometry::fca25g29();
+        let (k, period) = (64usize, 29usize);
+        let n = k * period;
+        let s = LocaliseSettings::default();
+        let ev = event_angles(&d, FaultKind::DiscLobe, 11, period, &s);
+        let mut x = vec![0.0; n];
+        for &a in &ev {
+            let start = (a / TAU * k as f64).round() as usize;
+            for q in 0..k / 2 {
+                x[(start + q) % n] +=
+                    (-(q as f64) / 6.0).exp() * (TAU * 9.3 * q as f64 / k as f64).sin();
+            }
+        }
+        let white = noise(n, 0.3, 7);
+        // Coloured: a two-tap moving sum.
+        let nz: Vec<f64> = (0..n)
+            .map(|j| white[j] + 0.7 * white[(j + n - 1) % n])
+            .collect();
+        let x: Vec<f64> = x.iter().zip(noise(n, 0.3, 8)).map(|(a, b)| a + b).collect();
+        let lambda = noise_spectrum(&nz);
+        let fft = FftPlanner::new().plan_fft_forward(n);
+        let spec = |v: &[f64]| {
+            let mut z: Vec<Complex64> = v.iter().map(|&v| Complex64::new(v, 0.0)).collect();
+            fft.process(&mut z);
+            z
+        };
+        let per_rad = k as f64 / TAU;
+        let sets: Vec<Vec<usize>> = (1..=d.part_count(FaultKind::DiscLobe))
+            .map(|c| {
+                event_angles(&d, FaultKind::DiscLobe, c, period, &s)
+                    .iter()
+                    .map(|a| ((a * per_rad).round() as i64).rem_euclid(n as i64) as usize)
+                    .collect()
+            })
+            .collect();
+        let counts: Vec<Vec<Complex64>> = sets
+            .iter()
+            .map(|ev| {
+                let mut c = vec![0.0; n];
+                for &e in ev {
+                    c[e] += 1.0;
+                }
+                spec(&c)
+            })
+            .collect();
+        let xs = spec(&x);
+        let beta = TAU * 9.3 / k as f64;
+        let zs: Vec<Complex64> = DECAY_PER_REV
+            .iter()
+            .map(|decay| Complex64::from_polar((decay.ln() / k as f64).exp(), beta))
+            .collect();
+        let kernels: Vec<_> = zs.iter().map(|&z| ring_kernel_spectra(n, z)).collect();
+        let fast = products(&counts, &xs, &lambda, &kernels);
+        for (g, (&z, &decay)) in zs.iter().zip(&DECAY_PER_REV).enumerate() {
+            for (c, (p, ev)) in fast.iter().zip(&sets).enumerate() {
+                let p = &p[g];
+                let a = p.projected_energy() / p.expected_noise_energy();
+                let b = time_domain_score(ev, &x, &lambda, z);
+                assert!(
+                    (a - b).abs() <= 1e-7 * b.abs().max(1.0),
+                    "decay {decay}, lobe {}: {a} from spectra, {b} by definition",
+                    c + 1
+                );
+            }
+        }
+        // And the located lobe is the one the bursts were placed at.
+        let loc = locate(&d, FaultKind::DiscLobe, &x, &nz, 9.3, k, period, &s).unwrap();
+        assert_eq!(loc.index, 11);
     }
 
     #[test]

@@ -674,6 +674,11 @@ impl MachinePipeline {
             })
             .collect();
         let findings = diagnose_components(&self.settings.families, &readings);
+        // One test per block at most: every local family of the drive is tested at the
+        // first ask (the averages and the reference are shared), and the others' asks —
+        // rule 6's and a rising alarm's location — read its outcomes.
+        let locals = self.local_kinds();
+        let mut report: Option<Vec<(FaultKind, LocateOutcome)>> = None;
         let findings = match self.localiser.as_ref() {
             Some(localiser) => {
                 let previous = std::mem::take(&mut self.confirmed);
@@ -684,19 +689,7 @@ impl MachinePipeline {
                     &mut self.unlocated,
                 );
                 let block = self.blocks;
-                // One test per block at most: every local family of the drive is tested
-                // at the first ask (the averages and the reference are shared), and the
-                // others' asks read its outcomes.
-                let mut report: Option<Vec<(FaultKind, LocateOutcome)>> = None;
-                let locals: Vec<FaultKind> = FaultKind::ALL
-                    .into_iter()
-                    .filter(|k| {
-                        self.settings
-                            .families
-                            .family(k.as_str())
-                            .is_some_and(|f| f.local)
-                    })
-                    .collect();
+                let report = &mut report;
                 confirm_by_synchronous_average(&self.settings.families, findings, &mut |c| {
                     if let Some((_, why)) = previous.iter().find(|(f, _)| *f == c) {
                         confirmed.push((c, why.clone()));
@@ -769,7 +762,7 @@ impl MachinePipeline {
             let locations = match finding {
                 Some(f) if level.is_raised() && level > previous => {
                     let names: Vec<&'static str> = f.suspects.iter().map(|s| s.component).collect();
-                    self.locate(&names, st.speed_hz)
+                    self.locate(&names, &locals, st.speed_hz, &mut report)
                 }
                 _ => Vec::new(),
             };
@@ -797,11 +790,32 @@ impl MachinePipeline {
         self.findings = findings;
     }
 
+    /// The drive's local families (pins, lobes, rollers), the ones the synchronous average
+    /// can locate.
+    fn local_kinds(&self) -> Vec<FaultKind> {
+        FaultKind::ALL
+            .into_iter()
+            .filter(|k| {
+                self.settings
+                    .families
+                    .family(k.as_str())
+                    .is_some_and(|f| f.local)
+            })
+            .collect()
+    }
+
     /// Locates the parts of a rising alarm's suspects that are pins, lobes or rollers,
     /// on the machine's synchronous averages: the significant ones, in the suspects'
-    /// order. Every outcome, located or not and why, is kept for the status
-    /// ([`Self::locations`]).
-    fn locate(&mut self, suspects: &[&'static str], speed_hz: f64) -> Vec<LocationRecord> {
+    /// order. The block's test (`tested`) is made here if rule 6 did not make it
+    /// already, for every local family at once. Every outcome, located or not and why,
+    /// is kept for the status ([`Self::locations`]).
+    fn locate(
+        &mut self,
+        suspects: &[&'static str],
+        locals: &[FaultKind],
+        speed_hz: f64,
+        tested: &mut Option<Vec<(FaultKind, LocateOutcome)>>,
+    ) -> Vec<LocationRecord> {
         let kinds: Vec<FaultKind> = suspects
             .iter()
             .filter_map(|c| FaultKind::ALL.into_iter().find(|k| k.as_str() == *c))
@@ -812,8 +826,17 @@ impl MachinePipeline {
         if kinds.is_empty() {
             return Vec::new();
         }
+        let outcomes = tested.get_or_insert_with(|| localiser.locate(locals, speed_hz));
         let mut located = Vec::new();
-        for (kind, outcome) in localiser.locate(&kinds, speed_hz) {
+        for kind in kinds {
+            let outcome = match outcomes.iter().find(|(k, _)| *k == kind) {
+                Some((_, o)) => o.clone(),
+                // Not a local family of this drive: the localiser says why.
+                None => localiser.locate(&[kind], speed_hz).pop().map_or_else(
+                    || LocateOutcome::NotTested(format!("{kind}: not tested")),
+                    |(_, o)| o,
+                ),
+            };
             if let LocateOutcome::Located(l) = &outcome {
                 located.push(l.clone());
             }
