@@ -29,6 +29,27 @@
 //!   loop; the angle continues across the seam (each pass adds the buffer's angle span),
 //!   so the daemon sees one continuous run. Every channel of a machine carries the same
 //!   samples. The first `--faulty` machines replay the faulty buffer, so alarms happen.
+//! * **The replay is a continuous run.** Each class speed is moved to the nearest speed
+//!   with a whole number of samples per revolution (S = fs/speed, [`samples_per_rev`]),
+//!   and each buffer holds a whole number of revolutions (about `--sim-seconds`): the
+//!   next pass starts at the same shaft angle with the same events on the same samples and
+//!   the same state of the structure, and the buffers are of a drive that has been running
+//!   ([`Simulator::new_running`]), not one started at rest. Before, a 12 s buffer at
+//!   8.8 Hz (105.6 revolutions) jumped the angle-synchronous signal by 0.6 revolution at
+//!   every pass and rang the resonance anew after a start at rest: the spectra leaked the
+//!   rotation lines into the lobe and roller orders beside them (`disc_lobe` /
+//!   `output_roller` 2–10 dB over their alert at most speeds) and every healthy machine
+//!   at 8.8 Hz raised a `disc_lobe` alarm from `env_disc_lobe`. A real drive's vibration
+//!   does not jump against its own shaft angle (an encoder slipping on its shaft would
+//!   make it do so). Whole samples per revolution, because the simulator puts each
+//!   event on the first sample at or after its instant: with a fractional S that
+//!   quantisation jitters from revolution to revolution in a pattern of 1/frac(S)
+//!   revolutions, which adds lines at k ± frac(S) orders that a real drive does not
+//!   have — in the envelope at the lobe and roller orders (at 7.4286 Hz, S = 3446.15,
+//!   `env_disc_lobe` of a healthy continuous stream read 3 dB over its alert: the model,
+//!   run at the speed rounded to 1 mHz, has those lines elsewhere), and as sidebands of a
+//!   faulty pin's lines on the lobe comb (`comb_disc_lobe` 3.5 dB over its alert beside
+//!   the pin alarm at 7.2 Hz, S = 3555.6).
 //! * Machines run at `--speeds` distinct speeds within ±10 % of `--speed-hz` (machine m at
 //!   class m mod N), as a plant's drives do; otherwise every machine would finish its
 //!   block in the same 0.1 s round and all blocks would be computed at once
@@ -77,7 +98,8 @@ cargo bench --bench daemon -- [options]
   --faulty N          machines with a housing-pin fault (default M/4, at least 1)
   --severity X        fault severity (default 40)
   --snr-db D          accelerometer SNR (default 20)
-  --sim-seconds S     length of the simulated buffers replayed in a loop (default 12)
+  --sim-seconds S     length of the simulated buffers replayed in a loop (default 12;
+                      each holds the nearest whole number of revolutions)
   --search N,N,...    capacity search: run one shape per total channel count N (machines =
                       N / C of --shape's C channels each), each for --seconds, and print a
                       table: drops, alarm p99, CPU, memory, whether the goal is met
@@ -176,6 +198,14 @@ fn parse_args() -> Result<Args, String> {
     let severity_ok = a.severity.is_finite() && a.severity >= 0.0;
     if !severity_ok || !a.snr_db.is_finite() {
         return Err("--severity ≥ 0 and a finite --snr-db are needed".into());
+    }
+    let s: Vec<u64> = (0..a.speeds).map(|k| samples_per_rev(&a, k)).collect();
+    if s.windows(2).any(|w| w[1] >= w[0]) {
+        return Err(format!(
+            "--speeds {}: two speeds within ±10 % of {} Hz have the same whole number of \
+             samples per revolution; give fewer --speeds",
+            a.speeds, a.speed_hz
+        ));
     }
     Ok(a)
 }
@@ -425,6 +455,20 @@ fn metric_sum(text: &str, name: &str, want: &[(&str, &str)]) -> f64 {
     sum
 }
 
+/// The machines whose `cyclomon_machine_state` is `state`.
+fn machines_in_state(text: &str, state: &str) -> Vec<String> {
+    let want = format!("state=\"{state}\"");
+    text.lines()
+        .filter_map(|l| l.strip_prefix("cyclomon_machine_state{"))
+        .filter_map(|r| r.split_once("} "))
+        .filter(|(labels, v)| labels.contains(&want) && v.trim() == "1")
+        .filter_map(|(labels, _)| {
+            let rest = labels.split("machine=\"").nth(1)?;
+            Some(rest.split('"').next()?.to_string())
+        })
+        .collect()
+}
+
 /// Values of a gauge per machine.
 fn metric_values(text: &str, name: &str) -> Vec<f64> {
     text.lines()
@@ -493,19 +537,35 @@ fn free_port() -> Result<u16, String> {
     Ok(l.local_addr().map_err(|e| e.to_string())?.port())
 }
 
-/// Speed of speed class `k` [Hz].
-fn class_speed(a: &Args, k: usize) -> f64 {
-    if a.speeds <= 1 {
+/// Whole samples per revolution of speed class `k`: the nearest to fs over its speed
+/// spread within ±10 % of `--speed-hz`.
+fn samples_per_rev(a: &Args, k: usize) -> u64 {
+    let v = if a.speeds <= 1 {
         a.speed_hz
     } else {
         a.speed_hz * (0.9 + 0.2 * k as f64 / (a.speeds - 1) as f64)
-    }
+    };
+    (FS / v).round() as u64
 }
 
-/// Simulates the healthy and the faulty buffer (accel, angle) at `speed_hz`.
-fn simulate(a: &Args, speed_hz: f64) -> Result<[Buffer; 2], String> {
+/// Speed of speed class `k` [Hz]: a whole number of samples per revolution.
+fn class_speed(a: &Args, k: usize) -> f64 {
+    FS / samples_per_rev(a, k) as f64
+}
+
+/// Samples of the buffers of class `k`: the whole number of revolutions nearest to
+/// `--sim-seconds` (at least one).
+fn buffer_samples(a: &Args, k: usize) -> usize {
+    let s = samples_per_rev(a, k);
+    let revs = ((a.sim_seconds * FS / s as f64).round() as u64).max(1);
+    (revs * s) as usize
+}
+
+/// Simulates the healthy and the faulty buffer (accel, angle) of speed class `k`.
+fn simulate(a: &Args, k: usize) -> Result<[Buffer; 2], String> {
     let drive = DriveGeometry::fca25g29();
-    let n = (a.sim_seconds * FS).round() as usize;
+    let speed_hz = class_speed(a, k);
+    let n = buffer_samples(a, k);
     let base = SimConfig {
         fs_hz: FS,
         samples: n as u64,
@@ -515,7 +575,7 @@ fn simulate(a: &Args, speed_hz: f64) -> Result<[Buffer; 2], String> {
         seed: 7,
         ..SimConfig::table2()
     };
-    let healthy = Simulator::new(&drive, &base).map_err(|e| format!("simulator: {e:?}"))?;
+    let healthy = Simulator::new_running(&drive, &base).map_err(|e| format!("simulator: {e:?}"))?;
     let sigma = healthy.noise_sigma();
     let faulty_cfg = SimConfig {
         faults: vec![FaultSpec {
@@ -529,7 +589,7 @@ fn simulate(a: &Args, speed_hz: f64) -> Result<[Buffer; 2], String> {
         ..base
     };
     let mut faulty =
-        Simulator::new(&drive, &faulty_cfg).map_err(|e| format!("simulator: {e:?}"))?;
+        Simulator::new_running(&drive, &faulty_cfg).map_err(|e| format!("simulator: {e:?}"))?;
     faulty.set_noise_sigma(sigma);
     let mut out = Vec::new();
     for mut sim in [healthy, faulty] {
@@ -809,13 +869,17 @@ fn run(a: &Args) -> Result<RunSummary, String> {
     let t = Instant::now();
     let classes = a.speeds.min(a.machines);
     let buffers = (0..classes)
-        .map(|k| simulate(a, class_speed(a, k)))
+        .map(|k| simulate(a, k))
         .collect::<Result<Vec<_>, _>>()?;
+    let speeds: Vec<String> = (0..classes)
+        .map(|k| format!("{:.4}", class_speed(a, k)))
+        .collect();
     println!(
-        "simulated {} buffers of {} s at {FS} Hz in {:.1} s",
+        "simulated {} buffers of about {} s (whole revolutions) at {FS} Hz in {:.1} s; speeds {} Hz",
         2 * classes,
         a.sim_seconds,
-        t.elapsed().as_secs_f64()
+        t.elapsed().as_secs_f64(),
+        speeds.join(", ")
     );
 
     let port = free_port()?;
@@ -1010,6 +1074,25 @@ fn run(a: &Args) -> Result<RunSummary, String> {
             "blocks processed {blocks}, calibrations {calibrations}, alarms published {alarms_published} \
              (received {})",
             alarm_levels.load(Ordering::Relaxed)
+        );
+        // The machine state at the end: a healthy machine (index ≥ `faulty`) at alert or
+        // danger has wrong healthy statistics even when no component alarm was published.
+        let raised: Vec<String> = ["alert", "danger"]
+            .iter()
+            .flat_map(|state| machines_in_state(&text, state))
+            .collect();
+        let healthy_raised: Vec<&String> = raised
+            .iter()
+            .filter(|id| {
+                id.strip_prefix('m')
+                    .and_then(|n| n.parse::<usize>().ok())
+                    .is_some_and(|m| m >= faulty)
+            })
+            .collect();
+        println!(
+            "machines at alert or danger at the end: {} of {faulty} faulty, healthy ones {:?}",
+            raised.len() - healthy_raised.len(),
+            healthy_raised
         );
         if !loads.is_empty() {
             println!(
