@@ -223,6 +223,19 @@ pub fn localise_record(
     s: &LocalisationSettings,
     mean_speed_hz: f64,
 ) -> LocalisationReport {
+    localise_families(drive, record, reference, s, mean_speed_hz, &FaultKind::ALL)
+}
+
+/// [`localise_record`] for the families of `kinds` only (each family's fit is its own
+/// cost: a pin's over K samples, a lobe's or a roller's over its period of P·K).
+pub fn localise_families(
+    drive: &DriveGeometry,
+    record: &RecordAverages,
+    reference: Option<&RecordAverages>,
+    s: &LocalisationSettings,
+    mean_speed_hz: f64,
+    kinds: &[FaultKind],
+) -> LocalisationReport {
     let mut report = LocalisationReport {
         revolutions: record.revolutions,
         backward_revolutions: record.backward_revolutions,
@@ -236,6 +249,9 @@ pub fn localise_record(
         )
     };
     for (kind, discs) in families(s) {
+        if !kinds.contains(&kind) {
+            continue;
+        }
         let Some(p) = drive.fault_period_revs(kind, s.kinematics, s.roller_defect) else {
             report.skipped.push((
                 kind,
@@ -610,7 +626,8 @@ impl StreamLocaliser {
     }
 
     /// Locates a part of each of `kinds` on the recent window against the current bin's
-    /// reference (`speed_hz` only words the lengths in a message), one outcome per kind.
+    /// reference (`speed_hz` only words the lengths in a message), one outcome per kind;
+    /// only those families are fitted.
     pub fn locate(&self, kinds: &[FaultKind], speed_hz: f64) -> Vec<(FaultKind, LocateOutcome)> {
         let mut recent = self.current.clone();
         if let Some(p) = &self.previous {
@@ -627,12 +644,13 @@ impl StreamLocaliser {
             .iter()
             .find(|(b, a)| *b == self.bin && a.revs >= self.reference_revs)
             .map(|(_, a)| a.finish(0));
-        let report = localise_record(
+        let report = localise_families(
             &self.drive,
             &record,
             reference.as_ref(),
             &self.settings,
             speed_hz.abs(),
+            kinds,
         );
         kinds
             .iter()

@@ -674,11 +674,12 @@ impl MachinePipeline {
             })
             .collect();
         let findings = diagnose_components(&self.settings.families, &readings);
-        // One test per block at most: every local family of the drive is tested at the
-        // first ask (the averages and the reference are shared), and the others' asks —
-        // rule 6's and a rising alarm's location — read its outcomes.
+        // Each family tested once per block at most, and only when asked (rule 6 or a
+        // rising alarm's location): its fit is its own cost (a pin's over K samples, a
+        // lobe's or a roller's over 29·K on the FCA 25), and a later ask in the block
+        // reads its outcome.
         let locals = self.local_kinds();
-        let mut report: Option<Vec<(FaultKind, LocateOutcome)>> = None;
+        let mut tested: Vec<(FaultKind, LocateOutcome)> = Vec::new();
         let findings = match self.localiser.as_ref() {
             Some(localiser) => {
                 let previous = std::mem::take(&mut self.confirmed);
@@ -689,7 +690,7 @@ impl MachinePipeline {
                     &mut self.unlocated,
                 );
                 let block = self.blocks;
-                let report = &mut report;
+                let tested = &mut tested;
                 confirm_by_synchronous_average(&self.settings.families, findings, &mut |c| {
                     if let Some((_, why)) = previous.iter().find(|(f, _)| *f == c) {
                         confirmed.push((c, why.clone()));
@@ -707,9 +708,10 @@ impl MachinePipeline {
                     let Some(kind) = locals.iter().copied().find(|k| k.as_str() == c) else {
                         return Synchronous::Untested;
                     };
-                    let outcomes =
-                        report.get_or_insert_with(|| localiser.locate(&locals, st.speed_hz));
-                    let Some((_, outcome)) = outcomes.iter().find(|(k, _)| *k == kind) else {
+                    if !tested.iter().any(|(k, _)| *k == kind) {
+                        tested.extend(localiser.locate(&[kind], st.speed_hz));
+                    }
+                    let Some((_, outcome)) = tested.iter().find(|(k, _)| *k == kind) else {
                         return Synchronous::Untested;
                     };
                     let answer = match outcome {
@@ -762,7 +764,7 @@ impl MachinePipeline {
             let locations = match finding {
                 Some(f) if level.is_raised() && level > previous => {
                     let names: Vec<&'static str> = f.suspects.iter().map(|s| s.component).collect();
-                    self.locate(&names, &locals, st.speed_hz, &mut report)
+                    self.locate(&names, st.speed_hz, &mut tested)
                 }
                 _ => Vec::new(),
             };
@@ -806,15 +808,14 @@ impl MachinePipeline {
 
     /// Locates the parts of a rising alarm's suspects that are pins, lobes or rollers,
     /// on the machine's synchronous averages: the significant ones, in the suspects'
-    /// order. The block's test (`tested`) is made here if rule 6 did not make it
-    /// already, for every local family at once. Every outcome, located or not and why,
-    /// is kept for the status ([`Self::locations`]).
+    /// order. The families the block has not tested yet (`tested`, rule 6's) are tested
+    /// here. Every outcome, located or not and why, is kept for the status
+    /// ([`Self::locations`]).
     fn locate(
         &mut self,
         suspects: &[&'static str],
-        locals: &[FaultKind],
         speed_hz: f64,
-        tested: &mut Option<Vec<(FaultKind, LocateOutcome)>>,
+        tested: &mut Vec<(FaultKind, LocateOutcome)>,
     ) -> Vec<LocationRecord> {
         let kinds: Vec<FaultKind> = suspects
             .iter()
@@ -823,25 +824,24 @@ impl MachinePipeline {
         let Some(localiser) = self.localiser.as_ref() else {
             return Vec::new();
         };
-        if kinds.is_empty() {
-            return Vec::new();
+        let missing: Vec<FaultKind> = kinds
+            .iter()
+            .copied()
+            .filter(|k| !tested.iter().any(|(t, _)| t == k))
+            .collect();
+        if !missing.is_empty() {
+            tested.extend(localiser.locate(&missing, speed_hz));
         }
-        let outcomes = tested.get_or_insert_with(|| localiser.locate(locals, speed_hz));
         let mut located = Vec::new();
         for kind in kinds {
-            let outcome = match outcomes.iter().find(|(k, _)| *k == kind) {
-                Some((_, o)) => o.clone(),
-                // Not a local family of this drive: the localiser says why.
-                None => localiser.locate(&[kind], speed_hz).pop().map_or_else(
-                    || LocateOutcome::NotTested(format!("{kind}: not tested")),
-                    |(_, o)| o,
-                ),
+            let Some((_, outcome)) = tested.iter().find(|(k, _)| *k == kind) else {
+                continue;
             };
-            if let LocateOutcome::Located(l) = &outcome {
+            if let LocateOutcome::Located(l) = outcome {
                 located.push(l.clone());
             }
             self.locations.retain(|(c, _)| *c != kind.as_str());
-            self.locations.push((kind.as_str(), outcome));
+            self.locations.push((kind.as_str(), outcome.clone()));
         }
         located
     }
