@@ -181,20 +181,22 @@ pub fn ring_order(average: &[f64], period_revs: usize) -> f64 {
 /// speed for a one-mode structure) is its event count circularly convolved with h, so its
 /// spectrum is the count's spectrum times these. In closed form, with w = e^{−i2πf/n}:
 /// H_f = (1 − zⁿ)/(1 − z·w) (|z| < 1, so never singular), and the spectra of Re h and
-/// Im h are (H_f + conj H_{−f})/2 and (H_f − conj H_{−f})/2i.
+/// Im h are (H_f + conj H_{−f})/2 and (H_f − conj H_{−f})/2i; the first n/2 + 1 bins (the
+/// rest are their conjugates).
 fn ring_kernel_spectra(n: usize, z: Complex64) -> (Vec<Complex64>, Vec<Complex64>) {
     let one = Complex64::new(1.0, 0.0);
     let zn = z.powu(n as u32);
-    let h: Vec<Complex64> = (0..n)
-        .map(|f| (one - zn) / (one - z * Complex64::from_polar(1.0, -TAU * f as f64 / n as f64)))
-        .collect();
     let two_i = Complex64::new(0.0, 2.0);
-    let mut re = Vec::with_capacity(n);
-    let mut im = Vec::with_capacity(n);
-    for f in 0..n {
-        let m = h[(n - f) % n].conj();
-        re.push((h[f] + m) * 0.5);
-        im.push((h[f] - m) / two_i);
+    let half = n / 2 + 1;
+    let mut re = Vec::with_capacity(half);
+    let mut im = Vec::with_capacity(half);
+    for f in 0..half {
+        let w = Complex64::from_polar(1.0, -TAU * f as f64 / n as f64);
+        let h = (one - zn) / (one - z * w);
+        // H_{−f}: w's conjugate.
+        let m = ((one - zn) / (one - z * w.conj())).conj();
+        re.push((h + m) * 0.5);
+        im.push((h - m) / two_i);
     }
     (re, im)
 }
@@ -290,7 +292,8 @@ fn products(
     lambda: &[f64],
     kernels: &[(Vec<Complex64>, Vec<Complex64>)],
 ) -> Vec<Vec<Products>> {
-    let n = x.len();
+    // Spectra may be given whole or as their first n/2 + 1 bins; λ whole.
+    let n = lambda.len();
     let half = n / 2 + 1;
     let weight = |f: usize| if f == 0 || 2 * f == n { 1.0 } else { 2.0 };
     // The candidate-independent part of each bin, once per kernel: |Hu|², |Hv|²,
@@ -398,22 +401,33 @@ pub fn locate(
     let at = |x: f64| ((x * per_rad).round() as i64).rem_euclid(n as i64) as usize;
     let beta = TAU * ring_order.max(0.0) / samples_per_rev as f64;
     let lambda = noise_spectrum(noise);
+    // Half spectra (the signals are real: f = 0…n/2 is all [`products`] reads), through
+    // one transform buffer and its scratch, reused (a fresh buffer of K·P samples per
+    // candidate cost more in page faults than its transform).
     let fft = FftPlanner::new().plan_fft_forward(n);
-    let spectrum = |x: &mut dyn Iterator<Item = f64>| -> Vec<Complex64> {
-        let mut z: Vec<Complex64> = x.map(|v| Complex64::new(v, 0.0)).collect();
-        fft.process(&mut z);
-        z
+    let half = n / 2 + 1;
+    let mut buf = vec![Complex64::new(0.0, 0.0); n];
+    let mut scratch = vec![Complex64::new(0.0, 0.0); fft.get_inplace_scratch_len()];
+    let mut half_spectrum = |fill: &mut dyn FnMut(&mut [Complex64])| -> Vec<Complex64> {
+        buf.fill(Complex64::new(0.0, 0.0));
+        fill(&mut buf);
+        fft.process_with_scratch(&mut buf, &mut scratch);
+        buf[..half].to_vec()
     };
-    let x = spectrum(&mut residual.iter().copied());
+    let x = half_spectrum(&mut |b| {
+        for (z, &v) in b.iter_mut().zip(residual) {
+            z.re = v;
+        }
+    });
     // Each candidate's event count and its spectrum, once for every decay.
     let counts: Vec<Vec<Complex64>> = sets
         .iter()
         .map(|set| {
-            let mut count = vec![0.0; n];
-            for &a in set {
-                count[at(a)] += 1.0;
-            }
-            spectrum(&mut count.into_iter())
+            half_spectrum(&mut |b| {
+                for &a in set {
+                    b[at(a)].re += 1.0;
+                }
+            })
         })
         .collect();
     // An unknown amplitude and phase: the resampler's filters and the averaging at a
