@@ -56,6 +56,13 @@ struct Run {
     blocks: Vec<(f64, Vec<cyclomon::pipeline::AlarmRecord>)>,
 }
 
+impl Run {
+    /// Steps that completed a block (or published an alarm) at or after `t_s` of stream time.
+    fn blocks_after(&self, t_s: f64) -> u64 {
+        self.blocks.iter().filter(|(t, _)| *t >= t_s).count() as u64
+    }
+}
+
 /// Streams `seconds` of the simulator into a pipeline, running calibration jobs inline.
 /// `encoder(t, angle)` may alter the encoder angle (a stalled encoder).
 fn run(
@@ -146,6 +153,12 @@ fn a_healthy_drive_calibrates_and_stays_quiet() {
     let r = run(&mut p, &mut sim, 1800.0, 0, |_, a| a);
     let blocks = &r.out.blocks;
     assert!(blocks.len() >= 160, "blocks: {}", blocks.len());
+    // No finding, so no synchronous-average test was asked for.
+    assert!(
+        p.localisation_tests().iter().all(|(_, n)| *n == 0),
+        "{:?}",
+        p.localisation_tests()
+    );
     // Every indicator judged, well under its alert limit on average.
     let last = blocks.last().expect("a block");
     for i in &last.indicators {
@@ -738,5 +751,23 @@ fn a_pin_fault_is_named_the_pin_wherever_it_sits() {
             loc.candidates.contains(&position) && loc.statistic > loc.limit,
             "pin {position}: located {loc:?}"
         );
+        // The tests behind it: the pin's at least once, and no family more than once per
+        // block, nor on any block before the fault (a healthy machine asks nothing).
+        let tests = p.localisation_tests();
+        eprintln!("pin {position}: tests {tests:?} over {} blocks", p.blocks());
+        let after_onset = r.blocks_after(onset);
+        for (family, n) in tests {
+            assert!(
+                n <= after_onset,
+                "pin {position}: {family} tested {n} times in {after_onset} blocks after the onset"
+            );
+        }
+        assert!(tests[0].1 >= 1, "pin {position}: {tests:?}");
+        // Pins 2 and 60 rise as `eccentric` findings, which ask the pin's test alone: the
+        // lobe's and roller's fits (29 times the pin's cost) are not paid. Pin 7's envelope
+        // finding at the lobe's orders asks them too.
+        if position != 7 {
+            assert_eq!((tests[1].1, tests[2].1), (0, 0), "pin {position}: {tests:?}");
+        }
     }
 }

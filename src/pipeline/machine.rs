@@ -288,6 +288,8 @@ pub struct MachinePipeline {
     /// The local families the synchronous average did not locate for a finding, and the
     /// block ([`Self::blocks`]) of that test: not tested again for [`RETEST_BLOCKS`].
     unlocated: Vec<(&'static str, u64)>,
+    /// Synchronous-average tests run since start, per family of [`FaultKind::ALL`].
+    localisation_tests: [u64; 3],
     /// What this configuration cannot judge ([`PipelineSettings::unresolved`]).
     warnings: Vec<String>,
     /// `angle_source = "tacholess"`: the estimator, made at the first batch of its channel
@@ -376,6 +378,7 @@ impl MachinePipeline {
             locations: Vec::new(),
             confirmed: Vec::new(),
             unlocated: Vec::new(),
+            localisation_tests: [0; 3],
             components,
             findings: Vec::new(),
             pending_findings: VecDeque::new(),
@@ -684,10 +687,11 @@ impl MachinePipeline {
             Some(localiser) => {
                 let previous = std::mem::take(&mut self.confirmed);
                 let unlocated = std::mem::take(&mut self.unlocated);
-                let (confirmed, locations, still) = (
+                let (confirmed, locations, still, counts) = (
                     &mut self.confirmed,
                     &mut self.locations,
                     &mut self.unlocated,
+                    &mut self.localisation_tests,
                 );
                 let block = self.blocks;
                 let tested = &mut tested;
@@ -710,6 +714,7 @@ impl MachinePipeline {
                     };
                     if !tested.iter().any(|(k, _)| *k == kind) {
                         tested.extend(localiser.locate(&[kind], st.speed_hz));
+                        count_tests(counts, &[kind]);
                     }
                     let Some((_, outcome)) = tested.iter().find(|(k, _)| *k == kind) else {
                         return Synchronous::Untested;
@@ -831,6 +836,7 @@ impl MachinePipeline {
             .collect();
         if !missing.is_empty() {
             tested.extend(localiser.locate(&missing, speed_hz));
+            count_tests(&mut self.localisation_tests, &missing);
         }
         let mut located = Vec::new();
         for kind in kinds {
@@ -844,6 +850,17 @@ impl MachinePipeline {
             self.locations.push((kind.as_str(), outcome.clone()));
         }
         located
+    }
+
+    /// Synchronous-average tests run since start, per local family (pin, lobe, roller):
+    /// each family at most once per block, only when rule 6 or a rising alarm asks.
+    pub fn localisation_tests(&self) -> [(FaultKind, u64); 3] {
+        let t = self.localisation_tests;
+        [
+            (FaultKind::ALL[0], t[0]),
+            (FaultKind::ALL[1], t[1]),
+            (FaultKind::ALL[2], t[2]),
+        ]
     }
 
     /// What the last rise of each pin, lobe or roller alarm located (or why not).
@@ -1720,6 +1737,15 @@ impl MachinePipeline {
             duration_s: r.end_time_s - r.start_time_s,
             efficiency: eff.map(|(e, _)| e),
         });
+    }
+}
+
+/// Counts a test of each of `kinds` (indexed as [`FaultKind::ALL`]).
+fn count_tests(counts: &mut [u64; 3], kinds: &[FaultKind]) {
+    for k in kinds {
+        if let Some(i) = FaultKind::ALL.iter().position(|a| a == k) {
+            counts[i] += 1;
+        }
     }
 }
 

@@ -61,6 +61,8 @@ pub struct Metrics {
     pub learning_completed: IntCounterVec,
     /// Accelerometer samples dropped while waiting for the angle.
     pub backlog_dropped: IntCounterVec,
+    /// Synchronous-average tests run per local family (docs/alarms.md, rule 6).
+    pub localisation_tests: IntCounterVec,
     /// Tacholess machines' estimators (`angle_source = "tacholess"`).
     pub tacholess_estimates: IntCounterVec,
     pub tacholess_failures: IntCounterVec,
@@ -306,6 +308,12 @@ impl Metrics {
                 "Accelerometer samples dropped because the angle (encoder, tacho or tacholess estimate) did not cover them within the longest wait.",
                 &["machine"],
             )?,
+            localisation_tests: counter(
+                r,
+                "cyclomon_localisation_tests_total",
+                "Synchronous-average tests that locate a part, per local family: run when rule 6 or a rising alarm asks, each family at most once per block.",
+                &["machine", "family"],
+            )?,
             tacholess_estimates: counter(
                 r,
                 "cyclomon_tacholess_estimates_total",
@@ -381,6 +389,10 @@ impl Metrics {
             self.state_writes.with_label_values(&[machine, outcome]);
         }
         self.backlog_dropped.with_label_values(&[machine]);
+        for family in crate::drive::FaultKind::ALL {
+            self.localisation_tests
+                .with_label_values(&[machine, family.as_str()]);
+        }
         self.set_machine_state(machine, "starting");
     }
 
@@ -430,6 +442,17 @@ impl Metrics {
     /// Raises `cyclomon_backlog_dropped_samples_total{machine}` to `total`.
     pub fn set_backlog_dropped(&self, machine: &str, total: u64) {
         let c = self.backlog_dropped.with_label_values(&[machine]);
+        let now = c.get();
+        if total > now {
+            c.inc_by(total - now);
+        }
+    }
+
+    /// Raises `cyclomon_localisation_tests_total{machine, family}` to `total`.
+    pub fn set_localisation_tests(&self, machine: &str, family: &str, total: u64) {
+        let c = self
+            .localisation_tests
+            .with_label_values(&[machine, family]);
         let now = c.get();
         if total > now {
             c.inc_by(total - now);
@@ -566,7 +589,15 @@ mod tests {
         m.learning_completed.with_label_values(&["drive1"]);
         m.register_tacholess("drive1");
         m.set_backlog_dropped("drive1", 7);
+        m.set_localisation_tests("drive1", "housing_pin", 3);
+        m.set_localisation_tests("drive1", "housing_pin", 2);
         let text = m.render();
+        assert!(text.contains(
+            "cyclomon_localisation_tests_total{family=\"housing_pin\",machine=\"drive1\"} 3"
+        ));
+        assert!(text.contains(
+            "cyclomon_localisation_tests_total{family=\"disc_lobe\",machine=\"drive1\"} 0"
+        ));
         assert!(text.contains("cyclomon_tacholess_locked{machine=\"drive1\"} 0"));
         assert!(text.contains("cyclomon_tacholess_speed_hertz{machine=\"drive1\"} NaN"));
         m.set_tacholess(

@@ -246,17 +246,17 @@ impl MachineHandle {
 }
 
 /// A pipeline's running counts (estimator windows, failed ones, backlog samples
-/// dropped) as last seen, and their totals since start: a rebuilt pipeline counts from 0
+/// dropped, synchronous-average tests of the pin, lobe and roller families) as last seen, and their totals since start: a rebuilt pipeline counts from 0
 /// again, the metrics go on.
 #[derive(Debug, Default)]
 struct Seen {
-    last: [u64; 3],
-    total: [u64; 3],
+    last: [u64; 6],
+    total: [u64; 6],
 }
 
 impl Seen {
     /// Takes the pipeline's counts now; whether any changed.
-    fn update(&mut self, now: [u64; 3]) -> bool {
+    fn update(&mut self, now: [u64; 6]) -> bool {
         let mut changed = false;
         for ((n, last), total) in now.iter().zip(&mut self.last).zip(&mut self.total) {
             // Fewer than before: a rebuilt pipeline, counting from 0.
@@ -744,13 +744,18 @@ impl Worker {
     }
 
     /// A tacholess machine's estimator ran a window: its metrics, and the status (which
-    /// otherwise changes only with blocks and alarms). Also the backlog drop counter.
+    /// otherwise changes only with blocks and alarms). Also the backlog drop and the
+    /// localisation test counters.
     fn sync_estimator(&mut self) {
         let t = self.pipeline.tacholess_status();
+        let tests = self.pipeline.localisation_tests();
         let now = [
             t.map_or(0, |t| t.estimates),
             t.map_or(0, |t| t.failures),
             self.pipeline.backlog_dropped(),
+            tests[0].1,
+            tests[1].1,
+            tests[2].1,
         ];
         let estimated = now[0] != self.seen.last[0];
         if !self.seen.update(now) {
@@ -759,6 +764,9 @@ impl Worker {
         let id = self.pipeline.id().to_string();
         let m = &self.ctx.metrics;
         m.set_backlog_dropped(&id, self.seen.total[2]);
+        for (i, (family, _)) in tests.iter().enumerate() {
+            m.set_localisation_tests(&id, family.as_str(), self.seen.total[3 + i]);
+        }
         if let Some(t) = t.filter(|_| estimated) {
             let totals = crate::pipeline::tacholess::TacholessStatus {
                 estimates: self.seen.total[0],
