@@ -767,7 +767,11 @@ fn a_pin_fault_is_named_the_pin_wherever_it_sits() {
         // lobe's and roller's fits (29 times the pin's cost) are not paid. Pin 7's envelope
         // finding at the lobe's orders asks them too.
         if position != 7 {
-            assert_eq!((tests[1].1, tests[2].1), (0, 0), "pin {position}: {tests:?}");
+            assert_eq!(
+                (tests[1].1, tests[2].1),
+                (0, 0),
+                "pin {position}: {tests:?}"
+            );
         }
     }
 }
