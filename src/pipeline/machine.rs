@@ -168,10 +168,25 @@ impl AngleSeries {
 
     /// Drops values older than segment index `keep_from`.
     fn trim(&mut self, keep_from: u64) {
-        while self.first < keep_from && !self.values.is_empty() {
-            self.values.pop_front();
-            self.first += 1;
+        let n = keep_from
+            .saturating_sub(self.first)
+            .min(self.values.len() as u64);
+        self.values.drain(..n as usize);
+        self.first += n;
+    }
+
+    /// The shift from a channel's sample index to this series' segment index when the
+    /// channel samples on the same clock (same rate, segment starts a whole number of
+    /// samples apart: an encoder and an accelerometer on one acquisition): its sample
+    /// `idx` then lies exactly on the angle's sample `idx + shift`, which [`Self::at`]
+    /// would interpolate to within rounding. `None` for a channel on another clock.
+    fn same_clock(&self, start_ns: i64, rate: f64) -> Option<i64> {
+        if rate != self.rate || !rate.is_finite() {
+            return None;
         }
+        let d = (start_ns - self.start_ns) as f64 * rate * 1e-9;
+        let shift = d.round();
+        ((d - shift).abs() <= 1e-6 && shift.abs() < 1e15).then_some(shift as i64)
     }
 }
 
@@ -1326,9 +1341,9 @@ impl MachinePipeline {
             .get_or_insert_with(|| AngleSeries::new(b.header.first_sample_ns, rate));
         let first_value = a.values.back().copied();
         // Wrapped or continuous radians: the shaft turns less than half a turn per sample.
-        for &raw in &b.angle_rad {
-            a.values.push_back(a.unwrap.next(raw));
-        }
+        let unwrap = &mut a.unwrap;
+        a.values
+            .extend(b.angle_rad.iter().map(|&raw| unwrap.next(raw)));
         let advance = match (first_value, a.values.back()) {
             (Some(f), Some(&l)) => (l - f).abs(),
             (None, Some(&l)) => (l - a.values.front().copied().unwrap_or(l)).abs(),
@@ -1462,18 +1477,34 @@ impl MachinePipeline {
             ch.scratch_a.clear();
             let mut taken = 0usize;
             let mut first_idx = None;
-            for (j, &x) in ch.pending.iter().enumerate() {
-                let idx = ch.next + j as u64;
-                let t_rel = offset_ns + idx as f64 * step_ns;
-                match angle.at(t_rel) {
-                    Some(a) => {
-                        first_idx.get_or_insert(idx);
-                        ch.scratch_x.push(x);
-                        ch.scratch_a.push(a);
-                        taken = j + 1;
+            if let Some(shift) = angle.same_clock(ch.start_ns, ch.rate) {
+                // Sample j of the backlog is the angle's sample `at0 + j`: the samples
+                // before the series are dropped, those it covers copied in one go.
+                let at0 = ch.next as i64 + shift - angle.first as i64;
+                let len = ch.pending.len() as i64;
+                let skip = (-at0).clamp(0, len);
+                let end = (angle.values.len() as i64 - at0).clamp(skip, len);
+                if end > skip {
+                    first_idx = Some(ch.next + skip as u64);
+                    let (a0, a1) = ((at0 + skip) as usize, (at0 + end) as usize);
+                    extend_from_deque(&mut ch.scratch_x, &ch.pending, skip as usize, end as usize);
+                    extend_from_deque(&mut ch.scratch_a, &angle.values, a0, a1);
+                }
+                taken = end as usize;
+            } else {
+                for (j, &x) in ch.pending.iter().enumerate() {
+                    let idx = ch.next + j as u64;
+                    let t_rel = offset_ns + idx as f64 * step_ns;
+                    match angle.at(t_rel) {
+                        Some(a) => {
+                            first_idx.get_or_insert(idx);
+                            ch.scratch_x.push(x);
+                            ch.scratch_a.push(a);
+                            taken = j + 1;
+                        }
+                        None if angle.before(t_rel) => taken = j + 1,
+                        None => break,
                     }
-                    None if angle.before(t_rel) => taken = j + 1,
-                    None => break,
                 }
             }
             ch.pending.drain(..taken);
@@ -1740,6 +1771,18 @@ impl MachinePipeline {
     }
 }
 
+/// Appends `src[from..to]` to `dst` (the deque's one or two slices, copied whole).
+fn extend_from_deque(dst: &mut Vec<f64>, src: &VecDeque<f64>, from: usize, to: usize) {
+    let (a, b) = src.as_slices();
+    let split = a.len();
+    if from < split {
+        dst.extend_from_slice(&a[from..to.min(split)]);
+    }
+    if to > split {
+        dst.extend_from_slice(&b[from.max(split) - split..to - split]);
+    }
+}
+
 /// Counts a test of each of `kinds` (indexed as [`FaultKind::ALL`]).
 fn count_tests(counts: &mut [u64; 3], kinds: &[FaultKind]) {
     for k in kinds {
@@ -1768,6 +1811,48 @@ mod tests {
         assert_eq!(at(3.0), Some(0.30000000000000004));
         assert_eq!(at(3.5), None);
         assert_eq!(at(-1.0), None);
+    }
+
+    /// A channel on the angle's clock reads the angle's own samples: the index shift
+    /// agrees with the interpolation of `at` at every covered sample, wherever the
+    /// series starts, and a channel on another clock (rate, or a start between two
+    /// samples) is left to `at`.
+    #[test]
+    fn a_channel_on_the_angle_clock_reads_its_samples() {
+        let mut a = AngleSeries::new(1_000_000, 20_000.0);
+        a.values.extend((0..100).map(|k| 0.37 * k as f64));
+        a.trim(7);
+        assert_eq!((a.first, a.values.len()), (7, 93));
+        // The channel started 3 samples (150 µs) before the angle.
+        let shift = a.same_clock(850_000, 20_000.0).expect("one clock");
+        assert_eq!(shift, -3);
+        for idx in 10u64..103 {
+            let t_rel = (850_000 - 1_000_000) as f64 + idx as f64 * 50_000.0;
+            let seg = (idx as i64 + shift - a.first as i64) as usize;
+            let via_at = a.at(t_rel).expect("covered");
+            assert!((a.values[seg] - via_at).abs() < 1e-12, "{idx}");
+        }
+        assert_eq!(a.same_clock(850_000, 25_600.0), None);
+        assert_eq!(a.same_clock(875_000, 20_000.0), None);
+    }
+
+    #[test]
+    fn a_deque_range_is_copied_across_its_wrap() {
+        let mut d: VecDeque<f64> = VecDeque::with_capacity(8);
+        d.extend([0.0, 1.0, 2.0, 3.0, 4.0, 5.0]);
+        d.drain(..4);
+        d.extend([6.0, 7.0, 8.0, 9.0]);
+        assert!(!d.as_slices().1.is_empty(), "the deque wraps");
+        for from in 0..d.len() {
+            for to in from..=d.len() {
+                let mut v = vec![-1.0];
+                extend_from_deque(&mut v, &d, from, to);
+                let want: Vec<f64> = std::iter::once(-1.0)
+                    .chain(d.range(from..to).copied())
+                    .collect();
+                assert_eq!(v, want, "{from}..{to}");
+            }
+        }
     }
 
     /// A forged rate or time (1e-13 Hz against 25.6 kHz, or a time 2^63 ns away) puts the
