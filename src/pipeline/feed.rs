@@ -379,6 +379,23 @@ impl Batcher {
     /// The batches of round `sequence`, whose first sample has index `index`: one per
     /// accelerometer channel, then the encoder or the tacho, then the torque (if asked).
     pub fn batches(&self, sequence: u64, index: u64, block: &Block) -> Vec<SensorEvent> {
+        self.make_batches(sequence, index, block, block.angle_rad.clone())
+    }
+
+    /// [`Self::batches`] of a block given away: its angle column becomes the encoder's
+    /// batch as it is, uncopied (`cyclomon analyze`'s feed).
+    pub fn into_batches(&self, sequence: u64, index: u64, mut block: Block) -> Vec<SensorEvent> {
+        let angle = block.angle_rad.take();
+        self.make_batches(sequence, index, &block, angle)
+    }
+
+    fn make_batches(
+        &self,
+        sequence: u64,
+        index: u64,
+        block: &Block,
+        angle: Option<Vec<f64>>,
+    ) -> Vec<SensorEvent> {
         let header = |sensor_id: String| BatchHeader {
             sensor_id,
             sequence,
@@ -395,10 +412,10 @@ impl Batcher {
                 },
             });
         }
-        if let Some(angle) = &block.angle_rad {
+        if let Some(angle_rad) = angle {
             out.push(SensorEvent::Angle(AngleBatch {
                 header: header(format!("{}-encoder", self.sensor_prefix)),
-                angle_rad: angle.clone(),
+                angle_rad,
             }));
         }
         if let Some(p) = &block.pulses {

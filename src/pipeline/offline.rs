@@ -132,7 +132,7 @@ fn run<R: Borrow<Recording>>(
     while let Some(block) = source.read_block(n) {
         let end = index + block.len() as u64;
         let now = batcher.sample_ns(end);
-        for ev in batcher.batches(sequence, index, &block) {
+        for ev in batcher.into_batches(sequence, index, block) {
             pipeline.handle(ev, now, &mut out);
             for (job, src) in out.jobs.drain(..) {
                 if !run_jobs {

@@ -269,7 +269,7 @@ impl Stream {
         };
         let end = self.index + self.batch as u64;
         let now = self.batcher.sample_ns(end);
-        for ev in self.batcher.batches(self.sequence, self.index, &block) {
+        for ev in self.batcher.into_batches(self.sequence, self.index, block) {
             self.pipeline.handle(ev, now, out);
             for (job, src) in out.jobs.drain(..) {
                 let outcome = job.run(src.as_ref());
