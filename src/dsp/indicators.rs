@@ -200,8 +200,9 @@ impl IndicatorBank {
             let hi = (c + half_width_bins).min(spectrum.len() - 1);
             powers.clear();
             powers.extend(spectrum[lo..=hi.max(lo)].iter().map(|a| a * a));
-            powers.sort_by(f64::total_cmp);
-            let median = powers[powers.len() / 2];
+            // The element a sort would put in the middle, without sorting the rest.
+            let mid = powers.len() / 2;
+            let median = *powers.select_nth_unstable_by(mid, f64::total_cmp).1;
             let mean_power = median / std::f64::consts::LN_2;
             let band = (2 * self.band_bins + 1) as f64;
             (band * mean_power / self.enbw_bins).sqrt()
