@@ -163,7 +163,7 @@ impl EnvelopeAnalyzer {
             .process_with_scratch(&mut self.full, &mut self.inv_scratch);
         let mut mean = 0.0;
         for (e, z) in self.envelope.iter_mut().zip(&self.full) {
-            *e = z.norm();
+            *e = z.norm_sqr().sqrt(); // as the order spectrum's magnitudes
             mean += *e;
         }
         mean /= n as f64;

@@ -101,7 +101,9 @@ impl OrderSpectrumAnalyzer {
             return;
         }
         let g = std::f64::consts::SQRT_2 / self.window.sum;
-        out.extend(self.output[..bins].iter().map(|c| c.norm() * g));
+        // |X| as √(re² + im²): `norm`'s overflow-safe hypot costs several times more, and
+        // no block of f32 or file samples (±3.4e38, ±1e12) can overflow the square.
+        out.extend(self.output[..bins].iter().map(|c| c.norm_sqr().sqrt() * g));
         if let Some(dc) = out.first_mut() {
             *dc /= std::f64::consts::SQRT_2;
         }
