@@ -182,6 +182,30 @@ fn a_sweep_of_twenty_percent_reads_as_the_encoder_does() {
     assert!(std::fs::metadata(&png).unwrap().len() > 1000);
 }
 
+/// The sweep above over five seeds: the target of item 2 on every one of them. Not met:
+/// the FCA 25's mesh line fades by about 11 dB near 4.6 Hz in this sweep, and in one seed
+/// of five the ridge loses it there for 12 s (docs/order-analysis.md, *Tacholess*).
+#[test]
+#[ignore = "target not reached: seeds 4 and 6 read 0.76 and 7.5 dB off (seed 6 loses the reference line for 12 s); docs/order-analysis.md, Tacholess"]
+fn a_sweep_reads_as_the_encoder_does_over_seeds() {
+    let dir = tempfile::tempdir().unwrap();
+    let profile = dir.path().join("sweep.csv");
+    std::fs::write(&profile, "time_s,speed_hz\n0,3.3\n20,4.9\n40,3.3\n").unwrap();
+    let hint = ["--speed-hint", "4.1", "--speed-tolerance", "0.25"];
+    let mut worst_of = Vec::new();
+    for seed in ["2", "3", "4", "5", "6"] {
+        let name = format!("s{seed}.csv");
+        let motion = ["--profile", profile.to_str().unwrap()];
+        let csv = simulate(dir.path(), &name, &motion, seed);
+        let (_, worst) = compare_with_encoder(&csv, &hint, true);
+        eprintln!("seed {seed}: worst indicator off the reference order's harmonics {worst:.2} dB");
+        worst_of.push((seed, worst));
+    }
+    for (seed, worst) in worst_of {
+        assert!(worst < 0.5, "seed {seed}: worst indicator {worst:.2} dB");
+    }
+}
+
 #[test]
 fn bad_flags_and_records_are_named() {
     let dir = tempfile::tempdir().unwrap();
