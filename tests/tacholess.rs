@@ -183,10 +183,10 @@ fn a_sweep_of_twenty_percent_reads_as_the_encoder_does() {
 }
 
 /// The sweep above over five seeds: the target of item 2 on every one of them. Not met:
-/// the FCA 25's mesh line fades by about 11 dB near 4.6 Hz in this sweep, and in one seed
-/// of five the ridge loses it there for 12 s (docs/order-analysis.md, *Tacholess*).
+/// the FCA 25's mesh line fades by about 11 dB near 4.6 Hz in this sweep, and the ridge
+/// cuts the corner of the sweep's peak there (docs/order-analysis.md, *Tacholess*).
 #[test]
-#[ignore = "target not reached: seeds 4 and 6 read 0.76 and 7.5 dB off (seed 6 loses the reference line for 12 s); docs/order-analysis.md, Tacholess"]
+#[ignore = "target not reached: seeds 4 and 6 read 0.76 and 7.5 dB off (the ridge cuts the sweep's peak where the line fades); docs/order-analysis.md, Tacholess"]
 fn a_sweep_reads_as_the_encoder_does_over_seeds() {
     let dir = tempfile::tempdir().unwrap();
     let profile = dir.path().join("sweep.csv");
