@@ -156,7 +156,8 @@ async fn simulate_publish_as_a_process() {
     cfg.snr_db = Some(20.0);
     cfg.seed = 7;
     cfg.samples = 20_000;
-    let mut reference = Simulator::new(&DriveGeometry::fca25g29(), &cfg).expect("sim");
+    // A drive that has been running (the stream carries no start-up ringing).
+    let mut reference = Simulator::new_running(&DriveGeometry::fca25g29(), &cfg).expect("sim");
     let (mut ra, mut rth) = (vec![0.0; 20_000], vec![0.0; 20_000]);
     reference.next_batch(20_000, &mut ra, &mut rth);
     assert!(

@@ -514,8 +514,10 @@ pub fn run(args: Args) -> Result<(), CliError> {
     Ok(())
 }
 
-/// `--publish`: the streaming simulator (recursion, the same samples as the file mode's
-/// recursion engine) paced onto Zenoh.
+/// `--publish`: the streaming simulator paced onto Zenoh, of a drive that **has been
+/// running** ([`Simulator::new_running`], as `cyclomon demo`): a live stream is a machine
+/// already turning, so it carries no start-up ringing of the resonance, which the file
+/// mode keeps (its records start at rest, as the paper's do).
 fn run_publish(args: Args) -> Result<(), CliError> {
     let machine = args.publishing.checked_machine()?;
     args.publishing.checked_rate()?;
@@ -523,7 +525,7 @@ fn run_publish(args: Args) -> Result<(), CliError> {
     let torque = friction
         .map(|f| torque_model(&drive, &cfg, f))
         .transpose()?;
-    let sim = Simulator::new(&drive, &cfg)
+    let sim = Simulator::new_running(&drive, &cfg)
         .map_err(|e| CliError::usage(format!("{} = {}: {}", flag_of(e.key), e.value, e.allowed)))?;
     let limit = (args.seconds.is_some() || args.samples.is_some()).then_some(cfg.samples);
     let mut source = SimSource::new(sim, limit);
