@@ -111,6 +111,16 @@ fn tracks_of_a_back_and_forth_joint_match_constant_speed() {
     };
     let m = run(&moving);
     let s = run(&steady);
+    // The text summary says which blocks were judged in bins of their own.
+    let text = |f: &Path| {
+        let p = f.to_str().unwrap();
+        let (code, out, err) = cyclomon(&["analyze", "--input", p, "--revs-per-block", "6"]);
+        assert_eq!(code, 0, "{err}");
+        out
+    };
+    let (tm, ts) = (text(&moving), text(&steady));
+    assert!(tm.contains("blocks fall in other bins ("), "{tm}");
+    assert!(!ts.contains("fall in other bins"), "{ts}");
     let orders = m["tracks"]["orders"].as_array().unwrap();
     assert_eq!(orders.len(), 2);
     let at = |sign: f64| {

@@ -1595,10 +1595,23 @@ pub fn run(args: Args) -> Result<(), CliError> {
             "indicators of the averaged spectrum (band RMS, ±{} bins):",
             analysis.band_bins
         );
+        // Columns as wide as the longest name (`env_output_roller` is 17 characters).
+        let name_w = indicators
+            .iter()
+            .map(|i| i.name.len())
+            .max()
+            .unwrap_or(0)
+            .max(14);
+        let family_w = indicators
+            .iter()
+            .map(|i| i.family.len())
+            .max()
+            .unwrap_or(0)
+            .max(14);
         for (n, i) in indicators.iter().enumerate() {
             let _ = write!(
                 text,
-                "  {:<14} {:<14} order {:>9.4}  {:>12.5e} RMS",
+                "  {:<name_w$} {:<family_w$} order {:>9.4}  {:>12.5e} RMS",
                 i.name, i.family, i.order, i.amplitude_rms
             );
             if let Some((t, level)) = judged
@@ -1656,12 +1669,41 @@ pub fn run(args: Args) -> Result<(), CliError> {
                     None => {
                         let _ = writeln!(
                             text,
-                            "calibration {}: healthy model at {} Hz, {} N·m, amplitudes taken in model units",
+                            "calibration {}: healthy model at {} Hz, {} N·m{}, amplitudes taken in model units",
                             j.calibration.id,
                             j.calibration.centre.speed_hz,
-                            j.calibration.centre.torque_nm
+                            j.calibration.centre.torque_nm,
+                            match (j.calibration.bin.swing_percent, j.calibration.model_traced) {
+                                (0, _) => String::new(),
+                                (w, true) => format!(
+                                    ", swing class {w} %, the model along the speed trace of the block that opened the bin"
+                                ),
+                                (w, false) => format!(", swing class {w} %"),
+                            }
                         );
                     }
+                }
+                // The summary is judged in the record's mean operating point; blocks in
+                // other bins (another speed, torque or swing class) have their own.
+                let summary_bin = cal_file.as_ref().map_or_else(
+                    || ps.cache.bins.label(&j.calibration.bin),
+                    |(_, f)| f.label(&j.calibration.bin),
+                );
+                let mut elsewhere: Vec<&str> = blocks
+                    .iter()
+                    .map(|b| b.operating_point.as_str())
+                    .filter(|p| *p != summary_bin)
+                    .collect();
+                let moved = elsewhere.len();
+                elsewhere.sort_unstable();
+                elsewhere.dedup();
+                if moved > 0 {
+                    let _ = writeln!(
+                        text,
+                        "  the summary is judged in bin {summary_bin}; {moved} of {} blocks fall in other bins ({}) and are judged in their own",
+                        blocks.len(),
+                        elsewhere.join(", ")
+                    );
                 }
                 let worst = blocks
                     .iter()
