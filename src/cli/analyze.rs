@@ -1596,18 +1596,10 @@ pub fn run(args: Args) -> Result<(), CliError> {
             analysis.band_bins
         );
         // Columns as wide as the longest name (`env_output_roller` is 17 characters).
-        let name_w = indicators
-            .iter()
-            .map(|i| i.name.len())
-            .max()
-            .unwrap_or(0)
-            .max(14);
-        let family_w = indicators
-            .iter()
-            .map(|i| i.family.len())
-            .max()
-            .unwrap_or(0)
-            .max(14);
+        let widest = |len: fn(&IndicatorValue) -> usize| {
+            indicators.iter().map(len).max().unwrap_or(0).max(14)
+        };
+        let (name_w, family_w) = (widest(|i| i.name.len()), widest(|i| i.family.len()));
         for (n, i) in indicators.iter().enumerate() {
             let _ = write!(
                 text,
