@@ -727,10 +727,7 @@ impl MachinePipeline {
                     let Some(kind) = locals.iter().copied().find(|k| k.as_str() == c) else {
                         return Synchronous::Untested;
                     };
-                    if !tested.iter().any(|(k, _)| *k == kind) {
-                        tested.extend(localiser.locate(&[kind], st.speed_hz));
-                        count_tests(counts, &[kind]);
-                    }
+                    test_untested(localiser, &[kind], st.speed_hz, tested, counts);
                     let Some((_, outcome)) = tested.iter().find(|(k, _)| *k == kind) else {
                         return Synchronous::Untested;
                     };
@@ -844,15 +841,13 @@ impl MachinePipeline {
         let Some(localiser) = self.localiser.as_ref() else {
             return Vec::new();
         };
-        let missing: Vec<FaultKind> = kinds
-            .iter()
-            .copied()
-            .filter(|k| !tested.iter().any(|(t, _)| t == k))
-            .collect();
-        if !missing.is_empty() {
-            tested.extend(localiser.locate(&missing, speed_hz));
-            count_tests(&mut self.localisation_tests, &missing);
-        }
+        test_untested(
+            localiser,
+            &kinds,
+            speed_hz,
+            tested,
+            &mut self.localisation_tests,
+        );
         let mut located = Vec::new();
         for kind in kinds {
             let Some((_, outcome)) = tested.iter().find(|(k, _)| *k == kind) else {
@@ -870,12 +865,7 @@ impl MachinePipeline {
     /// Synchronous-average tests run since start, per local family (pin, lobe, roller):
     /// each family at most once per block, only when rule 6 or a rising alarm asks.
     pub fn localisation_tests(&self) -> [(FaultKind, u64); 3] {
-        let t = self.localisation_tests;
-        [
-            (FaultKind::ALL[0], t[0]),
-            (FaultKind::ALL[1], t[1]),
-            (FaultKind::ALL[2], t[2]),
-        ]
+        std::array::from_fn(|i| (FaultKind::ALL[i], self.localisation_tests[i]))
     }
 
     /// What the last rise of each pin, lobe or roller alarm located (or why not).
@@ -1783,9 +1773,25 @@ fn extend_from_deque(dst: &mut Vec<f64>, src: &VecDeque<f64>, from: usize, to: u
     }
 }
 
-/// Counts a test of each of `kinds` (indexed as [`FaultKind::ALL`]).
-fn count_tests(counts: &mut [u64; 3], kinds: &[FaultKind]) {
-    for k in kinds {
+/// Tests the families of `kinds` that the block has not tested yet (`tested`), appends
+/// their outcomes and counts each test in `counts` (indexed as [`FaultKind::ALL`]).
+fn test_untested(
+    localiser: &StreamLocaliser,
+    kinds: &[FaultKind],
+    speed_hz: f64,
+    tested: &mut Vec<(FaultKind, LocateOutcome)>,
+    counts: &mut [u64; 3],
+) {
+    let missing: Vec<FaultKind> = kinds
+        .iter()
+        .copied()
+        .filter(|k| !tested.iter().any(|(t, _)| t == k))
+        .collect();
+    if missing.is_empty() {
+        return;
+    }
+    tested.extend(localiser.locate(&missing, speed_hz));
+    for k in &missing {
         if let Some(i) = FaultKind::ALL.iter().position(|a| a == k) {
             counts[i] += 1;
         }
